@@ -1,0 +1,1 @@
+"""eigenspace package (being built)."""
