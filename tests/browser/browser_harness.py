@@ -1,0 +1,93 @@
+"""Browser harness helpers: a real viser server on a free loopback port and a headless Chromium.
+
+Chromium comes from Debian's packages (``chromium-headless-shell`` or
+``chromium``) and is driven by Playwright through ``executable_path``; it is
+never downloaded. WebGL runs in software (SwiftShader). Tests that need it are
+skipped with a clear reason when no Chromium is installed.
+"""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CHROMIUM_CANDIDATES = (
+    "/usr/bin/chromium-headless-shell",
+    "/usr/lib/chromium/chromium-headless-shell",
+    "/usr/bin/chromium",
+)
+CHROMIUM_ARGS = [
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+
+
+def find_chromium() -> str | None:
+    """Path of an installed Chromium, or None."""
+    for path in CHROMIUM_CANDIDATES:
+        if Path(path).is_file():
+            return path
+    for name in ("chromium-headless-shell", "chromium"):
+        found = shutil.which(name)
+        if found:
+            return found
+    return None
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def wait_connected(page: Any, server: Any, *, n_before: int, timeout_s: float = 30.0) -> None:
+    """Wait until the page's websocket is up (server side) and the client says so."""
+    deadline = time.monotonic() + timeout_s
+    while len(server.get_clients()) <= n_before:
+        if time.monotonic() > deadline:
+            raise TimeoutError("the browser never connected to the viser server")
+        time.sleep(0.05)
+    page.get_by_text("Connected", exact=True).first.wait_for(
+        timeout=max(1.0, deadline - time.monotonic()) * 1000
+    )
+
+
+def click_button(page: Any, label: str, *, timeout_s: float = 20.0) -> None:
+    """Click the GUI button whose label is exactly ``label`` (waits until it is enabled)."""
+    button = page.get_by_role("button", name=label, exact=True)
+    button.wait_for(timeout=timeout_s * 1000)
+    button.click(timeout=timeout_s * 1000)
+
+
+def page_text(page: Any) -> str:
+    """All visible text of the page, with the client's software-WebGL notice removed."""
+    text: str = page.inner_text("body")
+    lines = [
+        line
+        for line in text.splitlines()
+        if "Software WebGL" not in line and "WebGL is running in software mode" not in line
+    ]
+    return "\n".join(lines)
+
+
+def screenshot_variance(page: Any, path: Path) -> float:
+    """Save a screenshot and return the variance of its grey levels (0 for a blank page)."""
+    import cv2
+
+    page.screenshot(path=str(path))
+    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise AssertionError(f"could not read the screenshot {path}")
+    return float(np.var(image.astype(np.float64)))

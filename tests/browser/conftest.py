@@ -1,0 +1,63 @@
+"""Fixtures for the browser tests: one headless Chromium per session, pages on a viser server."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import pytest
+from browser_harness import CHROMIUM_ARGS, find_chromium, wait_connected
+
+
+@pytest.fixture(scope="session")
+def chromium_path() -> str:
+    path = find_chromium()
+    if path is None:
+        pytest.skip(
+            "no headless Chromium installed (apt-get install chromium-headless-shell); "
+            "browser tests need /usr/bin/chromium-headless-shell or /usr/bin/chromium"
+        )
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        pytest.skip("the playwright python package is not installed (pip install playwright)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def browser(chromium_path: str) -> Iterator[Any]:
+    """One headless Chromium for the session (software WebGL)."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        chromium = pw.chromium.launch(executable_path=chromium_path, args=CHROMIUM_ARGS)
+        try:
+            yield chromium
+        finally:
+            chromium.close()
+
+
+@pytest.fixture
+def open_page(browser: Any) -> Iterator[Callable[..., Any]]:
+    """Open a page on a viser server and wait until it is connected.
+
+    Call as ``open_page(server)``; returns a Playwright page. Every page is
+    closed at teardown.
+    """
+    contexts: list[Any] = []
+
+    def _open(server: Any, *, timeout_s: float = 30.0) -> Any:
+        context = browser.new_context(viewport={"width": 1280, "height": 800})
+        contexts.append(context)
+        page = context.new_page()
+        n_before = len(server.get_clients())
+        page.goto(f"http://127.0.0.1:{server.get_port()}/")
+        wait_connected(page, server, n_before=n_before, timeout_s=timeout_s)
+        return page
+
+    yield _open
+    for context in contexts:
+        try:
+            context.close()
+        except Exception:  # a page the test already closed
+            pass
