@@ -1,1 +1,32 @@
-"""eigenspace package (being built)."""
+"""eigenspace: the learning and positioning mathematics of Nayar, Murase & Nene.
+
+Pure numpy/scipy.  Normalise images to unit energy (eq. 3), compress them by
+PCA (eq. 4-10), interpolate the grid projections by a tensor-product B-spline
+manifold (eq. 11-12), and locate new images on it (eq. 14-15) with a KD-tree
+over the dense manifold plus continuous refinement on the spline.
+
+>>> model = fit(images, [xs, ys], dims=15)      # doctest: +SKIP
+>>> res = model.locate(image)                    # doctest: +SKIP
+>>> res.q, res.distance, res.in_range            # doctest: +SKIP
+"""
+
+from .errors import AxesError, EigenspaceError, ImageError, ModelFileError
+from .io import FORMAT_VERSION, load, save
+from .model import EigenspaceModel, Location, calibrate_threshold, default_density, fit
+from .normalize import Prefilter
+
+__all__ = [
+    "FORMAT_VERSION",
+    "AxesError",
+    "EigenspaceError",
+    "EigenspaceModel",
+    "ImageError",
+    "Location",
+    "ModelFileError",
+    "Prefilter",
+    "calibrate_threshold",
+    "default_density",
+    "fit",
+    "load",
+    "save",
+]

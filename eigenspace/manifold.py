@@ -1,0 +1,225 @@
+"""The parametric manifold f(q) (eq. 11-12): a tensor-product B-spline in eigenspace.
+
+The spline interpolates the learning projections f_j over the grid of
+displacements.  Coefficients come from scipy's interpolating splines applied
+axis by axis (the tensor-product interpolation problem is separable), so every
+grid projection is reproduced exactly.  Two evaluators share the coefficients:
+
+* :meth:`SplineManifold.resample` — dense resampling on a regular grid with
+  scipy's sparse design matrices (the paper's 251 x 251 / 65^3 point sets);
+* :meth:`SplineManifold.value_and_jacobian` — f(q) and df/dq at one q from
+  the (order + 1)^m local coefficients and the Cox-de Boor basis, used by the
+  continuous refinement of :mod:`eigenspace.search`.  It allocates nothing
+  shared, so it is safe to call from several threads at once.
+"""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.interpolate import BSpline, make_interp_spline
+
+from .errors import AxesError
+
+_LETTERS = "abcdefgh"
+
+
+def validate_axes(axes: Sequence[np.ndarray], order: int) -> tuple[np.ndarray, ...]:
+    """Check the learning axes and return them as float64 arrays.
+
+    Raises
+    ------
+    AxesError
+        Empty list, more than 8 axes, an axis that is not 1-D, non-finite,
+        not strictly increasing, or shorter than ``order + 1`` samples.
+    """
+    if isinstance(axes, np.ndarray) and axes.ndim == 1:
+        axes = [axes]
+    try:
+        out = tuple(np.asarray(a, dtype=np.float64) for a in axes)
+    except (TypeError, ValueError) as exc:
+        raise AxesError(f"axes must be a sequence of 1-D numeric arrays: {exc}") from None
+    if not 1 <= len(out) <= len(_LETTERS):
+        raise AxesError(
+            f"need between 1 and {len(_LETTERS)} axes (degrees of freedom), got {len(out)}"
+        )
+    for i, a in enumerate(out):
+        if a.ndim != 1:
+            raise AxesError(f"axis {i} must be 1-D, got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise AxesError(f"axis {i} contains NaN or inf")
+        if a.size < order + 1:
+            raise AxesError(
+                f"axis {i} has {a.size} sample(s); a B-spline of order {order} needs at least {order + 1}"
+            )
+        if np.any(np.diff(a) <= 0):
+            raise AxesError(f"axis {i} must be strictly increasing, got {a.tolist()[:8]}...")
+    return out
+
+
+def _basis(t: list[float], k: int, n: int, x: float) -> tuple[int, list[float], list[float]]:
+    """Non-zero B-spline basis values and first derivatives at x.
+
+    Returns ``(i, N, dN)`` where ``N[j]``/``dN[j]`` belong to basis function
+    ``i - k + j`` (j = 0..k).  Cox-de Boor recursion (Piegl & Tiller A2.2/A2.3).
+    """
+    i = bisect.bisect_right(t, x) - 1
+    i = min(max(i, k), n - 1)  # clamp into the valid span range (x at the right end)
+    left = [0.0] * (k + 1)
+    right = [0.0] * (k + 1)
+    nb = [1.0] + [0.0] * k
+    prev: list[float] = [1.0]
+    for j in range(1, k + 1):
+        left[j] = x - t[i + 1 - j]
+        right[j] = t[i + j] - x
+        saved = 0.0
+        for r in range(j):
+            temp = nb[r] / (right[r + 1] + left[j - r])
+            nb[r] = saved + right[r + 1] * temp
+            saved = left[j - r] * temp
+        nb[j] = saved
+        if j == k - 1:
+            prev = nb[:k].copy()
+    if k == 0:
+        return i, nb, [0.0]
+    # dN_{i-k+j,k} = k (N_{i-k+j,k-1}/(t_{i+j}-t_{i-k+j}) - N_{i-k+j+1,k-1}/(t_{i+j+1}-t_{i-k+j+1}))
+    d = [0.0] * (k + 1)
+    for j in range(k + 1):
+        idx = i - k + j
+        term = 0.0
+        if j >= 1:
+            term += prev[j - 1] / (t[idx + k] - t[idx])
+        if j <= k - 1:
+            term -= prev[j] / (t[idx + k + 1] - t[idx + 1])
+        d[j] = k * term
+    return i, nb, d
+
+
+class SplineManifold:
+    """A tensor-product B-spline f: R^m -> R^K over a box.
+
+    Parameters
+    ----------
+    axes : sequence of m ndarrays
+        The learning grid, strictly increasing per axis (caller's units).
+    knots : sequence of m ndarrays
+        Knot vector per axis.
+    coefficients : ndarray of shape (n_1, ..., n_m, K)
+    order : int
+        Polynomial degree per axis (2 = quadratic, the paper's choice).
+    """
+
+    def __init__(
+        self,
+        axes: Sequence[np.ndarray],
+        knots: Sequence[np.ndarray],
+        coefficients: np.ndarray,
+        order: int,
+    ) -> None:
+        self.axes = tuple(np.asarray(a, dtype=np.float64) for a in axes)
+        self.knots = tuple(np.asarray(t, dtype=np.float64) for t in knots)
+        self.coefficients = np.ascontiguousarray(coefficients, dtype=np.float64)
+        self.order = int(order)
+        self.m = len(self.axes)
+        self.dims = int(self.coefficients.shape[-1])
+        self.lower = np.array([a[0] for a in self.axes])
+        self.upper = np.array([a[-1] for a in self.axes])
+        self._t_lists = [t.tolist() for t in self.knots]
+        self._n = [len(t) - self.order - 1 for t in self.knots]
+        if tuple(self._n) != self.coefficients.shape[:-1]:
+            raise ValueError(
+                f"coefficient shape {self.coefficients.shape} does not match knot vectors ({self._n})"
+            )
+        self.coefficients.setflags(write=False)
+
+    @classmethod
+    def interpolate(
+        cls, axes: Sequence[np.ndarray], values: np.ndarray, order: int = 2
+    ) -> SplineManifold:
+        """Fit the interpolating spline through grid values.
+
+        Parameters
+        ----------
+        axes : sequence of m ndarrays of lengths n_1..n_m
+        values : ndarray of shape (n_1, ..., n_m, K)
+            f_j on the grid (eq. 11), in C order over the axes.
+        order : int
+        """
+        coef = np.asarray(values, dtype=np.float64)
+        knots = []
+        for a, x in enumerate(axes):
+            spl = make_interp_spline(x, coef, k=order, axis=a)
+            coef = np.moveaxis(np.asarray(spl.c), 0, a)  # BSpline keeps its axis first
+            knots.append(np.asarray(spl.t))
+        return cls(axes, knots, coef, order)
+
+    def resample(self, density: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Evaluate the manifold on a dense regular grid spanning the learned box.
+
+        Parameters
+        ----------
+        density : sequence of m ints
+            Samples per axis (>= 2).
+
+        Returns
+        -------
+        points : ndarray of shape (P, K)
+            f(q) at the dense samples, P = prod(density), C order.
+        q : ndarray of shape (P, m)
+            The displacement of each dense sample.
+        """
+        grids = [
+            np.linspace(lo, hi, int(d))
+            for lo, hi, d in zip(self.lower, self.upper, density, strict=True)
+        ]
+        x = self.coefficients
+        for a, (g, t) in enumerate(zip(grids, self.knots, strict=True)):
+            b = BSpline.design_matrix(g, t, self.order).toarray()  # (d_a, n_a)
+            x = np.moveaxis(np.tensordot(b, x, axes=([1], [a])), 0, a)
+        points = np.ascontiguousarray(x.reshape(-1, self.dims))
+        mesh = np.meshgrid(*grids, indexing="ij")
+        q = np.stack([g.ravel() for g in mesh], axis=1)
+        return points, q
+
+    def value_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """f(q) and its Jacobian at one point.
+
+        Parameters
+        ----------
+        q : ndarray of shape (m,)
+            Inside the learned box (clamped by the caller).
+
+        Returns
+        -------
+        f : ndarray of shape (K,)
+        jac : ndarray of shape (K, m)
+            df/dq_a in eigenspace units per axis unit.
+        """
+        k = self.order
+        slices = []
+        bases = []
+        for a in range(self.m):
+            i, nb, db = _basis(self._t_lists[a], k, self._n[a], float(q[a]))
+            slices.append(slice(i - k, i + 1))
+            bases.append(np.array((nb, db)))
+        x = self.coefficients[tuple(slices)]
+        # Contract one axis at a time with [basis; derivative] (2, k+1); the new
+        # (value, derivative) axis goes in front, so the result is (2,)*m + (K,)
+        # with axis a's derivative flag at bit a of the flat index.
+        for a in range(self.m):
+            x = np.tensordot(bases[a], x, axes=([1], [a]))
+        flat = x.reshape(-1, self.dims)
+        f = flat[0]
+        jac = np.empty((self.dims, self.m))
+        for a in range(self.m):
+            jac[:, a] = flat[1 << a]
+        return f, jac
+
+    def evaluate(self, q: np.ndarray) -> np.ndarray:
+        """f(q) at points q of shape (P, m) (or (m,)), via scipy's NdBSpline."""
+        from scipy.interpolate import NdBSpline
+
+        spl = NdBSpline(self.knots, self.coefficients, self.order, extrapolate=False)
+        return np.asarray(spl(np.atleast_2d(q)))

@@ -1,0 +1,507 @@
+"""The parametric eigenspace model: :func:`fit` and :class:`EigenspaceModel`.
+
+A model holds the eigenspace (mean c and eigenvectors e_k, eq. 4-10), the
+learning projections f_j on the grid (eq. 11), the B-spline manifold through
+them (eq. 12), its dense resampling with a KD-tree index, and the
+out-of-range threshold.  It is immutable after construction: :meth:`locate`
+can be called from several threads at once, and pickling transfers only the
+compact state (the dense manifold and index are rebuilt on unpickling, in
+well under a second), so worker processes can receive a model cheaply — or
+call :func:`eigenspace.load` on the model file themselves.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from .errors import AxesError, EigenspaceError, ImageError
+from .manifold import SplineManifold, validate_axes
+from .normalize import Prefilter, as_image_stack, as_prefilter, normalize
+from .pca import PcaMethod, pca
+from .search import DenseIndex, refine
+
+SearchMethod = Literal["index", "exhaustive"]
+
+#: Default dense resampling per axis, by number of degrees of freedom m
+#: (paper: 251 x 251 for 2 DOF, 65^3 for 3 DOF).
+DEFAULT_DENSITY = {1: 251, 2: 251, 3: 65, 4: 21}
+
+
+def default_density(m: int) -> int:
+    """Dense samples per axis used when ``density`` is not given (P ~ 2e5 at most)."""
+    return DEFAULT_DENSITY.get(m, max(3, int(round(2e5 ** (1.0 / m)))))
+
+
+@dataclass(frozen=True)
+class Location:
+    """Where an image lies on the manifold (eq. 14-15).
+
+    Attributes
+    ----------
+    q : ndarray of shape (m,)
+        Estimated displacement, in the axes' units, inside the learned box.
+    distance : float
+        d of eq. (15): ||f_c - f(q)|| in eigenspace units (unit-energy images).
+    in_range : bool
+        ``distance <= threshold`` and the optimum is inside the learned box
+        (the box clamp is not active beyond ``box_tolerance`` learning steps).
+    point : ndarray of shape (K,)
+        f_c, the projection of the image (eq. 14).
+    q_nearest : ndarray of shape (m,)
+        The nearest dense manifold sample, before refinement.
+    distance_nearest : float
+        Distance to that sample.
+    iterations : int
+        Refinement iterations (0 without refinement).
+    """
+
+    q: np.ndarray
+    distance: float
+    in_range: bool
+    point: np.ndarray
+    q_nearest: np.ndarray
+    distance_nearest: float
+    iterations: int
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    a.setflags(write=False)
+    return a
+
+
+class EigenspaceModel:
+    """A learned parametric eigenspace.  Build with :func:`fit` or :func:`eigenspace.load`.
+
+    Attributes
+    ----------
+    image_shape : (H, W)
+    axes : tuple of m ndarrays
+        The learning grid, in the caller's units.
+    order : int
+        B-spline degree.
+    dims : int
+        K, eigenspace dimension.
+    prefilter : Prefilter or None
+    mean : ndarray of shape (N,)
+        c (eq. 4), N = H * W.
+    eigenvalues : ndarray of shape (K,)
+        Decreasing eigenvalues of P^T P (eq. 9).
+    grid_points : ndarray of shape (M, K)
+        Learning projections f_j (eq. 11), C order over the grid.
+    manifold_points : ndarray of shape (P, K)
+        Dense resampling of the manifold.
+    manifold_q : ndarray of shape (P, m)
+        Displacement of each dense sample.
+    threshold : float
+        Out-of-range threshold on d (see :func:`fit`).
+    metadata : dict
+        Opaque JSON-serialisable data of the caller (e.g. the config that made the model).
+    """
+
+    def __init__(
+        self,
+        *,
+        image_shape: tuple[int, int],
+        axes: Sequence[np.ndarray],
+        order: int,
+        prefilter: Prefilter | None,
+        mean: np.ndarray,
+        eigenvectors: np.ndarray,
+        eigenvalues: np.ndarray,
+        total_variance: float,
+        grid_points: np.ndarray,
+        density: Sequence[int],
+        threshold: float,
+        threshold_source: str,
+        box_tolerance: float,
+        metadata: Mapping[str, Any] | None = None,
+    ) -> None:
+        self.image_shape = (int(image_shape[0]), int(image_shape[1]))
+        self.axes = tuple(_readonly(np.asarray(a, dtype=np.float64)) for a in axes)
+        self.order = int(order)
+        self.prefilter = prefilter
+        self.mean = _readonly(mean)
+        self._eigenvectors = _readonly(eigenvectors)
+        self.eigenvalues = _readonly(np.asarray(eigenvalues, dtype=np.float64))
+        self.total_variance = float(total_variance)
+        self.grid_points = _readonly(np.asarray(grid_points, dtype=np.float64))
+        self.density = tuple(int(d) for d in density)
+        self.threshold = float(threshold)
+        self.threshold_source = str(threshold_source)
+        self.box_tolerance = float(box_tolerance)
+        self.metadata: dict[str, Any] = json.loads(json.dumps(dict(metadata or {})))
+        self.dims = int(self.eigenvalues.shape[0])
+        self.m = len(self.axes)
+        shape = tuple(a.size for a in self.axes)
+        self._shape = shape
+        # Projection of the mean, so that f = E i_hat - E c (eq. 14) costs one matvec.
+        self._mean_proj = _readonly(
+            self._eigenvectors.astype(np.float64) @ self.mean.astype(np.float64)
+        )
+        self._step = np.array([float(np.median(np.diff(a))) for a in self.axes])
+        self.manifold = SplineManifold.interpolate(
+            self.axes, self.grid_points.reshape(*shape, self.dims), self.order
+        )
+        points, q = self.manifold.resample(self.density)
+        self.manifold_points = _readonly(points)
+        self.manifold_q = _readonly(q)
+        self._index = DenseIndex(self.manifold_points)
+
+    # -- pickling: compact state only ---------------------------------------------------
+    def _state(self) -> dict[str, Any]:
+        return {
+            "image_shape": self.image_shape,
+            "axes": self.axes,
+            "order": self.order,
+            "prefilter": self.prefilter,
+            "mean": self.mean,
+            "eigenvectors": self._eigenvectors,
+            "eigenvalues": self.eigenvalues,
+            "total_variance": self.total_variance,
+            "grid_points": self.grid_points,
+            "density": self.density,
+            "threshold": self.threshold,
+            "threshold_source": self.threshold_source,
+            "box_tolerance": self.box_tolerance,
+            "metadata": self.metadata,
+        }
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (_rebuild, (self._state(),))
+
+    def replace(self, **changes: Any) -> EigenspaceModel:
+        """A copy with some constructor fields changed, e.g. ``threshold=0.05``."""
+        state = self._state()
+        unknown = set(changes) - set(state)
+        if unknown:
+            raise TypeError(f"unknown model field(s): {sorted(unknown)}")
+        if "threshold" in changes:
+            state["threshold_source"] = "override"
+        state.update(changes)
+        return EigenspaceModel(**state)
+
+    def __repr__(self) -> str:
+        return (
+            f"EigenspaceModel(image_shape={self.image_shape}, m={self.m}, grid={self._shape}, "
+            f"dims={self.dims}, order={self.order}, density={self.density}, threshold={self.threshold:.4g})"
+        )
+
+    # -- eigenspace ------------------------------------------------------------------------
+    @property
+    def eigenvectors(self) -> np.ndarray:
+        """The eigenvectors as images, shape (K, H, W)."""
+        return self._eigenvectors.reshape(self.dims, *self.image_shape)
+
+    @property
+    def mean_image(self) -> np.ndarray:
+        """c (eq. 4) as an image, shape (H, W), unit-energy units."""
+        return self.mean.reshape(self.image_shape)
+
+    @property
+    def explained_variance(self) -> np.ndarray:
+        """Fraction of the image set's variance captured by each eigenvector, shape (K,)."""
+        return self.eigenvalues / self.total_variance
+
+    @property
+    def grid_shape(self) -> tuple[int, ...]:
+        """Learning grid size per axis (n_1, ..., n_m)."""
+        return self._shape
+
+    @property
+    def manifold_shape(self) -> tuple[int, ...]:
+        """Dense resampling size per axis."""
+        return self.density
+
+    def _normalized(self, image: Any, single: bool) -> np.ndarray:
+        stack = as_image_stack(image, self.image_shape, single=single)
+        return normalize(stack, self.prefilter)
+
+    def project(self, image: Any) -> np.ndarray:
+        """Project one image into the eigenspace (eq. 14).
+
+        Parameters
+        ----------
+        image : array_like of shape (H, W) or (N,)
+            uint8 or float, any brightness scale.
+
+        Returns
+        -------
+        ndarray of shape (K,)
+            f_c = [e_1..e_K]^T (i_hat - c).
+
+        Notes
+        -----
+        A robust (occlusion-tolerant) projection can live in its own module and
+        hand its point to :meth:`locate_point`.
+        """
+        x = self._normalized(image, single=True)[0]
+        return self._eigenvectors @ x - self._mean_proj
+
+    def project_many(self, images: Any) -> np.ndarray:
+        """Project a stack of images, (M, H, W) or (M, N) -> (M, K)."""
+        x = self._normalized(images, single=False)
+        return x @ self._eigenvectors.T - self._mean_proj
+
+    def reconstruct(self, image_or_point: Any) -> np.ndarray:
+        """Reconstruct an image from its eigenspace coordinates.
+
+        Parameters
+        ----------
+        image_or_point : array_like of shape (K,), (H, W) or (N,)
+            An eigenspace point, or an image that is first projected (eq. 14).
+
+        Returns
+        -------
+        ndarray of shape (H, W), float64
+            c + sum_k f_k e_k.  For a point: in unit-energy units.  For an image:
+            multiplied by the (prefiltered) image's norm, so it is on the image's
+            own brightness scale and can be compared pixel by pixel.
+        """
+        arr = np.asarray(image_or_point)
+        scale = 1.0
+        if arr.ndim == 1 and arr.shape[0] == self.dims and self.dims != self.mean.size:
+            f = arr.astype(np.float64)
+            if not np.all(np.isfinite(f)):
+                raise ImageError("eigenspace point contains NaN or inf")
+        else:
+            stack = as_image_stack(arr, self.image_shape, single=True)
+            filt = self.prefilter.apply(stack) if self.prefilter is not None else stack
+            scale = float(np.linalg.norm(filt))
+            f = self.project(stack[0])
+        recon = self.mean + self._eigenvectors.T @ f
+        return (scale * recon).reshape(self.image_shape)
+
+    # -- locate ----------------------------------------------------------------------------
+    def locate(
+        self, image: Any, *, refine: bool = True, search: SearchMethod = "index"
+    ) -> Location:
+        """Find the displacement of an image (eq. 14-15).
+
+        Parameters
+        ----------
+        image : array_like of shape (H, W) or (N,)
+            uint8 or float; brightness scale does not matter (eq. 3).
+        refine : bool
+            Refine q continuously on the spline (default) or return the nearest
+            dense manifold sample.
+        search : {"index", "exhaustive"}
+            KD-tree (default) or the exhaustive reference search.
+
+        Returns
+        -------
+        Location
+        """
+        return self.locate_point(self.project(image), refine=refine, search=search)
+
+    def locate_point(
+        self, f: np.ndarray, *, refine: bool = True, search: SearchMethod = "index"
+    ) -> Location:
+        """Locate an eigenspace point f (K,) on the manifold; see :meth:`locate`."""
+        f = np.asarray(f, dtype=np.float64)
+        if f.shape != (self.dims,):
+            raise EigenspaceError(f"eigenspace point must have shape ({self.dims},), got {f.shape}")
+        if not np.all(np.isfinite(f)):
+            raise EigenspaceError("eigenspace point contains NaN or inf")
+        if search == "index":
+            i, d0 = self._index.nearest(f)
+        elif search == "exhaustive":
+            i, d0 = self._index.nearest_exhaustive(f)
+        else:
+            raise EigenspaceError(f"search must be 'index' or 'exhaustive', got {search!r}")
+        q0 = self.manifold_q[i]
+        if not refine:
+            on_edge = bool(np.any((q0 <= self.manifold.lower) | (q0 >= self.manifold.upper)))
+            # Without refinement, a sample on the box edge may mean "beyond it".
+            in_range = d0 <= self.threshold and not (on_edge and d0 > 0.5 * self.threshold)
+            return Location(q0.copy(), d0, bool(in_range), f, q0.copy(), d0, 0)
+        res = _refine(self.manifold, f, q0, step=self._step, box_tolerance=self.box_tolerance)
+        if res.distance > d0:  # cannot happen with a monotone LM, kept as a guard
+            q, d = q0.copy(), d0
+        else:
+            q, d = res.q, res.distance
+        in_range = (d <= self.threshold) and not res.outside
+        return Location(q, d, bool(in_range), f, q0.copy(), d0, res.iterations)
+
+    def locate_many(self, images: Any, **kwargs: Any) -> list[Location]:
+        """:meth:`locate` for a stack (M, H, W); returns M locations."""
+        return [self.locate_point(f, **kwargs) for f in self.project_many(images)]
+
+    def save(self, path: str | Path) -> Path:
+        """Write the model to one ``.npz`` file atomically; see :func:`eigenspace.save`."""
+        from .io import save
+
+        return save(self, path)
+
+
+_refine = refine
+
+
+def _rebuild(state: dict[str, Any]) -> EigenspaceModel:
+    return EigenspaceModel(**state)
+
+
+def _as_density(density: int | Sequence[int] | None, m: int) -> tuple[int, ...]:
+    if density is None:
+        return (default_density(m),) * m
+    if isinstance(density, int | np.integer):
+        dens = (int(density),) * m
+    else:
+        dens = tuple(int(d) for d in density)
+    if len(dens) != m:
+        raise EigenspaceError(f"density needs one value per axis ({m}), got {len(dens)}")
+    if any(d < 2 for d in dens):
+        raise EigenspaceError(f"density must be >= 2 per axis, got {dens}")
+    if math.prod(dens) > 5_000_000:
+        raise EigenspaceError(
+            f"density {dens} gives {math.prod(dens)} dense points; keep it below 5e6"
+        )
+    return dens
+
+
+def calibrate_threshold(
+    grid_points: np.ndarray, grid_shape: tuple[int, ...], factor: float
+) -> float:
+    """Out-of-range threshold on d from the learning projections.
+
+    For every axis, take the median distance in eigenspace between learning
+    projections that are neighbours along that axis; keep the smallest of
+    these medians, s (the eigenspace length of one learning step along the
+    axis the appearance is least sensitive to).  The threshold is
+    ``factor * s`` (default factor 0.5: half a learning step).
+
+    Why: an image inside the learned box lies on the interpolated manifold up
+    to interpolation error and noise, far below half a step (a nearest-sample
+    lookup without interpolation would already be within about half a step),
+    while an image of another scene, or displaced well beyond the box, is
+    farther than half a step from every manifold point.
+    """
+    f = grid_points.reshape(*grid_shape, -1)
+    medians = []
+    for a in range(len(grid_shape)):
+        diff = np.diff(f, axis=a)
+        medians.append(float(np.median(np.linalg.norm(diff, axis=-1))))
+    return float(factor * min(medians))
+
+
+def fit(
+    images: Any,
+    axes: Sequence[Any],
+    *,
+    dims: int = 15,
+    order: int = 2,
+    density: int | Sequence[int] | None = None,
+    prefilter: Prefilter | Mapping[str, Any] | None = None,
+    image_shape: tuple[int, int] | None = None,
+    pca_method: PcaMethod = "auto",
+    threshold: float | None = None,
+    threshold_factor: float = 0.5,
+    box_tolerance: float = 0.25,
+    metadata: Mapping[str, Any] | None = None,
+    seed: int = 0,
+) -> EigenspaceModel:
+    """Learn a parametric eigenspace from images taken over a grid of displacements.
+
+    Parameters
+    ----------
+    images : array_like of shape (M, H, W) or (M, N)
+        uint8 or float, in C order over the learning grid (the last axis varies fastest).
+    axes : sequence of m strictly increasing 1-D arrays
+        Displacement samples per degree of freedom (caller's units), with
+        M = prod(len(axis)).  m = 1..8 (defaults tuned for 1..4).
+    dims : int
+        K, eigenspace dimension, 1 <= K < M.
+    order : int
+        B-spline degree of the manifold (2: quadratic, as in the paper).
+    density : int or sequence of int, optional
+        Dense resampling per axis; default 251 (m <= 2), 65 (m = 3), 21 (m = 4).
+    prefilter : Prefilter or dict, optional
+        Applied identically at learning and locate time; stored in the model.
+    image_shape : (H, W), optional
+        Needed only for flattened (M, N) input; default (1, N).
+    pca_method : {"auto", "gram", "randomized"}
+        See :mod:`eigenspace.pca` (what fits in memory).
+    threshold : float, optional
+        Out-of-range threshold on d; default calibrated by :func:`calibrate_threshold`.
+    threshold_factor : float
+        Factor of the calibration (half a learning step by default).
+    box_tolerance : float
+        How far beyond the box (in learning steps) the optimum may lie and still be in range.
+    metadata : dict, optional
+        JSON-serialisable data stored verbatim in the model file.
+    seed : int
+        Seed of the randomised PCA.
+
+    Returns
+    -------
+    EigenspaceModel
+
+    Raises
+    ------
+    ImageError, AxesError, EigenspaceError
+        With a message naming the problem.
+    """
+    if isinstance(order, bool) or not isinstance(order, int | np.integer) or not 1 <= order <= 5:
+        raise EigenspaceError(f"order must be an integer between 1 and 5, got {order!r}")
+    axes_t = validate_axes(axes, int(order))
+    grid_shape = tuple(a.size for a in axes_t)
+    m_expected = math.prod(grid_shape)
+    arr = np.asarray(images)
+    if arr.ndim == 2 and image_shape is None and arr.shape[0] == m_expected:
+        image_shape = (1, arr.shape[1])
+    if arr.ndim not in (2, 3):
+        raise ImageError(
+            f"images must have shape (M, H, W) or (M, N), got an array of shape {arr.shape}"
+        )
+    if arr.shape[0] != m_expected:
+        raise AxesError(
+            f"got {arr.shape[0]} images but the axes {grid_shape} define a grid of {m_expected}; "
+            "images must be in C order over the grid, one per grid point"
+        )
+    stack = as_image_stack(arr, image_shape)
+    pf = as_prefilter(prefilter)
+    try:
+        meta = json.loads(json.dumps(dict(metadata or {}), allow_nan=False))
+    except (TypeError, ValueError) as exc:
+        raise EigenspaceError(f"metadata must be a JSON-serialisable dict: {exc}") from None
+    dens = _as_density(density, len(axes_t))
+    x = normalize(stack, pf)  # eq. (3)
+    es = pca(x, int(dims) if not isinstance(dims, bool) else dims, method=pca_method, seed=seed)
+    # eq. (11): f_j = E^T (i_hat_j - c)
+    grid_points = (x - es.mean) @ es.eigenvectors.T.astype(np.float64)
+    if threshold is None:
+        if not (np.isfinite(threshold_factor) and threshold_factor > 0):
+            raise EigenspaceError(f"threshold_factor must be > 0, got {threshold_factor!r}")
+        thr = calibrate_threshold(grid_points, grid_shape, threshold_factor)
+        source = (
+            f"calibrated: {threshold_factor:g} x min over axes of median adjacent-sample distance"
+        )
+    else:
+        if not (np.isfinite(threshold) and threshold > 0):
+            raise EigenspaceError(f"threshold must be a finite number > 0, got {threshold!r}")
+        thr, source = float(threshold), "override"
+    if not (np.isfinite(box_tolerance) and box_tolerance >= 0):
+        raise EigenspaceError(f"box_tolerance must be >= 0, got {box_tolerance!r}")
+    return EigenspaceModel(
+        image_shape=(stack.shape[1], stack.shape[2]),
+        axes=axes_t,
+        order=int(order),
+        prefilter=pf,
+        mean=es.mean,
+        eigenvectors=es.eigenvectors,
+        eigenvalues=es.eigenvalues,
+        total_variance=es.total_variance,
+        grid_points=grid_points,
+        density=dens,
+        threshold=thr,
+        threshold_source=source,
+        box_tolerance=float(box_tolerance),
+        metadata=meta,
+    )

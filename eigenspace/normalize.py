@@ -1,0 +1,193 @@
+"""Image validation, optional prefilter and unit-energy normalisation (eq. 3).
+
+The prefilter is described by data (a name and parameters), never by a
+callable, so that it can be stored in a model file and applied identically at
+learning and at locate time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from scipy import ndimage
+
+from .errors import ImageError
+
+PrefilterKind = Literal["gaussian", "highpass"]
+_KINDS: tuple[str, ...] = ("gaussian", "highpass")
+
+
+@dataclass(frozen=True)
+class Prefilter:
+    """A named image prefilter applied before normalisation.
+
+    Parameters
+    ----------
+    kind : {"gaussian", "highpass"}
+        ``"gaussian"`` blurs with a Gaussian of standard deviation ``sigma_px``
+        (suppresses sensor noise and aliasing); ``"highpass"`` subtracts that
+        blur from the image (removes slow illumination gradients).
+    sigma_px : float
+        Gaussian standard deviation in pixels, > 0.
+    """
+
+    kind: PrefilterKind
+    sigma_px: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in _KINDS:
+            raise ValueError(f"prefilter kind must be one of {_KINDS}, got {self.kind!r}")
+        if not (np.isfinite(self.sigma_px) and self.sigma_px > 0):
+            raise ValueError(
+                f"prefilter sigma_px must be a finite number > 0, got {self.sigma_px!r}"
+            )
+        object.__setattr__(self, "sigma_px", float(self.sigma_px))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the JSON-serialisable description stored in model files."""
+        return {"kind": self.kind, "sigma_px": self.sigma_px}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Prefilter:
+        """Rebuild from :meth:`to_dict` output."""
+        unknown = set(d) - {"kind", "sigma_px"}
+        if unknown:
+            raise ValueError(f"unknown prefilter parameter(s): {sorted(unknown)}")
+        if "kind" not in d:
+            raise ValueError("prefilter description needs a 'kind'")
+        return cls(kind=d["kind"], sigma_px=float(d.get("sigma_px", 1.0)))
+
+    def apply(self, images: np.ndarray) -> np.ndarray:
+        """Filter a stack of images.
+
+        Parameters
+        ----------
+        images : ndarray of shape (M, H, W), float64
+
+        Returns
+        -------
+        ndarray of shape (M, H, W), float64
+        """
+        # Filter only the two image axes, never across the stack.
+        blurred = ndimage.gaussian_filter(
+            images, sigma=(0.0, self.sigma_px, self.sigma_px), mode="nearest"
+        )
+        if self.kind == "gaussian":
+            return blurred
+        return images - blurred
+
+
+def as_prefilter(prefilter: Prefilter | Mapping[str, Any] | None) -> Prefilter | None:
+    """Coerce ``None``, a :class:`Prefilter` or its dict form to a Prefilter or None."""
+    if prefilter is None or isinstance(prefilter, Prefilter):
+        return prefilter
+    if isinstance(prefilter, Mapping):
+        return Prefilter.from_dict(prefilter)
+    raise TypeError(
+        "prefilter must be None, an eigenspace.Prefilter or a dict like "
+        f"{{'kind': 'gaussian', 'sigma_px': 1.0}}, got {type(prefilter).__name__} "
+        "(callables are not accepted: a model file must describe its prefilter by name)"
+    )
+
+
+def as_image_stack(
+    images: Any,
+    image_shape: tuple[int, int] | None = None,
+    *,
+    single: bool = False,
+) -> np.ndarray:
+    """Validate images and return them as a float64 (M, H, W) stack.
+
+    Parameters
+    ----------
+    images : array_like
+        ``(M, H, W)`` or ``(M, N)`` (flattened) when ``single`` is False;
+        ``(H, W)`` or ``(N,)`` when ``single`` is True.  Any real numeric dtype.
+    image_shape : (H, W), optional
+        The expected image size.  Required to interpret flattened input.
+    single : bool
+        Whether one image (not a stack) is expected.
+
+    Raises
+    ------
+    ImageError
+        Non-numeric dtype, wrong dimensionality or size, NaN or inf values.
+    """
+    arr = np.asarray(images)
+    what = "image" if single else "images"
+    if arr.dtype == np.bool_ or not (
+        np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)
+    ):
+        raise ImageError(
+            f"{what} must have a real numeric dtype (uint8 or float), got dtype {arr.dtype}"
+        )
+    if single:
+        arr = arr[np.newaxis]
+    if arr.ndim == 2:
+        if image_shape is None:
+            raise ImageError(
+                f"flattened {what} of shape {np.shape(images)} need an image_shape to be interpreted; "
+                "pass (M, H, W) images instead"
+            )
+        if arr.shape[1] != image_shape[0] * image_shape[1]:
+            raise ImageError(
+                f"{what} have {arr.shape[1]} pixels per image but the model expects "
+                f"{image_shape[0]}x{image_shape[1]} = {image_shape[0] * image_shape[1]}"
+            )
+        arr = arr.reshape(arr.shape[0], *image_shape)
+    elif arr.ndim != 3:
+        expected = "(H, W) or (N,)" if single else "(M, H, W) or (M, N)"
+        raise ImageError(
+            f"{what} must have shape {expected}, got an array of shape {np.shape(images)}"
+        )
+    if image_shape is not None and arr.shape[1:] != tuple(image_shape):
+        raise ImageError(
+            f"image size {arr.shape[1]}x{arr.shape[2]} does not match the model's "
+            f"{image_shape[0]}x{image_shape[1]} (H x W); use a window of the learned size"
+        )
+    if arr.shape[0] == 0 or arr.shape[1] == 0 or arr.shape[2] == 0:
+        raise ImageError(f"{what} must not be empty, got shape {np.shape(images)}")
+    out = arr.astype(np.float64, copy=False)
+    if not np.all(np.isfinite(out)):
+        bad = np.unique(np.nonzero(~np.isfinite(out))[0])
+        where = "" if single else f" (image indices {bad[:10].tolist()})"
+        raise ImageError(f"{what} contain NaN or inf values{where}")
+    return out
+
+
+def normalize(images: np.ndarray, prefilter: Prefilter | None = None) -> np.ndarray:
+    """Prefilter and normalise images to unit energy (eq. 3: i_hat = i / ||i||).
+
+    Parameters
+    ----------
+    images : ndarray of shape (M, H, W), float64
+        Already validated by :func:`as_image_stack`.
+    prefilter : Prefilter, optional
+
+    Returns
+    -------
+    ndarray of shape (M, H*W), float64
+        One unit-norm row per image.
+
+    Raises
+    ------
+    ImageError
+        If an image has zero energy (all zero, or constant under a high-pass).
+    """
+    x = prefilter.apply(images) if prefilter is not None else images
+    flat = x.reshape(x.shape[0], -1)
+    norms = np.linalg.norm(flat, axis=1)
+    # eq. (3) needs ||i|| > 0; relative test catches "constant image under highpass".
+    scale = np.max(np.abs(images.reshape(images.shape[0], -1)), axis=1)
+    bad = norms <= 1e-12 * np.maximum(scale, 1.0) * np.sqrt(flat.shape[1])
+    if np.any(bad):
+        idx = np.nonzero(bad)[0]
+        which = f"image {idx[0]}" if flat.shape[0] > 1 else "the image"
+        raise ImageError(
+            f"{which} has zero energy (all-zero image{', or constant under the prefilter' if prefilter else ''}); "
+            f"its norm is zero so it cannot be normalised (eq. 3) — {len(idx)} such image(s)"
+        )
+    return flat / norms[:, np.newaxis]
