@@ -1,0 +1,184 @@
+"""The GUI's pure parts, without a server: slots, the job runner, enabling rules, plot data, manifold geometry."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from app.gui.jobs import Job, JobRunner
+from app.gui.manifold_view import EigenView, grid_shape, manifold_geometry
+from app.gui.plots import TRACK_SERIES, TrackHistory, histogram_steps, spectrum_series
+from app.gui.slots import LatestSlot
+from app.gui.state import BUTTONS, Snapshot, availability
+
+
+def test_latest_slot_keeps_only_the_newest() -> None:
+    slot: LatestSlot[int] = LatestSlot()
+    assert slot.take() is None
+    for i in range(5):
+        slot.put(i)
+    assert slot.take() == 4
+    assert slot.take() is None
+    assert (slot.n_put, slot.n_taken, slot.n_dropped) == (5, 1, 4)
+
+
+def test_job_runner_runs_one_at_a_time_and_survives_errors() -> None:
+    errors: list[str] = []
+    finished: list[str] = []
+    runner = JobRunner(
+        on_error=lambda job, exc, tb: errors.append(f"{job.name}: {exc}"),
+        on_finish=lambda job: finished.append(job.name),
+    )
+    try:
+        gate = threading.Event()
+        ran_on: list[threading.Thread] = []
+
+        def slow(cancel: threading.Event) -> None:
+            ran_on.append(threading.current_thread())
+            gate.wait(5)
+
+        assert runner.submit(Job("slow", slow))
+        assert not runner.submit(Job("second", lambda c: None)), "a second job must be refused"
+        assert runner.busy
+        gate.set()
+        assert runner.wait_idle(5)
+        assert ran_on == [runner.thread]
+
+        def boom(cancel: threading.Event) -> None:
+            raise RuntimeError("kaput")
+
+        assert runner.submit(Job("boom", boom))
+        assert runner.wait_idle(5)
+        assert errors == ["boom: kaput"]
+        # Still alive after the error.
+        done = threading.Event()
+        assert runner.submit(Job("after", lambda c: done.set()))
+        assert done.wait(5)
+        assert runner.wait_idle(5)
+        assert finished == ["slow", "boom", "after"]
+    finally:
+        runner.stop()
+
+
+def test_job_runner_cancel_sets_the_jobs_event() -> None:
+    runner = JobRunner()
+    try:
+        seen = threading.Event()
+
+        def loop(cancel: threading.Event) -> None:
+            while not cancel.wait(0.01):
+                pass
+            seen.set()
+
+        assert not runner.cancel()
+        assert runner.submit(Job("loop", loop))
+        time.sleep(0.05)
+        assert runner.cancel()
+        assert seen.wait(5)
+        assert runner.wait_idle(5)
+    finally:
+        runner.stop()
+
+
+def _snap(**kw: object) -> Snapshot:
+    base = dict(phase="idle", has_world=True, has_images=False, has_model=False, can_track=True)
+    base.update(kw)
+    return Snapshot(**base)  # type: ignore[arg-type]
+
+
+def test_availability_rules() -> None:
+    a = availability(_snap())
+    assert set(a.buttons) == set(BUTTONS)
+    assert a.enabled("Collect learning images") and a.enabled("Load model")
+    for label in ("Train", "Position", "Run 1000 trials", "Save model", "Start tracking"):
+        assert not a.enabled(label), label
+    assert not a.enabled("Cancel") and not a.enabled("Stop tracking")
+    assert availability(_snap(has_images=True)).enabled("Train")
+    m = availability(_snap(has_model=True))
+    assert m.enabled("Position") and m.enabled("Run 1000 trials") and m.enabled("Start tracking")
+    assert not availability(_snap(has_model=True, can_track=False)).enabled("Start tracking")
+    busy = availability(_snap(phase="collecting", has_model=True, has_images=True))
+    assert busy.enabled("Cancel") and not busy.settings
+    assert not any(busy.enabled(b) for b in BUTTONS if b != "Cancel")
+    tracking = availability(_snap(phase="tracking", has_model=True))
+    assert tracking.enabled("Stop tracking") and not tracking.enabled("Start tracking")
+    assert not availability(_snap(has_world=False)).enabled("Collect learning images")
+
+
+def test_spectrum_and_histogram() -> None:
+    k, frac = spectrum_series(np.array([4.0, 3.0, 2.0, 1.0]))
+    np.testing.assert_allclose(k, [1, 2, 3, 4])
+    np.testing.assert_allclose(frac, [0.4, 0.3, 0.2, 0.1])
+    rng = np.random.default_rng(0)
+    errors = rng.rayleigh(0.2, size=1000)
+    x, y, counts = histogram_steps(errors, bins=20)
+    assert counts.sum() == 1000
+    assert np.all(np.diff(x) > 0), "uPlot needs an increasing x"
+    assert y.max() == counts.max() and y[0] == 0 and y[-1] == 0
+    with pytest.raises(ValueError):
+        histogram_steps(np.array([np.nan]))
+
+
+def test_track_history_units_and_ring() -> None:
+    h = TrackHistory(maxlen=3)
+    for i in range(5):
+        h.append(i * 0.1, np.array([0.001 * i, 0.002, np.radians(10)]), np.zeros(3), 0.0005)
+    arrays = h.arrays()
+    assert len(arrays) == 1 + len(TRACK_SERIES)
+    t, dx, _ax, _dy, _ay, dth, _ath, err = arrays
+    np.testing.assert_allclose(t, [0.2, 0.3, 0.4])
+    np.testing.assert_allclose(dx, [2.0, 3.0, 4.0])  # mm
+    np.testing.assert_allclose(dth, [10.0] * 3)  # deg
+    np.testing.assert_allclose(err, [0.5] * 3)  # mm
+
+
+def _grid_manifold(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    axes = [np.linspace(-1, 1, n) for n in shape]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    q = np.stack([m.ravel() for m in mesh], axis=1)
+    # A known embedding into K = 5: f = (q0, q1, q0*q1, ...); shuffled order.
+    f = np.concatenate([q, q[:, :1] * q[:, 1:2], np.zeros((len(q), 5 - q.shape[1] - 1))], axis=1)
+    perm = np.random.default_rng(1).permutation(len(q))
+    return f[perm], q[perm]
+
+
+def test_grid_shape_recognises_a_shuffled_grid() -> None:
+    _f, q = _grid_manifold((4, 6))
+    found = grid_shape(q)
+    assert found is not None
+    shape, order = found
+    assert shape == (4, 6)
+    sorted_q = q[order].reshape(4, 6, 2)
+    assert np.all(np.diff(sorted_q[:, 0, 0]) > 0) and np.all(np.diff(sorted_q[0, :, 1]) > 0)
+    assert grid_shape(q[:-1]) is None
+
+
+def test_manifold_geometry_two_and_three_parameters() -> None:
+    f, q = _grid_manifold((9, 7))
+    view = EigenView.fit(f, origin=(1.0, 0.0, 0.2), size_m=0.3)
+    g = manifold_geometry(f, q, view)
+    assert g.surface_vertices.shape == (63, 3) and g.points.shape[0] == 0
+    assert g.surface_faces.shape == (2 * 8 * 6, 3) and g.surface_faces.max() == 62
+    ext = g.surface_vertices.max(0) - g.surface_vertices.min(0)
+    assert np.isclose(ext.max(), 0.3)
+    np.testing.assert_allclose(
+        (g.surface_vertices.max(0) + g.surface_vertices.min(0)) / 2, [1.0, 0.0, 0.2]
+    )
+    # The vertex whose q = 0 is mapped where the view puts f = 0 (the surface is the manifold).
+    f3, q3 = _grid_manifold((5, 5, 5))
+    view3 = EigenView.fit(f3, origin=(0.0, 0.0, 0.0), size_m=1.0)
+    g3 = manifold_geometry(f3, q3, view3)
+    assert g3.surface_vertices.shape == (25, 3)
+    # The surface is the theta = 0 slice: here f[:3] = (x, y, theta), so theta = 0 there.
+    expected = view3.to_world(np.c_[_xy(5), np.zeros(25)])
+    np.testing.assert_allclose(g3.surface_vertices, expected, atol=1e-12)
+    assert g3.points.shape[0] > 0 and g3.point_colors.shape == (g3.points.shape[0], 3)
+
+
+def _xy(n: int) -> np.ndarray:
+    a = np.linspace(-1, 1, n)
+    X, Y = np.meshgrid(a, a, indexing="ij")
+    return np.c_[X.ravel(), Y.ravel()]
