@@ -1,0 +1,113 @@
+"""app.experiments: the one engine behind the CLI and the GUI.
+
+Frozen, validated configs in SI units; functions that take ``progress=`` /
+``on_step=`` callbacks and a ``cancel=`` :class:`threading.Event`, and return
+frozen results with a ``to_json()`` report (mm and degrees).  No UI code.
+
+Configs (``app.experiments.config``)
+    ``LearnConfig(scene, dofs, half_range, grid, window_px, dims, seed, noise,
+    supersample, prefilter, prefilter_sigma_px, density, mesh_path,
+    texture_path, workers)`` — half_range in m (x, y, z) / rad (theta).
+    ``PositionConfig(trials=1000, seed, mode="single_shot"|"closed_loop",
+    max_iterations, tolerance_m, tolerance_rad, range_fraction, noise,
+    repeatability_m, workers)``.
+    ``TrackConfig(speed_m_s=0.05, duration_s, frame_rate_hz=30, delay_frames=1,
+    controller="pid"|"alpha_beta"|"kalman", kp, ki, kd, alpha, beta,
+    process_noise, measurement_noise_m, lead_s, lost_distance, settle_s, noise, seed)``.
+    ``config_to_dict`` / ``config_from_dict``; ``learn_config_for_scene(scene, **overrides)``.
+
+Events (``app.experiments.events``)
+    ``Progress(stage, done, total, message)`` with ``.fraction``;
+    ``TrialStep`` (one positioning iteration); ``TrackStep`` (one tracking frame);
+    ``Cancelled`` (raised when ``cancel`` is set); ``check_cancel(cancel)``.
+
+Engine (importing these loads ``rig`` and ``eigenspace``)
+    ``learn(config, *, out=None, keep_images=False, progress, cancel) -> LearnResult``
+    (``.model``, ``.config``, ``.path``, ``.learn_s``, ``.summary()``);
+    ``load_model(path) -> LoadedModel`` (``.model``, ``.config``, ``.path``);
+    ``position(model_or_path, config, *, progress, on_step, cancel) -> PositionResult``
+    (``.records``, ``.translation_errors_mm``, ``.to_json()``);
+    ``track(model_or_path, config, *, progress, on_step, cancel) -> TrackResult``
+    (time series arrays, ``.to_json()``);
+    ``snapshot(scene, q, out, *, window_px, ...)``;
+    ``run_script(path_or_dict, *, run_dir, progress, cancel) -> ScriptResult``;
+    ``bench_paper(*, quick=False, ...) -> dict``.
+
+Records (``app.experiments.runs``, ``app.experiments.figures``)
+    ``make_run_folder(name, run_dir=None) -> RunFolder``; ``write_json_atomic``;
+    ``plot_position_histogram(result, path)``, ``plot_tracking(result, path)``.
+
+Control laws (``app.experiments.control``): ``PID``, ``AlphaBeta``, ``Kalman``, ``make_controller``.
+Units (``app.experiments.units``): ``parse_length_m``, ``parse_angle_rad``,
+``parse_speed_m_s``, ``parse_duration_s``, ``parse_rate_hz``, ``parse_dof_values``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from .config import (
+    DOF_NAMES,
+    LearnConfig,
+    PositionConfig,
+    TrackConfig,
+    config_from_dict,
+    config_to_dict,
+)
+from .errors import ConfigError, ExperimentError, ModelMismatch
+from .events import Cancelled, Progress, TrackStep, TrialStep, check_cancel
+
+_LAZY = {
+    "learn": "learn",
+    "learn_config_for_scene": "learn",
+    "load_model": "learn",
+    "LearnResult": "learn",
+    "LoadedModel": "learn",
+    "grid_points": "learn",
+    "grid_axes": "learn",
+    "position": "position",
+    "PositionResult": "position",
+    "TrialRecord": "position",
+    "track": "track",
+    "TrackResult": "track",
+    "snapshot": "snapshot",
+    "run_script": "script",
+    "ScriptResult": "script",
+    "bench_paper": "bench",
+    "make_run_folder": "runs",
+    "RunFolder": "runs",
+    "write_json_atomic": "runs",
+    "plot_position_histogram": "figures",
+    "plot_tracking": "figures",
+    "PID": "control",
+    "AlphaBeta": "control",
+    "Kalman": "control",
+    "make_controller": "control",
+}
+
+__all__ = [
+    "DOF_NAMES",
+    "Cancelled",
+    "ConfigError",
+    "ExperimentError",
+    "LearnConfig",
+    "ModelMismatch",
+    "PositionConfig",
+    "Progress",
+    "TrackConfig",
+    "TrackStep",
+    "TrialStep",
+    "check_cancel",
+    "config_from_dict",
+    "config_to_dict",
+    *_LAZY,
+]
+
+
+def __getattr__(name: str) -> Any:
+    # engine names load rig/eigenspace on first use, so configs import fast
+    if name in _LAZY:
+        mod = importlib.import_module(f".{_LAZY[name]}", __name__)
+        return getattr(mod, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

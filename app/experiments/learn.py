@@ -1,0 +1,258 @@
+"""Learning: grid of displacements -> images -> eigenspace model (the paper's "Learning").
+
+The robot is moved through a grid of displacements around the desired pose
+(per-DOF half-ranges and sample counts, M = prod R_l images, eq. 3), the fixed
+window is acquired at each, and ``eigenspace.fit`` computes the eigenspace
+(eq. 4-10) and the quadratic B-spline manifold (eq. 11-12).  The model file
+carries the :class:`LearnConfig` that made it in its metadata, so positioning
+and tracking can rebuild the same world.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import eigenspace
+import rig
+
+from .config import LearnConfig, config_from_dict, config_to_dict
+from .errors import ConfigError, ModelMismatch
+from .events import Cancelled, ProgressFn, check_cancel, emit
+
+__all__ = [
+    "LearnResult",
+    "LoadedModel",
+    "grid_axes",
+    "grid_points",
+    "learn",
+    "learn_config_for_scene",
+    "load_model",
+    "rig_config",
+    "to_full_q",
+]
+
+METADATA_KEY = "eigenservo_learn_config"
+DOF_INDEX = {"x": 0, "y": 1, "z": 2, "theta": 3}
+
+
+def learn_config_for_scene(scene: str, **overrides: Any) -> LearnConfig:
+    """A :class:`LearnConfig` with the scene's defaults (``rig.scene_defaults``), then overrides."""
+    if scene not in rig.SCENES:
+        raise ConfigError(f"unknown scene {scene!r} (choose one of {', '.join(rig.SCENES)})")
+    d = rig.scene_defaults(scene)
+    base: dict[str, Any] = {
+        "scene": scene,
+        "dofs": tuple(d.dofs),
+        "half_range": tuple(float(h) for h in d.half_range),
+        "grid": tuple(int(g) for g in d.grid),
+        "window_px": int(d.window_px),
+        "dims": int(d.dims),
+    }
+    base.update({k: v for k, v in overrides.items() if v is not None})
+    return LearnConfig(**base)
+
+
+def rig_config(
+    config: LearnConfig,
+    *,
+    seed: int | None = None,
+    noise: bool | None = None,
+    repeatability_m: float = 0.0,
+) -> rig.RigConfig:
+    """The ``rig.RigConfig`` of the world a model was (or will be) learned in."""
+    kwargs: dict[str, Any] = {
+        "scene": config.scene,
+        "seed": config.seed if seed is None else seed,
+        "window_px": config.window_px,
+        "noise": config.noise if noise is None else noise,
+        "mesh_path": config.mesh_path,
+        "texture_path": config.texture_path,
+        "repeatability_m": repeatability_m,
+    }
+    if config.supersample is not None:
+        kwargs["supersample"] = config.supersample
+    return rig.RigConfig(**kwargs)
+
+
+def grid_axes(config: LearnConfig) -> tuple[np.ndarray, ...]:
+    """Learning samples per DOF, ``linspace(-h, h, R_l)`` (m or rad)."""
+    return tuple(np.linspace(-h, h, n) for h, n in zip(config.half_range, config.grid, strict=True))
+
+
+def grid_points(config: LearnConfig) -> np.ndarray:
+    """All learning displacements, shape (M, m), C order over the axes (last DOF fastest)."""
+    axes = grid_axes(config)
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([g.ravel() for g in mesh], axis=1)
+
+
+def to_full_q(q: np.ndarray, dofs: tuple[str, ...]) -> np.ndarray:
+    """Embed (..., m) displacements over ``dofs`` into (..., 4) = (x, y, z, theta)."""
+    q = np.asarray(q, dtype=float)
+    out = np.zeros((*q.shape[:-1], 4))
+    for j, d in enumerate(dofs):
+        out[..., DOF_INDEX[d]] = q[..., j]
+    return out
+
+
+@dataclass(frozen=True)
+class LearnResult:
+    """A learned model and how it was made.
+
+    Attributes
+    ----------
+    model : eigenspace.EigenspaceModel
+        Axes in metres / radians, metadata holding ``config``.
+    config : LearnConfig
+    path : Path or None
+        Where the model was saved.
+    acquire_s, fit_s : float
+        Wall-clock time of image acquisition and of the eigenspace fit [s].
+    images : ndarray of shape (M, H, W) uint8 or None
+        The learning images (kept only if asked for).
+    """
+
+    model: Any
+    config: LearnConfig
+    path: Path | None
+    acquire_s: float
+    fit_s: float
+    images: np.ndarray | None = None
+
+    @property
+    def learn_s(self) -> float:
+        """Total learning time [s] (acquisition + fit)."""
+        return self.acquire_s + self.fit_s
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-able summary (timings, sizes, explained variance)."""
+        return {
+            "config": config_to_dict(self.config),
+            "model": str(self.path) if self.path else None,
+            "images": self.config.n_images,
+            "learn_s": self.learn_s,
+            "acquire_s": self.acquire_s,
+            "fit_s": self.fit_s,
+            "dims": int(self.model.dims),
+            "threshold": float(self.model.threshold),
+            "explained_variance": np.asarray(self.model.explained_variance).tolist(),
+        }
+
+
+@dataclass(frozen=True)
+class LoadedModel:
+    """A model file and the :class:`LearnConfig` stored in it."""
+
+    model: Any
+    config: LearnConfig
+    path: Path | None
+
+
+def learn(
+    config: LearnConfig,
+    *,
+    out: str | Path | None = None,
+    keep_images: bool = False,
+    progress: ProgressFn | None = None,
+    cancel: threading.Event | None = None,
+) -> LearnResult:
+    """Acquire the learning images over the grid and fit the model.
+
+    Parameters
+    ----------
+    config : LearnConfig
+    out : path, optional
+        Save the model there (``.npz``).
+    keep_images : bool
+        Keep the (M, H, W) uint8 images in the result.
+    progress : callable, optional
+        Receives :class:`Progress` events: ``"acquire"`` per image, then ``"fit"``, ``"save"``.
+    cancel : threading.Event, optional
+        Raises :class:`Cancelled` once set.
+
+    Raises
+    ------
+    ConfigError
+        Unknown scene.
+    rig.Unreachable
+        The range cannot be reached by the robot.
+    Cancelled
+    """
+    if config.scene not in rig.SCENES:
+        raise ConfigError(f"unknown scene {config.scene!r} (choose one of {', '.join(rig.SCENES)})")
+    check_cancel(cancel)
+    qs = to_full_q(grid_points(config), config.dofs)
+    total = len(qs)
+    emit(progress, "acquire", 0, total)
+
+    def _acq_progress(done: int, *_: Any) -> None:
+        emit(progress, "acquire", int(done), total)
+
+    t0 = time.perf_counter()
+    try:
+        images = rig.acquire(
+            rig_config(config), qs, workers=config.workers, progress=_acq_progress, cancel=cancel
+        )
+    except rig.Cancelled as exc:
+        raise Cancelled("learning cancelled during acquisition") from exc
+    acquire_s = time.perf_counter() - t0
+    check_cancel(cancel)
+    emit(progress, "fit", 0, 1)
+    t1 = time.perf_counter()
+    prefilter = (
+        None
+        if config.prefilter is None
+        else {"kind": config.prefilter, "sigma_px": config.prefilter_sigma_px}
+    )
+    model = eigenspace.fit(
+        images,
+        grid_axes(config),
+        dims=config.dims,
+        order=2,
+        density=config.density,
+        prefilter=prefilter,
+        metadata={METADATA_KEY: config_to_dict(config), "dofs": list(config.dofs)},
+        seed=config.seed,
+    )
+    fit_s = time.perf_counter() - t1
+    emit(progress, "fit", 1, 1)
+    path = None
+    if out is not None:
+        emit(progress, "save", 0, 1)
+        path = Path(model.save(out))
+        emit(progress, "save", 1, 1)
+    return LearnResult(model, config, path, acquire_s, fit_s, images if keep_images else None)
+
+
+def config_of(model: Any) -> LearnConfig:
+    """The :class:`LearnConfig` stored in a model's metadata."""
+    meta = getattr(model, "metadata", {}) or {}
+    if METADATA_KEY not in meta:
+        raise ModelMismatch(
+            "the model has no eigenservo learn config in its metadata "
+            "(was it made by `eigenservo learn`?)"
+        )
+    return config_from_dict(meta[METADATA_KEY], LearnConfig)
+
+
+def load_model(path: str | Path) -> LoadedModel:
+    """Load a model file made by :func:`learn` together with its :class:`LearnConfig`."""
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"model file {str(p)!r} does not exist")
+    model = eigenspace.load(p)
+    return LoadedModel(model, config_of(model), p)
+
+
+def check_scene(loaded: LoadedModel, scene: str | None) -> None:
+    """Raise :class:`ModelMismatch` if the model was learned on another scene."""
+    if scene is not None and scene != loaded.config.scene:
+        raise ModelMismatch(
+            f"the model was learned on scene {loaded.config.scene!r}, not {scene!r}"
+        )

@@ -1,0 +1,349 @@
+"""Positioning trials (the paper's "Positioning Experiments", Fig. 5(c,d), 6(c,d)).
+
+One trial: displace the robot by a random q uniform in the learned box, take
+the window image, locate it on the manifold (eq. 14-15), move by minus the
+estimate, and measure where the hand ends relative to the desired pose.
+Single-shot mode makes one estimate and one move (the paper's protocol);
+closed-loop mode repeats until the estimate is below a tolerance or
+``max_iterations`` moves were made.  An image judged out of the learned range
+(d above the model's threshold, or the optimum clamped at the box edge) is
+reported and never acted on.
+
+Trials run on a pool of worker processes, each with its own ``rig.World`` and
+the model loaded from file; trial i draws its displacement from
+``default_rng([seed, i])`` so the displacements do not depend on the pool.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import tempfile
+import threading
+import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import rig
+
+from .config import LearnConfig, PositionConfig, config_to_dict
+from .events import Cancelled, ProgressFn, TrialStep, check_cancel, emit
+from .learn import LoadedModel, load_model, rig_config, to_full_q
+from .stats import summary
+
+__all__ = ["PositionResult", "TrialRecord", "position", "run_trial"]
+
+_CHUNK = 20
+
+
+@dataclass(frozen=True)
+class TrialRecord:
+    """One trial.
+
+    Attributes
+    ----------
+    index : int
+    q_start : ndarray of shape (4,)
+        Initial true displacement (m, rad).
+    q_end : ndarray of shape (4,)
+        Final true displacement after the moves (m, rad): the positioning error.
+    translation_error_m : float
+        ||(x, y, z)|| of ``q_end`` [m].
+    rotation_error_rad : float
+        |theta| of ``q_end`` [rad].
+    iterations : int
+        Moves made (0 if the first image was out of range).
+    out_of_range : bool
+        An image of this trial was out of range; the robot held there.
+    locate_s : tuple of float
+        Wall-clock time of each locate call [s].
+    distances : tuple of float
+        d of each located image.
+    steps : tuple of TrialStep
+    """
+
+    index: int
+    q_start: np.ndarray
+    q_end: np.ndarray
+    translation_error_m: float
+    rotation_error_rad: float
+    iterations: int
+    out_of_range: bool
+    locate_s: tuple[float, ...]
+    distances: tuple[float, ...]
+    steps: tuple[TrialStep, ...]
+
+
+def _on_edge(q: np.ndarray, half_range: np.ndarray) -> bool:
+    # the optimum sits on the box boundary: the true q is probably beyond it
+    return bool(np.any(np.abs(q) >= half_range * (1 - 1e-9)))
+
+
+def run_trial(
+    world: Any, model: Any, learn: LearnConfig, config: PositionConfig, index: int
+) -> TrialRecord:
+    """Run trial ``index`` in ``world`` (see the module docstring)."""
+    dofs = learn.dofs
+    half = np.asarray(learn.half_range)
+    rng = np.random.default_rng([config.seed, index])
+    q_m = rng.uniform(-1.0, 1.0, len(dofs)) * half * config.range_fraction
+    q_start = to_full_q(q_m, dofs)
+    world.move_to(q_start, teleport=True)
+    commanded = q_start.copy()  # the robot knows what it commanded, not where it truly is
+    moves_allowed = 1 if config.mode == "single_shot" else config.max_iterations
+    iterations, out_of_range = 0, False
+    locate_s: list[float] = []
+    distances: list[float] = []
+    steps: list[TrialStep] = []
+    theta_j = dofs.index("theta") if "theta" in dofs else None
+    trans_j = [j for j, d in enumerate(dofs) if d != "theta"]
+    while True:
+        image = world.window()
+        t0 = time.perf_counter()
+        loc = model.locate(image)
+        locate_s.append(time.perf_counter() - t0)
+        distances.append(float(loc.distance))
+        q_true = np.asarray(world.hand_q(), float)
+        est = np.asarray(loc.q, float)
+        ok = bool(loc.in_range) and not _on_edge(est, half)
+        converged = False
+        if ok and iterations > 0:
+            small_t = float(np.linalg.norm(est[trans_j])) <= config.tolerance_m
+            small_r = theta_j is None or abs(float(est[theta_j])) <= config.tolerance_rad
+            converged = small_t and small_r
+        act = ok and not converged and iterations < moves_allowed
+        if act:
+            commanded = commanded - to_full_q(est, dofs)
+            world.move_to(commanded, teleport=True)
+            iterations += 1
+        q_after = np.asarray(world.hand_q(), float)
+        steps.append(TrialStep(index, len(steps), q_true, est, float(loc.distance), ok, q_after))
+        if not ok:
+            out_of_range = True
+        if not act:
+            break
+        if iterations >= moves_allowed and config.mode == "single_shot":
+            break
+    q_end = np.asarray(world.hand_q(), float)
+    return TrialRecord(
+        index=index,
+        q_start=q_start,
+        q_end=q_end,
+        translation_error_m=float(np.linalg.norm(q_end[:3])),
+        rotation_error_rad=float(abs(q_end[3])),
+        iterations=iterations,
+        out_of_range=out_of_range,
+        locate_s=tuple(locate_s),
+        distances=tuple(distances),
+        steps=tuple(steps),
+    )
+
+
+@dataclass(frozen=True)
+class PositionResult:
+    """All trials of a positioning run and their statistics.
+
+    ``to_json()`` gives the documented report: ``trials``, ``mode``,
+    ``translation_error_mm`` and ``rotation_error_deg`` (``mean``, ``std``,
+    ``median``, ``p95``, ``max``; over the trials that were acted on),
+    ``out_of_range``, ``iterations``, ``locate_ms`` {``median``, ``mean``, ``p95``},
+    ``errors`` (per trial), ``elapsed_s``.
+    """
+
+    config: PositionConfig
+    learn_config: LearnConfig
+    records: tuple[TrialRecord, ...]
+    elapsed_s: float
+
+    @property
+    def has_theta(self) -> bool:
+        return "theta" in self.learn_config.dofs
+
+    @property
+    def acted(self) -> tuple[TrialRecord, ...]:
+        """Trials whose first image was in range (the robot moved)."""
+        return tuple(r for r in self.records if r.iterations > 0)
+
+    @property
+    def translation_errors_mm(self) -> np.ndarray:
+        return np.array([r.translation_error_m * 1e3 for r in self.acted])
+
+    @property
+    def rotation_errors_deg(self) -> np.ndarray:
+        return np.array([math.degrees(r.rotation_error_rad) for r in self.acted])
+
+    @property
+    def out_of_range(self) -> int:
+        return sum(r.out_of_range for r in self.records)
+
+    def to_json(self) -> dict[str, Any]:
+        loc_ms = np.array([t * 1e3 for r in self.records for t in r.locate_s])
+        its = np.array([r.iterations for r in self.records])
+        out: dict[str, Any] = {
+            "trials": len(self.records),
+            "mode": self.config.mode,
+            "seed": self.config.seed,
+            "dofs": list(self.learn_config.dofs),
+            "translation_error_mm": summary(self.translation_errors_mm),
+        }
+        if self.has_theta:
+            out["rotation_error_deg"] = summary(self.rotation_errors_deg)
+        out.update(
+            {
+                "out_of_range": self.out_of_range,
+                "acted": len(self.acted),
+                "iterations": {
+                    "mean": float(its.mean()) if its.size else None,
+                    "max": int(its.max()) if its.size else None,
+                },
+                "locate_ms": {
+                    "median": float(np.median(loc_ms)) if loc_ms.size else None,
+                    "mean": float(loc_ms.mean()) if loc_ms.size else None,
+                    "p95": float(np.percentile(loc_ms, 95)) if loc_ms.size else None,
+                },
+                "elapsed_s": self.elapsed_s,
+                "config": config_to_dict(self.config),
+                "errors": [
+                    {
+                        "trial": r.index,
+                        "start_mm": (r.q_start[:3] * 1e3).tolist(),
+                        "start_deg": math.degrees(r.q_start[3]),
+                        "translation_mm": r.translation_error_m * 1e3,
+                        "rotation_deg": math.degrees(r.rotation_error_rad),
+                        "iterations": r.iterations,
+                        "out_of_range": r.out_of_range,
+                        "distance": r.distances[0],
+                    }
+                    for r in self.records
+                ],
+            }
+        )
+        return out
+
+
+# ---- worker pool ----------------------------------------------------------------------------
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(model_path: str, rig_cfg: Any) -> None:
+    loaded = load_model(model_path)
+    world = rig.World(rig_cfg)
+    _WORKER.update(model=loaded.model, learn=loaded.config, world=world)
+
+
+def _worker_run(config: PositionConfig, indices: list[int]) -> list[TrialRecord]:
+    w = _WORKER
+    return [run_trial(w["world"], w["model"], w["learn"], config, i) for i in indices]
+
+
+def _rig_for(loaded: LoadedModel, config: PositionConfig, worker: int) -> Any:
+    # per-worker noise seed, derived from the trial seed
+    return rig_config(
+        loaded.config,
+        seed=int(np.random.SeedSequence([config.seed, worker]).generate_state(1)[0]),
+        noise=config.noise,
+        repeatability_m=config.repeatability_m,
+    )
+
+
+def position(
+    model: LoadedModel | str | Path,
+    config: PositionConfig,
+    *,
+    progress: ProgressFn | None = None,
+    on_step: Any = None,
+    cancel: threading.Event | None = None,
+) -> PositionResult:
+    """Run ``config.trials`` positioning trials with a learned model.
+
+    Parameters
+    ----------
+    model : LoadedModel or path
+        A model from :func:`learn` / :func:`load_model`, or its file.
+    config : PositionConfig
+    progress : callable, optional
+        :class:`Progress` events of stage ``"trials"``.
+    on_step : callable, optional
+        Called with every :class:`TrialStep` (in the caller's thread, as trials finish).
+    cancel : threading.Event, optional
+        Raises :class:`Cancelled` once set (pending trials are dropped).
+
+    Returns
+    -------
+    PositionResult
+    """
+    loaded = model if isinstance(model, LoadedModel) else load_model(model)
+    n = config.trials
+    workers = config.workers or os.cpu_count() or 1
+    workers = max(1, min(workers, math.ceil(n / _CHUNK)))
+    records: list[TrialRecord] = []
+    t0 = time.perf_counter()
+    emit(progress, "trials", 0, n)
+
+    def _take(recs: list[TrialRecord]) -> None:
+        for r in recs:
+            records.append(r)
+            if on_step is not None:
+                for s in r.steps:
+                    on_step(s)
+        emit(progress, "trials", len(records), n)
+
+    if workers == 1:
+        with rig.World(_rig_for(loaded, config, 0)) as world:
+            for i in range(n):
+                check_cancel(cancel)
+                _take([run_trial(world, loaded.model, loaded.config, config, i)])
+    else:
+        tmp_dir = None
+        path = loaded.path
+        if path is None:
+            tmp_dir = tempfile.TemporaryDirectory(prefix="eigenservo-")
+            path = Path(loaded.model.save(Path(tmp_dir.name) / "model.npz"))
+        try:
+            ctx = mp.get_context("spawn")
+            chunks = [list(range(i, min(n, i + _CHUNK))) for i in range(0, n, _CHUNK)]
+            # one pool per worker so that each has its own noise seed
+            pools = [
+                ProcessPoolExecutor(
+                    1,
+                    mp_context=ctx,
+                    initializer=_worker_init,
+                    initargs=(str(path), _rig_for(loaded, config, w)),
+                )
+                for w in range(workers)
+            ]
+            try:
+                pending: dict[Future[list[TrialRecord]], int] = {}
+                it = iter(chunks)
+
+                def _submit(w: int) -> bool:
+                    chunk = next(it, None)
+                    if chunk is None:
+                        return False
+                    pending[pools[w].submit(_worker_run, config, chunk)] = w
+                    return True
+
+                for w in range(workers):
+                    _submit(w)
+                while pending:
+                    done, _ = wait(list(pending), timeout=0.2, return_when=FIRST_COMPLETED)
+                    if cancel is not None and cancel.is_set():
+                        raise Cancelled("positioning cancelled")
+                    for fut in done:
+                        w = pending.pop(fut)
+                        _take(fut.result())
+                        _submit(w)
+            finally:
+                for p in pools:
+                    p.shutdown(wait=True, cancel_futures=True)
+        finally:
+            if tmp_dir is not None:
+                tmp_dir.cleanup()
+    records.sort(key=lambda r: r.index)
+    return PositionResult(config, loaded.config, tuple(records), time.perf_counter() - t0)

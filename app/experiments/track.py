@@ -1,0 +1,295 @@
+"""Visual tracking of the object on the turntable (the paper's "Visual Tracking", Fig. 4, 7).
+
+Every simulated camera frame (``frame_rate_hz``) the window is rendered and
+located on the manifold; the estimate — the hand's displacement from the
+moving desired pose — becomes available ``delay_frames`` frames later (the
+vision processing delay), is turned into a measurement of the desired pose
+with the robot's joint readings at capture time, and a control law
+(:mod:`app.experiments.control`) sets the reference of the finite-speed
+joint controller (``world.set_target``), which then follows during
+``world.step``.  A frame whose d exceeds the lost threshold is a lost frame:
+the law is not fed and the robot holds its last reference.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import rig
+
+from .config import LearnConfig, TrackConfig, config_to_dict
+from .errors import ModelMismatch
+from .events import ProgressFn, TrackStep, check_cancel, emit
+from .learn import LoadedModel, load_model, rig_config, to_full_q
+
+__all__ = ["TrackResult", "desired_from_relative", "track", "turntable_radius_m"]
+
+
+def desired_from_relative(hand: np.ndarray, rel: np.ndarray) -> np.ndarray:
+    """The desired pose (x, y, theta) from the hand's pose and its displacement from it.
+
+    ``rel`` is the hand relative to the desired pose *in the desired pose's
+    frame* (as ``world.relative_q``): hand_xy = d_xy + R(d_theta) rel_xy,
+    hand_theta = d_theta + rel_theta.
+
+    Parameters
+    ----------
+    hand, rel : ndarray of shape (3,)
+        (x [m], y [m], theta [rad]).
+    """
+    th = float(hand[2] - rel[2])
+    c, s = math.cos(th), math.sin(th)
+    x = hand[0] - (c * rel[0] - s * rel[1])
+    y = hand[1] - (s * rel[0] + c * rel[1])
+    return np.array([x, y, th])
+
+
+def turntable_radius_m(world: Any) -> float:
+    """Distance of the desired pose from the turntable axis [m] (for speed in m/s)."""
+    for name in ("turntable_radius_m", "turntable_radius"):
+        r = getattr(world, name, None)
+        if r is not None:
+            return float(r() if callable(r) else r)
+    raise ModelMismatch("this scene has no turntable (tracking needs the socket scene)")
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """Time series of a tracking run (Fig. 7(c-f)) and its statistics.
+
+    Arrays have one row per frame F.  Poses are (x [m], y [m], theta [rad]) in
+    the rest frame of the desired pose (q = 0 at t = 0).
+
+    ``to_json()`` gives ``rms_distance_error_mm``, ``max_distance_error_mm``
+    (after ``settle_s``), ``rms_distance_error_mm_all``, ``lost_frames``,
+    ``cycle_ms`` {``median``, ``mean``, ``p95``, ``max``}, ``cycle_hz``
+    (1000 / median), ``render_ms``/``locate_ms``/``control_ms`` medians, and
+    ``series`` {``t_s``, ``desired_x_mm``, ``desired_y_mm``,
+    ``desired_theta_deg``, ``actual_*``, ``estimate_*``, ``distance``,
+    ``error_mm``, ``lost``, ``cycle_ms``}.
+    """
+
+    config: TrackConfig
+    learn_config: LearnConfig
+    t_s: np.ndarray
+    desired: np.ndarray
+    actual: np.ndarray
+    reference: np.ndarray
+    estimate: np.ndarray
+    distance: np.ndarray
+    lost: np.ndarray
+    error_m: np.ndarray
+    render_s: np.ndarray
+    locate_s: np.ndarray
+    control_s: np.ndarray
+    lost_threshold: float
+    speed_rad_s: float
+
+    @property
+    def cycle_s(self) -> np.ndarray:
+        """Wall-clock render + locate + control per frame [s]."""
+        return self.render_s + self.locate_s + self.control_s
+
+    def _settled(self) -> np.ndarray:
+        return self.t_s >= self.config.effective_settle_s
+
+    def to_json(self, *, series: bool = True) -> dict[str, Any]:
+        ok = self._settled()
+        e_mm = self.error_m * 1e3
+        cyc = self.cycle_s * 1e3
+
+        def med(a: np.ndarray) -> float:
+            return float(np.median(a)) if a.size else float("nan")
+
+        out: dict[str, Any] = {
+            "frames": int(self.t_s.size),
+            "speed_mm_s": self.config.speed_m_s * 1e3,
+            "speed_deg_s": math.degrees(self.speed_rad_s),
+            "frame_rate_hz": self.config.frame_rate_hz,
+            "delay_frames": self.config.delay_frames,
+            "controller": self.config.controller,
+            "settle_s": self.config.effective_settle_s,
+            "rms_distance_error_mm": float(np.sqrt(np.mean(e_mm[ok] ** 2))),
+            "max_distance_error_mm": float(np.max(e_mm[ok])),
+            "mean_distance_error_mm": float(np.mean(e_mm[ok])),
+            "rms_distance_error_mm_all": float(np.sqrt(np.mean(e_mm**2))),
+            "rms_theta_error_deg": float(
+                np.degrees(np.sqrt(np.mean((self.actual[ok, 2] - self.desired[ok, 2]) ** 2)))
+            ),
+            "lost_frames": int(self.lost.sum()),
+            "lost_threshold": self.lost_threshold,
+            "cycle_ms": {
+                "median": med(cyc),
+                "mean": float(cyc.mean()),
+                "p95": float(np.percentile(cyc, 95)),
+                "max": float(cyc.max()),
+            },
+            "cycle_hz": 1e3 / med(cyc),
+            "render_ms": {"median": med(self.render_s * 1e3)},
+            "locate_ms": {"median": med(self.locate_s * 1e3)},
+            "control_ms": {"median": med(self.control_s * 1e3)},
+            "config": config_to_dict(self.config),
+        }
+        if series:
+            out["series"] = {
+                "t_s": self.t_s,
+                "desired_x_mm": self.desired[:, 0] * 1e3,
+                "desired_y_mm": self.desired[:, 1] * 1e3,
+                "desired_theta_deg": np.degrees(self.desired[:, 2]),
+                "actual_x_mm": self.actual[:, 0] * 1e3,
+                "actual_y_mm": self.actual[:, 1] * 1e3,
+                "actual_theta_deg": np.degrees(self.actual[:, 2]),
+                "estimate_x_mm": self.estimate[:, 0] * 1e3,
+                "estimate_y_mm": self.estimate[:, 1] * 1e3,
+                "estimate_theta_deg": np.degrees(self.estimate[:, 2]),
+                "distance": self.distance,
+                "error_mm": e_mm,
+                "lost": self.lost,
+                "cycle_ms": cyc,
+            }
+        return out
+
+
+def _xyt(q4: np.ndarray) -> np.ndarray:
+    q4 = np.asarray(q4, float)
+    return np.array([q4[0], q4[1], q4[3]])
+
+
+def track(
+    model: LoadedModel | str | Path,
+    config: TrackConfig,
+    *,
+    progress: ProgressFn | None = None,
+    on_step: Any = None,
+    cancel: threading.Event | None = None,
+) -> TrackResult:
+    """Track the turning object for ``config.duration_s`` simulated seconds.
+
+    Parameters
+    ----------
+    model : LoadedModel or path
+        Learned on a scene with a turntable (``socket``).
+    config : TrackConfig
+    progress : callable, optional
+        :class:`Progress` events of stage ``"track"`` (every few frames).
+    on_step : callable, optional
+        Called with a :class:`TrackStep` every frame.
+    cancel : threading.Event, optional
+
+    Returns
+    -------
+    TrackResult
+    """
+    loaded = model if isinstance(model, LoadedModel) else load_model(model)
+    learn = loaded.config
+    dofs = learn.dofs
+    thr = float(
+        config.lost_distance if config.lost_distance is not None else loaded.model.threshold
+    )
+    from .control import make_controller
+
+    law = make_controller(config)
+    n, dt = config.n_frames, config.frame_dt_s
+    cols: dict[str, list[Any]] = {
+        k: []
+        for k in (
+            "t",
+            "des",
+            "act",
+            "ref",
+            "est",
+            "d",
+            "lost",
+            "err",
+            "render",
+            "locate",
+            "control",
+        )
+    }
+    cfg = rig_config(learn, seed=config.seed + 7919, noise=config.noise)
+    with rig.World(cfg) as world:
+        radius = turntable_radius_m(world)
+        omega = config.speed_m_s / radius if radius > 0 else 0.0
+        zero = np.zeros(4)
+        world.move_to(zero, teleport=True)
+        world.set_target(zero)
+        world.turntable_speed_rad_s = omega
+        law.reset(np.zeros(3))
+        ref = np.zeros(3)
+        pending: deque[tuple[float, np.ndarray | None, np.ndarray]] = deque()
+        last_est = np.full(3, np.nan)
+        emit(progress, "track", 0, n)
+        for k in range(n):
+            check_cancel(cancel)
+            t = float(world.time)
+            c0 = time.perf_counter()
+            image = world.window()
+            c1 = time.perf_counter()
+            loc = loaded.model.locate(image)
+            c2 = time.perf_counter()
+            hand = _xyt(world.hand_q())  # the robot's own joint readings at capture
+            d = float(loc.distance)
+            lost = (d > thr) or not bool(loc.in_range)
+            z = None if lost else desired_from_relative(hand, _xyt(to_full_q(loc.q, dofs)))
+            pending.append((t, z, hand))
+            # the processing delay: act on the image captured delay_frames ago
+            if len(pending) > config.delay_frames:
+                t_cap, z_cap, h_cap = pending.popleft()
+                if z_cap is None:
+                    ref = law.hold(t)  # lost: hold, do not chase noise
+                else:
+                    ref = law.update(t_cap, z_cap, h_cap, t)
+                    last_est = z_cap
+                world.set_target(np.array([ref[0], ref[1], 0.0, ref[2]]))
+            c3 = time.perf_counter()
+            desired = _xyt(world.target_q())
+            actual = _xyt(world.hand_q())
+            err = float(np.hypot(*(actual[:2] - desired[:2])))
+            for key, val in (
+                ("t", t),
+                ("des", desired),
+                ("act", actual),
+                ("ref", ref.copy()),
+                ("est", last_est.copy()),
+                ("d", d),
+                ("lost", lost),
+                ("err", err),
+                ("render", c1 - c0),
+                ("locate", c2 - c1),
+                ("control", c3 - c2),
+            ):
+                cols[key].append(val)
+            if on_step is not None:
+                on_step(
+                    TrackStep(
+                        k, t, desired, actual, ref.copy(), last_est.copy(), d, lost, err, c3 - c0
+                    )
+                )
+            if k % 10 == 9 or k == n - 1:
+                emit(progress, "track", k + 1, n)
+            world.step(dt)
+    return TrackResult(
+        config=config,
+        learn_config=learn,
+        t_s=np.array(cols["t"]),
+        desired=np.array(cols["des"]),
+        actual=np.array(cols["act"]),
+        reference=np.array(cols["ref"]),
+        estimate=np.array(cols["est"]),
+        distance=np.array(cols["d"]),
+        lost=np.array(cols["lost"], dtype=bool),
+        error_m=np.array(cols["err"]),
+        render_s=np.array(cols["render"]),
+        locate_s=np.array(cols["locate"]),
+        control_s=np.array(cols["control"]),
+        lost_threshold=thr,
+        speed_rad_s=omega,
+    )
