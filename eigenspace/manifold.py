@@ -16,6 +16,7 @@ grid projection is reproduced exactly.  Two evaluators share the coefficients:
 from __future__ import annotations
 
 import bisect
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -59,6 +60,14 @@ def validate_axes(axes: Sequence[np.ndarray], order: int) -> tuple[np.ndarray, .
     return out
 
 
+def _outer(lists: list[list[float]]) -> list[float]:
+    """Flattened (C order) outer product of short lists of floats."""
+    out = lists[0]
+    for nxt in lists[1:]:
+        out = [x * y for x in out for y in nxt]
+    return out
+
+
 def _basis(t: list[float], k: int, n: int, x: float) -> tuple[int, list[float], list[float]]:
     """Non-zero B-spline basis values and first derivatives at x.
 
@@ -67,6 +76,19 @@ def _basis(t: list[float], k: int, n: int, x: float) -> tuple[int, list[float], 
     """
     i = bisect.bisect_right(t, x) - 1
     i = min(max(i, k), n - 1)  # clamp into the valid span range (x at the right end)
+    if k == 2:
+        # Quadratic (the paper's order), unrolled: the same recursion written out.
+        t0, t1, t2, t3 = t[i - 1], t[i], t[i + 1], t[i + 2]
+        h = t2 - t1
+        a1 = (t2 - x) / h  # N_{i-1,1}
+        b1 = (x - t1) / h  # N_{i,1}
+        u = a1 / (t2 - t0)
+        v = b1 / (t3 - t1)
+        return (
+            i,
+            [(t2 - x) * u, (x - t0) * u + (t3 - x) * v, (x - t1) * v],
+            [-2.0 * u, 2.0 * (u - v), 2.0 * v],
+        )
     left = [0.0] * (k + 1)
     right = [0.0] * (k + 1)
     nb = [1.0] + [0.0] * k
@@ -133,6 +155,18 @@ class SplineManifold:
                 f"coefficient shape {self.coefficients.shape} does not match knot vectors ({self._n})"
             )
         self.coefficients.setflags(write=False)
+        # Contiguous (order+1)^m x K coefficient block per cell, for fast local
+        # evaluation (skipped when it would be large: then slices are used).
+        n_cells = math.prod(n - self.order for n in self._n)
+        block_len = (self.order + 1) ** self.m
+        self._blocks: np.ndarray | None = None
+        if n_cells * block_len * self.dims * 8 <= 64 * 2**20:
+            blocks = np.empty([n - self.order for n in self._n] + [block_len, self.dims])
+            for cell in np.ndindex(*blocks.shape[: self.m]):
+                sl = tuple(slice(c, c + self.order + 1) for c in cell)
+                blocks[cell] = self.coefficients[sl].reshape(block_len, self.dims)
+            blocks.setflags(write=False)
+            self._blocks = blocks
 
     @classmethod
     def interpolate(
@@ -183,39 +217,49 @@ class SplineManifold:
         q = np.stack([g.ravel() for g in mesh], axis=1)
         return points, q
 
-    def value_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """f(q) and its Jacobian at one point.
+    def jet(self, q: Sequence[float]) -> np.ndarray:
+        """f(q) and its first partial derivatives at one point, stacked.
 
         Parameters
         ----------
-        q : ndarray of shape (m,)
+        q : sequence of m floats
             Inside the learned box (clamped by the caller).
 
         Returns
         -------
-        f : ndarray of shape (K,)
-        jac : ndarray of shape (K, m)
-            df/dq_a in eigenspace units per axis unit.
+        ndarray of shape (m + 1, K)
+            Row 0 is f(q); row 1 + a is df/dq_a (eigenspace units per axis unit).
+
+        Notes
+        -----
+        Only the (order + 1)^m coefficients of the cell containing q matter; they
+        are weighted by the tensor product of the per-axis basis values (and of
+        one derivative for each partial), all in one small matrix product.
         """
         k = self.order
-        slices = []
-        bases = []
+        spans = []
+        vals = []
+        ders = []
         for a in range(self.m):
             i, nb, db = _basis(self._t_lists[a], k, self._n[a], float(q[a]))
-            slices.append(slice(i - k, i + 1))
-            bases.append(np.array((nb, db)))
-        x = self.coefficients[tuple(slices)]
-        # Contract one axis at a time with [basis; derivative] (2, k+1); the new
-        # (value, derivative) axis goes in front, so the result is (2,)*m + (K,)
-        # with axis a's derivative flag at bit a of the flat index.
+            spans.append(i)
+            vals.append(nb)
+            ders.append(db)
+        rows = [_outer(vals)]
         for a in range(self.m):
-            x = np.tensordot(bases[a], x, axes=([1], [a]))
-        flat = x.reshape(-1, self.dims)
-        f = flat[0]
-        jac = np.empty((self.dims, self.m))
-        for a in range(self.m):
-            jac[:, a] = flat[1 << a]
-        return f, jac
+            rows.append(_outer([ders[b] if b == a else vals[b] for b in range(self.m)]))
+        if self._blocks is not None:
+            block = self._blocks[tuple(i - k for i in spans)]
+        else:
+            block = self.coefficients[tuple(slice(i - k, i + 1) for i in spans)].reshape(
+                -1, self.dims
+            )
+        return np.array(rows) @ block
+
+    def value_and_jacobian(self, q: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+        """f(q) of shape (K,) and the Jacobian df/dq of shape (K, m); see :meth:`jet`."""
+        out = self.jet(q)
+        return out[0], out[1:].T
 
     def evaluate(self, q: np.ndarray) -> np.ndarray:
         """f(q) at points q of shape (P, m) (or (m,)), via scipy's NdBSpline."""

@@ -36,7 +36,7 @@ DEFAULT_DENSITY = {1: 251, 2: 251, 3: 65, 4: 21}
 
 def default_density(m: int) -> int:
     """Dense samples per axis used when ``density`` is not given (P ~ 2e5 at most)."""
-    return DEFAULT_DENSITY.get(m, max(3, int(round(2e5 ** (1.0 / m)))))
+    return DEFAULT_DENSITY.get(m, max(3, round(2e5 ** (1.0 / m))))
 
 
 @dataclass(frozen=True)
@@ -242,8 +242,15 @@ class EigenspaceModel:
         A robust (occlusion-tolerant) projection can live in its own module and
         hand its point to :meth:`locate_point`.
         """
-        x = self._normalized(image, single=True)[0]
-        return self._eigenvectors @ x - self._mean_proj
+        x = np.asarray(image)
+        if self.prefilter is None and x.shape == self.image_shape and x.dtype.kind in "uif":
+            flat = x.reshape(-1).astype(np.float64, copy=False)
+            energy = float(flat @ flat)
+            if 0.0 < energy < math.inf:  # finite and non-zero: fast path, eq. (3) and (14)
+                return (self._eigenvectors @ flat) / math.sqrt(energy) - self._mean_proj
+        # General path: validation with specific errors, prefilter, flattened input.
+        xn = self._normalized(image, single=True)[0]
+        return self._eigenvectors @ xn - self._mean_proj
 
     def project_many(self, images: Any) -> np.ndarray:
         """Project a stack of images, (M, H, W) or (M, N) -> (M, K)."""

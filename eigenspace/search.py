@@ -84,6 +84,32 @@ class Refinement:
     outside: bool
 
 
+def _solve_spd(a: list[list[float]], b: list[float]) -> list[float] | None:
+    """Solve a small symmetric positive-definite system by Cholesky (pure Python).
+
+    For m <= 4 unknowns this is several times faster than ``numpy.linalg.solve``'s
+    per-call overhead.  Returns None if the matrix is not positive definite.
+    """
+    n = len(b)
+    low = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            s = a[i][j] - sum(low[i][p] * low[j][p] for p in range(j))
+            if i == j:
+                if s <= 0.0:
+                    return None
+                low[i][i] = s**0.5
+            else:
+                low[i][j] = s / low[j][j]
+    y = [0.0] * n
+    for i in range(n):
+        y[i] = (b[i] - sum(low[i][p] * y[p] for p in range(i))) / low[i][i]
+    x = [0.0] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(low[p][i] * x[p] for p in range(i + 1, n))) / low[i][i]
+    return x
+
+
 def refine(
     manifold: SplineManifold,
     f: np.ndarray,
@@ -92,9 +118,12 @@ def refine(
     step: np.ndarray,
     box_tolerance: float = 0.25,
     max_iter: int = 20,
-    tol: float = 1e-7,
+    tol: float = 1e-4,
 ) -> Refinement:
     """Minimise ||f(q) - f|| over q in the box, starting at q0 (eq. 15).
+
+    Levenberg-Marquardt (Marquardt's diagonal scaling, so it is invariant to the
+    units of each axis) on the local B-spline jet, each step clamped to the box.
 
     Parameters
     ----------
@@ -110,48 +139,56 @@ def refine(
         box before the result is flagged ``outside``.
     max_iter : int
     tol : float
-        Stop when the update is below ``tol`` learning steps on every axis.
+        Stop when an accepted update is below ``tol`` learning steps on every axis.
     """
-    lo, hi = manifold.lower, manifold.upper
-    q = np.clip(np.asarray(q0, dtype=np.float64), lo, hi)
-    fq, jac = manifold.value_and_jacobian(q)
-    r = fq - f
+    m = manifold.m
+    lo = manifold.lower.tolist()
+    hi = manifold.upper.tolist()
+    stp = [float(s) for s in step]
+    q = [min(max(float(v), lo[a]), hi[a]) for a, v in enumerate(q0)]
+    jet = manifold.jet(q)
+    r = jet[0] - f
     cost = float(r @ r)
-    mu = 1e-4
+    mu = 0.0  # plain Gauss-Newton while it decreases the cost; Marquardt damping otherwise
     it = 0
+    jtj: list[list[float]] = []
+    g: list[float] = []
     for it in range(1, max_iter + 1):  # noqa: B007 - it is reported
-        jtj = jac.T @ jac
-        g = jac.T @ r
-        diag = np.diag(jtj).copy()
-        a = jtj + mu * np.diag(np.maximum(diag, 1e-300))
-        try:
-            delta = -np.linalg.solve(a, g)
-        except np.linalg.LinAlgError:
+        jr = jet[1:]
+        jtj = (jr @ jr.T).tolist()
+        g = (jr @ r).tolist()
+        damped = [row[:] for row in jtj]
+        for a in range(m):
+            damped[a][a] += mu * max(jtj[a][a], 1e-300)
+        delta = _solve_spd(damped, [-v for v in g])
+        if delta is None:
+            if mu == 0.0:
+                mu = 1e-3
+                continue
             break
-        q_new = np.clip(q + delta, lo, hi)
-        moved = np.abs(q_new - q)
-        fq_new, jac_new = manifold.value_and_jacobian(q_new)
-        r_new = fq_new - f
+        q_new = [min(max(q[a] + delta[a], lo[a]), hi[a]) for a in range(m)]
+        if all(abs(q_new[a] - q[a]) <= tol * stp[a] for a in range(m)):
+            break  # converged: the next step would change q by less than tol
+        jet_new = manifold.jet(q_new)
+        r_new = jet_new[0] - f
         cost_new = float(r_new @ r_new)
         if cost_new <= cost:
-            q, jac, r, cost = q_new, jac_new, r_new, cost_new
-            mu = max(mu * 0.1, 1e-12)
-            if np.all(moved <= tol * step):
-                break
+            q, jet, r, cost = q_new, jet_new, r_new, cost_new
+            mu = 0.0 if mu <= 1e-3 else mu * 0.1
         else:
-            mu *= 10.0
+            mu = 1e-3 if mu == 0.0 else mu * 10.0
             if mu > 1e8:
                 break
     # Is the clamp active?  Take one unconstrained Gauss-Newton step from q.
     outside = False
-    at_lo = q <= lo
-    at_hi = q >= hi
-    if np.any(at_lo | at_hi):
-        jtj = jac.T @ jac
-        try:
-            delta = -np.linalg.lstsq(jtj, jac.T @ r, rcond=None)[0]
-        except np.linalg.LinAlgError:
-            delta = np.zeros_like(q)
-        limit = box_tolerance * step
-        outside = bool(np.any(at_lo & (delta < -limit)) or np.any(at_hi & (delta > limit)))
-    return Refinement(q=q, distance=float(np.sqrt(cost)), iterations=it, outside=outside)
+    bound = [q[a] <= lo[a] or q[a] >= hi[a] for a in range(m)]
+    if any(bound):
+        jr = jet[1:]
+        jtj = (jr @ jr.T).tolist()
+        g = (jr @ r).tolist()
+        delta = _solve_spd(jtj, [-v for v in g]) or [0.0] * m
+        for a in range(m):
+            lim = box_tolerance * stp[a]
+            if (q[a] <= lo[a] and delta[a] < -lim) or (q[a] >= hi[a] and delta[a] > lim):
+                outside = True
+    return Refinement(q=np.array(q), distance=float(np.sqrt(cost)), iterations=it, outside=outside)
