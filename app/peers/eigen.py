@@ -1,0 +1,42 @@
+"""Thin adapter that puts the parametric eigenspace behind the common interface."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from app.peers.base import Estimate
+
+
+class EigenspaceEstimator:
+    """``model.locate`` (eq. 14-15) as an :class:`app.peers.base.Estimator`.
+
+    Parameters
+    ----------
+    model : eigenspace.EigenspaceModel
+        A fitted model whose axes are in metres / radians, in ``dofs`` order.
+    dofs : sequence of str
+        Names of the model's axes.
+
+    Notes
+    -----
+    Needs no calibration: ``ok`` is the model's own ``in_range`` verdict.
+    """
+
+    name = "eigenspace"
+
+    def __init__(self, model: Any, *, dofs: Sequence[str]) -> None:
+        if len(model.axes) != len(dofs):
+            raise ValueError(f"model has {len(model.axes)} axes but dofs is {tuple(dofs)}")
+        self.model = model
+        self.dofs = tuple(dofs)
+
+    def estimate(self, image: np.ndarray) -> Estimate:
+        """Locate ``image`` on the manifold."""
+        res = self.model.locate(image)
+        info: dict = {"distance": float(res.distance), "iterations": int(res.iterations)}
+        if not res.in_range:
+            info["reason"] = "eigenspace distance above threshold or optimum outside the box"
+        return Estimate(q=np.asarray(res.q, dtype=float).copy(), ok=bool(res.in_range), info=info)
