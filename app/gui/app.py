@@ -1,0 +1,1178 @@
+"""The viewer application: one viser server, the shared state, one worker thread.
+
+Threads
+-------
+* viser's own threads run the GUI callbacks; a callback only reads controls
+  and :meth:`JobRunner.submit`\\ s a job, so it never blocks the page.
+* the **worker** thread (:class:`JobRunner`) owns the rig's ``World`` (a
+  pybullet client belongs to its thread) and runs the experiment functions of
+  :mod:`app.experiments`, one job at a time, with the same configs the CLI
+  builds. It hands what the viewer should draw to a :class:`LatestSlot`
+  (O(1), a newer frame replaces an older one), so the control loop never
+  waits on the GUI.
+* the **view** thread takes the newest frame from the slot and updates the
+  viser handles (images are encoded there), at most ``view_hz`` times a
+  second; with no browser connected it skips the images altogether.
+
+The GUI holds no experiment logic: collecting, training, positioning, the
+batch of trials and tracking are calls into :mod:`app.experiments`.
+"""
+
+from __future__ import annotations
+
+import inspect
+import logging
+import math
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .jobs import Job, JobRunner
+from .manifold_view import EigenView, manifold_geometry
+from .plots import TRACK_SERIES, TrackHistory, histogram_steps, spectrum_series
+from .scene_view import EIGEN_ORIGIN, EIGEN_SIZE_M, SceneView, ViewFrame
+from .slots import LatestSlot
+from .state import BUTTONS, Availability, Phase, Snapshot, availability
+
+__all__ = ["App", "GuiOptions", "LiveFrame"]
+
+log = logging.getLogger(__name__)
+
+DOF_LABELS = {
+    "x": ("x range (± mm)", 1e-3),
+    "y": ("y range (± mm)", 1e-3),
+    "z": ("z range (± mm)", 1e-3),
+    "theta": ("theta range (± deg)", math.pi / 180),
+}
+DISP_LABELS = {
+    "x": ("Displacement x (mm)", 1e-3),
+    "y": ("Displacement y (mm)", 1e-3),
+    "theta": ("Displacement theta (deg)", math.pi / 180),
+}
+DOF_INDEX = {"x": 0, "y": 1, "z": 2, "theta": 3}
+
+
+@dataclass(frozen=True)
+class GuiOptions:
+    """Initial settings of the page (the controls start with these).
+
+    Attributes
+    ----------
+    scene : str
+        One of ``rig.SCENES``; loaded at start so the robot is seen at once.
+    grid : int or None
+        Samples per DOF of the learning grid (None: the scene's paper default).
+    window_px, dims : int or None
+        Window side [px] and eigenspace dimension (None: paper defaults).
+    trials : int
+        Trials of the "Run 1000 trials" batch (1000 as in the paper).
+    workers : int or None
+        Processes for acquisition and the batch (None: the engine's default).
+    model_path : str
+        Default file of "Save model" / "Load model".
+    view_hz : float
+        Most viewer updates per second (frames in between are dropped).
+    track_duration_s : float
+        Longest tracking run (simulated seconds) before it stops by itself.
+    seed : int
+        Seed of the positioning displacements and sensor noise.
+    """
+
+    scene: str = "pcb"
+    grid: int | None = None
+    window_px: int | None = None
+    dims: int | None = None
+    trials: int = 1000
+    workers: int | None = None
+    model_path: str = "eigenservo-model.npz"
+    view_hz: float = 15.0
+    track_duration_s: float = 600.0
+    seed: int = 0
+
+
+@dataclass
+class LiveFrame:
+    """What the worker hands the view thread (newest replaces older)."""
+
+    view: ViewFrame
+    model: Any = None  # the eigenspace model the window should be projected with
+    status: str | None = None
+    rgb_fresh: bool = False
+
+
+@dataclass
+class _State:
+    """Mutable shared state, guarded by ``App._lock``."""
+
+    phase: Phase = "starting"
+    scene: str = "pcb"
+    mesh_path: str | None = None
+    images: NDArray[np.uint8] | None = None
+    images_config: Any = None  # LearnConfig the images were collected with
+    loaded: Any = None  # experiments LoadedModel (model + LearnConfig)
+    learn_s: float | None = None
+    trial_index: int = 0
+    last_status: str = "Starting…"
+    loop_hz: float | None = None
+    batch_json: dict[str, Any] | None = None
+    can_track: bool = False
+    errors: list[str] = field(default_factory=list)
+
+
+def _accepts(fn: Any, name: str) -> bool:
+    try:
+        return name in inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+class _ObservedWorld:
+    """The worker's world, seen through the experiment: each move and image is also drawn.
+
+    ``run_trial`` teleports the robot; this wrapper animates each move for the
+    viewer (joint interpolation, ``animate_s`` per move) and publishes every
+    image the experiment takes. It changes nothing the experiment sees.
+    """
+
+    def __init__(self, world: Any, app: App, animate_s: float) -> None:
+        self._world = world
+        self._app = app
+        self._animate_s = animate_s
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._world, name)
+
+    def move_to(self, q: Any, **kwargs: Any) -> None:
+        before = self._world.joint_positions()
+        self._world.move_to(q, **kwargs)
+        after = self._world.joint_positions()
+        self._app._animate_joints(before, after, self._animate_s)
+
+    def window(self) -> NDArray[np.uint8]:
+        image = self._world.window()
+        self._app._publish_world(self._world, window=image, capture_rgb=False)
+        return image
+
+
+class App:
+    """The eigenservo viewer: a viser server with the rig, the eigenspace and the controls.
+
+    Parameters
+    ----------
+    options : GuiOptions
+        Initial settings.
+    host, port : str, int
+        Where viser listens (loopback by default; other addresses only when asked).
+    verbose : bool
+        Let viser print its banner.
+
+    Notes
+    -----
+    Every browser tab sees the same state (the handles live on the server).
+    :meth:`stop` ends the worker and view threads and the server.
+    """
+
+    def __init__(
+        self,
+        options: GuiOptions | None = None,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        verbose: bool = False,
+    ) -> None:
+        import viser
+
+        import rig
+
+        self.options = options if options is not None else GuiOptions()
+        if self.options.scene not in rig.SCENES:
+            raise ValueError(
+                f"unknown scene {self.options.scene!r} (choose one of {', '.join(rig.SCENES)})"
+            )
+        self._lock = threading.RLock()
+        self.state = _State(scene=self.options.scene)
+        self.world: Any = None  # touched on the worker thread only
+        self.history = TrackHistory()
+        self.slot: LatestSlot[LiveFrame] = LatestSlot()
+        self._stopped = threading.Event()
+        self._last_rgb: NDArray[np.uint8] | None = None
+        self._last_box: tuple[float, float, float, float] | None = None
+        self._plot_dirty = threading.Event()
+        self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
+        self.server.gui.configure_theme(control_width="large", show_share_button=False)
+        self.scene_view = SceneView(self.server, rig.URDF_PATH)
+        self._build_gui()
+        self.server.on_client_connect(self._on_client_connect)
+        self.runner = JobRunner(
+            on_start=self._on_job_start, on_finish=self._on_job_finish, on_error=self._on_job_error
+        )
+        self._view_thread = threading.Thread(
+            target=self._view_loop, name="eigenservo-gui-view", daemon=True
+        )
+        self._view_thread.start()
+        self._submit("Load scene", self._job_load_scene, phase="loading")
+
+    # =========================================================================== lifecycle
+    @property
+    def port(self) -> int:
+        return int(self.server.get_port())
+
+    def stop(self) -> None:
+        """Stop the worker and view threads, close the world and the server."""
+        self._stopped.set()
+        self.runner.cancel()
+        done = threading.Event()
+
+        def _close(cancel: threading.Event) -> None:
+            if self.world is not None:
+                self.world.close()
+                self.world = None
+            done.set()
+
+        self.runner.wait_idle(15.0)
+        if self.runner.submit(Job("Close", _close, cancellable=False)):
+            done.wait(10.0)
+        self.runner.stop()
+        self._view_thread.join(5.0)
+        self.server.stop()
+
+    def wait_idle(self, timeout: float = 60.0) -> bool:
+        """Wait until no job runs (for tests and scripts)."""
+        return self.runner.wait_idle(timeout)
+
+    # =========================================================================== state
+    def snapshot(self) -> Snapshot:
+        with self._lock:
+            s = self.state
+            return Snapshot(
+                phase=s.phase,
+                has_world=self.world is not None or s.phase == "loading",
+                has_images=s.images is not None,
+                has_model=s.loaded is not None,
+                can_track=s.can_track,
+            )
+
+    def availability(self) -> Availability:
+        snap = self.snapshot()
+        return availability(Snapshot(**{**snap.__dict__, "has_world": self.world is not None}))
+
+    def _set_phase(self, phase: Phase) -> None:
+        with self._lock:
+            self.state.phase = phase
+        self._refresh_controls()
+
+    def _refresh_controls(self) -> None:
+        a = self.availability()
+        for label in BUTTONS:
+            self.buttons[label].disabled = not a.enabled(label)
+        for handle in self._settings_handles:
+            handle.disabled = not a.settings
+        with self._lock:
+            user_disp = self._supports_q_start and not self.random_check.value
+        for handle in self._disp_sliders.values():
+            handle.disabled = not (a.enabled("Position") and user_disp)
+        self.random_check.disabled = not a.enabled("Position") or not self._supports_q_start
+        self.speed_slider.disabled = not a.settings
+        self.trials_number.disabled = not a.settings
+        self.model_path_text.disabled = not a.settings
+
+    def _status(self, text: str) -> None:
+        with self._lock:
+            self.state.last_status = text
+        self.status_md.content = text
+
+    def _notify(self, title: str, body: str, *, error: bool = False) -> None:
+        for client in self.server.get_clients().values():
+            try:
+                client.add_notification(
+                    title, body, color="red" if error else "blue", auto_close_seconds=12.0
+                )
+            except Exception:  # a client that just left
+                log.debug("notification to a leaving client failed", exc_info=True)
+
+    # =========================================================================== jobs
+    def _submit(self, name: str, fn: Any, *, phase: Phase, cancellable: bool = True) -> bool:
+        def run(cancel: threading.Event) -> None:
+            self._set_phase(phase)
+            fn(cancel)
+
+        ok = self.runner.submit(Job(name, run, cancellable=cancellable))
+        if not ok:
+            self._notify("Busy", f"“{name}” must wait: another job is running.")
+        return ok
+
+    def _on_job_start(self, job: Job) -> None:
+        self._status(f"**{job.name}** …")
+
+    def _on_job_finish(self, job: Job) -> None:
+        with self._lock:
+            self.state.phase = "idle"
+        self._refresh_controls()
+        self.progress.value = 0.0
+
+    def _on_job_error(self, job: Job, exc: BaseException, tb: str) -> None:
+        import rig
+        from app.experiments.events import Cancelled
+
+        if isinstance(exc, Cancelled | rig.Cancelled):
+            self._status(f"**{job.name}**: cancelled.")
+            return
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        with self._lock:
+            self.state.errors.append(f"{job.name}: {msg}")
+        self._status(f"**{job.name}** failed: {msg}")
+        self._notify(f"{job.name} failed", msg, error=True)
+
+    def _progress_fn(self, label: str) -> Any:
+        last = [0.0]
+
+        def progress(p: Any) -> None:
+            now = time.monotonic()
+            if now - last[0] < 0.1 and p.done < p.total:
+                return
+            last[0] = now
+            self.progress.value = 100.0 * p.fraction
+            self.progress_md.content = f"{label}: {p.done} / {p.total} {p.message}".strip()
+
+        return progress
+
+    # --------------------------------------------------------------------------- scene
+    def learn_config(self) -> Any:
+        """The :class:`app.experiments.LearnConfig` the controls describe now."""
+        from app.experiments.config import LearnConfig
+
+        with self._lock:
+            scene = self.state.scene
+            mesh = self.state.mesh_path
+        dofs = self._dofs_for(scene)
+        half = tuple(float(self._range_sliders[d].value) * DOF_LABELS[d][1] for d in dofs)
+        n = int(self.grid_number.value)
+        return LearnConfig(
+            scene=scene,
+            dofs=dofs,
+            half_range=half,
+            grid=(n,) * len(dofs),
+            window_px=int(self.window_number.value),
+            dims=int(self.dims_number.value),
+            workers=self.options.workers,
+            seed=self.options.seed,
+            mesh_path=mesh,
+        )
+
+    @staticmethod
+    def _dofs_for(scene: str) -> tuple[str, ...]:
+        import rig
+
+        return tuple(rig.scene_defaults(scene).dofs)
+
+    def _job_load_scene(self, cancel: threading.Event) -> None:
+        import rig
+        from app.experiments.learn import rig_config
+
+        cfg = self.learn_config()
+        if self.world is not None:
+            self.world.close()
+            self.world = None
+        world = rig.World(rig_config(cfg))
+        self.world = world
+        meshes = getattr(world, "object_meshes", None)
+        if callable(meshes):
+            self.scene_view.set_object_meshes(meshes())
+        center = getattr(world, "turntable_center", None)
+        has_turntable = center is not None or cfg.scene == "socket"
+        self.scene_view.set_turntable(center if center is not None else None)
+        with self._lock:
+            self.state.can_track = has_turntable
+        self.scene_view.set_grid_points(None)
+        self._publish_world(world, capture_rgb=True)
+        self._status(
+            f"Scene **{cfg.scene}** loaded: DOFs {', '.join(cfg.dofs)}. "
+            "Next: “Collect learning images”."
+        )
+
+    def _publish_world(
+        self,
+        world: Any,
+        *,
+        window: NDArray[np.uint8] | None = None,
+        capture_rgb: bool = False,
+        status: str | None = None,
+    ) -> None:
+        """Read the rig's state (worker thread) and offer it to the viewer."""
+        rgb = None
+        box = None
+        if capture_rgb:
+            cap = world.capture()
+            window, rgb, box = cap.window, cap.rgb, cap.window_box
+        elif window is None:
+            window = world.window()
+        frame = ViewFrame(
+            joints=world.joint_positions(),
+            tool_pose=world.tool_pose(),
+            hand_q=world.hand_q(),
+            target_q=world.target_q(),
+            camera=world.camera(),
+            rgb=rgb,
+            window_box=box,
+            window=window,
+            object_pose=world.object_pose(),
+        )
+        with self._lock:
+            model = self.state.loaded.model if self.state.loaded is not None else None
+        self.slot.put(LiveFrame(frame, model=model, status=status, rgb_fresh=rgb is not None))
+
+    def _animate_joints(
+        self, before: dict[str, float], after: dict[str, float], seconds: float
+    ) -> None:
+        """Show a move as a joint-space interpolation over ``seconds`` (viewer only)."""
+        if seconds <= 0:
+            return
+        n = max(2, int(seconds * self.options.view_hz))
+        for s in np.linspace(0.0, 1.0, n)[1:]:
+            joints = {k: (1 - s) * before[k] + s * after[k] for k in after}
+            self.slot.put(LiveFrame(ViewFrame(joints=joints)))
+            time.sleep(seconds / n)
+
+    # --------------------------------------------------------------------------- learning
+    def on_collect(self) -> bool:
+        """ "Collect learning images": acquire the window over the learning grid."""
+        try:
+            cfg = self.learn_config()
+        except ValueError as exc:
+            self._notify("Invalid settings", str(exc), error=True)
+            return False
+        return self._submit(
+            "Collect learning images", lambda c: self._job_collect(cfg, c), phase="collecting"
+        )
+
+    def _job_collect(self, cfg: Any, cancel: threading.Event) -> None:
+        from app.experiments import learn as L
+
+        if self.world is None or self.world.config.scene != cfg.scene:
+            self._job_load_scene(cancel)
+        progress = self._progress_fn("Learning images")
+        t0 = time.perf_counter()
+        acquire = getattr(L, "acquire_images", None)
+        if acquire is not None:
+            images = acquire(cfg, progress=progress, cancel=cancel)
+        else:
+            images = _acquire_images(cfg, progress=progress, cancel=cancel)
+        elapsed = time.perf_counter() - t0
+        with self._lock:
+            self.state.images = images
+            self.state.images_config = cfg
+        # The learning grid's tool positions (world): rest pose + each displacement.
+        world = self.world
+        rest = world.tool_pose() - world.hand_q()
+        qs = L.to_full_q(L.grid_points(cfg), cfg.dofs)
+        self.scene_view.set_grid_points(rest[:3] + qs[:, :3])
+        self._status(
+            f"Collected **{len(images)}** learning images ({'×'.join(map(str, cfg.grid))}, "
+            f"{cfg.window_px} px window) in {elapsed:.1f} s. Next: “Train”."
+        )
+
+    def on_train(self) -> bool:
+        """ "Train": fit the eigenspace and the manifold to the collected images."""
+        with self._lock:
+            images, icfg = self.state.images, self.state.images_config
+        if images is None:
+            self._notify("Nothing to train on", "Collect learning images first.", error=True)
+            return False
+        try:
+            cfg = self.learn_config()
+        except ValueError as exc:
+            self._notify("Invalid settings", str(exc), error=True)
+            return False
+        # Only the eigenspace settings may differ from the collection's.
+        cfg = type(cfg)(**{**icfg.__dict__, "dims": cfg.dims, "prefilter": cfg.prefilter})
+        return self._submit(
+            "Train", lambda c: self._job_train(cfg, images, c), phase="training", cancellable=False
+        )
+
+    def _job_train(self, cfg: Any, images: NDArray[np.uint8], cancel: threading.Event) -> None:
+        from app.experiments import learn as L
+
+        t0 = time.perf_counter()
+        fit = getattr(L, "fit_images", None)
+        result = fit(cfg, images) if fit is not None else _fit_images(cfg, images)
+        loaded = L.LoadedModel(result.model, cfg, None)
+        self._set_model(loaded)
+        ev = np.asarray(result.model.explained_variance)
+        self._status(
+            f"Trained a **{result.model.dims}-D** eigenspace on {len(images)} images in "
+            f"{time.perf_counter() - t0:.1f} s (explains {100 * float(ev[-1] if ev.size else 0):.1f} % "
+            "of the variance). Next: “Position”."
+        )
+
+    def _set_model(self, loaded: Any) -> None:
+        """Adopt a model: manifold in the eigenspace view, spectrum plot, projection marker."""
+        model = loaded.model
+        with self._lock:
+            self.state.loaded = loaded
+        view = EigenView.fit(model.manifold_points, origin=EIGEN_ORIGIN, size_m=EIGEN_SIZE_M)
+        geom = manifold_geometry(
+            model.manifold_points,
+            model.manifold_q,
+            view,
+            half_range=np.asarray(loaded.config.half_range),
+        )
+        self.scene_view.set_manifold(geom, view)
+        k, frac = spectrum_series(model.eigenvalues)
+        self.spectrum_plot.data = (k, frac)
+        if self.world is not None:
+            self._publish_world(self.world, capture_rgb=True)
+
+    def on_save(self) -> bool:
+        """ "Save model": write the model file (``.npz``, with its LearnConfig)."""
+        path = str(self.model_path_text.value).strip()
+
+        def job(cancel: threading.Event) -> None:
+            with self._lock:
+                loaded = self.state.loaded
+            if loaded is None:
+                raise ValueError("no model to save: train or load one first")
+            saved = Path(loaded.model.save(path))
+            with self._lock:
+                self.state.loaded = type(loaded)(loaded.model, loaded.config, saved)
+            self._status(f"Saved the model to `{saved}`.")
+
+        return self._submit("Save model", job, phase="loading", cancellable=False)
+
+    def on_load(self) -> bool:
+        """ "Load model": read a model file and adopt its scene and settings."""
+        path = str(self.model_path_text.value).strip()
+
+        def job(cancel: threading.Event) -> None:
+            from app.experiments.learn import load_model
+
+            loaded = load_model(path)
+            cfg = loaded.config
+            with self._lock:
+                self.state.scene = cfg.scene
+                self.state.images = None
+                self.state.images_config = None
+            self._apply_config_to_controls(cfg)
+            if self.world is None or self.world.config.scene != cfg.scene:
+                self._job_load_scene(cancel)
+            self._set_model(loaded)
+            self._status(
+                f"Loaded `{path}`: scene **{cfg.scene}**, {loaded.model.dims}-D eigenspace."
+            )
+
+        return self._submit("Load model", job, phase="loading")
+
+    # --------------------------------------------------------------------------- positioning
+    def on_position(self) -> bool:
+        """ "Position": displace the robot, locate the image, move by minus the estimate."""
+        with self._lock:
+            loaded = self.state.loaded
+            index = self.state.trial_index
+            self.state.trial_index += 1
+        if loaded is None:
+            self._notify("No model", "Train or load a model first.", error=True)
+            return False
+        q_start = None
+        if self._supports_q_start and not self.random_check.value:
+            q_start = np.zeros(4)
+            for d, h in self._disp_sliders.items():
+                if d in loaded.config.dofs:
+                    q_start[DOF_INDEX[d]] = float(h.value) * DISP_LABELS[d][1]
+        return self._submit(
+            "Position", lambda c: self._job_position(loaded, index, q_start, c), phase="positioning"
+        )
+
+    def _job_position(
+        self, loaded: Any, index: int, q_start: NDArray[np.float64] | None, cancel: threading.Event
+    ) -> None:
+        from app.experiments.config import PositionConfig
+        from app.experiments.position import run_trial
+
+        if self.world is None or self.world.config.scene != loaded.config.scene:
+            self._job_load_scene(cancel)
+        pcfg = PositionConfig(trials=1, seed=self.options.seed, workers=1)
+        observed = _ObservedWorld(self.world, self, animate_s=0.6)
+        kwargs = {"q_start": q_start} if q_start is not None else {}
+        rec = run_trial(observed, loaded.model, loaded.config, pcfg, index, **kwargs)
+        self._publish_world(self.world, capture_rgb=True)
+        first = rec.steps[0] if rec.steps else None
+        lines = []
+        if first is not None:
+            est = ", ".join(_fmt_q(first.q_estimate, loaded.config.dofs))
+            start = ", ".join(_fmt_q(_pick(rec.q_start, loaded.config.dofs), loaded.config.dofs))
+            lines.append(f"Start: {start}")
+            lines.append(
+                f"Estimate: {est} · d = {first.distance:.4g} · "
+                f"{'in range' if first.in_range else '**out of range** (not acted on)'}"
+            )
+        err = f"Error after {rec.iterations} move(s): **{rec.translation_error_m * 1e3:.3f} mm**"
+        if "theta" in loaded.config.dofs:
+            err += f", {math.degrees(rec.rotation_error_rad):.3f} deg"
+        lines.append(err)
+        self._status("  \n".join(lines))
+
+    def on_batch(self) -> bool:
+        """ "Run 1000 trials": the paper's positioning batch; then the histogram and summary."""
+        with self._lock:
+            loaded = self.state.loaded
+        if loaded is None:
+            self._notify("No model", "Train or load a model first.", error=True)
+            return False
+        n = int(self.trials_number.value)
+        return self._submit(
+            "Run 1000 trials", lambda c: self._job_batch(loaded, n, c), phase="batch"
+        )
+
+    def _job_batch(self, loaded: Any, n: int, cancel: threading.Event) -> None:
+        from app.experiments.config import PositionConfig
+        from app.experiments.position import position
+
+        pcfg = PositionConfig(trials=n, seed=self.options.seed, workers=self.options.workers)
+        result = position(loaded, pcfg, progress=self._progress_fn("Trials"), cancel=cancel)
+        report = result.to_json()
+        with self._lock:
+            self.state.batch_json = report
+        errs = result.translation_errors_mm
+        if errs.size:
+            x, y, _ = histogram_steps(errs, bins=30)
+            self.hist_plot.data = (x, y)
+        t = report["translation_error_mm"]
+        text = (
+            f"**{report['trials']} trials** ({report['mode'].replace('_', '-')}): error "
+            f"mean {_f(t.get('mean'))} mm, std {_f(t.get('std'))} mm, median {_f(t.get('median'))} mm, "
+            f"max {_f(t.get('max'))} mm; out of range {report['out_of_range']}; "
+            f"locate {_f(report['locate_ms'].get('median'))} ms"
+        )
+        if "rotation_error_deg" in report:
+            r = report["rotation_error_deg"]
+            text += f"; theta mean {_f(r.get('mean'))} deg, std {_f(r.get('std'))} deg"
+        self.summary_md.content = text
+        self._status(text)
+
+    # --------------------------------------------------------------------------- tracking
+    def on_start_tracking(self) -> bool:
+        """ "Start tracking": follow the object on the turntable until "Stop tracking"."""
+        with self._lock:
+            loaded = self.state.loaded
+        if loaded is None:
+            self._notify("No model", "Train or load a model first.", error=True)
+            return False
+        speed = float(self.speed_slider.value) * 1e-2
+        return self._submit(
+            "Tracking", lambda c: self._job_track(loaded, speed, c), phase="tracking"
+        )
+
+    def on_stop_tracking(self) -> bool:
+        """ "Stop tracking"."""
+        with self._lock:
+            tracking = self.state.phase == "tracking"
+        return tracking and self.runner.cancel()
+
+    def _job_track(self, loaded: Any, speed_m_s: float, cancel: threading.Event) -> None:
+        from app.experiments.config import TrackConfig
+        from app.experiments.events import Cancelled
+        from app.experiments.track import track
+
+        tcfg = TrackConfig(
+            speed_m_s=speed_m_s, duration_s=self.options.track_duration_s, seed=self.options.seed
+        )
+        self.history.clear()
+        pass_world = (
+            _accepts(track, "world")
+            and self.world is not None
+            and self.world.config.scene == loaded.config.scene
+        )
+        world = self.world if pass_world else None
+        rate = _RateMeter()
+        self.loop_rate = rate
+        clients = self.server.get_clients
+
+        def on_step(step: Any) -> None:
+            rate.tick()
+            self.history.append(step.t_s, step.desired, step.actual, step.error_m)
+            self._plot_dirty.set()
+            est = ", ".join(_fmt_q(np.asarray(step.estimate), ("x", "y", "theta")))
+            status = (
+                f"Tracking: estimate {est} · d = {step.distance:.4g} · "
+                f"{'**LOST** (holding)' if step.lost else 'in range'} · "
+                f"error {step.error_m * 1e3:.3f} mm · loop {rate.hz:.1f} Hz"
+            )
+            if world is not None and clients():
+                window = getattr(step, "window", None)
+                frame = ViewFrame(
+                    joints=world.joint_positions(),
+                    tool_pose=world.tool_pose(),
+                    hand_q=world.hand_q(),
+                    target_q=world.target_q(),
+                    camera=world.camera(),
+                    window=window,
+                    object_pose=world.object_pose(),
+                )
+                self.slot.put(LiveFrame(frame, model=loaded.model, status=status))
+            elif clients():
+                self.slot.put(LiveFrame(ViewFrame(), status=status))
+
+        kwargs = {"world": world} if world is not None else {}
+        try:
+            result = track(loaded, tcfg, on_step=on_step, cancel=cancel, **kwargs)
+            summary = result.to_json()
+            self._status(
+                f"Tracking done: RMS error {_f(summary.get('rms_distance_error_mm'))} mm, "
+                f"lost frames {summary.get('lost_frames')}, loop {rate.hz:.1f} Hz"
+            )
+        except Cancelled:
+            self._status(f"Tracking stopped after {rate.n} frames · loop {rate.hz:.1f} Hz")
+        with self._lock:
+            self.state.loop_hz = rate.hz
+        if self.world is not None:
+            self._publish_world(self.world, capture_rgb=True)
+
+    # --------------------------------------------------------------------------- script
+    def play_script(self, path: str) -> bool:
+        """Play a scripted run (``eigenservo run`` TOML) on the worker, with progress."""
+
+        def job(cancel: threading.Event) -> None:
+            from app.experiments.script import run_script
+
+            result = run_script(path, progress=self._progress_fn("Script"), cancel=cancel)
+            self._status(f"Script `{path}` finished: {getattr(result, 'run_dir', '')}")
+
+        return self._submit(f"Run {Path(path).name}", job, phase="batch")
+
+    # =========================================================================== GUI
+    def _build_gui(self) -> None:
+        import rig
+
+        gui = self.server.gui
+        d = rig.scene_defaults(self.options.scene)
+        gui.add_markdown(
+            "**eigenservo** — learn an object's appearance from the hand camera, then position "
+            "and track by appearance alone (Nayar, Murase & Nene)."
+        )
+        self.status_md = gui.add_markdown("Starting…")
+        self.progress = gui.add_progress_bar(0.0, animated=True)
+        self.progress_md = gui.add_markdown(" ")
+        self.buttons: dict[str, Any] = {}
+        self._settings_handles: list[Any] = []
+
+        with gui.add_folder("Scene and learning set-up"):
+            self.scene_dropdown = gui.add_dropdown(
+                "Scene", rig.SCENES, initial_value=self.options.scene
+            )
+            self.upload = gui.add_upload_button(
+                "Upload mesh", hint="An OBJ/STL/PLY/GLB part to learn instead"
+            )
+            self._range_sliders: dict[str, Any] = {}
+            for dof, (label, unit) in DOF_LABELS.items():
+                hi = 30.0
+                h0 = dict(zip(d.dofs, d.half_range, strict=True)).get(dof)
+                self._range_sliders[dof] = gui.add_slider(
+                    label,
+                    min=0.5,
+                    max=hi,
+                    step=0.5,
+                    initial_value=round(h0 / unit, 3) if h0 is not None else 10.0,
+                    visible=dof in d.dofs,
+                )
+            self.grid_number = gui.add_number(
+                "Grid size",
+                self.options.grid or d.grid,
+                min=3,
+                max=129,
+                step=1,
+                hint="samples per DOF",
+            )
+            self.window_number = gui.add_number(
+                "Window size",
+                self.options.window_px or d.window_px,
+                min=16,
+                max=512,
+                step=8,
+                hint="pixels",
+            )
+            self.dims_number = gui.add_number(
+                "Eigenspace dims", self.options.dims or d.dims, min=1, max=64, step=1
+            )
+            self._settings_handles += [
+                self.scene_dropdown,
+                self.upload,
+                self.grid_number,
+                self.window_number,
+                self.dims_number,
+                *self._range_sliders.values(),
+            ]
+
+        with gui.add_folder("Learn"):
+            for label in ("Collect learning images", "Cancel", "Train"):
+                self.buttons[label] = gui.add_button(label, disabled=True)
+            self.model_path_text = gui.add_text("Model file", self.options.model_path)
+            for label in ("Save model", "Load model"):
+                self.buttons[label] = gui.add_button(label, disabled=True)
+
+        with gui.add_folder("Position"):
+            self._supports_q_start = _run_trial_accepts_q_start()
+            self.random_check = gui.add_checkbox(
+                "Random displacement",
+                True,
+                hint="off: use the sliders below"
+                if self._supports_q_start
+                else "the engine draws the displacement",
+            )
+            self._disp_sliders: dict[str, Any] = {}
+            for dof, (label, _unit) in DISP_LABELS.items():
+                lim = 30.0
+                self._disp_sliders[dof] = gui.add_slider(
+                    label,
+                    min=-lim,
+                    max=lim,
+                    step=0.1,
+                    initial_value=0.0,
+                    disabled=True,
+                    visible=dof in d.dofs,
+                )
+            self.buttons["Position"] = gui.add_button("Position", disabled=True)
+            self.trials_number = gui.add_number(
+                "Trials", self.options.trials, min=1, max=100000, step=1
+            )
+            self.buttons["Run 1000 trials"] = gui.add_button("Run 1000 trials", disabled=True)
+
+        with gui.add_folder("Track"):
+            self.speed_slider = gui.add_slider(
+                "Turntable speed (cm/s)", min=0.0, max=10.0, step=0.1, initial_value=5.0
+            )
+            for label in ("Start tracking", "Stop tracking"):
+                self.buttons[label] = gui.add_button(label, disabled=True)
+
+        handlers = {
+            "Collect learning images": self.on_collect,
+            "Cancel": self.runner_cancel,
+            "Train": self.on_train,
+            "Save model": self.on_save,
+            "Load model": self.on_load,
+            "Position": self.on_position,
+            "Run 1000 trials": self.on_batch,
+            "Start tracking": self.on_start_tracking,
+            "Stop tracking": self.on_stop_tracking,
+        }
+        for label, fn in handlers.items():
+            self.buttons[label].on_click(lambda _ev, fn=fn: self._guarded(fn))
+        self.scene_dropdown.on_update(lambda _ev: self._guarded(self._on_scene_change))
+        self.upload.on_upload(lambda _ev: self._guarded(self._on_upload))
+        self.random_check.on_update(lambda _ev: self._refresh_controls())
+
+        # Camera window panel.
+        cam_panel = gui.add_panel()
+        with cam_panel.add_tab("Camera window"):
+            blank = np.zeros((96, 128, 3), np.uint8)
+            self.camera_image = gui.add_image(
+                blank, label="Live camera (learning window outlined)", format="jpeg"
+            )
+            self.window_image = gui.add_image(
+                np.zeros((64, 64), np.uint8), label="Normalised window", format="png"
+            )
+            self.recon_image = gui.add_image(
+                np.zeros((64, 64), np.uint8), label="Eigenspace reconstruction", format="png"
+            )
+        cam_panel.dock_left()
+        cam_panel.set_width(300)
+
+        from viser import uplot
+
+        plot_panel = gui.add_panel()
+        with plot_panel.add_tab("Plots"):
+            self.spectrum_plot = gui.add_uplot(
+                (np.arange(1.0, 3.0), np.zeros(2)),
+                (uplot.Series(label="k"), uplot.Series(label="λk / Σλ", stroke="#3b5bdb", width=2)),
+                title="Eigenvalue spectrum",
+                aspect=1.6,
+            )
+            self.hist_plot = gui.add_uplot(
+                (np.array([0.0, 1.0]), np.zeros(2)),
+                (
+                    uplot.Series(label="error (mm)"),
+                    uplot.Series(
+                        label="trials", stroke="#e8590c", fill="rgba(232,89,12,0.3)", width=1
+                    ),
+                ),
+                title="Positioning error histogram",
+                aspect=1.6,
+            )
+            self.summary_md = gui.add_markdown("No batch yet.")
+            colors = ("#1c7ed6", "#1c7ed6", "#2f9e44", "#2f9e44", "#ae3ec9", "#ae3ec9", "#e03131")
+            series = [uplot.Series(label="t (s)")]
+            for (label, unit), c in zip(TRACK_SERIES, colors, strict=True):
+                s = uplot.Series(label=f"{label} ({unit})", stroke=c, width=1.5)
+                if label.startswith("desired"):
+                    s["dash"] = (6.0, 4.0)
+                series.append(s)
+            self.track_plot = gui.add_uplot(
+                tuple(np.zeros(2) for _ in range(len(series))),
+                tuple(series),
+                title="Tracking: desired (dashed) vs actual",
+                aspect=1.2,
+            )
+        plot_panel.dock_left()
+        plot_panel.set_width(360)
+
+    def runner_cancel(self) -> bool:
+        """ "Cancel": stop the running job at its next check."""
+        return self.runner.cancel()
+
+    def _guarded(self, fn: Any) -> Any:
+        """Run a GUI callback; an exception becomes a notification, never a crash."""
+        try:
+            return fn()
+        except Exception as exc:
+            log.warning("GUI callback failed", exc_info=True)
+            self._notify("Error", str(exc) or type(exc).__name__, error=True)
+            return None
+
+    def _apply_config_to_controls(self, cfg: Any) -> None:
+        self.scene_dropdown.value = cfg.scene
+        for dof, h in self._range_sliders.items():
+            h.visible = dof in cfg.dofs
+        for dof, hr in zip(cfg.dofs, cfg.half_range, strict=True):
+            self._range_sliders[dof].value = round(hr / DOF_LABELS[dof][1], 3)
+        for dof, h in self._disp_sliders.items():
+            h.visible = dof in cfg.dofs
+        self.grid_number.value = int(cfg.grid[0])
+        self.window_number.value = int(cfg.window_px)
+        self.dims_number.value = int(cfg.dims)
+
+    def _on_scene_change(self) -> None:
+        import rig
+
+        scene = str(self.scene_dropdown.value)
+        with self._lock:
+            if scene == self.state.scene and self.state.mesh_path is None:
+                return
+            self.state.scene = scene
+            self.state.mesh_path = None
+            self.state.images = None
+            self.state.images_config = None
+            keep = self.state.loaded is not None and self.state.loaded.config.scene == scene
+            if not keep:
+                self.state.loaded = None
+        if not keep:
+            self.scene_view.set_manifold(None, None)
+        d = rig.scene_defaults(scene)
+        for dof, h in self._range_sliders.items():
+            h.visible = dof in d.dofs
+        for dof, hr in zip(d.dofs, d.half_range, strict=True):
+            self._range_sliders[dof].value = round(hr / DOF_LABELS[dof][1], 3)
+        for dof, h in self._disp_sliders.items():
+            h.visible = dof in d.dofs
+        self.grid_number.value = d.grid
+        self.window_number.value = d.window_px
+        self.dims_number.value = d.dims
+        self._submit("Load scene", self._job_load_scene, phase="loading")
+
+    def _on_upload(self) -> None:
+        f = self.upload.value
+        suffix = Path(f.name).suffix.lower()
+        if suffix not in (".obj", ".stl", ".ply", ".glb", ".gltf", ".off"):
+            raise ValueError(f"unsupported mesh file {f.name!r}: use OBJ, STL, PLY or GLB")
+        folder = Path(tempfile.mkdtemp(prefix="eigenservo-upload-"))
+        path = folder / Path(f.name).name
+        path.write_bytes(f.content)
+        with self._lock:
+            self.state.mesh_path = str(path)
+            self.state.images = None
+            self.state.loaded = None
+        self.scene_view.set_manifold(None, None)
+        self._submit("Load scene", self._job_load_scene, phase="loading")
+
+    def _on_client_connect(self, client: Any) -> None:
+        # A new tab sees the shared handles at once; send it a fresh camera image too.
+        if self._last_rgb is not None:
+            self.camera_image.image = self._last_rgb
+
+    # =========================================================================== view thread
+    def _view_loop(self) -> None:
+        period = 1.0 / max(1.0, self.options.view_hz)
+        next_plot = 0.0
+        while not self._stopped.is_set():
+            if not self.slot.wait(0.2):
+                self._maybe_plot_tracking(force=False)
+                continue
+            item = self.slot.take()
+            t0 = time.monotonic()
+            if item is not None:
+                try:
+                    self._draw(item)
+                except Exception:
+                    log.warning("drawing a frame failed", exc_info=True)
+            if t0 >= next_plot:
+                self._maybe_plot_tracking(force=False)
+                next_plot = t0 + 0.25
+            spare = period - (time.monotonic() - t0)
+            if spare > 0:
+                self._stopped.wait(spare)
+
+    def _maybe_plot_tracking(self, *, force: bool) -> None:
+        if not (self._plot_dirty.is_set() or force):
+            return
+        self._plot_dirty.clear()
+        arrays = self.history.arrays()
+        if arrays[0].size >= 2:
+            self.track_plot.data = arrays
+
+    def _draw(self, item: LiveFrame) -> None:
+        import cv2
+
+        frame = item.view
+        have_clients = bool(self.server.get_clients())
+        live = None
+        if frame.rgb is not None and frame.window_box is not None:
+            rgb = np.ascontiguousarray(frame.rgb).copy()
+            u0, v0, w, h = (round(v) for v in frame.window_box)
+            cv2.rectangle(
+                rgb, (u0, v0), (u0 + w - 1, v0 + h - 1), (255, 60, 40), max(1, rgb.shape[1] // 256)
+            )
+            self._last_rgb = rgb
+            self._last_box = frame.window_box
+            live = rgb
+        elif frame.window is not None:
+            live = np.repeat(np.asarray(frame.window)[:, :, None], 3, axis=2)
+        if not have_clients:
+            # Nothing to show it to: keep the 3-D state current (cheap), skip the images.
+            self.scene_view.update(frame)
+            if item.status:
+                self.status_md.content = item.status
+            return
+        self.scene_view.update(frame, live_image=live)
+        if item.rgb_fresh and self._last_rgb is not None:
+            self.camera_image.image = self._last_rgb
+        if frame.window is not None:
+            win = np.asarray(frame.window)
+            if not item.rgb_fresh:
+                self.camera_image.image = np.repeat(win[:, :, None], 3, axis=2)
+            norm = win.astype(np.float64)
+            energy = float(np.linalg.norm(norm))
+            if energy > 0:
+                norm = norm / energy  # eq. (3): unit energy
+            self.window_image.image = _to_u8(norm)
+            if item.model is not None:
+                try:
+                    self.recon_image.image = _to_u8(item.model.reconstruct(win))
+                    self.scene_view.set_projection(item.model.project(win))
+                except Exception:
+                    log.debug("projection of a frame failed", exc_info=True)
+        if item.status:
+            self.status_md.content = item.status
+
+
+class _RateMeter:
+    """Frames per second of the control loop over the last second or so."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self._t: list[float] = []
+        self.t_first: float | None = None
+        self.t_last: float | None = None
+
+    def tick(self) -> None:
+        now = time.perf_counter()
+        self.n += 1
+        if self.t_first is None:
+            self.t_first = now
+        self.t_last = now
+        self._t.append(now)
+        if len(self._t) > 64:
+            del self._t[:32]
+
+    @property
+    def hz(self) -> float:
+        recent = [t for t in self._t if t >= self._t[-1] - 1.0] if self._t else []
+        if len(recent) < 2:
+            return 0.0
+        return (len(recent) - 1) / (recent[-1] - recent[0])
+
+    @property
+    def mean_hz(self) -> float:
+        if self.t_first is None or self.t_last is None or self.n < 2:
+            return 0.0
+        return (self.n - 1) / (self.t_last - self.t_first)
+
+
+def _to_u8(image: NDArray[np.floating]) -> NDArray[np.uint8]:
+    """Linear map of an image's [min, max] to [0, 255] for display."""
+    a = np.asarray(image, dtype=np.float64)
+    lo, hi = float(a.min()), float(a.max())
+    if hi <= lo:
+        return np.zeros(a.shape, np.uint8)
+    return np.clip((a - lo) * (255.0 / (hi - lo)), 0, 255).astype(np.uint8)
+
+
+def _pick(q4: NDArray[np.float64], dofs: tuple[str, ...]) -> NDArray[np.float64]:
+    return np.array([q4[DOF_INDEX[d]] for d in dofs])
+
+
+def _fmt_q(q: NDArray[np.floating], dofs: tuple[str, ...]) -> list[str]:
+    out = []
+    for d, v in zip(dofs, np.asarray(q, dtype=np.float64), strict=False):
+        if not np.isfinite(v):
+            out.append(f"{d} = –")
+        elif d == "theta":
+            out.append(f"θ = {math.degrees(v):+.3f} deg")
+        else:
+            out.append(f"{d} = {v * 1e3:+.3f} mm")
+    return out
+
+
+def _f(v: Any) -> str:
+    return "–" if v is None else f"{float(v):.3f}"
+
+
+def _run_trial_accepts_q_start() -> bool:
+    try:
+        from app.experiments import position as pos
+    except ImportError:
+        return False
+    return _accepts(pos.run_trial, "q_start")
+
+
+# ---- engine calls the experiments layer does not (yet) offer split -------------------------
+def _acquire_images(cfg: Any, *, progress: Any, cancel: threading.Event) -> NDArray[np.uint8]:
+    """``app.experiments.learn``'s acquisition step alone (until it exports ``acquire_images``)."""
+    import rig
+    from app.experiments import learn as L
+    from app.experiments.events import Progress
+
+    qs = L.to_full_q(L.grid_points(cfg), cfg.dofs)
+    total = len(qs)
+
+    def _p(done: int, *_: Any) -> None:
+        progress(Progress("acquire", int(done), total))
+
+    return rig.acquire(L.rig_config(cfg), qs, workers=cfg.workers, progress=_p, cancel=cancel)
+
+
+def _fit_images(cfg: Any, images: NDArray[np.uint8]) -> Any:
+    """``app.experiments.learn``'s fit step alone (until it exports ``fit_images``)."""
+    import eigenspace
+    from app.experiments import learn as L
+    from app.experiments.config import config_to_dict
+
+    prefilter = (
+        None
+        if cfg.prefilter is None
+        else {"kind": cfg.prefilter, "sigma_px": cfg.prefilter_sigma_px}
+    )
+    t0 = time.perf_counter()
+    model = eigenspace.fit(
+        images,
+        L.grid_axes(cfg),
+        dims=cfg.dims,
+        order=2,
+        density=cfg.density,
+        prefilter=prefilter,
+        metadata={L.METADATA_KEY: config_to_dict(cfg), "dofs": list(cfg.dofs)},
+        seed=cfg.seed,
+    )
+    return L.LearnResult(model, cfg, None, 0.0, time.perf_counter() - t0)

@@ -1,0 +1,263 @@
+"""The 3-D scene: the rig (robot, table, object, turntable, camera, hand light, desired pose)
+and, beside it, the eigenspace view (manifold surface, learning points, current projection).
+
+Only viser calls here; what to draw comes from the rig through a
+:class:`ViewFrame`. Frames of reference are the rig's world frame (robot base,
+z up, metres); quaternions are viser's ``wxyz`` (converted by ``rig.frames``).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .manifold_view import EigenView, ManifoldGeometry
+
+__all__ = ["EIGEN_ORIGIN", "SceneView", "ViewFrame"]
+
+#: Where the eigenspace view stands, beside the rig (world frame) [m].
+EIGEN_ORIGIN = (0.55, -0.65, 0.35)
+EIGEN_SIZE_M = 0.4
+TRAIL_LEN = 30
+
+
+@dataclass(frozen=True)
+class ViewFrame:
+    """One state of the rig to draw. Fields left None are left as they are.
+
+    joints : dict name -> position (rad or m), for the URDF
+    tool_pose : (4,) tool (x, y, z [m], yaw [rad]) in the world
+    hand_q, target_q : (4,) hand and desired-pose displacements from the rest pose
+    camera : rig CameraState (T_world_camera, OpenCV frame; intrinsics of the full sensor)
+    rgb : (Hf, Wf, 3) uint8 full camera image; window_box : (u0, v0, w, h) [px] of the window in it
+    window : (H, W) uint8, the fixed window the model sees
+    object_pose : (position (3,), wxyz (4,)) of the object
+    """
+
+    joints: dict[str, float] | None = None
+    tool_pose: NDArray[np.float64] | None = None
+    hand_q: NDArray[np.float64] | None = None
+    target_q: NDArray[np.float64] | None = None
+    camera: Any = None
+    rgb: NDArray[np.uint8] | None = None
+    window_box: tuple[int, int, int, int] | None = None
+    window: NDArray[np.uint8] | None = None
+    object_pose: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+
+
+def yaw_wxyz(theta: float) -> tuple[float, float, float, float]:
+    """viser ``wxyz`` quaternion of a rotation by ``theta`` [rad] about +z."""
+    return (float(np.cos(theta / 2)), 0.0, 0.0, float(np.sin(theta / 2)))
+
+
+class SceneView:
+    """Owns the scene nodes; every method may be called from any single thread at a time."""
+
+    def __init__(self, server: Any, urdf_path: Any) -> None:
+        import yourdfpy
+        from viser.extras import ViserUrdf
+
+        self.server = server
+        scene = server.scene
+        scene.set_up_direction("+z")
+        scene.add_grid(
+            "/ground",
+            width=2.0,
+            height=2.0,
+            cell_size=0.1,
+            section_size=0.5,
+            position=(0.3, 0.0, -0.021),
+        )
+        # The table of rig.scenes.build_table: 1.6 m x 1.6 m, top at z = 0.
+        scene.add_box(
+            "/rig/table",
+            color=(133, 135, 140),
+            dimensions=(1.6, 1.6, 0.02),
+            position=(0.3, 0.0, -0.01),
+        )
+        scene.add_frame("/rig/robot", show_axes=False)
+        self._urdf_model = yourdfpy.URDF.load(str(urdf_path))
+        self.robot = ViserUrdf(server, self._urdf_model, root_node_name="/rig/robot")
+        self._joint_names = tuple(self.robot.get_actuated_joint_names())
+        self.object_frame = scene.add_frame("/rig/object", show_axes=False)
+        self._object_nodes: list[Any] = []
+        self.turntable: Any = None
+        self.frustum: Any = None
+        self.light: Any = None
+        self.desired = scene.add_frame(
+            "/rig/desired", axes_length=0.04, axes_radius=0.002, origin_radius=0.004
+        )
+        self.grid_points: Any = None
+        self._camera_intr: tuple[float, float] | None = None
+        # Eigenspace view.
+        self.eigen_view: EigenView | None = None
+        self._eigen_nodes: list[Any] = []
+        self.marker: Any = None
+        self.trail_line: Any = None
+        self._trail: deque[NDArray[np.float64]] = deque(maxlen=TRAIL_LEN)
+        scene.add_label(
+            "/eigen/label",
+            "eigenspace (e1, e2, e3)",
+            position=(EIGEN_ORIGIN[0], EIGEN_ORIGIN[1], EIGEN_ORIGIN[2] + EIGEN_SIZE_M * 0.65),
+        )
+
+    # ---- rig ---------------------------------------------------------------------------
+    def set_object_meshes(self, meshes: list[tuple[str, Any, NDArray[np.float64]]]) -> None:
+        """Replace the object: (name, trimesh.Trimesh, T_object_part (4, 4)) parts."""
+        import viser.transforms as tf
+
+        for node in self._object_nodes:
+            node.remove()
+        self._object_nodes = []
+        for name, mesh, T in meshes:
+            R = tf.SO3.from_matrix(np.asarray(T)[:3, :3])
+            self._object_nodes.append(
+                self.server.scene.add_mesh_trimesh(
+                    f"/rig/object/{name}", mesh, wxyz=R.wxyz, position=np.asarray(T)[:3, 3]
+                )
+            )
+
+    def set_turntable(self, center: NDArray[np.float64] | None, radius_m: float = 0.2) -> None:
+        """Show the turntable (a disc about +z at ``center``), or hide it when None."""
+        if self.turntable is not None:
+            self.turntable.remove()
+            self.turntable = None
+        if center is not None:
+            c = np.asarray(center, dtype=np.float64)
+            self.turntable = self.server.scene.add_cylinder(
+                "/rig/turntable",
+                radius=radius_m,
+                height=0.01,
+                color=(70, 72, 80),
+                position=(c[0], c[1], c[2] - 0.005),
+            )
+
+    def set_grid_points(self, points_world: NDArray[np.float64] | None) -> None:
+        """The learning grid's tool positions (N, 3) [m], or None to hide them."""
+        if self.grid_points is not None:
+            self.grid_points.remove()
+            self.grid_points = None
+        if points_world is not None and len(points_world):
+            self.grid_points = self.server.scene.add_point_cloud(
+                "/rig/learning_grid",
+                points=np.asarray(points_world, dtype=np.float32),
+                colors=(255, 140, 0),
+                point_size=0.0025,
+                point_shape="circle",
+            )
+
+    def update(self, frame: ViewFrame, *, live_image: NDArray[np.uint8] | None = None) -> None:
+        """Draw a rig state (see :class:`ViewFrame`)."""
+        if frame.joints is not None:
+            cfg = np.array([frame.joints.get(n, 0.0) for n in self._joint_names], dtype=np.float64)
+            self.robot.update_cfg(cfg)
+        if frame.tool_pose is not None and frame.hand_q is not None and frame.target_q is not None:
+            # desired pose (world) = tool pose - hand displacement + desired-pose displacement
+            d = np.asarray(frame.tool_pose) - np.asarray(frame.hand_q) + np.asarray(frame.target_q)
+            self.desired.position = d[:3]
+            self.desired.wxyz = yaw_wxyz(float(d[3]))
+        if frame.object_pose is not None:
+            pos, wxyz = frame.object_pose
+            self.object_frame.position = np.asarray(pos)
+            self.object_frame.wxyz = np.asarray(wxyz)
+        if frame.camera is not None:
+            self._update_camera(frame.camera, live_image)
+        elif live_image is not None and self.frustum is not None:
+            self.frustum.image = live_image
+
+    def _update_camera(self, cam: Any, image: NDArray[np.uint8] | None) -> None:
+        fov = 2.0 * float(np.arctan2(cam.height / 2.0, cam.fy))
+        aspect = cam.width / cam.height
+        if self.frustum is None or self._camera_intr != (fov, aspect):
+            if self.frustum is not None:
+                self.frustum.remove()
+            self.frustum = self.server.scene.add_camera_frustum(
+                "/rig/camera",
+                fov=fov,
+                aspect=aspect,
+                scale=0.06,
+                color=(30, 120, 220),
+                thickness=0.0012,
+            )
+            # The hand light: a spot light on the camera, along its optical axis (+z, OpenCV frame).
+            self.light = self.server.scene.add_light_spot(
+                "/rig/camera/hand_light",
+                color=(255, 250, 235),
+                intensity=3.0,
+                distance=1.0,
+                angle=0.7,
+                penumbra=0.5,
+                direction=(0.0, 0.0, 1.0),
+            )
+            self.server.scene.add_icosphere(
+                "/rig/camera/hand_light_bulb", radius=0.006, color=(255, 230, 120)
+            )
+            self._camera_intr = (fov, aspect)
+        self.frustum.position = np.asarray(cam.position)
+        self.frustum.wxyz = np.asarray(cam.wxyz)
+        if image is not None:
+            self.frustum.image = image
+
+    # ---- eigenspace ------------------------------------------------------------------------
+    def set_manifold(self, geometry: ManifoldGeometry | None, view: EigenView | None) -> None:
+        """Draw (or with None, clear) the manifold; resets the trail."""
+        for node in self._eigen_nodes:
+            node.remove()
+        self._eigen_nodes = []
+        self._trail.clear()
+        if self.marker is not None:
+            self.marker.remove()
+            self.marker = None
+        if self.trail_line is not None:
+            self.trail_line.remove()
+            self.trail_line = None
+        self.eigen_view = view
+        if geometry is None or view is None:
+            return
+        scene = self.server.scene
+        if len(geometry.surface_faces):
+            import trimesh
+
+            # Both windings, so the surface shows from either side; vertex colours by displacement.
+            faces = np.concatenate([geometry.surface_faces, geometry.surface_faces[:, ::-1]])
+            rgba = np.c_[
+                geometry.surface_colors, np.full(len(geometry.surface_colors), 255, np.uint8)
+            ]
+            mesh = trimesh.Trimesh(
+                geometry.surface_vertices, faces, vertex_colors=rgba, process=False
+            )
+            self._eigen_nodes.append(scene.add_mesh_trimesh("/eigen/manifold", mesh))
+        if len(geometry.points):
+            self._eigen_nodes.append(
+                scene.add_point_cloud(
+                    "/eigen/manifold_points",
+                    points=geometry.points.astype(np.float32),
+                    colors=geometry.point_colors,
+                    point_size=0.004,
+                    point_shape="circle",
+                )
+            )
+        self.marker = scene.add_icosphere(
+            "/eigen/current", radius=0.012, color=(230, 30, 30), position=view.origin
+        )
+
+    def set_projection(self, f: NDArray[np.float64]) -> None:
+        """Move the current-projection marker to eigen-coordinates ``f`` (K,), with a short trail."""
+        if self.eigen_view is None or self.marker is None:
+            return
+        p = self.eigen_view.to_world(np.asarray(f, dtype=np.float64))
+        self.marker.position = p
+        self._trail.append(p)
+        if len(self._trail) >= 2:
+            pts = np.asarray(self._trail)
+            segs = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
+            if self.trail_line is None:
+                self.trail_line = self.server.scene.add_line_segments(
+                    "/eigen/trail", points=segs, colors=(230, 60, 60), thickness=0.003
+                )
+            else:
+                self.trail_line.points = segs
