@@ -17,7 +17,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import NamedTuple, NoReturn
 
 __all__ = ["COMMANDS", "build_parser", "main"]
 
@@ -84,6 +84,13 @@ def _load(module: str) -> object | None:
         raise
 
 
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser whose usage errors are one line on stderr (exit status 2)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser(argv: Sequence[str] = ()) -> tuple[argparse.ArgumentParser, dict[str, str]]:
     """Build the parser, loading only the subcommand named in ``argv``.
 
@@ -94,7 +101,7 @@ def build_parser(argv: Sequence[str] = ()) -> tuple[argparse.ArgumentParser, dic
         Subcommand path (``"serve"``, ``"bench rig"``) -> module name, for the
         selected subcommand if its module is not installed.
     """
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="eigenservo",
         description=(
             "Learn an object's appearance from a hand camera, then position the robot "
@@ -103,7 +110,7 @@ def build_parser(argv: Sequence[str] = ()) -> tuple[argparse.ArgumentParser, dic
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     positional = [a for a in argv if not a.startswith("-")]
     chosen = positional[0] if positional else None
     unavailable: dict[str, str] = {}
@@ -132,7 +139,7 @@ def build_parser(argv: Sequence[str] = ()) -> tuple[argparse.ArgumentParser, dic
 
     bench = sub.add_parser("bench", help="benchmarks: paper, eigenspace, rig, peers")
     bench.set_defaults(_print_help=bench.print_help)
-    bench_sub = bench.add_subparsers(dest="bench", metavar="BENCH")
+    bench_sub = bench.add_subparsers(dest="bench", metavar="BENCH", parser_class=_Parser)
     bench_chosen = positional[1] if chosen == "bench" and len(positional) > 1 else None
     for name, cmd in BENCH_COMMANDS.items():
         p = bench_sub.add_parser(

@@ -24,10 +24,13 @@ Events (``app.experiments.events``)
 Engine (importing these loads ``rig`` and ``eigenspace``)
     ``learn(config, *, out=None, keep_images=False, progress, cancel) -> LearnResult``
     (``.model``, ``.config``, ``.path``, ``.learn_s``, ``.summary()``);
+    = ``acquire_images(config, *, progress, cancel) -> (M, H, W) uint8`` then
+    ``fit_images(config, images, *, out=None, acquire_s=0, progress) -> LearnResult``;
     ``load_model(path) -> LoadedModel`` (``.model``, ``.config``, ``.path``);
     ``position(model_or_path, config, *, progress, on_step, cancel) -> PositionResult``
     (``.records``, ``.translation_errors_mm``, ``.to_json()``);
-    ``track(model_or_path, config, *, progress, on_step, cancel) -> TrackResult``
+    ``run_trial(world, model, learn_config, position_config, index, q_start=None) -> TrialRecord``;
+    ``track(model_or_path, config, *, progress, on_step, cancel, world=None) -> TrackResult``
     (time series arrays, ``.to_json()``);
     ``snapshot(scene, q, out, *, window_px, ...)``;
     ``run_script(path_or_dict, *, run_dir, progress, cancel) -> ScriptResult``;
@@ -60,6 +63,8 @@ from .events import Cancelled, Progress, TrackStep, TrialStep, check_cancel
 
 _LAZY = {
     "learn": "learn",
+    "acquire_images": "learn",
+    "fit_images": "learn",
     "learn_config_for_scene": "learn",
     "load_model": "learn",
     "LearnResult": "learn",
@@ -67,6 +72,8 @@ _LAZY = {
     "grid_points": "learn",
     "grid_axes": "learn",
     "position": "position",
+    "run_trial": "position",
+    "trial_displacement": "position",
     "PositionResult": "position",
     "TrialRecord": "position",
     "track": "track",

@@ -122,6 +122,8 @@ class TrackStep:
         Euclidean x-y distance between hand and desired pose [m].
     cycle_s : float
         Wall-clock time of render + locate + control this frame [s].
+    window : ndarray of shape (H, W) uint8 or None
+        The window captured this frame (not a copy: do not modify).
     """
 
     frame: int
@@ -134,6 +136,7 @@ class TrackStep:
     lost: bool
     error_m: float
     cycle_s: float
+    window: np.ndarray | None = None
 
 
 ProgressFn = Callable[[Progress], None]

@@ -28,6 +28,8 @@ from .events import Cancelled, ProgressFn, check_cancel, emit
 __all__ = [
     "LearnResult",
     "LoadedModel",
+    "acquire_images",
+    "fit_images",
     "grid_axes",
     "grid_points",
     "learn",
@@ -42,15 +44,21 @@ DOF_INDEX = {"x": 0, "y": 1, "z": 2, "theta": 3}
 
 
 def learn_config_for_scene(scene: str, **overrides: Any) -> LearnConfig:
-    """A :class:`LearnConfig` with the scene's defaults (``rig.scene_defaults``), then overrides."""
-    if scene not in rig.SCENES:
+    """A :class:`LearnConfig` with the scene's defaults (``rig.scene_defaults``), then overrides.
+
+    ``scene="mesh"`` (a user object) needs ``mesh_path`` in the overrides.
+    """
+    if scene not in rig.SCENES and not (scene == "mesh" and overrides.get("mesh_path")):
         raise ConfigError(f"unknown scene {scene!r} (choose one of {', '.join(rig.SCENES)})")
     d = rig.scene_defaults(scene)
+    dofs = tuple(d.dofs)
+    grid = d.grid
+    grid_t = (int(grid),) * len(dofs) if np.isscalar(grid) else tuple(int(g) for g in grid)
     base: dict[str, Any] = {
         "scene": scene,
-        "dofs": tuple(d.dofs),
+        "dofs": dofs,
         "half_range": tuple(float(h) for h in d.half_range),
-        "grid": tuple(int(g) for g in d.grid),
+        "grid": grid_t,
         "window_px": int(d.window_px),
         "dims": int(d.dims),
     }
@@ -154,27 +162,18 @@ class LoadedModel:
     path: Path | None
 
 
-def learn(
+def acquire_images(
     config: LearnConfig,
     *,
-    out: str | Path | None = None,
-    keep_images: bool = False,
     progress: ProgressFn | None = None,
     cancel: threading.Event | None = None,
-) -> LearnResult:
-    """Acquire the learning images over the grid and fit the model.
+) -> np.ndarray:
+    """Move over the grid and acquire the window at each displacement.
 
-    Parameters
-    ----------
-    config : LearnConfig
-    out : path, optional
-        Save the model there (``.npz``).
-    keep_images : bool
-        Keep the (M, H, W) uint8 images in the result.
-    progress : callable, optional
-        Receives :class:`Progress` events: ``"acquire"`` per image, then ``"fit"``, ``"save"``.
-    cancel : threading.Event, optional
-        Raises :class:`Cancelled` once set.
+    Returns
+    -------
+    ndarray of shape (M, H, W) uint8
+        One image per row of :func:`grid_points` (C order over the axes).
 
     Raises
     ------
@@ -184,25 +183,49 @@ def learn(
         The range cannot be reached by the robot.
     Cancelled
     """
-    if config.scene not in rig.SCENES:
+    if config.scene not in rig.SCENES and not (config.scene == "mesh" and config.mesh_path):
         raise ConfigError(f"unknown scene {config.scene!r} (choose one of {', '.join(rig.SCENES)})")
     check_cancel(cancel)
     qs = to_full_q(grid_points(config), config.dofs)
     total = len(qs)
     emit(progress, "acquire", 0, total)
 
-    def _acq_progress(done: int, *_: Any) -> None:
-        emit(progress, "acquire", int(done), total)
+    def _acq_progress(done: Any, *rest: Any) -> None:
+        emit(progress, "acquire", int(getattr(done, "done", done)), total)
 
-    t0 = time.perf_counter()
     try:
         images = rig.acquire(
             rig_config(config), qs, workers=config.workers, progress=_acq_progress, cancel=cancel
         )
     except rig.Cancelled as exc:
         raise Cancelled("learning cancelled during acquisition") from exc
-    acquire_s = time.perf_counter() - t0
     check_cancel(cancel)
+    emit(progress, "acquire", total, total)
+    return np.asarray(images)
+
+
+def fit_images(
+    config: LearnConfig,
+    images: np.ndarray,
+    *,
+    out: str | Path | None = None,
+    acquire_s: float = 0.0,
+    keep_images: bool = False,
+    progress: ProgressFn | None = None,
+) -> LearnResult:
+    """Fit the eigenspace and manifold to images from :func:`acquire_images` (and save).
+
+    Parameters
+    ----------
+    config : LearnConfig
+        The config the images were acquired with (its ``dims``, ``prefilter``,
+        ``density`` are used here; it is stored in the model's metadata).
+    images : ndarray of shape (M, H, W)
+    out : path, optional
+        Save the model there (``.npz``).
+    acquire_s : float
+        Acquisition time to report in the result [s].
+    """
     emit(progress, "fit", 0, 1)
     t1 = time.perf_counter()
     prefilter = (
@@ -212,9 +235,9 @@ def learn(
     )
     model = eigenspace.fit(
         images,
-        grid_axes(config),
+        grid_axes(config),  # metres / radians
         dims=config.dims,
-        order=2,
+        order=2,  # quadratic B-spline, as the paper
         density=config.density,
         prefilter=prefilter,
         metadata={METADATA_KEY: config_to_dict(config), "dofs": list(config.dofs)},
@@ -228,6 +251,39 @@ def learn(
         path = Path(model.save(out))
         emit(progress, "save", 1, 1)
     return LearnResult(model, config, path, acquire_s, fit_s, images if keep_images else None)
+
+
+def learn(
+    config: LearnConfig,
+    *,
+    out: str | Path | None = None,
+    keep_images: bool = False,
+    progress: ProgressFn | None = None,
+    cancel: threading.Event | None = None,
+) -> LearnResult:
+    """Acquire the learning images over the grid and fit the model.
+
+    ``learn = acquire_images + fit_images``.
+
+    Parameters
+    ----------
+    config : LearnConfig
+    out : path, optional
+        Save the model there (``.npz``).
+    keep_images : bool
+        Keep the (M, H, W) uint8 images in the result.
+    progress : callable, optional
+        Receives :class:`Progress` events: ``"acquire"`` per image, then ``"fit"``, ``"save"``.
+    cancel : threading.Event, optional
+        Raises :class:`Cancelled` once set.
+    """
+    t0 = time.perf_counter()
+    images = acquire_images(config, progress=progress, cancel=cancel)
+    acquire_s = time.perf_counter() - t0
+    check_cancel(cancel)
+    return fit_images(
+        config, images, out=out, acquire_s=acquire_s, keep_images=keep_images, progress=progress
+    )
 
 
 def config_of(model: Any) -> LearnConfig:

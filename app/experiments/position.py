@@ -32,11 +32,11 @@ import numpy as np
 import rig
 
 from .config import LearnConfig, PositionConfig, config_to_dict
-from .events import Cancelled, ProgressFn, TrialStep, check_cancel, emit
+from .events import ProgressFn, TrialStep, check_cancel, emit
 from .learn import LoadedModel, load_model, rig_config, to_full_q
 from .stats import summary
 
-__all__ = ["PositionResult", "TrialRecord", "position", "run_trial"]
+__all__ = ["PositionResult", "TrialRecord", "position", "run_trial", "trial_displacement"]
 
 _CHUNK = 20
 
@@ -84,15 +84,45 @@ def _on_edge(q: np.ndarray, half_range: np.ndarray) -> bool:
     return bool(np.any(np.abs(q) >= half_range * (1 - 1e-9)))
 
 
-def run_trial(
-    world: Any, model: Any, learn: LearnConfig, config: PositionConfig, index: int
-) -> TrialRecord:
-    """Run trial ``index`` in ``world`` (see the module docstring)."""
-    dofs = learn.dofs
+def trial_displacement(learn: LearnConfig, config: PositionConfig, index: int) -> np.ndarray:
+    """The (4,) start displacement of trial ``index``: uniform in the (scaled) learned box."""
     half = np.asarray(learn.half_range)
     rng = np.random.default_rng([config.seed, index])
-    q_m = rng.uniform(-1.0, 1.0, len(dofs)) * half * config.range_fraction
-    q_start = to_full_q(q_m, dofs)
+    return to_full_q(
+        rng.uniform(-1.0, 1.0, len(learn.dofs)) * half * config.range_fraction, learn.dofs
+    )
+
+
+def run_trial(
+    world: Any,
+    model: Any,
+    learn: LearnConfig,
+    config: PositionConfig,
+    index: int,
+    q_start: np.ndarray | None = None,
+) -> TrialRecord:
+    """Run trial ``index`` in ``world`` (see the module docstring).
+
+    Parameters
+    ----------
+    world : rig.World
+        Of the model's scene, owned by the calling thread.
+    model : eigenspace model
+    learn : LearnConfig
+        The config the model was learned with (DOFs, box).
+    config : PositionConfig
+    index : int
+        Trial index (seeds the displacement).
+    q_start : ndarray of shape (4,), optional
+        Use this start displacement (m, rad) instead of the seeded random one.
+    """
+    dofs = learn.dofs
+    half = np.asarray(learn.half_range)
+    q_start = (
+        trial_displacement(learn, config, index)
+        if q_start is None
+        else np.asarray(q_start, float).reshape(4).copy()
+    )
     world.move_to(q_start, teleport=True)
     commanded = q_start.copy()  # the robot knows what it commanded, not where it truly is
     moves_allowed = 1 if config.mode == "single_shot" else config.max_iterations
@@ -242,11 +272,12 @@ def _worker_run(config: PositionConfig, indices: list[int]) -> list[TrialRecord]
     return [run_trial(w["world"], w["model"], w["learn"], config, i) for i in indices]
 
 
-def _rig_for(loaded: LoadedModel, config: PositionConfig, worker: int) -> Any:
-    # per-worker noise seed, derived from the trial seed
+def _rig_for(loaded: LoadedModel, config: PositionConfig) -> Any:
+    # the rig's sensor noise is a pure function of (seed, pose), so every worker
+    # gets the same seed and the results do not depend on the pool size
     return rig_config(
         loaded.config,
-        seed=int(np.random.SeedSequence([config.seed, worker]).generate_state(1)[0]),
+        seed=config.seed,
         noise=config.noise,
         repeatability_m=config.repeatability_m,
     )
@@ -295,7 +326,7 @@ def position(
         emit(progress, "trials", len(records), n)
 
     if workers == 1:
-        with rig.World(_rig_for(loaded, config, 0)) as world:
+        with rig.World(_rig_for(loaded, config)) as world:
             for i in range(n):
                 check_cancel(cancel)
                 _take([run_trial(world, loaded.model, loaded.config, config, i)])
@@ -306,42 +337,34 @@ def position(
             tmp_dir = tempfile.TemporaryDirectory(prefix="eigenservo-")
             path = Path(loaded.model.save(Path(tmp_dir.name) / "model.npz"))
         try:
+            # spawn, not fork: the caller may be a GUI process with threads and a pybullet client
             ctx = mp.get_context("spawn")
             chunks = [list(range(i, min(n, i + _CHUNK))) for i in range(0, n, _CHUNK)]
-            # one pool per worker so that each has its own noise seed
-            pools = [
-                ProcessPoolExecutor(
-                    1,
-                    mp_context=ctx,
-                    initializer=_worker_init,
-                    initargs=(str(path), _rig_for(loaded, config, w)),
-                )
-                for w in range(workers)
-            ]
-            try:
-                pending: dict[Future[list[TrialRecord]], int] = {}
-                it = iter(chunks)
-
-                def _submit(w: int) -> bool:
-                    chunk = next(it, None)
-                    if chunk is None:
-                        return False
-                    pending[pools[w].submit(_worker_run, config, chunk)] = w
-                    return True
-
-                for w in range(workers):
-                    _submit(w)
-                while pending:
-                    done, _ = wait(list(pending), timeout=0.2, return_when=FIRST_COMPLETED)
-                    if cancel is not None and cancel.is_set():
-                        raise Cancelled("positioning cancelled")
-                    for fut in done:
-                        w = pending.pop(fut)
-                        _take(fut.result())
-                        _submit(w)
-            finally:
-                for p in pools:
-                    p.shutdown(wait=True, cancel_futures=True)
+            with ProcessPoolExecutor(
+                workers,
+                mp_context=ctx,
+                initializer=_worker_init,
+                initargs=(str(path), _rig_for(loaded, config)),
+            ) as pool:
+                try:
+                    pending: set[Future[list[TrialRecord]]] = set()
+                    it = iter(chunks)
+                    # keep 2 chunks per worker in flight so cancel takes effect quickly
+                    for chunk in it:
+                        pending.add(pool.submit(_worker_run, config, chunk))
+                        if len(pending) >= 2 * workers:
+                            break
+                    while pending:
+                        done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                        check_cancel(cancel)
+                        for fut in done:
+                            _take(fut.result())
+                            nxt = next(it, None)
+                            if nxt is not None:
+                                pending.add(pool.submit(_worker_run, config, nxt))
+                except BaseException:
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    raise
         finally:
             if tmp_dir is not None:
                 tmp_dir.cleanup()

@@ -53,12 +53,25 @@ def desired_from_relative(hand: np.ndarray, rel: np.ndarray) -> np.ndarray:
 
 
 def turntable_radius_m(world: Any) -> float:
-    """Distance of the desired pose from the turntable axis [m] (for speed in m/s)."""
-    for name in ("turntable_radius_m", "turntable_radius"):
-        r = getattr(world, name, None)
-        if r is not None:
-            return float(r() if callable(r) else r)
-    raise ModelMismatch("this scene has no turntable (tracking needs the socket scene)")
+    """Distance of the desired pose from the turntable axis [m] (to set a speed in m/s).
+
+    Measured from the chord the desired pose travels for a turn of 90 deg
+    (r = chord / (2 sin 45 deg)); the turntable is put back where it was.
+    """
+    a0 = float(world.turntable_angle)
+    try:
+        world.set_turntable_angle(a0 + math.pi / 2)
+        t1 = np.asarray(world.target_q(), float)
+        world.set_turntable_angle(a0)
+        t0 = np.asarray(world.target_q(), float)
+    finally:
+        world.set_turntable_angle(a0)
+    chord = float(np.linalg.norm(t1[:2] - t0[:2]))
+    if abs(t1[3] - t0[3]) < 1e-9:
+        raise ModelMismatch(
+            "this scene has no turntable (tracking needs a scene with one, e.g. socket)"
+        )
+    return chord / (2 * math.sin(math.pi / 4))
 
 
 @dataclass(frozen=True)
@@ -170,6 +183,7 @@ def track(
     progress: ProgressFn | None = None,
     on_step: Any = None,
     cancel: threading.Event | None = None,
+    world: Any = None,
 ) -> TrackResult:
     """Track the turning object for ``config.duration_s`` simulated seconds.
 
@@ -183,6 +197,10 @@ def track(
     on_step : callable, optional
         Called with a :class:`TrackStep` every frame.
     cancel : threading.Event, optional
+    world : rig.World, optional
+        An existing world of the model's scene, owned by the calling thread
+        (the GUI's); None = make one from the model's config and close it after.
+        The world is reset to q = 0 with the turntable at rest first.
 
     Returns
     -------
@@ -215,7 +233,12 @@ def track(
         )
     }
     cfg = rig_config(learn, seed=config.seed + 7919, noise=config.noise)
-    with rig.World(cfg) as world:
+    own = world is None
+    if own:
+        world = rig.World(cfg)
+    try:
+        world.turntable_speed_rad_s = 0.0
+        world.set_turntable_angle(0.0)
         radius = turntable_radius_m(world)
         omega = config.speed_m_s / radius if radius > 0 else 0.0
         zero = np.zeros(4)
@@ -226,10 +249,11 @@ def track(
         ref = np.zeros(3)
         pending: deque[tuple[float, np.ndarray | None, np.ndarray]] = deque()
         last_est = np.full(3, np.nan)
+        t_start = float(world.time)
         emit(progress, "track", 0, n)
         for k in range(n):
             check_cancel(cancel)
-            t = float(world.time)
+            t = float(world.time) - t_start
             c0 = time.perf_counter()
             image = world.window()
             c1 = time.perf_counter()
@@ -276,6 +300,10 @@ def track(
             if k % 10 == 9 or k == n - 1:
                 emit(progress, "track", k + 1, n)
             world.step(dt)
+    finally:
+        world.turntable_speed_rad_s = 0.0
+        if own:
+            world.close()
     return TrackResult(
         config=config,
         learn_config=learn,

@@ -1,0 +1,1 @@
+"""Subcommand modules of the ``eigenservo`` CLI (each: ``add_arguments``, ``run``)."""
