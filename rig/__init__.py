@@ -1,1 +1,32 @@
-"""rig package (being built)."""
+"""The simulated hand-eye rig (pybullet, TinyRenderer in DIRECT mode).
+
+An Adept-like SCARA arm with a camera and a light on the hand, the paper's
+objects (``pcb``, ``hole-slot``, ``socket`` on a motorised turntable) and user
+meshes. Metres and radians throughout; ``q = (x, y, z, theta)`` is the tool's
+displacement from the desired pose. Never imports eigenspace or viser.
+"""
+
+from . import frames
+from .acquire import acquire
+from .camera import CameraState, Intrinsics
+from .config import SCENES, Cancelled, RigConfig, SceneDefaults, scene_defaults
+from .robot import URDF_PATH, Unreachable
+from .snapshot import save_snapshot
+from .world import Capture, World
+
+__all__ = [
+    "SCENES",
+    "URDF_PATH",
+    "CameraState",
+    "Cancelled",
+    "Capture",
+    "Intrinsics",
+    "RigConfig",
+    "SceneDefaults",
+    "Unreachable",
+    "World",
+    "acquire",
+    "frames",
+    "save_snapshot",
+    "scene_defaults",
+]

@@ -1,0 +1,125 @@
+"""The eye-in-hand pinhole camera, its window, and the sensor model.
+
+Camera frame (OpenCV convention): x right, y down, z along the optical axis.
+Intrinsics are those of the full sensor (``SENSOR_W`` x ``SENSOR_H`` pixels);
+the window is a fixed box of it, rendered directly with an off-axis (cropped)
+projection so only the window's pixels are rasterised.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["CameraState", "Intrinsics", "gl_projection", "gl_view", "sensor_image"]
+
+WORKING_DISTANCE = 0.12  # m, camera optical centre to object surface at q = 0
+PIXEL_FOOTPRINT = 0.25e-3  # m per window pixel on the object plane at q = 0
+SENSOR_W, SENSOR_H = 512, 384
+FOCAL_PX = WORKING_DISTANCE / PIXEL_FOOTPRINT  # 480 px
+NEAR, FAR = 0.01, 2.0
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics [px] of an image of ``width`` x ``height`` pixels."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    def scaled(self, factor: float) -> Intrinsics:
+        """The same optics sampled ``factor`` times more densely."""
+        return Intrinsics(
+            self.fx * factor,
+            self.fy * factor,
+            self.cx * factor,
+            self.cy * factor,
+            round(self.width * factor),
+            round(self.height * factor),
+        )
+
+    def crop(self, u0: int, v0: int, width: int, height: int) -> Intrinsics:
+        """Intrinsics of the sub-image with top-left pixel corner (u0, v0)."""
+        return Intrinsics(self.fx, self.fy, self.cx - u0, self.cy - v0, width, height)
+
+
+SENSOR = Intrinsics(FOCAL_PX, FOCAL_PX, SENSOR_W / 2, SENSOR_H / 2, SENSOR_W, SENSOR_H)
+
+
+@dataclass(frozen=True)
+class CameraState:
+    """The camera for drawing its frustum.
+
+    ``position`` (3,) [m] and ``wxyz`` (4,) are ``T_world_camera`` (OpenCV
+    camera frame: z forward, y down); intrinsics are of the full sensor.
+    """
+
+    position: NDArray[np.float64]
+    wxyz: NDArray[np.float64]
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+
+def gl_projection(K: Intrinsics, near: float = NEAR, far: float = FAR) -> list[float]:
+    """Column-major OpenGL projection (16,) reproducing pinhole ``K`` on a K.width x K.height viewport."""
+    left = -K.cx / K.fx * near
+    right = (K.width - K.cx) / K.fx * near
+    top = K.cy / K.fy * near
+    bottom = -(K.height - K.cy) / K.fy * near
+    P = np.array(
+        [
+            [2 * near / (right - left), 0.0, (right + left) / (right - left), 0.0],
+            [0.0, 2 * near / (top - bottom), (top + bottom) / (top - bottom), 0.0],
+            [0.0, 0.0, -(far + near) / (far - near), -2 * far * near / (far - near)],
+            [0.0, 0.0, -1.0, 0.0],
+        ]
+    )
+    return P.flatten(order="F").tolist()
+
+
+_CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def gl_view(T_world_camera: NDArray[np.float64]) -> list[float]:
+    """Column-major OpenGL view matrix (16,) for an OpenCV-convention camera pose."""
+    V = _CV_TO_GL @ np.linalg.inv(T_world_camera)
+    return V.flatten(order="F").tolist()
+
+
+def area_average(img: NDArray[np.floating], factor: int) -> NDArray[np.float64]:
+    """Average ``factor`` x ``factor`` blocks: (H*f, W*f) -> (H, W); the pixel integrates area."""
+    if factor == 1:
+        return img.astype(np.float64)
+    h, w = img.shape[0] // factor, img.shape[1] // factor
+    return img.reshape(h, factor, w, factor).mean(axis=(1, 3), dtype=np.float64)
+
+
+def sensor_image(
+    radiance: NDArray[np.float64],
+    *,
+    gain: float,
+    rng: np.random.Generator | None,
+    full_well_e: float = 20000.0,
+    read_noise_dn: float = 0.6,
+) -> NDArray[np.uint8]:
+    """Radiance in [0, 1] -> 8-bit sensor image with shot + read noise and quantisation.
+
+    ``rng=None`` gives the noiseless image (gain and quantisation only).
+    """
+    s = np.clip(radiance * gain, 0.0, 1.0)
+    dn = s * 255.0
+    if rng is not None:
+        # shot noise (Gaussian approximation of Poisson in electrons) plus read noise [DN]
+        shot = np.sqrt(s * full_well_e) * (255.0 / full_well_e)
+        dn = dn + shot * rng.standard_normal(s.shape) + read_noise_dn * rng.standard_normal(s.shape)
+    return np.clip(np.rint(dn), 0, 255).astype(np.uint8)

@@ -1,0 +1,130 @@
+"""Typed configuration of the rig and the paper's per-scene defaults."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+__all__ = ["SCENES", "Cancelled", "RigConfig", "SceneDefaults", "scene_defaults"]
+
+SCENES: tuple[str, ...] = ("pcb", "hole-slot", "socket")
+SceneName = Literal["pcb", "hole-slot", "socket", "mesh"]
+DOF_NAMES = ("x", "y", "z", "theta")
+
+DEFAULT_SUPERSAMPLE = 2  # chosen by `python -m rig.bench` (supersampling table)
+
+
+class Cancelled(Exception):
+    """An acquisition was cancelled through its ``cancel`` event."""
+
+
+@dataclass(frozen=True)
+class SceneDefaults:
+    """The paper's learning set-up for a scene.
+
+    ``half_range`` is per dof, in metres (x, y, z) or radians (theta); the grid
+    has ``grid`` samples per dof spanning [-half_range, +half_range].
+    """
+
+    name: str
+    dofs: tuple[str, ...]
+    half_range: tuple[float, ...]
+    grid: int
+    window_px: int
+    dims: int
+
+
+_DEFAULTS = {
+    "pcb": SceneDefaults("pcb", ("x", "y"), (0.01, 0.01), 21, 128, 15),
+    "hole-slot": SceneDefaults(
+        "hole-slot", ("x", "y", "theta"), (0.01, 0.01, float(np.radians(10))), 11, 128, 10
+    ),
+    "socket": SceneDefaults(
+        "socket", ("x", "y", "theta"), (0.01, 0.01, float(np.radians(10))), 13, 96, 10
+    ),
+    "mesh": SceneDefaults(
+        "mesh", ("x", "y", "theta"), (0.01, 0.01, float(np.radians(10))), 11, 128, 10
+    ),
+}
+
+
+def scene_defaults(name: str) -> SceneDefaults:
+    """The paper's defaults for scene ``name`` (one of :data:`SCENES`, or ``"mesh"``)."""
+    try:
+        return _DEFAULTS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown scene {name!r}; choose one of {', '.join(SCENES)} or 'mesh'"
+        ) from None
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """Everything that defines a rig; two equal configs give bit-identical images.
+
+    Parameters
+    ----------
+    scene : the object ("pcb", "hole-slot", "socket"; "mesh" for a user mesh,
+        implied by ``mesh_path``).
+    seed : seeds the object's procedural texture/geometry and the sensor noise.
+    window_px : side of the square camera window [px] (paper: 128 or 96).
+    supersample : render factor per axis; pixels are area-averaged down.
+    noise : add shot + read noise (seeded by ``seed`` and the pose).
+    gain : exposure/gain multiplier on the radiance before quantisation.
+    ambient : ambient light coefficient (the hand light dominates).
+    falloff : inverse-square brightness fall-off of the hand light across the image.
+    shadows : let the hand light cast shadows (TinyRenderer shadow map; slower).
+    mesh_path, texture_path : user object (any mesh trimesh reads) and optional image.
+    mesh_scale : factor from the mesh file's units to metres (0.001 for mm files).
+    repeatability_m : Adept-class positioning repeatability; each commanded pose is
+        reached with a seeded error uniform in +-repeatability_m per axis (0 = exact).
+    full_image_scale : resolution of ``capture().rgb`` relative to the 512 x 384 sensor.
+    """
+
+    scene: SceneName = "pcb"
+    seed: int = 0
+    window_px: int = 128
+    supersample: int = DEFAULT_SUPERSAMPLE
+    noise: bool = True
+    gain: float = 1.0
+    ambient: float | None = None
+    falloff: bool = True
+    shadows: bool = False
+    mesh_path: str | Path | None = None
+    texture_path: str | Path | None = None
+    mesh_scale: float = 1.0
+    repeatability_m: float = 0.0
+    full_image_scale: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.mesh_path is not None:
+            if self.scene not in ("pcb", "mesh"):
+                raise ValueError(f"mesh_path is set, so scene must be 'mesh', not {self.scene!r}")
+            object.__setattr__(self, "scene", "mesh")
+        if self.scene not in (*SCENES, "mesh"):
+            raise ValueError(f"unknown scene {self.scene!r}; choose one of {', '.join(SCENES)}")
+        if self.scene == "mesh" and self.mesh_path is None:
+            raise ValueError("scene 'mesh' needs mesh_path")
+        if self.texture_path is not None and self.mesh_path is None:
+            raise ValueError("texture_path only applies to a user mesh (set mesh_path)")
+        if not isinstance(self.window_px, int | np.integer) or not 8 <= self.window_px <= 384:
+            raise ValueError(f"window_px must be an integer in 8..384, got {self.window_px!r}")
+        if not isinstance(self.supersample, int | np.integer) or not 1 <= self.supersample <= 8:
+            raise ValueError(f"supersample must be an integer in 1..8, got {self.supersample!r}")
+        if not (np.isfinite(self.gain) and self.gain > 0):
+            raise ValueError(f"gain must be positive, got {self.gain!r}")
+        if self.ambient is not None and not 0.0 <= self.ambient <= 1.0:
+            raise ValueError(f"ambient must be in [0, 1], got {self.ambient!r}")
+        if not (np.isfinite(self.repeatability_m) and 0.0 <= self.repeatability_m <= 1e-3):
+            raise ValueError(
+                f"repeatability_m must be in [0, 1e-3] m, got {self.repeatability_m!r}"
+            )
+        if not (np.isfinite(self.mesh_scale) and self.mesh_scale > 0):
+            raise ValueError(f"mesh_scale must be positive, got {self.mesh_scale!r}")
+        if not 0.1 <= self.full_image_scale <= 2.0:
+            raise ValueError(f"full_image_scale must be in [0.1, 2], got {self.full_image_scale!r}")
+        if int(self.seed) != self.seed or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")

@@ -1,0 +1,423 @@
+"""The simulated hand-eye rig: one pybullet DIRECT client with robot, camera, light and object.
+
+Frames: world = robot base, z up, table top z = 0. ``q = (x, y, z, theta)``
+is the tool's displacement from the desired pose at rest: x, y, z along the
+world axes [m], theta about world +z [rad]. The camera is a pinhole beside
+the gripper looking down (``rig.camera``); the light sits on the hand on the
+other side of the gripper and its direction is set from the hand pose every
+frame.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pybullet as p
+from numpy.typing import ArrayLike, NDArray
+
+from . import camera as cam
+from . import robot
+from .config import DOF_NAMES, RigConfig, scene_defaults
+from .frames import matrix_from_pose, pose_from_matrix, rot_z, xyzw_to_wxyz
+from .scenes import SceneBuild, build_scene
+
+__all__ = ["Capture", "World"]
+
+# Camera optical centre relative to the tool point, in the tool-yaw frame [m].
+CAM_REL_TOOL = robot.CAMERA_OFFSET + np.array([0.0, 0.0, robot.TOOL_DROP])
+# Hand light relative to the tool point, in the tool-yaw frame [m].
+LIGHT_REL_TOOL = np.array([0.0, 0.045, robot.TOOL_DROP - 0.03])
+CONTROL_DT = 1.0 / 240.0
+_R_WRIST_CAMERA = np.diag([1.0, -1.0, -1.0])  # rpy (pi, 0, 0)
+
+
+@dataclass(frozen=True)
+class Capture:
+    """One camera frame.
+
+    window : (H, W) uint8, the fixed window (the visual input).
+    rgb : (Hf, Wf, 3) uint8, the full camera image for display.
+    window_box : (u0, v0, width, height) of the window in ``rgb`` pixels.
+    hand_q : (4,) true tool displacement when captured.
+    time : simulated time [s].
+    """
+
+    window: NDArray[np.uint8]
+    rgb: NDArray[np.uint8]
+    window_box: tuple[float, float, float, float]
+    hand_q: NDArray[np.float64]
+    time: float
+
+
+def _seed_ints(values: NDArray[np.float64]) -> list[int]:
+    return [int(v) & 0xFFFFFFFFFFFFFFFF for v in np.rint(values * 1e9).astype(np.int64)]
+
+
+class World:
+    """A simulated hand-eye rig for one scene (see module docstring for frames).
+
+    Use as a context manager; the pybullet client belongs to the creating thread.
+    """
+
+    def __init__(self, config: RigConfig | None = None) -> None:
+        self.config = config if config is not None else RigConfig()
+        self.defaults = scene_defaults(self.config.scene)
+        self._thread = threading.get_ident()
+        self._cid = p.connect(p.DIRECT)
+        try:
+            self._build()
+        except BaseException:
+            p.disconnect(self._cid)
+            raise
+
+    # ------------------------------------------------------------ construction
+    def _build(self) -> None:
+        c = self.config
+        cid = self._cid
+        self._scene: SceneBuild = build_scene(
+            cid, c.scene, c.seed, c.mesh_path, c.texture_path, c.mesh_scale
+        )
+        self._robot = p.loadURDF(str(robot.URDF_PATH), useFixedBase=True, physicsClientId=cid)
+        self._joint_idx = []
+        names = {
+            p.getJointInfo(self._robot, j, physicsClientId=cid)[1].decode(): j
+            for j in range(p.getNumJoints(self._robot, physicsClientId=cid))
+        }
+        self._joint_idx = [names[n] for n in robot.JOINT_NAMES]
+        # bodies left out of window renders (never visible in the window; saves shading passes)
+        self._hide = [*self._scene.hidden_in_window, self._robot]
+        self._home = {
+            b: p.getBasePositionAndOrientation(b, physicsClientId=cid) for b in self._hide
+        }
+        # desired pose: the window centre looks at the scene's look point from WORKING_DISTANCE
+        look = (self._scene.T_world_object @ np.append(self._scene.look_point, 1.0))[:3]
+        self._look_world0 = look
+        self._yaw_des = float(
+            np.arctan2(self._scene.T_world_object[1, 0], self._scene.T_world_object[0, 0])
+        )
+        cam_world = look + np.array([0.0, 0.0, cam.WORKING_DISTANCE])
+        tool = cam_world - rot_z(self._yaw_des) @ CAM_REL_TOOL
+        self._pose_des = np.array([*tool, self._yaw_des])
+        self._angle = 0.0  # turntable angle [rad]
+        self.turntable_speed_rad_s = 0.0
+        self.time = 0.0
+        j0 = robot.ik(self._pose_des)
+        self._ctrl = robot.JointController.at(j0)
+        self._apply_joints()
+        # window geometry: centred on the principal point, rendered supersampled
+        w = c.window_px
+        self._window_box_sensor = (cam.SENSOR.cx - w / 2, cam.SENSOR.cy - w / 2, float(w), float(w))
+        K_win = cam.SENSOR.crop(round(cam.SENSOR.cx - w / 2), round(cam.SENSOR.cy - w / 2), w, w)
+        self._K_win = K_win.scaled(c.supersample)
+        self._proj_win = cam.gl_projection(self._K_win)
+        self._K_full = cam.SENSOR.scaled(c.full_image_scale)
+        self._proj_full = cam.gl_projection(self._K_full)
+        self._ambient = self._scene.ambient if c.ambient is None else c.ambient
+        # object-plane offsets of the window pixel centres (for the fall-off), camera frame
+        u = (np.arange(w) + 0.5 + K_win.width * 0 - K_win.cx) / K_win.fx
+        v = (np.arange(w) + 0.5 - K_win.cy) / K_win.fy
+        self._ray_u, self._ray_v = np.meshgrid(u, v)
+
+    # ------------------------------------------------------------ lifecycle
+    def close(self) -> None:
+        """Disconnect the pybullet client (idempotent)."""
+        if self._cid is not None and self._cid >= 0:
+            try:
+                p.disconnect(self._cid)
+            except p.error:
+                pass
+            self._cid = -1
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def _check_thread(self) -> None:
+        if threading.get_ident() != self._thread:
+            raise RuntimeError("a World's pybullet client is owned by the thread that created it")
+        if self._cid < 0:
+            raise RuntimeError("this World is closed")
+
+    # ------------------------------------------------------------ q conventions
+    @property
+    def dofs(self) -> tuple[str, ...]:
+        """The scene's learning dofs, e.g. ("x", "y") or ("x", "y", "theta")."""
+        return self.defaults.dofs
+
+    def full_q(self, q: ArrayLike) -> NDArray[np.float64]:
+        """(4,) q from a (4,) q or an (m,) q over :attr:`dofs` (others zero)."""
+        a = np.asarray(q, dtype=np.float64).reshape(-1)
+        if a.shape == (4,):
+            out = a.copy()
+        elif a.shape == (len(self.dofs),):
+            out = np.zeros(4)
+            for name, val in zip(self.dofs, a, strict=True):
+                out[DOF_NAMES.index(name)] = val
+        else:
+            raise ValueError(
+                f"q must have 4 entries (x, y, z, theta) or {len(self.dofs)} {self.dofs}, got shape {a.shape}"
+            )
+        if not np.all(np.isfinite(out)):
+            raise ValueError(f"q must be finite, got {out}")
+        return out
+
+    def _pose_of_q(self, q4: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self._pose_des + q4
+
+    def _q_with_error(self, q4: NDArray[np.float64]) -> NDArray[np.float64]:
+        r = self.config.repeatability_m
+        if r <= 0:
+            return q4
+        rng = np.random.default_rng([self.config.seed, 77, *_seed_ints(q4)])
+        e = rng.uniform(-r, r, 4)
+        e[3] *= 1.0 / 0.4  # angular error ~ r over the 0.4 m arm
+        return q4 + e
+
+    # ------------------------------------------------------------ motion
+    def move_to(self, q: ArrayLike, *, teleport: bool = True, timeout_s: float = 10.0) -> None:
+        """Move the tool to displacement ``q`` (see :meth:`full_q`).
+
+        ``teleport=True`` resets the joints exactly (learning acquisition);
+        otherwise the joint controller drives there at finite speed, advancing
+        :attr:`time` (and the turntable) until it arrives.
+
+        Raises
+        ------
+        rig.Unreachable
+            When q lies outside the workspace or joint limits.
+        """
+        self._check_thread()
+        q4 = self._q_with_error(self.full_q(q))
+        joints = robot.ik(self._pose_of_q(q4), near_roll=float(self._ctrl.position[3]))
+        if teleport:
+            self._ctrl = robot.JointController.at(joints)
+            self._apply_joints()
+            return
+        self._ctrl.target = joints
+        t_end = self.time + timeout_s
+        while not self._ctrl.settled and self.time < t_end:
+            self.step(CONTROL_DT)
+
+    def set_target(self, q: ArrayLike) -> None:
+        """Set the joint controller's reference to displacement ``q``; :meth:`step` drives there."""
+        self._check_thread()
+        q4 = self._q_with_error(self.full_q(q))
+        self._ctrl.target = robot.ik(self._pose_of_q(q4), near_roll=float(self._ctrl.target[3]))
+
+    def step(self, dt: float) -> None:
+        """Advance simulated time by ``dt`` [s]: the joints track the target, the turntable turns."""
+        self._check_thread()
+        if not (np.isfinite(dt) and dt >= 0):
+            raise ValueError(f"dt must be a non-negative time in seconds, got {dt!r}")
+        n = max(1, int(np.ceil(dt / CONTROL_DT - 1e-9)))
+        h = dt / n
+        for _ in range(n):
+            self._ctrl.step(h)
+        self._angle += self.turntable_speed_rad_s * dt
+        self.time += dt
+        self._apply_joints()
+        self._apply_object()
+
+    @property
+    def turntable_angle(self) -> float:
+        """Turntable rotation from rest [rad] (0 for scenes without a turntable)."""
+        return self._angle
+
+    def set_turntable_angle(self, angle: float) -> None:
+        """Place the turntable at ``angle`` [rad] from rest (no effect without a turntable)."""
+        self._check_thread()
+        if self._scene.turntable_center is None:
+            return
+        self._angle = float(angle)
+        self._apply_object()
+
+    def _apply_joints(self) -> None:
+        for j, val in zip(self._joint_idx, self._ctrl.position, strict=True):
+            p.resetJointState(self._robot, j, float(val), physicsClientId=self._cid)
+
+    def _T_turn(self) -> NDArray[np.float64]:
+        T = np.eye(4)
+        c = self._scene.turntable_center
+        if c is None:
+            return T
+        T[:3, :3] = rot_z(self._angle)
+        T[:3, 3] = c - T[:3, :3] @ c
+        return T
+
+    def _apply_object(self) -> None:
+        if self._scene.turntable_center is None:
+            self._angle = 0.0
+            return
+        T_turn = self._T_turn()
+        T_obj = T_turn @ self._scene.T_world_object
+        pos, xyzw = pose_from_matrix(T_obj)
+        p.resetBasePositionAndOrientation(
+            self._scene.body, pos.tolist(), xyzw.tolist(), physicsClientId=self._cid
+        )
+        for b, T_ob in self._scene.extra_bodies:
+            pos, xyzw = pose_from_matrix(T_obj @ T_ob)
+            p.resetBasePositionAndOrientation(
+                b, pos.tolist(), xyzw.tolist(), physicsClientId=self._cid
+            )
+        if self._scene.turntable_body is not None:
+            c = self._scene.turntable_center
+            pos, xyzw = pose_from_matrix(
+                T_turn @ matrix_from_pose([c[0], c[1], (c[2] + 0.005) / 2], [0, 0, 0, 1])
+            )
+            p.resetBasePositionAndOrientation(
+                self._scene.turntable_body, pos.tolist(), xyzw.tolist(), physicsClientId=self._cid
+            )
+
+    # ------------------------------------------------------------ state
+    def joint_positions(self) -> dict[str, float]:
+        """Joint name -> position [rad or m], in the URDF's joint names."""
+        return {n: float(v) for n, v in zip(robot.JOINT_NAMES, self._ctrl.position, strict=True)}
+
+    def tool_pose(self) -> NDArray[np.float64]:
+        """(4,) true tool pose (x, y, z [m], yaw [rad]) in the world, from the joints."""
+        return robot.fk(self._ctrl.position)
+
+    def hand_q(self) -> NDArray[np.float64]:
+        """(4,) true tool displacement from the desired pose at rest (world axes)."""
+        d = self.tool_pose() - self._pose_des
+        d[3] = (d[3] + np.pi) % (2 * np.pi) - np.pi
+        return d
+
+    def target_q(self) -> NDArray[np.float64]:
+        """(4,) where the desired pose is now, as a displacement from its rest (the turntable moves it)."""
+        T = self._T_turn()
+        p_now = T[:3, :3] @ self._pose_des[:3] + T[:3, 3]
+        return np.array([*(p_now - self._pose_des[:3]), self._angle])
+
+    def relative_q(self) -> NDArray[np.float64]:
+        """(4,) tool displacement from the current desired pose, in that pose's (rotated) frame."""
+        t = self.target_q()
+        h = self.hand_q()
+        xyz = rot_z(-t[3]) @ (h[:3] - t[:3])
+        th = (h[3] - t[3] + np.pi) % (2 * np.pi) - np.pi
+        return np.array([*xyz, th])
+
+    def object_pose(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """T_world_object now: (position (3,) [m], wxyz (4,))."""
+        pos, xyzw = pose_from_matrix(self._T_turn() @ self._scene.T_world_object)
+        return pos, xyzw_to_wxyz(xyzw)
+
+    def _T_world_camera(self) -> NDArray[np.float64]:
+        x, y, z, yaw = self.tool_pose()
+        R = rot_z(yaw)
+        T = np.eye(4)
+        T[:3, :3] = R @ _R_WRIST_CAMERA
+        T[:3, 3] = np.array([x, y, z]) + R @ CAM_REL_TOOL
+        return T
+
+    def camera(self) -> cam.CameraState:
+        """The camera now: T_world_camera (OpenCV frame) and full-sensor intrinsics."""
+        pos, xyzw = pose_from_matrix(self._T_world_camera())
+        K = cam.SENSOR
+        return cam.CameraState(pos, xyzw_to_wxyz(xyzw), K.fx, K.fy, K.cx, K.cy, K.width, K.height)
+
+    def metres_per_pixel(self) -> float:
+        """Window pixel footprint on the object plane at q = 0 [m/px] (for baselines only)."""
+        return cam.WORKING_DISTANCE / cam.SENSOR.fx
+
+    # ------------------------------------------------------------ rendering
+    def _light(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        x, y, z, yaw = self.tool_pose()
+        light = np.array([x, y, z]) + rot_z(yaw) @ LIGHT_REL_TOOL
+        # direction from the object's reference point (the q = 0 look point, moved by the
+        # turntable) towards the hand light: changes as the hand moves, as a point source would
+        T = self._T_turn()
+        ref = T[:3, :3] @ self._look_world0 + T[:3, 3]
+        d = light - ref
+        return d / np.linalg.norm(d), light
+
+    def _show(self, shown: bool) -> None:
+        for b in self._hide:
+            pos, quat = self._home[b] if shown else ((0.0, 0.0, -50.0), (0.0, 0.0, 0.0, 1.0))
+            p.resetBasePositionAndOrientation(b, pos, quat, physicsClientId=self._cid)
+        if shown:
+            self._apply_object()
+
+    def _render(
+        self, width: int, height: int, proj: list[float], *, window: bool
+    ) -> NDArray[np.uint8]:
+        if window:
+            self._show(False)
+        try:
+            return self._render_now(width, height, proj)
+        finally:
+            if window:
+                self._show(True)
+
+    def _render_now(self, width: int, height: int, proj: list[float]) -> NDArray[np.uint8]:
+        light_dir, _ = self._light()
+        _, _, rgba, _, _ = p.getCameraImage(
+            width,
+            height,
+            cam.gl_view(self._T_world_camera()),
+            proj,
+            lightDirection=light_dir.tolist(),
+            lightColor=[1.0, 1.0, 1.0],
+            lightDistance=0.5,
+            shadow=int(self.config.shadows),
+            lightAmbientCoeff=self._ambient,
+            lightDiffuseCoeff=self._scene.diffuse,
+            lightSpecularCoeff=self._scene.specular,
+            renderer=p.ER_TINY_RENDERER,
+            flags=p.ER_NO_SEGMENTATION_MASK,
+            physicsClientId=self._cid,
+        )
+        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
+
+    def _falloff(self) -> NDArray[np.float64]:
+        """Inverse-square irradiance of the hand light over the window, 1 at q = 0's centre."""
+        T = self._T_world_camera()
+        _, light = self._light()
+        z_obj = self._look_world0[2]
+        depth = T[2, 3] - z_obj
+        pts_cam = np.stack(
+            [self._ray_u * depth, self._ray_v * depth, np.full_like(self._ray_u, depth)], -1
+        )
+        pts = pts_cam @ T[:3, :3].T + T[:3, 3]
+        r2 = np.sum((pts - light) ** 2, axis=-1)
+        r0 = np.sum((LIGHT_REL_TOOL - CAM_REL_TOOL - np.array([0, 0, cam.WORKING_DISTANCE])) ** 2)
+        return r0 / r2
+
+    def _window_radiance(self) -> NDArray[np.float64]:
+        K = self._K_win
+        rgb = self._render(K.width, K.height, self._proj_win, window=True)
+        grey = rgb @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+        rad = cam.area_average(grey, self.config.supersample) / 255.0
+        if self.config.falloff:
+            rad = rad * self._falloff()
+        return rad
+
+    def _rng(self) -> np.random.Generator | None:
+        if not self.config.noise:
+            return None
+        state = np.append(self._ctrl.position, self._angle)
+        return np.random.default_rng([self.config.seed, 1234, *_seed_ints(state)])
+
+    def window(self) -> NDArray[np.uint8]:
+        """The camera window now: (window_px, window_px) uint8 grey, noisy like a sensor.
+
+        Deterministic: the same joints, turntable angle and seed give the same image.
+        """
+        self._check_thread()
+        return cam.sensor_image(self._window_radiance(), gain=self.config.gain, rng=self._rng())
+
+    def capture(self) -> Capture:
+        """The window plus the full RGB camera image (at ``full_image_scale``) for display."""
+        win = self.window()
+        K = self._K_full
+        rgb = self._render(K.width, K.height, self._proj_full, window=False)
+        s = self.config.full_image_scale
+        u0, v0, w, h = self._window_box_sensor
+        return Capture(
+            win, np.ascontiguousarray(rgb), (u0 * s, v0 * s, w * s, h * s), self.hand_q(), self.time
+        )
