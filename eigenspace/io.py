@@ -82,7 +82,8 @@ def save(model: EigenspaceModel, path: str | Path) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, header=np.array(json.dumps(header)), **arrays)
+            entries: dict[str, Any] = {"header": np.array(json.dumps(header)), **arrays}
+            np.savez(fh, **entries)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)

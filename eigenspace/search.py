@@ -91,6 +91,14 @@ def _solve_spd(a: list[list[float]], b: list[float]) -> list[float] | None:
     per-call overhead.  Returns None if the matrix is not positive definite.
     """
     n = len(b)
+    if n == 1:
+        return [b[0] / a[0][0]] if a[0][0] > 0.0 else None
+    if n == 2:
+        a00, a01, a11 = a[0][0], a[0][1], a[1][1]
+        det = a00 * a11 - a01 * a01
+        if a00 <= 0.0 or det <= 1e-14 * a00 * a11:
+            return None
+        return [(b[0] * a11 - b[1] * a01) / det, (b[1] * a00 - b[0] * a01) / det]
     low = [[0.0] * n for _ in range(n)]
     for i in range(n):
         for j in range(i + 1):
@@ -145,21 +153,31 @@ def refine(
     lo = manifold.lower.tolist()
     hi = manifold.upper.tolist()
     stp = [float(s) for s in step]
+    ff = float(f @ f)
     q = [min(max(float(v), lo[a]), hi[a]) for a, v in enumerate(q0)]
-    jet = manifold.jet(q)
-    r = jet[0] - f
-    cost = float(r @ r)
+
+    def normal_equations(
+        qq: list[float],
+    ) -> tuple[np.ndarray, list[list[float]], list[float], float]:
+        # With jet rows [f(q); df/dq_a], one Gram matrix gives J^T J, J^T (f(q) - f_c)
+        # and the cost ||f(q) - f_c||^2 (two small matrix products instead of many).
+        jet = manifold.jet(qq)
+        gram = (jet @ jet.T).tolist()
+        h = (jet @ f).tolist()
+        jtj = [row[1:] for row in gram[1:]]
+        g = [gram[0][1 + a] - h[1 + a] for a in range(m)]
+        return jet, jtj, g, max(gram[0][0] - 2.0 * h[0] + ff, 0.0)
+
+    jet, jtj, g, cost = normal_equations(q)
     mu = 0.0  # plain Gauss-Newton while it decreases the cost; Marquardt damping otherwise
     it = 0
-    jtj: list[list[float]] = []
-    g: list[float] = []
     for it in range(1, max_iter + 1):  # noqa: B007 - it is reported
-        jr = jet[1:]
-        jtj = (jr @ jr.T).tolist()
-        g = (jr @ r).tolist()
-        damped = [row[:] for row in jtj]
-        for a in range(m):
-            damped[a][a] += mu * max(jtj[a][a], 1e-300)
+        if mu > 0.0:
+            damped = [row[:] for row in jtj]
+            for a in range(m):
+                damped[a][a] += mu * max(jtj[a][a], 1e-300)
+        else:
+            damped = jtj
         delta = _solve_spd(damped, [-v for v in g])
         if delta is None:
             if mu == 0.0:
@@ -169,11 +187,9 @@ def refine(
         q_new = [min(max(q[a] + delta[a], lo[a]), hi[a]) for a in range(m)]
         if all(abs(q_new[a] - q[a]) <= tol * stp[a] for a in range(m)):
             break  # converged: the next step would change q by less than tol
-        jet_new = manifold.jet(q_new)
-        r_new = jet_new[0] - f
-        cost_new = float(r_new @ r_new)
+        jet_new, jtj_new, g_new, cost_new = normal_equations(q_new)
         if cost_new <= cost:
-            q, jet, r, cost = q_new, jet_new, r_new, cost_new
+            q, jet, jtj, g, cost = q_new, jet_new, jtj_new, g_new, cost_new
             mu = 0.0 if mu <= 1e-3 else mu * 0.1
         else:
             mu = 1e-3 if mu == 0.0 else mu * 10.0
@@ -181,14 +197,11 @@ def refine(
                 break
     # Is the clamp active?  Take one unconstrained Gauss-Newton step from q.
     outside = False
-    bound = [q[a] <= lo[a] or q[a] >= hi[a] for a in range(m)]
-    if any(bound):
-        jr = jet[1:]
-        jtj = (jr @ jr.T).tolist()
-        g = (jr @ r).tolist()
+    if any(q[a] <= lo[a] or q[a] >= hi[a] for a in range(m)):
         delta = _solve_spd(jtj, [-v for v in g]) or [0.0] * m
         for a in range(m):
             lim = box_tolerance * stp[a]
             if (q[a] <= lo[a] and delta[a] < -lim) or (q[a] >= hi[a] and delta[a] > lim):
                 outside = True
-    return Refinement(q=np.array(q), distance=float(np.sqrt(cost)), iterations=it, outside=outside)
+    r = jet[0] - f  # exact distance at the answer (no cancellation)
+    return Refinement(q=np.array(q), distance=float(np.sqrt(r @ r)), iterations=it, outside=outside)

@@ -8,6 +8,7 @@ grey levels), like the camera.
 
 from __future__ import annotations
 
+import json
 import pickle
 import threading
 
@@ -325,3 +326,35 @@ def test_4dof_grid():
     step = np.array([axy[1] - axy[0], axy[1] - axy[0], ath[1] - ath[0], amix[1] - amix[0]])
     # Within a tenth of a learning step on every axis (no noise; 4^4 coarse grid).
     assert np.all(np.abs(est - q) < 0.1 * step), (est - q) / step
+
+
+def test_axis_units_do_not_matter(model_2d, tests_2d):
+    """Axes in metres (1 px = 0.1 mm) give the same answer, scaled."""
+    model, imgs = model_2d
+    scale = 1e-4
+    metric = eigenspace.fit(
+        imgs, [a * scale for a in model.axes], dims=model.dims, density=model.density
+    )
+    assert metric.threshold == pytest.approx(model.threshold, rel=1e-12)
+    for img in tests_2d[1][:10]:
+        a, b = model.locate(img), metric.locate(img)
+        np.testing.assert_allclose(b.q, a.q * scale, rtol=0, atol=1e-6 * scale)
+        assert a.in_range == b.in_range
+
+
+def test_bench_runs_and_reports_targets(capsys):
+    import argparse
+
+    from eigenspace import bench
+
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    assert (
+        bench.run(parser.parse_args(["--case", "2dof", "--trials", "4", "--calls", "5", "--json"]))
+        == 0
+    )
+    out = json.loads(capsys.readouterr().out)
+    figures = {t["figure"] for t in out["targets"]}
+    assert figures == {"mean_err_px", "max_err_px", "locate_ms"}
+    assert out["2dof"]["mean_err_px"] < 0.05
+    assert bench.run(parser.parse_args(["--trials", "0"])) == 2
