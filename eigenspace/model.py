@@ -325,10 +325,8 @@ class EigenspaceModel:
             raise EigenspaceError(f"search must be 'index' or 'exhaustive', got {search!r}")
         q0 = self.manifold_q[i]
         if not refine:
-            on_edge = bool(np.any((q0 <= self.manifold.lower) | (q0 >= self.manifold.upper)))
-            # Without refinement, a sample on the box edge may mean "beyond it".
-            in_range = d0 <= self.threshold and not (on_edge and d0 > 0.5 * self.threshold)
-            return Location(q0.copy(), d0, bool(in_range), f, q0.copy(), d0, 0)
+            # Without refinement only the distance test applies (no box test).
+            return Location(q0.copy(), d0, bool(d0 <= self.threshold), f, q0.copy(), d0, 0)
         res = _refine(self.manifold, f, q0, step=self._step, box_tolerance=self.box_tolerance)
         if res.distance > d0:  # cannot happen with a monotone LM, kept as a guard
             q, d = q0.copy(), d0
@@ -434,7 +432,10 @@ def fit(
     image_shape : (H, W), optional
         Needed only for flattened (M, N) input; default (1, N).
     pca_method : {"auto", "gram", "randomized"}
-        See :mod:`eigenspace.pca` (what fits in memory).
+        See :mod:`eigenspace.pca`.  Memory: ``fit`` holds the normalised images
+        as float64 (8 M N bytes) plus the solver's centred copy (8 M N for
+        "gram", 4 M N for "randomized", chosen automatically for M >= 10^4);
+        e.g. 10^4 images of 128 x 128 need about 2 GiB, 10^5 about 20 GiB.
     threshold : float, optional
         Out-of-range threshold on d; default calibrated by :func:`calibrate_threshold`.
     threshold_factor : float
@@ -482,7 +483,8 @@ def fit(
     x = normalize(stack, pf)  # eq. (3)
     es = pca(x, int(dims) if not isinstance(dims, bool) else dims, method=pca_method, seed=seed)
     # eq. (11): f_j = E^T (i_hat_j - c)
-    grid_points = (x - es.mean) @ es.eigenvectors.T.astype(np.float64)
+    e64 = es.eigenvectors.astype(np.float64, copy=False)
+    grid_points = x @ e64.T - e64 @ es.mean.astype(np.float64)  # no (M, N) temporary
     if threshold is None:
         if not (np.isfinite(threshold_factor) and threshold_factor > 0):
             raise EigenspaceError(f"threshold_factor must be > 0, got {threshold_factor!r}")

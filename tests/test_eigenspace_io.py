@@ -213,3 +213,17 @@ def test_flattened_images_and_1dof_axis_array(data):
         eigenspace.fit(flat, axes, dims=4, image_shape=(16, 16))
     one = eigenspace.fit(imgs[:7], np.linspace(0, 1, 7), dims=3, density=15)
     assert one.manifold_q.shape == (15, 1) and one.manifold_points.shape == (15, 3)
+
+
+def test_crash_during_save_keeps_old_file(tmp_path, model, monkeypatch):
+    p = model.save(tmp_path / "m.npz")
+    before = p.read_bytes()
+
+    def boom(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez", boom)
+    with pytest.raises(OSError, match="disk full"):
+        model.replace(threshold=0.5).save(p)
+    assert p.read_bytes() == before
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["m.npz"]
