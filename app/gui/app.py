@@ -204,6 +204,7 @@ class App:
         self._last_rgb: NDArray[np.uint8] | None = None
         self._last_box: tuple[float, float, float, float] | None = None
         self._plot_dirty = threading.Event()
+        self._drawing = threading.Event()
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self.scene_view = SceneView(self.server, rig.URDF_PATH)
@@ -243,8 +244,15 @@ class App:
         self.server.stop()
 
     def wait_idle(self, timeout: float = 60.0) -> bool:
-        """Wait until no job runs (for tests and scripts)."""
-        return self.runner.wait_idle(timeout)
+        """Wait until no job runs and the viewer has drawn the last frame (for tests and scripts)."""
+        t_end = time.monotonic() + timeout
+        if not self.runner.wait_idle(timeout):
+            return False
+        while self.slot.pending or self._drawing.is_set():
+            if time.monotonic() > t_end:
+                return False
+            time.sleep(0.01)
+        return True
 
     # =========================================================================== state
     def snapshot(self) -> Snapshot:
@@ -274,10 +282,10 @@ class App:
         for handle in self._settings_handles:
             handle.disabled = not a.settings
         with self._lock:
-            user_disp = self._supports_q_start and not self.random_check.value
+            user_disp = not self.random_check.value
         for handle in self._disp_sliders.values():
             handle.disabled = not (a.enabled("Position") and user_disp)
-        self.random_check.disabled = not a.enabled("Position") or not self._supports_q_start
+        self.random_check.disabled = not a.enabled("Position")
         self.speed_slider.disabled = not a.settings
         self.trials_number.disabled = not a.settings
         self.model_path_text.disabled = not a.settings
@@ -458,11 +466,7 @@ class App:
             self._job_load_scene(cancel)
         progress = self._progress_fn("Learning images")
         t0 = time.perf_counter()
-        acquire = getattr(L, "acquire_images", None)
-        if acquire is not None:
-            images = acquire(cfg, progress=progress, cancel=cancel)
-        else:
-            images = _acquire_images(cfg, progress=progress, cancel=cancel)
+        images = L.acquire_images(cfg, progress=progress, cancel=cancel)
         elapsed = time.perf_counter() - t0
         with self._lock:
             self.state.images = images
@@ -499,14 +503,13 @@ class App:
         from app.experiments import learn as L
 
         t0 = time.perf_counter()
-        fit = getattr(L, "fit_images", None)
-        result = fit(cfg, images) if fit is not None else _fit_images(cfg, images)
+        result = L.fit_images(cfg, images)
         loaded = L.LoadedModel(result.model, cfg, None)
         self._set_model(loaded)
         ev = np.asarray(result.model.explained_variance)
         self._status(
             f"Trained a **{result.model.dims}-D** eigenspace on {len(images)} images in "
-            f"{time.perf_counter() - t0:.1f} s (explains {100 * float(ev[-1] if ev.size else 0):.1f} % "
+            f"{time.perf_counter() - t0:.1f} s (explains {100 * float(ev.sum() if ev.size else 0):.1f} % "
             "of the variance). Next: “Position”."
         )
 
@@ -578,7 +581,7 @@ class App:
             self._notify("No model", "Train or load a model first.", error=True)
             return False
         q_start = None
-        if self._supports_q_start and not self.random_check.value:
+        if not self.random_check.value:
             q_start = np.zeros(4)
             for d, h in self._disp_sliders.items():
                 if d in loaded.config.dofs:
@@ -815,13 +818,10 @@ class App:
                 self.buttons[label] = gui.add_button(label, disabled=True)
 
         with gui.add_folder("Position"):
-            self._supports_q_start = _run_trial_accepts_q_start()
             self.random_check = gui.add_checkbox(
                 "Random displacement",
                 True,
-                hint="off: use the sliders below"
-                if self._supports_q_start
-                else "the engine draws the displacement",
+                hint="off: displace by the sliders below (or drag the gizmo at the desired pose)",
             )
             self._disp_sliders: dict[str, Any] = {}
             for dof, (label, _unit) in DISP_LABELS.items():
@@ -878,17 +878,14 @@ class App:
             self.recon_image = gui.add_image(
                 np.zeros((64, 64), np.uint8), label="Eigenspace reconstruction", format="png"
             )
-        cam_panel.dock_left()
-        cam_panel.set_width(300)
-
         from viser import uplot
 
-        plot_panel = gui.add_panel()
-        with plot_panel.add_tab("Plots"):
+        with cam_panel.add_tab("Plots"):
             self.spectrum_plot = gui.add_uplot(
                 (np.arange(1.0, 3.0), np.zeros(2)),
                 (uplot.Series(label="k"), uplot.Series(label="λk / Σλ", stroke="#3b5bdb", width=2)),
                 title="Eigenvalue spectrum",
+                scales={"x": uplot.Scale(time=False), "y": uplot.Scale(distr=3)},
                 aspect=1.6,
             )
             self.hist_plot = gui.add_uplot(
@@ -900,6 +897,7 @@ class App:
                     ),
                 ),
                 title="Positioning error histogram",
+                scales={"x": uplot.Scale(time=False)},
                 aspect=1.6,
             )
             self.summary_md = gui.add_markdown("No batch yet.")
@@ -914,10 +912,13 @@ class App:
                 tuple(np.zeros(2) for _ in range(len(series))),
                 tuple(series),
                 title="Tracking: desired (dashed) vs actual",
+                scales={"x": uplot.Scale(time=False)},
                 aspect=1.2,
             )
-        plot_panel.dock_left()
-        plot_panel.set_width(360)
+        cam_panel.dock_left()
+        cam_panel.set_width(340)
+        self.server.initial_camera.position = (1.45, -1.35, 1.05)
+        self.server.initial_camera.look_at = (0.45, -0.25, 0.15)
 
     def runner_cancel(self) -> bool:
         """ "Cancel": stop the running job at its next check."""
@@ -1000,6 +1001,7 @@ class App:
             if not self.slot.wait(0.2):
                 self._maybe_plot_tracking(force=False)
                 continue
+            self._drawing.set()
             item = self.slot.take()
             t0 = time.monotonic()
             if item is not None:
@@ -1007,6 +1009,7 @@ class App:
                     self._draw(item)
                 except Exception:
                     log.warning("drawing a frame failed", exc_info=True)
+            self._drawing.clear()
             if t0 >= next_plot:
                 self._maybe_plot_tracking(force=False)
                 next_plot = t0 + 0.25
@@ -1127,52 +1130,3 @@ def _fmt_q(q: NDArray[np.floating], dofs: tuple[str, ...]) -> list[str]:
 
 def _f(v: Any) -> str:
     return "–" if v is None else f"{float(v):.3f}"
-
-
-def _run_trial_accepts_q_start() -> bool:
-    try:
-        from app.experiments import position as pos
-    except ImportError:
-        return False
-    return _accepts(pos.run_trial, "q_start")
-
-
-# ---- engine calls the experiments layer does not (yet) offer split -------------------------
-def _acquire_images(cfg: Any, *, progress: Any, cancel: threading.Event) -> NDArray[np.uint8]:
-    """``app.experiments.learn``'s acquisition step alone (until it exports ``acquire_images``)."""
-    import rig
-    from app.experiments import learn as L
-    from app.experiments.events import Progress
-
-    qs = L.to_full_q(L.grid_points(cfg), cfg.dofs)
-    total = len(qs)
-
-    def _p(done: int, *_: Any) -> None:
-        progress(Progress("acquire", int(done), total))
-
-    return rig.acquire(L.rig_config(cfg), qs, workers=cfg.workers, progress=_p, cancel=cancel)
-
-
-def _fit_images(cfg: Any, images: NDArray[np.uint8]) -> Any:
-    """``app.experiments.learn``'s fit step alone (until it exports ``fit_images``)."""
-    import eigenspace
-    from app.experiments import learn as L
-    from app.experiments.config import config_to_dict
-
-    prefilter = (
-        None
-        if cfg.prefilter is None
-        else {"kind": cfg.prefilter, "sigma_px": cfg.prefilter_sigma_px}
-    )
-    t0 = time.perf_counter()
-    model = eigenspace.fit(
-        images,
-        L.grid_axes(cfg),
-        dims=cfg.dims,
-        order=2,
-        density=cfg.density,
-        prefilter=prefilter,
-        metadata={L.METADATA_KEY: config_to_dict(cfg), "dofs": list(cfg.dofs)},
-        seed=cfg.seed,
-    )
-    return L.LearnResult(model, cfg, None, 0.0, time.perf_counter() - t0)

@@ -58,6 +58,12 @@ class LatestSlot(Generic[T]):
             self._event.clear()
             return value
 
+    @property
+    def pending(self) -> bool:
+        """A value waits to be taken."""
+        with self._lock:
+            return self._has
+
     def wait(self, timeout: float | None = None) -> bool:
         """Wait until a value is available; True if one is."""
         return self._event.wait(timeout)

@@ -1,0 +1,211 @@
+"""The GUI's wiring against a real viser server and the real rig, without a browser.
+
+Handlers are called as the buttons' callbacks would call them; each test
+checks the state the experiment layer leaves behind and which buttons are
+enabled then.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.gui.app import App, GuiOptions
+from app.gui.state import BUTTONS
+
+SMALL = GuiOptions(scene="pcb", grid=5, window_px=32, dims=4, workers=1, trials=4, view_hz=30.0)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def app() -> Iterator[App]:
+    a = App(SMALL, port=_free_port())
+    try:
+        assert a.wait_idle(60), "the default scene never loaded"
+        yield a
+    finally:
+        a.stop()
+
+
+def _enabled(app: App) -> dict[str, bool]:
+    return {label: not app.buttons[label].disabled for label in BUTTONS}
+
+
+def _collect_and_train(app: App) -> None:
+    assert app.on_collect()
+    assert app.wait_idle(60)
+    assert app.on_train()
+    assert app.wait_idle(60)
+    assert not app.state.errors, app.state.errors
+
+
+def test_starts_with_the_default_scene_and_only_sensible_buttons(app: App) -> None:
+    assert app.world is not None and app.world.config.scene == "pcb"
+    assert app.state.phase == "idle"
+    assert "pcb" in app.status_md.content
+    enabled = _enabled(app)
+    assert enabled["Collect learning images"] and enabled["Load model"]
+    for label in (
+        "Train",
+        "Position",
+        "Run 1000 trials",
+        "Save model",
+        "Start tracking",
+        "Stop tracking",
+        "Cancel",
+    ):
+        assert not enabled[label], label
+    # The robot and the camera are in the 3-D scene at once.
+    assert app.scene_view.frustum is not None
+    assert app.scene_view.robot is not None
+
+
+def test_collect_train_position_run_through_the_experiment_layer(app: App) -> None:
+    from app.experiments.learn import grid_points
+
+    assert app.on_collect()
+    assert app.wait_idle(60)
+    images = app.state.images
+    assert images is not None and images.shape == (25, 32, 32) and images.dtype == np.uint8
+    cfg = app.state.images_config
+    assert cfg.grid == (5, 5) and cfg.window_px == 32 and cfg.dofs == ("x", "y")
+    assert app.scene_view.grid_points is not None
+    assert len(grid_points(cfg)) == 25
+    assert _enabled(app)["Train"] and not _enabled(app)["Position"]
+
+    assert app.on_train()
+    assert app.wait_idle(60)
+    model = app.state.loaded.model
+    assert model.dims == 4 and model.image_shape == (32, 32)
+    _k, frac = app.spectrum_plot.data
+    np.testing.assert_allclose(frac, model.eigenvalues / model.eigenvalues.sum())
+    assert app.scene_view.eigen_view is not None
+    e = _enabled(app)
+    assert e["Position"] and e["Run 1000 trials"] and e["Save model"]
+    assert not e["Start tracking"], "pcb has no turntable"
+
+    assert app.on_position()
+    assert app.wait_idle(60)
+    text = app.status_md.content
+    assert "Estimate:" in text and "Error after" in text and " mm" in text, text
+    assert app.state.trial_index == 1
+
+
+def test_position_to_a_displacement_set_with_the_sliders(app: App) -> None:
+    _collect_and_train(app)
+    app.random_check.value = False
+    app.buttons["Position"]  # exists
+    app._disp_sliders["x"].value = 2.0
+    app._disp_sliders["y"].value = -1.5
+    assert app.on_position()
+    assert app.wait_idle(60)
+    assert "Start: x = +2.000 mm, y = -1.500 mm" in app.status_md.content, app.status_md.content
+
+
+def test_batch_fills_the_histogram_and_summary(app: App) -> None:
+    _collect_and_train(app)
+    assert app.on_batch()
+    assert app.wait_idle(120)
+    assert not app.state.errors, app.state.errors
+    report = app.state.batch_json
+    assert report is not None and report["trials"] == 4
+    _x, y = app.hist_plot.data
+    acted = report["acted"]
+    # The stepped histogram holds each count twice.
+    assert y[1::2].sum() == pytest.approx(acted)
+    assert "4 trials" in app.summary_md.content
+
+
+def test_one_job_at_a_time_cancel_and_errors_never_stop_the_server(
+    app: App, tmp_path: Path
+) -> None:
+    # A long collection (15 x 15), cancelled soon after it starts.
+    app.grid_number.value = 15
+    assert app.on_collect()
+    assert not app.on_train(), "a second job must be refused while one runs"
+    deadline = time.monotonic() + 10
+    while app.state.phase != "collecting" and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert _enabled(app)["Cancel"] and not _enabled(app)["Collect learning images"]
+    assert app.runner_cancel()
+    assert app.wait_idle(60)
+    assert app.state.images is None
+    assert "cancelled" in app.status_md.content
+    # An error (a missing model file) becomes a message; the server carries on.
+    app.model_path_text.value = str(tmp_path / "missing.npz")
+    assert app.on_load()
+    assert app.wait_idle(30)
+    assert any("Load model" in e and "missing.npz" in e for e in app.state.errors), app.state.errors
+    app.grid_number.value = 5
+    assert app.on_collect()
+    assert app.wait_idle(60)
+    assert app.state.images is not None and len(app.state.images) == 25
+
+
+def test_save_and_load_round_trip(app: App, tmp_path: Path) -> None:
+    _collect_and_train(app)
+    path = tmp_path / "gui-model.npz"
+    app.model_path_text.value = str(path)
+    assert app.on_save()
+    assert app.wait_idle(30)
+    assert path.is_file()
+    before = app.state.loaded
+    app.state.loaded = None
+    assert app.on_load()
+    assert app.wait_idle(30)
+    after = app.state.loaded
+    assert after is not None and after.config == before.config
+    np.testing.assert_allclose(after.model.eigenvalues, before.model.eigenvalues)
+    assert _enabled(app)["Position"]
+
+
+def test_scene_change_reloads_the_world_and_defaults(app: App) -> None:
+    import rig
+
+    _collect_and_train(app)
+    app.scene_dropdown.value = "hole-slot"  # as if chosen in the page
+    app._on_scene_change()
+    assert app.wait_idle(60)
+    assert app.world.config.scene == "hole-slot"
+    d = rig.scene_defaults("hole-slot")
+    assert app._range_sliders["theta"].visible and app.dims_number.value == d.dims
+    assert app.state.loaded is None and app.state.images is None
+    assert not _enabled(app)["Position"]
+
+
+def test_view_thread_drops_frames_rather_than_queueing(app: App) -> None:
+    from app.gui.app import LiveFrame
+    from app.gui.scene_view import ViewFrame
+
+    taken_before = app.slot.n_taken
+    t0 = time.perf_counter()
+    for _ in range(2000):
+        app.slot.put(LiveFrame(ViewFrame()))
+    put_s = time.perf_counter() - t0
+    time.sleep(0.3)
+    assert put_s < 0.5, f"offering frames must not wait on the viewer ({put_s:.3f} s)"
+    assert app.slot.n_dropped > 1000
+    assert app.slot.n_taken - taken_before < 100
+
+
+def test_worker_owns_the_world() -> None:
+    a = App(SMALL, port=_free_port())
+    try:
+        assert a.wait_idle(60)
+        with pytest.raises(RuntimeError, match="owned by the thread"):
+            a.world.window()  # from the test thread: refused by the rig
+        assert a.runner.thread is not threading.current_thread()
+    finally:
+        a.stop()
