@@ -39,7 +39,7 @@ def default_density(m: int) -> int:
     return DEFAULT_DENSITY.get(m, max(3, round(2e5 ** (1.0 / m))))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Location:
     """Where an image lies on the manifold (eq. 14-15).
 

@@ -29,7 +29,7 @@ PcaMethod = Literal["auto", "gram", "randomized"]
 RANDOMIZED_MIN_IMAGES = 10_000
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Eigenspace:
     """The result of :func:`pca`.
 

@@ -61,7 +61,7 @@ def nearest_exhaustive(
     return i, float(np.linalg.norm(points[i] - f))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Refinement:
     """Result of :func:`refine`.
 

@@ -287,19 +287,20 @@ def test_large_m_uses_randomized_float32():
 @settings(max_examples=30, deadline=None)
 @given(
     m=st.integers(1, 3),
+    order=st.integers(1, 3),
     seed=st.integers(0, 1000),
     u=st.lists(st.floats(0.0, 1.0), min_size=3, max_size=3),
 )
-def test_spline_jet_matches_scipy(m, seed, u):
+def test_spline_jet_matches_scipy(m, order, seed, u):
     rng = np.random.default_rng(seed)
     axes = [np.cumsum(rng.uniform(0.5, 1.5, 4 + a)) for a in range(m)]
     vals = rng.standard_normal((*(len(a) for a in axes), 3))
-    spl = SplineManifold.interpolate(axes, vals, 2)
+    spl = SplineManifold.interpolate(axes, vals, order)
     grid = syn.grid(*axes)
     np.testing.assert_allclose(spl.evaluate(grid), vals.reshape(-1, 3), atol=1e-10)
     q = np.array([a[0] + ui * (a[-1] - a[0]) for a, ui in zip(axes, u, strict=False)])
     jet = spl.jet(q)
-    ref = NdBSpline(spl.knots, spl.coefficients, 2)
+    ref = NdBSpline(spl.knots, spl.coefficients, order)
     np.testing.assert_allclose(jet[0], ref(q[None])[0], atol=1e-10)
     for a in range(m):
         nu = np.eye(m, dtype=int)[a]
@@ -358,3 +359,20 @@ def test_bench_runs_and_reports_targets(capsys):
     assert figures == {"mean_err_px", "max_err_px", "locate_ms"}
     assert out["2dof"]["mean_err_px"] < 0.05
     assert bench.run(parser.parse_args(["--trials", "0"])) == 2
+
+
+@settings(max_examples=20, deadline=None)
+@given(m=st.integers(8, 40), n=st.integers(20, 60), k=st.integers(1, 6), seed=st.integers(0, 10_000))
+def test_pca_properties(m, n, k, seed):
+    from eigenspace.pca import pca
+
+    k = min(k, m - 2)
+    rng = np.random.default_rng(seed)
+    x = rng.standard_normal((m, n)) + 3.0
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    es = pca(x, k, method="gram")
+    np.testing.assert_allclose(es.eigenvectors @ es.eigenvectors.T, np.eye(k), atol=1e-9)
+    assert np.all(np.diff(es.eigenvalues) <= 1e-12)
+    s = np.linalg.svd(x - x.mean(axis=0), compute_uv=False)
+    np.testing.assert_allclose(es.eigenvalues, s[:k] ** 2, rtol=1e-8)
+    assert es.total_variance == pytest.approx(float(np.sum(s**2)), rel=1e-10)
