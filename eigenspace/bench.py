@@ -201,6 +201,31 @@ def bench_3dof(trials: int, calls: int, seed: int) -> dict[str, Any]:
     }
 
 
+def bench_large(trials: int, seed: int) -> dict[str, Any]:
+    """M = 10^4 learning images (100 x 100 grid, 64 x 64 window): the float32 randomised PCA."""
+    spec = syn.texture_spectrum(128, seed=seed + 20, blur_px=1.5)
+    ax = np.linspace(-8.0, 8.0, 100)
+    learn = syn.to_sensor(
+        syn.shifted_windows(spec, syn.grid(ax, ax), 64), noise_sigma=2.0, seed=seed + 21
+    )
+    t0 = time.perf_counter()
+    model = fit(learn, [ax, ax], dims=15, density=251)
+    fit_s = time.perf_counter() - t0
+    rng = np.random.default_rng(seed + 22)
+    q_true = rng.uniform(-8.0, 8.0, (trials, 2))
+    test = syn.to_sensor(syn.shifted_windows(spec, q_true, 64), noise_sigma=2.0, seed=seed + 23)
+    err = np.linalg.norm(_errors(model, test, q_true)["refined"], axis=1)
+    return {
+        "case": "large",
+        "images": len(learn),
+        "pca": "randomized float32" if model._eigenvectors.dtype == np.float32 else "gram float64",
+        "fit_s": fit_s,
+        "mean_err_px": float(err.mean()),
+        "max_err_px": float(err.max()),
+        "trials": trials,
+    }
+
+
 #: (case, key, comparison, target, unit)
 TARGETS = [
     ("2dof", "mean_err_px", "<=", 0.025, "px"),
@@ -233,7 +258,7 @@ def format_table(results: dict[str, Any]) -> str:
     extra = [
         "dense_mean_err_px", "dense_max_err_px", "dense_mean_err_deg", "mean_iterations",
         "in_range_fraction", "locate_no_refine_ms", "locate_exhaustive_ms", "project_ms",
-        "nearest_index_ms", "nearest_exhaustive_ms", "max_err_deg", "fit_s", "manifold_points", "trials",
+        "nearest_index_ms", "nearest_exhaustive_ms", "max_err_deg", "fit_s", "manifold_points", "images", "trials",
     ]  # fmt: skip
     for case in ("2dof", "3dof"):
         if case not in results:
@@ -241,6 +266,11 @@ def format_table(results: dict[str, Any]) -> str:
         for key in extra:
             if key in results[case]:
                 lines.append(f"{case:5} {key:24} {results[case][key]:12.4f}")
+    if "large" in results:
+        r = results["large"]
+        lines.append(f"large {'pca':24} {r['pca']:>12}")
+        for key in ("images", "fit_s", "mean_err_px", "max_err_px", "trials"):
+            lines.append(f"large {key:24} {r[key]:12.4f}")
     return "\n".join(lines)
 
 
@@ -255,9 +285,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="texture and noise seed")
     parser.add_argument(
         "--case",
-        choices=("all", "2dof", "3dof"),
+        choices=("all", "2dof", "3dof", "large"),
         default="all",
-        help="which case to run (default all)",
+        help="which case to run (default all; 'large' fits 10^4 images with the randomised PCA)",
     )
     parser.add_argument(
         "--json", nargs="?", const="-", default=None, metavar="PATH",
@@ -279,6 +309,8 @@ def run(args: argparse.Namespace) -> int:
         results["2dof"] = bench_2dof(args.trials, args.calls, args.seed)
     if args.case in ("all", "3dof"):
         results["3dof"] = bench_3dof(max(1, args.trials // 2), max(1, args.calls // 2), args.seed)
+    if args.case in ("all", "large"):
+        results["large"] = bench_large(max(1, args.trials // 4), args.seed)
     for case, key, op, target, unit in TARGETS:
         if case in results:
             v = results[case][key]
