@@ -362,7 +362,9 @@ def test_bench_runs_and_reports_targets(capsys):
 
 
 @settings(max_examples=20, deadline=None)
-@given(m=st.integers(8, 40), n=st.integers(20, 60), k=st.integers(1, 6), seed=st.integers(0, 10_000))
+@given(
+    m=st.integers(8, 40), n=st.integers(20, 60), k=st.integers(1, 6), seed=st.integers(0, 10_000)
+)
 def test_pca_properties(m, n, k, seed):
     from eigenspace.pca import pca
 
