@@ -1,0 +1,664 @@
+"""``eigenservo bench peers``: the eigenspace against the baselines, same images, one run.
+
+For each scene (pcb, hole-slot and a user-mesh scene written here with
+trimesh), learn the scene once through the experiments layer
+(``acquire_images`` + ``fit_images``: ``rig.acquire`` then ``eigenspace.fit``),
+then run every method on the same random trials rendered by the rig:
+
+- ``eigenspace`` -- ``model.locate`` (no calibration);
+- ``template`` -- nearest learning image by normalised correlation (no calibration);
+- ``phase_correlation`` -- ``cv2.phaseCorrelate`` + Hanning window, translation only;
+- ``ecc`` -- ``cv2.findTransformECCMultiScale``, Euclidean;
+- ``photometric`` -- closed-loop photometric servoing (renders after every move).
+
+The registration baselines get the TRUE pixel scale (``world.metres_per_pixel``)
+and the true image/robot axis mapping and rotation centre computed from the
+rig's camera and tool poses, an advantage the eigenspace does not need.
+
+Trials: ``1 - out_of_range_fraction`` of them uniform in the learned box, the
+rest with one dof 1.3-1.6 half ranges out.  Errors (mm, deg) are over the
+in-range trials with an estimate; a trial "converges or is correctly
+flagged" when it is in range, flagged ok and within ``tolerance_mm`` /
+``tolerance_deg``, or out of range and flagged not ok.  Estimate times are
+per image; for photometric servoing they are the computation of a whole
+servo run excluding the renders, and ``iterations`` counts its moves.
+
+Also the scaling table: locate time against manifold size (1e3 .. 1e6 dense
+points) for exhaustive search, a KD-tree alone and what the eigenspace ships
+(KD-tree + refinement on the spline).
+
+Run ``python -m app.peers.bench --quick --json out.json`` (or ``eigenservo bench peers``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.peers.base import Estimate
+from app.peers.calibration import Calibration
+from app.peers.eigen import EigenspaceEstimator
+from app.peers.photometric import PhotometricServo
+from app.peers.registration import ECCAlignment, PhaseCorrelation
+from app.peers.template import TemplateMatcher
+
+METHODS = ("eigenspace", "template", "phase_correlation", "ecc", "photometric")
+BENCH_SCENES = ("pcb", "hole-slot", "mesh")
+SCALING_METHODS = ("exhaustive", "kdtree", "eigenspace")
+
+
+@dataclass(frozen=True)
+class PeersBenchConfig:
+    """What ``bench peers`` runs.
+
+    Attributes
+    ----------
+    scenes : tuple of str
+        Among "pcb", "hole-slot", "socket", "mesh" (the user-mesh scene).
+    trials : int
+        Trials per scene (shared by every method).
+    out_of_range_fraction : float
+        Fraction of trials displaced beyond the learned range.
+    seed : int
+        Seed of the trial displacements.
+    grid : int or None
+        Learning samples per dof (None: the scene's default, as the paper).
+    window_px : int or None
+        Window side (None: the scene's default).
+    tolerance_mm, tolerance_deg : float
+        A trial converges when its errors are within these.
+    photometric_max_iterations : int
+        Moves before photometric servoing gives up.
+    scaling_points : tuple of int
+        Dense manifold sizes of the scaling table (empty: no table).
+    scaling_queries : int
+        Images timed per size.
+    """
+
+    scenes: tuple[str, ...] = BENCH_SCENES
+    trials: int = 200
+    out_of_range_fraction: float = 0.2
+    seed: int = 0
+    grid: int | None = None
+    window_px: int | None = None
+    tolerance_mm: float = 1.0
+    tolerance_deg: float = 1.0
+    photometric_max_iterations: int = 50
+    scaling_points: tuple[int, ...] = (10**3, 10**4, 10**5, 10**6)
+    scaling_queries: int = 100
+    workers: int | None = None
+    log: Callable[[str], None] = field(default=lambda msg: None, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        bad = [s for s in self.scenes if s not in ("pcb", "hole-slot", "socket", "mesh")]
+        if bad or not self.scenes:
+            raise ValueError(
+                f"scenes must be among pcb, hole-slot, socket, mesh; got {self.scenes}"
+            )
+        if self.trials < 1:
+            raise ValueError(f"trials must be >= 1, got {self.trials}")
+        if not 0.0 <= self.out_of_range_fraction < 1.0:
+            raise ValueError(
+                f"out_of_range_fraction must be in [0, 1), got {self.out_of_range_fraction}"
+            )
+        if self.grid is not None and self.grid < 3:
+            raise ValueError(f"grid must be >= 3, got {self.grid}")
+        if any(p < 8 for p in self.scaling_points):
+            raise ValueError(f"scaling_points must be >= 8 each, got {self.scaling_points}")
+
+
+def quick_config(**overrides: Any) -> PeersBenchConfig:
+    """The ``--quick`` preset: the paper's grids, fewer trials, a shorter scaling table."""
+    base: dict[str, Any] = {"trials": 25, "scaling_queries": 30}
+    base.update(overrides)
+    return PeersBenchConfig(**base)
+
+
+# --------------------------------------------------------------------- scenes
+def write_demo_mesh(directory: str | Path, seed: int = 0) -> tuple[Path, Path]:
+    """Write a small textured user mesh (OBJ + PNG texture) for the "mesh" scene.
+
+    A 7 x 7 x 1 cm block carrying a raised cross and a round boss (3-D relief
+    for the hand light), with a random texture of blobs and strokes mapped
+    by the rig's planar UVs.
+
+    Returns
+    -------
+    (mesh_path, texture_path)
+    """
+    import cv2
+    import trimesh
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    base = trimesh.creation.box(extents=(0.07, 0.07, 0.01))
+    base.apply_translation((0, 0, 0.005))
+    bar1 = trimesh.creation.box(extents=(0.05, 0.008, 0.004))
+    bar1.apply_translation((0.004, -0.003, 0.012))
+    bar2 = trimesh.creation.box(extents=(0.008, 0.04, 0.004))
+    bar2.apply_translation((-0.006, 0.002, 0.012))
+    boss = trimesh.creation.cylinder(radius=0.006, height=0.006, sections=48)
+    boss.apply_translation((0.012, 0.011, 0.013))
+    mesh = trimesh.util.concatenate([base, bar1, bar2, boss])
+    mesh_path = d / "demo_part.obj"
+    mesh.export(mesh_path)
+    rng = np.random.default_rng(seed)
+    tex = np.full((512, 512, 3), 150, np.uint8)
+    for _ in range(160):
+        c = tuple(int(v) for v in rng.integers(20, 235, 3))
+        x, y = (int(v) for v in rng.integers(0, 512, 2))
+        if rng.random() < 0.5:
+            cv2.circle(tex, (x, y), int(rng.integers(3, 22)), c, -1)
+        else:
+            x2, y2 = (int(v) for v in rng.integers(0, 512, 2))
+            cv2.line(tex, (x, y), (x2, y2), c, int(rng.integers(1, 5)))
+    tex = cv2.GaussianBlur(tex, (3, 3), 0.8)
+    texture_path = d / "demo_part.png"
+    cv2.imwrite(str(texture_path), tex)
+    return mesh_path, texture_path
+
+
+def _learn_config(scene: str, cfg: PeersBenchConfig, mesh: tuple[Path, Path] | None) -> Any:
+    import rig
+    from app import experiments as ex
+
+    overrides: dict[str, Any] = {"window_px": cfg.window_px, "workers": cfg.workers}
+    if scene == "mesh":
+        if mesh is None:
+            raise ValueError("the mesh scene needs a mesh")
+        d = rig.scene_defaults("mesh")
+        kw: dict[str, Any] = {
+            "scene": "mesh",
+            "dofs": tuple(d.dofs),
+            "half_range": tuple(d.half_range),
+            "grid": (cfg.grid or d.grid,) * len(d.dofs),
+            "window_px": cfg.window_px or d.window_px,
+            "dims": min(d.dims, (cfg.grid or d.grid) ** len(d.dofs) - 1),
+            "mesh_path": str(mesh[0]),
+            "texture_path": str(mesh[1]),
+            "workers": cfg.workers,
+        }
+        return ex.LearnConfig(**kw)
+    d = rig.scene_defaults(scene)
+    if cfg.grid is not None:
+        overrides["grid"] = (cfg.grid,) * len(d.dofs)
+        overrides["dims"] = min(d.dims, cfg.grid ** len(d.dofs) - 1)
+    return ex.learn_config_for_scene(scene, **overrides)
+
+
+def calibration_from_world(world: Any, window_px: int) -> Calibration:
+    """The TRUE calibration of the window at q = 0, from the rig's camera and tool poses.
+
+    ``P`` comes from the camera orientation (OpenCV frame: image u along
+    camera x, v along camera y), the scale from ``world.metres_per_pixel()``
+    and the rotation centre from projecting the tool axis (the axis theta
+    turns about) into the window.  Call with the hand at q = 0.
+    """
+    from scipy.spatial.transform import Rotation
+
+    from rig.frames import wxyz_to_xyzw
+
+    cam = world.camera()
+    s = float(world.metres_per_pixel())
+    R = Rotation.from_quat(wxyz_to_xyzw(cam.wxyz)).as_matrix()  # columns: camera axes in world
+    P = R[:2, :2].T  # world (x, y) -> camera (x, y) for horizontal vectors
+    look = np.asarray(cam.position) + R[:, 2] * s * cam.fx  # window centre on the object plane
+    tool_xy = np.asarray(world.tool_pose())[:2]
+    # window pixel indices: the window is cropped around the principal point
+    pp = np.array(
+        [
+            cam.cx - round(cam.cx - window_px / 2) - 0.5,
+            cam.cy - round(cam.cy - window_px / 2) - 0.5,
+        ]
+    )
+    centre = pp + P @ (tool_xy - look[:2]) / s
+    U, _, Vt = np.linalg.svd(P)
+    return Calibration(metres_per_pixel=s, P_image_world=U @ Vt, centre_px=centre)
+
+
+# --------------------------------------------------------------------- trials
+def sample_trials(
+    half_range: Sequence[float], n: int, out_of_range_fraction: float, rng: np.random.Generator
+) -> list[tuple[np.ndarray, bool]]:
+    """Trial displacements (m,) and whether each lies inside the learned box."""
+    half = np.asarray(half_range, dtype=float)
+    n_out = int(round(n * out_of_range_fraction))
+    out: list[tuple[np.ndarray, bool]] = []
+    for i in range(n):
+        q = rng.uniform(-1.0, 1.0, half.size) * half
+        inside = i >= n_out
+        if not inside:
+            k = int(rng.integers(half.size))
+            q[k] = rng.choice([-1.0, 1.0]) * rng.uniform(1.3, 1.6) * half[k]
+        out.append((q, inside))
+    order = rng.permutation(n)
+    return [out[i] for i in order]
+
+
+@dataclass
+class _Record:
+    in_range: bool
+    ok: bool
+    err_mm: float = math.nan
+    err_deg: float = math.nan
+    ms: float = math.nan
+    iterations: int | None = None
+
+
+def _errors(est: Estimate, q_true: np.ndarray, dofs: Sequence[str]) -> tuple[float, float]:
+    d = np.asarray(est.q, dtype=float) - q_true
+    idx = {n: i for i, n in enumerate(dofs)}
+    trans = [d[idx[k]] for k in ("x", "y", "z") if k in idx]
+    err_mm = float(np.hypot.reduce(trans)) * 1e3 if trans else math.nan
+    err_deg = float(abs(np.degrees(d[idx["theta"]]))) if "theta" in idx else math.nan
+    return err_mm, err_deg
+
+
+def _stats(values: Sequence[float]) -> dict[str, float | None]:
+    v = np.asarray([x for x in values if np.isfinite(x)], dtype=float)
+    if v.size == 0:
+        return {"mean": None, "p95": None, "max": None}
+    return {"mean": float(v.mean()), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+
+
+def _summarise(records: list[_Record], cfg: PeersBenchConfig) -> dict[str, Any]:
+    inside = [r for r in records if r.in_range]
+    good = 0
+    for r in records:
+        if r.in_range:
+            rot_ok = not np.isfinite(r.err_deg) or r.err_deg <= cfg.tolerance_deg
+            good += bool(r.ok and np.isfinite(r.err_mm) and r.err_mm <= cfg.tolerance_mm and rot_ok)
+        else:
+            good += not r.ok
+    ms = np.asarray([r.ms for r in records if np.isfinite(r.ms)])
+    out: dict[str, Any] = {
+        "translation_error_mm": _stats([r.err_mm for r in inside]),
+        "rotation_error_deg": _stats([r.err_deg for r in inside]),
+        "estimate_ms": {
+            "median": float(np.median(ms)) if ms.size else None,
+            "p95": float(np.percentile(ms, 95)) if ms.size else None,
+        },
+        "converged_fraction": good / len(records),
+        "trials": len(records),
+        "in_range_trials": len(inside),
+        "no_estimate": sum(1 for r in inside if not np.isfinite(r.err_mm)),
+        "out_of_range_flagged": sum(1 for r in records if not r.in_range and not r.ok),
+        "out_of_range_trials": sum(1 for r in records if not r.in_range),
+    }
+    its = [r.iterations for r in records if r.iterations is not None]
+    if its:
+        out["iterations"] = {
+            "median": float(np.median(its)),
+            "p95": float(np.percentile(its, 95)),
+            "max": int(max(its)),
+        }
+    return out
+
+
+@dataclass
+class SceneRun:
+    """One scene's results plus what the scaling table reuses."""
+
+    methods: dict[str, dict[str, Any]]
+    learn_config: Any
+    images: np.ndarray
+    query_images: list[np.ndarray]
+    calibration: Calibration
+    learn_s: float
+
+
+def bench_scene(
+    scene: str, cfg: PeersBenchConfig, mesh: tuple[Path, Path] | None = None
+) -> SceneRun:
+    """Learn ``scene`` and run every method on the same trials; see the module docstring."""
+    import rig
+    from app import experiments as ex
+    from app.experiments.learn import rig_config, to_full_q
+
+    lc = _learn_config(scene, cfg, mesh)
+    dofs = tuple(lc.dofs)
+    cfg.log(f"[{scene}] acquiring {lc.n_images} learning images ({lc.window_px} px)...")
+    t0 = time.perf_counter()
+    images = ex.acquire_images(lc)
+    acquire_s = time.perf_counter() - t0
+    learned = ex.fit_images(lc, images, acquire_s=acquire_s)
+    model = learned.model
+    qs = ex.grid_points(lc)
+    half = np.asarray(lc.half_range)
+    rng = np.random.default_rng([cfg.seed, len(scene)])
+    trials = sample_trials(half, cfg.trials, cfg.out_of_range_fraction, rng)
+    records: dict[str, list[_Record]] = {m: [] for m in METHODS}
+    queries: list[np.ndarray] = []
+    with rig.World(rig_config(lc)) as world:
+        world.move_to(to_full_q(np.zeros(len(dofs)), dofs))
+        desired = world.window()
+        cal = calibration_from_world(world, lc.window_px)
+        kw = {"dofs": dofs, "calibration": cal, "half_range": tuple(half)}
+        one_shot = {
+            "eigenspace": EigenspaceEstimator(model, dofs=dofs),
+            "template": TemplateMatcher(images, qs, dofs=dofs),
+            "phase_correlation": PhaseCorrelation(desired, **kw),
+            "ecc": ECCAlignment(desired, **kw),
+        }
+        servo = PhotometricServo(
+            images,
+            qs,
+            desired,
+            dofs=dofs,
+            half_range=tuple(half),
+            max_iterations=cfg.photometric_max_iterations,
+        )
+        cfg.log(f"[{scene}] {cfg.trials} trials x {len(METHODS)} methods...")
+        for i, (q_true, inside) in enumerate(trials):
+            q4 = to_full_q(q_true, dofs)
+            try:
+                world.move_to(q4)
+            except rig.Unreachable:
+                continue
+            image = world.window()
+            if inside and len(queries) < cfg.scaling_queries:
+                queries.append(image)
+            for name, est in one_shot.items():
+                t1 = time.perf_counter()
+                e = est.estimate(image)
+                ms = (time.perf_counter() - t1) * 1e3
+                err_mm, err_deg = _errors(e, q_true, dofs)
+                records[name].append(_Record(inside, e.ok, err_mm, err_deg, ms))
+            e = _servo(servo, world, q4, image, dofs, to_full_q)
+            err_mm, err_deg = _errors(e, q_true, dofs)
+            ms = float(e.info.get("compute_s", math.nan)) * 1e3
+            its = int(e.info.get("iterations", 0))
+            records["photometric"].append(_Record(inside, e.ok, err_mm, err_deg, ms, its))
+            if (i + 1) % max(1, cfg.trials // 5) == 0:
+                cfg.log(f"[{scene}]   {i + 1}/{cfg.trials} trials")
+    methods = {m: _summarise(records[m], cfg) for m in METHODS}
+    methods["phase_correlation"]["note"] = "translation only (theta not estimated)"
+    for m in ("phase_correlation", "ecc", "photometric"):
+        methods[m]["given_true_calibration"] = m != "photometric"
+    methods["photometric"]["note"] = (
+        "closed loop: error is the residual after servoing; estimate_ms excludes renders"
+    )
+    return SceneRun(methods, lc, images, queries, cal, learned.learn_s)
+
+
+def _servo(
+    servo: PhotometricServo, world: Any, q4: np.ndarray, image: np.ndarray, dofs, to_full_q
+) -> Estimate:
+    import rig
+
+    state = {"cmd": q4.copy()}
+
+    def move(dq: np.ndarray) -> np.ndarray:
+        state["cmd"] = state["cmd"] + to_full_q(dq, dofs)
+        world.move_to(state["cmd"])
+        return world.window()
+
+    try:
+        return servo.servo(image, move)
+    except rig.Unreachable as exc:
+        return Estimate(
+            q=np.full(len(dofs), np.nan), ok=False, info={"reason": f"unreachable: {exc}"}
+        )
+
+
+# --------------------------------------------------------------------- scaling
+def scaling_table(run: SceneRun, cfg: PeersBenchConfig) -> list[dict[str, Any]]:
+    """Locate time vs manifold size for exhaustive search, KD-tree and the shipped method."""
+    import eigenspace
+    from app.experiments.learn import grid_axes
+
+    lc = run.learn_config
+    m = len(lc.dofs)
+    rows: list[dict[str, Any]] = []
+    queries = run.query_images or [run.images[len(run.images) // 2]]
+    prefilter = (
+        None if lc.prefilter is None else {"kind": lc.prefilter, "sigma_px": lc.prefilter_sigma_px}
+    )
+    for target in cfg.scaling_points:
+        per_axis = max(2, int(round(target ** (1.0 / m))))
+        cfg.log(f"[scaling] fitting a manifold of {per_axis**m} points...")
+        model = eigenspace.fit(
+            run.images, grid_axes(lc), dims=lc.dims, density=per_axis, prefilter=prefilter
+        )
+        points = int(model.manifold_points.shape[0])
+        calls = {
+            "exhaustive": lambda im, mo=model: mo.locate(im, search="exhaustive", refine=False),
+            "kdtree": lambda im, mo=model: mo.locate(im, search="index", refine=False),
+            "eigenspace": lambda im, mo=model: mo.locate(im),
+        }
+        for name, call in calls.items():
+            call(queries[0])  # warm-up
+            times = []
+            for im in queries:
+                t0 = time.perf_counter()
+                call(im)
+                times.append((time.perf_counter() - t0) * 1e3)
+            rows.append({"points": points, "method": name, "locate_ms": float(np.median(times))})
+        del model
+    return rows
+
+
+# --------------------------------------------------------------------- targets
+def targets(result: dict[str, Any]) -> list[tuple[str, bool | None, str]]:
+    """The issue's targets, each as (description, met or None if not measured, detail)."""
+    out: list[tuple[str, bool | None, str]] = []
+    scenes = result["scenes"]
+
+    def mean(scene: str, m: str) -> float | None:
+        return scenes[scene][m]["translation_error_mm"]["mean"]
+
+    def med_ms(scene: str, m: str) -> float | None:
+        return scenes[scene][m]["estimate_ms"]["median"]
+
+    if "hole-slot" in scenes:
+        e = mean("hole-slot", "eigenspace")
+        for m in ("ecc", "phase_correlation"):
+            b = mean("hole-slot", m)
+            ok = None if e is None else (b is None or e < b)
+            out.append(
+                (f"hole-slot: eigenspace more accurate than {m}", ok, f"{_f(e)} vs {_f(b)} mm")
+            )
+        re, rb = (
+            scenes["hole-slot"][m]["rotation_error_deg"]["mean"] for m in ("eigenspace", "ecc")
+        )
+        out.append(
+            (
+                "hole-slot: eigenspace rotation more accurate than ecc",
+                None if re is None else (rb is None or re < rb),
+                f"{_f(re)} vs {_f(rb)} deg",
+            )
+        )
+        te, tb = med_ms("hole-slot", "eigenspace"), med_ms("hole-slot", "ecc")
+        ratio = None if not te or tb is None else tb / te
+        out.append(
+            (
+                "hole-slot: eigenspace >= 10x faster than ecc",
+                None if ratio is None else ratio >= 10,
+                f"{_f(ratio)}x",
+            )
+        )
+    if "pcb" in scenes:
+        e = mean("pcb", "eigenspace")
+        base = {m: mean("pcb", m) for m in METHODS[1:] if mean("pcb", m) is not None}
+        if base and e is not None:
+            best = min(base, key=lambda k: base[k])  # type: ignore[arg-type, return-value]
+            out.append(
+                (
+                    f"pcb: eigenspace within 2x of the best baseline ({best})",
+                    e <= 2 * base[best],
+                    f"{_f(e)} vs {_f(base[best])} mm",
+                )
+            )
+            te, tb = med_ms("pcb", "eigenspace"), med_ms("pcb", best)
+            ratio = None if not te or tb is None else tb / te
+            out.append(
+                (
+                    f"pcb: eigenspace >= 10x faster than {best}",
+                    None if ratio is None else ratio >= 10,
+                    f"{_f(ratio)}x",
+                )
+            )
+    rows = [r for r in result["scaling"] if r["method"] == "eigenspace"]
+    if rows:
+        by = {r["points"]: r["locate_ms"] for r in rows}
+        lo = min(by, key=lambda p: abs(math.log10(p) - 4))
+        hi = max(by)
+        if hi > lo:
+            ratio = by[hi] / by[lo]
+            out.append(
+                (
+                    f"locate time x{ratio:.2f} from {lo} to {hi} points (target <= 3x, 1e4 -> 1e6)",
+                    ratio <= 3 if hi >= 10**6 and abs(math.log10(lo) - 4) < 0.1 else None,
+                    f"{by[lo]:.3f} -> {by[hi]:.3f} ms",
+                )
+            )
+    return out
+
+
+def _f(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.3g}"
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """The human-readable tables (per scene, scaling, targets)."""
+    lines = [
+        "Baselines phase_correlation / ecc are GIVEN the true pixel scale and image/robot axis",
+        "mapping (the eigenspace needs neither). photometric: closed loop, ms excludes renders.",
+    ]
+    for scene, methods in result["scenes"].items():
+        lines.append("")
+        lines.append(f"scene {scene}")
+        lines.append(
+            f"  {'method':<18} {'mm mean':>8} {'p95':>7} {'max':>7}  {'deg mean':>8} {'p95':>6} {'max':>6}"
+            f"  {'ok frac':>7}  {'ms med':>7} {'p95':>7}  {'iters':>5}"
+        )
+        for m, s in methods.items():
+            t, r, ms = s["translation_error_mm"], s["rotation_error_deg"], s["estimate_ms"]
+            its = s.get("iterations", {}).get("median")
+            lines.append(
+                f"  {m:<18} {_f(t['mean']):>8} {_f(t['p95']):>7} {_f(t['max']):>7}  {_f(r['mean']):>8} {_f(r['p95']):>6} {_f(r['max']):>6}"
+                f"  {s['converged_fraction']:>7.2f}  {_f(ms['median']):>7} {_f(ms['p95']):>7}  {_f(its):>5}"
+            )
+    if result["scaling"]:
+        lines.append("")
+        lines.append("locate time [ms, median] vs manifold size")
+        sizes = sorted({r["points"] for r in result["scaling"]})
+        lines.append("  " + f"{'method':<12}" + "".join(f"{p:>11}" for p in sizes))
+        for m in SCALING_METHODS:
+            by = {r["points"]: r["locate_ms"] for r in result["scaling"] if r["method"] == m}
+            lines.append("  " + f"{m:<12}" + "".join(f"{_f(by.get(p)):>11}" for p in sizes))
+    tg = targets(result)
+    if tg:
+        lines.append("")
+        lines.append("targets")
+        for desc, ok, detail in tg:
+            verdict = "n/a" if ok is None else ("MET" if ok else "MISSED")
+            lines.append(f"  [{verdict:>6}] {desc}: {detail}")
+    return "\n".join(lines)
+
+
+def run_bench(cfg: PeersBenchConfig) -> dict[str, Any]:
+    """Run the whole benchmark; returns the documented JSON layout."""
+    scenes: dict[str, Any] = {}
+    first: SceneRun | None = None
+    with tempfile.TemporaryDirectory(prefix="eigenservo-peers-") as tmp:
+        mesh = write_demo_mesh(tmp, seed=cfg.seed) if "mesh" in cfg.scenes else None
+        for scene in cfg.scenes:
+            run = bench_scene(scene, cfg, mesh)
+            scenes[scene] = run.methods
+            if first is None or scene == "pcb":  # the scaling table uses pcb (or the first scene)
+                first = run
+        scaling = scaling_table(first, cfg) if cfg.scaling_points and first is not None else []
+    return {"scenes": scenes, "scaling": scaling}
+
+
+# --------------------------------------------------------------------- CLI
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``eigenservo bench peers``."""
+    parser.add_argument("--quick", action="store_true", help="a small version (a few minutes)")
+    parser.add_argument("--json", metavar="OUT", help="write the results JSON here")
+    parser.add_argument(
+        "--scenes",
+        default=",".join(BENCH_SCENES),
+        help="comma-separated scenes among pcb, hole-slot, socket, mesh (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--trials", type=int, default=None, help="trials per scene (default 200; quick 25)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the trial displacements")
+    parser.add_argument(
+        "--grid", type=int, default=None, help="learning samples per dof (default: the scene's)"
+    )
+    parser.add_argument(
+        "--window-px", type=int, default=None, help="window side (default: the scene's)"
+    )
+    parser.add_argument(
+        "--out-of-range-fraction", type=float, default=0.2, help="share of trials beyond the range"
+    )
+    parser.add_argument(
+        "--scaling-points",
+        default=None,
+        help="comma-separated manifold sizes (default 1000,10000,100000,1000000; 'none' to skip)",
+    )
+    parser.add_argument("--workers", type=int, default=None, help="acquisition processes")
+
+
+def _config_from_args(args: argparse.Namespace) -> PeersBenchConfig:
+    scenes = tuple(s.strip() for s in str(args.scenes).split(",") if s.strip())
+    kw: dict[str, Any] = {
+        "scenes": scenes,
+        "seed": args.seed,
+        "grid": args.grid,
+        "window_px": args.window_px,
+        "out_of_range_fraction": args.out_of_range_fraction,
+        "workers": args.workers,
+        "log": lambda msg: print(msg, file=sys.stderr, flush=True),
+    }
+    if args.trials is not None:
+        kw["trials"] = args.trials
+    if args.scaling_points is not None:
+        sp = str(args.scaling_points).strip().lower()
+        kw["scaling_points"] = (
+            () if sp in ("", "none") else tuple(int(float(v)) for v in sp.split(","))
+        )
+    return quick_config(**kw) if args.quick else PeersBenchConfig(**kw)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``bench peers``; prints the table, writes ``--json``; 2 on bad input."""
+    try:
+        cfg = _config_from_args(args)
+    except ValueError as exc:
+        print(f"eigenservo bench peers: {exc}", file=sys.stderr)
+        return 2
+    result = run_bench(cfg)
+    print(format_table(result))
+    if args.json:
+        out = Path(args.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2))
+        print(f"wrote {out}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m app.peers.bench``."""
+    parser = argparse.ArgumentParser(
+        prog="python -m app.peers.bench", description=__doc__.splitlines()[0]
+    )
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
