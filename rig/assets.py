@@ -17,7 +17,7 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
-ASSET_VERSION = 3
+ASSET_VERSION = 4
 
 
 def cache_dir() -> Path:

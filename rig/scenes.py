@@ -42,6 +42,7 @@ class SceneBuild:
     turntable_center: NDArray[np.float64] | None = None  # (3,) world [m], axis +z
     extra_bodies: list[tuple[int, NDArray[np.float64]]] = field(default_factory=list)
     # (body id, T_object_body) for bodies rigidly attached to the object
+    textures: dict[int, str] = field(default_factory=dict)  # body id -> texture file
     hidden_in_window: list[int] = field(default_factory=list)
     # bodies the window never sees (under the object): left out of window renders for speed
 
@@ -57,10 +58,14 @@ def _pose_T(xy: NDArray[np.float64], z: float = 0.0, yaw: float = 0.0) -> NDArra
     return T
 
 
+_TEXTURES: dict[tuple[int, int], str] = {}  # (client, body) -> texture file
+
+
 def _mesh_body(cid: int, obj: Path, rgba: tuple[float, ...], texture: Path | None) -> int:
     vs = p.createVisualShape(p.GEOM_MESH, fileName=str(obj), rgbaColor=rgba, physicsClientId=cid)
     body = p.createMultiBody(0, -1, vs, physicsClientId=cid)
     if texture is not None:
+        _TEXTURES[(cid, body)] = str(texture)
         tex = p.loadTexture(str(texture), physicsClientId=cid)
         p.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=rgba, physicsClientId=cid)
     return body
@@ -351,30 +356,81 @@ def _metal_texture(seed: int, size_m: tuple[float, float], base: float) -> NDArr
     return cv2.GaussianBlur(img, (0, 0), 1.0)
 
 
-def _hole_slot_mesh(seed: int) -> trimesh.Trimesh:
+def _hole_slot_features(seed: int) -> dict[str, float]:
+    """Seeded geometry of the hole and the slot [m, rad], object frame."""
     rng = np.random.default_rng([seed, 2003])
+    return {
+        "hole_r": 0.006 + rng.uniform(0, 0.001),
+        "hole_x": -0.007 + rng.uniform(-0.002, 0.002),
+        "hole_y": 0.005,
+        "slot_angle": np.radians(25 + rng.uniform(-5, 5)),
+        "slot_x": 0.011,
+        "slot_y": -0.007,
+        "slot_len": 0.026,
+        "slot_w": 0.007,
+        "bore_x": 0.028,
+        "bore_y": 0.022,
+        "bore_r": 0.0025,
+    }
+
+
+def _hole_slot_mesh(seed: int) -> trimesh.Trimesh:
+    f = _hole_slot_features(seed)
     bz = BLOCK[2]
     block = _gridded_box(BLOCK)
     block.apply_translation((0, 0, bz / 2))
-    hole_r = 0.006 + rng.uniform(0, 0.001)
-    hole = trimesh.creation.cylinder(radius=hole_r, height=0.04, sections=64)
-    hole.apply_translation((-0.007 + rng.uniform(-0.002, 0.002), 0.005, bz))
-    cham = trimesh.creation.cone(radius=hole_r + 0.0012, height=hole_r + 0.0012, sections=64)
-    cham.apply_transform(trimesh.transformations.rotation_matrix(np.pi, (1, 0, 0)))
-    cham.apply_translation((hole.centroid[0], hole.centroid[1], bz + 0.0012 - 1e-5 + 1e-5))
-    slot = trimesh.creation.box(extents=(0.026, 0.007, 0.02))
-    slot.apply_transform(
-        trimesh.transformations.rotation_matrix(np.radians(25 + rng.uniform(-5, 5)), (0, 0, 1))
+    hole = trimesh.creation.cylinder(radius=f["hole_r"], height=0.04, sections=64)
+    hole.apply_translation((f["hole_x"], f["hole_y"], bz))  # 20 mm deep
+    cham = trimesh.creation.cone(
+        radius=f["hole_r"] + 0.0012, height=f["hole_r"] + 0.0012, sections=64
     )
-    slot.apply_translation((0.011, -0.007, bz))
-    counter = trimesh.creation.cylinder(radius=0.0025, height=0.012, sections=32)
-    counter.apply_translation((0.028, 0.022, bz))
-    return trimesh.boolean.difference([block, hole, cham, slot, counter], engine="manifold")
+    cham.apply_transform(trimesh.transformations.rotation_matrix(np.pi, (1, 0, 0)))
+    cham.apply_translation((f["hole_x"], f["hole_y"], bz + 0.0012))  # 1.2 mm x 45 deg chamfer
+    slot = trimesh.creation.box(extents=(f["slot_len"], f["slot_w"], 0.02))
+    slot.apply_transform(trimesh.transformations.rotation_matrix(f["slot_angle"], (0, 0, 1)))
+    slot.apply_translation((f["slot_x"], f["slot_y"], bz))  # 10 mm deep
+    bore = trimesh.creation.cylinder(radius=f["bore_r"], height=0.012, sections=32)
+    bore.apply_translation((f["bore_x"], f["bore_y"], bz))
+    return trimesh.boolean.difference([block, hole, cham, slot, bore], engine="manifold")
+
+
+def _darken_cavities(img: NDArray[np.uint8], seed: int, tpm: float) -> NDArray[np.uint8]:
+    """Bake the hand light's falling-off inside the hole and slot into the texture.
+
+    Planar UVs put a cavity's floor and walls on its footprint; deep narrow cavities
+    receive little light (TinyRenderer has no occlusion), so darken the footprints.
+    """
+    f = _hole_slot_features(seed)
+    H, W = img.shape[:2]
+    bx, by = BLOCK[0], BLOCK[1]
+
+    def px(x: float, y: float) -> tuple[int, int]:
+        return round((x + bx / 2) * 1e3 * tpm), round((by / 2 - y) * 1e3 * tpm)
+
+    mask = np.zeros((H, W), np.float32)
+    cv2.circle(
+        mask, px(f["hole_x"], f["hole_y"]), round(f["hole_r"] * 1e3 * tpm), 0.7, -1, cv2.LINE_AA
+    )
+    cv2.circle(
+        mask, px(f["bore_x"], f["bore_y"]), round(f["bore_r"] * 1e3 * tpm), 0.6, -1, cv2.LINE_AA
+    )
+    c, s_ = np.cos(f["slot_angle"]), np.sin(f["slot_angle"])
+    hl, hw = f["slot_len"] / 2, f["slot_w"] / 2
+    corners = [
+        (f["slot_x"] + c * a - s_ * b, f["slot_y"] + s_ * a + c * b)
+        for a, b in ((-hl, -hw), (hl, -hw), (hl, hw), (-hl, hw))
+    ]
+    cv2.fillPoly(mask, [np.array([px(*q) for q in corners], np.int32)], 0.5, cv2.LINE_AA)
+    mask = cv2.GaussianBlur(mask, (0, 0), 0.4 * tpm)
+    return np.clip(img * (1.0 - mask[:, :, None]), 0, 255).astype(np.uint8)
 
 
 def build_hole_slot(cid: int, seed: int) -> SceneBuild:
     bx, by, bz = BLOCK
-    tex = cached_png(f"hole-slot-{seed}.png", lambda: _metal_texture(seed, (bx, by), 165.0))
+    tex = cached_png(
+        f"hole-slot-{seed}.png",
+        lambda: _darken_cavities(_metal_texture(seed, (bx, by), 165.0), seed, TPM * 0.8),
+    )
 
     def make() -> tuple[trimesh.Trimesh, NDArray[np.float64]]:
         m = _hole_slot_mesh(seed)
@@ -604,6 +660,16 @@ def build_scene(
     cid: int, scene: str, seed: int, mesh_path=None, texture_path=None, mesh_scale: float = 1.0
 ) -> SceneBuild:
     """Build the table and scene ``scene`` in client ``cid``."""
+    for k in [k for k in _TEXTURES if k[0] == cid]:
+        del _TEXTURES[k]
+    out = _build_scene(cid, scene, seed, mesh_path, texture_path, mesh_scale)
+    out.textures = {b: t for (c, b), t in _TEXTURES.items() if c == cid}
+    return out
+
+
+def _build_scene(
+    cid: int, scene: str, seed: int, mesh_path, texture_path, mesh_scale: float
+) -> SceneBuild:
     table = build_table(cid)
     if scene == "pcb":
         out = build_pcb(cid, seed)

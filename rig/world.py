@@ -87,6 +87,7 @@ class World:
             for j in range(p.getNumJoints(self._robot, physicsClientId=cid))
         }
         self._joint_idx = [names[n] for n in robot.JOINT_NAMES]
+        self._textures = dict(self._scene.textures)
         # bodies left out of window renders (never visible in the window; saves shading passes)
         self._hide = [*self._scene.hidden_in_window, self._robot]
         self._home = {
@@ -104,6 +105,7 @@ class World:
         self._angle = 0.0  # turntable angle [rad]
         self.turntable_speed_rad_s = 0.0
         self.time = 0.0
+        self._apply_object()  # place bodies attached to the object (turntable mark)
         j0 = robot.ik(self._pose_des)
         self._ctrl = robot.JointController.at(j0)
         self._apply_joints()
@@ -193,7 +195,9 @@ class World:
         """
         self._check_thread()
         q4 = self._q_with_error(self.full_q(q))
-        joints = robot.ik(self._pose_of_q(q4), near_roll=float(self._ctrl.position[3]))
+        # a teleport is history-free (wrist roll wrapped); a driven move avoids wrist flips
+        near = None if teleport else float(self._ctrl.position[3])
+        joints = robot.ik(self._pose_of_q(q4), near_roll=near)
         if teleport:
             self._ctrl = robot.JointController.at(joints)
             self._apply_joints()
@@ -307,6 +311,36 @@ class World:
         pos, xyzw = pose_from_matrix(self._T_turn() @ self._scene.T_world_object)
         return pos, xyzw_to_wxyz(xyzw)
 
+    def object_visuals(self) -> list[dict[str, Any]]:
+        """The scene's bodies for a viewer: dicts with ``mesh`` (OBJ path or None for a
+        primitive), ``texture`` (path or None), ``rgba``, ``position`` (3,) [m], ``wxyz`` (4,)
+        and, for primitives, ``box_half_extents`` or ``cylinder`` (radius, length) [m]."""
+        self._check_thread()
+        out = []
+        for b in range(p.getNumBodies(physicsClientId=self._cid)):
+            uid = p.getBodyUniqueId(b, physicsClientId=self._cid)
+            if uid == self._robot:
+                continue
+            pos, xyzw = p.getBasePositionAndOrientation(uid, physicsClientId=self._cid)
+            for vd in p.getVisualShapeData(
+                uid, flags=p.VISUAL_SHAPE_DATA_TEXTURE_UNIQUE_IDS, physicsClientId=self._cid
+            ):
+                geom, dims, fname = vd[2], vd[3], vd[4].decode()
+                item: dict[str, Any] = {
+                    "body": uid,
+                    "mesh": fname if geom == p.GEOM_MESH else None,
+                    "texture": self._textures.get(uid),
+                    "rgba": tuple(vd[7]),
+                    "position": np.array(pos),
+                    "wxyz": xyzw_to_wxyz(xyzw),
+                }
+                if geom == p.GEOM_BOX:
+                    item["box_half_extents"] = tuple(d / 2 for d in dims)
+                elif geom == p.GEOM_CYLINDER:
+                    item["cylinder"] = (dims[1], dims[0])
+                out.append(item)
+        return out
+
     def _T_world_camera(self) -> NDArray[np.float64]:
         x, y, z, yaw = self.tool_pose()
         R = rot_z(yaw)
@@ -400,7 +434,7 @@ class World:
     def _rng(self) -> np.random.Generator | None:
         if not self.config.noise:
             return None
-        state = np.append(self._ctrl.position, self._angle)
+        state = np.append(self.tool_pose(), self._angle)  # pose, not joints: roll branch-free
         return np.random.default_rng([self.config.seed, 1234, *_seed_ints(state)])
 
     def window(self) -> NDArray[np.uint8]:
