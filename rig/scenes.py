@@ -16,12 +16,15 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 import pybullet as p
-import trimesh
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    import trimesh
 
 from .assets import cached_obj, cached_png, obj_text, planar_uv
 
@@ -227,6 +230,8 @@ def _pcb_texture(seed: int) -> tuple[NDArray[np.uint8], list[tuple[float, ...]]]
 
 
 def build_pcb(cid: int, seed: int) -> SceneBuild:
+    import trimesh
+
     tex_holder: dict[str, list[tuple[float, ...]]] = {}
 
     def make_tex() -> NDArray[np.uint8]:
@@ -294,6 +299,8 @@ def _gridded_box(extents: tuple[float, float, float], max_edge: float = 0.01) ->
     top face becomes a fan of long slivers, and TinyRenderer (which scans every
     triangle's bounding box) renders it about twice as slowly.
     """
+    import trimesh
+
     b = trimesh.creation.box(extents=extents)
     v, f = trimesh.remesh.subdivide_to_size(b.vertices, b.faces, max_edge=max_edge)
     return trimesh.Trimesh(v, f)
@@ -375,6 +382,8 @@ def _hole_slot_features(seed: int) -> dict[str, float]:
 
 
 def _hole_slot_mesh(seed: int) -> trimesh.Trimesh:
+    import trimesh
+
     f = _hole_slot_features(seed)
     bz = BLOCK[2]
     block = _gridded_box(BLOCK)
@@ -454,6 +463,8 @@ SOCKET_START_ANGLE = np.radians(-45.0)  # polar angle of the socket about the ax
 
 
 def _socket_mesh(seed: int) -> trimesh.Trimesh:
+    import trimesh
+
     rng = np.random.default_rng([seed, 3003])
     pz = PLATE[2]
     plate = _gridded_box(PLATE)
@@ -607,6 +618,8 @@ def build_socket(cid: int, seed: int) -> SceneBuild:
 # ---------------------------------------------------------------- user mesh
 def load_user_mesh(mesh_path: str | Path, scale: float) -> trimesh.Trimesh:
     """Read a mesh trimesh understands; raise FileNotFoundError / ValueError with the reason."""
+    import trimesh
+
     path = Path(mesh_path)
     if not path.is_file():
         raise FileNotFoundError(f"mesh file {str(path)!r} does not exist")
