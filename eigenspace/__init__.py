@@ -14,6 +14,13 @@ from .errors import AxesError, EigenspaceError, ImageError, ModelFileError
 from .io import FORMAT_VERSION, load, save
 from .model import EigenspaceModel, Location, calibrate_threshold, default_density, fit
 from .normalize import Prefilter
+from .robust import (
+    RobustLocation,
+    RobustOptions,
+    ThresholdCalibration,
+    calibrate_threshold_from_images,
+    locate_robust,
+)
 
 __all__ = [
     "FORMAT_VERSION",
@@ -24,9 +31,14 @@ __all__ = [
     "Location",
     "ModelFileError",
     "Prefilter",
+    "RobustLocation",
+    "RobustOptions",
+    "ThresholdCalibration",
+    "calibrate_threshold_from_images",
     "calibrate_threshold",
     "default_density",
     "fit",
     "load",
+    "locate_robust",
     "save",
 ]

@@ -335,6 +335,16 @@ class EigenspaceModel:
         in_range = (d <= self.threshold) and not res.outside
         return Location(q, d, bool(in_range), f, q0.copy(), d0, res.iterations)
 
+    def locate_robust(self, image: Any, **kwargs: Any) -> Any:
+        """Occlusion-tolerant :meth:`locate`; see :func:`eigenspace.robust.locate_robust`.
+
+        Returns a :class:`eigenspace.robust.RobustLocation` (``.location``, ``.rejected``
+        (H, W) mask, ``.trusted``, ``.in_range``).
+        """
+        from .robust import locate_robust
+
+        return locate_robust(self, image, **kwargs)
+
     def locate_many(self, images: Any, **kwargs: Any) -> list[Location]:
         """:meth:`locate` for a stack (M, H, W); returns M locations."""
         return [self.locate_point(f, **kwargs) for f in self.project_many(images)]
