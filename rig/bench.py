@@ -12,6 +12,8 @@ and the sub-pixel error grows.
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import time
 
 import numpy as np
@@ -31,20 +33,22 @@ def grid_qs(scene: str) -> np.ndarray:
     return np.stack([m.ravel() for m in mesh], axis=1)
 
 
-def time_frames(config: RigConfig, n: int = 40) -> float:
-    """Median wall time [s] of move_to + window() at random poses in the learning range."""
+def time_frames(config: RigConfig, n: int = 40) -> tuple[float, float]:
+    """Median wall time and mean CPU time [s] of move_to + window() at random poses in range."""
     d = scene_defaults(config.scene)
     rng = np.random.default_rng(0)
     with World(config) as w:
         w.window()
         ts = []
+        c0 = time.process_time()
         for _ in range(n):
             q = rng.uniform(-1, 1, len(d.dofs)) * np.array(d.half_range)
             t0 = time.perf_counter()
             w.move_to(q)
             w.window()
             ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+        cpu = (time.process_time() - c0) / n
+    return float(np.median(ts)), cpu
 
 
 def render_jitter(scene: str, factor: int, *, steps: int = 26, step_m: float = 0.02e-3) -> float:
@@ -79,45 +83,48 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--factors", default="1,2,3,4", help="supersampling factors to measure")
 
 
+def _cpu_all() -> float:
+    """CPU seconds of this process plus its finished children."""
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + ch.ru_utime + ch.ru_stime
+
+
 def run(args: argparse.Namespace) -> int:
     workers = args.workers or default_workers()
-    rows: list[tuple[str, str, str]] = []
 
-    def row(what: str, value: str, target: str = "") -> None:
-        rows.append((what, value, target))
-        print(f"{what:<52} {value:>14}  {target}", flush=True)
+    def row(what: str, value: str, note: str = "") -> None:
+        print(f"{what:<48} {value:>12}  {note}", flush=True)
 
-    print(f"rig benchmark ({workers} worker processes, default supersample {DEFAULT_SUPERSAMPLE})")
-    print(f"{'measurement':<52} {'value':>14}  target")
+    print(
+        f"rig benchmark: {workers} worker processes, default supersample {DEFAULT_SUPERSAMPLE}, "
+        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (wall times grow with load)"
+    )
+    row("measurement", "value", "notes")
     for scene, win in (("socket", 96), ("pcb", 128), ("hole-slot", 128)):
-        t = time_frames(RigConfig(scene=scene, window_px=win))
-        row(
-            f"frame: move_to + window() {win}x{win} ({scene})",
-            f"{t * 1e3:.1f} ms",
-            "< 33 ms incl. locate" if win == 96 else "",
+        t, cpu = time_frames(RigConfig(scene=scene, window_px=win))
+        note = f"cpu {cpu * 1e3:.1f} ms" + (
+            "; tracking budget 33 ms incl. locate" if win == 96 else ""
         )
+        row(f"frame: move_to + window() {win}x{win} ({scene})", f"{t * 1e3:.1f} ms", note)
     if not args.quick:
         for scene, target in (("pcb", 15.0), ("hole-slot", None), ("socket", 60.0)):
             qs = grid_qs(scene)
             d = scene_defaults(scene)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), _cpu_all()
             imgs = acquire(RigConfig(scene=scene, window_px=d.window_px), qs, workers=workers)
-            dt = time.perf_counter() - t0
-            row(
-                f"acquire {len(qs)} x {d.window_px}x{d.window_px} ({scene})",
-                f"{dt:.1f} s",
-                f"<= {target:.0f} s" if target else "",
+            dt, cpu = time.perf_counter() - t0, _cpu_all() - c0
+            note = f"cpu {cpu:.1f} s all processes" + (
+                f"; target <= {target:.0f} s" if target else ""
             )
+            row(f"acquire {len(qs)} x {d.window_px}x{d.window_px} ({scene})", f"{dt:.1f} s", note)
             assert imgs.shape[0] == len(qs)
     for f in (int(s) for s in args.factors.split(",")):
         for scene in ("pcb", "hole-slot"):
             jit = render_jitter(scene, f)
-            t = time_frames(RigConfig(scene=scene, supersample=f, window_px=128), n=15)
-            row(
-                f"supersample {f}: render jitter ({scene})",
-                f"{jit * 1e6:.1f} um",
-                f"frame {t * 1e3:.1f} ms",
-            )
+            t, cpu = time_frames(RigConfig(scene=scene, supersample=f, window_px=128), n=15)
+            note = f"frame {t * 1e3:.1f} ms (cpu {cpu * 1e3:.1f} ms)"
+            row(f"supersample {f}: render jitter ({scene})", f"{jit * 1e6:.1f} um", note)
     return 0
 
 
