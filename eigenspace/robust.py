@@ -221,9 +221,7 @@ def _sigma(r: np.ndarray, floor: float) -> float:
     return max(_MAD_TO_SIGMA * _median(np.abs(r)), floor)
 
 
-def _weights(
-    r: np.ndarray, sigma: float, opt: RobustOptions, shape: tuple[int, int]
-) -> np.ndarray:
+def _weights(r: np.ndarray, sigma: float, opt: RobustOptions, shape: tuple[int, int]) -> np.ndarray:
     """Tukey biweights of the residuals, per pixel and per neighbourhood.
 
     Per pixel: u = r / (cutoff sigma).  Per neighbourhood (``spatial`` > 0): the
@@ -279,9 +277,7 @@ def _trimmed_cost(r: np.ndarray) -> float:
     return float(np.mean(np.partition(r2, h)[:h]))
 
 
-def _subset_hypothesis(
-    b: np.ndarray, x: np.ndarray, idx: np.ndarray, k1: int
-) -> np.ndarray | None:
+def _subset_hypothesis(b: np.ndarray, x: np.ndarray, idx: np.ndarray, k1: int) -> np.ndarray | None:
     """LS on a pixel subset, pruned twice by its own residuals (Leonardis & Bischof)."""
     for _ in range(3):
         bs = b[:, idx]

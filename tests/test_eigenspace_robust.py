@@ -158,7 +158,7 @@ def test_bad_images_raise_the_ordinary_errors(setup):
 
 
 def test_threshold_from_held_out_images_separates_another_object(setup):
-    model, q, test, other = setup
+    model, _, test, _ = setup
     cal = calibrate_threshold_from_images(model, test[:20], quantile=1.0, margin=1.5)
     assert cal.threshold == pytest.approx(1.5 * cal.distances.max())
     assert cal.heuristic == model.threshold
