@@ -21,7 +21,9 @@ Events (``app.experiments.events``)
     ``TrialStep`` (one positioning iteration); ``TrackStep`` (one tracking frame);
     ``Cancelled`` (raised when ``cancel`` is set); ``check_cancel(cancel)``.
 
-Engine (importing these loads ``rig`` and ``eigenspace``)
+Engine (importing these loads ``rig`` and ``eigenspace``).  ``learn``,
+``position``, ``track`` and ``snapshot`` are modules that are also callable
+as their main function: ``ex.learn(cfg)`` and ``ex.learn.acquire_images(cfg)``.
     ``learn(config, *, out=None, keep_images=False, progress, cancel) -> LearnResult``
     (``.model``, ``.config``, ``.path``, ``.learn_s``, ``.summary()``);
     = ``acquire_images(config, *, progress, cancel) -> (M, H, W) uint8`` then
@@ -112,8 +114,15 @@ __all__ = [
 ]
 
 
+_CALLABLE_MODULES = ("learn", "position", "track", "snapshot")
+
+
 def __getattr__(name: str) -> Any:
-    # engine names load rig/eigenspace on first use, so configs import fast
+    # engine names load rig/eigenspace on first use, so configs import fast.
+    # learn / position / track / snapshot are callable modules (see _callable.py):
+    # ``ex.learn(cfg)`` and ``ex.learn.acquire_images`` both work.
+    if name in _CALLABLE_MODULES:
+        return importlib.import_module(f".{name}", __name__)
     if name in _LAZY:
         mod = importlib.import_module(f".{_LAZY[name]}", __name__)
         return getattr(mod, name)

@@ -162,7 +162,8 @@ class PositionConfig:
     trials : int
         Number of random displacements (1000 in the paper).
     seed : int
-        Seed of the displacements and of each trial's sensor noise.
+        Seed of the displacements (the sensor noise is the rig's, seeded by the
+        learning seed and the pose).
     mode : {"single_shot", "closed_loop"}
         One estimate and one move (the paper), or repeat until the estimate is
         below the tolerance or ``max_iterations`` moves were made.
@@ -227,7 +228,8 @@ class TrackConfig:
         Kalman filter: white-acceleration spectral density [m^2/s^3] and
         measurement std [m] (theta uses the same values in rad).
     lead_s : float
-        Extra prediction horizon for the joints' lag [s] (predictive laws).
+        Extra prediction horizon for the joints' lag [s] (predictive laws), on
+        top of the processing delay and the one frame until the joints arrive.
     lost_distance : float or None
         d above which a frame counts as lost and the robot holds; None = the
         model's own in-range threshold.
@@ -239,6 +241,7 @@ class TrackConfig:
     noise : bool
         Sensor noise on.
     seed : int
+        Reserved (the rig's noise is seeded by the learning seed and the pose).
     joint_max_speed_m_s : float or None
         Not used by the engine (the rig's joints have their own finite speed);
         recorded for the run's documentation when given.
@@ -248,14 +251,14 @@ class TrackConfig:
     duration_s: float = 10.0
     frame_rate_hz: float = 30.0
     delay_frames: int = 1
-    controller: Controller = "alpha_beta"
+    controller: Controller = "kalman"
     kp: float = 1.0
     ki: float = 0.0
     kd: float = 0.0
     alpha: float = 0.7
     beta: float = 0.3
     process_noise: float = 1e-3
-    measurement_noise_m: float = 2e-5
+    measurement_noise_m: float = 1e-4
     lead_s: float = 0.0
     lost_distance: float | None = None
     settle_s: float = 1.0

@@ -73,7 +73,11 @@ def rig_config(
     noise: bool | None = None,
     repeatability_m: float = 0.0,
 ) -> rig.RigConfig:
-    """The ``rig.RigConfig`` of the world a model was (or will be) learned in."""
+    """The ``rig.RigConfig`` of the world a model was (or will be) learned in.
+
+    ``seed`` should stay the learning seed: the rig uses it for the object's
+    procedural texture as well as for the sensor noise.
+    """
     kwargs: dict[str, Any] = {
         "scene": config.scene,
         "seed": config.seed if seed is None else seed,
@@ -312,3 +316,8 @@ def check_scene(loaded: LoadedModel, scene: str | None) -> None:
         raise ModelMismatch(
             f"the model was learned on scene {loaded.config.scene!r}, not {scene!r}"
         )
+
+
+from ._callable import make_module_callable  # noqa: E402
+
+make_module_callable(__name__, learn)

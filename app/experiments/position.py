@@ -36,7 +36,14 @@ from .events import ProgressFn, TrialStep, check_cancel, emit
 from .learn import LoadedModel, load_model, rig_config, to_full_q
 from .stats import summary
 
-__all__ = ["PositionResult", "TrialRecord", "position", "run_trial", "trial_displacement"]
+__all__ = [
+    "PositionResult",
+    "TrialRecord",
+    "in_learned_range",
+    "position",
+    "run_trial",
+    "trial_displacement",
+]
 
 _CHUNK = 20
 
@@ -82,6 +89,20 @@ class TrialRecord:
 def _on_edge(q: np.ndarray, half_range: np.ndarray) -> bool:
     # the optimum sits on the box boundary: the true q is probably beyond it
     return bool(np.any(np.abs(q) >= half_range * (1 - 1e-9)))
+
+
+def in_learned_range(location: Any, half_range: Any, threshold: float | None = None) -> bool:
+    """Whether a located image may be acted on.
+
+    False if the model says it is out of range (d above its threshold, eq. 15),
+    if d exceeds ``threshold`` (when given), or if the estimate sits on the
+    learned box's boundary (the optimum was clamped: the true q is likely beyond).
+    """
+    if not bool(location.in_range):
+        return False
+    if threshold is not None and float(location.distance) > threshold:
+        return False
+    return not _on_edge(np.asarray(location.q, float), np.asarray(half_range, float))
 
 
 def trial_displacement(learn: LearnConfig, config: PositionConfig, index: int) -> np.ndarray:
@@ -140,7 +161,7 @@ def run_trial(
         distances.append(float(loc.distance))
         q_true = np.asarray(world.hand_q(), float)
         est = np.asarray(loc.q, float)
-        ok = bool(loc.in_range) and not _on_edge(est, half)
+        ok = in_learned_range(loc, half)
         converged = False
         if ok and iterations > 0:
             small_t = float(np.linalg.norm(est[trans_j])) <= config.tolerance_m
@@ -273,11 +294,11 @@ def _worker_run(config: PositionConfig, indices: list[int]) -> list[TrialRecord]
 
 
 def _rig_for(loaded: LoadedModel, config: PositionConfig) -> Any:
-    # the rig's sensor noise is a pure function of (seed, pose), so every worker
-    # gets the same seed and the results do not depend on the pool size
+    # the rig's seed also makes the object's texture, so it must stay the learning
+    # seed; its sensor noise is a pure function of (seed, pose), so the results do
+    # not depend on the pool size
     return rig_config(
         loaded.config,
-        seed=config.seed,
         noise=config.noise,
         repeatability_m=config.repeatability_m,
     )
@@ -370,3 +391,8 @@ def position(
                 tmp_dir.cleanup()
     records.sort(key=lambda r: r.index)
     return PositionResult(config, loaded.config, tuple(records), time.perf_counter() - t0)
+
+
+from ._callable import make_module_callable  # noqa: E402
+
+make_module_callable(__name__, position)

@@ -66,3 +66,8 @@ def snapshot(
             world.set_turntable_angle(turntable_angle_rad)
         world.move_to(q4, teleport=True)
         return rig.save_snapshot(world.capture(), out)
+
+
+from ._callable import make_module_callable  # noqa: E402
+
+make_module_callable(__name__, snapshot)

@@ -7,8 +7,9 @@ vision processing delay), is turned into a measurement of the desired pose
 with the robot's joint readings at capture time, and a control law
 (:mod:`app.experiments.control`) sets the reference of the finite-speed
 joint controller (``world.set_target``), which then follows during
-``world.step``.  A frame whose d exceeds the lost threshold is a lost frame:
-the law is not fed and the robot holds its last reference.
+``world.step``.  A frame whose d exceeds the lost threshold (or that the
+model judges out of range, or whose estimate is clamped at the learned box's
+edge) is a lost frame: the law is not fed and the robot holds its last reference.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from .config import LearnConfig, TrackConfig, config_to_dict
 from .errors import ModelMismatch
 from .events import ProgressFn, TrackStep, check_cancel, emit
 from .learn import LoadedModel, load_model, rig_config, to_full_q
+from .position import in_learned_range
 
 __all__ = ["TrackResult", "desired_from_relative", "track", "turntable_radius_m"]
 
@@ -232,7 +234,8 @@ def track(
             "control",
         )
     }
-    cfg = rig_config(learn, seed=config.seed + 7919, noise=config.noise)
+    # the rig seed also makes the object's texture: it must be the learning seed
+    cfg = rig_config(learn, noise=config.noise)
     own = world is None
     if own:
         world = rig.World(cfg)
@@ -261,7 +264,7 @@ def track(
             c2 = time.perf_counter()
             hand = _xyt(world.hand_q())  # the robot's own joint readings at capture
             d = float(loc.distance)
-            lost = (d > thr) or not bool(loc.in_range)
+            lost = not in_learned_range(loc, learn.half_range, thr)
             z = None if lost else desired_from_relative(hand, _xyt(to_full_q(loc.q, dofs)))
             pending.append((t, z, hand))
             # the processing delay: act on the image captured delay_frames ago
@@ -270,7 +273,9 @@ def track(
                 if z_cap is None:
                     ref = law.hold(t)  # lost: hold, do not chase noise
                 else:
-                    ref = law.update(t_cap, z_cap, h_cap, t)
+                    # the joints reach this reference by the next frame, where the
+                    # error is measured: aim there (the predictive laws extrapolate)
+                    ref = law.update(t_cap, z_cap, h_cap, t + dt)
                     last_est = z_cap
                 world.set_target(np.array([ref[0], ref[1], 0.0, ref[2]]))
             c3 = time.perf_counter()
@@ -294,7 +299,17 @@ def track(
             if on_step is not None:
                 on_step(
                     TrackStep(
-                        k, t, desired, actual, ref.copy(), last_est.copy(), d, lost, err, c3 - c0
+                        k,
+                        t,
+                        desired,
+                        actual,
+                        ref.copy(),
+                        last_est.copy(),
+                        d,
+                        lost,
+                        err,
+                        c3 - c0,
+                        image,
                     )
                 )
             if k % 10 == 9 or k == n - 1:
@@ -321,3 +336,8 @@ def track(
         lost_threshold=thr,
         speed_rad_s=omega,
     )
+
+
+from ._callable import make_module_callable  # noqa: E402
+
+make_module_callable(__name__, track)

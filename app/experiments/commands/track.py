@@ -18,9 +18,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--delay", type=int, default=1, help="processing delay in frames (>= 1)")
     parser.add_argument(
         "--controller",
-        default="alpha_beta",
+        default="kalman",
         choices=["pid", "alpha_beta", "alpha-beta", "kalman"],
-        help="control law (alpha_beta)",
+        help="control law: kalman (constant-velocity, default), alpha_beta, pid",
     )
     parser.add_argument("--kp", type=float, help="PID proportional gain (1)")
     parser.add_argument("--ki", type=float, help="PID integral gain per frame (0)")
@@ -28,6 +28,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--alpha", type=float, help="alpha-beta alpha (0.7)")
     parser.add_argument("--beta", type=float, help="alpha-beta beta (0.3)")
     parser.add_argument("--lead", help="extra prediction horizon for joint lag, e.g. 20ms")
+    parser.add_argument(
+        "--process-noise", type=float, help="Kalman white-acceleration density (1e-3)"
+    )
+    parser.add_argument("--measurement-noise", help="Kalman measurement std, e.g. 0.1mm")
     parser.add_argument(
         "--lost-distance", type=float, help="d above which a frame is lost (model's threshold)"
     )
@@ -58,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
             "alpha": args.alpha,
             "beta": args.beta,
             "lead": args.lead,
+            "process_noise": args.process_noise,
+            "measurement_noise": args.measurement_noise,
             "lost_distance": args.lost_distance,
             "settle": args.settle,
             "seed": args.seed,
