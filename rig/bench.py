@@ -15,11 +15,12 @@ import argparse
 import os
 import resource
 import time
+from typing import cast
 
 import numpy as np
 
 from .acquire import acquire, default_workers
-from .config import DEFAULT_SUPERSAMPLE, RigConfig, scene_defaults
+from .config import DEFAULT_SUPERSAMPLE, RigConfig, SceneName, scene_defaults
 from .world import World
 
 __all__ = ["add_arguments", "grid_qs", "run"]
@@ -60,7 +61,10 @@ def render_jitter(scene: str, factor: int, *, steps: int = 26, step_m: float = 0
     is worth. Area integration (supersampling) shrinks it.
     """
     cfg = RigConfig(
-        scene=scene, supersample=factor, noise=False, window_px=scene_defaults(scene).window_px
+        scene=cast(SceneName, scene),
+        supersample=factor,
+        noise=False,
+        window_px=scene_defaults(scene).window_px,
     )
     rows = []
     with World(cfg) as w:
@@ -102,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
     )
     row("measurement", "value", "notes")
     for scene, win in (("socket", 96), ("pcb", 128), ("hole-slot", 128)):
-        t, cpu = time_frames(RigConfig(scene=scene, window_px=win))
+        t, cpu = time_frames(RigConfig(scene=cast(SceneName, scene), window_px=win))
         note = f"cpu {cpu * 1e3:.1f} ms" + (
             "; tracking budget 33 ms incl. locate" if win == 96 else ""
         )
@@ -112,7 +116,9 @@ def run(args: argparse.Namespace) -> int:
             qs = grid_qs(scene)
             d = scene_defaults(scene)
             t0, c0 = time.perf_counter(), _cpu_all()
-            imgs = acquire(RigConfig(scene=scene, window_px=d.window_px), qs, workers=workers)
+            imgs = acquire(
+                RigConfig(scene=cast(SceneName, scene), window_px=d.window_px), qs, workers=workers
+            )
             dt, cpu = time.perf_counter() - t0, _cpu_all() - c0
             note = f"cpu {cpu:.1f} s all processes" + (
                 f"; target <= {target:.0f} s" if target else ""
@@ -122,7 +128,9 @@ def run(args: argparse.Namespace) -> int:
     for f in (int(s) for s in args.factors.split(",")):
         for scene in ("pcb", "hole-slot"):
             jit = render_jitter(scene, f)
-            t, cpu = time_frames(RigConfig(scene=scene, supersample=f, window_px=128), n=15)
+            t, cpu = time_frames(
+                RigConfig(scene=cast(SceneName, scene), supersample=f, window_px=128), n=15
+            )
             note = f"frame {t * 1e3:.1f} ms (cpu {cpu * 1e3:.1f} ms)"
             row(f"supersample {f}: render jitter ({scene})", f"{jit * 1e6:.1f} um", note)
     return 0

@@ -9,6 +9,7 @@ projection so only the window's pixels are rasterised.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -96,7 +97,7 @@ def gl_view(T_world_camera: NDArray[np.float64]) -> list[float]:
     return V.flatten(order="F").tolist()
 
 
-def area_average(img: NDArray[np.floating], factor: int) -> NDArray[np.float64]:
+def area_average(img: NDArray[Any], factor: int) -> NDArray[np.float64]:
     """Average ``factor`` x ``factor`` blocks: (H*f, W*f) -> (H, W); the pixel integrates area."""
     if factor == 1:
         return img.astype(np.float64)

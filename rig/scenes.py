@@ -225,8 +225,7 @@ def _pcb_texture(seed: int) -> tuple[NDArray[np.uint8], list[tuple[float, ...]]]
         cv2.putText(img, txt, px(x, y), font, 0.06 * TPM, silk, L(0.25), cv2.LINE_AA)
     for x, y in ((-hx + 2, -hy + 2), (hx - 2, hy - 2), (hx - 2, -hy + 2)):
         cv2.circle(img, px(x, y), L(0.8), gold, -1, cv2.LINE_AA)
-    img = cv2.GaussianBlur(img, (0, 0), 1.2)
-    return img, chips
+    return np.asarray(cv2.GaussianBlur(img, (0, 0), 1.2), dtype=np.uint8), chips
 
 
 def build_pcb(cid: int, seed: int) -> SceneBuild:
@@ -253,7 +252,7 @@ def build_pcb(cid: int, seed: int) -> SceneBuild:
     def make_board() -> tuple[trimesh.Trimesh, NDArray[np.float64]]:
         m = trimesh.creation.box(extents=(sx, sy, sz))
         m.apply_translation((0, 0, sz / 2))
-        m = m.unmerge_vertices() or m
+        m.unmerge_vertices()
         return m, planar_uv(m.vertices, -sx / 2, -sy / 2, sx, sy)
 
     board_obj = cached_obj("pcb-board.obj", make_board)
@@ -279,6 +278,7 @@ def build_pcb(cid: int, seed: int) -> SceneBuild:
             parts.append(b)
             uvs.append(np.tile([(i + 0.5) / n, 0.5], (len(b.vertices), 1)))
         m = trimesh.util.concatenate(parts)
+        assert isinstance(m, trimesh.Trimesh)
         return m, np.concatenate(uvs)
 
     pal = cached_png(f"pcb-{seed}-palette.png", make_palette)
@@ -360,7 +360,7 @@ def _metal_texture(seed: int, size_m: tuple[float, float], base: float) -> NDArr
         ov = img.copy()
         cv2.ellipse(ov, c, ax, rng.uniform(0, 180), 0, 360, (int(base * 0.7),) * 3, -1, cv2.LINE_AA)
         img = cv2.addWeighted(img, 0.6, ov, 0.4, 0)
-    return cv2.GaussianBlur(img, (0, 0), 1.0)
+    return np.asarray(cv2.GaussianBlur(img, (0, 0), 1.0), dtype=np.uint8)
 
 
 def _hole_slot_features(seed: int) -> dict[str, float]:
@@ -430,7 +430,7 @@ def _darken_cavities(img: NDArray[np.uint8], seed: int, tpm: float) -> NDArray[n
         for a, b in ((-hl, -hw), (hl, -hw), (hl, hw), (-hl, hw))
     ]
     cv2.fillPoly(mask, [np.array([px(*q) for q in corners], np.int32)], 0.5, cv2.LINE_AA)
-    mask = cv2.GaussianBlur(mask, (0, 0), 0.4 * tpm)
+    mask = np.asarray(cv2.GaussianBlur(mask, (0, 0), 0.4 * tpm), dtype=np.float32)
     return np.clip(img * (1.0 - mask[:, :, None]), 0, 255).astype(np.uint8)
 
 
@@ -443,7 +443,7 @@ def build_hole_slot(cid: int, seed: int) -> SceneBuild:
 
     def make() -> tuple[trimesh.Trimesh, NDArray[np.float64]]:
         m = _hole_slot_mesh(seed)
-        m = m.unmerge_vertices() or m
+        m.unmerge_vertices()
         return m, planar_uv(m.vertices, -bx / 2, -by / 2, bx, by)
 
     obj = cached_obj(f"hole-slot-{seed}.obj", make)
@@ -493,7 +493,9 @@ def _socket_mesh(seed: int) -> trimesh.Trimesh:
     head = trimesh.creation.cylinder(radius=0.0034, height=0.001, sections=48)
     head.apply_translation((0, 0, pz - 0.002))
     head = trimesh.boolean.difference([head, slot_head], engine="manifold")
-    return trimesh.util.concatenate([m, head])
+    out = trimesh.util.concatenate([m, head])
+    assert isinstance(out, trimesh.Trimesh)
+    return out
 
 
 def _socket_texture(seed: int) -> NDArray[np.uint8]:
@@ -556,7 +558,7 @@ def _socket_texture(seed: int) -> NDArray[np.uint8]:
         max(1, round(0.25 * tpm)),
         cv2.LINE_AA,
     )
-    return cv2.GaussianBlur(img, (0, 0), 1.0)
+    return np.asarray(cv2.GaussianBlur(img, (0, 0), 1.0), dtype=np.uint8)
 
 
 def socket_rest_pose(angle: float = 0.0) -> NDArray[np.float64]:
@@ -572,7 +574,7 @@ def build_socket(cid: int, seed: int) -> SceneBuild:
 
     def make() -> tuple[trimesh.Trimesh, NDArray[np.float64]]:
         m = _socket_mesh(seed)
-        m = m.unmerge_vertices() or m
+        m.unmerge_vertices()
         return m, planar_uv(m.vertices, -sx / 2, -sy / 2, sx, sy)
 
     obj = cached_obj(f"socket-{seed}.obj", make)
@@ -649,7 +651,8 @@ def build_user_mesh(
         if cv2.imread(str(tex)) is None:
             raise ValueError(f"could not read texture image {str(tex)!r}")
     uv = getattr(m.visual, "uv", None)
-    m2 = m.unmerge_vertices() or m
+    m2 = m.copy()
+    m2.unmerge_vertices()
     if uv is not None and len(uv) == len(m.vertices):
         uv2 = np.asarray(uv)[m.faces.reshape(-1)]
     else:
