@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 if TYPE_CHECKING:
     import trimesh
 
-ASSET_VERSION = 4
+ASSET_VERSION = 5
 
 
 def cache_dir() -> Path:

@@ -307,7 +307,7 @@ def _gridded_box(extents: tuple[float, float, float], max_edge: float = 0.01) ->
 
 
 # ---------------------------------------------------------------- hole-slot
-BLOCK = (0.090, 0.070, 0.025)
+BLOCK = (0.100, 0.090, 0.025)
 
 
 def _metal_texture(seed: int, size_m: tuple[float, float], base: float) -> NDArray[np.uint8]:

@@ -10,9 +10,11 @@ frame.
 
 from __future__ import annotations
 
+import functools
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import pybullet as p
@@ -25,6 +27,8 @@ from .frames import matrix_from_pose, pose_from_matrix, rot_z, xyzw_to_wxyz
 from .scenes import SceneBuild, build_scene
 
 __all__ = ["Capture", "World"]
+
+T = TypeVar("T")
 
 # Camera optical centre relative to the tool point, in the tool-yaw frame [m].
 CAM_REL_TOOL = robot.CAMERA_OFFSET + np.array([0.0, 0.0, robot.TOOL_DROP])
@@ -52,6 +56,15 @@ class Capture:
     time: float
 
 
+def _locked(method: Callable[..., T]) -> Callable[..., T]:
+    @functools.wraps(method)
+    def wrapper(self: World, *args: Any, **kwargs: Any) -> T:
+        with self._lock:
+            return method(self, *args, **kwargs)
+
+    return wrapper
+
+
 def _seed_ints(values: NDArray[np.float64]) -> list[int]:
     return [int(v) & 0xFFFFFFFFFFFFFFFF for v in np.rint(values * 1e9).astype(np.int64)]
 
@@ -59,13 +72,16 @@ def _seed_ints(values: NDArray[np.float64]) -> list[int]:
 class World:
     """A simulated hand-eye rig for one scene (see module docstring for frames).
 
-    Use as a context manager; the pybullet client belongs to the creating thread.
+    Use as a context manager. Any thread may use it, one call at a time (a lock
+    serialises the calls that touch the pybullet client).
     """
 
     def __init__(self, config: RigConfig | None = None) -> None:
         self.config = config if config is not None else RigConfig()
         self.defaults = scene_defaults(self.config.scene)
-        self._thread = threading.get_ident()
+        # one pybullet client must not be driven by two threads at once: public methods
+        # that touch it hold this lock (any thread may use the World, one at a time)
+        self._lock = threading.RLock()
         self._cid = p.connect(p.DIRECT)
         try:
             self._build()
@@ -140,8 +156,6 @@ class World:
         self.close()
 
     def _check_thread(self) -> None:
-        if threading.get_ident() != self._thread:
-            raise RuntimeError("a World's pybullet client is owned by the thread that created it")
         if self._cid < 0:
             raise RuntimeError("this World is closed")
 
@@ -181,6 +195,7 @@ class World:
         return q4 + e
 
     # ------------------------------------------------------------ motion
+    @_locked
     def move_to(self, q: ArrayLike, *, teleport: bool = True, timeout_s: float = 10.0) -> None:
         """Move the tool to displacement ``q`` (see :meth:`full_q`).
 
@@ -207,12 +222,14 @@ class World:
         while not self._ctrl.settled and self.time < t_end:
             self.step(CONTROL_DT)
 
+    @_locked
     def set_target(self, q: ArrayLike) -> None:
         """Set the joint controller's reference to displacement ``q``; :meth:`step` drives there."""
         self._check_thread()
         q4 = self._q_with_error(self.full_q(q))
         self._ctrl.target = robot.ik(self._pose_of_q(q4), near_roll=float(self._ctrl.target[3]))
 
+    @_locked
     def step(self, dt: float) -> None:
         """Advance simulated time by ``dt`` [s]: the joints track the target, the turntable turns."""
         self._check_thread()
@@ -232,6 +249,7 @@ class World:
         """Turntable rotation from rest [rad] (0 for scenes without a turntable)."""
         return self._angle
 
+    @_locked
     def set_turntable_angle(self, angle: float) -> None:
         """Place the turntable at ``angle`` [rad] from rest (no effect without a turntable)."""
         self._check_thread()
@@ -311,6 +329,7 @@ class World:
         pos, xyzw = pose_from_matrix(self._T_turn() @ self._scene.T_world_object)
         return pos, xyzw_to_wxyz(xyzw)
 
+    @_locked
     def object_visuals(self) -> list[dict[str, Any]]:
         """The scene's bodies for a viewer: dicts with ``mesh`` (OBJ path or None for a
         primitive), ``texture`` (path or None), ``rgba``, ``position`` (3,) [m], ``wxyz`` (4,)
@@ -437,6 +456,7 @@ class World:
         state = np.append(self.tool_pose(), self._angle)  # pose, not joints: roll branch-free
         return np.random.default_rng([self.config.seed, 1234, *_seed_ints(state)])
 
+    @_locked
     def window(self) -> NDArray[np.uint8]:
         """The camera window now: (window_px, window_px) uint8 grey, noisy like a sensor.
 
@@ -445,6 +465,7 @@ class World:
         self._check_thread()
         return cam.sensor_image(self._window_radiance(), gain=self.config.gain, rng=self._rng())
 
+    @_locked
     def capture(self) -> Capture:
         """The window plus the full RGB camera image (at ``full_image_scale``) for display."""
         win = self.window()

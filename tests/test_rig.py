@@ -414,3 +414,44 @@ def test_rig_imports_neither_eigenspace_nor_viser():
         "import rig, rig.bench\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_window_footprint_stays_inside_the_object_over_the_learning_range(world):
+    """The window's corner rays hit the object's top face at every corner of the learning range."""
+    from rig import scenes
+
+    size = {"pcb": scenes.PCB_SIZE, "hole-slot": scenes.BLOCK, "socket": scenes.PLATE}[
+        world.config.scene
+    ]
+    d = rig.scene_defaults(world.config.scene)
+    n = world.config.window_px
+    for signs in np.ndindex(*(2,) * len(d.dofs)):
+        q = [(2 * s - 1) * h for s, h in zip(signs, d.half_range, strict=True)]
+        world.move_to(q)
+        c = world.camera()
+        T_wc = matrix_from_pose(c.position, wxyz_to_xyzw(c.wxyz))
+        pos, wxyz = world.object_pose()
+        T_wo = matrix_from_pose(pos, wxyz_to_xyzw(wxyz))
+        T_oc = np.linalg.inv(T_wo) @ T_wc
+        for u in (c.cx - n / 2, c.cx + n / 2):
+            for v in (c.cy - n / 2, c.cy + n / 2):
+                ray = T_oc[:3, :3] @ np.array([(u - c.cx) / c.fx, (v - c.cy) / c.fy, 1.0])
+                t = (size[2] - T_oc[2, 3]) / ray[2]
+                hit = T_oc[:3, 3] + t * ray
+                assert abs(hit[0]) < size[0] / 2 - 1e-3 and abs(hit[1]) < size[1] / 2 - 1e-3, (
+                    q,
+                    hit,
+                )
+    world.move_to(np.zeros(4))
+    # at q = 0 the 128-px window spans 32 mm (0.25 mm/px)
+    assert world.metres_per_pixel() * 128 == pytest.approx(0.032)
+
+
+def test_world_is_usable_from_another_thread_one_at_a_time(quiet_pcb):
+    quiet_pcb.move_to(np.zeros(4))
+    ref = quiet_pcb.window()
+    out = {}
+    t = threading.Thread(target=lambda: out.setdefault("img", quiet_pcb.window()))
+    t.start()
+    t.join()
+    assert np.array_equal(out["img"], ref)
