@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 from typing import NamedTuple, NoReturn
@@ -75,7 +76,33 @@ def _module_missing(exc: ModuleNotFoundError, module: str) -> bool:
     return module == exc.name or module.startswith(exc.name + ".")
 
 
+def _quiet_pybullet_import() -> None:
+    """Import pybullet with its build-time banner (printed on fd 2) silenced.
+
+    The command line promises one clean line on stderr for bad input; the
+    banner would be an extra line on every run.
+    """
+    if "pybullet" in sys.modules:
+        return
+    try:
+        saved = os.dup(2)
+    except OSError:
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            try:
+                importlib.import_module("pybullet")
+            except ImportError:
+                pass
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def _load(module: str) -> object | None:
+    if not module.startswith("eigenspace"):
+        _quiet_pybullet_import()
     try:
         return importlib.import_module(module)
     except ModuleNotFoundError as exc:

@@ -22,7 +22,7 @@ import eigenspace
 import rig
 
 from .config import LearnConfig, config_from_dict, config_to_dict
-from .errors import ConfigError, ModelMismatch
+from .errors import ConfigError, ExperimentError, ModelMismatch
 from .events import Cancelled, ProgressFn, check_cancel, emit
 
 __all__ = [
@@ -90,6 +90,14 @@ def rig_config(
     if config.supersample is not None:
         kwargs["supersample"] = config.supersample
     return rig.RigConfig(**kwargs)
+
+
+def _describe_box(config: LearnConfig) -> str:
+    parts = [
+        f"{d} +-{np.degrees(h):g} deg" if d == "theta" else f"{d} +-{h * 1e3:g} mm"
+        for d, h in zip(config.dofs, config.half_range, strict=True)
+    ]
+    return ", ".join(parts)
 
 
 def grid_axes(config: LearnConfig) -> tuple[np.ndarray, ...]:
@@ -203,6 +211,10 @@ def acquire_images(
         )
     except rig.Cancelled as exc:
         raise Cancelled("learning cancelled during acquisition") from exc
+    except rig.Unreachable as exc:
+        raise ExperimentError(
+            f"the learning range {_describe_box(config)} cannot be reached by the robot ({exc})"
+        ) from exc
     check_cancel(cancel)
     emit(progress, "acquire", total, total)
     return np.asarray(images)

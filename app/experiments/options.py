@@ -21,7 +21,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from .config import LearnConfig, PositionConfig, TrackConfig
+from .config import DOF_NAMES, LearnConfig, PositionConfig, TrackConfig
 from .errors import ConfigError
 from .units import (
     parse_angle_rad,
@@ -60,7 +60,11 @@ def _given(opts: Mapping[str, Any], keys: set[str], what: str) -> dict[str, Any]
 
 def _dofs(value: Any) -> tuple[str, ...]:
     parts = value.split(",") if isinstance(value, str) else list(value)
-    return tuple(str(p).strip() for p in parts if str(p).strip())
+    dofs = tuple(str(p).strip() for p in parts if str(p).strip())
+    bad = [d for d in dofs if d not in DOF_NAMES]
+    if bad or not dofs:
+        raise ConfigError(f"dofs={value!r} is invalid: use a comma-separated subset of x,y,z,theta")
+    return dofs
 
 
 def parse_learn(opts: Mapping[str, Any]) -> LearnConfig:

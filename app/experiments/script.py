@@ -146,9 +146,8 @@ def run_script(
         check_cancel(cancel)
         kind = st["kind"]
         name = str(st.get("name", f"step{i}"))
-        sub = make_run_folder(
-            "", folder.path / f"{i:02d}-{kind}" + (f"-{st['name']}" if "name" in st else "")
-        )
+        suffix = f"-{st['name']}" if "name" in st else ""
+        sub = make_run_folder("", folder.path / f"{i:02d}-{kind}{suffix}")
         opts = {k: v for k, v in st.items() if k not in ("kind", "name", "model")}
         summary: dict[str, Any] = {"step": i, "kind": kind, "name": name, "folder": str(sub.path)}
         if kind in ("position", "track"):

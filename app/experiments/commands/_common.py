@@ -25,8 +25,8 @@ class TerminalProgress:
         self._t0 = time.perf_counter()
 
     def __call__(self, p: Progress) -> None:
-        if not self.enabled:
-            return
+        if not self.enabled or (p.done == 0 and p.total > 0):
+            return  # nothing to show yet (and no stray line before an early error)
         now = time.perf_counter()
         if p.stage != self._stage:
             if self._stage is not None and self.tty:
