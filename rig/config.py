@@ -76,7 +76,6 @@ class RigConfig:
     gain : exposure/gain multiplier on the radiance before quantisation.
     ambient : ambient light coefficient (the hand light dominates).
     falloff : inverse-square brightness fall-off of the hand light across the image.
-    shadows : let the hand light cast shadows (TinyRenderer shadow map; slower).
     mesh_path, texture_path : user object (any mesh trimesh reads) and optional image.
     mesh_scale : factor from the mesh file's units to metres (0.001 for mm files).
     repeatability_m : Adept-class positioning repeatability; each commanded pose is
@@ -92,7 +91,6 @@ class RigConfig:
     gain: float = 1.0
     ambient: float | None = None
     falloff: bool = True
-    shadows: bool = False
     mesh_path: str | Path | None = None
     texture_path: str | Path | None = None
     mesh_scale: float = 1.0

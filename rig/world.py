@@ -417,7 +417,7 @@ class World:
             lightDirection=light_dir.tolist(),
             lightColor=[1.0, 1.0, 1.0],
             lightDistance=0.5,
-            shadow=int(self.config.shadows),
+            shadow=0,  # TinyRenderer draws no shadows for this projection; cavities are baked
             lightAmbientCoeff=self._ambient,
             lightDiffuseCoeff=self._scene.diffuse,
             lightSpecularCoeff=self._scene.specular,
