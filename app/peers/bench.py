@@ -45,12 +45,13 @@ from typing import Any
 
 import numpy as np
 
-from app.peers.base import Estimate
+from app.peers.base import Estimate, Estimator
 from app.peers.calibration import Calibration
 from app.peers.eigen import EigenspaceEstimator
 from app.peers.photometric import PhotometricServo
 from app.peers.registration import ECCAlignment, PhaseCorrelation
 from app.peers.template import TemplateMatcher
+from app.peers.timing import single_threaded
 
 METHODS = ("eigenspace", "template", "phase_correlation", "ecc", "photometric")
 BENCH_SCENES = ("pcb", "hole-slot", "mesh")
@@ -73,6 +74,13 @@ class PeersBenchConfig:
         Seed of the trial displacements.
     grid : int or None
         Learning samples per dof (None: the scene's default, as the paper).
+    grid_3dof : int or None
+        The same for scenes with three dofs only (used by ``--quick``);
+        ``grid`` wins when both are given.
+    workers : int or None
+        Acquisition processes (None: the rig's default).
+    log : callable
+        Receives progress lines.
     window_px : int or None
         Window side (None: the scene's default).
     tolerance_mm, tolerance_deg : float
@@ -90,6 +98,7 @@ class PeersBenchConfig:
     out_of_range_fraction: float = 0.2
     seed: int = 0
     grid: int | None = None
+    grid_3dof: int | None = None
     window_px: int | None = None
     tolerance_mm: float = 1.0
     tolerance_deg: float = 1.0
@@ -118,8 +127,15 @@ class PeersBenchConfig:
 
 
 def quick_config(**overrides: Any) -> PeersBenchConfig:
-    """The ``--quick`` preset: the paper's grids, fewer trials, a shorter scaling table."""
-    base: dict[str, Any] = {"trials": 25, "scaling_queries": 30}
+    """The ``--quick`` preset (about 2-4 minutes): 12 trials per scene, 9 learning
+    samples per dof for the 3-dof scenes (pcb keeps its 21 x 21), photometric
+    servoing capped at 30 moves, 30 timed images per manifold size."""
+    base: dict[str, Any] = {
+        "trials": 12,
+        "scaling_queries": 30,
+        "grid_3dof": 9,
+        "photometric_max_iterations": 30,
+    }
     base.update(overrides)
     return PeersBenchConfig(**base)
 
@@ -162,9 +178,9 @@ def write_demo_mesh(directory: str | Path, seed: int = 0) -> tuple[Path, Path]:
         else:
             x2, y2 = (int(v) for v in rng.integers(0, 512, 2))
             cv2.line(tex, (x, y), (x2, y2), c, int(rng.integers(1, 5)))
-    tex = cv2.GaussianBlur(tex, (3, 3), 0.8)
+    blurred = cv2.GaussianBlur(tex, (3, 3), 0.8)
     texture_path = d / "demo_part.png"
-    cv2.imwrite(str(texture_path), tex)
+    cv2.imwrite(str(texture_path), blurred)
     return mesh_path, texture_path
 
 
@@ -173,6 +189,12 @@ def _learn_config(scene: str, cfg: PeersBenchConfig, mesh: tuple[Path, Path] | N
     from app import experiments as ex
 
     overrides: dict[str, Any] = {"window_px": cfg.window_px, "workers": cfg.workers}
+
+    def grid_for(d: Any) -> int | None:
+        if cfg.grid is not None:
+            return cfg.grid
+        return cfg.grid_3dof if len(d.dofs) == 3 else None
+
     if scene == "mesh":
         if mesh is None:
             raise ValueError("the mesh scene needs a mesh")
@@ -181,18 +203,19 @@ def _learn_config(scene: str, cfg: PeersBenchConfig, mesh: tuple[Path, Path] | N
             "scene": "mesh",
             "dofs": tuple(d.dofs),
             "half_range": tuple(d.half_range),
-            "grid": (cfg.grid or d.grid,) * len(d.dofs),
+            "grid": (grid_for(d) or d.grid,) * len(d.dofs),
             "window_px": cfg.window_px or d.window_px,
-            "dims": min(d.dims, (cfg.grid or d.grid) ** len(d.dofs) - 1),
+            "dims": min(d.dims, (grid_for(d) or d.grid) ** len(d.dofs) - 1),
             "mesh_path": str(mesh[0]),
             "texture_path": str(mesh[1]),
             "workers": cfg.workers,
         }
         return ex.LearnConfig(**kw)
     d = rig.scene_defaults(scene)
-    if cfg.grid is not None:
-        overrides["grid"] = (cfg.grid,) * len(d.dofs)
-        overrides["dims"] = min(d.dims, cfg.grid ** len(d.dofs) - 1)
+    g = grid_for(d)
+    if g is not None:
+        overrides["grid"] = (g,) * len(d.dofs)
+        overrides["dims"] = min(d.dims, g ** len(d.dofs) - 1)
     return ex.learn_config_for_scene(scene, **overrides)
 
 
@@ -232,7 +255,7 @@ def sample_trials(
 ) -> list[tuple[np.ndarray, bool]]:
     """Trial displacements (m,) and whether each lies inside the learned box."""
     half = np.asarray(half_range, dtype=float)
-    n_out = int(round(n * out_of_range_fraction))
+    n_out = round(n * out_of_range_fraction)
     out: list[tuple[np.ndarray, bool]] = []
     for i in range(n):
         q = rng.uniform(-1.0, 1.0, half.size) * half
@@ -336,19 +359,21 @@ def bench_scene(
     qs = ex.grid_points(lc)
     half = np.asarray(lc.half_range)
     rng = np.random.default_rng([cfg.seed, len(scene)])
-    trials = sample_trials(half, cfg.trials, cfg.out_of_range_fraction, rng)
+    trials = sample_trials(lc.half_range, cfg.trials, cfg.out_of_range_fraction, rng)
     records: dict[str, list[_Record]] = {m: [] for m in METHODS}
     queries: list[np.ndarray] = []
-    with rig.World(rig_config(lc)) as world:
+    with rig.World(rig_config(lc)) as world, single_threaded():
         world.move_to(to_full_q(np.zeros(len(dofs)), dofs))
         desired = world.window()
         cal = calibration_from_world(world, lc.window_px)
-        kw = {"dofs": dofs, "calibration": cal, "half_range": tuple(half)}
-        one_shot = {
+        hr = tuple(float(h) for h in half)
+        one_shot: dict[str, Estimator] = {
             "eigenspace": EigenspaceEstimator(model, dofs=dofs),
             "template": TemplateMatcher(images, qs, dofs=dofs),
-            "phase_correlation": PhaseCorrelation(desired, **kw),
-            "ecc": ECCAlignment(desired, **kw),
+            "phase_correlation": PhaseCorrelation(
+                desired, dofs=dofs, calibration=cal, half_range=hr
+            ),
+            "ecc": ECCAlignment(desired, dofs=dofs, calibration=cal, half_range=hr),
         }
         servo = PhotometricServo(
             images,
@@ -425,7 +450,7 @@ def scaling_table(run: SceneRun, cfg: PeersBenchConfig) -> list[dict[str, Any]]:
         None if lc.prefilter is None else {"kind": lc.prefilter, "sigma_px": lc.prefilter_sigma_px}
     )
     for target in cfg.scaling_points:
-        per_axis = max(2, int(round(target ** (1.0 / m))))
+        per_axis = max(2, round(target ** (1.0 / m)))
         cfg.log(f"[scaling] fitting a manifold of {per_axis**m} points...")
         model = eigenspace.fit(
             run.images, grid_axes(lc), dims=lc.dims, density=per_axis, prefilter=prefilter
@@ -436,14 +461,17 @@ def scaling_table(run: SceneRun, cfg: PeersBenchConfig) -> list[dict[str, Any]]:
             "kdtree": lambda im, mo=model: mo.locate(im, search="index", refine=False),
             "eigenspace": lambda im, mo=model: mo.locate(im),
         }
-        for name, call in calls.items():
-            call(queries[0])  # warm-up
-            times = []
-            for im in queries:
-                t0 = time.perf_counter()
-                call(im)
-                times.append((time.perf_counter() - t0) * 1e3)
-            rows.append({"points": points, "method": name, "locate_ms": float(np.median(times))})
+        with single_threaded():
+            for name, call in calls.items():
+                call(queries[0])  # warm-up
+                times = []
+                for im in queries:
+                    t0 = time.perf_counter()
+                    call(im)
+                    times.append((time.perf_counter() - t0) * 1e3)
+                rows.append(
+                    {"points": points, "method": name, "locate_ms": float(np.median(times))}
+                )
         del model
     return rows
 
@@ -489,9 +517,13 @@ def targets(result: dict[str, Any]) -> list[tuple[str, bool | None, str]]:
         )
     if "pcb" in scenes:
         e = mean("pcb", "eigenspace")
-        base = {m: mean("pcb", m) for m in METHODS[1:] if mean("pcb", m) is not None}
+        base: dict[str, float] = {}
+        for m in METHODS[1:]:
+            v = mean("pcb", m)
+            if v is not None:
+                base[m] = v
         if base and e is not None:
-            best = min(base, key=lambda k: base[k])  # type: ignore[arg-type, return-value]
+            best = min(base, key=base.__getitem__)
             out.append(
                 (
                     f"pcb: eigenspace within 2x of the best baseline ({best})",
@@ -534,6 +566,7 @@ def format_table(result: dict[str, Any]) -> str:
     lines = [
         "Baselines phase_correlation / ecc are GIVEN the true pixel scale and image/robot axis",
         "mapping (the eigenspace needs neither). photometric: closed loop, ms excludes renders.",
+        "Every method timed single-threaded (OpenBLAS and OpenCV limited to one thread).",
     ]
     for scene, methods in result["scenes"].items():
         lines.append("")
@@ -593,7 +626,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="comma-separated scenes among pcb, hole-slot, socket, mesh (default: %(default)s)",
     )
     parser.add_argument(
-        "--trials", type=int, default=None, help="trials per scene (default 200; quick 25)"
+        "--trials", type=int, default=None, help="trials per scene (default 200; quick 12)"
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the trial displacements")
     parser.add_argument(

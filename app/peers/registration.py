@@ -17,7 +17,7 @@ over the +-1 cm range), so it is not the default.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -149,7 +149,7 @@ class ECCAlignment(_AgainstDesired):
     def warp(self, image: np.ndarray) -> tuple[np.ndarray, float]:
         """ECC warp (2, 3) desired -> current pixels and its correlation; raises cv2.error."""
         cur = as_float_image(image, shape=self._shape).astype(np.float32)
-        W = np.eye(2, 3, dtype=np.float32)
+        W: Any = np.eye(2, 3, dtype=np.float32)
         if self.init == "phase_correlation":
             (du, dv), _ = cv2.phaseCorrelate(
                 self._ref.astype(np.float64), cur.astype(np.float64), self._window
@@ -159,7 +159,13 @@ class ECCAlignment(_AgainstDesired):
             cc, W = cv2.findTransformECCMultiScale(self._ref, cur, W, self._params)
         else:
             cc, W = cv2.findTransformECC(
-                self._ref, cur, W, self._motion, self._criteria, None, self._gauss
+                self._ref,
+                cur,
+                W,
+                self._motion,
+                self._criteria,
+                None,
+                self._gauss,  # type: ignore[call-overload]
             )
         return np.asarray(W, dtype=float), float(cc)
 
@@ -176,7 +182,7 @@ class ECCAlignment(_AgainstDesired):
         if "theta" in self.dofs:
             x, y, theta = self.calibration.q_from_warp(W)
         else:
-            (x, y), theta = self.calibration.q_from_shift(W[:, 2]), 0.0
+            (x, y), theta = self.calibration.q_from_shift(tuple(W[:, 2])), 0.0
         q = self._pack(x, y, theta)
         ok = within_range(q, self.half_range)
         info: dict = {"ecc": cc}
