@@ -455,3 +455,23 @@ def test_world_is_usable_from_another_thread_one_at_a_time(quiet_pcb):
     t.start()
     t.join()
     assert np.array_equal(out["img"], ref)
+
+
+@pytest.mark.slow
+def test_acquire_paper_grid_two_workers_equals_one_and_cancels():
+    from rig.bench import grid_qs
+
+    cfg = rig.RigConfig(scene="pcb")
+    qs = grid_qs("pcb")
+    assert qs.shape == (441, 2)
+    one = rig.acquire(cfg, qs, workers=1)
+    two = rig.acquire(cfg, qs, workers=2)
+    assert np.array_equal(one, two)
+    ev = threading.Event()
+
+    def progress(done: int, total: int) -> None:
+        if done >= 32:
+            ev.set()
+
+    with pytest.raises(rig.Cancelled):
+        rig.acquire(cfg, qs, workers=2, progress=progress, cancel=ev)
