@@ -81,6 +81,9 @@ class RigConfig:
     repeatability_m : Adept-class positioning repeatability; each commanded pose is
         reached with a seeded error uniform in +-repeatability_m per axis (0 = exact).
     full_image_scale : resolution of ``capture().rgb`` relative to the 512 x 384 sensor.
+    light_tilt_deg : perturbation: the hand light's direction rotated by this angle [deg]
+        about the horizontal axis perpendicular to it (a light mounted off its design).
+    empty : perturbation: no object (the window sees the bare table).
     """
 
     scene: SceneName = "pcb"
@@ -96,6 +99,8 @@ class RigConfig:
     mesh_scale: float = 1.0
     repeatability_m: float = 0.0
     full_image_scale: float = 0.5
+    light_tilt_deg: float = 0.0
+    empty: bool = False
 
     def __post_init__(self) -> None:
         if self.mesh_path is not None:
@@ -124,5 +129,7 @@ class RigConfig:
             raise ValueError(f"mesh_scale must be positive, got {self.mesh_scale!r}")
         if not 0.1 <= self.full_image_scale <= 2.0:
             raise ValueError(f"full_image_scale must be in [0.1, 2], got {self.full_image_scale!r}")
+        if not (np.isfinite(self.light_tilt_deg) and abs(self.light_tilt_deg) <= 90.0):
+            raise ValueError(f"light_tilt_deg must be in [-90, 90], got {self.light_tilt_deg!r}")
         if int(self.seed) != self.seed or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")

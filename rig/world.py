@@ -106,6 +106,8 @@ class World:
         self._textures = dict(self._scene.textures)
         # bodies left out of window renders (never visible in the window; saves shading passes)
         self._hide = [*self._scene.hidden_in_window, self._robot]
+        if self.config.empty:  # the window must see the bare table
+            self._hide = [self._robot]
         self._home = {
             b: p.getBasePositionAndOrientation(b, physicsClientId=cid) for b in self._hide
         }
@@ -272,6 +274,14 @@ class World:
         return T
 
     def _apply_object(self) -> None:
+        if self.config.empty:
+            far = (0.0, 0.0, -50.0)
+            bodies = [self._scene.body, *(b for b, _ in self._scene.extra_bodies)]
+            if self._scene.turntable_body is not None:
+                bodies.append(self._scene.turntable_body)
+            for b in bodies:
+                p.resetBasePositionAndOrientation(b, far, (0, 0, 0, 1), physicsClientId=self._cid)
+            return
         if self._scene.turntable_center is None:
             self._angle = 0.0
             return
@@ -387,7 +397,14 @@ class World:
         T = self._T_turn()
         ref = T[:3, :3] @ self._look_world0 + T[:3, 3]
         d = light - ref
-        return d / np.linalg.norm(d), light
+        d /= np.linalg.norm(d)
+        tilt = np.radians(self.config.light_tilt_deg)
+        if tilt:
+            # Rodrigues rotation about the horizontal axis perpendicular to d
+            k = np.cross(d, [0.0, 0.0, 1.0])
+            k = k / np.linalg.norm(k) if np.linalg.norm(k) > 1e-9 else np.array([1.0, 0.0, 0.0])
+            d = d * np.cos(tilt) + np.cross(k, d) * np.sin(tilt) + k * (k @ d) * (1 - np.cos(tilt))
+        return d, light
 
     def _show(self, shown: bool) -> None:
         for b in self._hide:

@@ -475,3 +475,18 @@ def test_acquire_paper_grid_two_workers_equals_one_and_cancels():
 
     with pytest.raises(rig.Cancelled):
         rig.acquire(cfg, qs, workers=2, progress=progress, cancel=ev)
+
+
+def test_perturbations_empty_scene_and_tilted_light():
+    with rig.World(rig.RigConfig(scene="hole-slot", noise=False)) as w:
+        ref = w.window().astype(float)
+    with rig.World(rig.RigConfig(scene="hole-slot", noise=False, empty=True)) as w:
+        empty = w.window().astype(float)
+    with rig.World(rig.RigConfig(scene="hole-slot", noise=False, light_tilt_deg=10.0)) as w:
+        tilted = w.window().astype(float)
+    # bare grey table: only the smooth hand-light fall-off, no texture
+    assert np.abs(np.diff(empty, axis=1)).mean() < 1.0 < np.abs(np.diff(ref, axis=1)).mean()
+    assert 40 < empty.mean() < 220
+    assert np.abs(tilted - ref).mean() > 1.0
+    with pytest.raises(ValueError, match="light_tilt_deg"):
+        rig.RigConfig(light_tilt_deg=120.0)
