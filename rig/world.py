@@ -137,7 +137,7 @@ class World:
         self._proj_full = cam.gl_projection(self._K_full)
         self._ambient = self._scene.ambient if c.ambient is None else c.ambient
         # object-plane offsets of the window pixel centres (for the fall-off), camera frame
-        u = (np.arange(w) + 0.5 + K_win.width * 0 - K_win.cx) / K_win.fx
+        u = (np.arange(w) + 0.5 - K_win.cx) / K_win.fx
         v = (np.arange(w) + 0.5 - K_win.cy) / K_win.fy
         self._ray_u, self._ray_v = np.meshgrid(u, v)
 
