@@ -41,7 +41,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -83,6 +83,9 @@ class PeersBenchConfig:
         Receives progress lines.
     window_px : int or None
         Window side (None: the scene's default).
+    prefilter, prefilter_sigma_px :
+        The eigenspace's image prefilter (``LearnConfig.prefilter``); None
+        (the experiments' default) unless asked for.
     tolerance_mm, tolerance_deg : float
         A trial converges when its errors are within these.
     photometric_max_iterations : int
@@ -100,6 +103,8 @@ class PeersBenchConfig:
     grid: int | None = None
     grid_3dof: int | None = None
     window_px: int | None = None
+    prefilter: Literal["gaussian", "highpass"] | None = None
+    prefilter_sigma_px: float = 1.0
     tolerance_mm: float = 1.0
     tolerance_deg: float = 1.0
     photometric_max_iterations: int = 50
@@ -188,7 +193,12 @@ def _learn_config(scene: str, cfg: PeersBenchConfig, mesh: tuple[Path, Path] | N
     import rig
     from app import experiments as ex
 
-    overrides: dict[str, Any] = {"window_px": cfg.window_px, "workers": cfg.workers}
+    overrides: dict[str, Any] = {
+        "window_px": cfg.window_px,
+        "workers": cfg.workers,
+        "prefilter": cfg.prefilter,
+        "prefilter_sigma_px": cfg.prefilter_sigma_px,
+    }
 
     def grid_for(d: Any) -> int | None:
         if cfg.grid is not None:
@@ -209,6 +219,8 @@ def _learn_config(scene: str, cfg: PeersBenchConfig, mesh: tuple[Path, Path] | N
             "mesh_path": str(mesh[0]),
             "texture_path": str(mesh[1]),
             "workers": cfg.workers,
+            "prefilter": cfg.prefilter,
+            "prefilter_sigma_px": cfg.prefilter_sigma_px,
         }
         return ex.LearnConfig(**kw)
     d = rig.scene_defaults(scene)
@@ -643,6 +655,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="comma-separated manifold sizes (default 1000,10000,100000,1000000; 'none' to skip)",
     )
+    parser.add_argument(
+        "--prefilter",
+        choices=("gaussian", "highpass"),
+        default=None,
+        help="the eigenspace's image prefilter (default: none, as the experiments)",
+    )
+    parser.add_argument(
+        "--prefilter-sigma-px", type=float, default=1.0, help="its Gaussian sigma [px]"
+    )
     parser.add_argument("--workers", type=int, default=None, help="acquisition processes")
 
 
@@ -655,6 +676,8 @@ def _config_from_args(args: argparse.Namespace) -> PeersBenchConfig:
         "window_px": args.window_px,
         "out_of_range_fraction": args.out_of_range_fraction,
         "workers": args.workers,
+        "prefilter": args.prefilter,
+        "prefilter_sigma_px": args.prefilter_sigma_px,
         "log": lambda msg: print(msg, file=sys.stderr, flush=True),
     }
     if args.trials is not None:
