@@ -37,6 +37,10 @@ def _arrays(model: EigenspaceModel) -> dict[str, np.ndarray]:
     out["eigenvectors"] = np.asarray(model._eigenvectors)
     out["eigenvalues"] = np.asarray(model.eigenvalues)
     out["grid_points"] = np.asarray(model.grid_points)
+    if model.residual_rms is not None:
+        out["residual_rms"] = np.asarray(model.residual_rms)
+    if model.block_points is not None:
+        out["block_points"] = np.asarray(model.block_points)
     return out
 
 
@@ -76,6 +80,8 @@ def save(model: EigenspaceModel, path: str | Path) -> Path:
         "threshold_source": model.threshold_source,
         "box_tolerance": model.box_tolerance,
         "metadata": model.metadata,
+        "residual_rms": model.residual_rms is not None,
+        "block_points": model.block_points is not None,
         "checksum": _checksum(arrays),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -151,6 +157,9 @@ def load(path: str | Path) -> EigenspaceModel:
             "eigenvalues",
             "grid_points",
         }
+        for optional in ("residual_rms", "block_points"):
+            if header.get(optional) is True:
+                expected.add(optional)
         missing = expected - set(arrays)
         if missing:
             raise ModelFileError(f"{path} is corrupt: missing arrays {sorted(missing)}")
@@ -172,6 +181,8 @@ def load(path: str | Path) -> EigenspaceModel:
             threshold_source=str(header["threshold_source"]),
             box_tolerance=float(header["box_tolerance"]),
             metadata=header["metadata"],
+            residual_rms=arrays.get("residual_rms") if "residual_rms" in expected else None,
+            block_points=arrays.get("block_points") if "block_points" in expected else None,
         )
     except ModelFileError:
         raise

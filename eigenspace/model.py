@@ -102,6 +102,11 @@ class EigenspaceModel:
         Displacement of each dense sample.
     threshold : float
         Out-of-range threshold on d (see :func:`fit`).
+    residual_rms : ndarray of shape (N,) or None
+        Per pixel, the rms over the learning images of the part the K
+        eigenvectors do not represent (unit-energy units): the expected
+        reconstruction error, used by :mod:`eigenspace.robust` to standardise
+        residuals (None for models saved before it existed).
     metadata : dict
         Opaque JSON-serialisable data of the caller (e.g. the config that made the model).
     """
@@ -123,6 +128,8 @@ class EigenspaceModel:
         threshold_source: str,
         box_tolerance: float,
         metadata: Mapping[str, Any] | None = None,
+        residual_rms: np.ndarray | None = None,
+        block_points: np.ndarray | None = None,
     ) -> None:
         self.image_shape = (int(image_shape[0]), int(image_shape[1]))
         self.axes = tuple(_readonly(np.asarray(a, dtype=np.float64)) for a in axes)
@@ -138,6 +145,32 @@ class EigenspaceModel:
         self.threshold_source = str(threshold_source)
         self.box_tolerance = float(box_tolerance)
         self.metadata: dict[str, Any] = json.loads(json.dumps(dict(metadata or {})))
+        self.residual_rms = (
+            None
+            if residual_rms is None
+            else _readonly(np.asarray(residual_rms, dtype=np.float64).reshape(-1))
+        )
+        if self.residual_rms is not None and self.residual_rms.shape != self.mean.shape:
+            raise EigenspaceError(
+                f"residual_rms must have {self.mean.size} entries, got {self.residual_rms.size}"
+            )
+        self.block_points = (
+            None if block_points is None else _readonly(np.asarray(block_points, dtype=np.float32))
+        )
+        if self.block_points is not None:
+            bp = self.block_points
+            nb = math.isqrt(bp.shape[1]) if bp.ndim == 3 else 0
+            if (
+                bp.ndim != 3
+                or bp.shape[0] != self.grid_points.shape[0]
+                or bp.shape[2] != self.eigenvalues.shape[0]
+                or nb * nb != bp.shape[1]
+                or nb > min(self.image_shape)
+            ):
+                raise EigenspaceError(
+                    f"block_points must have shape (M, b*b, K) = ({self.grid_points.shape[0]}, "
+                    f"b*b, {self.eigenvalues.shape[0]}), got {bp.shape}"
+                )
         self.dims = int(self.eigenvalues.shape[0])
         self.m = len(self.axes)
         shape = tuple(a.size for a in self.axes)
@@ -172,6 +205,8 @@ class EigenspaceModel:
             "threshold_source": self.threshold_source,
             "box_tolerance": self.box_tolerance,
             "metadata": self.metadata,
+            "residual_rms": self.residual_rms,
+            "block_points": self.block_points,
         }
 
     def __reduce__(self) -> tuple[Any, ...]:
@@ -381,6 +416,44 @@ def _as_density(density: int | Sequence[int] | None, m: int) -> tuple[int, ...]:
     return dens
 
 
+def _residual_rms(
+    x: np.ndarray, mean: np.ndarray, e: np.ndarray, f: np.ndarray, chunk: int = 256
+) -> np.ndarray:
+    """Per-pixel rms over the images of x - (c + E^T f) (eq. 10 truncated), shape (N,).
+
+    Computed in chunks of rows, so there is no (M, N) temporary.
+    """
+    acc = np.zeros(x.shape[1])
+    c = mean.astype(np.float64)
+    for s in range(0, x.shape[0], chunk):
+        r = x[s : s + chunk] - c - f[s : s + chunk] @ e
+        acc += np.einsum("ij,ij->j", r, r)
+    return np.sqrt(acc / x.shape[0])
+
+
+def block_index(image_shape: tuple[int, int], nb: int) -> np.ndarray:
+    """Block number (0 .. nb^2 - 1, row-major) of every pixel, shape (N,)."""
+    h, w = image_shape
+    rows = np.arange(h) * nb // h
+    cols = np.arange(w) * nb // w
+    return (rows[:, None] * nb + cols[None, :]).reshape(-1)
+
+
+def block_projections(
+    x: np.ndarray, e: np.ndarray, image_shape: tuple[int, int], nb: int
+) -> np.ndarray:
+    """Per-block share of eq. (14)'s E x: P[j, b] = E[:, block b] x_j[block b], (M, nb^2, K).
+
+    Summing over blocks gives E x_j (the projection before subtracting E c).
+    """
+    idx = block_index(image_shape, nb)
+    out = np.empty((x.shape[0], nb * nb, e.shape[0]))
+    for b in range(nb * nb):
+        sel = idx == b
+        out[:, b, :] = x[:, sel] @ e[:, sel].T
+    return out
+
+
 def calibrate_threshold(
     grid_points: np.ndarray, grid_shape: tuple[int, ...], factor: float
 ) -> float:
@@ -421,6 +494,7 @@ def fit(
     box_tolerance: float = 0.25,
     metadata: Mapping[str, Any] | None = None,
     seed: int = 0,
+    blocks: int = 8,
 ) -> EigenspaceModel:
     """Learn a parametric eigenspace from images taken over a grid of displacements.
 
@@ -456,6 +530,10 @@ def fit(
         JSON-serialisable data stored verbatim in the model file.
     seed : int
         Seed of the randomised PCA.
+    blocks : int
+        Also store the projections of b x b image blocks of every learning
+        image (``block_points``, M x b^2 x K) for the occlusion-tolerant
+        :func:`eigenspace.locate_robust`; 0 (or an image smaller than b) = none.
 
     Returns
     -------
@@ -495,6 +573,15 @@ def fit(
     # eq. (11): f_j = E^T (i_hat_j - c)
     e64 = es.eigenvectors.astype(np.float64, copy=False)
     grid_points = x @ e64.T - e64 @ es.mean.astype(np.float64)  # no (M, N) temporary
+    residual_rms = _residual_rms(x, es.mean, e64, grid_points)
+    if isinstance(blocks, bool) or not isinstance(blocks, int | np.integer) or blocks < 0:
+        raise EigenspaceError(f"blocks must be an integer >= 0, got {blocks!r}")
+    nb = int(blocks)
+    block_points = (
+        block_projections(x, e64, stack.shape[1:], nb)
+        if nb >= 2 and min(stack.shape[1:]) >= nb
+        else None
+    )
     if threshold is None:
         if not (np.isfinite(threshold_factor) and threshold_factor > 0):
             raise EigenspaceError(f"threshold_factor must be > 0, got {threshold_factor!r}")
@@ -523,4 +610,6 @@ def fit(
         threshold_source=source,
         box_tolerance=float(box_tolerance),
         metadata=meta,
+        residual_rms=residual_rms,
+        block_points=block_points,
     )

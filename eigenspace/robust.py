@@ -2,23 +2,37 @@
 
 Beyond the paper.  The projection of eq. (14) is a least-squares fit of the
 (normalised) image by the eigenspace: every pixel counts, so a foreign patch
-covering 10% of the window drags f_c far from the manifold.  Here the image
-is instead fitted *robustly* by the eigenspace basis, after Leonardis and
-Bischof ("Robust recognition using eigenimages", CVIU 78, 2000):
+covering 10% of the window drags f_c far from the manifold.  Two robust
+alternatives, in the spirit of Leonardis and Bischof ("Robust recognition
+using eigenimages", CVIU 78, 2000: hypothesise, then fit robustly):
 
-1. the raw (prefiltered, not normalised) image x (N,) is modelled as
-   ``x ~= a_0 c + E^T a`` — the unknown brightness scale a_0 replaces the
-   unit-energy normalisation of eq. (3), which the occluder would corrupt;
-2. hypotheses: the plain least-squares fit and, when that leaves many
-   outliers, fits on random pixel subsets that are pruned by their own
-   residuals (hypothesise-and-test);
-3. the hypothesis with the smallest trimmed residual (least trimmed squares
-   over the best half of the pixels) is refined by iteratively reweighted
-   least squares with Tukey's biweight, the scale sigma taken from the median
-   absolute residual;
-4. pixels with |r| > ``cutoff`` sigma are *rejected*; they are replaced by the
-   model's prediction a_0 c + E^T a and the completed image is projected by
-   the ordinary eq. (14), so that a clean image gives the ordinary f_c.
+``method="blocks"`` (default when the model has ``block_points``)
+    f_c = E x / ||x|| is a sum over image blocks, f_c = sum_b E_b x_b / ||x||,
+    and :func:`eigenspace.fit` stores each learning image's block shares
+    P_jb (M x b^2 x K), interpolated over q by the same B-spline (eq. 12) as
+    the manifold.  An image's block shares h_b = E_b x_b must then equal
+    s P_b(q) for one q and one brightness s (which replaces eq. 3's norm, that
+    an occluder would corrupt).  Hypotheses: every learning pose j, scored by
+    least trimmed squares over the best half of the blocks with s_j the
+    median of the per-block scales; the best few are refined by
+    Gauss-Newton on (q, s) over the spline, reweighting blocks by Tukey's
+    biweight of their relative residual |h_b / s - P_b(q)| / |P_b(q)|
+    (cut at ``block_cutoff`` times its median).  Rejected blocks are replaced
+    by their prediction P_b(q), and the completed point
+    f = sum_b (h_b / s or P_b(q)) - E c is tested by eq. (15) against the
+    threshold.  A clean image loses nothing: the block shares carry more
+    information than their sum, so it is even a little more accurate.
+
+``method="pixels"`` (models without block projections)
+    The raw image x is fitted as ``a_0 c + E^T a`` by iteratively reweighted
+    least squares with Tukey's biweight, per pixel and per neighbourhood, on
+    residuals standardised by the learning images' own reconstruction error
+    (``model.residual_rms``), optionally from random-subset hypotheses
+    pruned by their residuals; rejected pixels are replaced by the
+    prediction and the completed image is projected by eq. (14).  It works
+    when the eigenspace reconstructs the images well (the synthetic
+    textures); on the rig's scenes the K-term reconstruction error is as large
+    as an occluder's, which is why the block method exists.
 
 :func:`locate_robust` returns the :class:`~eigenspace.Location` of that point
 together with the rejection mask and a ``trusted`` flag (False when more than
@@ -32,12 +46,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from scipy import ndimage
 
 from .errors import EigenspaceError
+from .manifold import SplineManifold
 from .normalize import as_image_stack
 
 if TYPE_CHECKING:
@@ -62,6 +77,18 @@ class RobustOptions:
 
     Parameters
     ----------
+    method : {"auto", "blocks", "pixels"}
+        "auto": "blocks" when the model has ``block_points``, else "pixels".
+    block_cutoff : float
+        Blocks whose relative residual exceeds ``block_cutoff`` times the median
+        relative residual (and ``block_floor``) are rejected.
+    block_floor : float
+        Relative block residual that is never rejected (noise floor).
+    max_block_residual : float
+        Largest trusted median relative block residual (a clean in-range image
+        is explained to a few percent; another object is not).
+    candidates : int
+        Learning poses refined (the best by trimmed block cost).
     cutoff : float
         Tukey biweight constant in units of the residual scale sigma; pixels
         with |r| > cutoff * sigma get weight 0 and are reported as rejected
@@ -70,8 +97,8 @@ class RobustOptions:
         Largest rejected fraction of the window that is still trusted, in (0, 1).
     max_sigma_ratio : float
         Largest trusted ratio of the residual scale sigma to the model's own
-        residual (the PCA truncation error of the learning images, see
-        :func:`expected_sigma`).  Beyond half the window occluded the median
+        residual (the PCA truncation error of the learning images,
+        ``model.residual_rms``).  Beyond half the window occluded the median
         residual itself is an occluder's, nothing is rejected, and only this
         test (and d) can tell.
     hypotheses : int
@@ -90,10 +117,18 @@ class RobustOptions:
         Side [px] of the neighbourhood whose residual rms is tested (0: per-pixel test only).
     local_cutoff : float
         Neighbourhood rms above ``local_cutoff`` times its median is rejected.
+    saturation : bool
+        For uint8 images, reject pixels at 0 or 255 before the fit (clipped by
+        the sensor: their true value is unknown).
     seed : int
         Seed of the pixel subsets (the result is deterministic).
     """
 
+    method: Literal["auto", "blocks", "pixels"] = "auto"
+    block_cutoff: float = 3.0
+    block_floor: float = 0.05
+    max_block_residual: float = 0.25
+    candidates: int = 3
     cutoff: float = 4.685
     max_rejected: float = 0.4
     max_sigma_ratio: float = 2.0
@@ -104,10 +139,23 @@ class RobustOptions:
     tol: float = 1e-3
     spatial: int = 7
     local_cutoff: float = 2.5
+    saturation: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.method not in ("auto", "blocks", "pixels"):
+            raise EigenspaceError(
+                f"RobustOptions.method must be 'auto', 'blocks' or 'pixels', got {self.method!r}"
+            )
         checks = (
+            ("block_cutoff", math.isfinite(self.block_cutoff) and self.block_cutoff > 1.0, "> 1"),
+            ("block_floor", math.isfinite(self.block_floor) and self.block_floor >= 0.0, ">= 0"),
+            (
+                "max_block_residual",
+                math.isfinite(self.max_block_residual) and self.max_block_residual > 0.0,
+                "> 0",
+            ),
+            ("candidates", isinstance(self.candidates, int) and self.candidates >= 1, ">= 1"),
             ("cutoff", math.isfinite(self.cutoff) and self.cutoff > 1.0, "> 1"),
             ("max_rejected", 0.0 < self.max_rejected < 1.0, "in (0, 1)"),
             (
@@ -152,12 +200,19 @@ class RobustLocation:
     scale : float
         a_0, the fitted brightness of the mean image (the image's energy without outliers).
     sigma_ratio : float
-        sigma / (scale * expected_sigma(model)): 1 for an image the model explains
-        as well as its learning images.
+        The robust residual scale relative to the learning images' own
+        reconstruction error (``model.residual_rms``): 1 for an image the
+        model explains as well as its learning images.
     iterations : int
         IRLS iterations of the winning hypothesis.
     hypothesis : int
-        Which hypothesis won (0: the plain least-squares fit).
+        Which hypothesis won (pixels: 0 = the plain least-squares fit; blocks:
+        the index of the learning pose the refinement started from).
+    method : {"blocks", "pixels"}
+        The method used.  For "blocks", ``location.q`` is the block fit's q,
+        ``location.distance`` / ``in_range`` are eq. (15) for the completed
+        point, ``sigma_ratio`` is the median relative block residual and
+        ``sigma`` its value in grey levels is not defined (NaN).
     """
 
     location: Location
@@ -170,6 +225,7 @@ class RobustLocation:
     sigma_ratio: float
     iterations: int
     hypothesis: int
+    method: str = "pixels"
 
     @property
     def q(self) -> np.ndarray:
@@ -221,10 +277,17 @@ def _sigma(r: np.ndarray, floor: float) -> float:
     return max(_MAD_TO_SIGMA * _median(np.abs(r)), floor)
 
 
-def _weights(r: np.ndarray, sigma: float, opt: RobustOptions, shape: tuple[int, int]) -> np.ndarray:
+def _weights(
+    r: np.ndarray,
+    sigma: float,
+    opt: RobustOptions,
+    shape: tuple[int, int],
+    prior: np.ndarray | None,
+) -> np.ndarray:
     """Tukey biweights of the residuals, per pixel and per neighbourhood.
 
-    Per pixel: u = r / (cutoff sigma).  Per neighbourhood (``spatial`` > 0): the
+    ``r`` is the standardised residual (divided by the model's per-pixel
+    residual rms).  Per pixel: u = r / (cutoff sigma).  Per neighbourhood (``spatial`` > 0): the
     local rms of r over a ``spatial`` x ``spatial`` box against ``local_cutoff``
     times its median over the window.  The second test finds compact occluders
     whose pixels are individually within the model's (PCA-truncation) error but
@@ -238,6 +301,8 @@ def _weights(r: np.ndarray, sigma: float, opt: RobustOptions, shape: tuple[int, 
         ).reshape(-1)
         v = loc / (opt.local_cutoff * max(_median(loc), 1e-300))
         w = w * np.where(v < 1.0, (1.0 - v * v) ** 2, 0.0)
+    if prior is not None:
+        w[prior] = 0.0
     return w
 
 
@@ -248,13 +313,18 @@ def _irls(
     opt: RobustOptions,
     floor: float,
     shape: tuple[int, int],
+    inv_scale: np.ndarray,
+    prior: np.ndarray | None,
 ) -> tuple[np.ndarray, np.ndarray, float, int]:
-    """Tukey-biweight IRLS from coefficients a; returns (a, residual, sigma, iterations)."""
-    r = x - a @ b
-    sigma = _sigma(r, floor)
+    """Tukey-biweight IRLS from coefficients a.
+
+    Returns (a, standardised residual (x - a B) * inv_scale, its sigma, iterations).
+    """
+    r = (x - a @ b) * inv_scale
+    sigma = _sigma(r if prior is None else r[~prior], floor)
     it = 0
     for it in range(1, opt.max_iter + 1):  # noqa: B007 - reported
-        w = _weights(r, sigma, opt, shape)
+        w = _weights(r, sigma, opt, shape, prior)
         if np.count_nonzero(w) <= b.shape[0]:
             break
         bw = b * w
@@ -263,8 +333,8 @@ def _irls(
             break
         change = float(np.max(np.abs(a_new - a))) / max(float(np.max(np.abs(a_new))), 1e-300)
         a = a_new
-        r = x - a @ b
-        sigma = _sigma(r, floor)
+        r = (x - a @ b) * inv_scale
+        sigma = _sigma(r if prior is None else r[~prior], floor)
         if change < opt.tol:
             break
     return a, r, sigma, it
@@ -292,7 +362,7 @@ def _subset_hypothesis(b: np.ndarray, x: np.ndarray, idx: np.ndarray, k1: int) -
 
 def robust_project(
     model: EigenspaceModel, image: Any, options: RobustOptions | None = None
-) -> tuple[np.ndarray, np.ndarray, float, float, int, int]:
+) -> tuple[np.ndarray, np.ndarray, float, float, float, int, int]:
     """Robust eigenspace coordinates of an image (see the module docstring).
 
     Parameters
@@ -308,9 +378,12 @@ def robust_project(
         Eigenspace point of the completed image (eq. 14).
     rejected : ndarray of shape (H, W), bool
     sigma : float
-        Residual scale, in the input's grey levels (after the prefilter).
+        Robust residual scale, in the input's grey levels (after the prefilter)
+        at a pixel of median expected residual.
     scale : float
         Fitted a_0 (<= 0 means the fit failed: then f is the plain projection).
+    sigma_ratio : float
+        Residual scale relative to the learning images' (1: explained as well).
     iterations : int
     hypothesis : int
 
@@ -320,7 +393,8 @@ def robust_project(
         Bad image (shape, dtype, NaN, all zero), as :meth:`EigenspaceModel.project`.
     """
     opt = options if options is not None else RobustOptions()
-    stack = as_image_stack(image, model.image_shape, single=True)
+    raw = np.asarray(image)
+    stack = as_image_stack(raw, model.image_shape, single=True)
     filt = model.prefilter.apply(stack) if model.prefilter is not None else stack
     x = filt.reshape(-1)
     rms = float(np.sqrt(np.mean(x * x)))
@@ -329,41 +403,239 @@ def robust_project(
     b, gram = _basis(model)
     k1 = b.shape[0]
     shape = model.image_shape
-    # sigma floor: below 1e-3 of the image's rms the fit is exact anyway
-    floor = 1e-3 * rms
-    a0 = _solve(gram, b @ x)
+    inv_scale, unit = _inv_pixel_scale(model)
+    prior = _saturated(raw, model, opt)
+    # sigma floor (standardised units): below 1e-3 of the image's rms the fit is exact anyway
+    floor = 1e-3 * rms * float(np.median(inv_scale))
+    if prior is not None:
+        keep = ~prior
+        if np.count_nonzero(keep) <= 2 * k1:
+            keep = np.ones_like(prior)
+        bk = b[:, keep]
+        a0 = _solve(bk @ bk.T, bk @ x[keep])
+    else:
+        a0 = _solve(gram, b @ x)
     if a0 is None:
         raise EigenspaceError("robust projection: the eigenspace basis is singular")
-    best_a, best_r, best_sigma, best_it = _irls(b, x, a0, opt, floor, shape)
+    best_a, best_r, best_sigma, best_it = _irls(b, x, a0, opt, floor, shape, inv_scale, prior)
     best_h = 0
-    frac = float(np.mean(_weights(best_r, best_sigma, opt, shape) == 0.0))
+    frac = float(np.mean(_weights(best_r, best_sigma, opt, shape, prior) == 0.0))
     if frac > opt.clean_fraction and opt.hypotheses > 0:
         rng = np.random.default_rng(opt.seed)
-        n = x.size
-        size = min(n, opt.subset * k1)
+        pool = np.arange(x.size) if prior is None else np.flatnonzero(~prior)
+        size = min(pool.size, opt.subset * k1)
         best_cost = _trimmed_cost(best_r)
         for h in range(1, opt.hypotheses + 1):
-            a_h = _subset_hypothesis(b, x, rng.choice(n, size=size, replace=False), k1)
+            idx = rng.choice(pool, size=size, replace=False)
+            a_h = _subset_hypothesis(b, x, idx, k1)
             if a_h is None:
                 continue
-            cost = _trimmed_cost(x - a_h @ b)
+            cost = _trimmed_cost((x - a_h @ b) * inv_scale)
             if cost < best_cost:
                 best_cost, best_h, a_best0 = cost, h, a_h
         if best_h:
-            best_a, best_r, best_sigma, best_it = _irls(b, x, a_best0, opt, floor, shape)
+            best_a, best_r, best_sigma, best_it = _irls(
+                b, x, a_best0, opt, floor, shape, inv_scale, prior
+            )
             if _trimmed_cost(best_r) > best_cost * 1.5:  # IRLS went astray: keep the plain one
-                best_a, best_r, best_sigma, best_it = _irls(b, x, a0, opt, floor, shape)
+                best_a, best_r, best_sigma, best_it = _irls(
+                    b, x, a0, opt, floor, shape, inv_scale, prior
+                )
                 best_h = 0
-    rejected = _weights(best_r, best_sigma, opt, model.image_shape) == 0.0
+    rejected = _weights(best_r, best_sigma, opt, shape, prior) == 0.0
     scale = float(best_a[0])
+    # sigma_ratio: the standardised scale per unit brightness; 1 = as well as the learning images
+    ratio = best_sigma / (scale * unit) if scale > 0.0 else math.inf
+    grey = ratio * max(scale, 0.0) * unit / float(np.median(inv_scale))
     if scale <= 0.0 or not np.all(np.isfinite(best_a)):
         f = model.project(stack[0])
-        return f, rejected.reshape(model.image_shape), best_sigma, scale, best_it, best_h
+        return f, rejected.reshape(shape), grey, scale, math.inf, best_it, best_h
     # Complete the image with the model's prediction and project it normally (eq. 3, 14).
     completed = np.where(rejected, best_a @ b, x)
     energy = float(completed @ completed)
     f = (model._eigenvectors @ completed) / math.sqrt(energy) - model._mean_proj
-    return f, rejected.reshape(model.image_shape), best_sigma, scale, best_it, best_h
+    return f, rejected.reshape(shape), grey, scale, ratio, best_it, best_h
+
+
+def _inv_pixel_scale(model: EigenspaceModel) -> tuple[np.ndarray, float]:
+    """1 / expected residual per pixel (unit-energy units), and the scale's unit.
+
+    From ``model.residual_rms`` (floored at 0.2 x its median, so that pixels the
+    learning images never varied in do not dominate); uniform
+    :func:`expected_sigma` for models without it.  The unit u makes
+    ``sigma / (a_0 u)`` equal 1 for residuals like the learning images'.
+    """
+    cached = model.__dict__.get("_robust_scale")
+    if cached is None:
+        rr = model.residual_rms
+        if rr is None:
+            s = np.full(model.mean.size, expected_sigma(model))
+        else:
+            med = float(np.median(rr))
+            s = np.maximum(rr, 0.2 * med if med > 0 else expected_sigma(model))
+        inv = 1.0 / s
+        inv.setflags(write=False)
+        cached = (inv, 1.0)
+        model.__dict__["_robust_scale"] = cached
+    return cached
+
+
+def _saturated(raw: np.ndarray, model: EigenspaceModel, opt: RobustOptions) -> np.ndarray | None:
+    """Pixels clipped by an 8-bit sensor (0 or 255), rejected before the fit; (N,) or None."""
+    if not opt.saturation or raw.dtype != np.uint8:
+        return None
+    m = ((raw == 0) | (raw == 255)).reshape(model.image_shape)
+    if not m.any():
+        return None
+    if model.prefilter is not None:  # the filter spreads a clipped pixel over ~3 sigma
+        r = math.ceil(3 * model.prefilter.sigma_px)
+        m = ndimage.binary_dilation(m, iterations=r)
+    return m.reshape(-1)
+
+
+# ------------------------------------------------------------------ block method
+def _block_model(model: EigenspaceModel) -> dict[str, Any]:
+    """Spline over the learning images' block shares, cached on the model."""
+    c = model.__dict__.get("_robust_blocks")
+    if c is None:
+        from .model import block_index
+
+        bp = np.asarray(model.block_points, dtype=np.float64)
+        _, nblocks, k = bp.shape
+        nb = math.isqrt(nblocks)
+        idx = block_index(model.image_shape, nb)
+        perm = np.argsort(idx, kind="stable")
+        man = SplineManifold.interpolate(
+            model.axes, bp.reshape(*model.grid_shape, nblocks * k), model.order
+        )
+        grid_q = np.stack([g.ravel() for g in np.meshgrid(*model.axes, indexing="ij")], axis=1)
+        c = {
+            "bp": bp,
+            "pp": np.einsum("mbk,mbk->mb", bp, bp),
+            "perm": perm,
+            "starts": np.searchsorted(idx[perm], np.arange(nblocks)),
+            "ep": np.ascontiguousarray(model._eigenvectors[:, perm], dtype=np.float64),
+            "man": man,
+            "grid_q": grid_q,
+            "idx": idx,
+            "B": nblocks,
+            "K": k,
+        }
+        model.__dict__["_robust_blocks"] = c
+    return c
+
+
+def _rel_residual(h: np.ndarray, s: float, p: np.ndarray) -> np.ndarray:
+    """|h_b / s - P_b| / |P_b| per block (denominator floored at half its median)."""
+    r = h / s - p
+    num = np.sqrt(np.einsum("bk,bk->b", r, r))
+    den = np.sqrt(np.einsum("bk,bk->b", p, p))
+    return num / np.maximum(den, 0.5 * float(np.median(den)) + 1e-300)
+
+
+def _block_weights(rel: np.ndarray, opt: RobustOptions) -> np.ndarray:
+    thr = max(opt.block_cutoff * float(np.median(rel)), opt.block_floor)
+    u = rel / thr
+    return np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
+
+
+def _locate_blocks(
+    model: EigenspaceModel, image: Any, opt: RobustOptions, refine: bool, search: str
+) -> RobustLocation:
+    from .model import Location
+
+    c = _block_model(model)
+    stack = as_image_stack(image, model.image_shape, single=True)
+    filt = model.prefilter.apply(stack) if model.prefilter is not None else stack
+    x = filt.reshape(-1)
+    if not float(x @ x) > 0.0:
+        model.project(stack[0])  # raises the ordinary "zero energy" ImageError
+    nblocks, k = c["B"], c["K"]
+    h = np.add.reduceat(c["ep"] * x[c["perm"]], c["starts"], axis=1).T  # (B, K) = E_b x_b
+    bp, pp = c["bp"], c["pp"]
+    # hypotheses: every learning pose, brightness = median of the per-block scales,
+    # least-trimmed-squares cost over the better half of the blocks
+    hp = np.einsum("mbk,bk->mb", bp, h)
+    hh = np.einsum("bk,bk->b", h, h)
+    ppf = np.maximum(pp, 1e-300)
+    s_m = np.median(hp / ppf, axis=1)
+    s_safe = np.where(s_m > 0, s_m, np.inf)[:, None]
+    e = (hh[None, :] - 2.0 * s_m[:, None] * hp + s_m[:, None] ** 2 * pp) / (s_safe**2 * ppf)
+    half = max(1, nblocks // 2)
+    cost = np.partition(e, half - 1, axis=1)[:, :half].sum(axis=1)
+    cost = np.where(s_m > 0, cost, np.inf)
+    cands = np.argsort(cost)[: opt.candidates]
+    man = c["man"]
+    lo, hi = man.lower, man.upper
+    best: tuple[float, np.ndarray, float, np.ndarray, np.ndarray, int, int] | None = None
+    for j in cands:
+        if not np.isfinite(cost[j]):
+            continue
+        q = c["grid_q"][j].copy()
+        s = float(s_m[j])
+        it = 0
+        for it in range(1, opt.max_iter + 1):  # noqa: B007 - reported
+            jet = man.jet(q)
+            w = _block_weights(_rel_residual(h, s, jet[0].reshape(nblocks, k)), opt)
+            if np.count_nonzero(w) * k <= q.size + 1:
+                break
+            wd = np.repeat(w, k)
+            r = h.reshape(-1) - s * jet[0]
+            jac = np.vstack([-s * jet[1:], -jet[0][np.newaxis]])  # (m + 1, D)
+            jw = jac * wd
+            delta = _solve(jw @ jac.T, -(jw @ r))
+            if delta is None:
+                break
+            q_new = np.clip(q + delta[:-1], lo, hi)
+            s_new = s + float(delta[-1])
+            if not s_new > 0.0:
+                break
+            done = bool(np.all(np.abs(q_new - q) <= opt.tol * model._step))
+            q, s = q_new, s_new
+            if done:
+                break
+        p = man.jet(q)[0].reshape(nblocks, k)
+        rel = _rel_residual(h, s, p)
+        score = float(np.sort(rel)[:half].sum())
+        if best is None or score < best[0]:
+            best = (score, q, s, rel, p, it, int(j))
+    if best is None:  # every hypothesis had a non-positive brightness: not an image of this
+        loc = model.locate(stack[0], refine=refine, search=search)  # type: ignore[arg-type]
+        rejected = np.ones(model.image_shape, dtype=bool)
+        return RobustLocation(
+            loc, rejected, 1.0, False, False, math.nan, 0.0, math.inf, 0, -1, "blocks"
+        )
+    _, q, s, rel, p, it, j = best
+    rej_b = _block_weights(rel, opt) == 0.0
+    # complete: rejected blocks take their prediction; eq. (14) sum, minus E c
+    f = np.where(rej_b[:, np.newaxis], p, h / s).sum(axis=0) - model._mean_proj
+    loc0 = model.locate_point(f, refine=refine, search=search)  # type: ignore[arg-type]
+    loc = Location(
+        q=q.copy(),
+        distance=loc0.distance,
+        in_range=loc0.in_range,
+        point=f,
+        q_nearest=loc0.q_nearest,
+        distance_nearest=loc0.distance_nearest,
+        iterations=it,
+    )
+    rejected = rej_b[c["idx"]].reshape(model.image_shape)
+    frac = float(rejected.mean())
+    med = float(np.median(rel))
+    trusted = bool(frac <= opt.max_rejected and med <= opt.max_block_residual)
+    return RobustLocation(
+        location=loc,
+        rejected=rejected,
+        rejected_fraction=frac,
+        trusted=trusted,
+        in_range=bool(trusted and loc.in_range),
+        sigma=math.nan,
+        scale=s,
+        sigma_ratio=med,
+        iterations=it,
+        hypothesis=j,
+        method="blocks",
+    )
 
 
 def locate_robust(
@@ -391,10 +663,18 @@ def locate_robust(
         or the point is out of range.
     """
     opt = options if options is not None else RobustOptions()
-    f, rejected, sigma, scale, it, hyp = robust_project(model, image, opt)
+    method = opt.method
+    if method == "auto":
+        method = "blocks" if model.block_points is not None else "pixels"
+    if method == "blocks":
+        if model.block_points is None:
+            raise EigenspaceError(
+                "method='blocks' needs a model fitted with block projections (fit(..., blocks=8))"
+            )
+        return _locate_blocks(model, image, opt, refine, search)
+    f, rejected, sigma, scale, ratio, it, hyp = robust_project(model, image, opt)
     loc = model.locate_point(f, refine=refine, search=search)  # type: ignore[arg-type]
     frac = float(rejected.mean())
-    ratio = sigma / (scale * expected_sigma(model)) if scale > 0.0 else math.inf
     trusted = bool(frac <= opt.max_rejected and ratio <= opt.max_sigma_ratio and scale > 0.0)
     return RobustLocation(
         location=loc,

@@ -220,7 +220,11 @@ def test_reconstruct(model_2d):
 def test_pickle_and_threads_give_identical_results(model_2d, tests_2d):
     model, _ = model_2d
     clone = pickle.loads(pickle.dumps(model))
-    assert len(pickle.dumps(model)) < 2 * (model.mean.nbytes * (model.dims + 2))
+    # compact: the eigenspace, the grid projections and the block projections (for the
+    # robust projection), never the dense manifold or the index
+    assert model.block_points is not None
+    extra = model.block_points.nbytes + model.residual_rms.nbytes
+    assert len(pickle.dumps(model)) < 2 * (model.mean.nbytes * (model.dims + 2)) + extra
     imgs = tests_2d[1][:16]
     expected = [model.locate(i) for i in imgs]
     assert all(np.array_equal(a.q, clone.locate(i).q) for a, i in zip(expected, imgs, strict=True))
