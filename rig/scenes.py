@@ -41,6 +41,9 @@ class SceneBuild:
     ambient: float = 0.12
     diffuse: float = 0.88
     specular: float = 0.15
+    top_half_extents: tuple[float, float] | None = None
+    # (hx, hy) [m] of the object's flat top face (centred, at look_point z): while the
+    # window's footprint lies inside it, the bodies under the object cannot be seen
     turntable_body: int | None = None
     turntable_center: NDArray[np.float64] | None = None  # (3,) world [m], axis +z
     extra_bodies: list[tuple[int, NDArray[np.float64]]] = field(default_factory=list)
@@ -288,7 +291,12 @@ def build_pcb(cid: int, seed: int) -> SceneBuild:
         chip_body, T[:3, 3].tolist(), [0, 0, 0, 1], physicsClientId=cid
     )
     return SceneBuild(
-        board, np.array([0.0, 0.0, sz]), T, specular=0.25, extra_bodies=[(chip_body, np.eye(4))]
+        board,
+        np.array([0.0, 0.0, sz]),
+        T,
+        specular=0.25,
+        extra_bodies=[(chip_body, np.eye(4))],
+        top_half_extents=(sx / 2, sy / 2),
     )
 
 
@@ -450,7 +458,15 @@ def build_hole_slot(cid: int, seed: int) -> SceneBuild:
     T = _pose_T(OBJECT_XY)
     body = _mesh_body(cid, obj, (0.85, 0.87, 0.9, 1.0), tex)
     p.resetBasePositionAndOrientation(body, T[:3, 3].tolist(), [0, 0, 0, 1], physicsClientId=cid)
-    return SceneBuild(body, np.array([0.0, 0.0, bz]), T, ambient=0.10, diffuse=0.90, specular=0.6)
+    return SceneBuild(
+        body,
+        np.array([0.0, 0.0, bz]),
+        T,
+        ambient=0.10,
+        diffuse=0.90,
+        specular=0.6,
+        top_half_extents=(bx / 2, by / 2),
+    )
 
 
 # ---------------------------------------------------------------- socket on a turntable
@@ -608,6 +624,7 @@ def build_socket(cid: int, seed: int) -> SceneBuild:
         body,
         np.array([0.0, 0.0195, PLATE[2]]),
         T,
+        top_half_extents=(PLATE[0] / 2, PLATE[1] / 2),
         ambient=0.10,
         diffuse=0.90,
         specular=0.3,

@@ -140,6 +140,9 @@ class World:
         u = (np.arange(w) + 0.5 - K_win.cx) / K_win.fx
         v = (np.arange(w) + 0.5 - K_win.cy) / K_win.fy
         self._ray_u, self._ray_v = np.meshgrid(u, v)
+        cu = (np.array([0.0, w, w, 0.0]) - K_win.cx) / K_win.fx
+        cv = (np.array([0.0, 0.0, w, w]) - K_win.cy) / K_win.fy
+        self._corner_rays = np.stack([cu, cv, np.ones(4)], axis=1)  # camera frame
 
     # ------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -413,9 +416,28 @@ class World:
         if shown:
             self._apply_object()
 
+    def _window_on_object(self) -> bool:
+        """Whether the window's footprint lies inside the object's flat top face now."""
+        half = self._scene.top_half_extents
+        if half is None:
+            return False
+        T_oc = np.linalg.inv(self._T_turn() @ self._scene.T_world_object) @ self._T_world_camera()
+        z_top = self._scene.look_point[2]
+        if T_oc[2, 3] <= z_top:
+            return False
+        rays = self._corner_rays @ T_oc[:3, :3].T
+        t = (z_top - T_oc[2, 3]) / rays[:, 2]
+        if np.any(t <= 0):
+            return False
+        xy = T_oc[:2, 3] + t[:, None] * rays[:, :2]
+        margin = 1e-3
+        return bool(np.all(np.abs(xy) < np.array(half) - margin))
+
     def _render(
         self, width: int, height: int, proj: list[float], *, window: bool
     ) -> NDArray[np.uint8]:
+        # the bodies under the object are left out only when the window cannot see them
+        window = window and self._window_on_object()
         if window:
             self._show(False)
         try:

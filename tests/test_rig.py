@@ -490,3 +490,16 @@ def test_perturbations_empty_scene_and_tilted_light():
     assert np.abs(tilted - ref).mean() > 1.0
     with pytest.raises(ValueError, match="light_tilt_deg"):
         rig.RigConfig(light_tilt_deg=120.0)
+
+
+def test_leaving_hidden_bodies_out_changes_no_pixel(world, monkeypatch):
+    """Bodies under the object are skipped only while the window cannot see them."""
+    d = rig.scene_defaults(world.config.scene)
+    q = [0.7 * h for h in d.half_range]
+    world.move_to(q)
+    assert world._window_on_object()
+    fast = world.window()
+    monkeypatch.setattr(world, "_window_on_object", lambda: False)
+    full = world.window()
+    world.move_to(np.zeros(4))
+    assert np.array_equal(fast, full)
