@@ -159,7 +159,7 @@ def test_eigenspace_adapter_locates_between_grid_points():
     smooth = SyntheticScene(size=48, cutoff_cycles_per_px=0.1)  # grid step 2 px < texture scale
     images, qs = smooth.learning_set((1e-3, 1e-3, 0.0), (11, 11, 1))
     axes = [np.unique(qs[:, k]) for k in range(2)]
-    model = eigenspace.fit(images, axes, dims=10)
+    model = eigenspace.fit(images, axes, dims=10, density=41)
     est_ = EigenspaceEstimator(model, dofs=("x", "y"))
     assert isinstance(est_, Estimator)
     q = np.array([2.7e-4, -4.1e-4])

@@ -55,7 +55,7 @@ class SyntheticScene:
 
     @cached_property
     def _texture(self) -> np.ndarray:
-        """Periodic texture, shape (256*4, 256*4), zero mean, unit std."""
+        """Cubic-spline coefficients of the periodic texture (zero mean, unit std), (1024, 1024)."""
         rng = np.random.default_rng(self.seed)
         n = _TEXTURE_PX
         f = np.fft.fftfreq(n)
@@ -71,7 +71,9 @@ class SyntheticScene:
         big[-h:, :h] = spectrum[-h:, :h]
         big[-h:, -h:] = spectrum[-h:, -h:]
         tex = np.fft.ifft2(big).real
-        return ((tex - tex.mean()) / tex.std()).astype(np.float64)
+        tex = (tex - tex.mean()) / tex.std()
+        # cubic B-spline coefficients once, so each image is only an evaluation
+        return ndimage.spline_filter(tex, order=3, mode="grid-wrap")
 
     def image(self, q: np.ndarray) -> np.ndarray:
         """Window image (size, size) float in [0, 1] with the hand at q = (x, y, theta)."""
@@ -87,7 +89,7 @@ class SyntheticScene:
         p = pix @ M.T + np.array([x, y])
         texel = (p / cal.metres_per_pixel + _TEXTURE_PX / 2) * _UP  # (N, 2) as (col, row)
         val = ndimage.map_coordinates(
-            self._texture, [texel[:, 1], texel[:, 0]], order=3, mode="grid-wrap"
+            self._texture, [texel[:, 1], texel[:, 0]], order=3, mode="grid-wrap", prefilter=False
         )
         img = val.reshape(self.size, n, self.size, n).mean(axis=(1, 3))
         return np.clip(0.5 + 0.1 * img, 0.0, 1.0)
