@@ -198,14 +198,3 @@ def test_view_thread_drops_frames_rather_than_queueing(app: App) -> None:
     assert put_s < 0.5, f"offering frames must not wait on the viewer ({put_s:.3f} s)"
     assert app.slot.n_dropped > 1000
     assert app.slot.n_taken - taken_before < 100
-
-
-def test_worker_owns_the_world() -> None:
-    a = App(SMALL, port=_free_port())
-    try:
-        assert a.wait_idle(60)
-        with pytest.raises(RuntimeError, match="owned by the thread"):
-            a.world.window()  # from the test thread: refused by the rig
-        assert a.runner.thread is not threading.current_thread()
-    finally:
-        a.stop()

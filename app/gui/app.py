@@ -20,7 +20,6 @@ batch of trials and tracking are calls into :mod:`app.experiments`.
 
 from __future__ import annotations
 
-import inspect
 import logging
 import math
 import tempfile
@@ -92,7 +91,7 @@ class GuiOptions:
     workers: int | None = None
     model_path: str = "eigenservo-model.npz"
     view_hz: float = 15.0
-    track_duration_s: float = 600.0
+    track_duration_s: float = 60.0
     seed: int = 0
 
 
@@ -104,6 +103,7 @@ class LiveFrame:
     model: Any = None  # the eigenspace model the window should be projected with
     status: str | None = None
     rgb_fresh: bool = False
+    status_seq: int = -1  # App._status_seq when made; its status shows only if still current
 
 
 @dataclass
@@ -123,13 +123,6 @@ class _State:
     batch_json: dict[str, Any] | None = None
     can_track: bool = False
     errors: list[str] = field(default_factory=list)
-
-
-def _accepts(fn: Any, name: str) -> bool:
-    try:
-        return name in inspect.signature(fn).parameters
-    except (TypeError, ValueError):
-        return False
 
 
 class _ObservedWorld:
@@ -205,6 +198,7 @@ class App:
         self._last_box: tuple[float, float, float, float] | None = None
         self._plot_dirty = threading.Event()
         self._drawing = threading.Event()
+        self._status_seq = 0
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self.scene_view = SceneView(self.server, rig.URDF_PATH)
@@ -293,6 +287,7 @@ class App:
     def _status(self, text: str) -> None:
         with self._lock:
             self.state.last_status = text
+            self._status_seq += 1  # older frames' status lines no longer apply
         self.status_md.content = text
 
     def _notify(self, title: str, body: str, *, error: bool = False) -> None:
@@ -433,7 +428,15 @@ class App:
         )
         with self._lock:
             model = self.state.loaded.model if self.state.loaded is not None else None
-        self.slot.put(LiveFrame(frame, model=model, status=status, rgb_fresh=rgb is not None))
+        self.slot.put(
+            LiveFrame(
+                frame,
+                model=model,
+                status=status,
+                rgb_fresh=rgb is not None,
+                status_seq=self._status_seq,
+            )
+        )
 
     def _animate_joints(
         self, before: dict[str, float], after: dict[str, float], seconds: float
@@ -679,24 +682,33 @@ class App:
     def _job_track(self, loaded: Any, speed_m_s: float, cancel: threading.Event) -> None:
         from app.experiments.config import TrackConfig
         from app.experiments.events import Cancelled
-        from app.experiments.track import track
+        from app.experiments.track import track, turntable_radius_m
 
-        tcfg = TrackConfig(
-            speed_m_s=speed_m_s, duration_s=self.options.track_duration_s, seed=self.options.seed
-        )
+        if self.world is None or self.world.config.scene != loaded.config.scene:
+            self._job_load_scene(cancel)
+        world = self.world
+        # As in the paper: the turntable turns the object through 90 deg (then it would
+        # leave the arm's reach), unless stopped sooner.
+        radius = turntable_radius_m(world)
+        arc_s = (math.pi / 2 * radius) / speed_m_s if speed_m_s > 0 else math.inf
+        duration = min(self.options.track_duration_s, arc_s)
+        tcfg = TrackConfig(speed_m_s=speed_m_s, duration_s=duration, seed=self.options.seed)
         self.history.clear()
-        pass_world = (
-            _accepts(track, "world")
-            and self.world is not None
-            and self.world.config.scene == loaded.config.scene
-        )
-        world = self.world if pass_world else None
         rate = _RateMeter()
         self.loop_rate = rate
         clients = self.server.get_clients
+        realtime = bool(self.realtime_check.value)
+        wall0: list[float] = []
 
         def on_step(step: Any) -> None:
             rate.tick()
+            if realtime:
+                # Viewer pacing only (simulated time at wall-clock speed); off for measurements.
+                if not wall0:
+                    wall0.append(time.perf_counter() - step.t_s)
+                lag = wall0[0] + step.t_s - time.perf_counter()
+                if lag > 0:
+                    time.sleep(lag)
             self.history.append(step.t_s, step.desired, step.actual, step.error_m)
             self._plot_dirty.set()
             est = ", ".join(_fmt_q(np.asarray(step.estimate), ("x", "y", "theta")))
@@ -705,7 +717,7 @@ class App:
                 f"{'**LOST** (holding)' if step.lost else 'in range'} · "
                 f"error {step.error_m * 1e3:.3f} mm · loop {rate.hz:.1f} Hz"
             )
-            if world is not None and clients():
+            if clients():
                 window = getattr(step, "window", None)
                 frame = ViewFrame(
                     joints=world.joint_positions(),
@@ -716,13 +728,12 @@ class App:
                     window=window,
                     object_pose=world.object_pose(),
                 )
-                self.slot.put(LiveFrame(frame, model=loaded.model, status=status))
-            elif clients():
-                self.slot.put(LiveFrame(ViewFrame(), status=status))
+                self.slot.put(
+                    LiveFrame(frame, model=loaded.model, status=status, status_seq=self._status_seq)
+                )
 
-        kwargs = {"world": world} if world is not None else {}
         try:
-            result = track(loaded, tcfg, on_step=on_step, cancel=cancel, **kwargs)
+            result = track(loaded, tcfg, on_step=on_step, cancel=cancel, world=world)
             summary = result.to_json()
             self._status(
                 f"Tracking done: RMS error {_f(summary.get('rms_distance_error_mm'))} mm, "
@@ -844,6 +855,11 @@ class App:
         with gui.add_folder("Track"):
             self.speed_slider = gui.add_slider(
                 "Turntable speed (cm/s)", min=0.0, max=10.0, step=0.1, initial_value=5.0
+            )
+            self.realtime_check = gui.add_checkbox(
+                "Real time",
+                True,
+                hint="pace the simulation to the wall clock (off: as fast as it runs)",
             )
             for label in ("Start tracking", "Stop tracking"):
                 self.buttons[label] = gui.add_button(label, disabled=True)
@@ -1045,7 +1061,7 @@ class App:
         if not have_clients:
             # Nothing to show it to: keep the 3-D state current (cheap), skip the images.
             self.scene_view.update(frame)
-            if item.status:
+            if item.status and item.status_seq == self._status_seq:
                 self.status_md.content = item.status
             return
         self.scene_view.update(frame, live_image=live)
@@ -1066,7 +1082,7 @@ class App:
                     self.scene_view.set_projection(item.model.project(win))
                 except Exception:
                     log.debug("projection of a frame failed", exc_info=True)
-        if item.status:
+        if item.status and item.status_seq == self._status_seq:
             self.status_md.content = item.status
 
 

@@ -47,7 +47,7 @@ def open_page(browser: Any) -> Iterator[Callable[..., Any]]:
     contexts: list[Any] = []
 
     def _open(server: Any, *, timeout_s: float = 30.0) -> Any:
-        context = browser.new_context(viewport={"width": 1280, "height": 800})
+        context = browser.new_context(viewport={"width": 1100, "height": 700})
         contexts.append(context)
         page = context.new_page()
         n_before = len(server.get_clients())
