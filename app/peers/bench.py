@@ -13,7 +13,7 @@ then run every method on the same random trials rendered by the rig:
 
 The registration baselines get the TRUE pixel scale (``world.metres_per_pixel``)
 and the true image/robot axis mapping and rotation centre computed from the
-rig's camera and tool poses, an advantage the eigenspace does not need.
+rig's camera poses, an advantage the eigenspace does not need.
 
 Trials: ``1 - out_of_range_fraction`` of them uniform in the learned box, the
 rest with one dof 1.3-1.6 half ranges out.  Errors (mm, deg) are over the
@@ -231,24 +231,32 @@ def _learn_config(scene: str, cfg: PeersBenchConfig, mesh: tuple[Path, Path] | N
     return ex.learn_config_for_scene(scene, **overrides)
 
 
-def calibration_from_world(world: Any, window_px: int) -> Calibration:
-    """The TRUE calibration of the window at q = 0, from the rig's camera and tool poses.
+def calibration_from_world(world: Any, window_px: int, *, probe_rad: float = 0.03) -> Calibration:
+    """The TRUE calibration of the window at q = 0, from the rig's camera poses.
 
     ``P`` comes from the camera orientation (OpenCV frame: image u along
     camera x, v along camera y), the scale from ``world.metres_per_pixel()``
-    and the rotation centre from projecting the tool axis (the axis theta
-    turns about) into the window.  Call with the hand at q = 0.
+    and the rotation centre from the axis theta turns about: the fixed point
+    of the camera's planar motion between q = 0 and q = (0, 0, 0, probe_rad),
+    projected into the window.  Leaves the hand at q = 0.
     """
     from scipy.spatial.transform import Rotation
 
     from rig.frames import wxyz_to_xyzw
 
+    world.move_to(np.zeros(4))
     cam = world.camera()
     s = float(world.metres_per_pixel())
     R = Rotation.from_quat(wxyz_to_xyzw(cam.wxyz)).as_matrix()  # columns: camera axes in world
-    P = R[:2, :2].T  # world (x, y) -> camera (x, y) for horizontal vectors
+    U, _, Vt = np.linalg.svd(R[:2, :2].T)  # world (x, y) -> camera (x, y), horizontal vectors
+    P = U @ Vt
     look = np.asarray(cam.position) + R[:, 2] * s * cam.fx  # window centre on the object plane
-    tool_xy = np.asarray(world.tool_pose())[:2]
+    c0 = np.asarray(cam.position)[:2]
+    world.move_to(np.array([0.0, 0.0, 0.0, probe_rad]))
+    c1 = np.asarray(world.camera().position)[:2]
+    world.move_to(np.zeros(4))
+    Rz = np.array([[np.cos(probe_rad), -np.sin(probe_rad)], [np.sin(probe_rad), np.cos(probe_rad)]])
+    axis_xy = np.linalg.solve(np.eye(2) - Rz, c1 - Rz @ c0)  # c1 = a + Rz (c0 - a)
     # window pixel indices: the window is cropped around the principal point
     pp = np.array(
         [
@@ -256,9 +264,8 @@ def calibration_from_world(world: Any, window_px: int) -> Calibration:
             cam.cy - round(cam.cy - window_px / 2) - 0.5,
         ]
     )
-    centre = pp + P @ (tool_xy - look[:2]) / s
-    U, _, Vt = np.linalg.svd(P)
-    return Calibration(metres_per_pixel=s, P_image_world=U @ Vt, centre_px=centre)
+    centre = pp + P @ (axis_xy - look[:2]) / s
+    return Calibration(metres_per_pixel=s, P_image_world=P, centre_px=centre)
 
 
 # --------------------------------------------------------------------- trials
