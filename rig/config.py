@@ -73,6 +73,9 @@ class RigConfig:
     window_px : side of the square camera window [px] (paper: 128 or 96).
     supersample : render factor per axis; pixels are area-averaged down.
     noise : add shot + read noise (seeded by ``seed`` and the pose).
+    temporal_noise : also seed the noise by a frame counter, so a still hand sees fresh
+        noise every frame (still reproducible for the same sequence of calls); default
+        off: the same pose and seed give the same image bit for bit.
     gain : exposure/gain multiplier on the radiance before quantisation.
     ambient : ambient light coefficient (the hand light dominates).
     falloff : inverse-square brightness fall-off of the hand light across the image.
@@ -91,6 +94,7 @@ class RigConfig:
     window_px: int = 128
     supersample: int = DEFAULT_SUPERSAMPLE
     noise: bool = True
+    temporal_noise: bool = False
     gain: float = 1.0
     ambient: float | None = None
     falloff: bool = True

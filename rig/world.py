@@ -123,6 +123,7 @@ class World:
         self._angle = 0.0  # turntable angle [rad]
         self.turntable_speed_rad_s = 0.0
         self.time = 0.0
+        self._frame = 0  # window() calls, for temporal_noise
         self._apply_object()  # place bodies attached to the object (turntable mark)
         j0 = robot.ik(self._pose_des)
         self._ctrl = robot.JointController.at(j0)
@@ -493,6 +494,9 @@ class World:
         if not self.config.noise:
             return None
         state = np.append(self.tool_pose(), self._angle)  # pose, not joints: roll branch-free
+        if self.config.temporal_noise:
+            self._frame += 1
+            state = np.append(state, self._frame * 1e-9)
         return np.random.default_rng([self.config.seed, 1234, *_seed_ints(state)])
 
     @_locked

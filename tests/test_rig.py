@@ -503,3 +503,14 @@ def test_leaving_hidden_bodies_out_changes_no_pixel(world, monkeypatch):
     full = world.window()
     world.move_to(np.zeros(4))
     assert np.array_equal(fast, full)
+
+
+def test_temporal_noise_varies_per_frame_but_is_reproducible():
+    cfg = rig.RigConfig(scene="pcb", window_px=96, temporal_noise=True)
+    runs = []
+    for _ in range(2):
+        with rig.World(cfg) as w:
+            runs.append([w.window(), w.window()])
+    assert not np.array_equal(runs[0][0], runs[0][1])
+    assert np.array_equal(runs[0][1], runs[1][1])
+    assert np.abs(runs[0][0].astype(float) - runs[0][1]).mean() < 3.0
