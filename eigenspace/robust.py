@@ -119,7 +119,8 @@ class RobustOptions:
         Neighbourhood rms above ``local_cutoff`` times its median is rejected.
     saturation : bool
         For uint8 images, reject pixels at 0 or 255 before the fit (clipped by
-        the sensor: their true value is unknown).
+        the sensor: their true value is unknown); the block method rejects the
+        blocks with more than 5% such pixels.
     seed : int
         Seed of the pixel subsets (the result is deterministic).
     """
@@ -533,10 +534,14 @@ def _rel_residual(h: np.ndarray, s: float, p: np.ndarray) -> np.ndarray:
     return num / np.maximum(den, 0.5 * float(np.median(den)) + 1e-300)
 
 
-def _block_weights(rel: np.ndarray, opt: RobustOptions) -> np.ndarray:
-    thr = max(opt.block_cutoff * float(np.median(rel)), opt.block_floor)
+def _block_weights(rel: np.ndarray, opt: RobustOptions, prior: np.ndarray) -> np.ndarray:
+    """Tukey weights of blocks by relative residual; ``prior`` blocks get 0."""
+    ok = rel[~prior] if not prior.all() else rel
+    thr = max(opt.block_cutoff * float(np.median(ok)), opt.block_floor)
     u = rel / thr
-    return np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
+    w = np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
+    w[prior] = 0.0
+    return w
 
 
 def _locate_blocks(
@@ -551,6 +556,14 @@ def _locate_blocks(
     if not float(x @ x) > 0.0:
         model.project(stack[0])  # raises the ordinary "zero energy" ImageError
     nblocks, k = c["B"], c["K"]
+    # blocks with clipped pixels (8-bit sensor at 0 or 255) are rejected before the fit
+    prior = np.zeros(nblocks, dtype=bool)
+    raw = np.asarray(image)
+    if opt.saturation and raw.dtype == np.uint8:
+        sat = ((raw == 0) | (raw == 255)).reshape(-1)
+        if sat.any():
+            counts = np.bincount(c["idx"], minlength=nblocks)
+            prior = np.bincount(c["idx"], weights=sat, minlength=nblocks) > 0.05 * counts
     h = np.add.reduceat(c["ep"] * x[c["perm"]], c["starts"], axis=1).T  # (B, K) = E_b x_b
     bp, pp = c["bp"], c["pp"]
     # hypotheses: every learning pose, brightness = median of the per-block scales,
@@ -558,9 +571,11 @@ def _locate_blocks(
     hp = np.einsum("mbk,bk->mb", bp, h)
     hh = np.einsum("bk,bk->b", h, h)
     ppf = np.maximum(pp, 1e-300)
-    s_m = np.median(hp / ppf, axis=1)
+    s_m = np.median((hp / ppf)[:, ~prior] if not prior.all() else hp / ppf, axis=1)
     s_safe = np.where(s_m > 0, s_m, np.inf)[:, None]
     e = (hh[None, :] - 2.0 * s_m[:, None] * hp + s_m[:, None] ** 2 * pp) / (s_safe**2 * ppf)
+    if prior.any():
+        e[:, prior] = np.inf
     half = max(1, nblocks // 2)
     cost = np.partition(e, half - 1, axis=1)[:, :half].sum(axis=1)
     cost = np.where(s_m > 0, cost, np.inf)
@@ -576,7 +591,7 @@ def _locate_blocks(
         it = 0
         for it in range(1, opt.max_iter + 1):  # noqa: B007 - reported
             jet = man.jet(q)
-            w = _block_weights(_rel_residual(h, s, jet[0].reshape(nblocks, k)), opt)
+            w = _block_weights(_rel_residual(h, s, jet[0].reshape(nblocks, k)), opt, prior)
             if np.count_nonzero(w) * k <= q.size + 1:
                 break
             wd = np.repeat(w, k)
@@ -594,26 +609,41 @@ def _locate_blocks(
             q, s = q_new, s_new
             if done:
                 break
-        p = man.jet(q)[0].reshape(nblocks, k)
+        jet = man.jet(q)
+        p = jet[0].reshape(nblocks, k)
         rel = _rel_residual(h, s, p)
-        score = float(np.sort(rel)[:half].sum())
+        score = float(np.sort(np.where(prior, np.inf, rel))[:half].sum())
         if best is None or score < best[0]:
-            best = (score, q, s, rel, p, it, int(j))
+            best = (score, q, s, rel, jet, it, int(j))
     if best is None:  # every hypothesis had a non-positive brightness: not an image of this
         loc = model.locate(stack[0], refine=refine, search=search)  # type: ignore[arg-type]
         rejected = np.ones(model.image_shape, dtype=bool)
         return RobustLocation(
             loc, rejected, 1.0, False, False, math.nan, 0.0, math.inf, 0, -1, "blocks"
         )
-    _, q, s, rel, p, it, j = best
-    rej_b = _block_weights(rel, opt) == 0.0
+    _, q, s, rel, jet, it, j = best
+    p = jet[0].reshape(nblocks, k)
+    rej_b = _block_weights(rel, opt, prior) == 0.0
+    # box test (as eq. 15's refinement): at a bound, would an unconstrained step leave
+    # the learned box by more than box_tolerance learning steps?
+    outside = False
+    at_bound = (q <= lo) | (q >= hi)
+    if at_bound.any() and np.count_nonzero(~rej_b) * k > q.size + 1:
+        wd = np.repeat((~rej_b).astype(np.float64), k)
+        jac = np.vstack([-s * jet[1:], -jet[0][np.newaxis]])
+        jw = jac * wd
+        delta = _solve(jw @ jac.T, -(jw @ (h.reshape(-1) - s * jet[0])))
+        if delta is not None:
+            lim = model.box_tolerance * model._step
+            dq = delta[:-1]
+            outside = bool(np.any(((q <= lo) & (dq < -lim)) | ((q >= hi) & (dq > lim))))
     # complete: rejected blocks take their prediction; eq. (14) sum, minus E c
     f = np.where(rej_b[:, np.newaxis], p, h / s).sum(axis=0) - model._mean_proj
     loc0 = model.locate_point(f, refine=refine, search=search)  # type: ignore[arg-type]
     loc = Location(
         q=q.copy(),
         distance=loc0.distance,
-        in_range=loc0.in_range,
+        in_range=bool(loc0.in_range and not outside),
         point=f,
         q_nearest=loc0.q_nearest,
         distance_nearest=loc0.distance_nearest,
