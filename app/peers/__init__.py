@@ -8,7 +8,7 @@ image?" behind one interface (:mod:`app.peers.base`):
   (the paper's brute-force strawman), no calibration;
 - :class:`PhaseCorrelation` -- ``cv2.phaseCorrelate`` against the desired image
   (translation only);
-- :class:`ECCAlignment` -- Euclidean ECC (``cv2.findTransformECCMultiScale``)
+- :class:`ECCAlignment` -- Euclidean ECC (``cv2.findTransformECC``, phase-correlation start)
   against the desired image;
 - :class:`PhotometricServo` -- closed-loop direct photometric visual servoing
   (Collewet and Marchand).

@@ -8,7 +8,7 @@ then run every method on the same random trials rendered by the rig:
 - ``eigenspace`` -- ``model.locate`` (no calibration);
 - ``template`` -- nearest learning image by normalised correlation (no calibration);
 - ``phase_correlation`` -- ``cv2.phaseCorrelate`` + Hanning window, translation only;
-- ``ecc`` -- ``cv2.findTransformECCMultiScale``, Euclidean;
+- ``ecc`` -- ``cv2.findTransformECC``, Euclidean, started from phase correlation;
 - ``photometric`` -- closed-loop photometric servoing (renders after every move).
 
 The registration baselines get the TRUE pixel scale (``world.metres_per_pixel``)
