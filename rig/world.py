@@ -420,7 +420,10 @@ class World:
     def _window_on_object(self) -> bool:
         """Whether the window's footprint lies inside the object's flat top face now."""
         half = self._scene.top_half_extents
-        if half is None:
+        if half is None or self.config.empty:
+            return False
+        pos, _ = p.getBasePositionAndOrientation(self._scene.body, physicsClientId=self._cid)
+        if pos[2] < -1.0:  # the object was taken away (e.g. by a subclass)
             return False
         T_oc = np.linalg.inv(self._T_turn() @ self._scene.T_world_object) @ self._T_world_camera()
         z_top = self._scene.look_point[2]
