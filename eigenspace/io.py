@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -29,6 +31,10 @@ if TYPE_CHECKING:
 
 FORMAT_NAME = "eigenservo.eigenspace-model"
 FORMAT_VERSION = 1
+#: Largest header entry accepted [bytes] (the JSON is a few kB; a huge one is hostile).
+MAX_HEADER_BYTES = 1 << 20
+#: Largest total uncompressed size of a model file's entries [bytes].
+MAX_MODEL_BYTES = 8 << 30
 
 
 def _arrays(model: EigenspaceModel) -> dict[str, np.ndarray]:
@@ -51,6 +57,12 @@ def _checksum(arrays: dict[str, np.ndarray]) -> str:
         h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
         h.update(a.tobytes())
     return h.hexdigest()
+
+
+def _header_checksum(header: dict[str, Any]) -> str:
+    """SHA-256 of the canonical JSON of the header without its checksum fields."""
+    body = {k: v for k, v in header.items() if k not in ("checksum", "header_checksum")}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
 
 
 def save(model: EigenspaceModel, path: str | Path) -> Path:
@@ -84,6 +96,7 @@ def save(model: EigenspaceModel, path: str | Path) -> Path:
         "block_points": model.block_points is not None,
         "checksum": _checksum(arrays),
     }
+    header["header_checksum"] = _header_checksum(header)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -103,7 +116,11 @@ def save(model: EigenspaceModel, path: str | Path) -> Path:
 def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     if not path.exists():
         raise ModelFileError(f"model file {path} does not exist")
+    if not path.is_file():
+        raise ModelFileError(f"{path} is not a file")
+    _check_sizes(path)
     try:
+        # allow_pickle=False: a pickle inside the file is refused, never executed
         with np.load(path, allow_pickle=False) as npz:
             names = list(npz.files)
             if "header" not in names:
@@ -118,12 +135,98 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         OSError,
         ValueError,
         KeyError,
+        IndexError,
+        RecursionError,
+        zlib.error,
         json.JSONDecodeError,
     ) as exc:
         raise ModelFileError(
             f"{path} is not a readable eigenspace model file (truncated or corrupt?): {exc}"
         ) from None
     return header, arrays
+
+
+def _check_sizes(path: Path) -> None:
+    """Refuse zip entries that are huge before anything is read (zip bombs, huge headers)."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            infos = z.infolist()
+    except (zipfile.BadZipFile, OSError, ValueError):
+        return  # not a zip: np.load gives the specific error below
+    total = 0
+    for info in infos:
+        total += info.file_size
+        if info.filename == "header.npy" and info.file_size > MAX_HEADER_BYTES:
+            raise ModelFileError(
+                f"{path} is not a usable model file: its header entry is {info.file_size} bytes "
+                f"(more than {MAX_HEADER_BYTES}); refusing to read it"
+            )
+        if info.filename.endswith(".npy"):
+            _check_npy_entry(path, z_path=path, info=info)
+    if total > MAX_MODEL_BYTES:
+        raise ModelFileError(
+            f"{path} is not a usable model file: its entries unpack to {total} bytes "
+            f"(more than {MAX_MODEL_BYTES}); refusing to read it"
+        )
+
+
+def _check_npy_entry(path: Path, *, z_path: Path, info: zipfile.ZipInfo) -> None:
+    """The array an .npy entry declares must fit in the entry (no allocation bombs)."""
+    try:
+        with zipfile.ZipFile(z_path) as z, z.open(info) as fh:
+            version = np.lib.format.read_magic(fh)
+            if version == (1, 0):
+                shape, _, dtype = np.lib.format.read_array_header_1_0(fh, max_header_size=10000)
+            else:
+                shape, _, dtype = np.lib.format.read_array_header_2_0(fh, max_header_size=10000)
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error, SyntaxError):
+        return  # unreadable header: np.load reports it below
+    if dtype.hasobject:
+        raise ModelFileError(
+            f"{path} is not a usable model file: entry {info.filename} holds Python objects "
+            "(a pickle); model files never do, and pickles are not loaded"
+        )
+    need = math.prod(shape) * dtype.itemsize
+    if need > info.file_size:
+        raise ModelFileError(
+            f"{path} is corrupt: entry {info.filename} declares {need} bytes of data "
+            f"in {info.file_size} bytes"
+        )
+
+
+def _validate_header(path: Path, header: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+    """Header fields consistent with the arrays and within limits (before building anything)."""
+    hs = header.get("header_checksum")
+    if hs is not None and hs != _header_checksum(header):
+        raise ModelFileError(f"{path} is corrupt: header checksum mismatch")
+    shape = header["image_shape"]
+    grid = header["grid_shape"]
+    dens = header["density"]
+    order = header["order"]
+    ok_ints = all(
+        isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in [*shape, *grid, *dens]
+    )
+    if not (isinstance(shape, list) and len(shape) == 2 and ok_ints):
+        raise ModelFileError(f"{path} is corrupt: bad image_shape/grid_shape/density in header")
+    if not (isinstance(order, int) and 1 <= order <= 5):
+        raise ModelFileError(f"{path} is corrupt: spline order {order!r} not in 1..5")
+    if len(dens) != len(grid) or math.prod(dens) > 5_000_000 or min(dens) < 2:
+        raise ModelFileError(
+            f"{path} is corrupt: density {dens} (one value >= 2 per axis, at most 5e6 points)"
+        )
+    n = shape[0] * shape[1]
+    mean, ev = arrays["mean"], arrays["eigenvectors"]
+    if mean.shape != (n,) or ev.ndim != 2 or ev.shape[1] != n:
+        raise ModelFileError(
+            f"{path} is corrupt: arrays of {mean.shape} / {ev.shape} do not match the "
+            f"{shape[0]}x{shape[1]} window in its header"
+        )
+    for i, g in enumerate(grid):
+        if arrays[f"axis_{i}"].shape != (g,):
+            raise ModelFileError(f"{path} is corrupt: axis {i} does not have {g} samples")
+    for name, a in arrays.items():
+        if a.dtype.kind not in "fiu":
+            raise ModelFileError(f"{path} is corrupt: array {name} has dtype {a.dtype}")
 
 
 def load(path: str | Path) -> EigenspaceModel:
@@ -139,7 +242,9 @@ def load(path: str | Path) -> EigenspaceModel:
 
     path = Path(path)
     header, arrays = _read(path)
-    if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
+    if not isinstance(header, dict):
+        raise ModelFileError(f"{path} is not an eigenspace model file (header is not an object)")
+    if header.get("format") != FORMAT_NAME:
         raise ModelFileError(
             f"{path} is not an eigenspace model file (format {header.get('format')!r})"
         )
@@ -165,6 +270,7 @@ def load(path: str | Path) -> EigenspaceModel:
             raise ModelFileError(f"{path} is corrupt: missing arrays {sorted(missing)}")
         if _checksum({k: arrays[k] for k in expected}) != header["checksum"]:
             raise ModelFileError(f"{path} is corrupt: checksum mismatch")
+        _validate_header(path, header, arrays)
         pf = header["prefilter"]
         return EigenspaceModel(
             image_shape=tuple(header["image_shape"]),
@@ -186,5 +292,5 @@ def load(path: str | Path) -> EigenspaceModel:
         )
     except ModelFileError:
         raise
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
         raise ModelFileError(f"{path} is corrupt: bad header or arrays ({exc})") from None

@@ -352,6 +352,10 @@ class EigenspaceModel:
             raise EigenspaceError(f"eigenspace point must have shape ({self.dims},), got {f.shape}")
         if not np.all(np.isfinite(f)):
             raise EigenspaceError("eigenspace point contains NaN or inf")
+        if not math.isfinite(float(f @ f)):
+            raise EigenspaceError(
+                "eigenspace point is too large (its norm overflows); a projected image has norm <= 2"
+            )
         if search == "index":
             i, d0 = self._index.nearest(f)
         elif search == "exhaustive":
@@ -569,7 +573,7 @@ def fit(
         raise EigenspaceError(f"metadata must be a JSON-serialisable dict: {exc}") from None
     dens = _as_density(density, len(axes_t))
     x = normalize(stack, pf)  # eq. (3)
-    es = pca(x, int(dims) if not isinstance(dims, bool) else dims, method=pca_method, seed=seed)
+    es = pca(x, dims, method=pca_method, seed=seed)  # pca validates dims (an integer)
     # eq. (11): f_j = E^T (i_hat_j - c)
     e64 = es.eigenvectors.astype(np.float64, copy=False)
     grid_points = x @ e64.T - e64 @ es.mean.astype(np.float64)  # no (M, N) temporary

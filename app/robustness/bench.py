@@ -1,0 +1,511 @@
+"""``python -m app.robustness.bench``: robustness of the eigenspace on the rig's scenes.
+
+For each scene (default pcb and hole-slot) the model is learned through the
+experiments layer (``acquire_images`` + ``fit_images``, the paper's grid) and
+then measured on fresh renders at random displacements:
+
+Detection (out of learned range / wrong object / empty table)
+    The out-of-range threshold on d is calibrated from ``n_calibrate``
+    held-out in-range images (:func:`eigenspace.calibrate_threshold_from_images`:
+    ``margin`` x the largest held-out d).  On *other* images we then count
+
+    * false alarms: in-range images (uniform in the learned box) flagged;
+    * detections: images displaced 1.2x-3x the half range (a random direction,
+      scaled so that the largest |q_j| / half_range_j is in [1.2, 3]); images of
+      every other built-in scene (window of the same size, random in-range
+      displacement of that scene); images of the empty table.
+
+    for the model's built-in heuristic threshold and the calibrated one, with
+    the ordinary and the robust projection.
+
+Appearance (single-shot locate error against ground truth, calibrated model)
+    nominal; global gain x0.25-x4 (``RigConfig.gain``: exposure/illumination
+    multiplier before noise and quantisation, saturating at 255); extra
+    Gaussian sensor noise sigma 1-8 grey levels on top of the rig's own
+    (post-render, :func:`app.robustness.perturb.add_noise`); ambient light
+    raised (``RigConfig.ambient``); the hand light's direction tilted by 10 deg
+    (:class:`app.robustness.perturb.PerturbedWorld`); a foreign patch (cut
+    from another scene's window) over 5/10/20% of the window, with the ordinary
+    and the robust projection (:func:`eigenspace.locate_robust`).
+
+Prints the tables; ``--json OUT`` writes everything.  ``--quick`` is a smaller
+version (fewer images; the same learned models).  Learning images are cached
+in ``--cache`` (default ``runs/.cache/robustness``) as plain ``.npy``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+BENCH_SCENES = ("pcb", "hole-slot")
+PARTS = ("detection", "appearance")
+GAINS = (0.25, 0.5, 2.0, 4.0)
+NOISE_SIGMAS = (1.0, 2.0, 4.0, 8.0)
+AMBIENTS = (0.3, 0.5)
+LIGHT_TILT_DEG = 10.0
+OCCLUSIONS = (0.05, 0.10, 0.20)
+
+
+@dataclass(frozen=True)
+class RobustnessBenchConfig:
+    """What :func:`run_bench` measures.
+
+    Parameters
+    ----------
+    scenes : scene names (``rig.SCENES``).
+    parts : subset of ("detection", "appearance").
+    n_calibrate : held-out in-range images for the threshold (>= 10).
+    n_in : in-range test images (false alarms, and the nominal error).
+    n_out : images 1.2x-3x outside the learned range.
+    n_other : images per other scene.
+    n_empty : images of the empty table.
+    n_appearance : images per appearance condition (<= n_in).
+    margin : calibration margin on the largest held-out d (>= 1).
+    seed : seeds the displacements, noise and occluders.
+    workers : render processes (None: the rig's default).
+    cache : directory for the learning images (None: no cache).
+    """
+
+    scenes: tuple[str, ...] = BENCH_SCENES
+    parts: tuple[str, ...] = PARTS
+    n_calibrate: int = 60
+    n_in: int = 200
+    n_out: int = 100
+    n_other: int = 50
+    n_empty: int = 30
+    n_appearance: int = 40
+    margin: float = 1.5
+    seed: int = 0
+    workers: int | None = None
+    cache: str | None = "runs/.cache/robustness"
+
+    def __post_init__(self) -> None:
+        import rig
+
+        for s in self.scenes:
+            if s not in rig.SCENES:
+                raise ValueError(f"unknown scene {s!r}; choose from {', '.join(rig.SCENES)}")
+        if not self.scenes:
+            raise ValueError("give at least one scene")
+        for part in self.parts:
+            if part not in PARTS:
+                raise ValueError(f"unknown part {part!r}; choose from {', '.join(PARTS)}")
+        if self.n_calibrate < 10:
+            raise ValueError(f"n_calibrate must be >= 10, got {self.n_calibrate}")
+        for name in ("n_in", "n_out", "n_other", "n_empty", "n_appearance"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.n_appearance > self.n_in:
+            raise ValueError("n_appearance must be <= n_in (they reuse the in-range images)")
+        if not (math.isfinite(self.margin) and self.margin >= 1.0):
+            raise ValueError(f"margin must be >= 1, got {self.margin}")
+        if self.workers is not None and self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+
+
+QUICK = {
+    "n_calibrate": 30,
+    "n_in": 100,
+    "n_out": 50,
+    "n_other": 20,
+    "n_empty": 15,
+    "n_appearance": 20,
+}
+
+
+# --------------------------------------------------------------------------- helpers
+def in_range_q(half: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, m) displacements uniform in the learned box."""
+    return rng.uniform(-1.0, 1.0, (n, len(half))) * half
+
+
+def out_of_range_q(
+    half: np.ndarray, n: int, rng: np.random.Generator, lo: float = 1.2, hi: float = 3.0
+) -> np.ndarray:
+    """(n, m) displacements with max_j |q_j| / half_j uniform in [lo, hi] (random direction)."""
+    u = rng.uniform(-1.0, 1.0, (n, len(half)))
+    u /= np.max(np.abs(u), axis=1, keepdims=True)
+    return u * rng.uniform(lo, hi, (n, 1)) * half
+
+
+def _render(rcfg: Any, qs_full: np.ndarray, workers: int | None) -> np.ndarray:
+    import rig
+
+    return np.asarray(rig.acquire(rcfg, qs_full, workers=workers))
+
+
+def _render_world(world: Any, qs_full: np.ndarray) -> np.ndarray:
+    out = []
+    for q in qs_full:
+        world.move_to(q, teleport=True)
+        out.append(world.window())
+    return np.asarray(out)
+
+
+def _learn(scene: str, cfg: RobustnessBenchConfig, log: Any) -> tuple[Any, Any, float]:
+    """Learn a scene's model (paper defaults) through the experiments engine, images cached."""
+    from app import experiments as ex
+
+    lcfg = ex.learn_config_for_scene(scene, workers=cfg.workers)
+    t0 = time.perf_counter()
+    images = None
+    path = None
+    if cfg.cache:
+        key = json.dumps(ex.config_to_dict(lcfg), sort_keys=True, default=str)
+        digest = hashlib.sha256(key.encode()).hexdigest()[:16]
+        path = Path(cfg.cache) / f"{scene}-{digest}.npy"
+        if path.exists():
+            try:
+                images = np.load(path, allow_pickle=False)
+            except (OSError, ValueError):
+                images = None
+            if images is not None and images.shape != (
+                lcfg.n_images,
+                lcfg.window_px,
+                lcfg.window_px,
+            ):
+                images = None
+    if images is None:
+        log(f"  {scene}: acquiring {lcfg.n_images} learning images ...")
+        images = ex.acquire_images(lcfg)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp.npy")
+            np.save(tmp, images, allow_pickle=False)
+            tmp.replace(path)
+    res = ex.fit_images(lcfg, images)
+    return res.model, lcfg, time.perf_counter() - t0
+
+
+def _errors(
+    model: Any, dofs: Sequence[str], qs: np.ndarray, images: np.ndarray, robust: bool
+) -> dict[str, Any]:
+    """Locate every image; translation error [mm], rotation error [deg], flagged count, times."""
+    est, flagged, times = [], 0, []
+    for img in images:
+        t0 = time.perf_counter()
+        r = model.locate_robust(img) if robust else model.locate(img)
+        times.append(time.perf_counter() - t0)
+        est.append(np.asarray(r.q, dtype=float))
+        flagged += not bool(r.in_range)
+    e = np.asarray(est) - qs
+    tj = [j for j, d in enumerate(dofs) if d != "theta"]
+    trans = np.linalg.norm(e[:, tj], axis=1) * 1e3
+    out: dict[str, Any] = {
+        "n": len(images),
+        "translation_mm": {
+            "mean": float(trans.mean()),
+            "p95": float(np.quantile(trans, 0.95)),
+            "max": float(trans.max()),
+        },
+        "flagged": int(flagged),
+        "locate_ms_median": float(np.median(times) * 1e3),
+    }
+    if "theta" in dofs:
+        rot = np.degrees(np.abs(e[:, list(dofs).index("theta")]))
+        out["rotation_deg"] = {
+            "mean": float(rot.mean()),
+            "p95": float(np.quantile(rot, 0.95)),
+            "max": float(rot.max()),
+        }
+    return out
+
+
+def _flag_rates(model: Any, images: np.ndarray, robust: bool) -> tuple[int, np.ndarray]:
+    flagged, dists = 0, []
+    for img in images:
+        r = model.locate_robust(img) if robust else model.locate(img)
+        flagged += not bool(r.in_range)
+        dists.append(float(r.distance))
+    return flagged, np.asarray(dists)
+
+
+# --------------------------------------------------------------------------- one scene
+def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dict[str, Any]:
+    """Both parts of the benchmark for one scene; returns its JSON section."""
+    import eigenspace
+    import rig
+    from app.experiments.learn import rig_config, to_full_q
+
+    from .perturb import PerturbedWorld, add_noise, occlude
+
+    rng = np.random.default_rng([cfg.seed, sum(map(ord, scene))])
+    model0, lcfg, learn_s = _learn(scene, cfg, log)
+    dofs = tuple(lcfg.dofs)
+    half = np.asarray(lcfg.half_range)
+    rcfg = rig_config(lcfg)
+    log(f"  {scene}: rendering test images ...")
+    q_cal = in_range_q(half, cfg.n_calibrate, rng)
+    q_in = in_range_q(half, cfg.n_in, rng)
+    n_first = cfg.n_calibrate + cfg.n_in
+    both = _render(rcfg, to_full_q(np.vstack([q_cal, q_in]), dofs), cfg.workers)
+    img_cal, img_in = both[: cfg.n_calibrate], both[cfg.n_calibrate : n_first]
+    cal = eigenspace.calibrate_threshold_from_images(model0, img_cal, margin=cfg.margin)
+    model = model0.replace(threshold=cal.threshold)
+    cal_r = eigenspace.calibrate_threshold_from_images(
+        model0, img_cal, margin=cfg.margin, robust=True
+    )
+    model_r = model0.replace(threshold=cal_r.threshold)
+    out: dict[str, Any] = {
+        "scene": scene,
+        "dofs": list(dofs),
+        "half_range": [
+            h * 1e3 if d != "theta" else math.degrees(h) for d, h in zip(dofs, half, strict=True)
+        ],
+        "grid": list(lcfg.grid),
+        "learn_s": learn_s,
+        "threshold": {
+            "heuristic": model0.threshold,
+            "calibrated": cal.threshold,
+            "calibrated_robust": cal_r.threshold,
+            "held_out_d": {
+                "median": float(np.median(cal.distances)),
+                "max": float(cal.distances.max()),
+            },
+        },
+    }
+    # foreign images: every other scene, same window size, random in-range displacement
+    others: dict[str, np.ndarray] = {}
+    for other in rig.SCENES:
+        if other == scene:
+            continue
+        od = rig.scene_defaults(other)
+        oq = in_range_q(np.asarray(od.half_range), cfg.n_other, rng)
+        ocfg = rig.RigConfig(scene=other, seed=lcfg.seed, window_px=lcfg.window_px)
+        others[other] = _render(ocfg, to_full_q(oq, tuple(od.dofs)), cfg.workers)
+
+    if "detection" in cfg.parts:
+        q_out = out_of_range_q(half, cfg.n_out, rng)
+        img_out = _render(rcfg, to_full_q(q_out, dofs), cfg.workers)
+        with PerturbedWorld(rcfg, empty=True) as w:
+            img_empty = _render_world(w, to_full_q(in_range_q(half, cfg.n_empty, rng), dofs))
+        sets = {
+            "in_range": img_in,
+            "out_1.2-3x": img_out,
+            **{f"object:{k}": v for k, v in others.items()},
+            "empty_table": img_empty,
+        }
+        det: dict[str, Any] = {}
+        for name, mdl, robust in (
+            ("heuristic", model0, False),
+            ("calibrated", model, False),
+            ("calibrated_robust", model_r, True),
+        ):
+            row: dict[str, Any] = {}
+            for set_name, imgs in sets.items():
+                flagged, d = _flag_rates(mdl, imgs, robust)
+                row[set_name] = {
+                    "n": len(imgs),
+                    "flagged": flagged,
+                    "rate": flagged / len(imgs),
+                    "d_median": float(np.median(d)),
+                    "d_min": float(d.min()),
+                    "d_max": float(d.max()),
+                }
+            neg = [v for k, v in row.items() if k != "in_range"]
+            row["false_alarm_rate"] = row["in_range"]["rate"]
+            row["detection_rate"] = sum(v["flagged"] for v in neg) / sum(v["n"] for v in neg)
+            row["target_met"] = bool(
+                row["detection_rate"] >= 0.99 and row["false_alarm_rate"] <= 0.01
+            )
+            det[name] = row
+        out["detection"] = det
+
+    if "appearance" in cfg.parts:
+        n = cfg.n_appearance
+        qa, nominal = q_in[:n], img_in[:n]
+        qa_full = to_full_q(qa, dofs)
+        conditions: dict[str, np.ndarray] = {"nominal": nominal}
+        for g in GAINS:
+            conditions[f"gain x{g:g}"] = _render(
+                dataclasses.replace(rcfg, gain=g), qa_full, cfg.workers
+            )
+        nrng = np.random.default_rng([cfg.seed, 99])
+        for sg in NOISE_SIGMAS:
+            conditions[f"noise +{sg:g} grey"] = np.asarray(
+                [add_noise(im, sg, nrng) for im in nominal]
+            )
+        with PerturbedWorld(rcfg) as w:
+            default_ambient = float(w._ambient)
+        out["default_ambient"] = default_ambient
+        for amb in AMBIENTS:
+            conditions[f"ambient {amb:g} (default {default_ambient:g})"] = _render(
+                dataclasses.replace(rcfg, ambient=amb), qa_full, cfg.workers
+            )
+        with PerturbedWorld(rcfg, light_tilt_deg=LIGHT_TILT_DEG) as w:
+            conditions[f"light tilted {LIGHT_TILT_DEG:g} deg"] = _render_world(w, qa_full)
+        # foreign patches: cut from another scene's window at the same place
+        src = np.concatenate(list(others.values()))
+        orng = np.random.default_rng([cfg.seed, 7])
+        for frac in OCCLUSIONS:
+            conditions[f"occlusion {frac:.0%}"] = np.asarray(
+                [occlude(im, src[orng.integers(len(src))], frac, orng)[0] for im in nominal]
+            )
+        rows: dict[str, Any] = {}
+        for name, imgs in conditions.items():
+            rows[name] = {
+                "plain": _errors(model, dofs, qa, imgs, robust=False),
+                "robust": _errors(model_r, dofs, qa, imgs, robust=True),
+            }
+        for kind in ("plain", "robust"):
+            nom = rows["nominal"][kind]["translation_mm"]["mean"]
+            for r in rows.values():
+                r[kind]["ratio_to_nominal"] = (
+                    r[kind]["translation_mm"]["mean"] / nom if nom > 0 else math.nan
+                )
+        # locate time on the nominal windows, best of 3 passes (the machine is shared)
+        timing = {}
+        for kind, fn in (("plain", model.locate), ("robust", model_r.locate_robust)):
+            best = math.inf
+            for _ in range(3):
+                t0 = time.perf_counter()
+                for im in nominal:
+                    fn(im)
+                best = min(best, (time.perf_counter() - t0) / len(nominal))
+            timing[kind] = best * 1e3
+        out["locate_ms"] = timing
+        out["appearance"] = rows
+    return out
+
+
+def run_bench(cfg: RobustnessBenchConfig, log: Any = print) -> dict[str, Any]:
+    """Run every scene; returns ``{"config": ..., "scenes": {name: section}}``."""
+    t0 = time.perf_counter()
+    scenes = {}
+    for s in cfg.scenes:
+        log(f"scene {s}")
+        scenes[s] = bench_scene(s, cfg, log)
+    return {"config": asdict(cfg), "scenes": scenes, "wall_s": time.perf_counter() - t0}
+
+
+# --------------------------------------------------------------------------- tables
+def format_tables(result: dict[str, Any]) -> str:
+    """Markdown tables of :func:`run_bench`'s result."""
+    lines: list[str] = []
+    for scene, sec in result["scenes"].items():
+        thr = sec["threshold"]
+        lines.append(
+            f"\n### {scene}  (threshold on d: heuristic {thr['heuristic']:.4f}, calibrated "
+            f"{thr['calibrated']:.4f}, robust {thr['calibrated_robust']:.4f}; held-out d median "
+            f"{thr['held_out_d']['median']:.4f}, max {thr['held_out_d']['max']:.4f})"
+        )
+        if "detection" in sec:
+            det = sec["detection"]
+            sets = [k for k in det["heuristic"] if isinstance(det["heuristic"][k], dict)]
+            lines.append("")
+            lines.append(
+                "| threshold | " + " | ".join(sets) + " | detected | false alarms | target |"
+            )
+            lines.append("|---" * (len(sets) + 4) + "|")
+            for name, row in det.items():
+                cells = [f"{row[s]['flagged']}/{row[s]['n']}" for s in sets]
+                lines.append(
+                    f"| {name} | "
+                    + " | ".join(cells)
+                    + f" | {row['detection_rate']:.1%} | {row['false_alarm_rate']:.1%} | "
+                    + ("met" if row["target_met"] else "**missed**")
+                    + " |"
+                )
+        if "appearance" in sec:
+            rows = sec["appearance"]
+            theta = "rotation_deg" in rows["nominal"]["plain"]
+            lines.append("")
+            cols = ["mean mm", "p95 mm"] + (["mean deg"] if theta else []) + ["x nom", "flagged"]
+            lines.append(
+                "| condition | "
+                + " | ".join(f"plain {c}" for c in cols)
+                + " | "
+                + " | ".join(f"robust {c}" for c in cols)
+                + " |"
+            )
+            lines.append("|---" * (1 + 2 * len(cols)) + "|")
+            for name, r in rows.items():
+                cells = []
+                for kind in ("plain", "robust"):
+                    v = r[kind]
+                    t = v["translation_mm"]
+                    cells += [f"{t['mean']:.3f}", f"{t['p95']:.3f}"]
+                    if theta:
+                        cells.append(f"{v['rotation_deg']['mean']:.3f}")
+                    cells += [f"{v['ratio_to_nominal']:.2f}", f"{v['flagged']}/{v['n']}"]
+                lines.append(f"| {name} | " + " | ".join(cells) + " |")
+            lt = sec["locate_ms"]
+            lines.append(
+                f"\nlocate time per window (best of 3 passes): plain {lt['plain']:.2f} ms, "
+                f"robust {lt['robust']:.2f} ms"
+            )
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- CLI
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``eigenservo bench robustness``."""
+    parser.add_argument("--quick", action="store_true", help="fewer test images (a few minutes)")
+    parser.add_argument("--json", metavar="OUT", help="write the results JSON here")
+    parser.add_argument(
+        "--scenes", default=",".join(BENCH_SCENES), help="comma-separated (pcb,hole-slot)"
+    )
+    parser.add_argument(
+        "--parts", default=",".join(PARTS), help="comma-separated: detection,appearance"
+    )
+    parser.add_argument("--margin", type=float, default=1.5, help="calibration margin (1.5)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=None, help="render processes")
+    parser.add_argument(
+        "--cache",
+        default="runs/.cache/robustness",
+        help="learning-image cache directory ('' for none)",
+    )
+
+
+def _config_from_args(args: argparse.Namespace) -> RobustnessBenchConfig:
+    kwargs: dict[str, Any] = dict(QUICK) if args.quick else {}
+    return RobustnessBenchConfig(
+        scenes=tuple(s.strip() for s in args.scenes.split(",") if s.strip()),
+        parts=tuple(s.strip() for s in args.parts.split(",") if s.strip()),
+        margin=args.margin,
+        seed=args.seed,
+        workers=args.workers,
+        cache=args.cache or None,
+        **kwargs,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark, print the tables, write ``--json``; 2 on bad input."""
+    try:
+        cfg = _config_from_args(args)
+    except ValueError as exc:
+        print(f"bench robustness: {exc}", file=sys.stderr)
+        return 2
+    result = run_bench(cfg, log=lambda m: print(m, file=sys.stderr, flush=True))
+    print(format_tables(result))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=1))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m app.robustness.bench``."""
+    parser = argparse.ArgumentParser(
+        prog="python -m app.robustness.bench", description=__doc__.splitlines()[0]
+    )
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
