@@ -19,9 +19,8 @@ using eigenimages", CVIU 78, 2000: hypothesise, then fit robustly):
     biweight of their relative residual |h_b / s - P_b(q)| / |P_b(q)|
     (cut at ``block_cutoff`` times its median).  Rejected blocks are replaced
     by their prediction P_b(q), and the completed point
-    f = sum_b (h_b / s or P_b(q)) - E c is tested by eq. (15) against the
-    threshold.  A clean image loses nothing: the block shares carry more
-    information than their sum, so it is even a little more accurate.
+    f = sum_b (h_b / s or P_b(q)) - E c is located by eq. (15) and tested
+    against the threshold, so a clean image gives (nearly) the ordinary answer.
 
 ``method="pixels"`` (models without block projections)
     The raw image x is fitted as ``a_0 c + E^T a`` by iteratively reweighted
@@ -127,7 +126,7 @@ class RobustOptions:
 
     method: Literal["auto", "blocks", "pixels"] = "auto"
     block_cutoff: float = 3.0
-    block_floor: float = 0.05
+    block_floor: float = 0.1
     max_block_residual: float = 0.25
     candidates: int = 3
     cutoff: float = 4.685
@@ -210,10 +209,13 @@ class RobustLocation:
         Which hypothesis won (pixels: 0 = the plain least-squares fit; blocks:
         the index of the learning pose the refinement started from).
     method : {"blocks", "pixels"}
-        The method used.  For "blocks", ``location.q`` is the block fit's q,
-        ``location.distance`` / ``in_range`` are eq. (15) for the completed
-        point, ``sigma_ratio`` is the median relative block residual and
-        ``sigma`` its value in grey levels is not defined (NaN).
+        The method used.  For "blocks", ``location`` is eq. (15) for the
+        completed point (plus the block fit's box test), ``sigma_ratio`` is the
+        median relative block residual and ``sigma`` (grey levels) is not
+        defined (NaN).
+    block_q : ndarray of shape (m,) or None
+        "blocks": the q of the block fit itself (used to find the outliers; on
+        coarse learning grids its interpolation error is larger than eq. 15's).
     """
 
     location: Location
@@ -227,6 +229,7 @@ class RobustLocation:
     iterations: int
     hypothesis: int
     method: str = "pixels"
+    block_q: np.ndarray | None = None
 
     @property
     def q(self) -> np.ndarray:
@@ -641,13 +644,13 @@ def _locate_blocks(
     f = np.where(rej_b[:, np.newaxis], p, h / s).sum(axis=0) - model._mean_proj
     loc0 = model.locate_point(f, refine=refine, search=search)  # type: ignore[arg-type]
     loc = Location(
-        q=q.copy(),
+        q=loc0.q,
         distance=loc0.distance,
         in_range=bool(loc0.in_range and not outside),
         point=f,
         q_nearest=loc0.q_nearest,
         distance_nearest=loc0.distance_nearest,
-        iterations=it,
+        iterations=loc0.iterations,
     )
     rejected = rej_b[c["idx"]].reshape(model.image_shape)
     frac = float(rejected.mean())
@@ -665,6 +668,7 @@ def _locate_blocks(
         iterations=it,
         hypothesis=j,
         method="blocks",
+        block_q=q.copy(),
     )
 
 
