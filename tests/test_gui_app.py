@@ -7,7 +7,6 @@ enabled then.
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path

@@ -195,10 +195,12 @@ class App:
         self.slot: LatestSlot[LiveFrame] = LatestSlot()
         self._stopped = threading.Event()
         self._last_rgb: NDArray[np.uint8] | None = None
+        self._last_item: LiveFrame | None = None
         self._last_box: tuple[float, float, float, float] | None = None
         self._plot_dirty = threading.Event()
         self._drawing = threading.Event()
         self._status_seq = 0
+        self.view_stats = [0, 0.0]  # frames drawn, seconds spent drawing (view thread)
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self.scene_view = SceneView(self.server, rig.URDF_PATH)
@@ -384,14 +386,14 @@ class App:
             self.world = None
         world = rig.World(rig_config(cfg))
         self.world = world
-        meshes = getattr(world, "object_meshes", None)
-        if callable(meshes):
-            self.scene_view.set_object_meshes(meshes())
-        center = getattr(world, "turntable_center", None)
-        has_turntable = center is not None or cfg.scene == "socket"
-        self.scene_view.set_turntable(center if center is not None else None)
+        cap = world.capture()  # at rest, q = 0: the camera looks straight down at the object
+        self.scene_view.set_object_decal(
+            cap.rgb, world.camera(), world.metres_per_pixel(), world.object_pose()
+        )
+        center, radius = _turntable_circle(world)
+        self.scene_view.set_turntable(center, radius + 0.06 if center is not None else 0.2)
         with self._lock:
-            self.state.can_track = has_turntable
+            self.state.can_track = center is not None
         self.scene_view.set_grid_points(None)
         self._publish_world(world, capture_rgb=True)
         self._status(
@@ -693,12 +695,15 @@ class App:
         arc_s = (math.pi / 2 * radius) / speed_m_s if speed_m_s > 0 else math.inf
         duration = min(self.options.track_duration_s, arc_s)
         tcfg = TrackConfig(speed_m_s=speed_m_s, duration_s=duration, seed=self.options.seed)
+        self.last_track_config = tcfg
         self.history.clear()
         rate = _RateMeter()
         self.loop_rate = rate
         clients = self.server.get_clients
         realtime = bool(self.realtime_check.value)
         wall0: list[float] = []
+        view_period = 1.0 / max(1.0, self.options.view_hz)
+        next_view = [0.0]
 
         def on_step(step: Any) -> None:
             rate.tick()
@@ -717,7 +722,10 @@ class App:
                 f"{'**LOST** (holding)' if step.lost else 'in range'} · "
                 f"error {step.error_m * 1e3:.3f} mm · loop {rate.hz:.1f} Hz"
             )
-            if clients():
+            now = time.perf_counter()
+            # Hand a frame over only as often as the viewer draws, and only if someone looks.
+            if now >= next_view[0] and clients():
+                next_view[0] = now + view_period
                 window = getattr(step, "window", None)
                 frame = ViewFrame(
                     joints=world.joint_positions(),
@@ -933,8 +941,8 @@ class App:
             )
         cam_panel.dock_left()
         cam_panel.set_width(340)
-        self.server.initial_camera.position = (1.45, -1.35, 1.05)
-        self.server.initial_camera.look_at = (0.45, -0.25, 0.15)
+        self.server.initial_camera.position = (0.7, -1.2, 0.9)
+        self.server.initial_camera.look_at = (0.62, 0.1, 0.12)
 
     def runner_cancel(self) -> bool:
         """ "Cancel": stop the running job at its next check."""
@@ -1005,9 +1013,11 @@ class App:
         self._submit("Load scene", self._job_load_scene, phase="loading")
 
     def _on_client_connect(self, client: Any) -> None:
-        # A new tab sees the shared handles at once; send it a fresh camera image too.
-        if self._last_rgb is not None:
-            self.camera_image.image = self._last_rgb
+        # A new tab sees the shared handles at once; images skipped while nobody
+        # looked are drawn again from the last frame (unless a newer one waits).
+        last = self._last_item
+        if last is not None and not self.slot.pending:
+            self.slot.put(last)
 
     # =========================================================================== view thread
     def _view_loop(self) -> None:
@@ -1025,6 +1035,8 @@ class App:
                     self._draw(item)
                 except Exception:
                     log.warning("drawing a frame failed", exc_info=True)
+                self.view_stats[0] += 1
+                self.view_stats[1] += time.monotonic() - t0
             self._drawing.clear()
             if t0 >= next_plot:
                 self._maybe_plot_tracking(force=False)
@@ -1045,6 +1057,8 @@ class App:
         import cv2
 
         frame = item.view
+        if frame.window is not None:
+            self._last_item = item
         have_clients = bool(self.server.get_clients())
         live = None
         if frame.rgb is not None and frame.window_box is not None:
@@ -1069,8 +1083,20 @@ class App:
             self.camera_image.image = self._last_rgb
         if frame.window is not None:
             win = np.asarray(frame.window)
-            if not item.rgb_fresh:
-                self.camera_image.image = np.repeat(win[:, :, None], 3, axis=2)
+            if not item.rgb_fresh and self._last_rgb is not None and self._last_box is not None:
+                # Between full captures: the live window pasted into the last full image.
+                rgb = self._last_rgb.copy()
+                u0, v0, w, h = (round(v) for v in self._last_box)
+                patch = cv2.resize(win, (w, h), interpolation=cv2.INTER_AREA)
+                rgb[v0 : v0 + h, u0 : u0 + w] = patch[:, :, None]
+                cv2.rectangle(
+                    rgb,
+                    (u0, v0),
+                    (u0 + w - 1, v0 + h - 1),
+                    (255, 60, 40),
+                    max(1, rgb.shape[1] // 256),
+                )
+                self.camera_image.image = rgb
             norm = win.astype(np.float64)
             energy = float(np.linalg.norm(norm))
             if energy > 0:
@@ -1146,3 +1172,30 @@ def _fmt_q(q: NDArray[np.floating], dofs: tuple[str, ...]) -> list[str]:
 
 def _f(v: Any) -> str:
     return "–" if v is None else f"{float(v):.3f}"
+
+
+def _turntable_circle(world: Any) -> tuple[NDArray[np.float64] | None, float]:
+    """Centre (3,) [m, world] and radius [m] of the desired pose's circle, or (None, 0) if no turntable.
+
+    Found as the engine finds the radius: turn the table by 90 deg and back
+    (worker thread only); p1 = c + R(90 deg)(p0 - c) gives the centre c.
+    """
+    from app.experiments.errors import ModelMismatch
+    from app.experiments.track import turntable_radius_m
+
+    try:
+        radius = turntable_radius_m(world)
+    except ModelMismatch:
+        return None, 0.0
+    a0 = float(world.turntable_angle)
+    rest = world.tool_pose() - world.hand_q()  # the desired pose at rest, world
+    try:
+        world.set_turntable_angle(a0)
+        p0 = rest[:2] + np.asarray(world.target_q())[:2]
+        world.set_turntable_angle(a0 + math.pi / 2)
+        p1 = rest[:2] + np.asarray(world.target_q())[:2]
+    finally:
+        world.set_turntable_angle(a0)
+    R = np.array([[0.0, -1.0], [1.0, 0.0]])
+    c = np.linalg.solve(np.eye(2) - R, p1 - R @ p0)
+    return np.array([c[0], c[1], 0.0]), float(radius)

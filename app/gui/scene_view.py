@@ -20,8 +20,8 @@ from .manifold_view import EigenView, ManifoldGeometry
 __all__ = ["EIGEN_ORIGIN", "SceneView", "ViewFrame"]
 
 #: Where the eigenspace view stands, beside the rig (world frame) [m].
-EIGEN_ORIGIN = (0.55, -0.65, 0.35)
-EIGEN_SIZE_M = 0.4
+EIGEN_ORIGIN = (0.98, 0.3, 0.3)
+EIGEN_SIZE_M = 0.35
 TRAIL_LEN = 30
 
 
@@ -120,6 +120,62 @@ class SceneView:
                     f"/rig/object/{name}", mesh, wxyz=R.wxyz, position=np.asarray(T)[:3, 3]
                 )
             )
+
+    def set_object_decal(
+        self,
+        rgb: NDArray[np.uint8],
+        camera: Any,
+        metres_per_pixel: float,
+        object_pose: tuple[NDArray[np.float64], NDArray[np.float64]],
+    ) -> None:
+        """Show the object by what the hand camera sees of it at the desired pose.
+
+        The camera looks straight down at q = 0, so its image maps onto the
+        object's top plane at ``metres_per_pixel`` (working distance / focal
+        length): the image is laid there, at the sensor's footprint, and
+        rides with the object (the turntable moves it).
+
+        Parameters
+        ----------
+        rgb : (Hf, Wf, 3) uint8, full camera image at q = 0
+        camera : CameraState at q = 0 (T_world_camera, OpenCV frame; full-sensor intrinsics)
+        metres_per_pixel : float, sensor pixel footprint on the object plane [m/px]
+        object_pose : (position, wxyz) of the object when the image was taken
+        """
+        import viser.transforms as tf
+
+        for node in self._object_nodes:
+            node.remove()
+        T_world_camera = tf.SE3.from_rotation_and_translation(
+            tf.SO3(np.asarray(camera.wxyz, dtype=np.float64)),
+            np.asarray(camera.position, dtype=np.float64),
+        )
+        depth = metres_per_pixel * float(camera.fx)  # working distance [m]
+        # Image centre on the plane: the ray through the sensor centre; the image's
+        # top row lies towards camera -y, and it faces the camera (-z): rotate pi about x.
+        u_off = (camera.width / 2 - camera.cx) * metres_per_pixel
+        v_off = (camera.height / 2 - camera.cy) * metres_per_pixel
+        T_camera_decal = tf.SE3.from_rotation_and_translation(
+            tf.SO3.from_x_radians(np.pi), np.array([u_off, v_off, depth - 5e-4])
+        )
+        pos, wxyz = object_pose
+        T_world_object = tf.SE3.from_rotation_and_translation(
+            tf.SO3(np.asarray(wxyz, dtype=np.float64)), np.asarray(pos, dtype=np.float64)
+        )
+        T_object_decal = T_world_object.inverse() @ T_world_camera @ T_camera_decal
+        self._object_nodes = [
+            self.server.scene.add_image(
+                "/rig/object/seen_by_camera",
+                np.ascontiguousarray(rgb),
+                render_width=camera.width * metres_per_pixel,
+                render_height=camera.height * metres_per_pixel,
+                format="jpeg",
+                wxyz=T_object_decal.rotation().wxyz,
+                position=T_object_decal.translation(),
+            )
+        ]
+        self.object_frame.position = np.asarray(pos)
+        self.object_frame.wxyz = np.asarray(wxyz)
 
     def set_turntable(self, center: NDArray[np.float64] | None, radius_m: float = 0.2) -> None:
         """Show the turntable (a disc about +z at ``center``), or hide it when None."""
