@@ -177,3 +177,15 @@ def test_unavailable_module_says_so(capsys, monkeypatch):
     monkeypatch.setitem(cli.BENCH_COMMANDS, "rig", cli._Command("rig.no_such_bench", "x"))
     code = main(["bench", "rig"])
     assert "not available" in _one_line_error(capsys, code)
+
+
+@pytest.mark.parametrize("name", ["quick-pcb", "paper-pcb", "hole-slot", "track-socket"])
+def test_shipped_examples_parse(name):
+    from pathlib import Path
+
+    from app.experiments.script import _validate, load_script
+
+    path = Path(__file__).resolve().parents[1] / "examples" / f"{name}.toml"
+    data = load_script(path)
+    _validate(data)  # every step's options parse into a valid config
+    assert data["steps"][0]["kind"] == "learn"

@@ -11,6 +11,11 @@ Experiments (names are stable; the JSON layout is documented in the README):
   10-D, 96 px window, at 5 cm/s (ten times the paper's speed), 30 Hz camera,
   one frame of delay, for the paper's 19 cm of travel.
 
+All models use a Gaussian prefilter of 1 px (``eigenspace.Prefilter``): the
+rig's textures are sharper than the paper's optics, and without it the
+manifold interpolates 4-pixel learning steps less well (on pcb-21, 100
+single-shot trials: 0.078 mm mean without, 0.028 mm with).
+
 Each positioning experiment runs the same seeded trials single-shot and
 closed-loop.  ``quick=True`` keeps the names and setups but runs fewer trials
 and a shorter tracking run.
@@ -46,6 +51,7 @@ class PaperExperiment:
 
 
 _XY = ("x", "y")
+_PF: dict[str, Any] = {"prefilter": "gaussian", "prefilter_sigma_px": 1.0}
 _XYT = ("x", "y", "theta")
 _TEN_DEG = math.radians(10.0)
 
@@ -53,25 +59,25 @@ PAPER_EXPERIMENTS: tuple[PaperExperiment, ...] = (
     PaperExperiment(
         "pcb-16",
         LearnConfig(scene="pcb", dofs=_XY, half_range=(0.01, 0.01), grid=(16, 16), dims=15,
-                    window_px=128),
+                    window_px=128, **_PF),
         0.676, 0.693,
     ),
     PaperExperiment(
         "pcb-21",
         LearnConfig(scene="pcb", dofs=_XY, half_range=(0.01, 0.01), grid=(21, 21), dims=15,
-                    window_px=128),
+                    window_px=128, **_PF),
         0.151, 0.107,
     ),
     PaperExperiment(
         "hole-slot-5d",
         LearnConfig(scene="hole-slot", dofs=_XYT, half_range=(0.01, 0.01, _TEN_DEG),
-                    grid=(11, 11, 11), dims=5, window_px=128),
+                    grid=(11, 11, 11), dims=5, window_px=128, **_PF),
         0.291, 0.119, 0.56, 0.45,
     ),
     PaperExperiment(
         "hole-slot-10d",
         LearnConfig(scene="hole-slot", dofs=_XYT, half_range=(0.01, 0.01, _TEN_DEG),
-                    grid=(11, 11, 11), dims=10, window_px=128),
+                    grid=(11, 11, 11), dims=10, window_px=128, **_PF),
         0.271, 0.116, 0.44, 0.33,
         shares_images_with="hole-slot-5d",
     ),
@@ -79,7 +85,7 @@ PAPER_EXPERIMENTS: tuple[PaperExperiment, ...] = (
 
 TRACK_LEARN = LearnConfig(
     scene="socket", dofs=_XYT, half_range=(0.01, 0.01, _TEN_DEG), grid=(13, 13, 13), dims=10,
-    window_px=96,
+    window_px=96, **_PF,
 )  # fmt: skip
 PAPER_TRAVEL_M = 0.19  # the paper's turntable run: 90 deg, 19 cm
 

@@ -52,8 +52,10 @@ def learn_config_for_scene(scene: str, **overrides: Any) -> LearnConfig:
         raise ConfigError(f"unknown scene {scene!r} (choose one of {', '.join(rig.SCENES)})")
     d = rig.scene_defaults(scene)
     dofs = tuple(d.dofs)
-    grid = d.grid
-    grid_t = (int(grid),) * len(dofs) if np.isscalar(grid) else tuple(int(g) for g in grid)
+    grid: Any = d.grid  # an int (same count per dof) or one count per dof
+    grid_t = (
+        (int(grid),) * len(dofs) if isinstance(grid, int | np.integer) else tuple(map(int, grid))
+    )
     base: dict[str, Any] = {
         "scene": scene,
         "dofs": dofs,
