@@ -388,6 +388,11 @@ class World:
         K = cam.SENSOR
         return cam.CameraState(pos, xyzw_to_wxyz(xyzw), K.fx, K.fy, K.cx, K.cy, K.width, K.height)
 
+    @property
+    def ambient(self) -> float:
+        """The ambient light coefficient in use (the scene's own unless ``RigConfig.ambient``)."""
+        return float(self._ambient)
+
     def metres_per_pixel(self) -> float:
         """Window pixel footprint on the object plane at q = 0 [m/px] (for baselines only)."""
         return cam.WORKING_DISTANCE / cam.SENSOR.fx

@@ -514,3 +514,11 @@ def test_temporal_noise_varies_per_frame_but_is_reproducible():
     assert not np.array_equal(runs[0][0], runs[0][1])
     assert np.array_equal(runs[0][1], runs[1][1])
     assert np.abs(runs[0][0].astype(float) - runs[0][1]).mean() < 3.0
+
+
+def test_ambient_property_reports_the_coefficient_in_use():
+    with rig.World(rig.RigConfig(scene="pcb", noise=False)) as w:
+        default = w.ambient
+    with rig.World(rig.RigConfig(scene="pcb", noise=False, ambient=0.4)) as w:
+        assert w.ambient == 0.4
+    assert 0.0 < default < 0.4

@@ -13,7 +13,7 @@ Detection (out of learned range / wrong object / empty table)
     * detections: images displaced 1.2x-3x the half range (a random direction,
       scaled so that the largest |q_j| / half_range_j is in [1.2, 3]); images of
       every other built-in scene (window of the same size, random in-range
-      displacement of that scene); images of the empty table.
+      displacement of that scene); images of the empty table (``RigConfig.empty``).
 
     for the model's built-in heuristic threshold and the calibrated one, with
     the ordinary and the robust projection.
@@ -24,7 +24,7 @@ Appearance (single-shot locate error against ground truth, calibrated model)
     Gaussian sensor noise sigma 1-8 grey levels on top of the rig's own
     (post-render, :func:`app.robustness.perturb.add_noise`); ambient light
     raised (``RigConfig.ambient``); the hand light's direction tilted by 10 deg
-    (:class:`app.robustness.perturb.PerturbedWorld`); a foreign patch (cut
+    (``RigConfig.light_tilt_deg``); a foreign patch (cut
     from another scene's window) over 5/10/20% of the window, with the ordinary
     and the robust projection (:func:`eigenspace.locate_robust`).
 
@@ -146,14 +146,6 @@ def _render(rcfg: Any, qs_full: np.ndarray, workers: int | None) -> np.ndarray:
     return np.asarray(rig.acquire(rcfg, qs_full, workers=workers))
 
 
-def _render_world(world: Any, qs_full: np.ndarray) -> np.ndarray:
-    out = []
-    for q in qs_full:
-        world.move_to(q, teleport=True)
-        out.append(world.window())
-    return np.asarray(out)
-
-
 def _learn(scene: str, cfg: RobustnessBenchConfig, log: Any) -> tuple[Any, Any, float]:
     """Learn a scene's model (paper defaults) through the experiments engine, images cached."""
     from app import experiments as ex
@@ -239,7 +231,7 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
     import rig
     from app.experiments.learn import rig_config, to_full_q
 
-    from .perturb import PerturbedWorld, add_noise, occlude
+    from .perturb import add_noise, occlude
 
     rng = np.random.default_rng([cfg.seed, sum(map(ord, scene))])
     model0, lcfg, learn_s = _learn(scene, cfg, log)
@@ -289,8 +281,11 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
     if "detection" in cfg.parts:
         q_out = out_of_range_q(half, cfg.n_out, rng)
         img_out = _render(rcfg, to_full_q(q_out, dofs), cfg.workers)
-        with PerturbedWorld(rcfg, empty=True) as w:
-            img_empty = _render_world(w, to_full_q(in_range_q(half, cfg.n_empty, rng), dofs))
+        img_empty = _render(
+            dataclasses.replace(rcfg, empty=True),
+            to_full_q(in_range_q(half, cfg.n_empty, rng), dofs),
+            cfg.workers,
+        )
         sets = {
             "in_range": img_in,
             "out_1.2-3x": img_out,
@@ -337,15 +332,16 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
             conditions[f"noise +{sg:g} grey"] = np.asarray(
                 [add_noise(im, sg, nrng) for im in nominal]
             )
-        with PerturbedWorld(rcfg) as w:
-            default_ambient = float(w._ambient)
+        with rig.World(rcfg) as w:
+            default_ambient = w.ambient
         out["default_ambient"] = default_ambient
         for amb in AMBIENTS:
             conditions[f"ambient {amb:g} (default {default_ambient:g})"] = _render(
                 dataclasses.replace(rcfg, ambient=amb), qa_full, cfg.workers
             )
-        with PerturbedWorld(rcfg, light_tilt_deg=LIGHT_TILT_DEG) as w:
-            conditions[f"light tilted {LIGHT_TILT_DEG:g} deg"] = _render_world(w, qa_full)
+        conditions[f"light tilted {LIGHT_TILT_DEG:g} deg"] = _render(
+            dataclasses.replace(rcfg, light_tilt_deg=LIGHT_TILT_DEG), qa_full, cfg.workers
+        )
         # foreign patches: cut from another scene's window at the same place
         src = np.concatenate(list(others.values()))
         orng = np.random.default_rng([cfg.seed, 7])
@@ -403,7 +399,8 @@ def format_tables(result: dict[str, Any]) -> str:
         )
         if "detection" in sec:
             det = sec["detection"]
-            sets = [k for k in det["heuristic"] if isinstance(det["heuristic"][k], dict)]
+            first = next(iter(det.values()))
+            sets = [k for k in first if isinstance(first[k], dict)]
             lines.append("")
             lines.append(
                 "| threshold | " + " | ".join(sets) + " | detected | false alarms | target |"

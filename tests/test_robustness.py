@@ -1,0 +1,127 @@
+"""app.robustness: perturbations, bench configuration and CLI; the real benchmark is slow."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from app.robustness import bench
+from app.robustness.perturb import add_noise, occlude
+
+
+def test_add_noise_has_the_requested_sigma_and_stays_8_bit():
+    img = np.full((128, 128), 100, np.uint8)
+    rng = np.random.default_rng(0)
+    out = add_noise(img, 4.0, rng)
+    assert out.dtype == np.uint8
+    assert abs(out.astype(float).std() - 4.0) < 0.15
+    assert abs(out.astype(float).mean() - 100.0) < 0.1
+    assert np.array_equal(add_noise(img, 0.0, rng), img)
+    with pytest.raises(ValueError, match="sigma"):
+        add_noise(img, -1.0, rng)
+
+
+@pytest.mark.parametrize("frac", [0.0, 0.05, 0.1, 0.2])
+def test_occlude_covers_the_fraction_with_the_source(frac):
+    img = np.zeros((96, 96), np.uint8)
+    src = np.full((96, 96), 200, np.uint8)
+    out, mask = occlude(img, src, frac, np.random.default_rng(3))
+    assert abs(mask.mean() - frac) < 0.01
+    assert np.all(out[mask] == 200) and np.all(out[~mask] == 0)
+    assert img.max() == 0  # the input is not modified
+    with pytest.raises(ValueError, match="fraction"):
+        occlude(img, src, 1.0, np.random.default_rng(0))
+
+
+def test_out_of_range_displacements_are_1_2_to_3_times_the_range():
+    half = np.array([0.01, 0.01, np.radians(10)])
+    q = bench.out_of_range_q(half, 500, np.random.default_rng(1))
+    r = np.max(np.abs(q) / half, axis=1)
+    assert r.min() >= 1.2 - 1e-12 and r.max() <= 3.0 + 1e-12
+    assert r.min() < 1.3 and r.max() > 2.9
+    qi = bench.in_range_q(half, 500, np.random.default_rng(2))
+    assert np.all(np.abs(qi) <= half)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"scenes": ("nowhere",)}, "unknown scene"),
+        ({"scenes": ()}, "at least one"),
+        ({"parts": ("speed",)}, "unknown part"),
+        ({"n_calibrate": 3}, "n_calibrate"),
+        ({"n_in": 0}, "n_in"),
+        ({"n_appearance": 500}, "n_appearance"),
+        ({"margin": 0.5}, "margin"),
+        ({"workers": 0}, "workers"),
+    ],
+)
+def test_bench_config_validation(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        bench.RobustnessBenchConfig(**kwargs)
+
+
+def test_bench_cli_bad_input_is_one_line_and_exit_2(capsys):
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    assert bench.run(parser.parse_args(["--scenes", "moon"])) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown scene 'moon'" in err[0]
+
+
+def test_format_tables_renders_a_result():
+    row = {
+        "n": 2,
+        "translation_mm": {"mean": 0.1, "p95": 0.2, "max": 0.3},
+        "flagged": 0,
+        "locate_ms_median": 1.0,
+        "ratio_to_nominal": 1.0,
+    }
+    det_row = {"in_range": {"n": 10, "flagged": 0}, "empty_table": {"n": 5, "flagged": 5}}
+    det_row.update(false_alarm_rate=0.0, detection_rate=1.0, target_met=True)
+    result = {
+        "scenes": {
+            "pcb": {
+                "threshold": {
+                    "heuristic": 0.05,
+                    "calibrated": 0.06,
+                    "calibrated_robust": 0.05,
+                    "held_out_d": {"median": 0.02, "max": 0.04},
+                },
+                "detection": {"calibrated": det_row},
+                "appearance": {"nominal": {"plain": row, "robust": row}},
+                "locate_ms": {"plain": 0.5, "robust": 20.0},
+            }
+        }
+    }
+    text = bench.format_tables(result)
+    assert "| calibrated | 0/10 | 5/5 | 100.0% | 0.0% | met |" in text
+    assert "| nominal | 0.100 | 0.200 | 1.00 | 0/2 |" in text
+
+
+@pytest.mark.slow
+def test_bench_pcb_meets_detection_and_occlusion_targets(tmp_path):
+    """The real thing, small: learn pcb, calibrate, measure (about 2 minutes)."""
+    cfg = bench.RobustnessBenchConfig(
+        scenes=("pcb",),
+        n_calibrate=20,
+        n_in=60,
+        n_out=30,
+        n_other=10,
+        n_empty=10,
+        n_appearance=12,
+        cache=str(tmp_path / "cache"),
+    )
+    res = bench.run_bench(cfg, log=lambda m: None)
+    json.dumps(res)  # JSON-able
+    sec = res["scenes"]["pcb"]
+    det = sec["detection"]["calibrated"]
+    assert det["false_alarm_rate"] <= 1 / 60 and det["detection_rate"] >= 0.98
+    app_rows = sec["appearance"]
+    clean = app_rows["nominal"]["plain"]["translation_mm"]["mean"]
+    occ = app_rows["occlusion 10%"]
+    assert occ["robust"]["translation_mm"]["mean"] <= 3.0 * clean
+    assert occ["plain"]["translation_mm"]["mean"] > occ["robust"]["translation_mm"]["mean"]
