@@ -24,7 +24,13 @@ def _check_layout(data, trials):
         assert ("rotation_error_deg" in e["single_shot"]) == e["name"].startswith("hole-slot")
         assert e["learn_s"] > 0 and e["locate_ms"] > 0
     t = data["tracking"]
-    for key in ("rms_distance_error_mm", "max_distance_error_mm", "lost_frames", "cycle_ms", "series"):
+    for key in (
+        "rms_distance_error_mm",
+        "max_distance_error_mm",
+        "lost_frames",
+        "cycle_ms",
+        "series",
+    ):
         assert key in t
 
 
@@ -71,14 +77,19 @@ def test_paper_setups_match_the_paper():
 
 @pytest.mark.slow
 def test_bench_paper_quick_cli(tmp_path):
+    """The real setups, small: pcb-21 (441 images) and the socket tracking (2197 images)."""
     from app.cli import main
 
     out = tmp_path / "bench.json"
-    assert main(["bench", "paper", "--quick", "--json", str(out), "--run-dir",
-                 str(tmp_path / "run"), "--quiet"]) == 0  # fmt: skip
+    assert main(["bench", "paper", "--quick", "--only", "pcb-21,tracking", "--json", str(out),
+                 "--run-dir", str(tmp_path / "run"), "--quiet"]) == 0  # fmt: skip
     data = json.loads(out.read_text())
-    _check_layout(data, 100)
-    pcb21 = data["experiments"][1]
-    # the paper's own figures are the least we must do (0.151 mm mean for 21 x 21)
+    assert [e["name"] for e in data["experiments"]] == ["pcb-21"]
+    pcb21 = data["experiments"][0]
+    assert pcb21["single_shot"]["trials"] == 100
+    # at least as good as the paper's own figures (0.151 mm mean for 21 x 21)
     assert pcb21["single_shot"]["translation_error_mm"]["mean"] < 0.151
-    assert data["tracking"]["lost_frames"] == 0
+    assert pcb21["closed_loop"]["translation_error_mm"]["mean"] < 0.151
+    t = data["tracking"]
+    assert t["lost_frames"] == 0
+    assert t["rms_distance_error_mm"] < 1.0
