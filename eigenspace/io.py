@@ -16,6 +16,7 @@ import json
 import math
 import os
 import tempfile
+import tokenize
 import zipfile
 import zlib
 from pathlib import Path
@@ -118,6 +119,18 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         raise ModelFileError(f"model file {path} does not exist")
     if not path.is_file():
         raise ModelFileError(f"{path} is not a file")
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic != b"PK\x03\x04":
+        what = (
+            "it looks like a Python pickle (model files never contain pickles, and pickles are "
+            "never loaded)"
+            if magic[:1] == b"\x80"
+            else "empty"
+            if not magic
+            else "it is not an .npz archive"
+        )
+        raise ModelFileError(f"{path} is not an eigenspace model file: {what}")
     _check_sizes(path)
     try:
         # allow_pickle=False: a pickle inside the file is refused, never executed
@@ -137,6 +150,9 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         KeyError,
         IndexError,
         RecursionError,
+        SyntaxError,
+        tokenize.TokenError,
+        MemoryError,
         zlib.error,
         json.JSONDecodeError,
     ) as exc:
@@ -179,8 +195,14 @@ def _check_npy_entry(path: Path, *, z_path: Path, info: zipfile.ZipInfo) -> None
                 shape, _, dtype = np.lib.format.read_array_header_1_0(fh, max_header_size=10000)
             else:
                 shape, _, dtype = np.lib.format.read_array_header_2_0(fh, max_header_size=10000)
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error, SyntaxError):
-        return  # unreadable header: np.load reports it below
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise ModelFileError(
+            f"{path} is corrupt: entry {info.filename} has an unreadable array header ({exc})"
+        ) from None
+    except (SyntaxError, tokenize.TokenError, RecursionError, MemoryError):
+        raise ModelFileError(
+            f"{path} is corrupt: entry {info.filename} has an unreadable array header"
+        ) from None
     if dtype.hasobject:
         raise ModelFileError(
             f"{path} is not a usable model file: entry {info.filename} holds Python objects "

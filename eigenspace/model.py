@@ -280,8 +280,9 @@ class EigenspaceModel:
         x = np.asarray(image)
         if self.prefilter is None and x.shape == self.image_shape and x.dtype.kind in "uif":
             flat = x.reshape(-1).astype(np.float64, copy=False)
-            energy = float(flat @ flat)
-            if 0.0 < energy < math.inf:  # finite and non-zero: fast path, eq. (3) and (14)
+            with np.errstate(over="ignore", under="ignore"):
+                energy = float(flat @ flat)
+            if 1e-280 < energy < 1e280:  # finite and non-zero: fast path, eq. (3) and (14)
                 return (self._eigenvectors @ flat) / math.sqrt(energy) - self._mean_proj
         # General path: validation with specific errors, prefilter, flattened input.
         xn = self._normalized(image, single=True)[0]
@@ -316,7 +317,8 @@ class EigenspaceModel:
         else:
             stack = as_image_stack(arr, self.image_shape, single=True)
             filt = self.prefilter.apply(stack) if self.prefilter is not None else stack
-            scale = float(np.linalg.norm(filt))
+            peak = float(np.max(np.abs(filt)))
+            scale = peak * float(np.linalg.norm(filt / peak)) if peak > 0 else 0.0
             f = self.project(stack[0])
         recon = self.mean + self._eigenvectors.T @ f
         return (scale * recon).reshape(self.image_shape)
@@ -352,7 +354,9 @@ class EigenspaceModel:
             raise EigenspaceError(f"eigenspace point must have shape ({self.dims},), got {f.shape}")
         if not np.all(np.isfinite(f)):
             raise EigenspaceError("eigenspace point contains NaN or inf")
-        if not math.isfinite(float(f @ f)):
+        with np.errstate(over="ignore"):
+            big = not math.isfinite(float(f @ f))
+        if big:
             raise EigenspaceError(
                 "eigenspace point is too large (its norm overflows); a projected image has norm <= 2"
             )

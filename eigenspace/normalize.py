@@ -179,10 +179,16 @@ def normalize(images: np.ndarray, prefilter: Prefilter | None = None) -> np.ndar
     """
     x = prefilter.apply(images) if prefilter is not None else images
     flat = x.reshape(x.shape[0], -1)
+    # eq. (3) is scale-free: divide by each image's largest |value| first, so that
+    # squaring cannot overflow (values ~1e154) or underflow (~1e-170)
+    peak = np.max(np.abs(flat), axis=1, keepdims=True)
+    flat = flat / np.where(peak > 0, peak, 1.0)
     norms = np.linalg.norm(flat, axis=1)
     # eq. (3) needs ||i|| > 0; relative test catches "constant image under highpass".
+    # after the peak scaling a usable image has norm >= 1 (highpass: relative to its input)
     scale = np.max(np.abs(images.reshape(images.shape[0], -1)), axis=1)
-    bad = norms <= 1e-12 * np.maximum(scale, 1.0) * np.sqrt(flat.shape[1])
+    rel = np.where(peak[:, 0] > 0, scale / np.where(peak[:, 0] > 0, peak[:, 0], 1.0), 1.0)
+    bad = (peak[:, 0] == 0) | (norms <= 1e-12 * np.maximum(rel, 1.0) * np.sqrt(flat.shape[1]))
     if np.any(bad):
         idx = np.nonzero(bad)[0]
         which = f"image {idx[0]}" if flat.shape[0] > 1 else "the image"

@@ -198,7 +198,8 @@ class RobustLocation:
     sigma : float
         Robust residual scale, grey levels of the (prefiltered) input image.
     scale : float
-        a_0, the fitted brightness of the mean image (the image's energy without outliers).
+        The fitted brightness (a_0 or s) of the image divided by its largest
+        value: the image's energy without outliers, in those units.
     sigma_ratio : float
         The robust residual scale relative to the learning images' own
         reconstruction error (``model.residual_rms``): 1 for an image the
@@ -262,6 +263,12 @@ def expected_sigma(model: EigenspaceModel) -> float:
     m = math.prod(model.grid_shape)
     resid = max(model.total_variance - float(np.sum(model.eigenvalues)), 0.0)
     return max(math.sqrt(resid / (m * model.mean.size)), 1e-12)
+
+
+def _peak_scaled(x: np.ndarray) -> np.ndarray:
+    """x / max|x| (the methods are brightness-invariant; keeps squares finite)."""
+    peak = float(np.max(np.abs(x)))
+    return x / peak if peak > 0 else x
 
 
 def _solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
@@ -400,7 +407,7 @@ def robust_project(
     raw = np.asarray(image)
     stack = as_image_stack(raw, model.image_shape, single=True)
     filt = model.prefilter.apply(stack) if model.prefilter is not None else stack
-    x = filt.reshape(-1)
+    x = _peak_scaled(filt.reshape(-1))
     rms = float(np.sqrt(np.mean(x * x)))
     if not rms > 0.0:
         model.project(stack[0])  # raises the ordinary "zero energy" ImageError
@@ -555,7 +562,7 @@ def _locate_blocks(
     c = _block_model(model)
     stack = as_image_stack(image, model.image_shape, single=True)
     filt = model.prefilter.apply(stack) if model.prefilter is not None else stack
-    x = filt.reshape(-1)
+    x = _peak_scaled(filt.reshape(-1))
     if not float(x @ x) > 0.0:
         model.project(stack[0])  # raises the ordinary "zero energy" ImageError
     nblocks, k = c["B"], c["K"]

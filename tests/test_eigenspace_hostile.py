@@ -114,7 +114,7 @@ def test_locate_point_any_vector(model, f):
     except eigenspace.EigenspaceError as exc:
         assert "eigenspace point" in str(exc)
         return
-    assert f.shape == (model.dims,) and np.all(np.isfinite(f)) and np.isfinite(f @ f)
+    assert f.shape == (model.dims,) and np.all(np.isfinite(f)) and np.max(np.abs(f)) < 1e150
     assert np.all(np.isfinite(res.q))
     lo = np.array([a[0] for a in model.axes])
     hi = np.array([a[-1] for a in model.axes])

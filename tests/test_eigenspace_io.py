@@ -87,7 +87,7 @@ def _rewrite(src, dst, header_change=None, array_change=None):
 @pytest.mark.parametrize(
     ("make", "message"),
     [
-        (lambda p, src: p.write_bytes(b"this is not a model"), "not a readable eigenspace model"),
+        (lambda p, src: p.write_bytes(b"this is not a model"), "not an .npz archive"),
         (
             lambda p, src: p.write_bytes(src.read_bytes()[: len(src.read_bytes()) // 2]),
             "truncated or corrupt",

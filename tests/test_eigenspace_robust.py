@@ -141,7 +141,7 @@ def test_robust_projection_is_invariant_to_brightness(setup, method):
     b = model.locate_robust(img.astype(float) * 3.7, options=opt)
     np.testing.assert_allclose(a.q, b.q, atol=1e-7)
     assert np.array_equal(a.rejected, b.rejected)
-    assert b.scale == pytest.approx(3.7 * a.scale)
+    assert b.scale == pytest.approx(a.scale)  # of the peak-normalised image
 
 
 def test_hypotheses_option_and_determinism(setup):
