@@ -321,7 +321,14 @@ class EigenspaceModel:
             scale = peak * float(np.linalg.norm(filt / peak)) if peak > 0 else 0.0
             f = self.project(stack[0])
         recon = self.mean + self._eigenvectors.T @ f
-        return (scale * recon).reshape(self.image_shape)
+        with np.errstate(over="ignore"):
+            out = (scale * recon).reshape(self.image_shape)
+        if not np.all(np.isfinite(out)):
+            raise ImageError(
+                "the reconstruction on this image's brightness scale overflows float64 "
+                "(pixel values near 1e308); rescale the image"
+            )
+        return out
 
     # -- locate ----------------------------------------------------------------------------
     def locate(

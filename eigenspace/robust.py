@@ -50,7 +50,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from scipy import ndimage
 
-from .errors import EigenspaceError
+from .errors import EigenspaceError, ImageError
 from .manifold import SplineManifold
 from .normalize import as_image_stack
 
@@ -704,6 +704,21 @@ def locate_robust(
         or the point is out of range.
     """
     opt = options if options is not None else RobustOptions()
+    # extreme inputs (a 1e300 pixel among ones) may under/overflow inside the fit; the
+    # result is checked below instead
+    with np.errstate(over="ignore", under="ignore", divide="ignore", invalid="ignore"):
+        res = _locate_robust(model, image, opt, refine, search)
+    if not (np.all(np.isfinite(res.q)) and math.isfinite(res.distance)):
+        raise ImageError(
+            "robust projection failed numerically: the image's dynamic range is too large "
+            "(values spanning more than ~1e150)"
+        )
+    return res
+
+
+def _locate_robust(
+    model: EigenspaceModel, image: Any, opt: RobustOptions, refine: bool, search: str
+) -> RobustLocation:
     method = opt.method
     if method == "auto":
         method = "blocks" if model.block_points is not None else "pixels"
