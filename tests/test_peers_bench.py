@@ -41,8 +41,8 @@ def test_tiny_bench_writes_the_documented_layout(tmp_path, capsys):
     for scene, methods in data["scenes"].items():
         assert tuple(methods) == bench.METHODS, scene
         for name, s in methods.items():
-            assert set(s["translation_error_mm"]) == STATS
-            assert set(s["rotation_error_deg"]) == STATS
+            assert set(s["translation_error_mm"]) >= STATS
+            assert set(s["rotation_error_deg"]) >= STATS
             assert set(s["estimate_ms"]) == {"median", "p95"}
             assert 0.0 <= s["converged_fraction"] <= 1.0
             assert s["trials"] == 4 and s["out_of_range_trials"] == 1

@@ -17,8 +17,9 @@ rig's camera poses, an advantage the eigenspace does not need.
 
 Trials: ``1 - out_of_range_fraction`` of them uniform in the learned box, the
 rest with one dof 1.3-1.6 half ranges out.  Errors (mm, deg) are over the
-in-range trials with an estimate; a trial "converges or is correctly
-flagged" when it is in range, flagged ok and within ``tolerance_mm`` /
+in-range trials with an estimate (and again, as ``*_when_ok``, over those
+the method accepted), with the median beside the documented mean / p95 /
+max; a trial "converges or is correctly flagged" when it is in range, flagged ok and within ``tolerance_mm`` /
 ``tolerance_deg``, or out of range and flagged not ok.  Estimate times are
 per image; for photometric servoing they are the computation of a whole
 servo run excluding the renders, and ``iterations`` counts its moves.
@@ -307,10 +308,16 @@ def _errors(est: Estimate, q_true: np.ndarray, dofs: Sequence[str]) -> tuple[flo
 
 
 def _stats(values: Sequence[float]) -> dict[str, float | None]:
+    """mean / p95 / max (the documented keys) plus the median, over the finite values."""
     v = np.asarray([x for x in values if np.isfinite(x)], dtype=float)
     if v.size == 0:
-        return {"mean": None, "p95": None, "max": None}
-    return {"mean": float(v.mean()), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+        return {"mean": None, "p95": None, "max": None, "median": None}
+    return {
+        "mean": float(v.mean()),
+        "p95": float(np.percentile(v, 95)),
+        "max": float(v.max()),
+        "median": float(np.median(v)),
+    }
 
 
 def _summarise(records: list[_Record], cfg: PeersBenchConfig) -> dict[str, Any]:
@@ -331,6 +338,9 @@ def _summarise(records: list[_Record], cfg: PeersBenchConfig) -> dict[str, Any]:
             "p95": float(np.percentile(ms, 95)) if ms.size else None,
         },
         "converged_fraction": good / len(records),
+        # the same errors over the in-range trials the method itself accepted (ok)
+        "translation_error_mm_when_ok": _stats([r.err_mm for r in inside if r.ok]),
+        "rotation_error_deg_when_ok": _stats([r.err_deg for r in inside if r.ok]),
         "trials": len(records),
         "in_range_trials": len(inside),
         "no_estimate": sum(1 for r in inside if not np.isfinite(r.err_mm)),
@@ -591,14 +601,14 @@ def format_table(result: dict[str, Any]) -> str:
         lines.append("")
         lines.append(f"scene {scene}")
         lines.append(
-            f"  {'method':<18} {'mm mean':>8} {'p95':>7} {'max':>7}  {'deg mean':>8} {'p95':>6} {'max':>6}"
+            f"  {'method':<18} {'mm mean':>8} {'med':>7} {'p95':>7} {'max':>7}  {'deg mean':>8} {'p95':>6} {'max':>6}"
             f"  {'ok frac':>7}  {'ms med':>7} {'p95':>7}  {'iters':>5}"
         )
         for m, s in methods.items():
             t, r, ms = s["translation_error_mm"], s["rotation_error_deg"], s["estimate_ms"]
             its = s.get("iterations", {}).get("median")
             lines.append(
-                f"  {m:<18} {_f(t['mean']):>8} {_f(t['p95']):>7} {_f(t['max']):>7}  {_f(r['mean']):>8} {_f(r['p95']):>6} {_f(r['max']):>6}"
+                f"  {m:<18} {_f(t['mean']):>8} {_f(t.get('median')):>7} {_f(t['p95']):>7} {_f(t['max']):>7}  {_f(r['mean']):>8} {_f(r['p95']):>6} {_f(r['max']):>6}"
                 f"  {s['converged_fraction']:>7.2f}  {_f(ms['median']):>7} {_f(ms['p95']):>7}  {_f(its):>5}"
             )
     if result["scaling"]:
