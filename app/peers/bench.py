@@ -126,8 +126,14 @@ class PeersBenchConfig:
             raise ValueError(
                 f"out_of_range_fraction must be in [0, 1), got {self.out_of_range_fraction}"
             )
-        if self.grid is not None and self.grid < 3:
-            raise ValueError(f"grid must be >= 3, got {self.grid}")
+        for name in ("grid", "grid_3dof"):
+            g = getattr(self, name)
+            if g is not None and not 3 <= g <= 129:
+                raise ValueError(f"{name} must be in 3..129, got {g}")
+        if self.window_px is not None and not 16 <= self.window_px <= 384:
+            raise ValueError(f"window_px must be in 16..384, got {self.window_px}")
+        if not (self.tolerance_mm > 0 and self.tolerance_deg > 0):
+            raise ValueError("tolerance_mm and tolerance_deg must be > 0")
         if any(p < 8 for p in self.scaling_points):
             raise ValueError(f"scaling_points must be >= 8 each, got {self.scaling_points}")
 
@@ -714,7 +720,13 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"eigenservo bench peers: {exc}", file=sys.stderr)
         return 2
-    result = run_bench(cfg)
+    from app.experiments import ConfigError
+
+    try:
+        result = run_bench(cfg)
+    except ConfigError as exc:
+        print(f"eigenservo bench peers: {exc}", file=sys.stderr)
+        return 2
     print(format_table(result))
     if args.json:
         out = Path(args.json)
