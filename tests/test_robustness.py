@@ -125,3 +125,23 @@ def test_bench_pcb_meets_detection_and_occlusion_targets(tmp_path):
     occ = app_rows["occlusion 10%"]
     assert occ["robust"]["translation_mm"]["mean"] <= 3.0 * clean
     assert occ["plain"]["translation_mm"]["mean"] > occ["robust"]["translation_mm"]["mean"]
+
+
+def test_soak_cli_bad_input_and_rss():
+    from app.robustness import soak
+
+    assert 1.0 < soak.rss_mb() < 1e5
+    parser = argparse.ArgumentParser()
+    soak.add_arguments(parser)
+    assert soak.run(parser.parse_args(["--duration", "0"])) == 2
+    assert soak.run(parser.parse_args(["--every", "0"])) == 2
+
+
+@pytest.mark.slow
+def test_soak_short_run_reports_memory(tmp_path):
+    from app.robustness import soak
+
+    rep = soak.run_soak(duration_s=4.0, frame_rate_hz=10.0, grid=3, every=5, log=lambda m: None)
+    assert rep["frames"] >= 35
+    assert rep["rss_mb_end"] > 0 and abs(rep["rss_growth_mb"]) < 200
+    json.dumps(rep)

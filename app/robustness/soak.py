@@ -1,0 +1,148 @@
+"""``python -m app.robustness.soak``: track for minutes of simulated time, watch the memory.
+
+Learns the turntable scene (``socket``, a coarse grid by default: accuracy is
+not the point), then runs :func:`app.experiments.track` headless for
+``--duration`` simulated seconds (10 minutes by default) at ``--rate`` frames
+per second of simulated time -- faster than real time when rendering allows,
+slower on a loaded machine.  The process's resident memory (``/proc/self/statm``)
+is sampled every ``--every`` frames; the report gives the RSS after warm-up
+and at the end, the growth, and the least-squares slope over the second half
+[MB per simulated minute].  Memory is flat when the slope is ~0: the track
+result's own time series (a few floats per frame, kept by design for the
+plots) is the only thing that grows, and it is reported for comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def rss_mb() -> float:
+    """Resident set size of this process [MB] (Linux ``/proc/self/statm``)."""
+    with open("/proc/self/statm") as fh:
+        pages = int(fh.read().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
+
+
+def run_soak(
+    *,
+    duration_s: float = 600.0,
+    frame_rate_hz: float = 10.0,
+    grid: int = 7,
+    speed_m_s: float = 0.02,
+    every: int = 100,
+    workers: int | None = None,
+    log: Any = print,
+) -> dict[str, Any]:
+    """Learn, then track for ``duration_s`` simulated seconds; returns the report dict."""
+    from app import experiments as ex
+
+    lcfg = ex.learn_config_for_scene("socket", grid=(grid,) * 3, workers=workers)
+    log(f"learning socket on a {grid}^3 grid ...")
+    res = ex.learn(lcfg)
+    loaded = ex.LoadedModel(res.model, res.config, None)
+    samples: list[tuple[int, float, float]] = []
+
+    def on_step(step: Any) -> None:
+        if step.frame % every == 0:
+            samples.append((int(step.frame), float(step.t_s), rss_mb()))
+            if len(samples) % 10 == 0:
+                log(f"  t = {step.t_s:7.1f} s  rss = {samples[-1][2]:.1f} MB")
+
+    cfg = ex.TrackConfig(speed_m_s=speed_m_s, duration_s=duration_s, frame_rate_hz=frame_rate_hz)
+    t0 = time.perf_counter()
+    tr = ex.track(loaded, cfg, on_step=on_step)
+    wall = time.perf_counter() - t0
+    rep = tr.to_json()
+    arr = np.array(samples)
+    warm = arr[len(arr) // 10] if len(arr) > 10 else arr[0]
+    second = arr[len(arr) // 2 :]
+    slope = float(np.polyfit(second[:, 1] / 60.0, second[:, 2], 1)[0]) if len(second) > 2 else 0.0
+    series_mb = (
+        sum(
+            np.asarray(v).nbytes
+            for v in getattr(tr, "__dict__", {}).values()
+            if isinstance(v, np.ndarray)
+        )
+        / 1e6
+    )
+    return {
+        "duration_s": duration_s,
+        "frame_rate_hz": frame_rate_hz,
+        "frames": int(arr[-1, 0]) + 1 if len(arr) else 0,
+        "wall_s": wall,
+        "simulated_over_real": duration_s / wall,
+        "rss_mb_after_warmup": float(warm[2]),
+        "rss_mb_end": float(arr[-1, 2]),
+        "rss_growth_mb": float(arr[-1, 2] - warm[2]),
+        "rss_slope_mb_per_sim_min_second_half": slope,
+        "track_series_mb": series_mb,
+        "lost_frames": rep.get("lost_frames"),
+        "rms_distance_error_mm": rep.get("rms_distance_error_mm"),
+        "samples": arr.tolist(),
+    }
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``eigenservo bench soak``."""
+    parser.add_argument("--duration", type=float, default=600.0, help="simulated seconds (600)")
+    parser.add_argument("--rate", type=float, default=10.0, help="frames per simulated second")
+    parser.add_argument("--grid", type=int, default=7, help="learning samples per dof (7)")
+    parser.add_argument("--every", type=int, default=100, help="memory sample every N frames")
+    parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument("--json", metavar="OUT", help="write the report here")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the soak; prints the summary; 2 on bad input."""
+    if not (0 < args.duration <= 3600 and 1 <= args.rate <= 1000 and 3 <= args.grid <= 21):
+        print(
+            "soak: --duration must be in (0, 3600] s, --rate in 1..1000 Hz, --grid in 3..21",
+            file=sys.stderr,
+        )
+        return 2
+    if args.every < 1:
+        print("soak: --every must be >= 1", file=sys.stderr)
+        return 2
+    rep = run_soak(
+        duration_s=args.duration,
+        frame_rate_hz=args.rate,
+        grid=args.grid,
+        every=args.every,
+        workers=args.workers,
+        log=lambda m: print(m, file=sys.stderr, flush=True),
+    )
+    print(
+        f"soak: {rep['frames']} frames, {rep['duration_s']:.0f} s simulated in {rep['wall_s']:.0f} s "
+        f"({rep['simulated_over_real']:.2f}x real time); RSS {rep['rss_mb_after_warmup']:.1f} MB "
+        f"after warm-up -> {rep['rss_mb_end']:.1f} MB at the end "
+        f"(growth {rep['rss_growth_mb']:+.1f} MB, slope {rep['rss_slope_mb_per_sim_min_second_half']:+.2f} "
+        f"MB/simulated min over the second half; the track's own series {rep['track_series_mb']:.2f} MB); "
+        f"lost frames {rep['lost_frames']}, rms error {rep['rms_distance_error_mm']} mm"
+    )
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(rep, indent=1))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m app.robustness.soak``."""
+    parser = argparse.ArgumentParser(
+        prog="python -m app.robustness.soak", description=__doc__.splitlines()[0]
+    )
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
