@@ -197,3 +197,39 @@ def test_view_thread_drops_frames_rather_than_queueing(app: App) -> None:
     assert put_s < 0.5, f"offering frames must not wait on the viewer ({put_s:.3f} s)"
     assert app.slot.n_dropped > 1000
     assert app.slot.n_taken - taken_before < 100
+
+
+def test_uploaded_mesh_becomes_the_scene(app: App, tmp_path: Path) -> None:
+    import trimesh
+    from viser._gui_handles import UploadedFile
+
+    mesh = trimesh.creation.box(extents=(0.06, 0.05, 0.01))
+    path = tmp_path / "part.stl"
+    mesh.export(path)
+    app.upload._impl.value = UploadedFile("part.stl", path.read_bytes())  # as the page would
+    app._on_upload()
+    assert app.wait_idle(60)
+    assert not app.state.errors, app.state.errors
+    assert app.world.config.scene == "mesh" and app.world.config.mesh_path.endswith("part.stl")
+    assert app.scene_dropdown.value == "mesh" and app._range_sliders["theta"].visible
+    cfg = app.learn_config()
+    assert cfg.scene == "mesh" and cfg.dofs == ("x", "y", "theta")
+    app.upload._impl.value = UploadedFile("notes.txt", b"hello")
+    with pytest.raises(ValueError, match="unsupported mesh file"):
+        app._on_upload()
+
+
+def test_dragging_the_gizmo_sets_the_displacement(app: App) -> None:
+    import viser.transforms as tf
+
+    g = app.gizmo
+    rest = np.asarray(g.position)
+    # What the page sends when the user drags the handle by (+3 mm, -2 mm) and turns it 5 deg.
+    g.wxyz = (tf.SO3(np.asarray(g.wxyz)) @ tf.SO3.from_z_radians(np.radians(5.0))).wxyz
+    g.position = rest + np.array([0.003, -0.002, 0.0])
+    for cb in g._impl_aux.update_cb:
+        cb(None)
+    assert app._disp_sliders["x"].value == pytest.approx(3.0)
+    assert app._disp_sliders["y"].value == pytest.approx(-2.0)
+    assert app._disp_sliders["theta"].value == pytest.approx(5.0)
+    assert app.random_check.value is False

@@ -200,7 +200,7 @@ class App:
         self._plot_dirty = threading.Event()
         self._drawing = threading.Event()
         self._status_seq = 0
-        self.view_stats = [0, 0.0]  # frames drawn, seconds spent drawing (view thread)
+        self.view_stats: list[float] = [0, 0.0]  # frames drawn, seconds spent drawing (view thread)
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self.scene_view = SceneView(self.server, rig.URDF_PATH)
@@ -395,6 +395,8 @@ class App:
         with self._lock:
             self.state.can_track = center is not None
         self.scene_view.set_grid_points(None)
+        rest = world.tool_pose() - world.hand_q()  # the desired pose at rest (world)
+        self._add_gizmo(rest)
         self._publish_world(world, capture_rgb=True)
         self._status(
             f"Scene **{cfg.scene}** loaded: DOFs {', '.join(cfg.dofs)}. "
@@ -761,7 +763,12 @@ class App:
         def job(cancel: threading.Event) -> None:
             from app.experiments.script import run_script
 
-            result = run_script(path, progress=self._progress_fn("Script"), cancel=cancel)
+            def on_result(summary: Any) -> None:
+                self.summary_md.content = f"Script step done: `{_short(summary)}`"
+
+            result = run_script(
+                path, progress=self._progress_fn("Script"), cancel=cancel, on_result=on_result
+            )
             self._status(f"Script `{path}` finished: {getattr(result, 'run_dir', '')}")
 
         return self._submit(f"Run {Path(path).name}", job, phase="batch")
@@ -776,17 +783,17 @@ class App:
             "**eigenservo** — learn an object's appearance from the hand camera, then position "
             "and track by appearance alone (Nayar, Murase & Nene)."
         )
-        self.status_md = gui.add_markdown("Starting…")
-        self.progress = gui.add_progress_bar(0.0, animated=True)
-        self.progress_md = gui.add_markdown(" ")
+        self.status_md: Any = gui.add_markdown("Starting…")
+        self.progress: Any = gui.add_progress_bar(0.0, animated=True)
+        self.progress_md: Any = gui.add_markdown(" ")
         self.buttons: dict[str, Any] = {}
         self._settings_handles: list[Any] = []
 
         with gui.add_folder("Scene and learning set-up"):
-            self.scene_dropdown = gui.add_dropdown(
+            self.scene_dropdown: Any = gui.add_dropdown(
                 "Scene", rig.SCENES, initial_value=self.options.scene
             )
-            self.upload = gui.add_upload_button(
+            self.upload: Any = gui.add_upload_button(
                 "Upload mesh", hint="An OBJ/STL/PLY/GLB part to learn instead"
             )
             self._range_sliders: dict[str, Any] = {}
@@ -801,7 +808,7 @@ class App:
                     initial_value=round(h0 / unit, 3) if h0 is not None else 10.0,
                     visible=dof in d.dofs,
                 )
-            self.grid_number = gui.add_number(
+            self.grid_number: Any = gui.add_number(
                 "Grid size",
                 self.options.grid or d.grid,
                 min=3,
@@ -809,7 +816,7 @@ class App:
                 step=1,
                 hint="samples per DOF",
             )
-            self.window_number = gui.add_number(
+            self.window_number: Any = gui.add_number(
                 "Window size",
                 self.options.window_px or d.window_px,
                 min=16,
@@ -817,7 +824,7 @@ class App:
                 step=8,
                 hint="pixels",
             )
-            self.dims_number = gui.add_number(
+            self.dims_number: Any = gui.add_number(
                 "Eigenspace dims", self.options.dims or d.dims, min=1, max=64, step=1
             )
             self._settings_handles += [
@@ -832,12 +839,12 @@ class App:
         with gui.add_folder("Learn"):
             for label in ("Collect learning images", "Cancel", "Train"):
                 self.buttons[label] = gui.add_button(label, disabled=True)
-            self.model_path_text = gui.add_text("Model file", self.options.model_path)
+            self.model_path_text: Any = gui.add_text("Model file", self.options.model_path)
             for label in ("Save model", "Load model"):
                 self.buttons[label] = gui.add_button(label, disabled=True)
 
         with gui.add_folder("Position"):
-            self.random_check = gui.add_checkbox(
+            self.random_check: Any = gui.add_checkbox(
                 "Random displacement",
                 True,
                 hint="off: displace by the sliders below (or drag the gizmo at the desired pose)",
@@ -855,16 +862,16 @@ class App:
                     visible=dof in d.dofs,
                 )
             self.buttons["Position"] = gui.add_button("Position", disabled=True)
-            self.trials_number = gui.add_number(
+            self.trials_number: Any = gui.add_number(
                 "Trials", self.options.trials, min=1, max=100000, step=1
             )
             self.buttons["Run 1000 trials"] = gui.add_button("Run 1000 trials", disabled=True)
 
         with gui.add_folder("Track"):
-            self.speed_slider = gui.add_slider(
+            self.speed_slider: Any = gui.add_slider(
                 "Turntable speed (cm/s)", min=0.0, max=10.0, step=0.1, initial_value=5.0
             )
-            self.realtime_check = gui.add_checkbox(
+            self.realtime_check: Any = gui.add_checkbox(
                 "Real time",
                 True,
                 hint="pace the simulation to the wall clock (off: as fast as it runs)",
@@ -893,26 +900,26 @@ class App:
         cam_panel = gui.add_panel()
         with cam_panel.add_tab("Camera window"):
             blank = np.zeros((96, 128, 3), np.uint8)
-            self.camera_image = gui.add_image(
+            self.camera_image: Any = gui.add_image(
                 blank, label="Live camera (learning window outlined)", format="jpeg"
             )
-            self.window_image = gui.add_image(
+            self.window_image: Any = gui.add_image(
                 np.zeros((64, 64), np.uint8), label="Normalised window", format="png"
             )
-            self.recon_image = gui.add_image(
+            self.recon_image: Any = gui.add_image(
                 np.zeros((64, 64), np.uint8), label="Eigenspace reconstruction", format="png"
             )
         from viser import uplot
 
         with cam_panel.add_tab("Plots"):
-            self.spectrum_plot = gui.add_uplot(
+            self.spectrum_plot: Any = gui.add_uplot(
                 (np.arange(1.0, 3.0), np.zeros(2)),
                 (uplot.Series(label="k"), uplot.Series(label="λk / Σλ", stroke="#3b5bdb", width=2)),
                 title="Eigenvalue spectrum",
                 scales={"x": uplot.Scale(time=False), "y": uplot.Scale(distr=3)},
                 aspect=1.6,
             )
-            self.hist_plot = gui.add_uplot(
+            self.hist_plot: Any = gui.add_uplot(
                 (np.array([0.0, 1.0]), np.zeros(2)),
                 (
                     uplot.Series(label="error (mm)"),
@@ -924,15 +931,15 @@ class App:
                 scales={"x": uplot.Scale(time=False)},
                 aspect=1.6,
             )
-            self.summary_md = gui.add_markdown("No batch yet.")
+            self.summary_md: Any = gui.add_markdown("No batch yet.")
             colors = ("#1c7ed6", "#1c7ed6", "#2f9e44", "#2f9e44", "#ae3ec9", "#ae3ec9", "#e03131")
             series = [uplot.Series(label="t (s)")]
-            for (label, unit), c in zip(TRACK_SERIES, colors, strict=True):
-                s = uplot.Series(label=f"{label} ({unit})", stroke=c, width=1.5)
-                if label.startswith("desired"):
+            for (name, unit_name), c in zip(TRACK_SERIES, colors, strict=True):
+                s = uplot.Series(label=f"{name} ({unit_name})", stroke=c, width=1.5)
+                if name.startswith("desired"):
                     s["dash"] = (6.0, 4.0)
                 series.append(s)
-            self.track_plot = gui.add_uplot(
+            self.track_plot: Any = gui.add_uplot(
                 tuple(np.zeros(2) for _ in range(len(series))),
                 tuple(series),
                 title="Tracking: desired (dashed) vs actual",
@@ -970,9 +977,10 @@ class App:
         self.dims_number.value = int(cfg.dims)
 
     def _on_scene_change(self) -> None:
-        import rig
 
         scene = str(self.scene_dropdown.value)
+        if scene == "mesh":
+            return  # chosen by an upload, which loads it
         with self._lock:
             if scene == self.state.scene and self.state.mesh_path is None:
                 return
@@ -985,6 +993,13 @@ class App:
                 self.state.loaded = None
         if not keep:
             self.scene_view.set_manifold(None, None)
+        self._apply_scene_defaults(scene)
+        self._submit("Load scene", self._job_load_scene, phase="loading")
+
+    def _apply_scene_defaults(self, scene: str) -> None:
+        """Set the learning controls to the paper's defaults for ``scene`` (``rig.scene_defaults``)."""
+        import rig
+
         d = rig.scene_defaults(scene)
         for dof, h in self._range_sliders.items():
             h.visible = dof in d.dofs
@@ -995,7 +1010,6 @@ class App:
         self.grid_number.value = d.grid
         self.window_number.value = d.window_px
         self.dims_number.value = d.dims
-        self._submit("Load scene", self._job_load_scene, phase="loading")
 
     def _on_upload(self) -> None:
         f = self.upload.value
@@ -1005,12 +1019,45 @@ class App:
         folder = Path(tempfile.mkdtemp(prefix="eigenservo-upload-"))
         path = folder / Path(f.name).name
         path.write_bytes(f.content)
+        import rig
+
         with self._lock:
+            self.state.scene = "mesh"
             self.state.mesh_path = str(path)
             self.state.images = None
+            self.state.images_config = None
             self.state.loaded = None
         self.scene_view.set_manifold(None, None)
+        self.scene_dropdown.options = (*rig.SCENES, "mesh")
+        self.scene_dropdown.value = "mesh"  # its update handler ignores "mesh"
+        self._apply_scene_defaults("mesh")
         self._submit("Load scene", self._job_load_scene, phase="loading")
+
+    def _add_gizmo(self, rest: NDArray[np.float64]) -> None:
+        """A drag handle at the desired pose: dragging it sets the displacement sliders."""
+        import viser.transforms as tf
+
+        gizmo = self.server.scene.add_transform_controls(
+            "/rig/displacement_gizmo",
+            scale=0.08,
+            active_axes=(True, True, False),
+            disable_sliders=True,
+            position=rest[:3] + np.array([0.0, 0.0, 0.005]),
+            wxyz=tf.SO3.from_z_radians(float(rest[3])).wxyz,
+        )
+
+        @gizmo.on_update
+        def _(_event: Any) -> None:
+            d = np.asarray(gizmo.position)[:2] - rest[:2]
+            yaw = float(tf.SO3(np.asarray(gizmo.wxyz)).as_rpy_radians().yaw) - float(rest[3])
+            yaw = (yaw + math.pi) % (2 * math.pi) - math.pi
+            values = {"x": d[0] * 1e3, "y": d[1] * 1e3, "theta": math.degrees(yaw)}
+            for dof, handle in self._disp_sliders.items():
+                handle.value = float(np.clip(round(values[dof], 1), handle.min, handle.max))
+            self.random_check.value = False
+            self._refresh_controls()
+
+        self.gizmo = gizmo
 
     def _on_client_connect(self, client: Any) -> None:
         # A new tab sees the shared handles at once; images skipped while nobody
@@ -1199,3 +1246,8 @@ def _turntable_circle(world: Any) -> tuple[NDArray[np.float64] | None, float]:
     R = np.array([[0.0, -1.0], [1.0, 0.0]])
     c = np.linalg.solve(np.eye(2) - R, p1 - R @ p0)
     return np.array([c[0], c[1], 0.0]), float(radius)
+
+
+def _short(summary: Any, limit: int = 400) -> str:
+    text = str(summary)
+    return text if len(text) <= limit else text[: limit - 1] + "…"

@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
                 d0, s0 = app.view_stats
                 hz, n = _track_once(app)
                 one.append(hz)
-                drawn.append((app.view_stats[0] - d0, app.view_stats[1] - s0))
+                drawn.append((int(app.view_stats[0] - d0), float(app.view_stats[1] - s0)))
                 page.close()
                 deadline = time.monotonic() + 10
                 while app.server.get_clients() and time.monotonic() < deadline:

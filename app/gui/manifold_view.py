@@ -195,8 +195,8 @@ def manifold_geometry(
         return ManifoldGeometry(verts, faces, c[np.ix_(i0, i1)].reshape(-1, 3), empty_v, empty_c)
     # m == 3: the theta = 0 slice as the surface, the other slices as points.
     k0 = int(np.argmin(np.abs(qg[0, 0, :, 2])))
-    verts, faces = _surface(w[np.ix_(i0, i1, [k0])][:, :, 0])
-    surf_c = c[np.ix_(i0, i1, [k0])][:, :, 0].reshape(-1, 3)
+    verts, faces = _surface(w[np.ix_(i0, i1, np.array([k0]))][:, :, 0])
+    surf_c = c[np.ix_(i0, i1, np.array([k0]))][:, :, 0].reshape(-1, 3)
     others = np.setdiff1d(np.arange(shape[2]), [k0])
     n_slices = max(1, min(len(others), 8))
     ks = others[_subsample_indices(len(others), n_slices)] if len(others) else others

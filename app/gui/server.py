@@ -111,11 +111,13 @@ def run(args: argparse.Namespace) -> int:
         app = App(options, host=args.host, port=args.port, verbose=False)
     except OSError as exc:
         raise ValueError(f"cannot listen on {args.host}:{args.port}: {exc}") from exc
-    print(f"eigenservo viewer: http://{args.host}:{app.port}  (Ctrl-C to stop)", file=sys.stderr)
-    if args.run is not None:
-        app.wait_idle(120.0)
-        app.play_script(args.run)
     try:
+        print(
+            f"eigenservo viewer: http://{args.host}:{app.port}  (Ctrl-C to stop)", file=sys.stderr
+        )
+        if args.run is not None:
+            app.wait_idle(120.0)
+            app.play_script(args.run)
         threading.Event().wait()
     except KeyboardInterrupt:
         pass

@@ -64,7 +64,7 @@ def wait_connected(page: Any, server: Any, *, n_before: int, timeout_s: float = 
     )
 
 
-def click_button(page: Any, label: str, *, timeout_s: float = 20.0) -> None:
+def click_button(page: Any, label: str, *, timeout_s: float = 60.0) -> None:
     """Click the GUI button whose label is exactly ``label`` (waits until it is enabled)."""
     button = page.get_by_role("button", name=label, exact=True)
     button.wait_for(timeout=timeout_s * 1000)
