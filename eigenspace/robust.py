@@ -210,10 +210,11 @@ class RobustLocation:
         Which hypothesis won (pixels: 0 = the plain least-squares fit; blocks:
         the index of the learning pose the refinement started from).
     method : {"blocks", "pixels"}
-        The method used.  For "blocks", ``location`` is eq. (15) for the
-        completed point (plus the block fit's box test), ``sigma_ratio`` is the
-        median relative block residual and ``sigma`` (grey levels) is not
-        defined (NaN).
+        The method used.  For "blocks", ``location.q`` is eq. (15) for the
+        completed point, ``location.distance`` is d over the trusted blocks at
+        that q (the completed point with its rejected blocks predicted there),
+        ``in_range`` adds the box tests; ``sigma_ratio`` is the median relative
+        block residual and ``sigma`` (grey levels) is not defined (NaN).
     block_q : ndarray of shape (m,) or None
         "blocks": the q of the block fit itself (used to find the outliers; on
         coarse learning grids its interpolation error is larger than eq. 15's).
@@ -554,6 +555,16 @@ def _block_weights(rel: np.ndarray, opt: RobustOptions, prior: np.ndarray) -> np
     return w
 
 
+def _outside(model: EigenspaceModel, f: np.ndarray, loc0: Location) -> bool:
+    """Whether eq. (15)'s refinement of f from its nearest sample hits the box clamp."""
+    from .search import refine
+
+    res = refine(
+        model.manifold, f, loc0.q_nearest, step=model._step, box_tolerance=model.box_tolerance
+    )
+    return bool(res.outside)
+
+
 def _locate_blocks(
     model: EigenspaceModel, image: Any, opt: RobustOptions, refine: bool, search: str
 ) -> RobustLocation:
@@ -650,10 +661,20 @@ def _locate_blocks(
     # complete: rejected blocks take their prediction; eq. (14) sum, minus E c
     f = np.where(rej_b[:, np.newaxis], p, h / s).sum(axis=0) - model._mean_proj
     loc0 = model.locate_point(f, refine=refine, search=search)  # type: ignore[arg-type]
+    # d over the trusted blocks at the answer: the block splines sum to the manifold
+    # spline (interpolation is linear), so for the completed point with its rejected
+    # blocks predicted at q, eq. (15) is ||sum_trusted (h_b / s - P_b(q))||
+    q_ans = np.clip(loc0.q, lo, hi)
+    p_ans = man.jet(q_ans)[0].reshape(nblocks, k)
+    d_in = float(np.linalg.norm(np.where(rej_b[:, np.newaxis], 0.0, h / s - p_ans).sum(axis=0)))
+    # the box verdict of eq. (15) for the completed point (d0 <= threshold tells it apart)
+    box_out = loc0.distance <= model.threshold and not loc0.in_range
+    if refine and not box_out and loc0.distance > model.threshold:
+        box_out = _outside(model, f, loc0)
     loc = Location(
         q=loc0.q,
-        distance=loc0.distance,
-        in_range=bool(loc0.in_range and not outside),
+        distance=d_in,
+        in_range=bool(d_in <= model.threshold and not box_out and not outside),
         point=f,
         q_nearest=loc0.q_nearest,
         distance_nearest=loc0.distance_nearest,
