@@ -45,7 +45,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -275,7 +275,8 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
             continue
         od = rig.scene_defaults(other)
         oq = in_range_q(np.asarray(od.half_range), cfg.n_other, rng)
-        ocfg = rig.RigConfig(scene=other, seed=lcfg.seed, window_px=lcfg.window_px)
+        # same window, seed and noise; SCENES holds exactly RigConfig's scene names
+        ocfg = dataclasses.replace(rcfg, scene=cast(Any, other))
         others[other] = _render(ocfg, to_full_q(oq, tuple(od.dofs)), cfg.workers)
 
     if "detection" in cfg.parts:
