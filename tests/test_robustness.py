@@ -141,7 +141,9 @@ def test_soak_cli_bad_input_and_rss():
 def test_soak_short_run_reports_memory(tmp_path):
     from app.robustness import soak
 
-    rep = soak.run_soak(duration_s=4.0, frame_rate_hz=10.0, grid=3, every=5, log=lambda m: None)
+    rep = soak.run_soak(
+        duration_s=4.0, frame_rate_hz=10.0, grid=3, segment_s=2.0, every=5, log=lambda m: None
+    )
     assert rep["frames"] >= 35
     assert rep["rss_mb_end"] > 0 and abs(rep["rss_growth_mb"]) < 200
     json.dumps(rep)

@@ -4,18 +4,19 @@ Learns the turntable scene (``socket``, a coarse grid by default: accuracy is
 not the point), then runs :func:`app.experiments.track` headless for
 ``--duration`` simulated seconds (10 minutes by default) at ``--rate`` frames
 per second of simulated time -- faster than real time when rendering allows,
-slower on a loaded machine.  The process's resident memory (``/proc/self/statm``)
+slower on a loaded machine -- as consecutive runs of ``--segment`` seconds in
+one world (the turntable turns one way only and the arm cannot follow it all
+the way round).  The process's resident memory (``/proc/self/statm``)
 is sampled every ``--every`` frames; the report gives the RSS after warm-up
 and at the end, the growth, and the least-squares slope over the second half
-[MB per simulated minute].  Memory is flat when the slope is ~0: the track
-result's own time series (a few floats per frame, kept by design for the
-plots) is the only thing that grows, and it is reported for comparison.
+[MB per simulated minute].  Memory is flat when the slope is ~0.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -38,56 +39,79 @@ def run_soak(
     duration_s: float = 600.0,
     frame_rate_hz: float = 10.0,
     grid: int = 7,
-    speed_m_s: float = 0.02,
+    segment_s: float = 60.0,
+    turn_deg: float = 60.0,
     every: int = 100,
     workers: int | None = None,
     log: Any = print,
 ) -> dict[str, Any]:
-    """Learn, then track for ``duration_s`` simulated seconds; returns the report dict."""
+    """Learn, then track for ``duration_s`` simulated seconds; returns the report dict.
+
+    The turntable only turns one way, and the arm cannot follow it round (its
+    joint limits), so the time is split into tracking runs of ``segment_s``
+    that each turn the table by ``turn_deg`` from rest -- all in one
+    :class:`rig.World`, the way the GUI runs job after job.
+    """
+    import rig
     from app import experiments as ex
+    from app.experiments.learn import rig_config
+    from app.experiments.track import turntable_radius_m
 
     lcfg = ex.learn_config_for_scene("socket", grid=(grid,) * 3, workers=workers)
     log(f"learning socket on a {grid}^3 grid ...")
     res = ex.learn(lcfg)
     loaded = ex.LoadedModel(res.model, res.config, None)
     samples: list[tuple[int, float, float]] = []
+    n_seg = max(1, round(duration_s / segment_s))
+    seg = duration_s / n_seg
+    frames = 0
+    t_base = 0.0
+    lost = 0
+    rms: list[float] = []
 
     def on_step(step: Any) -> None:
-        if step.frame % every == 0:
-            samples.append((int(step.frame), float(step.t_s), rss_mb()))
+        nonlocal frames
+        frames += 1
+        if frames % every == 0:
+            samples.append((frames, t_base + float(step.t_s), rss_mb()))
             if len(samples) % 10 == 0:
-                log(f"  t = {step.t_s:7.1f} s  rss = {samples[-1][2]:.1f} MB")
+                log(f"  t = {samples[-1][1]:7.1f} s  rss = {samples[-1][2]:.1f} MB")
 
-    cfg = ex.TrackConfig(speed_m_s=speed_m_s, duration_s=duration_s, frame_rate_hz=frame_rate_hz)
     t0 = time.perf_counter()
-    tr = ex.track(loaded, cfg, on_step=on_step)
+    with rig.World(rig_config(lcfg)) as world:
+        radius = turntable_radius_m(world)
+        speed = np.radians(turn_deg) / seg * radius
+        cfg = ex.TrackConfig(speed_m_s=speed, duration_s=seg, frame_rate_hz=frame_rate_hz)
+        for i in range(n_seg):
+            tr = ex.track(loaded, cfg, on_step=on_step, world=world)
+            rep = tr.to_json()
+            lost += int(rep.get("lost_frames") or 0)
+            rms.append(float(rep.get("rms_distance_error_mm") or math.nan))
+            t_base += seg
+            log(
+                f"segment {i + 1}/{n_seg}: rms error {rms[-1]:.3f} mm, lost {rep.get('lost_frames')}"
+            )
+            del tr, rep
     wall = time.perf_counter() - t0
-    rep = tr.to_json()
     arr = np.array(samples)
     warm = arr[len(arr) // 10] if len(arr) > 10 else arr[0]
     second = arr[len(arr) // 2 :]
     slope = float(np.polyfit(second[:, 1] / 60.0, second[:, 2], 1)[0]) if len(second) > 2 else 0.0
-    series_mb = (
-        sum(
-            np.asarray(v).nbytes
-            for v in getattr(tr, "__dict__", {}).values()
-            if isinstance(v, np.ndarray)
-        )
-        / 1e6
-    )
     return {
         "duration_s": duration_s,
+        "segments": n_seg,
+        "segment_s": seg,
+        "speed_m_s": speed,
         "frame_rate_hz": frame_rate_hz,
-        "frames": int(arr[-1, 0]) + 1 if len(arr) else 0,
+        "frames": frames,
         "wall_s": wall,
         "simulated_over_real": duration_s / wall,
         "rss_mb_after_warmup": float(warm[2]),
         "rss_mb_end": float(arr[-1, 2]),
         "rss_growth_mb": float(arr[-1, 2] - warm[2]),
         "rss_slope_mb_per_sim_min_second_half": slope,
-        "track_series_mb": series_mb,
-        "lost_frames": rep.get("lost_frames"),
-        "rms_distance_error_mm": rep.get("rms_distance_error_mm"),
+        "lost_frames": lost,
+        "rms_distance_error_mm_per_segment": rms,
         "samples": arr.tolist(),
     }
 
@@ -97,6 +121,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=600.0, help="simulated seconds (600)")
     parser.add_argument("--rate", type=float, default=10.0, help="frames per simulated second")
     parser.add_argument("--grid", type=int, default=7, help="learning samples per dof (7)")
+    parser.add_argument("--segment", type=float, default=60.0, help="seconds per tracking run")
     parser.add_argument("--every", type=int, default=100, help="memory sample every N frames")
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--json", metavar="OUT", help="write the report here")
@@ -110,6 +135,9 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    if not 1.0 <= args.segment <= 600.0:
+        print("soak: --segment must be in 1..600 s", file=sys.stderr)
+        return 2
     if args.every < 1:
         print("soak: --every must be >= 1", file=sys.stderr)
         return 2
@@ -117,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         frame_rate_hz=args.rate,
         grid=args.grid,
+        segment_s=args.segment,
         every=args.every,
         workers=args.workers,
         log=lambda m: print(m, file=sys.stderr, flush=True),
@@ -126,8 +155,9 @@ def run(args: argparse.Namespace) -> int:
         f"({rep['simulated_over_real']:.2f}x real time); RSS {rep['rss_mb_after_warmup']:.1f} MB "
         f"after warm-up -> {rep['rss_mb_end']:.1f} MB at the end "
         f"(growth {rep['rss_growth_mb']:+.1f} MB, slope {rep['rss_slope_mb_per_sim_min_second_half']:+.2f} "
-        f"MB/simulated min over the second half; the track's own series {rep['track_series_mb']:.2f} MB); "
-        f"lost frames {rep['lost_frames']}, rms error {rep['rms_distance_error_mm']} mm"
+        f"MB/simulated min over the second half); {rep['segments']} runs of {rep['segment_s']:.0f} s "
+        f"at {rep['speed_m_s'] * 1e3:.1f} mm/s, lost frames {rep['lost_frames']}, rms error per run "
+        f"{min(rep['rms_distance_error_mm_per_segment']):.3f}..{max(rep['rms_distance_error_mm_per_segment']):.3f} mm"
     )
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
