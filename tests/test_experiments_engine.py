@@ -79,6 +79,17 @@ def test_closed_loop_converges_below_single_shot(pcb_model):
     assert max(r.iterations for r in closed.records) > 1
 
 
+def test_closed_loop_coarse_to_fine(pcb_model):
+    _, loaded, _ = pcb_model
+    sharp = ex.fit_images(dataclasses.replace(PCB, dims=10), ex.acquire_images(PCB))
+    both = dataclasses.replace(loaded, fine=sharp.model)
+    pr = ex.position(both, PositionConfig(trials=6, workers=1, seed=5, mode="closed_loop"))
+    assert pr.to_json()["coarse_to_fine"] is True
+    assert np.median(pr.translation_errors_mm) < 0.02
+    single = ex.position(both, PositionConfig(trials=2, workers=1))
+    assert single.to_json()["coarse_to_fine"] is False  # the fine model is for closed loop only
+
+
 def test_out_of_range_displacement_is_flagged_and_not_acted_on(pcb_model):
     _, loaded, _ = pcb_model
     import rig

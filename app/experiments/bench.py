@@ -14,7 +14,11 @@ Experiments (names are stable; the JSON layout is documented in the README):
 All models use a Gaussian prefilter of 1 px (``eigenspace.Prefilter``): the
 rig's textures are sharper than the paper's optics, and without it the
 manifold interpolates 4-pixel learning steps less well (on pcb-21, 100
-single-shot trials: 0.078 mm mean without, 0.028 mm with).
+single-shot trials: 0.078 mm mean without, 0.028 mm with).  The blur costs
+precision near q = 0 (closed loop 0.0145 mm with, 0.008 mm without), so each
+positioning experiment also fits the same images without the prefilter and
+closed-loop trials switch to that sharp model after the first move (coarse to
+fine); learning time counts both fits.
 
 Each positioning experiment runs the same seeded trials single-shot and
 closed-loop.  ``quick=True`` keeps the names and setups but runs fewer trials
@@ -172,7 +176,11 @@ def bench_paper(
             exp.learn, images, out=folder.path / "models" / f"{exp.name}.npz",
             acquire_s=acquire_s, progress=progress,
         )  # fmt: skip
-        loaded = LoadedModel(res.model, res.config, res.path)
+        # coarse to fine: the same images without the prefilter give a sharper
+        # model that closed-loop positioning uses after the first move
+        sharp_cfg = replace(exp.learn, prefilter=None)
+        sharp = fit_images(sharp_cfg, images, out=folder.path / "models" / f"{exp.name}-fine.npz")
+        loaded = LoadedModel(res.model, res.config, res.path, sharp.model, sharp.path)
         row: dict[str, Any] = {
             "name": exp.name,
             "scene": exp.learn.scene,
@@ -192,9 +200,9 @@ def bench_paper(
             js = pr.to_json()
             plot_position_histogram(pr, folder.figure(f"{exp.name}-{mode}"))
             row[mode] = js
-        row["learn_s"] = res.learn_s
+        row["learn_s"] = res.learn_s + sharp.fit_s
         row["acquire_s"] = res.acquire_s
-        row["fit_s"] = res.fit_s
+        row["fit_s"] = res.fit_s + sharp.fit_s
         row["images_shared_with"] = exp.shares_images_with if key != exp.name else None
         row["locate_ms"] = row["single_shot"]["locate_ms"]["median"]
         out["experiments"].append(row)

@@ -169,11 +169,18 @@ class LearnResult:
 
 @dataclass(frozen=True)
 class LoadedModel:
-    """A model file and the :class:`LearnConfig` stored in it."""
+    """A model file and the :class:`LearnConfig` stored in it.
+
+    ``fine`` / ``fine_path`` optionally hold a second model learned from the same
+    images without the prefilter: closed-loop positioning uses it after the first
+    move (coarse to fine; see :func:`app.experiments.position.position`).
+    """
 
     model: Any
     config: LearnConfig
     path: Path | None
+    fine: Any = None
+    fine_path: Path | None = None
 
 
 def acquire_images(

@@ -121,6 +121,7 @@ def run_trial(
     config: PositionConfig,
     index: int,
     q_start: np.ndarray | None = None,
+    fine_model: Any = None,
 ) -> TrialRecord:
     """Run trial ``index`` in ``world`` (see the module docstring).
 
@@ -136,6 +137,8 @@ def run_trial(
         Trial index (seeds the displacement).
     q_start : ndarray of shape (4,), optional
         Use this start displacement (m, rad) instead of the seeded random one.
+    fine_model : eigenspace model, optional
+        Used instead of ``model`` after the first move (closed loop, coarse to fine).
     """
     dofs = learn.dofs
     half = np.asarray(learn.half_range)
@@ -156,7 +159,8 @@ def run_trial(
     while True:
         image = world.window()
         t0 = time.perf_counter()
-        loc = model.locate(image)
+        use = model if (iterations == 0 or fine_model is None) else fine_model
+        loc = use.locate(image)
         locate_s.append(time.perf_counter() - t0)
         distances.append(float(loc.distance))
         q_true = np.asarray(world.hand_q(), float)
@@ -210,6 +214,7 @@ class PositionResult:
     learn_config: LearnConfig
     records: tuple[TrialRecord, ...]
     elapsed_s: float
+    coarse_to_fine: bool = False
 
     @property
     def has_theta(self) -> bool:
@@ -238,6 +243,7 @@ class PositionResult:
         out: dict[str, Any] = {
             "trials": len(self.records),
             "mode": self.config.mode,
+            "coarse_to_fine": self.coarse_to_fine,
             "seed": self.config.seed,
             "dofs": list(self.learn_config.dofs),
             "translation_error_mm": summary(self.translation_errors_mm),
@@ -282,15 +288,19 @@ class PositionResult:
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(model_path: str, rig_cfg: Any) -> None:
+def _worker_init(model_path: str, rig_cfg: Any, fine_path: str | None = None) -> None:
     loaded = load_model(model_path)
+    fine = load_model(fine_path).model if fine_path else None
     world = rig.World(rig_cfg)
-    _WORKER.update(model=loaded.model, learn=loaded.config, world=world)
+    _WORKER.update(model=loaded.model, learn=loaded.config, world=world, fine=fine)
 
 
 def _worker_run(config: PositionConfig, indices: list[int]) -> list[TrialRecord]:
     w = _WORKER
-    return [run_trial(w["world"], w["model"], w["learn"], config, i) for i in indices]
+    return [
+        run_trial(w["world"], w["model"], w["learn"], config, i, fine_model=w["fine"])
+        for i in indices
+    ]
 
 
 def _rig_for(loaded: LoadedModel, config: PositionConfig) -> Any:
@@ -346,17 +356,24 @@ def position(
                     on_step(s)
         emit(progress, "trials", len(records), n)
 
+    # coarse to fine: the fine model only matters after the first move (closed loop)
+    fine = loaded.fine if config.mode == "closed_loop" else None
     if workers == 1:
         with rig.World(_rig_for(loaded, config)) as world:
             for i in range(n):
                 check_cancel(cancel)
-                _take([run_trial(world, loaded.model, loaded.config, config, i)])
+                _take([run_trial(world, loaded.model, loaded.config, config, i, fine_model=fine)])
     else:
         tmp_dir = None
         path = loaded.path
         if path is None:
             tmp_dir = tempfile.TemporaryDirectory(prefix="eigenservo-")
             path = Path(loaded.model.save(Path(tmp_dir.name) / "model.npz"))
+        fine_path = loaded.fine_path
+        if fine is not None and fine_path is None:
+            if tmp_dir is None:
+                tmp_dir = tempfile.TemporaryDirectory(prefix="eigenservo-")
+            fine_path = Path(fine.save(Path(tmp_dir.name) / "fine.npz"))
         try:
             # spawn, not fork: the caller may be a GUI process with threads and a pybullet client
             ctx = mp.get_context("spawn")
@@ -365,7 +382,11 @@ def position(
                 workers,
                 mp_context=ctx,
                 initializer=_worker_init,
-                initargs=(str(path), _rig_for(loaded, config)),
+                initargs=(
+                    str(path),
+                    _rig_for(loaded, config),
+                    str(fine_path) if fine is not None else None,
+                ),
             ) as pool:
                 try:
                     pending: set[Future[list[TrialRecord]]] = set()
@@ -390,7 +411,9 @@ def position(
             if tmp_dir is not None:
                 tmp_dir.cleanup()
     records.sort(key=lambda r: r.index)
-    return PositionResult(config, loaded.config, tuple(records), time.perf_counter() - t0)
+    return PositionResult(
+        config, loaded.config, tuple(records), time.perf_counter() - t0, fine is not None
+    )
 
 
 from ._callable import make_module_callable  # noqa: E402

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 from ..config import config_to_dict
+from ..errors import ModelMismatch
 from ..options import parse_position
 from ._common import TerminalProgress, add_run_dir
 
@@ -19,6 +21,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="repeat estimate-and-move until below --tolerance or --max-iterations moves "
         "(default: single shot, the paper's protocol)",
+    )
+    parser.add_argument(
+        "--fine-model",
+        metavar="FINE.npz",
+        help="closed loop: a second model of the same scene (e.g. learned without prefilter) "
+        "used after the first move (coarse to fine)",
     )
     parser.add_argument("--max-iterations", type=int, help="moves allowed in closed loop (5)")
     parser.add_argument("--tolerance", help="closed-loop stop tolerance, e.g. 0.002mm")
@@ -56,6 +64,14 @@ def run(args: argparse.Namespace) -> int:
     )
     loaded = load_model(args.model)
     check_scene(loaded, args.scene)
+    if args.fine_model:
+        fine = load_model(args.fine_model)
+        if (fine.config.scene, fine.config.dofs) != (loaded.config.scene, loaded.config.dofs):
+            raise ModelMismatch(
+                f"--fine-model was learned on {fine.config.scene} over {','.join(fine.config.dofs)}, "
+                f"the model on {loaded.config.scene} over {','.join(loaded.config.dofs)}"
+            )
+        loaded = dataclasses.replace(loaded, fine=fine.model, fine_path=fine.path)
     folder = make_run_folder("position", args.run_dir)
     folder.copy_model(loaded.path or args.model)
     folder.write_config(
