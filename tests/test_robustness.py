@@ -147,3 +147,54 @@ def test_soak_short_run_reports_memory(tmp_path):
     assert rep["frames"] >= 35
     assert rep["rss_mb_end"] > 0 and abs(rep["rss_growth_mb"]) < 200
     json.dumps(rep)
+
+
+def _cli(argv):
+    from app.cli import main
+
+    try:
+        return main(argv)
+    except SystemExit as exc:  # argparse errors
+        return exc.code
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["learn", "--scene", "moon"], "unknown scene 'moon'"),
+        (["snapshot", "--scene", "pcb", "--q", "5parsec,0", "--out", "x.png"], "unknown unit"),
+        (["snapshot", "--scene", "pcb", "--q", "50cm,0", "--out", "x.png"], "the arm reaches"),
+        (["learn", "--scene", "pcb", "--range", "50cm"], "half-range"),
+        (["track", "--model", "m.npz", "--speed", "fast"], "speed"),
+    ],
+)
+def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys, argv, message):
+    monkeypatch.chdir(tmp_path)
+    assert _cli(argv) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if "pybullet build time" not in ln]
+    assert len(err) == 1 and message in err[0], err
+    assert "Traceback" not in err[0]
+
+
+@pytest.mark.parametrize("kind", ["text", "pickle", "truncated"])
+def test_cli_refuses_hostile_model_files(tmp_path, monkeypatch, capsys, kind):
+    import pickle
+
+    monkeypatch.chdir(tmp_path)
+    marker = tmp_path / "pwned"
+    bad = tmp_path / "model.npz"
+    if kind == "text":
+        bad.write_text("not a model\n")
+    elif kind == "pickle":
+
+        class Evil:
+            def __reduce__(self):
+                return (open, (str(marker), "w"))
+
+        bad.write_bytes(pickle.dumps(Evil()))
+    else:
+        bad.write_bytes(b"PK\x03\x04" + b"\x00" * 100)
+    assert _cli(["position", "--model", str(bad), "--trials", "1"]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if "pybullet build time" not in ln]
+    assert len(err) == 1 and "model" in err[0] and "Traceback" not in err[0], err
+    assert not marker.exists()
