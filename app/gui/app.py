@@ -1167,13 +1167,18 @@ class _RateMeter:
         self._t: list[float] = []
         self.t_first: float | None = None
         self.t_last: float | None = None
+        self.cpu_first = 0.0
+        self.cpu_last = 0.0
 
     def tick(self) -> None:
         now = time.perf_counter()
+        cpu = time.thread_time()  # CPU of the loop's own thread (not other processes')
         self.n += 1
         if self.t_first is None:
             self.t_first = now
+            self.cpu_first = cpu
         self.t_last = now
+        self.cpu_last = cpu
         self._t.append(now)
         if len(self._t) > 64:
             del self._t[:32]
@@ -1184,6 +1189,11 @@ class _RateMeter:
         if len(recent) < 2:
             return 0.0
         return (len(recent) - 1) / (recent[-1] - recent[0])
+
+    @property
+    def cpu_ms_per_frame(self) -> float:
+        """CPU time of the loop thread per frame [ms] (insensitive to other processes)."""
+        return 0.0 if self.n < 2 else 1e3 * (self.cpu_last - self.cpu_first) / (self.n - 1)
 
     @property
     def mean_hz(self) -> float:

@@ -43,12 +43,12 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _track_once(app: Any) -> tuple[float, int]:
+def _track_once(app: Any) -> tuple[float, int, float]:
     assert app.on_start_tracking(), "tracking did not start"
     assert app.wait_idle(600)
     if app.state.errors:
         raise RuntimeError(app.state.errors[-1])
-    return app.loop_rate.mean_hz, app.loop_rate.n
+    return app.loop_rate.mean_hz, app.loop_rate.n, app.loop_rate.cpu_ms_per_frame
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -97,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
 
         loaded = app.state.loaded
         engine: list[float] = []
+        cpu_none: list[float] = []
+        cpu_one: list[float] = []
         drawn: list[tuple[int, float]] = []
         none: list[float] = []
         one: list[float] = []
@@ -106,8 +108,9 @@ def main(argv: list[str] | None = None) -> int:
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
             for _ in range(args.reps):
-                hz, n = _track_once(app)
+                hz, n, cpu = _track_once(app)
                 none.append(hz)
+                cpu_none.append(cpu)
                 frames = n
                 page = browser.new_page(viewport={"width": 1100, "height": 700})
                 page.goto(f"http://127.0.0.1:{app.port}/")
@@ -117,17 +120,23 @@ def main(argv: list[str] | None = None) -> int:
                 page.get_by_text("Connected", exact=True).first.wait_for(timeout=60_000)
                 time.sleep(1.0)
                 d0, s0 = app.view_stats
-                hz, n = _track_once(app)
+                hz, n, cpu = _track_once(app)
                 one.append(hz)
+                cpu_one.append(cpu)
                 drawn.append((int(app.view_stats[0] - d0), float(app.view_stats[1] - s0)))
                 page.close()
                 deadline = time.monotonic() + 10
                 while app.server.get_clients() and time.monotonic() < deadline:
                     time.sleep(0.05)
                 # Reference: the engine alone with the same config, as the CLI runs it.
-                t0 = time.perf_counter()
-                res = track(loaded, app.last_track_config)
-                engine.append((len(res.t_s) - 1) / (time.perf_counter() - t0))
+                # Same metric as the GUI's: frames between the first and the last step.
+                ticks: list[float] = []
+                track(
+                    loaded,
+                    app.last_track_config,
+                    on_step=lambda _s, t=ticks: t.append(time.perf_counter()),
+                )
+                engine.append((len(ticks) - 1) / (ticks[-1] - ticks[0]))
             browser.close()
     finally:
         app.stop()
@@ -139,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"| {'condition':<34} | {'loop rate [Hz]':>14} | {'runs':<24} |")
     print(f"|{'-' * 36}|{'-' * 16}|{'-' * 26}|")
     for name, vals in (
-        ("engine alone (CLI, no GUI)", engine),
+        ("engine alone (CLI, its own world)", engine),
         ("GUI, no browser connected", none),
         ("GUI, one browser connected", one),
     ):
@@ -150,6 +159,11 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"viewer with a browser: {n_drawn} frames drawn in {len(drawn)} runs, "
         f"{1e3 * s_drawn / max(1, n_drawn):.1f} ms each on the view thread (view_hz {args.view_hz:g})"
+    )
+    print(
+        f"loop-thread CPU per frame [ms]: no browser {statistics.median(cpu_none):.2f} "
+        f"({', '.join(f'{v:.2f}' for v in cpu_none)}), one browser {statistics.median(cpu_one):.2f} "
+        f"({', '.join(f'{v:.2f}' for v in cpu_one)})"
     )
     slow = 100.0 * (1.0 - m_one / m_none)
     print(f"slow-down with one browser vs none: {slow:+.1f} % (target <= 10 %)")
