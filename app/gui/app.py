@@ -728,7 +728,7 @@ class App:
             # Hand a frame over only as often as the viewer draws, and only if someone looks.
             if now >= next_view[0] and clients():
                 next_view[0] = now + view_period
-                window = getattr(step, "window", None)
+                window = step.window
                 frame = ViewFrame(
                     joints=world.joint_positions(),
                     tool_pose=world.tool_pose(),
