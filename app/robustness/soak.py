@@ -1,7 +1,6 @@
 """``python -m app.robustness.soak``: track for minutes of simulated time, watch the memory.
 
-Learns the turntable scene (``socket``, a coarse grid by default: accuracy is
-not the point), then runs :func:`app.experiments.track` headless for
+Learns the turntable scene (``socket``, the paper's grid), then runs :func:`app.experiments.track` headless for
 ``--duration`` simulated seconds (10 minutes by default) at ``--rate`` frames
 per second of simulated time -- faster than real time when rendering allows,
 slower on a loaded machine -- as consecutive runs of ``--segment`` seconds in
@@ -38,7 +37,7 @@ def run_soak(
     *,
     duration_s: float = 600.0,
     frame_rate_hz: float = 10.0,
-    grid: int = 7,
+    grid: int | None = None,
     segment_s: float = 60.0,
     turn_deg: float = 60.0,
     every: int = 100,
@@ -57,8 +56,10 @@ def run_soak(
     from app.experiments.learn import rig_config
     from app.experiments.track import turntable_radius_m
 
-    lcfg = ex.learn_config_for_scene("socket", grid=(grid,) * 3, workers=workers)
-    log(f"learning socket on a {grid}^3 grid ...")
+    lcfg = ex.learn_config_for_scene(
+        "socket", grid=None if grid is None else (grid,) * 3, workers=workers
+    )
+    log(f"learning socket on a {'x'.join(map(str, lcfg.grid))} grid ...")
     res = ex.learn(lcfg)
     loaded = ex.LoadedModel(res.model, res.config, None)
     samples: list[tuple[int, float, float]] = []
@@ -120,7 +121,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``eigenservo bench soak``."""
     parser.add_argument("--duration", type=float, default=600.0, help="simulated seconds (600)")
     parser.add_argument("--rate", type=float, default=10.0, help="frames per simulated second")
-    parser.add_argument("--grid", type=int, default=7, help="learning samples per dof (7)")
+    parser.add_argument(
+        "--grid", type=int, default=None, help="learning samples per dof (the paper's 13)"
+    )
     parser.add_argument("--segment", type=float, default=60.0, help="seconds per tracking run")
     parser.add_argument("--every", type=int, default=100, help="memory sample every N frames")
     parser.add_argument("--workers", type=int, default=None)
@@ -129,7 +132,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the soak; prints the summary; 2 on bad input."""
-    if not (0 < args.duration <= 3600 and 1 <= args.rate <= 1000 and 3 <= args.grid <= 21):
+    grid_ok = args.grid is None or 3 <= args.grid <= 21
+    if not (0 < args.duration <= 3600 and 1 <= args.rate <= 1000 and grid_ok):
         print(
             "soak: --duration must be in (0, 3600] s, --rate in 1..1000 Hz, --grid in 3..21",
             file=sys.stderr,
