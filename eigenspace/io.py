@@ -153,6 +153,8 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         SyntaxError,
         tokenize.TokenError,
         MemoryError,
+        NotImplementedError,
+        RuntimeError,
         zlib.error,
         json.JSONDecodeError,
     ) as exc:
@@ -167,8 +169,10 @@ def _check_sizes(path: Path) -> None:
     try:
         with zipfile.ZipFile(path) as z:
             infos = z.infolist()
-    except (zipfile.BadZipFile, OSError, ValueError):
-        return  # not a zip: np.load gives the specific error below
+    except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError, RuntimeError) as exc:
+        raise ModelFileError(
+            f"{path} is not a readable eigenspace model file (truncated or corrupt?): {exc}"
+        ) from None
     total = 0
     for info in infos:
         total += info.file_size
@@ -195,7 +199,15 @@ def _check_npy_entry(path: Path, *, z_path: Path, info: zipfile.ZipInfo) -> None
                 shape, _, dtype = np.lib.format.read_array_header_1_0(fh, max_header_size=10000)
             else:
                 shape, _, dtype = np.lib.format.read_array_header_2_0(fh, max_header_size=10000)
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+    except (
+        ValueError,
+        OSError,
+        EOFError,
+        zipfile.BadZipFile,
+        zlib.error,
+        NotImplementedError,  # a flipped compression-method field
+        RuntimeError,  # a flipped "encrypted" flag
+    ) as exc:
         raise ModelFileError(
             f"{path} is corrupt: entry {info.filename} has an unreadable array header ({exc})"
         ) from None

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import pickle
 import zipfile
 
@@ -215,7 +216,7 @@ def test_truncated_anywhere_is_rejected(model_file, tmp_path_factory, frac):
         eigenspace.load(bad)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=int(os.environ.get("EIGENSERVO_FLIPS", "60")), deadline=None)
 @given(pos=st.floats(0.0, 1.0, exclude_max=True), bit=st.integers(0, 7))
 def test_any_bit_flip_is_rejected_or_harmless(model, model_file, tmp_path_factory, pos, bit):
     data = bytearray(model_file.read_bytes())
