@@ -138,7 +138,8 @@ def run_trial(
     q_start : ndarray of shape (4,), optional
         Use this start displacement (m, rad) instead of the seeded random one.
     fine_model : eigenspace model, optional
-        Used instead of ``model`` after the first move (closed loop, coarse to fine).
+        Used instead of ``model`` after the first move (closed loop, coarse to
+        fine), unless it judges the image out of range (then ``model`` decides).
     """
     dofs = learn.dofs
     half = np.asarray(learn.half_range)
@@ -159,8 +160,14 @@ def run_trial(
     while True:
         image = world.window()
         t0 = time.perf_counter()
-        use = model if (iterations == 0 or fine_model is None) else fine_model
-        loc = use.locate(image)
+        if iterations == 0 or fine_model is None:
+            loc = model.locate(image)
+        else:
+            # coarse to fine; the fine model's box test is stricter between its
+            # samples, so fall back to the coarse model when it says out of range
+            loc = fine_model.locate(image)
+            if not in_learned_range(loc, half):
+                loc = model.locate(image)
         locate_s.append(time.perf_counter() - t0)
         distances.append(float(loc.distance))
         q_true = np.asarray(world.hand_q(), float)
