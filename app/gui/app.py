@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
+import shutil
 import tempfile
 import threading
 import time
@@ -55,6 +56,61 @@ DISP_LABELS = {
     "theta": ("Displacement theta (deg)", math.pi / 180),
 }
 DOF_INDEX = {"x": 0, "y": 1, "z": 2, "theta": 3}
+
+
+#: Largest uploaded mesh accepted [bytes] and its largest face count.
+MAX_UPLOAD_BYTES = 64 * 2**20
+MAX_UPLOAD_FACES = 2_000_000
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
+
+
+def check_uploaded_mesh(name: str, content: bytes) -> Path:
+    """Validate an uploaded mesh and store it in a fresh temporary folder.
+
+    Refuses (``ValueError`` with a message for the notification) files of an
+    unsupported type, empty or larger than :data:`MAX_UPLOAD_BYTES`, that
+    trimesh cannot read, or that hold no faces, non-finite vertices or more
+    than :data:`MAX_UPLOAD_FACES` faces.  Nothing is kept of a refused file.
+
+    Returns
+    -------
+    Path
+        The stored file (its folder is the caller's to keep).
+    """
+    base = Path(str(name)).name or "upload"
+    suffix = Path(base).suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise ValueError(f"unsupported mesh file {base!r}: use OBJ, STL, PLY or GLB")
+    size = len(content)
+    if size == 0:
+        raise ValueError(f"the uploaded file {base!r} is empty")
+    if size > MAX_UPLOAD_BYTES:
+        raise ValueError(
+            f"the uploaded file {base!r} is {size / 2**20:.1f} MiB; the limit is "
+            f"{MAX_UPLOAD_BYTES / 2**20:.0f} MiB"
+        )
+    folder = Path(tempfile.mkdtemp(prefix="eigenservo-upload-"))
+    path = folder / base
+    try:
+        path.write_bytes(content)
+        import trimesh
+
+        try:
+            mesh = trimesh.load(str(path), force="mesh")
+        except Exception as exc:  # trimesh raises many types on bad files
+            raise ValueError(f"could not read {base!r} as a mesh: {exc}") from None
+        faces = getattr(mesh, "faces", None)
+        verts = getattr(mesh, "vertices", None)
+        if faces is None or verts is None or len(faces) == 0:
+            raise ValueError(f"{base!r} holds no triangles")
+        if len(faces) > MAX_UPLOAD_FACES:
+            raise ValueError(f"{base!r} has {len(faces)} faces; the limit is {MAX_UPLOAD_FACES}")
+        if not np.all(np.isfinite(np.asarray(verts))):
+            raise ValueError(f"{base!r} has NaN or infinite vertex coordinates")
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    return path
 
 
 @dataclass(frozen=True)
@@ -618,7 +674,7 @@ class App:
             lines.append(f"Start: {start}")
             lines.append(
                 f"Estimate: {est} · d = {first.distance:.4g} · "
-                f"{'in range' if first.in_range else '**out of range** (not acted on)'}"
+                f"{'in range' if first.in_range else '**out of learned range** (not acted on)'}"
             )
         err = f"Error after {rec.iterations} move(s): **{rec.translation_error_m * 1e3:.3f} mm**"
         if "theta" in loaded.config.dofs:
@@ -721,7 +777,7 @@ class App:
             est = ", ".join(_fmt_q(np.asarray(step.estimate), ("x", "y", "theta")))
             status = (
                 f"Tracking: estimate {est} · d = {step.distance:.4g} · "
-                f"{'**LOST** (holding)' if step.lost else 'in range'} · "
+                f"{'**LOST: out of learned range** (holding)' if step.lost else 'in range'} · "
                 f"error {step.error_m * 1e3:.3f} mm · loop {rate.hz:.1f} Hz"
             )
             now = time.perf_counter()
@@ -1013,12 +1069,7 @@ class App:
 
     def _on_upload(self) -> None:
         f = self.upload.value
-        suffix = Path(f.name).suffix.lower()
-        if suffix not in (".obj", ".stl", ".ply", ".glb", ".gltf", ".off"):
-            raise ValueError(f"unsupported mesh file {f.name!r}: use OBJ, STL, PLY or GLB")
-        folder = Path(tempfile.mkdtemp(prefix="eigenservo-upload-"))
-        path = folder / Path(f.name).name
-        path.write_bytes(f.content)
+        path = check_uploaded_mesh(f.name, f.content)  # ValueError -> a notification
         import rig
 
         with self._lock:
