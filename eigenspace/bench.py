@@ -21,11 +21,8 @@ Run ``python -m eigenspace.bench`` (or ``eigenservo bench eigenspace``);
 from __future__ import annotations
 
 import argparse
-import ctypes
 import gc
-import glob
 import json
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -35,43 +32,7 @@ import numpy as np
 
 from . import synthetic as syn
 from .model import EigenspaceModel, fit
-
-
-def pin_blas_threads(n: int = 1) -> str:
-    """Best effort: limit OpenBLAS (numpy's and scipy's) to ``n`` threads.
-
-    Returns a short description for the report.  Uses threadpoolctl when it is
-    installed, else the OpenBLAS entry points of the bundled libraries.
-    """
-    try:
-        from threadpoolctl import threadpool_limits  # type: ignore[import-not-found]
-
-        threadpool_limits(n)
-        return f"{n} (threadpoolctl)"
-    except ImportError:
-        pass
-    done = 0
-    import scipy
-
-    roots = [os.path.dirname(np.__file__), os.path.dirname(scipy.__file__)]
-    for root in roots:
-        for path in glob.glob(os.path.join(root, "..", "*.libs", "*openblas*")):
-            try:
-                lib = ctypes.CDLL(path)
-            except OSError:
-                continue
-            for name in (
-                "scipy_openblas_set_num_threads64_",
-                "openblas_set_num_threads64_",
-                "openblas_set_num_threads",
-            ):
-                fn = getattr(lib, name, None)
-                if fn is not None:
-                    fn(n)
-                    done += 1
-                    break
-    env = os.environ.get("OMP_NUM_THREADS", "unset")
-    return f"{n} (openblas x{done})" if done else f"OMP_NUM_THREADS={env}"
+from .threads import blas_threads
 
 
 def median_time(fn: Callable[[int], Any], calls: int) -> float:
@@ -295,16 +256,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the benchmark; print the table (or JSON).  Returns 0 (figures, not a test)."""
-    if args.trials < 1 or args.calls < 1:
-        print("eigenspace bench: --trials and --calls must be >= 1", file=sys.stderr)
-        return 2
-    results: dict[str, Any] = {
-        "blas_threads": pin_blas_threads(1),
-        "seed": args.seed,
-        "targets": [],
-    }
+def _run_cases(args: argparse.Namespace, blas: str) -> dict[str, Any]:
+    results: dict[str, Any] = {"blas_threads": blas, "seed": args.seed, "targets": []}
     if args.case in ("all", "2dof"):
         results["2dof"] = bench_2dof(args.trials, args.calls, args.seed)
     if args.case in ("all", "3dof"):
@@ -325,6 +278,16 @@ def run(args: argparse.Namespace) -> int:
                     "met": v <= target,
                 }
             )
+    return results
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark; print the table (or JSON).  Returns 0 (figures, not a test)."""
+    if args.trials < 1 or args.calls < 1:
+        print("eigenspace bench: --trials and --calls must be >= 1", file=sys.stderr)
+        return 2
+    with blas_threads(1) as what:
+        results = _run_cases(args, what)
     if args.json is None:
         print(format_table(results))
     else:

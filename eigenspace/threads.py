@@ -1,0 +1,33 @@
+"""One BLAS thread for sub-millisecond loops (the shared limiter of the project).
+
+Multithreaded OpenBLAS under CPU contention is catastrophic for sub-millisecond
+calls: on two cores shared with other processes, a matrix-vector product that
+takes 0.2 ms alone took 15-25 ms, because its worker threads wait for each
+other when one is descheduled.  Servo loops (locate, tracking, positioning
+trials) therefore run with BLAS limited to one thread.  This wraps
+``threadpoolctl.threadpool_limits`` so that every caller limits the same pools
+in the same way (numpy's and scipy's OpenBLAS, and any OpenMP pool).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+from threadpoolctl import threadpool_info, threadpool_limits
+
+
+@contextlib.contextmanager
+def blas_threads(n: int = 1) -> Iterator[str]:
+    """Run the block with BLAS (and OpenMP) pools limited to ``n`` threads.
+
+    Yields a short description of what was limited (for benchmark reports),
+    e.g. ``"1 (threadpoolctl: openblas x2)"``; the previous limits are restored on exit.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"thread count must be an integer >= 1, got {n!r}")
+    with threadpool_limits(limits=n):
+        pools = [p.get("internal_api", "?") for p in threadpool_info()]
+        counts = {api: pools.count(api) for api in sorted(set(pools))}
+        what = ", ".join(f"{api} x{c}" for api, c in counts.items()) or "no pools found"
+        yield f"{n} (threadpoolctl: {what})"
