@@ -28,6 +28,7 @@ from .pca import PcaMethod, pca
 from .search import DenseIndex, refine
 
 SearchMethod = Literal["index", "exhaustive"]
+Precision = Literal["float64", "float32"]
 
 #: Default dense resampling per axis, by number of degrees of freedom m
 #: (paper: 251 x 251 for 2 DOF, 65^3 for 3 DOF).
@@ -277,16 +278,54 @@ class EigenspaceModel:
         A robust (occlusion-tolerant) projection can live in its own module and
         hand its point to :meth:`locate_point`.
         """
-        x = np.asarray(image)
-        if self.prefilter is None and x.shape == self.image_shape and x.dtype.kind in "uif":
-            flat = x.reshape(-1).astype(np.float64, copy=False)
-            with np.errstate(over="ignore", under="ignore"):
-                energy = float(flat @ flat)
-            if 1e-280 < energy < 1e280:  # finite and non-zero: fast path, eq. (3) and (14)
-                return (self._eigenvectors @ flat) / math.sqrt(energy) - self._mean_proj
+        f = self._project_fast(image, "float64")
+        if f is not None:
+            return f
         # General path: validation with specific errors, prefilter, flattened input.
         xn = self._normalized(image, single=True)[0]
         return self._eigenvectors @ xn - self._mean_proj
+
+    def _float32_projection(self) -> tuple[np.ndarray, np.ndarray]:
+        """Eigenvectors as float32 (K, N) and E c computed from them (cached)."""
+        cached = self.__dict__.get("_e32")
+        if cached is None:
+            e32 = _readonly(self._eigenvectors.astype(np.float32))
+            cached = (e32, _readonly(e32.astype(np.float64) @ self.mean.astype(np.float64)))
+            self.__dict__["_e32"] = cached  # idempotent: a race computes it twice
+        return cached
+
+    def _project_fast(self, image: Any, precision: Precision) -> np.ndarray | None:
+        """eq. (3) and (14) for one well-formed (H, W) image, or None for the general path.
+
+        No validation copies: one prefilter pass (if any), one dot product for the
+        energy and one matrix-vector product.  Anything unusual (wrong shape or
+        dtype, zero, huge, tiny or non-finite energy) returns None so that the
+        general path raises its specific error.
+        """
+        x = np.asarray(image)
+        if x.shape != self.image_shape or x.dtype.kind not in "uif":
+            return None
+        dt = np.float32 if precision == "float32" else np.float64
+        pf = self.prefilter
+        if pf is None:
+            flat = x.reshape(-1).astype(dt, copy=False)
+        else:
+            flat = pf.apply_one(x, dt).reshape(-1)
+        with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+            energy = float(flat @ flat)
+            if pf is not None:
+                # zero energy relative to the input (e.g. a constant image under a
+                # high-pass): leave it to the general path's ImageError
+                peak = float(np.max(np.abs(x)))
+                if not energy > 1e-20 * flat.size * peak * peak:
+                    return None
+        lo, hi = (1e-30, 1e30) if dt is np.float32 else (1e-280, 1e280)
+        if not lo < energy < hi:  # also False for NaN
+            return None
+        if dt is np.float32:
+            e32, mean_proj32 = self._float32_projection()
+            return (e32 @ flat).astype(np.float64) / math.sqrt(energy) - mean_proj32
+        return (self._eigenvectors @ flat) / math.sqrt(energy) - self._mean_proj
 
     def project_many(self, images: Any) -> np.ndarray:
         """Project a stack of images, (M, H, W) or (M, N) -> (M, K)."""
@@ -332,7 +371,12 @@ class EigenspaceModel:
 
     # -- locate ----------------------------------------------------------------------------
     def locate(
-        self, image: Any, *, refine: bool = True, search: SearchMethod = "index"
+        self,
+        image: Any,
+        *,
+        refine: bool = True,
+        search: SearchMethod = "index",
+        precision: Precision = "float64",
     ) -> Location:
         """Find the displacement of an image (eq. 14-15).
 
@@ -345,12 +389,23 @@ class EigenspaceModel:
             dense manifold sample.
         search : {"index", "exhaustive"}
             KD-tree (default) or the exhaustive reference search.
+        precision : {"float64", "float32"}
+            Arithmetic of the prefilter and projection (eq. 14).  ``"float32"``
+            halves the memory the projection streams (the eigenvectors), which
+            matters in servo loops where caches are cold after every render; f
+            then differs by ~1e-6 relative (uint8 images; q by < 1e-3 px in
+            ``python -m eigenspace.bench``).  The manifold search is float64 either way.
 
         Returns
         -------
         Location
         """
-        return self.locate_point(self.project(image), refine=refine, search=search)
+        if precision not in ("float64", "float32"):
+            raise EigenspaceError(f"precision must be 'float64' or 'float32', got {precision!r}")
+        f = self._project_fast(image, precision)
+        if f is None:
+            return self.locate_point(self.project(image), refine=refine, search=search)
+        return self._locate(f, refine, search)  # f is finite and bounded by construction
 
     def locate_point(
         self, f: np.ndarray, *, refine: bool = True, search: SearchMethod = "index"
@@ -367,6 +422,10 @@ class EigenspaceModel:
             raise EigenspaceError(
                 "eigenspace point is too large (its norm overflows); a projected image has norm <= 2"
             )
+        return self._locate(f, refine, search)
+
+    def _locate(self, f: np.ndarray, refine: bool, search: str) -> Location:
+        """:meth:`locate_point` without validation of f (float64, shape (K,), finite)."""
         if search == "index":
             i, d0 = self._index.nearest(f)
         elif search == "exhaustive":

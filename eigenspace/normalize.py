@@ -7,6 +7,7 @@ learning and at locate time.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -71,13 +72,50 @@ class Prefilter:
         -------
         ndarray of shape (M, H, W), float64
         """
-        # Filter only the two image axes, never across the stack.
-        blurred = ndimage.gaussian_filter(
-            images, sigma=(0.0, self.sigma_px, self.sigma_px), mode="nearest"
-        )
+        # Filter only the two image axes, never across the stack: the same
+        # correlations as ndimage.gaussian_filter(images, (0, s, s), mode="nearest"),
+        # with the kernel computed once.
+        w = gaussian_weights(self.sigma_px)
+        blurred = ndimage.correlate1d(images, w, axis=1, output=np.float64, mode="nearest")
+        ndimage.correlate1d(blurred, w, axis=2, output=blurred, mode="nearest")
         if self.kind == "gaussian":
             return blurred
         return images - blurred
+
+    def apply_one(self, image: np.ndarray, dtype: type = np.float64) -> np.ndarray:
+        """Filter one image (the locate hot path): the same filter as :meth:`apply`.
+
+        Parameters
+        ----------
+        image : ndarray of shape (H, W)
+            Any real dtype (uint8 camera images are filtered without a float copy).
+        dtype : numpy float type
+            Output precision (float64, or float32 for the float32 locate).
+
+        Returns
+        -------
+        ndarray of shape (H, W), ``dtype``
+        """
+        w = gaussian_weights(self.sigma_px)
+        out = ndimage.correlate1d(image, w, axis=0, output=dtype, mode="nearest")
+        ndimage.correlate1d(out, w, axis=1, output=out, mode="nearest")
+        if self.kind == "gaussian":
+            return out
+        return np.subtract(image, out, dtype=dtype)
+
+
+@functools.lru_cache(maxsize=16)
+def gaussian_weights(sigma_px: float) -> np.ndarray:
+    """The 1-D Gaussian kernel of ``ndimage.gaussian_filter`` (truncate 4), read-only.
+
+    Radius ``int(4 sigma + 0.5)``, weights exp(-x^2 / (2 sigma^2)) normalised to sum 1.
+    """
+    radius = int(4.0 * float(sigma_px) + 0.5)
+    x = np.arange(-radius, radius + 1, dtype=np.float64)
+    w = np.exp(-0.5 / (float(sigma_px) ** 2) * x * x)
+    w /= w.sum()
+    w.setflags(write=False)
+    return w
 
 
 def as_prefilter(prefilter: Prefilter | Mapping[str, Any] | None) -> Prefilter | None:

@@ -34,8 +34,8 @@ class EigenspaceEstimator:
         self.dofs = tuple(dofs)
 
     def estimate(self, image: np.ndarray) -> Estimate:
-        """Locate ``image`` on the manifold."""
-        res = self.model.locate(image)
+        """Locate ``image`` on the manifold (float32 projection: the loop's caches are cold)."""
+        res = self.model.locate(image, precision="float32")
         info: dict = {"distance": float(res.distance), "iterations": int(res.iterations)}
         if not res.in_range:
             info["reason"] = "eigenspace distance above threshold or optimum outside the box"
