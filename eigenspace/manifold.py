@@ -256,6 +256,23 @@ class SplineManifold:
             )
         return np.array(rows) @ block
 
+    def value(self, q: Sequence[float]) -> np.ndarray:
+        """f(q) alone at one point, shape (K,): row 0 of :meth:`jet`, cheaper."""
+        k = self.order
+        spans = []
+        vals = []
+        for a in range(self.m):
+            i, nb, _ = _basis(self._t_lists[a], k, self._n[a], float(q[a]))
+            spans.append(i)
+            vals.append(nb)
+        if self._blocks is not None:
+            block = self._blocks[tuple(i - k for i in spans)]
+        else:
+            block = self.coefficients[tuple(slice(i - k, i + 1) for i in spans)].reshape(
+                -1, self.dims
+            )
+        return np.array(_outer(vals)) @ block
+
     def value_and_jacobian(self, q: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
         """f(q) of shape (K,) and the Jacobian df/dq of shape (K, m); see :meth:`jet`."""
         out = self.jet(q)

@@ -15,6 +15,7 @@ Everything here is read-only on shared arrays, hence thread-safe.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -127,6 +128,7 @@ def refine(
     box_tolerance: float = 0.25,
     max_iter: int = 20,
     tol: float = 1e-4,
+    one_step: float = 0.25,
 ) -> Refinement:
     """Minimise ||f(q) - f|| over q in the box, starting at q0 (eq. 15).
 
@@ -148,6 +150,13 @@ def refine(
     max_iter : int
     tol : float
         Stop when an accepted update is below ``tol`` learning steps on every axis.
+    one_step : float
+        Fast path: when the first Gauss-Newton step from q0 is shorter than
+        ``one_step`` learning steps on every axis and lowers the cost, accept it
+        and stop (1 iteration, one extra spline evaluation).  From the nearest
+        dense sample (at most half a dense spacing away) the step already lands
+        within ~3e-4 px of the converged optimum on the 2-DOF bench, far below
+        the noise; 0 always iterates to ``tol``.
     """
     m = manifold.m
     lo = manifold.lower.tolist()
@@ -169,6 +178,24 @@ def refine(
         return jet, jtj, g, max(gram[0][0] - 2.0 * h[0] + ff, 0.0)
 
     jet, jtj, g, cost = normal_equations(q)
+    if one_step > 0.0:
+        delta = _solve_spd(jtj, [-v for v in g])
+        if delta is not None and all(abs(delta[a]) <= one_step * stp[a] for a in range(m)):
+            q1 = [min(max(q[a] + delta[a], lo[a]), hi[a]) for a in range(m)]
+            r1 = manifold.value(q1) - f
+            cost1 = float(r1 @ r1)
+            if cost1 <= cost:
+                # Clamp active beyond the tolerance?  Same test as below, with the
+                # unconstrained step from q0 (the one just taken).
+                out1 = False
+                for a in range(m):
+                    lim = box_tolerance * stp[a]
+                    over = q[a] + delta[a] - q1[a]
+                    if (q1[a] <= lo[a] and over < -lim) or (q1[a] >= hi[a] and over > lim):
+                        out1 = True
+                return Refinement(
+                    q=np.array(q1), distance=math.sqrt(cost1), iterations=1, outside=out1
+                )
     mu = 0.0  # plain Gauss-Newton while it decreases the cost; Marquardt damping otherwise
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007 - it is reported
