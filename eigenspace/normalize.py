@@ -96,9 +96,15 @@ class Prefilter:
         -------
         ndarray of shape (H, W), ``dtype``
         """
-        w = gaussian_weights(self.sigma_px)
-        out = ndimage.correlate1d(image, w, axis=0, output=dtype, mode="nearest")
-        ndimage.correlate1d(out, w, axis=1, output=out, mode="nearest")
+        if dtype is np.float32:
+            # Two banded matrix products (each 16 output columns from 16 + 2r
+            # inputs, one BLAS call per axis): about twice as fast as correlate1d.
+            t = _banded_kernel(self.sigma_px)
+            out = _blur_rows(_blur_rows(image, t).T, t).T
+        else:
+            w = gaussian_weights(self.sigma_px)
+            out = ndimage.correlate1d(image, w, axis=0, output=dtype, mode="nearest")
+            ndimage.correlate1d(out, w, axis=1, output=out, mode="nearest")
         if self.kind == "gaussian":
             return out
         return np.subtract(image, out, dtype=dtype)
@@ -116,6 +122,42 @@ def gaussian_weights(sigma_px: float) -> np.ndarray:
     w /= w.sum()
     w.setflags(write=False)
     return w
+
+
+_BLOCK = 16
+
+
+@functools.lru_cache(maxsize=16)
+def _banded_kernel(sigma_px: float) -> np.ndarray:
+    """(16 + 2r, 16) float32 matrix: column j holds the kernel at rows j .. j + 2r."""
+    w = gaussian_weights(sigma_px)
+    r = (w.size - 1) // 2
+    t = np.zeros((_BLOCK + 2 * r, _BLOCK), dtype=np.float32)
+    for j in range(_BLOCK):
+        t[j : j + 2 * r + 1, j] = w
+    t.setflags(write=False)
+    return t
+
+
+def _blur_rows(x: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Correlate every row of ``x`` (H, W) with the kernel of ``t``, mode "nearest", float32.
+
+    The row is edge-padded by r, cut into blocks of 16 outputs with their 16 + 2r
+    inputs (a strided view, copied once into a (H * nb, 16 + 2r) matrix) and
+    multiplied by ``t``.
+    """
+    h, w = x.shape
+    r = (t.shape[0] - _BLOCK) // 2
+    nb = -(-w // _BLOCK)
+    p = np.empty((h, nb * _BLOCK + 2 * r), dtype=np.float32)
+    p[:, r : r + w] = x
+    p[:, :r] = x[:, :1]
+    p[:, r + w :] = x[:, -1:]
+    s0, s1 = p.strides
+    win = np.lib.stride_tricks.as_strided(
+        p, (h, nb, _BLOCK + 2 * r), (s0, _BLOCK * s1, s1), writeable=False
+    ).reshape(h * nb, _BLOCK + 2 * r)
+    return (win @ t).reshape(h, nb * _BLOCK)[:, :w]
 
 
 def as_prefilter(prefilter: Prefilter | Mapping[str, Any] | None) -> Prefilter | None:
