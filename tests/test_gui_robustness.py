@@ -171,14 +171,29 @@ def test_a_job_cancelled_at_every_stage_leaves_a_consistent_state(app: App, tmp_
     assert app.wait_idle(60)
     assert path.stat().st_size == size and eigenspace.load(path).dims == 4
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.npz"]  # no temp files left
-    # tracking started and stopped at once, then again after a few frames
-    for wait_s in (0.0, 1.0):
-        assert app.on_start_tracking()
-        time.sleep(wait_s)
-        app.on_stop_tracking() or app.runner_cancel()
-        assert app.wait_idle(60)
-        assert app.state.phase == "idle"
     # and everything still works
     assert app.on_position() and app.wait_idle(60)
     assert "Error after" in app.status_md.content
     assert not app.state.errors, app.state.errors
+
+
+def test_tracking_stopped_at_once_and_after_frames_then_positioning_works() -> None:
+    a = App(
+        GuiOptions(scene="socket", grid=4, window_px=32, dims=4, workers=1, trials=2),
+        port=_free_port(),
+    )
+    try:
+        assert a.wait_idle(60)
+        assert a.on_collect() and a.wait_idle(120)
+        assert a.on_train() and a.wait_idle(60)
+        for wait_s in (0.0, 1.5):
+            assert a.on_start_tracking()
+            time.sleep(wait_s)
+            a.on_stop_tracking() or a.runner_cancel()
+            assert a.wait_idle(60)
+            assert a.state.phase == "idle"
+        assert not a.state.errors, a.state.errors
+        assert a.on_position() and a.wait_idle(60)
+        assert "Error after" in a.status_md.content
+    finally:
+        a.stop()
