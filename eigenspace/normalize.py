@@ -143,7 +143,7 @@ def _blur_rows(x: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Correlate every row of ``x`` (H, W) with the kernel of ``t``, mode "nearest", float32.
 
     The row is edge-padded by r, cut into blocks of 16 outputs with their 16 + 2r
-    inputs (a strided view, copied once into a (H * nb, 16 + 2r) matrix) and
+    inputs (an overlapping view, copied once into a (H * nb, 16 + 2r) matrix) and
     multiplied by ``t``.
     """
     h, w = x.shape
@@ -154,9 +154,11 @@ def _blur_rows(x: np.ndarray, t: np.ndarray) -> np.ndarray:
     p[:, :r] = x[:, :1]
     p[:, r + w :] = x[:, -1:]
     s0, s1 = p.strides
-    win = np.lib.stride_tricks.as_strided(
-        p, (h, nb, _BLOCK + 2 * r), (s0, _BLOCK * s1, s1), writeable=False
-    ).reshape(h * nb, _BLOCK + 2 * r)
+    # the overlapping windows as a view (np.ndarray on p's buffer: as_strided costs
+    # ~12 us of Python here), copied once by the reshape
+    win = np.ndarray((h, nb, _BLOCK + 2 * r), np.float32, p, 0, (s0, _BLOCK * s1, s1)).reshape(
+        h * nb, _BLOCK + 2 * r
+    )
     return (win @ t).reshape(h, nb * _BLOCK)[:, :w]
 
 
