@@ -313,9 +313,11 @@ class EigenspaceModel:
             flat = pf.apply_one(x, dt).reshape(-1)
         with np.errstate(over="ignore", under="ignore", invalid="ignore"):
             energy = float(flat @ flat)
-            if pf is not None:
+            if pf is not None and not (pf.kind == "gaussian" and x.dtype.kind == "u"):
                 # zero energy relative to the input (e.g. a constant image under a
-                # high-pass): leave it to the general path's ImageError
+                # high-pass): leave it to the general path's ImageError.  (A blurred
+                # unsigned image has zero energy only if it is all zero: the
+                # absolute test below catches that.)
                 peak = float(np.max(np.abs(x)))
                 if not energy > 1e-20 * flat.size * peak * peak:
                     return None
