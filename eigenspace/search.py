@@ -128,7 +128,7 @@ def refine(
     box_tolerance: float = 0.25,
     max_iter: int = 20,
     tol: float = 1e-4,
-    one_step: float = 0.25,
+    one_step: float = 0.05,
 ) -> Refinement:
     """Minimise ||f(q) - f|| over q in the box, starting at q0 (eq. 15).
 
@@ -153,10 +153,11 @@ def refine(
     one_step : float
         Fast path: when the first Gauss-Newton step from q0 is shorter than
         ``one_step`` learning steps on every axis and lowers the cost, accept it
-        and stop (1 iteration, one extra spline evaluation).  From the nearest
-        dense sample (at most half a dense spacing away) the step already lands
-        within ~3e-4 px of the converged optimum on the 2-DOF bench, far below
-        the noise; 0 always iterates to ``tol``.
+        and stop (1 iteration, one extra spline evaluation).  On the 2-DOF bench
+        (dense spacing 0.08 learning steps) nearly every locate takes it and lands
+        within 3e-4 px of the converged optimum, mean error unchanged; at 0.1 or
+        0.25 the 3-DOF bench's mean error rose by 3% (0.0120 -> 0.0124 px), hence
+        0.05.  0 always iterates to ``tol``.
     """
     m = manifold.m
     lo = manifold.lower.tolist()
