@@ -305,14 +305,15 @@ class EigenspaceModel:
         x = np.asarray(image)
         if x.shape != self.image_shape or x.dtype.kind not in "uif":
             return None
-        dt = np.float32 if precision == "float32" else np.float64
+        dt: type[np.floating[Any]] = np.float32 if precision == "float32" else np.float64
         pf = self.prefilter
+        flat: np.ndarray
         if pf is None:
             flat = x.reshape(-1).astype(dt, copy=False)
         else:
             flat = pf.apply_one(x, dt).reshape(-1)
         with np.errstate(over="ignore", under="ignore", invalid="ignore"):
-            energy = float(flat @ flat)
+            energy = float(np.dot(flat, flat))
             if pf is not None and not (pf.kind == "gaussian" and x.dtype.kind == "u"):
                 # zero energy relative to the input (e.g. a constant image under a
                 # high-pass): leave it to the general path's ImageError.  (A blurred
