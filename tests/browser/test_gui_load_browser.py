@@ -1,0 +1,111 @@
+"""Five browser clients at once while tracking; clients leaving mid-job; rapid clicks (issue 7).
+
+Real headless Chromium pages against the real server and engine.  Slow: it
+learns the turntable scene first.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from browser_harness import click_button, free_port, page_text
+
+from app.gui.app import App, GuiOptions
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+
+@pytest.fixture
+def socket_app() -> Iterator[App]:
+    a = App(
+        GuiOptions(scene="socket", grid=5, window_px=48, dims=6, workers=1, track_duration_s=900.0),
+        port=free_port(),
+    )
+    try:
+        assert a.wait_idle(60)
+        yield a
+    finally:
+        a.stop()
+
+
+def _open_many(browser: Any, server: Any, n: int, timeout_s: float = 120.0) -> list[Any]:
+    """Open n pages at once and wait until the server sees all of them (software WebGL is
+    slow with several pages: the "Connected" badge is not waited for)."""
+    n0 = len(server.get_clients())
+    pages = []
+    for _ in range(n):
+        ctx = browser.new_context(viewport={"width": 1000, "height": 650})
+        page = ctx.new_page()
+        page.goto(f"http://127.0.0.1:{server.get_port()}/")
+        pages.append(page)
+    deadline = time.monotonic() + timeout_s
+    while len(server.get_clients()) < n0 + n:
+        if time.monotonic() > deadline:
+            raise AssertionError(f"only {len(server.get_clients()) - n0} of {n} pages connected")
+        time.sleep(0.1)
+    return pages
+
+
+def _wait_text(page: Any, pattern: str, timeout_s: float = 60.0) -> str:
+    deadline = time.monotonic() + timeout_s
+    rx = re.compile(pattern)
+    while True:
+        text = page_text(page)
+        if rx.search(text):
+            return text
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{pattern!r} never appeared; the page says:\n{text}")
+        time.sleep(0.1)
+
+
+def test_five_clients_while_tracking_some_leave_rapid_clicks(socket_app: App, browser: Any) -> None:
+    app = socket_app
+    pages = _open_many(browser, app.server, 5)
+    assert len(app.server.get_clients()) == 5
+    click_button(pages[0], "Collect learning images")
+    for p in pages:
+        _wait_text(p, r"Collected 125 learning images", 180)
+    click_button(pages[1], "Train")
+    for p in pages:
+        _wait_text(p, r"Trained a 6-D eigenspace")
+    app.speed_slider.value = 0.0  # about the server, not the tracking accuracy
+    click_button(pages[2], "Start tracking")
+    for p in pages:
+        _wait_text(p, r"Tracking: estimate")
+    n0 = len(app.history)
+    # rapid repeated clicks from two clients on buttons that must be refused now
+    for _ in range(10):
+        for p in pages[3:5]:
+            for label in ("Collect learning images", "Train", "Start tracking"):
+                btn = p.get_by_role("button", name=label, exact=True)
+                if btn.is_enabled():
+                    btn.click(timeout=2000)
+    assert app.state.phase == "tracking"
+    # two clients leave mid-job
+    pages[3].context.close()
+    pages[4].context.close()
+    time.sleep(1.5)
+    assert len(app.history) > n0, "the control loop stalled"
+    deadline = time.monotonic() + 10
+    while len(app.server.get_clients()) != 3 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert len(app.server.get_clients()) == 3
+    for p in pages[:3]:
+        _wait_text(p, r"Tracking: estimate .* loop \d+\.\d Hz")
+    click_button(pages[0], "Stop tracking")
+    for p in pages[:3]:
+        _wait_text(p, r"Tracking stopped after \d+ frames")
+    assert app.wait_idle(30)
+    assert not app.state.errors, app.state.errors
+    # the others leave; a new client joins and sees a consistent, usable page
+    for p in pages[:3]:
+        p.context.close()
+    (late,) = _open_many(browser, app.server, 1)
+    _wait_text(late, r"Tracking stopped after \d+ frames", 120)
+    assert late.get_by_role("button", name="Start tracking", exact=True).is_enabled()
+    assert late.get_by_role("button", name="Stop tracking", exact=True).is_disabled()
+    late.context.close()
