@@ -60,6 +60,10 @@ BENCH_COMMANDS: dict[str, _Command] = {
     "eigenspace": _Command("eigenspace.bench", "benchmark the eigenspace core (fit, locate)"),
     "rig": _Command("rig.bench", "benchmark the simulated rig (render, acquire)"),
     "peers": _Command("app.peers.bench", "compare against baseline methods"),
+    "robustness": _Command(
+        "app.robustness.bench", "out-of-range detection, appearance changes, occlusion"
+    ),
+    "soak": _Command("app.robustness.soak", "tracking soak: memory over minutes of simulated time"),
 }
 
 _EPILOG = """\
