@@ -100,6 +100,29 @@ def _solve_spd(a: list[list[float]], b: list[float]) -> list[float] | None:
         if a00 <= 0.0 or det <= 1e-14 * a00 * a11:
             return None
         return [(b[0] * a11 - b[1] * a01) / det, (b[1] * a00 - b[0] * a01) / det]
+    if n == 3:
+        # the 3-DOF case unrolled (the same Cholesky as below, without the loops)
+        a00, a10, a11, a20, a21, a22 = a[0][0], a[1][0], a[1][1], a[2][0], a[2][1], a[2][2]
+        if a00 <= 0.0:
+            return None
+        l00 = a00**0.5
+        l10 = a10 / l00
+        l20 = a20 / l00
+        s11 = a11 - l10 * l10
+        if s11 <= 0.0:
+            return None
+        l11 = s11**0.5
+        l21 = (a21 - l20 * l10) / l11
+        s22 = a22 - l20 * l20 - l21 * l21
+        if s22 <= 0.0:
+            return None
+        l22 = s22**0.5
+        y0 = b[0] / l00
+        y1 = (b[1] - l10 * y0) / l11
+        y2 = (b[2] - l20 * y0 - l21 * y1) / l22
+        x2 = y2 / l22
+        x1 = (y1 - l21 * x2) / l11
+        return [(y0 - l10 * x1 - l20 * x2) / l00, x1, x2]
     low = [[0.0] * n for _ in range(n)]
     for i in range(n):
         for j in range(i + 1):
