@@ -7,6 +7,7 @@ import threading
 import numpy as np
 import pytest
 
+import rig
 from app import experiments as ex
 from app.experiments.config import LearnConfig, PositionConfig, TrackConfig
 
@@ -176,6 +177,26 @@ def test_lost_object_makes_the_robot_hold(socket_model):
     assert not tr.lost[0] and tr.lost[1:].all()
     np.testing.assert_allclose(tr.actual[:, :2], 0.0, atol=1e-4)
     assert js["max_distance_error_mm"] > 1.0  # the object went away
+
+
+def test_tracking_stops_cleanly_when_the_object_leaves_the_arms_reach(socket_model, monkeypatch):
+    # The turntable can carry the object out of the workspace in a long run: the
+    # run must end with what it recorded and say why, not raise out of the loop.
+    calls = {"n": 0}
+    real = rig.World.set_target
+
+    def set_target(self, q):
+        calls["n"] += 1
+        if calls["n"] > 20:
+            raise rig.Unreachable("target beyond the elbow's reach (test)")
+        return real(self, q)
+
+    monkeypatch.setattr(rig.World, "set_target", set_target)
+    tr = ex.track(socket_model, TrackConfig(speed_m_s=0.01, duration_s=1.5, settle_s=0.2))
+    js = tr.to_json()
+    assert 0 < js["frames"] < 45
+    assert "reach" in js["stop_reason"]
+    assert js["lost_frames"] == 0
 
 
 def test_tracking_needs_a_turntable(pcb_model):

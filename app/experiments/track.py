@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 import rig
+from eigenspace.threads import blas_threads
 
 from .config import LearnConfig, TrackConfig, config_to_dict
 from .errors import ModelMismatch
@@ -107,6 +108,7 @@ class TrackResult:
     control_s: np.ndarray
     lost_threshold: float
     speed_rad_s: float
+    stop_reason: str | None = None
 
     @property
     def cycle_s(self) -> np.ndarray:
@@ -141,6 +143,7 @@ class TrackResult:
             ),
             "lost_frames": int(self.lost.sum()),
             "lost_threshold": self.lost_threshold,
+            "stop_reason": self.stop_reason,
             "cycle_ms": {
                 "median": med(cyc),
                 "mean": float(cyc.mean()),
@@ -253,68 +256,77 @@ def track(
         pending: deque[tuple[float, np.ndarray | None, np.ndarray]] = deque()
         last_est = np.full(3, np.nan)
         t_start = float(world.time)
+        stop_reason: str | None = None
         emit(progress, "track", 0, n)
-        for k in range(n):
-            check_cancel(cancel)
-            t = float(world.time) - t_start
-            c0 = time.perf_counter()
-            image = world.window()
-            c1 = time.perf_counter()
-            loc = loaded.model.locate(image)
-            c2 = time.perf_counter()
-            hand = _xyt(world.hand_q())  # the robot's own joint readings at capture
-            d = float(loc.distance)
-            lost = not in_learned_range(loc, learn.half_range, thr)
-            z = None if lost else desired_from_relative(hand, _xyt(to_full_q(loc.q, dofs)))
-            pending.append((t, z, hand))
-            # the processing delay: act on the image captured delay_frames ago
-            if len(pending) > config.delay_frames:
-                t_cap, z_cap, h_cap = pending.popleft()
-                if z_cap is None:
-                    ref = law.hold(t)  # lost: hold, do not chase noise
-                else:
-                    # the joints reach this reference by the next frame, where the
-                    # error is measured: aim there (the predictive laws extrapolate)
-                    ref = law.update(t_cap, z_cap, h_cap, t + dt)
-                    last_est = z_cap
-                world.set_target(np.array([ref[0], ref[1], 0.0, ref[2]]))
-            c3 = time.perf_counter()
-            desired = _xyt(world.target_q())
-            actual = _xyt(world.hand_q())
-            err = float(np.hypot(*(actual[:2] - desired[:2])))
-            for key, val in (
-                ("t", t),
-                ("des", desired),
-                ("act", actual),
-                ("ref", ref.copy()),
-                ("est", last_est.copy()),
-                ("d", d),
-                ("lost", lost),
-                ("err", err),
-                ("render", c1 - c0),
-                ("locate", c2 - c1),
-                ("control", c3 - c2),
-            ):
-                cols[key].append(val)
-            if on_step is not None:
-                on_step(
-                    TrackStep(
-                        k,
-                        t,
-                        desired,
-                        actual,
-                        ref.copy(),
-                        last_est.copy(),
-                        d,
-                        lost,
-                        err,
-                        c3 - c0,
-                        image,
+        # one BLAS thread in the frame loop (see eigenspace.threads)
+        with blas_threads(1):
+            for k in range(n):
+                check_cancel(cancel)
+                t = float(world.time) - t_start
+                c0 = time.perf_counter()
+                image = world.window()
+                c1 = time.perf_counter()
+                loc = loaded.model.locate(image)
+                c2 = time.perf_counter()
+                hand = _xyt(world.hand_q())  # the robot's own joint readings at capture
+                d = float(loc.distance)
+                lost = not in_learned_range(loc, learn.half_range, thr)
+                z = None if lost else desired_from_relative(hand, _xyt(to_full_q(loc.q, dofs)))
+                pending.append((t, z, hand))
+                # the processing delay: act on the image captured delay_frames ago
+                if len(pending) > config.delay_frames:
+                    t_cap, z_cap, h_cap = pending.popleft()
+                    if z_cap is None:
+                        ref = law.hold(t)  # lost: hold, do not chase noise
+                    else:
+                        # the joints reach this reference by the next frame, where the
+                        # error is measured: aim there (the predictive laws extrapolate)
+                        ref = law.update(t_cap, z_cap, h_cap, t + dt)
+                        last_est = z_cap
+                    try:
+                        world.set_target(np.array([ref[0], ref[1], 0.0, ref[2]]))
+                    except rig.Unreachable as exc:
+                        # the turntable carried the object out of the arm's reach: stop
+                        # with what was recorded rather than lose the run
+                        stop_reason = f"stopped at t = {t:.2f} s: {exc}"
+                        break
+                c3 = time.perf_counter()
+                desired = _xyt(world.target_q())
+                actual = _xyt(world.hand_q())
+                err = float(np.hypot(*(actual[:2] - desired[:2])))
+                for key, val in (
+                    ("t", t),
+                    ("des", desired),
+                    ("act", actual),
+                    ("ref", ref.copy()),
+                    ("est", last_est.copy()),
+                    ("d", d),
+                    ("lost", lost),
+                    ("err", err),
+                    ("render", c1 - c0),
+                    ("locate", c2 - c1),
+                    ("control", c3 - c2),
+                ):
+                    cols[key].append(val)
+                if on_step is not None:
+                    on_step(
+                        TrackStep(
+                            k,
+                            t,
+                            desired,
+                            actual,
+                            ref.copy(),
+                            last_est.copy(),
+                            d,
+                            lost,
+                            err,
+                            c3 - c0,
+                            image,
+                        )
                     )
-                )
-            if k % 10 == 9 or k == n - 1:
-                emit(progress, "track", k + 1, n)
-            world.step(dt)
+                if k % 10 == 9 or k == n - 1:
+                    emit(progress, "track", k + 1, n)
+                world.step(dt)
     finally:
         world.turntable_speed_rad_s = 0.0
         if own:
@@ -335,6 +347,7 @@ def track(
         control_s=np.array(cols["control"]),
         lost_threshold=thr,
         speed_rad_s=omega,
+        stop_reason=stop_reason,
     )
 
 
