@@ -31,3 +31,14 @@ def blas_threads(n: int = 1) -> Iterator[str]:
         counts = {api: pools.count(api) for api in sorted(set(pools))}
         what = ", ".join(f"{api} x{c}" for api, c in counts.items()) or "no pools found"
         yield f"{n} (threadpoolctl: {what})"
+
+
+def limit_process_blas_threads(n: int = 1) -> None:
+    """Limit BLAS (and OpenMP) pools to ``n`` threads for the rest of this process.
+
+    For worker processes whose whole life is a sub-millisecond loop (e.g. the
+    positioning trials' pool); elsewhere prefer the :func:`blas_threads` context.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"thread count must be an integer >= 1, got {n!r}")
+    threadpool_limits(limits=n)

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 import rig
+from eigenspace.threads import blas_threads, limit_process_blas_threads
 
 from .config import LearnConfig, PositionConfig, config_to_dict
 from .events import ProgressFn, TrialStep, check_cancel, emit
@@ -296,6 +297,9 @@ _WORKER: dict[str, Any] = {}
 
 
 def _worker_init(model_path: str, rig_cfg: Any, fine_path: str | None = None) -> None:
+    # the worker only runs trials: one BLAS thread for its whole life (multithreaded
+    # OpenBLAS under CPU contention turns a 0.2 ms locate into 15-25 ms)
+    limit_process_blas_threads(1)
     loaded = load_model(model_path)
     fine = load_model(fine_path).model if fine_path else None
     world = rig.World(rig_cfg)
@@ -366,7 +370,7 @@ def position(
     # coarse to fine: the fine model only matters after the first move (closed loop)
     fine = loaded.fine if config.mode == "closed_loop" else None
     if workers == 1:
-        with rig.World(_rig_for(loaded, config)) as world:
+        with rig.World(_rig_for(loaded, config)) as world, blas_threads(1):
             for i in range(n):
                 check_cancel(cancel)
                 _take([run_trial(world, loaded.model, loaded.config, config, i, fine_model=fine)])
