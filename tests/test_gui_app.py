@@ -8,34 +8,13 @@ enabled then.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from app.gui.app import App, GuiOptions
+from app.gui.app import App
 from app.gui.state import BUTTONS
-
-SMALL = GuiOptions(scene="pcb", grid=5, window_px=32, dims=4, workers=1, trials=4, view_hz=30.0)
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-@pytest.fixture
-def app() -> Iterator[App]:
-    a = App(SMALL, port=_free_port())
-    try:
-        assert a.wait_idle(60), "the default scene never loaded"
-        yield a
-    finally:
-        a.stop()
 
 
 def _enabled(app: App) -> dict[str, bool]:

@@ -7,34 +7,14 @@ version with five clients is in ``tests/browser/test_gui_load_browser.py``).
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from app.gui import app as gui_app
 from app.gui.app import App, GuiOptions, check_uploaded_mesh
+from app.gui.browser import free_port
 from app.gui.state import BUTTONS
-
-SMALL = GuiOptions(scene="pcb", grid=5, window_px=32, dims=4, workers=1, trials=4, view_hz=30.0)
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-@pytest.fixture
-def app() -> Iterator[App]:
-    a = App(SMALL, port=_free_port())
-    try:
-        assert a.wait_idle(60), "the default scene never loaded"
-        yield a
-    finally:
-        a.stop()
 
 
 # --------------------------------------------------------------------------- uploads
@@ -180,7 +160,7 @@ def test_a_job_cancelled_at_every_stage_leaves_a_consistent_state(app: App, tmp_
 def test_tracking_stopped_at_once_and_after_frames_then_positioning_works() -> None:
     a = App(
         GuiOptions(scene="socket", grid=4, window_px=32, dims=4, workers=1, trials=2),
-        port=_free_port(),
+        port=free_port(),
     )
     try:
         assert a.wait_idle(60)

@@ -14,33 +14,12 @@ CLI runs it) is shown for reference.
 from __future__ import annotations
 
 import argparse
-import socket
 import statistics
 import sys
 import time
 from typing import Any
 
-CHROMIUM = (
-    "/usr/bin/chromium-headless-shell",
-    "/usr/lib/chromium/chromium-headless-shell",
-    "/usr/bin/chromium",
-)
-CHROMIUM_ARGS = [
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from .browser import CHROMIUM_ARGS, find_chromium, free_port
 
 
 def _track_once(app: Any) -> tuple[float, int, float]:
@@ -52,7 +31,6 @@ def _track_once(app: Any) -> tuple[float, int, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from pathlib import Path
 
     from app.experiments.units import parse_speed_m_s
 
@@ -70,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--view-hz", type=float, default=15.0, help="most viewer updates per second")
     args = ap.parse_args(argv)
     speed = parse_speed_m_s(args.speed)
-    exe = next((p for p in CHROMIUM if Path(p).is_file()), None)
+    exe = find_chromium()
     if exe is None:
         print(
             "no headless Chromium installed (apt-get install chromium-headless-shell)",
@@ -84,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         dims=args.dims,
         track_duration_s=args.duration,
     )
-    app = App(options, port=_free_port())
+    app = App(options, port=free_port())
     try:
         assert app.wait_idle(120)
         assert app.on_collect() and app.wait_idle(600)

@@ -8,48 +8,22 @@ skipped with a clear reason when no Chromium is installed.
 
 from __future__ import annotations
 
-import shutil
-import socket
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-CHROMIUM_CANDIDATES = (
-    "/usr/bin/chromium-headless-shell",
-    "/usr/lib/chromium/chromium-headless-shell",
-    "/usr/bin/chromium",
-)
-CHROMIUM_ARGS = [
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
+from app.gui.browser import CHROMIUM_ARGS, CHROMIUM_CANDIDATES, find_chromium, free_port
+
+__all__ = [
+    "CHROMIUM_ARGS",
+    "CHROMIUM_CANDIDATES",
+    "click_button",
+    "find_chromium",
+    "free_port",
+    "wait_connected",
 ]
-
-
-def find_chromium() -> str | None:
-    """Path of an installed Chromium, or None."""
-    for path in CHROMIUM_CANDIDATES:
-        if Path(path).is_file():
-            return path
-    for name in ("chromium-headless-shell", "chromium"):
-        found = shutil.which(name)
-        if found:
-            return found
-    return None
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def wait_connected(page: Any, server: Any, *, n_before: int, timeout_s: float = 30.0) -> None:
