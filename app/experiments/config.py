@@ -180,6 +180,9 @@ class PositionConfig:
     workers : int or None
         Worker processes, each with its own ``rig.World`` and the model loaded
         from file; None = all cores, 1 = in this thread.
+    robust : bool
+        Locate with the occlusion-tolerant ``model.locate_robust`` (slower);
+        an untrusted result counts as out of range and is never acted on.
     """
 
     trials: int = 1000
@@ -192,8 +195,10 @@ class PositionConfig:
     noise: bool = True
     repeatability_m: float = 0.0
     workers: int | None = None
+    robust: bool = False
 
     def __post_init__(self) -> None:
+        _check(isinstance(self.robust, bool), "robust", self.robust, "true or false")
         _check(1 <= self.trials <= 1_000_000, "trials", self.trials, "1..1000000")
         _check(self.mode in get_args(PositionMode), "mode", self.mode, "single_shot or closed_loop")
         _check(1 <= self.max_iterations <= 100, "max_iterations", self.max_iterations, "1..100")
@@ -245,6 +250,9 @@ class TrackConfig:
     joint_max_speed_m_s : float or None
         Not used by the engine (the rig's joints have their own finite speed);
         recorded for the run's documentation when given.
+    robust : bool
+        Locate with the occlusion-tolerant ``model.locate_robust`` (slower);
+        an untrusted result is a lost frame (the robot holds).
     """
 
     speed_m_s: float = 0.05
@@ -265,8 +273,10 @@ class TrackConfig:
     noise: bool = True
     seed: int = 0
     joint_max_speed_m_s: float | None = field(default=None, repr=False)
+    robust: bool = False
 
     def __post_init__(self) -> None:
+        _check(isinstance(self.robust, bool), "robust", self.robust, "true or false")
         _check(0 <= self.speed_m_s <= 1.0, "speed_m_s", self.speed_m_s, "0..1 m/s")
         _check(0 < self.duration_s <= 3600, "duration_s", self.duration_s, "(0, 3600] s")
         _check(1 <= self.frame_rate_hz <= 1000, "frame_rate_hz", self.frame_rate_hz, "1..1000 Hz")

@@ -9,11 +9,12 @@ learn: ``scene``, ``dofs`` ("x,y"), ``range`` (half-widths, "10mm,10mm" /
   "highpass:4"), ``density``, ``mesh``, ``texture``, ``workers``.
 position: ``trials``, ``seed``, ``mode`` / ``closed_loop``, ``max_iterations``,
   ``tolerance`` (length), ``tolerance_angle``, ``range_fraction``, ``noise``,
-  ``repeatability`` (length), ``workers``.
+  ``repeatability`` (length), ``workers``, ``robust``.
 track: ``speed`` ("5cm/s"), ``duration`` ("10s"), ``rate`` ("30Hz"),
   ``delay`` (frames), ``controller``, ``kp``, ``ki``, ``kd``, ``alpha``,
   ``beta``, ``process_noise``, ``measurement_noise`` (length), ``lead``
-  (duration), ``lost_distance``, ``settle`` (duration), ``noise``, ``seed``.
+  (duration), ``lost_distance``, ``settle`` (duration), ``noise``, ``seed``,
+  ``robust``.
 """
 
 from __future__ import annotations
@@ -41,11 +42,12 @@ LEARN_KEYS = {
 }  # fmt: skip
 POSITION_KEYS = {
     "trials", "seed", "mode", "closed_loop", "max_iterations", "tolerance", "tolerance_angle",
-    "range_fraction", "noise", "repeatability", "workers",
+    "range_fraction", "noise", "repeatability", "workers", "robust",
 }  # fmt: skip
 TRACK_KEYS = {
     "speed", "duration", "rate", "delay", "controller", "kp", "ki", "kd", "alpha", "beta",
     "process_noise", "measurement_noise", "lead", "lost_distance", "settle", "noise", "seed",
+    "robust",
 }  # fmt: skip
 
 
@@ -56,6 +58,13 @@ def _given(opts: Mapping[str, Any], keys: set[str], what: str) -> dict[str, Any]
             f"unknown {what} option(s): {', '.join(unknown)} (known: {', '.join(sorted(keys))})"
         )
     return {k: v for k, v in opts.items() if v is not None}
+
+
+def _flag(name: str, value: Any) -> bool:
+    # a TOML/CLI switch: a real bool (bool("false") would be True)
+    if isinstance(value, bool):
+        return value
+    raise ConfigError(f"{name}={value!r} is invalid: true or false")
 
 
 def _dofs(value: Any) -> tuple[str, ...]:
@@ -133,6 +142,8 @@ def parse_position(opts: Mapping[str, Any]) -> PositionConfig:
         kw["tolerance_rad"] = parse_angle_rad(o["tolerance_angle"])
     if "repeatability" in o:
         kw["repeatability_m"] = parse_length_m(o["repeatability"])
+    if "robust" in o:
+        kw["robust"] = _flag("robust", o["robust"])
     return PositionConfig(**kw)
 
 
@@ -168,4 +179,6 @@ def parse_track(opts: Mapping[str, Any]) -> TrackConfig:
             kw[dst] = conv(o[src])
     if "controller" in o:
         kw["controller"] = str(o["controller"]).replace("-", "_")
+    if "robust" in o:
+        kw["robust"] = _flag("robust", o["robust"])
     return TrackConfig(**kw)

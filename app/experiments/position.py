@@ -7,7 +7,9 @@ Single-shot mode makes one estimate and one move (the paper's protocol);
 closed-loop mode repeats until the estimate is below a tolerance or
 ``max_iterations`` moves were made.  An image judged out of the learned range
 (d above the model's threshold, or the optimum clamped at the box edge) is
-reported and never acted on.
+reported and never acted on.  With ``config.robust`` the occlusion-tolerant
+``model.locate_robust`` is used, and a result it does not trust counts as out
+of range.
 
 Trials run on a pool of worker processes, each with its own ``rig.World`` and
 the model loaded from file; trial i draws its displacement from
@@ -41,6 +43,7 @@ __all__ = [
     "PositionResult",
     "TrialRecord",
     "in_learned_range",
+    "locate",
     "position",
     "run_trial",
     "trial_displacement",
@@ -73,6 +76,9 @@ class TrialRecord:
     distances : tuple of float
         d of each located image.
     steps : tuple of TrialStep
+    rejected_fractions : tuple of float
+        Robust mode: the fraction of the window rejected as outliers, per
+        locate call (empty otherwise).
     """
 
     index: int
@@ -85,6 +91,7 @@ class TrialRecord:
     locate_s: tuple[float, ...]
     distances: tuple[float, ...]
     steps: tuple[TrialStep, ...]
+    rejected_fractions: tuple[float, ...] = ()
 
 
 def _on_edge(q: np.ndarray, half_range: np.ndarray) -> bool:
@@ -96,14 +103,31 @@ def in_learned_range(location: Any, half_range: Any, threshold: float | None = N
     """Whether a located image may be acted on.
 
     False if the model says it is out of range (d above its threshold, eq. 15),
-    if d exceeds ``threshold`` (when given), or if the estimate sits on the
+    if a robust result (``RobustLocation``) is not trusted, if d exceeds ``threshold`` (when given), or if the estimate sits on the
     learned box's boundary (the optimum was clamped: the true q is likely beyond).
     """
-    if not bool(location.in_range):
+    if not bool(location.in_range) or not bool(getattr(location, "trusted", True)):
         return False
     if threshold is not None and float(location.distance) > threshold:
         return False
     return not _on_edge(np.asarray(location.q, float), np.asarray(half_range, float))
+
+
+def locate(model: Any, image: np.ndarray, robust: bool = False) -> tuple[Any, float | None]:
+    """``model.locate(image)``, or ``model.locate_robust(image)`` when ``robust``.
+
+    Returns
+    -------
+    location : Location or RobustLocation
+        Either has ``q``, ``distance``, ``in_range``; judge it with
+        :func:`in_learned_range` (which also rejects an untrusted robust result).
+    rejected_fraction : float or None
+        Fraction of the (H, W) window rejected as outliers (None if not robust).
+    """
+    if not robust:
+        return model.locate(image), None
+    loc = model.locate_robust(image)
+    return loc, float(loc.rejected_fraction)
 
 
 def trial_displacement(learn: LearnConfig, config: PositionConfig, index: int) -> np.ndarray:
@@ -156,19 +180,22 @@ def run_trial(
     locate_s: list[float] = []
     distances: list[float] = []
     steps: list[TrialStep] = []
+    rejected: list[float] = []
     theta_j = dofs.index("theta") if "theta" in dofs else None
     trans_j = [j for j, d in enumerate(dofs) if d != "theta"]
     while True:
         image = world.window()
         t0 = time.perf_counter()
         if iterations == 0 or fine_model is None:
-            loc = model.locate(image)
+            loc, frac = locate(model, image, config.robust)
         else:
             # coarse to fine; the fine model's box test is stricter between its
             # samples, so fall back to the coarse model when it says out of range
-            loc = fine_model.locate(image)
+            loc, frac = locate(fine_model, image, config.robust)
             if not in_learned_range(loc, half):
-                loc = model.locate(image)
+                loc, frac = locate(model, image, config.robust)
+        if frac is not None:
+            rejected.append(frac)
         locate_s.append(time.perf_counter() - t0)
         distances.append(float(loc.distance))
         q_true = np.asarray(world.hand_q(), float)
@@ -204,6 +231,7 @@ def run_trial(
         locate_s=tuple(locate_s),
         distances=tuple(distances),
         steps=tuple(steps),
+        rejected_fractions=tuple(rejected),
     )
 
 
@@ -245,6 +273,11 @@ class PositionResult:
     def out_of_range(self) -> int:
         return sum(r.out_of_range for r in self.records)
 
+    @property
+    def rejected_fractions(self) -> np.ndarray:
+        """Robust mode: rejected fraction of every locate call of every trial."""
+        return np.array([f for r in self.records for f in r.rejected_fractions], float)
+
     def to_json(self) -> dict[str, Any]:
         loc_ms = np.array([t * 1e3 for r in self.records for t in r.locate_s])
         its = np.array([r.iterations for r in self.records])
@@ -272,6 +305,7 @@ class PositionResult:
                     "p95": float(np.percentile(loc_ms, 95)) if loc_ms.size else None,
                 },
                 "elapsed_s": self.elapsed_s,
+                "robust": self.config.robust,
                 "config": config_to_dict(self.config),
                 "errors": [
                     {
@@ -288,6 +322,12 @@ class PositionResult:
                 ],
             }
         )
+        if self.config.robust:
+            rf = self.rejected_fractions
+            out["rejected_fraction"] = {
+                "mean": float(rf.mean()) if rf.size else None,
+                "max": float(rf.max()) if rf.size else None,
+            }
         return out
 
 

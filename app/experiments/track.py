@@ -10,6 +10,8 @@ joint controller (``world.set_target``), which then follows during
 ``world.step``.  A frame whose d exceeds the lost threshold (or that the
 model judges out of range, or whose estimate is clamped at the learned box's
 edge) is a lost frame: the law is not fed and the robot holds its last reference.
+With ``config.robust`` each frame is located by the occlusion-tolerant
+``model.locate_robust``; a frame it does not trust is lost as well.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from .errors import ModelMismatch
 from .events import ProgressFn, TrackStep, check_cancel, emit
 from .learn import LoadedModel, load_model, rig_config, to_full_q
 from .position import in_learned_range
+from .position import locate as _locate
 
 __all__ = ["TrackResult", "desired_from_relative", "track", "turntable_radius_m"]
 
@@ -109,6 +112,7 @@ class TrackResult:
     lost_threshold: float
     speed_rad_s: float
     stop_reason: str | None = None
+    rejected_fraction: np.ndarray | None = None  # (F,) robust mode: window fraction rejected
 
     @property
     def cycle_s(self) -> np.ndarray:
@@ -154,8 +158,14 @@ class TrackResult:
             "render_ms": {"median": med(self.render_s * 1e3)},
             "locate_ms": {"median": med(self.locate_s * 1e3)},
             "control_ms": {"median": med(self.control_s * 1e3)},
+            "robust": self.config.robust,
             "config": config_to_dict(self.config),
         }
+        if self.rejected_fraction is not None and self.rejected_fraction.size:
+            out["rejected_fraction"] = {
+                "mean": float(self.rejected_fraction.mean()),
+                "max": float(self.rejected_fraction.max()),
+            }
         if series:
             out["series"] = {
                 "t_s": self.t_s,
@@ -235,6 +245,7 @@ def track(
             "render",
             "locate",
             "control",
+            "rejected",
         )
     }
     # the rig seed also makes the object's texture: it must be the learning seed
@@ -266,7 +277,7 @@ def track(
                 c0 = time.perf_counter()
                 image = world.window()
                 c1 = time.perf_counter()
-                loc = loaded.model.locate(image)
+                loc, frac = _locate(loaded.model, image, config.robust)
                 c2 = time.perf_counter()
                 hand = _xyt(world.hand_q())  # the robot's own joint readings at capture
                 d = float(loc.distance)
@@ -306,6 +317,7 @@ def track(
                     ("render", c1 - c0),
                     ("locate", c2 - c1),
                     ("control", c3 - c2),
+                    ("rejected", frac),
                 ):
                     cols[key].append(val)
                 if on_step is not None:
@@ -348,6 +360,7 @@ def track(
         lost_threshold=thr,
         speed_rad_s=omega,
         stop_reason=stop_reason,
+        rejected_fraction=np.array(cols["rejected"], float) if config.robust else None,
     )
 
 

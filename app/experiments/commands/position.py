@@ -37,6 +37,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeatability", help="robot repeatability (std), e.g. 0.01mm")
     parser.add_argument("--no-noise", dest="noise", action="store_false", help="sensor noise off")
     parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    parser.add_argument(
+        "--robust",
+        action="store_true",
+        help="occlusion-tolerant locate (model.locate_robust): rejects outlier pixels "
+        "(occluders, highlights) before projecting; an untrusted image counts as out of range and "
+        "is never acted on; slower than the plain locate",
+    )
     parser.add_argument("--scene", help="check that the model was learned on this scene")
     parser.add_argument("--json", metavar="OUT.json", help="also write the results JSON here")
     add_run_dir(parser)
@@ -60,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
             "repeatability": args.repeatability,
             "noise": args.noise,
             "workers": args.workers,
+            "robust": args.robust,
         }
     )
     loaded = load_model(args.model)

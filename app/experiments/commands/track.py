@@ -38,6 +38,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--settle", help="start-up time left out of the statistics (1s)")
     parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     parser.add_argument("--no-noise", dest="noise", action="store_false", help="sensor noise off")
+    parser.add_argument(
+        "--robust",
+        action="store_true",
+        help="occlusion-tolerant locate (model.locate_robust): rejects outlier pixels "
+        "(occluders, highlights) before projecting; an untrusted frame is lost (the robot holds); "
+        "slower than the plain locate",
+    )
     parser.add_argument("--scene", help="check that the model was learned on this scene")
     parser.add_argument("--json", metavar="OUT.json", help="also write the results JSON here")
     add_run_dir(parser)
@@ -68,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
             "settle": args.settle,
             "seed": args.seed,
             "noise": args.noise,
+            "robust": args.robust,
         }
     )
     loaded = load_model(args.model)
