@@ -649,19 +649,28 @@ class App:
             for d, h in self._disp_sliders.items():
                 if d in loaded.config.dofs:
                     q_start[DOF_INDEX[d]] = float(h.value) * DISP_LABELS[d][1]
+        robust = bool(self.robust_check.value)
         return self._submit(
-            "Position", lambda c: self._job_position(loaded, index, q_start, c), phase="positioning"
+            "Position",
+            lambda c: self._job_position(loaded, index, q_start, c, robust),
+            phase="positioning",
         )
 
     def _job_position(
-        self, loaded: Any, index: int, q_start: NDArray[np.float64] | None, cancel: threading.Event
+        self,
+        loaded: Any,
+        index: int,
+        q_start: NDArray[np.float64] | None,
+        cancel: threading.Event,
+        robust: bool = False,
     ) -> None:
         from app.experiments.config import PositionConfig
         from app.experiments.position import run_trial
 
         if self.world is None or self.world.config.scene != loaded.config.scene:
             self._job_load_scene(cancel)
-        pcfg = PositionConfig(trials=1, seed=self.options.seed, workers=1)
+        pcfg = PositionConfig(trials=1, seed=self.options.seed, workers=1, robust=robust)
+        self.last_position_config = pcfg
         observed = _ObservedWorld(self.world, self, animate_s=0.6)
         kwargs = {"q_start": q_start} if q_start is not None else {}
         rec = run_trial(observed, loaded.model, loaded.config, pcfg, index, **kwargs)
@@ -680,6 +689,8 @@ class App:
         if "theta" in loaded.config.dofs:
             err += f", {math.degrees(rec.rotation_error_rad):.3f} deg"
         lines.append(err)
+        if rec.rejected_fractions:
+            lines.append(_robust_note(rec.rejected_fractions[0]))
         self._status("  \n".join(lines))
 
     def on_batch(self) -> bool:
@@ -690,15 +701,21 @@ class App:
             self._notify("No model", "Train or load a model first.", error=True)
             return False
         n = int(self.trials_number.value)
+        robust = bool(self.robust_check.value)
         return self._submit(
-            "Run 1000 trials", lambda c: self._job_batch(loaded, n, c), phase="batch"
+            "Run 1000 trials", lambda c: self._job_batch(loaded, n, c, robust), phase="batch"
         )
 
-    def _job_batch(self, loaded: Any, n: int, cancel: threading.Event) -> None:
+    def _job_batch(
+        self, loaded: Any, n: int, cancel: threading.Event, robust: bool = False
+    ) -> None:
         from app.experiments.config import PositionConfig
         from app.experiments.position import position
 
-        pcfg = PositionConfig(trials=n, seed=self.options.seed, workers=self.options.workers)
+        pcfg = PositionConfig(
+            trials=n, seed=self.options.seed, workers=self.options.workers, robust=robust
+        )
+        self.last_position_config = pcfg
         result = position(loaded, pcfg, progress=self._progress_fn("Trials"), cancel=cancel)
         report = result.to_json()
         with self._lock:
@@ -717,6 +734,9 @@ class App:
         if "rotation_error_deg" in report:
             r = report["rotation_error_deg"]
             text += f"; theta mean {_f(r.get('mean'))} deg, std {_f(r.get('std'))} deg"
+        rej = report.get("rejected_fraction")
+        if rej and rej.get("mean") is not None:
+            text += f"; {_robust_note(rej['mean'], 'on average ')}"
         self.summary_md.content = text
         self._status(text)
 
@@ -729,8 +749,9 @@ class App:
             self._notify("No model", "Train or load a model first.", error=True)
             return False
         speed = float(self.speed_slider.value) * 1e-2
+        robust = bool(self.robust_check.value)
         return self._submit(
-            "Tracking", lambda c: self._job_track(loaded, speed, c), phase="tracking"
+            "Tracking", lambda c: self._job_track(loaded, speed, c, robust), phase="tracking"
         )
 
     def on_stop_tracking(self) -> bool:
@@ -739,7 +760,9 @@ class App:
             tracking = self.state.phase == "tracking"
         return tracking and self.runner.cancel()
 
-    def _job_track(self, loaded: Any, speed_m_s: float, cancel: threading.Event) -> None:
+    def _job_track(
+        self, loaded: Any, speed_m_s: float, cancel: threading.Event, robust: bool = False
+    ) -> None:
         from app.experiments.config import TrackConfig
         from app.experiments.events import Cancelled
         from app.experiments.track import track, turntable_radius_m
@@ -752,7 +775,9 @@ class App:
         radius = turntable_radius_m(world)
         arc_s = (math.pi / 2 * radius) / speed_m_s if speed_m_s > 0 else math.inf
         duration = min(self.options.track_duration_s, arc_s)
-        tcfg = TrackConfig(speed_m_s=speed_m_s, duration_s=duration, seed=self.options.seed)
+        tcfg = TrackConfig(
+            speed_m_s=speed_m_s, duration_s=duration, seed=self.options.seed, robust=robust
+        )
         self.last_track_config = tcfg
         self.history.clear()
         rate = _RateMeter()
@@ -801,10 +826,14 @@ class App:
         try:
             result = track(loaded, tcfg, on_step=on_step, cancel=cancel, world=world)
             summary = result.to_json()
-            self._status(
+            done = (
                 f"Tracking done: RMS error {_f(summary.get('rms_distance_error_mm'))} mm, "
                 f"lost frames {summary.get('lost_frames')}, loop {rate.hz:.1f} Hz"
             )
+            rej = summary.get("rejected_fraction")
+            if rej:
+                done += f"; {_robust_note(rej['mean'], 'on average ')}"
+            self._status(done)
         except Cancelled:
             self._status(f"Tracking stopped after {rate.n} frames · loop {rate.hz:.1f} Hz")
         with self._lock:
@@ -904,6 +933,12 @@ class App:
                 "Random displacement",
                 True,
                 hint="off: displace by the sliders below (or drag the gizmo at the desired pose)",
+            )
+            self.robust_check: Any = gui.add_checkbox(
+                "Robust projection",
+                False,
+                hint="locate with outlier rejection (occluders, highlights): slower; an "
+                "untrusted image is not acted on. Used by Position, the trials and tracking",
             )
             self._disp_sliders: dict[str, Any] = {}
             for dof, (label, _unit) in DISP_LABELS.items():
@@ -1280,6 +1315,13 @@ def _fmt_q(q: NDArray[np.floating], dofs: tuple[str, ...]) -> list[str]:
 
 def _f(v: Any) -> str:
     return "–" if v is None else f"{float(v):.3f}"
+
+
+def _robust_note(fraction: float, qualifier: str = "") -> str:
+    """The status-line note of a robust locate, e.g. "robust: 12% of the window rejected"."""
+    if fraction <= 0:
+        return "robust: no pixels rejected"
+    return f"robust: {qualifier}{100 * fraction:.0f}% of the window rejected"
 
 
 def _turntable_circle(world: Any) -> tuple[NDArray[np.float64] | None, float]:
