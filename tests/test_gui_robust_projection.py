@@ -1,0 +1,60 @@
+"""The "Robust projection" checkbox: sets ``robust`` on Position, the trials and tracking."""
+
+from __future__ import annotations
+
+from app.gui.app import App
+
+
+def _collect_and_train(app: App) -> None:
+    assert app.on_collect()
+    assert app.wait_idle(60)
+    assert app.on_train()
+    assert app.wait_idle(60)
+    assert not app.state.errors, app.state.errors
+
+
+def test_robust_checkbox_sets_the_flag_of_position_and_trials(app: App) -> None:
+    assert app.robust_check.label == "Robust projection"
+    assert app.robust_check.value is False
+    _collect_and_train(app)
+    assert app.on_position()
+    assert app.wait_idle(60)
+    assert app.last_position_config.robust is False
+    assert "robust:" not in app.status_md.content
+
+    app.robust_check.value = True
+    assert app.on_position()
+    assert app.wait_idle(60)
+    assert not app.state.errors, app.state.errors
+    assert app.last_position_config.robust is True
+    assert "robust: " in app.status_md.content, app.status_md.content
+
+    assert app.on_batch()
+    assert app.wait_idle(120)
+    assert not app.state.errors, app.state.errors
+    report = app.state.batch_json
+    assert report is not None and report["config"]["robust"] is True
+    assert "rejected_fraction" in report
+    assert "of the window rejected" in app.summary_md.content or (
+        "no pixels rejected" in app.summary_md.content
+    )
+
+
+def test_robust_checkbox_sets_the_flag_of_tracking(app: App, monkeypatch) -> None:
+    import app.experiments.track as track_mod
+    from app.experiments.events import Cancelled
+
+    _collect_and_train(app)
+    seen = []
+
+    def fake_track(loaded, config, **kwargs):  # the pcb has no turntable: stop at once
+        seen.append(config)
+        raise Cancelled("test")
+
+    monkeypatch.setattr(track_mod, "track", fake_track)
+    monkeypatch.setattr(track_mod, "turntable_radius_m", lambda world: 0.05)
+    app.robust_check.value = True
+    assert app.on_start_tracking()
+    assert app.wait_idle(60)
+    assert [c.robust for c in seen] == [True]
+    assert app.last_track_config.robust is True
