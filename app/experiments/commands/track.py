@@ -105,5 +105,7 @@ def run(args: argparse.Namespace) -> int:
         f"cycle (render + locate + control): median {data['cycle_ms']['median']:.1f} ms "
         f"= {data['cycle_hz']:.0f} Hz"
     )
+    if data.get("stop_reason"):
+        print(f"the run ended early, {data['stop_reason']}")
     print(f"run folder: {folder.path}")
     return 0
