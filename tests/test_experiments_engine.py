@@ -210,6 +210,9 @@ def test_thousand_trials_on_the_paper_pcb_16(tmp_path):
     """The paper's Fig. 5(c) protocol: 16 x 16 over 2 cm x 2 cm, 15-D, 1000 seeded trials."""
     cfg = ex.learn_config_for_scene("pcb", grid=(16, 16))
     assert cfg.half_range == (0.01, 0.01) and cfg.dims == 15 and cfg.window_px == 128
+    # as `bench paper` runs it: with the 1 px Gaussian prefilter.  Without it the
+    # fit's spacing-based threshold flags about a quarter of 16 x 16 trials (known).
+    cfg = dataclasses.replace(cfg, prefilter="gaussian", prefilter_sigma_px=1.0)
     res = ex.learn(cfg, out=tmp_path / "pcb16.npz")
     pr = ex.position(ex.load_model(res.path), PositionConfig(trials=1000, seed=0))
     js = pr.to_json()

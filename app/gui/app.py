@@ -1237,8 +1237,11 @@ class App:
             self.window_image.image = _to_u8(norm)
             if item.model is not None:
                 try:
-                    self.recon_image.image = _to_u8(item.model.reconstruct(win))
-                    self.scene_view.set_projection(item.model.project(win))
+                    # one projection (eq. 14) serves the marker and the reconstruction,
+                    # which is shown min-max scaled, so its brightness scale does not matter
+                    f = item.model.project(win)
+                    self.recon_image.image = _to_u8(item.model.reconstruct(f))
+                    self.scene_view.set_projection(f)
                 except Exception:
                     log.debug("projection of a frame failed", exc_info=True)
         if item.status and item.status_seq == self._status_seq:

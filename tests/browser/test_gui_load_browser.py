@@ -104,6 +104,11 @@ def test_five_clients_while_tracking_some_leave_rapid_clicks(socket_app: App, br
     # the others leave; a new client joins and sees a consistent, usable page
     for p in pages[:3]:
         p.context.close()
+    # wait until the server has let them go, so the late joiner is counted alone
+    deadline = time.monotonic() + 30
+    while app.server.get_clients() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not app.server.get_clients(), "closed pages still connected"
     (late,) = _open_many(browser, app.server, 1)
     _wait_text(late, r"Tracking stopped after \d+ frames", 120)
     assert late.get_by_role("button", name="Start tracking", exact=True).is_enabled()
