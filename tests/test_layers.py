@@ -44,8 +44,6 @@ BLOCKER = textwrap.dedent(
 )
 def test_layer_imports_point_down(layer: str, blocked: list[str]) -> None:
     code = BLOCKER.format(layer=layer, blocked=blocked)
-    proc = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120
-    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.strip().endswith("ok")
