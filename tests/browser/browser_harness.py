@@ -8,6 +8,7 @@ skipped with a clear reason when no Chromium is installed.
 
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,7 @@ __all__ = [
     "find_chromium",
     "free_port",
     "wait_connected",
+    "wait_text",
 ]
 
 
@@ -65,3 +67,16 @@ def screenshot_variance(page: Any, path: Path) -> float:
     if image is None:
         raise AssertionError(f"could not read the screenshot {path}")
     return float(np.var(image.astype(np.float64)))
+
+
+def wait_text(page: Any, pattern: str, timeout_s: float = 60.0) -> str:
+    """Wait until the page text matches ``pattern`` (regex); return the text."""
+    deadline = time.monotonic() + timeout_s
+    rx = re.compile(pattern)
+    while True:
+        text = page_text(page)
+        if rx.search(text):
+            return text
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{pattern!r} never appeared; the page says:\n{text}")
+        time.sleep(0.1)

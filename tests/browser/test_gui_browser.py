@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from browser_harness import click_button, free_port, page_text, screenshot_variance
+from browser_harness import click_button, free_port, screenshot_variance, wait_text
 
 from app.gui.app import App, GuiOptions
 
@@ -40,32 +40,19 @@ def make_app() -> Iterator[Any]:
         a.stop()
 
 
-def _wait_text(page: Any, pattern: str, timeout_s: float = 60.0) -> str:
-    """Wait until the page text matches ``pattern`` (regex); return the text."""
-    deadline = time.monotonic() + timeout_s
-    rx = re.compile(pattern)
-    while True:
-        text = page_text(page)
-        if rx.search(text):
-            return text
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{pattern!r} never appeared; the page says:\n{text}")
-        time.sleep(0.1)
-
-
 def test_collect_train_position_in_the_browser(
     make_app: Any, open_page: Any, tmp_path: Path
 ) -> None:
     app = make_app()
     page = open_page(app.server)
-    _wait_text(page, r"Scene pcb loaded")
+    wait_text(page, r"Scene pcb loaded")
     assert page.get_by_role("button", name="Position", exact=True).is_disabled()
     click_button(page, "Collect learning images")
-    _wait_text(page, r"Collected 49 learning images")
+    wait_text(page, r"Collected 49 learning images")
     click_button(page, "Train")
-    _wait_text(page, r"Trained a 6-D eigenspace")
+    wait_text(page, r"Trained a 6-D eigenspace")
     click_button(page, "Position")
-    text = _wait_text(page, r"Error after \d+ move\(s\): \d+\.\d+ mm")
+    text = wait_text(page, r"Error after \d+ move\(s\): \d+\.\d+ mm")
     assert re.search(r"Estimate: x = [+-]\d+\.\d{3} mm, y = [+-]\d+\.\d{3} mm", text), text
     assert not app.state.errors, app.state.errors
     # The page is drawn: a real screenshot, and the 3-D viewport itself is not blank.
@@ -81,7 +68,7 @@ def test_collect_train_position_in_the_browser(
 def test_server_survives_a_client_leaving_mid_job(make_app: Any, open_page: Any) -> None:
     app = make_app(GuiOptions(scene="pcb", grid=12, window_px=32, dims=6, workers=1))
     page = open_page(app.server)
-    _wait_text(page, r"Scene pcb loaded")  # the page has its controls and their state
+    wait_text(page, r"Scene pcb loaded")  # the page has its controls and their state
     # A click now and then does not reach the server (about 1 in 5 runs here, under
     # investigation); click again if the job has not started after a few seconds.
     for _attempt in range(3):
@@ -98,7 +85,7 @@ def test_server_survives_a_client_leaving_mid_job(make_app: Any, open_page: Any)
     assert not app.state.errors, app.state.errors
     # A new client sees the finished state and can go on.
     page2 = open_page(app.server)
-    _wait_text(page2, r"Collected 144 learning images")
+    wait_text(page2, r"Collected 144 learning images")
     assert page2.get_by_role("button", name="Train", exact=True).is_enabled()
 
 
@@ -109,24 +96,24 @@ def test_second_client_joins_during_tracking(make_app: Any, open_page: Any) -> N
     )
     page = open_page(app.server)
     click_button(page, "Collect learning images")
-    _wait_text(page, r"Collected 343 learning images")
+    wait_text(page, r"Collected 343 learning images")
     click_button(page, "Train")
-    _wait_text(page, r"Trained a 8-D eigenspace")
+    wait_text(page, r"Trained a 8-D eigenspace")
     # A still turntable: this test is about the server, not the tracking accuracy (and a
     # tiny 7^3 model loses a moving socket quickly).
     app.speed_slider.value = 0.0
     click_button(page, "Start tracking")
-    _wait_text(page, r"Tracking: estimate")
+    wait_text(page, r"Tracking: estimate")
     n0 = len(app.history)
     page2 = open_page(app.server)  # returns once the server sees the second client
     assert app.state.phase == "tracking", "the second client should join during tracking"
     assert len(app.server.get_clients()) == 2
     time.sleep(1.0)
     assert len(app.history) > n0, "the control loop stalled when a second client joined"
-    text2 = _wait_text(page2, r"Tracking: estimate .* loop \d+\.\d Hz")
+    text2 = wait_text(page2, r"Tracking: estimate .* loop \d+\.\d Hz")
     assert "Stop tracking" in text2
     click_button(page2, "Stop tracking")
-    _wait_text(page, r"Tracking stopped after \d+ frames")
+    wait_text(page, r"Tracking stopped after \d+ frames")
     assert app.state.loop_hz is not None and app.state.loop_hz > 5.0
     assert app.wait_idle(30)
     assert not app.state.errors, app.state.errors

@@ -6,13 +6,12 @@ learns the turntable scene first.
 
 from __future__ import annotations
 
-import re
 import time
 from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from browser_harness import click_button, free_port, page_text
+from browser_harness import click_button, free_port, wait_text
 
 from app.gui.app import App, GuiOptions
 
@@ -50,32 +49,20 @@ def _open_many(browser: Any, server: Any, n: int, timeout_s: float = 120.0) -> l
     return pages
 
 
-def _wait_text(page: Any, pattern: str, timeout_s: float = 60.0) -> str:
-    deadline = time.monotonic() + timeout_s
-    rx = re.compile(pattern)
-    while True:
-        text = page_text(page)
-        if rx.search(text):
-            return text
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{pattern!r} never appeared; the page says:\n{text}")
-        time.sleep(0.1)
-
-
 def test_five_clients_while_tracking_some_leave_rapid_clicks(socket_app: App, browser: Any) -> None:
     app = socket_app
     pages = _open_many(browser, app.server, 5)
     assert len(app.server.get_clients()) == 5
     click_button(pages[0], "Collect learning images")
     for p in pages:
-        _wait_text(p, r"Collected 125 learning images", 180)
+        wait_text(p, r"Collected 125 learning images", 180)
     click_button(pages[1], "Train")
     for p in pages:
-        _wait_text(p, r"Trained a 6-D eigenspace")
+        wait_text(p, r"Trained a 6-D eigenspace")
     app.speed_slider.value = 0.0  # about the server, not the tracking accuracy
     click_button(pages[2], "Start tracking")
     for p in pages:
-        _wait_text(p, r"Tracking: estimate")
+        wait_text(p, r"Tracking: estimate")
     n0 = len(app.history)
     # rapid repeated clicks from two clients on buttons that must be refused now
     for _ in range(10):
@@ -95,10 +82,10 @@ def test_five_clients_while_tracking_some_leave_rapid_clicks(socket_app: App, br
         time.sleep(0.1)
     assert len(app.server.get_clients()) == 3
     for p in pages[:3]:
-        _wait_text(p, r"Tracking: estimate .* loop \d+\.\d Hz")
+        wait_text(p, r"Tracking: estimate .* loop \d+\.\d Hz")
     click_button(pages[0], "Stop tracking")
     for p in pages[:3]:
-        _wait_text(p, r"Tracking stopped after \d+ frames")
+        wait_text(p, r"Tracking stopped after \d+ frames")
     assert app.wait_idle(30)
     assert not app.state.errors, app.state.errors
     # the others leave; a new client joins and sees a consistent, usable page
@@ -110,7 +97,7 @@ def test_five_clients_while_tracking_some_leave_rapid_clicks(socket_app: App, br
         time.sleep(0.1)
     assert not app.server.get_clients(), "closed pages still connected"
     (late,) = _open_many(browser, app.server, 1)
-    _wait_text(late, r"Tracking stopped after \d+ frames", 120)
+    wait_text(late, r"Tracking stopped after \d+ frames", 120)
     assert late.get_by_role("button", name="Start tracking", exact=True).is_enabled()
     assert late.get_by_role("button", name="Stop tracking", exact=True).is_disabled()
     late.context.close()
