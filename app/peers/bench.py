@@ -34,7 +34,6 @@ Run ``python -m app.peers.bench --quick --json out.json`` (or ``eigenservo bench
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import tempfile
@@ -46,6 +45,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from app.experiments.runs import write_json_atomic
 from app.peers.base import Estimate, Estimator
 from app.peers.calibration import Calibration
 from app.peers.eigen import EigenspaceEstimator
@@ -729,10 +729,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     print(format_table(result))
     if args.json:
-        out = Path(args.json)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=2))
-        print(f"wrote {out}")
+        print(f"wrote {write_json_atomic(args.json, result)}")
     return 0
 
 

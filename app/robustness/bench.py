@@ -49,6 +49,8 @@ from typing import Any, cast
 
 import numpy as np
 
+from app.experiments.runs import write_json_atomic
+
 BENCH_SCENES = ("pcb", "hole-slot")
 PARTS = ("detection", "appearance")
 GAINS = (0.25, 0.5, 2.0, 4.0)
@@ -491,8 +493,7 @@ def run(args: argparse.Namespace) -> int:
     result = run_bench(cfg, log=lambda m: print(m, file=sys.stderr, flush=True))
     print(format_tables(result))
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=1))
+        write_json_atomic(args.json, result)
     return 0
 
 

@@ -14,16 +14,16 @@ and at the end, the growth, and the least-squares slope over the second half
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from app.experiments.runs import write_json_atomic
 
 
 def rss_mb() -> float:
@@ -164,8 +164,7 @@ def run(args: argparse.Namespace) -> int:
         f"{min(rep['rms_distance_error_mm_per_segment']):.3f}..{max(rep['rms_distance_error_mm_per_segment']):.3f} mm"
     )
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(rep, indent=1))
+        write_json_atomic(args.json, rep)
     return 0
 
 
