@@ -9,12 +9,20 @@ displacement from the desired pose. Never imports eigenspace or viser.
 from . import frames
 from .acquire import acquire
 from .camera import CameraState, Intrinsics
-from .config import SCENES, Cancelled, RigConfig, SceneDefaults, scene_defaults
+from .config import (
+    AUTO_EXPOSURE_LIMITS,
+    SCENES,
+    Cancelled,
+    RigConfig,
+    SceneDefaults,
+    scene_defaults,
+)
 from .robot import URDF_PATH, Unreachable
 from .snapshot import save_snapshot
 from .world import Capture, World
 
 __all__ = [
+    "AUTO_EXPOSURE_LIMITS",
     "SCENES",
     "URDF_PATH",
     "CameraState",

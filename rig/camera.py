@@ -14,7 +14,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["CameraState", "Intrinsics", "gl_projection", "gl_view", "sensor_image"]
+__all__ = [
+    "CameraState",
+    "Intrinsics",
+    "auto_exposure",
+    "gl_projection",
+    "gl_view",
+    "sensor_image",
+]
 
 WORKING_DISTANCE = 0.12  # m, camera optical centre to object surface at q = 0
 PIXEL_FOOTPRINT = 0.25e-3  # m per window pixel on the object plane at q = 0
@@ -105,19 +112,57 @@ def area_average(img: NDArray[Any], factor: int) -> NDArray[np.float64]:
     return img.reshape(h, factor, w, factor).mean(axis=(1, 3), dtype=np.float64)
 
 
+def auto_exposure(
+    signal: NDArray[np.float64],
+    *,
+    target: float,
+    percentile: float,
+    limits: tuple[float, float],
+) -> float:
+    """The exposure multiplier that puts a high percentile of ``signal`` at ``target``.
+
+    A deterministic one-shot auto-exposure (a metering step, no loop state):
+    ``e = target / P(signal)``, clamped to ``limits``, where ``P`` is the
+    ``percentile``-th percentile of the pre-noise signal (radiance times
+    illumination gain, full scale 1).  Metering a high percentile rather than
+    the mean keeps the bright parts of the window below saturation.
+
+    Parameters
+    ----------
+    signal : (H, W) pre-noise sensor signal, full scale 1.
+    target : grey level (fraction of full scale, 0 < target <= 1) for the percentile.
+    percentile : in (0, 100].
+    limits : (lowest, highest) exposure multiplier the camera can set.
+
+    Returns
+    -------
+    The exposure multiplier (dimensionless), in ``limits``.
+    """
+    level = float(np.percentile(signal, percentile))
+    lo, hi = limits
+    if not np.isfinite(level) or level <= target / hi:
+        return float(hi)  # dark (or empty) window: the longest exposure
+    return float(min(max(target / level, lo), hi))
+
+
 def sensor_image(
     radiance: NDArray[np.float64],
     *,
     gain: float,
     rng: np.random.Generator | None,
+    exposure: float = 1.0,
     full_well_e: float = 20000.0,
     read_noise_dn: float = 0.6,
 ) -> NDArray[np.uint8]:
     """Radiance in [0, 1] -> 8-bit sensor image with shot + read noise and quantisation.
 
-    ``rng=None`` gives the noiseless image (gain and quantisation only).
+    The collected signal is ``radiance * gain * exposure`` (illumination gain
+    times exposure time), clipped at the full well (1), then shot noise (from the
+    collected electrons), read noise and 8-bit quantisation are applied, in that
+    order, like a real sensor.  ``rng=None`` gives the noiseless image (gain,
+    exposure, clipping and quantisation only).
     """
-    s = np.clip(radiance * gain, 0.0, 1.0)
+    s = np.clip(radiance * (gain * exposure), 0.0, 1.0)
     dn = s * 255.0
     if rng is not None:
         # shot noise (Gaussian approximation of Poisson in electrons) plus read noise [DN]

@@ -8,13 +8,21 @@ from typing import Literal
 
 import numpy as np
 
-__all__ = ["SCENES", "Cancelled", "RigConfig", "SceneDefaults", "scene_defaults"]
+__all__ = [
+    "AUTO_EXPOSURE_LIMITS",
+    "SCENES",
+    "Cancelled",
+    "RigConfig",
+    "SceneDefaults",
+    "scene_defaults",
+]
 
 SCENES: tuple[str, ...] = ("pcb", "hole-slot", "socket")
 SceneName = Literal["pcb", "hole-slot", "socket", "mesh"]
 DOF_NAMES = ("x", "y", "z", "theta")
 
 DEFAULT_SUPERSAMPLE = 2  # chosen by `python -m rig.bench` (supersampling table)
+AUTO_EXPOSURE_LIMITS = (1.0 / 32.0, 32.0)  # exposure multipliers the camera can set
 
 
 class Cancelled(Exception):
@@ -72,11 +80,22 @@ class RigConfig:
     seed : seeds the object's procedural texture/geometry and the sensor noise.
     window_px : side of the square camera window [px] (paper: 128 or 96).
     supersample : render factor per axis; pixels are area-averaged down.
-    noise : add shot + read noise (seeded by ``seed`` and the pose).
+    noise : add shot + read noise (seeded by ``noise_seed``, or ``seed``, and the pose).
     temporal_noise : also seed the noise by a frame counter, so a still hand sees fresh
         noise every frame (still reproducible for the same sequence of calls); default
         off: the same pose and seed give the same image bit for bit.
-    gain : exposure/gain multiplier on the radiance before quantisation.
+    gain : global illumination gain: multiplies the radiance reaching the sensor
+        (a brighter or dimmer hand light and room).
+    exposure : manual camera exposure multiplier (exposure time x analogue gain) on
+        the signal before clipping, noise and 8-bit quantisation (1 = nominal).  With
+        ``auto_exposure`` it is an exposure compensation on the metered exposure.
+    auto_exposure : meter every frame: the exposure is chosen from the window's own
+        pre-noise signal so that its ``auto_exposure_percentile``-th percentile lands
+        at grey level ``auto_exposure_target`` (fraction of 255), clamped to
+        ``AUTO_EXPOSURE_LIMITS``; then noise and quantisation as usual.  Deterministic
+        (a function of the frame), so equal configs still give equal images.
+    auto_exposure_target : metered grey level, fraction of full scale in (0, 1].
+    auto_exposure_percentile : metered percentile of the window, in (0, 100].
     ambient : ambient light coefficient (the hand light dominates).
     falloff : inverse-square brightness fall-off of the hand light across the image.
     mesh_path, texture_path : user object (any mesh trimesh reads) and optional image.
@@ -87,6 +106,8 @@ class RigConfig:
     light_tilt_deg : perturbation: the hand light's direction rotated by this angle [deg]
         about the horizontal axis perpendicular to it (a light mounted off its design).
     empty : perturbation: no object (the window sees the bare table).
+    noise_seed : seeds the sensor noise independently of the object (``seed``);
+        None uses ``seed`` (the images of older versions, bit for bit).
     """
 
     scene: SceneName = "pcb"
@@ -105,6 +126,11 @@ class RigConfig:
     full_image_scale: float = 0.5
     light_tilt_deg: float = 0.0
     empty: bool = False
+    exposure: float = 1.0
+    auto_exposure: bool = False
+    auto_exposure_target: float = 0.7
+    auto_exposure_percentile: float = 99.0
+    noise_seed: int | None = None
 
     def __post_init__(self) -> None:
         if self.mesh_path is not None:
@@ -137,3 +163,28 @@ class RigConfig:
             raise ValueError(f"light_tilt_deg must be in [-90, 90], got {self.light_tilt_deg!r}")
         if int(self.seed) != self.seed or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if self.noise_seed is not None and (
+            isinstance(self.noise_seed, bool)
+            or int(self.noise_seed) != self.noise_seed
+            or self.noise_seed < 0
+        ):
+            raise ValueError(
+                f"noise_seed must be None or a non-negative integer, got {self.noise_seed!r}"
+            )
+        lo, hi = AUTO_EXPOSURE_LIMITS
+        if not (np.isfinite(self.exposure) and lo <= self.exposure <= hi):
+            raise ValueError(f"exposure must be in [{lo:g}, {hi:g}], got {self.exposure!r}")
+        if not isinstance(self.auto_exposure, bool | np.bool_):
+            raise ValueError(f"auto_exposure must be True or False, got {self.auto_exposure!r}")
+        if not (np.isfinite(self.auto_exposure_target) and 0.0 < self.auto_exposure_target <= 1.0):
+            raise ValueError(
+                f"auto_exposure_target must be in (0, 1], got {self.auto_exposure_target!r}"
+            )
+        if not (
+            np.isfinite(self.auto_exposure_percentile)
+            and 0.0 < self.auto_exposure_percentile <= 100.0
+        ):
+            raise ValueError(
+                "auto_exposure_percentile must be in (0, 100], "
+                f"got {self.auto_exposure_percentile!r}"
+            )

@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import camera as cam
 from . import robot
-from .config import DOF_NAMES, RigConfig, scene_defaults
+from .config import AUTO_EXPOSURE_LIMITS, DOF_NAMES, RigConfig, scene_defaults
 from .frames import matrix_from_pose, pose_from_matrix, rot_z, xyzw_to_wxyz
 from .scenes import SceneBuild, build_scene
 
@@ -124,6 +124,7 @@ class World:
         self.turntable_speed_rad_s = 0.0
         self.time = 0.0
         self._frame = 0  # window() calls, for temporal_noise
+        self._last_exposure = float(c.exposure)  # of the last window()
         self._apply_object()  # place bodies attached to the object (turntable mark)
         j0 = robot.ik(self._pose_des)
         self._ctrl = robot.JointController.at(j0)
@@ -505,7 +506,8 @@ class World:
         if self.config.temporal_noise:
             self._frame += 1
             state = np.append(state, self._frame * 1e-9)
-        return np.random.default_rng([self.config.seed, 1234, *_seed_ints(state)])
+        seed = self.config.seed if self.config.noise_seed is None else self.config.noise_seed
+        return np.random.default_rng([seed, 1234, *_seed_ints(state)])
 
     @_locked
     def window(self) -> NDArray[np.uint8]:
@@ -514,7 +516,24 @@ class World:
         Deterministic: the same joints, turntable angle and seed give the same image.
         """
         self._check_thread()
-        return cam.sensor_image(self._window_radiance(), gain=self.config.gain, rng=self._rng())
+        c = self.config
+        radiance = self._window_radiance()
+        exposure = c.exposure
+        if c.auto_exposure:
+            # meter the pre-noise signal of this very frame, like a camera's AE (one shot)
+            exposure *= cam.auto_exposure(
+                radiance * c.gain,
+                target=c.auto_exposure_target,
+                percentile=c.auto_exposure_percentile,
+                limits=AUTO_EXPOSURE_LIMITS,
+            )
+        self._last_exposure = float(exposure)
+        return cam.sensor_image(radiance, gain=c.gain, exposure=exposure, rng=self._rng())
+
+    @property
+    def last_exposure(self) -> float:
+        """The exposure multiplier of the last :meth:`window` (``RigConfig.exposure`` before any)."""
+        return self._last_exposure
 
     @_locked
     def capture(self) -> Capture:
