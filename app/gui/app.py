@@ -1165,7 +1165,11 @@ class App:
             t0 = time.monotonic()
             if item is not None:
                 try:
-                    self._draw(item)
+                    # One frame's updates leave as one batch: viser wakes its event loop
+                    # (a self-pipe write and a thread switch under the GIL) once per
+                    # frame instead of once per changed handle (~13 a frame).
+                    with self.server.atomic():
+                        self._draw(item)
                 except Exception:
                     log.warning("drawing a frame failed", exc_info=True)
                 self.view_stats[0] += 1

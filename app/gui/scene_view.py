@@ -49,6 +49,68 @@ class ViewFrame:
     object_pose: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
 
+class _JointPoser:
+    """Pose the URDF's moving links directly: one message per joint that moved.
+
+    ``ViserUrdf.update_cfg`` recomputes every link through yourdfpy's scene
+    graph and writes position and orientation of every joint frame (fixed ones
+    too), about 5 ms of Python per frame holding the GIL that the control loop
+    needs. Here a revolute joint's frame gets ``wxyz = q_origin * exp(axis q)``
+    and a prismatic one's ``position = t_origin + R_origin axis q`` (URDF joint
+    semantics), only when the joint moved by more than ``tol``. The first call
+    goes through ``update_cfg``, which also places the fixed joints' frames.
+    """
+
+    def __init__(
+        self, robot: Any, joints: list[tuple[Any, str, NDArray[np.float64], NDArray[np.float64]]]
+    ) -> None:
+        import viser.transforms as tf
+
+        self._tf = tf
+        self._robot = robot
+        # (frame handle, type, T_parent_joint origin (4, 4), unit axis (3,)) per actuated joint
+        self._joints = joints
+        self._last: NDArray[np.float64] | None = None
+
+    @classmethod
+    def of(cls, robot: Any, model: Any) -> _JointPoser | None:
+        """The poser of a ``ViserUrdf`` built from ``model``; None if its internals differ
+        from viser 1.x's (then ``update_cfg`` is used)."""
+        frames = getattr(robot, "_joint_frames", None)
+        joints = getattr(robot, "_joint_map_values", None)
+        if frames is None or joints is None or len(frames) != len(joints):
+            return None
+        by_name = {j.name: (j, f) for j, f in zip(joints, frames, strict=True)}
+        out = []
+        for name in model.actuated_joint_names:
+            joint, frame = by_name[name]
+            if joint.type not in ("revolute", "continuous", "prismatic") or joint.mimic:
+                return None
+            origin = np.eye(4) if joint.origin is None else np.asarray(joint.origin, np.float64)
+            axis = np.asarray(joint.axis if joint.axis is not None else (1, 0, 0), np.float64)
+            out.append((frame, str(joint.type), origin, axis / np.linalg.norm(axis)))
+        return cls(robot, out)
+
+    def update(self, cfg: NDArray[np.float64], tol: float = 1e-6) -> None:
+        """Pose the links for joint positions ``cfg`` (actuated joints' order) [rad or m]."""
+        if self._last is None:
+            # The first time, every frame (the fixed joints' too) through viser's own path.
+            self._robot.update_cfg(cfg)
+            self._last = np.array(cfg, dtype=np.float64)
+            return
+        tf = self._tf
+        for i, (frame, kind, origin, axis) in enumerate(self._joints):
+            q = float(cfg[i])
+            if abs(q - float(self._last[i])) <= tol:
+                continue
+            if kind == "prismatic":
+                frame.position = origin[:3, 3] + origin[:3, :3] @ (axis * q)
+            else:
+                R = tf.SO3.from_matrix(origin[:3, :3]) @ tf.SO3.exp(axis * q)
+                frame.wxyz = R.wxyz
+        self._last = np.array(cfg, dtype=np.float64)
+
+
 def yaw_wxyz(theta: float) -> tuple[float, float, float, float]:
     """viser ``wxyz`` quaternion of a rotation by ``theta`` [rad] about +z."""
     return (float(np.cos(theta / 2)), 0.0, 0.0, float(np.sin(theta / 2)))
@@ -83,6 +145,7 @@ class SceneView:
         self._urdf_model = yourdfpy.URDF.load(str(urdf_path))
         self.robot = ViserUrdf(server, self._urdf_model, root_node_name="/rig/robot")
         self._joint_names = tuple(self.robot.get_actuated_joint_names())
+        self._poser = _JointPoser.of(self.robot, self._urdf_model)
         self.object_frame = scene.add_frame("/rig/object", show_axes=False)
         self._object_nodes: list[Any] = []
         self.turntable: Any = None
@@ -210,7 +273,10 @@ class SceneView:
         """Draw a rig state (see :class:`ViewFrame`)."""
         if frame.joints is not None:
             cfg = np.array([frame.joints.get(n, 0.0) for n in self._joint_names], dtype=np.float64)
-            self.robot.update_cfg(cfg)
+            if self._poser is not None:
+                self._poser.update(cfg)
+            else:
+                self.robot.update_cfg(cfg)
         if frame.tool_pose is not None and frame.hand_q is not None and frame.target_q is not None:
             # desired pose (world) = tool pose - hand displacement + desired-pose displacement
             d = np.asarray(frame.tool_pose) - np.asarray(frame.hand_q) + np.asarray(frame.target_q)
