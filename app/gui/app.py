@@ -256,7 +256,8 @@ class App:
         self._plot_dirty = threading.Event()
         self._drawing = threading.Event()
         self._status_seq = 0
-        self.view_stats: list[float] = [0, 0.0]  # frames drawn, seconds spent drawing (view thread)
+        # frames drawn, seconds spent drawing, CPU seconds of the view thread drawing them
+        self.view_stats: list[float] = [0, 0.0, 0.0]
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self.scene_view = SceneView(self.server, rig.URDF_PATH)
@@ -1163,6 +1164,7 @@ class App:
             self._drawing.set()
             item = self.slot.take()
             t0 = time.monotonic()
+            c0 = time.thread_time()
             if item is not None:
                 try:
                     # One frame's updates leave as one batch: viser wakes its event loop
@@ -1174,6 +1176,7 @@ class App:
                     log.warning("drawing a frame failed", exc_info=True)
                 self.view_stats[0] += 1
                 self.view_stats[1] += time.monotonic() - t0
+                self.view_stats[2] += time.thread_time() - c0
             self._drawing.clear()
             if t0 >= next_plot:
                 self._maybe_plot_tracking(force=False)

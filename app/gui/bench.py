@@ -1,37 +1,207 @@
-"""Loop rate of tracking with the viewer: no browser vs one browser connected.
+"""Loop rate of tracking with the viewer: no viewer, a non-rendering client, a browser.
 
-    python -m app.gui.bench [--grid 7] [--window 64] [--speed 1cm/s] [--duration 6] [--reps 2]
+    python -m app.gui.bench [--grid 7] [--window 64] [--speed 1cm/s] [--duration 6] [--reps 3]
 
 Learns a small socket model once, then runs the same tracking job (real-time
-pacing off, so the loop runs as fast as it can) alternately with no client
-and with one headless Chromium connected, and prints frames per wall-clock
-second of the whole loop (render + locate + control + the GUI's per-frame
-hand-off). The issue's target: one browser must not slow the loop by more
-than 10 %. The engine alone (``app.experiments.track`` without the GUI, as the
-CLI runs it) is shown for reference.
+pacing off, so the loop runs as fast as it can) under each condition below,
+the conditions interleaved within every repetition (order rotated), and
+prints the median loop rate (frames per wall-clock second of the whole loop:
+render + locate + control + the GUI's per-frame hand-off) with the
+slow-down against the matching no-viewer condition.
+
+==========================  =====================================================
+condition                   what runs
+==========================  =====================================================
+engine                      ``app.experiments.track`` without the GUI (as the CLI)
+gui                         the GUI's tracking job, nobody connected
+gui + ws client             plus :mod:`app.gui.wsclient` in its own process: it
+                            receives every message and renders nothing (the
+                            server's own cost of serving a viewer)
+gui + browser               plus a headless Chromium page (WebGL in software,
+                            SwiftShader, on the same cores)
+pinned gui                  the server process on core A only, nobody connected
+pinned gui + browser        server on core A, Chromium on core B (``taskset``):
+                            the browser's rendering no longer takes the loop's
+                            core, as when the user's browser runs on another
+                            machine
+==========================  =====================================================
+
+The issue's target: one browser must not slow the loop by more than 10 %.
+Also printed per condition: the loop thread's CPU per frame, the whole server
+process's CPU per frame (all its threads: loop, view, viser's event loop) and
+the view thread's CPU per drawn frame.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from .browser import CHROMIUM_ARGS, find_chromium, free_port
 
+__all__ = ["CONDITIONS", "Run", "main"]
 
-def _track_once(app: Any) -> tuple[float, int, float]:
+#: The conditions in table order, and the no-viewer condition each is compared with.
+CONDITIONS: dict[str, str | None] = {
+    "engine": None,
+    "gui": "gui",
+    "gui + ws client": "gui",
+    "gui + browser": "gui",
+    "pinned gui": "pinned gui",
+    "pinned gui + browser": "pinned gui",
+}
+
+
+@dataclass(frozen=True)
+class Run:
+    """One tracking run under one condition.
+
+    Attributes
+    ----------
+    hz : float
+        Loop frames per wall-clock second (first to last frame).
+    frames : int
+        Loop frames.
+    loop_cpu_ms : float
+        CPU of the loop thread per frame [ms].
+    proc_cpu_ms : float
+        CPU of the whole server process per frame [ms] (all threads).
+    view_cpu_ms : float
+        CPU of the view thread per drawn frame [ms] (NaN if none drawn).
+    drawn : int
+        Frames the viewer drew during the run.
+    """
+
+    hz: float
+    frames: int
+    loop_cpu_ms: float
+    proc_cpu_ms: float
+    view_cpu_ms: float
+    drawn: int
+
+
+def _all_threads_affinity(cpus: set[int]) -> None:
+    """Set the CPU affinity of every thread of this process (new threads inherit it)."""
+    for tid in os.listdir("/proc/self/task"):
+        with contextlib.suppress(ProcessLookupError):
+            os.sched_setaffinity(int(tid), cpus)
+
+
+@contextlib.contextmanager
+def _pinned(cpus: set[int] | None) -> Iterator[None]:
+    if cpus is None:
+        yield
+        return
+    before = os.sched_getaffinity(0)
+    _all_threads_affinity(cpus)
+    try:
+        yield
+    finally:
+        _all_threads_affinity(before)
+
+
+def _gui_run(app: Any) -> Run:
+    d0, _, v0 = app.view_stats
+    p0 = time.process_time()
     assert app.on_start_tracking(), "tracking did not start"
     assert app.wait_idle(600)
+    cpu = time.process_time() - p0
     if app.state.errors:
         raise RuntimeError(app.state.errors[-1])
-    return app.loop_rate.mean_hz, app.loop_rate.n, app.loop_rate.cpu_ms_per_frame
+    r = app.loop_rate
+    drawn = int(app.view_stats[0] - d0)
+    view = 1e3 * (app.view_stats[2] - v0) / drawn if drawn else float("nan")
+    return Run(r.mean_hz, r.n, r.cpu_ms_per_frame, 1e3 * cpu / max(1, r.n), view, drawn)
+
+
+def _engine_run(app: Any) -> Run:
+    from app.experiments.track import track
+
+    ticks: list[float] = []
+    cpus: list[float] = []
+
+    def on_step(_s: Any) -> None:
+        ticks.append(time.perf_counter())
+        cpus.append(time.thread_time())
+
+    p0 = time.process_time()
+    track(app.state.loaded, app.last_track_config, on_step=on_step)
+    cpu = time.process_time() - p0
+    n = len(ticks)
+    return Run(
+        (n - 1) / (ticks[-1] - ticks[0]),
+        n,
+        1e3 * (cpus[-1] - cpus[0]) / (n - 1),
+        1e3 * cpu / n,
+        float("nan"),
+        0,
+    )
+
+
+def _wait_clients(app: Any, n: int, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while len(app.server.get_clients()) != n:
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"expected {n} connected viewer(s), have {len(app.server.get_clients())}")
+        time.sleep(0.05)
+
+
+def _with_page(app: Any, browser: Any) -> Run:
+    page = browser.new_page(viewport={"width": 1100, "height": 700})
+    try:
+        page.goto(f"http://127.0.0.1:{app.port}/")
+        _wait_clients(app, 1)
+        page.get_by_text("Connected", exact=True).first.wait_for(timeout=60_000)
+        time.sleep(1.0)  # let the page finish loading the scene
+        return _gui_run(app)
+    finally:
+        page.close()
+        _wait_clients(app, 0, 20.0)
+
+
+def _with_ws_client(app: Any) -> Run:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "app.gui.wsclient", f"ws://127.0.0.1:{app.port}"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline().strip()
+        if line != "connected":
+            raise RuntimeError(f"the websocket client did not connect: {line!r}")
+        _wait_clients(app, 1)
+        time.sleep(1.0)  # the backlog (scene, GUI) is sent first
+        return _gui_run(app)
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=20)
+        _wait_clients(app, 0, 20.0)
+
+
+def _pinned_chromium(exe: str, core: int, folder: Path) -> str:
+    """A launcher script that runs Chromium (and all its processes) on ``core`` only."""
+    script = folder / "chromium-pinned"
+    script.write_text(f'#!/bin/sh\nexec taskset -c {core} "{exe}" "$@"\n')
+    script.chmod(0o755)
+    return str(script)
+
+
+def _fmt(v: float, spec: str = ".1f") -> str:
+    return "–" if v != v else format(v, spec)
 
 
 def main(argv: list[str] | None = None) -> int:
-
     from app.experiments.units import parse_speed_m_s
 
     from .app import App, GuiOptions
@@ -44,12 +214,40 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dims", type=int, default=8)
     ap.add_argument("--speed", default="1cm/s")
     ap.add_argument("--duration", type=float, default=6.0, help="simulated seconds per run")
-    ap.add_argument("--reps", type=int, default=2)
+    ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--view-hz", type=float, default=15.0, help="most viewer updates per second")
+    ap.add_argument(
+        "--cores",
+        default="0:1",
+        help="SERVER:BROWSER cores of the pinned conditions (default 0:1)",
+    )
+    ap.add_argument(
+        "--only",
+        default=None,
+        help="comma-separated subset of the conditions (default: all)",
+    )
     args = ap.parse_args(argv)
-    speed = parse_speed_m_s(args.speed)
+    try:
+        speed = parse_speed_m_s(args.speed)
+        core_server, core_browser = (int(c) for c in args.cores.split(":"))
+    except ValueError as exc:
+        print(f"bad option: {exc}", file=sys.stderr)
+        return 2
+    conditions = list(CONDITIONS)
+    if args.only is not None:
+        conditions = [c.strip() for c in args.only.split(",")]
+        bad = [c for c in conditions if c not in CONDITIONS]
+        if bad:
+            print(f"unknown condition(s) {bad}; choose from {list(CONDITIONS)}", file=sys.stderr)
+            return 2
+    available = os.sched_getaffinity(0)
+    if not {core_server, core_browser} <= available or core_server == core_browser:
+        dropped = [c for c in conditions if c.startswith("pinned")]
+        conditions = [c for c in conditions if not c.startswith("pinned")]
+        if dropped:
+            print(f"pinned conditions skipped: cores {args.cores} not two of {sorted(available)}")
     exe = find_chromium()
-    if exe is None:
+    if exe is None and any("browser" in c for c in conditions):
         print(
             "no headless Chromium installed (apt-get install chromium-headless-shell)",
             file=sys.stderr,
@@ -61,7 +259,9 @@ def main(argv: list[str] | None = None) -> int:
         window_px=args.window,
         dims=args.dims,
         track_duration_s=args.duration,
+        view_hz=args.view_hz,
     )
+    runs: dict[str, list[Run]] = {c: [] for c in conditions}
     app = App(options, port=free_port())
     try:
         assert app.wait_idle(120)
@@ -71,80 +271,68 @@ def main(argv: list[str] | None = None) -> int:
             raise RuntimeError(app.state.errors[-1])
         app.speed_slider.value = speed * 100.0
         app.realtime_check.value = False
-        from app.experiments.track import track
-
-        loaded = app.state.loaded
-        engine: list[float] = []
-        cpu_none: list[float] = []
-        cpu_one: list[float] = []
-        drawn: list[tuple[int, float]] = []
-        none: list[float] = []
-        one: list[float] = []
-        frames = 0
+        _gui_run(app)  # warm-up (sets app.last_track_config for the engine condition)
         from playwright.sync_api import sync_playwright
 
-        with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
-            for _ in range(args.reps):
-                hz, n, cpu = _track_once(app)
-                none.append(hz)
-                cpu_none.append(cpu)
-                frames = n
-                page = browser.new_page(viewport={"width": 1100, "height": 700})
-                page.goto(f"http://127.0.0.1:{app.port}/")
-                deadline = time.monotonic() + 60
-                while not app.server.get_clients() and time.monotonic() < deadline:
-                    time.sleep(0.05)
-                page.get_by_text("Connected", exact=True).first.wait_for(timeout=60_000)
-                time.sleep(1.0)
-                d0, s0 = app.view_stats
-                hz, n, cpu = _track_once(app)
-                one.append(hz)
-                cpu_one.append(cpu)
-                drawn.append((int(app.view_stats[0] - d0), float(app.view_stats[1] - s0)))
-                page.close()
-                deadline = time.monotonic() + 10
-                while app.server.get_clients() and time.monotonic() < deadline:
-                    time.sleep(0.05)
-                # Reference: the engine alone with the same config, as the CLI runs it.
-                # Same metric as the GUI's: frames between the first and the last step.
-                ticks: list[float] = []
-                track(
-                    loaded,
-                    app.last_track_config,
-                    on_step=lambda _s, t=ticks: t.append(time.perf_counter()),
+        with sync_playwright() as pw, tempfile.TemporaryDirectory() as tmp:
+            browsers: dict[str, Any] = {}
+            if "gui + browser" in conditions:
+                browsers["free"] = pw.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+            if "pinned gui + browser" in conditions:
+                assert exe is not None
+                browsers["pinned"] = pw.chromium.launch(
+                    executable_path=_pinned_chromium(exe, core_browser, Path(tmp)),
+                    args=CHROMIUM_ARGS,
                 )
-                engine.append((len(ticks) - 1) / (ticks[-1] - ticks[0]))
-            browser.close()
+            actions = {
+                "engine": lambda: _engine_run(app),
+                "gui": lambda: _gui_run(app),
+                "gui + ws client": lambda: _with_ws_client(app),
+                "gui + browser": lambda: _with_page(app, browsers["free"]),
+                "pinned gui": lambda: _gui_run(app),
+                "pinned gui + browser": lambda: _with_page(app, browsers["pinned"]),
+            }
+            for rep in range(args.reps):
+                k = rep % len(conditions)
+                for cond in conditions[k:] + conditions[:k]:
+                    pin = {core_server} if cond.startswith("pinned") else None
+                    with _pinned(pin):
+                        runs[cond].append(actions[cond]())
+            for b in browsers.values():
+                b.close()
     finally:
         app.stop()
-    m_none, m_one = statistics.median(none), statistics.median(one)
+    frames = runs[conditions[0]][0].frames if conditions else 0
     print(
         f"tracking loop rate, socket {args.grid}^3 grid, {args.window} px window, {args.dims}-D, "
-        f"{args.speed}, {frames} frames per run, {args.reps} runs each (median; runs alternate)"
+        f"{args.speed}, {frames} frames per run, view_hz {args.view_hz:g}, {args.reps} runs each "
+        f"(median; conditions interleaved, order rotated); pinned: server on core "
+        f"{core_server}, browser on core {core_browser}"
     )
-    print(f"| {'condition':<34} | {'loop rate [Hz]':>14} | {'runs':<24} |")
-    print(f"|{'-' * 36}|{'-' * 16}|{'-' * 26}|")
-    for name, vals in (
-        ("engine alone (CLI, its own world)", engine),
-        ("GUI, no browser connected", none),
-        ("GUI, one browser connected", one),
-    ):
-        runs = ", ".join(f"{v:.1f}" for v in vals)
-        print(f"| {name:<34} | {statistics.median(vals):>14.1f} | {runs:<24} |")
-    n_drawn = sum(d for d, _ in drawn)
-    s_drawn = sum(t for _, t in drawn)
-    print(
-        f"viewer with a browser: {n_drawn} frames drawn in {len(drawn)} runs, "
-        f"{1e3 * s_drawn / max(1, n_drawn):.1f} ms each on the view thread (view_hz {args.view_hz:g})"
+    head = (
+        f"| {'condition':<22} | {'loop [Hz]':>9} | {'vs no viewer':>12} | {'runs [Hz]':<22} "
+        f"| {'loop CPU/frame':>14} | {'process CPU/frame':>17} | {'view CPU/drawn':>14} |"
     )
-    print(
-        f"loop-thread CPU per frame [ms]: no browser {statistics.median(cpu_none):.2f} "
-        f"({', '.join(f'{v:.2f}' for v in cpu_none)}), one browser {statistics.median(cpu_one):.2f} "
-        f"({', '.join(f'{v:.2f}' for v in cpu_one)})"
-    )
-    slow = 100.0 * (1.0 - m_one / m_none)
-    print(f"slow-down with one browser vs none: {slow:+.1f} % (target <= 10 %)")
+    print(head)
+    print("|" + "|".join("-" * (len(c)) for c in head.split("|")[1:-1]) + "|")
+    med = {c: statistics.median(r.hz for r in rs) for c, rs in runs.items() if rs}
+    for cond in conditions:
+        rs = runs[cond]
+        ref = CONDITIONS[cond]
+        vs = (
+            f"{100.0 * (med[cond] / med[ref] - 1.0):+.1f} %"
+            if ref is not None and ref != cond and ref in med
+            else ""
+        )
+        views = [r.view_cpu_ms for r in rs if r.view_cpu_ms == r.view_cpu_ms]
+        print(
+            f"| {cond:<22} | {med[cond]:>9.1f} | {vs:>12} | "
+            f"{', '.join(f'{r.hz:.1f}' for r in rs):<22} "
+            f"| {statistics.median(r.loop_cpu_ms for r in rs):>11.2f} ms "
+            f"| {statistics.median(r.proc_cpu_ms for r in rs):>14.2f} ms "
+            f"| {_fmt(statistics.median(views) if views else float('nan'), '.2f'):>11} ms |"
+        )
+    print("target: one browser slows the loop by at most 10 % (the 'vs no viewer' column)")
     return 0
 
 
