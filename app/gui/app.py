@@ -132,7 +132,12 @@ class GuiOptions:
     model_path : str
         Default file of "Save model" / "Load model".
     view_hz : float
-        Most viewer updates per second (frames in between are dropped).
+        Most viewer updates per second (frames in between are dropped): robot,
+        camera pose, object, projection marker, status line.
+    image_hz : float
+        Most image updates per second (live camera, normalised window,
+        reconstruction, the frustum's image), the viewer's heaviest elements;
+        a job's final frame always shows its images.
     track_duration_s : float
         Longest tracking run (simulated seconds) before it stops by itself.
     seed : int
@@ -147,6 +152,7 @@ class GuiOptions:
     workers: int | None = None
     model_path: str = "eigenservo-model.npz"
     view_hz: float = 15.0
+    image_hz: float = 7.5
     track_duration_s: float = 60.0
     seed: int = 0
 
@@ -253,6 +259,7 @@ class App:
         self._last_rgb: NDArray[np.uint8] | None = None
         self._last_item: LiveFrame | None = None
         self._last_box: tuple[float, float, float, float] | None = None
+        self._next_image = 0.0  # view thread: time.monotonic() of the next image update
         self._plot_dirty = threading.Event()
         self._drawing = threading.Event()
         self._status_seq = 0
@@ -1150,6 +1157,7 @@ class App:
         # A new tab sees the shared handles at once; images skipped while nobody
         # looked are drawn again from the last frame (unless a newer one waits).
         last = self._last_item
+        self._next_image = 0.0  # its images are due at once
         if last is not None and not self.slot.pending:
             self.slot.put(last)
 
@@ -1218,12 +1226,23 @@ class App:
             if item.status and item.status_seq == self._status_seq:
                 self.status_md.content = item.status
             return
-        self.scene_view.update(frame, live_image=live)
+        # Images (the heavy part: encoding, bytes on the wire) at most image_hz;
+        # a fresh full capture (a job's start or end) always.
+        now = time.monotonic()
+        images = item.rgb_fresh or now >= self._next_image
+        if images and live is not None:
+            self._next_image = now + 1.0 / max(0.5, self.options.image_hz)
+        self.scene_view.update(frame, live_image=live if images else None)
         if item.rgb_fresh and self._last_rgb is not None:
             self.camera_image.image = self._last_rgb
         if frame.window is not None:
             win = np.asarray(frame.window)
-            if not item.rgb_fresh and self._last_rgb is not None and self._last_box is not None:
+            if (
+                images
+                and not item.rgb_fresh
+                and self._last_rgb is not None
+                and self._last_box is not None
+            ):
                 # Between full captures: the live window pasted into the last full image.
                 rgb = self._last_rgb.copy()
                 u0, v0, w, h = (round(v) for v in self._last_box)
@@ -1237,17 +1256,19 @@ class App:
                     max(1, rgb.shape[1] // 256),
                 )
                 self.camera_image.image = rgb
-            norm = win.astype(np.float64)
-            energy = float(np.linalg.norm(norm))
-            if energy > 0:
-                norm = norm / energy  # eq. (3): unit energy
-            self.window_image.image = _to_u8(norm)
+            if images:
+                norm = win.astype(np.float64)
+                energy = float(np.linalg.norm(norm))
+                if energy > 0:
+                    norm = norm / energy  # eq. (3): unit energy
+                self.window_image.image = _to_u8(norm)
             if item.model is not None:
                 try:
                     # one projection (eq. 14) serves the marker and the reconstruction,
                     # which is shown min-max scaled, so its brightness scale does not matter
                     f = item.model.project(win)
-                    self.recon_image.image = _to_u8(item.model.reconstruct(f))
+                    if images:
+                        self.recon_image.image = _to_u8(item.model.reconstruct(f))
                     self.scene_view.set_projection(f)
                 except Exception:
                     log.debug("projection of a frame failed", exc_info=True)

@@ -216,6 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=6.0, help="simulated seconds per run")
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--view-hz", type=float, default=15.0, help="most viewer updates per second")
+    ap.add_argument("--image-hz", type=float, default=7.5, help="most image updates per second")
     ap.add_argument(
         "--cores",
         default="0:1",
@@ -260,6 +261,7 @@ def main(argv: list[str] | None = None) -> int:
         dims=args.dims,
         track_duration_s=args.duration,
         view_hz=args.view_hz,
+        image_hz=args.image_hz,
     )
     runs: dict[str, list[Run]] = {c: [] for c in conditions}
     app = App(options, port=free_port())
@@ -305,7 +307,8 @@ def main(argv: list[str] | None = None) -> int:
     frames = runs[conditions[0]][0].frames if conditions else 0
     print(
         f"tracking loop rate, socket {args.grid}^3 grid, {args.window} px window, {args.dims}-D, "
-        f"{args.speed}, {frames} frames per run, view_hz {args.view_hz:g}, {args.reps} runs each "
+        f"{args.speed}, {frames} frames per run, view_hz {args.view_hz:g}, image_hz "
+        f"{args.image_hz:g}, {args.reps} runs each "
         f"(median; conditions interleaved, order rotated); pinned: server on core "
         f"{core_server}, browser on core {core_browser}"
     )
