@@ -118,6 +118,7 @@ def auto_exposure(
     target: float,
     percentile: float,
     limits: tuple[float, float],
+    step_ev: float = 0.0,
 ) -> float:
     """The exposure multiplier that puts a high percentile of ``signal`` at ``target``.
 
@@ -125,7 +126,10 @@ def auto_exposure(
     ``e = target / P(signal)``, clamped to ``limits``, where ``P`` is the
     ``percentile``-th percentile of the pre-noise signal (radiance times
     illumination gain, full scale 1).  Metering a high percentile rather than
-    the mean keeps the bright parts of the window below saturation.
+    the mean keeps the bright parts of the window below saturation.  With
+    ``step_ev > 0`` the exposure is rounded to the camera's steps of ``step_ev``
+    stops (powers of 2; 1/3 EV is common), so the metered percentile lands
+    within a factor 2^(step_ev / 2) of ``target``.
 
     Parameters
     ----------
@@ -133,6 +137,7 @@ def auto_exposure(
     target : grey level (fraction of full scale, 0 < target <= 1) for the percentile.
     percentile : in (0, 100].
     limits : (lowest, highest) exposure multiplier the camera can set.
+    step_ev : exposure step [stops]; 0 = continuous.
 
     Returns
     -------
@@ -142,7 +147,10 @@ def auto_exposure(
     lo, hi = limits
     if not np.isfinite(level) or level <= target / hi:
         return float(hi)  # dark (or empty) window: the longest exposure
-    return float(min(max(target / level, lo), hi))
+    e = target / level
+    if step_ev > 0:
+        e = 2.0 ** (round(np.log2(e) / step_ev) * step_ev)
+    return float(min(max(e, lo), hi))
 
 
 def sensor_image(

@@ -96,6 +96,8 @@ class RigConfig:
         (a function of the frame), so equal configs still give equal images.
     auto_exposure_target : metered grey level, fraction of full scale in (0, 1].
     auto_exposure_percentile : metered percentile of the window, in (0, 100].
+    auto_exposure_step_ev : the camera's exposure step [stops] (1/3 EV, as common
+        cameras; 0 = continuous).  Metered levels land within 2^(step/2) of the target.
     ambient : ambient light coefficient (the hand light dominates).
     falloff : inverse-square brightness fall-off of the hand light across the image.
     mesh_path, texture_path : user object (any mesh trimesh reads) and optional image.
@@ -130,6 +132,7 @@ class RigConfig:
     auto_exposure: bool = False
     auto_exposure_target: float = 0.7
     auto_exposure_percentile: float = 99.0
+    auto_exposure_step_ev: float = 1.0 / 3.0
     noise_seed: int | None = None
 
     def __post_init__(self) -> None:
@@ -179,6 +182,12 @@ class RigConfig:
         if not (np.isfinite(self.auto_exposure_target) and 0.0 < self.auto_exposure_target <= 1.0):
             raise ValueError(
                 f"auto_exposure_target must be in (0, 1], got {self.auto_exposure_target!r}"
+            )
+        if not (
+            np.isfinite(self.auto_exposure_step_ev) and 0.0 <= self.auto_exposure_step_ev <= 2.0
+        ):
+            raise ValueError(
+                f"auto_exposure_step_ev must be in [0, 2] stops, got {self.auto_exposure_step_ev!r}"
             )
         if not (
             np.isfinite(self.auto_exposure_percentile)

@@ -526,6 +526,7 @@ class World:
                 target=c.auto_exposure_target,
                 percentile=c.auto_exposure_percentile,
                 limits=AUTO_EXPOSURE_LIMITS,
+                step_ev=c.auto_exposure_step_ev,
             )
         self._last_exposure = float(exposure)
         return cam.sensor_image(radiance, gain=c.gain, exposure=exposure, rng=self._rng())

@@ -143,6 +143,90 @@ def test_noise_is_seeded():
     assert 0.3 < resid.std() < 4.0
 
 
+def test_noise_seed_changes_the_noise_not_the_object():
+    q = np.array([0.003, -0.002, 0.0, 0.0])
+    imgs = {}
+    for key, kw in {
+        "clean": {"noise": False},
+        "default": {},
+        "same": {"noise_seed": 0},
+        "other": {"noise_seed": 5},
+    }.items():
+        with rig.World(rig.RigConfig(scene="pcb", window_px=64, **kw)) as w:
+            w.move_to(q, teleport=True)
+            imgs[key] = w.window().astype(float)
+    # None keeps the old behaviour: the noise is seeded by ``seed``, bit for bit
+    assert np.array_equal(imgs["default"], imgs["same"])
+    # another noise seed: different noise of the same size on the same object
+    assert not np.array_equal(imgs["default"], imgs["other"])
+    r_default = imgs["default"] - imgs["clean"]
+    r_other = imgs["other"] - imgs["clean"]
+    assert 0.3 < r_other.std() < 4.0 and abs(r_other.mean()) < 0.3
+    assert abs(np.corrcoef(r_default.ravel(), r_other.ravel())[0, 1]) < 0.1
+
+
+def test_auto_exposure_metering_unit():
+    from rig.camera import auto_exposure
+
+    sig = np.linspace(0.0, 0.5, 10001).reshape(1, -1)  # 99th percentile 0.495
+    lim = rig.AUTO_EXPOSURE_LIMITS
+    e = auto_exposure(sig, target=0.7, percentile=99.0, limits=lim)
+    assert e == pytest.approx(0.7 / 0.495, rel=1e-9)
+    e3 = auto_exposure(sig, target=0.7, percentile=99.0, limits=lim, step_ev=1 / 3)
+    assert np.log2(e3) * 3 == pytest.approx(round(np.log2(e3) * 3), abs=1e-9)  # on a step
+    assert abs(np.log2(e3 / e)) <= 1 / 6 + 1e-12
+    # a dark (or black) window gets the longest exposure; a blinding one the shortest
+    assert auto_exposure(np.zeros((4, 4)), target=0.7, percentile=99.0, limits=lim) == lim[1]
+    assert auto_exposure(np.full((4, 4), 1e3), target=0.7, percentile=99.0, limits=lim) == lim[0]
+
+
+def test_exposure_multiplies_the_signal_like_gain():
+    with rig.World(rig.RigConfig(scene="hole-slot", noise=False, exposure=0.5)) as w:
+        a = w.window()
+        assert w.last_exposure == 0.5
+    with rig.World(rig.RigConfig(scene="hole-slot", noise=False, gain=0.5)) as w:
+        b = w.window()
+    assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("step", [0.0, 1 / 3])
+def test_auto_exposure_meters_each_frame_and_undoes_the_gain(step):
+    """Gain x0.25 .. x4 with auto-exposure: the 99th percentile lands at the target, no clipping."""
+    target, q = 0.7, np.array([0.002, 0.004, 0.0, 0.0])
+    tol = 2.0 ** (step / 2) if step else 1.0
+    exposures = {}
+    for gain in (0.25, 1.0, 4.0):
+        cfg = rig.RigConfig(
+            scene="hole-slot",
+            window_px=64,
+            noise=False,
+            gain=gain,
+            auto_exposure=True,
+            auto_exposure_target=target,
+            auto_exposure_step_ev=step,
+        )
+        with rig.World(cfg) as w:
+            w.move_to(q, teleport=True)
+            img = w.window().astype(float)
+            exposures[gain] = w.last_exposure
+        p99 = np.percentile(img, 99) / 255.0
+        assert target / tol - 2 / 255 <= p99 <= target * tol + 2 / 255, (gain, p99)
+        assert img.max() < 255  # headroom: nothing saturates
+    # the metered exposure follows 1 / gain (to within one step)
+    ratio = exposures[0.25] / exposures[4.0]
+    assert ratio == pytest.approx(16.0, rel=(2.0**step - 1) + 1e-9)
+
+
+def test_auto_exposure_is_deterministic_with_noise():
+    cfg = rig.RigConfig(scene="pcb", window_px=64, auto_exposure=True, gain=3.0)
+    imgs = []
+    for _ in range(2):
+        with rig.World(cfg) as w:
+            imgs.append(w.window())
+    assert np.array_equal(imgs[0], imgs[1])
+    assert imgs[0].max() < 255
+
+
 # ---------------------------------------------------------------- kinematics
 def test_ik_fk_round_trip_over_the_workspace():
     rng = np.random.default_rng(0)
@@ -355,6 +439,21 @@ def test_config_validation():
         rig.RigConfig(scene="mesh")
     with pytest.raises(ValueError, match="unknown scene"):
         rig.scene_defaults("moon")
+    for kw, msg in [
+        ({"exposure": 0.0}, "exposure"),
+        ({"exposure": float("nan")}, "exposure"),
+        ({"exposure": 100.0}, "exposure"),
+        ({"auto_exposure_target": 0.0}, "auto_exposure_target"),
+        ({"auto_exposure_target": 1.5}, "auto_exposure_target"),
+        ({"auto_exposure_percentile": 0.0}, "auto_exposure_percentile"),
+        ({"auto_exposure_step_ev": -0.1}, "auto_exposure_step_ev"),
+        ({"auto_exposure": "yes"}, "auto_exposure"),
+        ({"noise_seed": -1}, "noise_seed"),
+        ({"noise_seed": 1.5}, "noise_seed"),
+        ({"noise_seed": True}, "noise_seed"),
+    ]:
+        with pytest.raises(ValueError, match=msg):
+            rig.RigConfig(**kw)  # type: ignore[arg-type]
 
 
 def test_scene_defaults_are_the_papers():
