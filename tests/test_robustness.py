@@ -51,6 +51,7 @@ def test_out_of_range_displacements_are_1_2_to_3_times_the_range():
     [
         ({"scenes": ("nowhere",)}, "unknown scene"),
         ({"scenes": ()}, "at least one"),
+        ({"appearance_scenes": ("moon",)}, "unknown appearance scene"),
         ({"parts": ("speed",)}, "unknown part"),
         ({"n_calibrate": 3}, "n_calibrate"),
         ({"n_in": 0}, "n_in"),
@@ -92,14 +93,26 @@ def test_format_tables_renders_a_result():
                     "held_out_d": {"median": 0.02, "max": 0.04},
                 },
                 "detection": {"calibrated": det_row},
-                "appearance": {"nominal": {"plain": row, "robust": row}},
+                "appearance": {
+                    "nominal": {"plain": row, "robust": row, "reference": "nominal"},
+                    "highpass 16 px: ambient 0.3": {
+                        "plain": {**row, "ratio_to_nominal": 0.5},
+                        "reference": "highpass 16 px: nominal",
+                        "clipped_fraction": 0.25,
+                    },
+                },
                 "locate_ms": {"plain": 0.5, "robust": 20.0},
             }
         }
     }
     text = bench.format_tables(result)
     assert "| calibrated | 0/10 | 5/5 | 100.0% | 0.0% | met |" in text
-    assert "| nominal | 0.100 | 0.200 | 1.00 | 0/2 |" in text
+    assert "| nominal | - | 0.100 | 0.200 | 1.00 | 0/2 | 0.100 |" in text
+    # a row without the robust projection, relative to another row, with its clipped share
+    assert (
+        "| highpass 16 px: ambient 0.3 | 25.0% | 0.100 | 0.200 | 0.50 | 0/2 | - | - | - | - "
+        "| highpass 16 px: nominal |" in text
+    )
 
 
 @pytest.mark.slow

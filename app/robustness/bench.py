@@ -51,9 +51,14 @@ import numpy as np
 
 from app.experiments.runs import write_json_atomic
 
-BENCH_SCENES = ("pcb", "hole-slot")
+BENCH_SCENES = ("pcb", "hole-slot", "socket")
+APPEARANCE_SCENES = ("pcb", "hole-slot")
 PARTS = ("detection", "appearance")
 GAINS = (0.25, 0.5, 2.0, 4.0)
+# with auto-exposure also gains between the camera's 1/3-EV steps (powers of 2 are on them)
+AUTO_GAINS = (0.25, 0.3, 0.5, 0.7, 1.5, 2.0, 3.0, 4.0)
+EXPOSURES = (0.5, 2.0)
+HIGHPASS_SIGMAS = (4.0, 16.0, 32.0)
 NOISE_SIGMAS = (1.0, 2.0, 4.0, 8.0)
 AMBIENTS = (0.3, 0.5)
 LIGHT_TILT_DEG = 10.0
@@ -68,6 +73,8 @@ class RobustnessBenchConfig:
     ----------
     scenes : scene names (``rig.SCENES``).
     parts : subset of ("detection", "appearance").
+    appearance_scenes : the scenes of ``scenes`` that also get the appearance part
+        (the issue asks for pcb and hole-slot; detection runs on every scene).
     n_calibrate : held-out in-range images for the threshold (>= 10).
     n_in : in-range test images (false alarms, and the nominal error).
     n_out : images 1.2x-3x outside the learned range.
@@ -82,6 +89,7 @@ class RobustnessBenchConfig:
 
     scenes: tuple[str, ...] = BENCH_SCENES
     parts: tuple[str, ...] = PARTS
+    appearance_scenes: tuple[str, ...] = APPEARANCE_SCENES
     n_calibrate: int = 60
     n_in: int = 200
     n_out: int = 100
@@ -101,6 +109,11 @@ class RobustnessBenchConfig:
                 raise ValueError(f"unknown scene {s!r}; choose from {', '.join(rig.SCENES)}")
         if not self.scenes:
             raise ValueError("give at least one scene")
+        for s in self.appearance_scenes:
+            if s not in rig.SCENES:
+                raise ValueError(
+                    f"unknown appearance scene {s!r}; choose from {', '.join(rig.SCENES)}"
+                )
         for part in self.parts:
             if part not in PARTS:
                 raise ValueError(f"unknown part {part!r}; choose from {', '.join(PARTS)}")
@@ -148,16 +161,27 @@ def _render(rcfg: Any, qs_full: np.ndarray, workers: int | None) -> np.ndarray:
     return np.asarray(rig.acquire(rcfg, qs_full, workers=workers))
 
 
-def _learn(scene: str, cfg: RobustnessBenchConfig, log: Any) -> tuple[Any, Any, float]:
-    """Learn a scene's model (paper defaults) through the experiments engine, images cached."""
+def _learn(
+    scene: str, cfg: RobustnessBenchConfig, log: Any, rig_overrides: dict[str, Any] | None = None
+) -> tuple[Any, Any, float, np.ndarray]:
+    """Learn a scene's model (paper defaults) through the experiments engine, images cached.
+
+    ``rig_overrides`` (``RigConfig`` fields, e.g. ``auto_exposure``) change the rig the
+    learning images are taken with; without them this is ``eigenservo learn``.
+    Returns (model, learn config, seconds, learning images).
+    """
+    import rig
     from app import experiments as ex
+    from app.experiments.learn import grid_points, rig_config, to_full_q
 
     lcfg = ex.learn_config_for_scene(scene, workers=cfg.workers)
+    overrides = dict(rig_overrides or {})
+    rcfg = dataclasses.replace(rig_config(lcfg), **overrides)
     t0 = time.perf_counter()
     images = None
     path = None
     if cfg.cache:
-        key = json.dumps(ex.config_to_dict(lcfg), sort_keys=True, default=str)
+        key = json.dumps([ex.config_to_dict(lcfg), asdict(rcfg)], sort_keys=True, default=str)
         digest = hashlib.sha256(key.encode()).hexdigest()[:16]
         path = Path(cfg.cache) / f"{scene}-{digest}.npy"
         if path.exists():
@@ -172,15 +196,20 @@ def _learn(scene: str, cfg: RobustnessBenchConfig, log: Any) -> tuple[Any, Any, 
             ):
                 images = None
     if images is None:
-        log(f"  {scene}: acquiring {lcfg.n_images} learning images ...")
-        images = ex.acquire_images(lcfg)
+        what = ", ".join(f"{k}={v}" for k, v in overrides.items()) or "engine defaults"
+        log(f"  {scene}: acquiring {lcfg.n_images} learning images ({what}) ...")
+        if overrides:
+            qs = to_full_q(grid_points(lcfg), tuple(lcfg.dofs))
+            images = np.asarray(rig.acquire(rcfg, qs, workers=cfg.workers))
+        else:
+            images = ex.acquire_images(lcfg)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(".tmp.npy")
             np.save(tmp, images, allow_pickle=False)
             tmp.replace(path)
     res = ex.fit_images(lcfg, images)
-    return res.model, lcfg, time.perf_counter() - t0
+    return res.model, lcfg, time.perf_counter() - t0, images
 
 
 def _errors(
@@ -233,10 +262,8 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
     import rig
     from app.experiments.learn import rig_config, to_full_q
 
-    from .perturb import add_noise, occlude
-
     rng = np.random.default_rng([cfg.seed, sum(map(ord, scene))])
-    model0, lcfg, learn_s = _learn(scene, cfg, log)
+    model0, lcfg, learn_s, learn_images = _learn(scene, cfg, log)
     dofs = tuple(lcfg.dofs)
     half = np.asarray(lcfg.half_range)
     rcfg = rig_config(lcfg)
@@ -321,62 +348,187 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
             det[name] = row
         out["detection"] = det
 
-    if "appearance" in cfg.parts:
-        n = cfg.n_appearance
-        qa, nominal = q_in[:n], img_in[:n]
-        qa_full = to_full_q(qa, dofs)
-        conditions: dict[str, np.ndarray] = {"nominal": nominal}
-        for g in GAINS:
-            conditions[f"gain x{g:g}"] = _render(
-                dataclasses.replace(rcfg, gain=g), qa_full, cfg.workers
+    if "appearance" in cfg.parts and scene in cfg.appearance_scenes:
+        out.update(
+            _appearance(
+                scene,
+                cfg,
+                log,
+                model0,
+                model,
+                model_r,
+                lcfg,
+                learn_images,
+                q_in,
+                img_in,
+                img_cal,
+                others,
+                rng,
             )
-        nrng = np.random.default_rng([cfg.seed, 99])
-        for sg in NOISE_SIGMAS:
-            conditions[f"noise +{sg:g} grey"] = np.asarray(
-                [add_noise(im, sg, nrng) for im in nominal]
-            )
-        with rig.World(rcfg) as w:
-            default_ambient = w.ambient
-        out["default_ambient"] = default_ambient
-        for amb in AMBIENTS:
-            conditions[f"ambient {amb:g} (default {default_ambient:g})"] = _render(
-                dataclasses.replace(rcfg, ambient=amb), qa_full, cfg.workers
-            )
-        conditions[f"light tilted {LIGHT_TILT_DEG:g} deg"] = _render(
-            dataclasses.replace(rcfg, light_tilt_deg=LIGHT_TILT_DEG), qa_full, cfg.workers
         )
-        # foreign patches: cut from another scene's window at the same place
-        src = np.concatenate(list(others.values()))
-        orng = np.random.default_rng([cfg.seed, 7])
-        for frac in OCCLUSIONS:
-            conditions[f"occlusion {frac:.0%}"] = np.asarray(
-                [occlude(im, src[orng.integers(len(src))], frac, orng)[0] for im in nominal]
-            )
-        rows: dict[str, Any] = {}
-        for name, imgs in conditions.items():
-            rows[name] = {
-                "plain": _errors(model, dofs, qa, imgs, robust=False),
-                "robust": _errors(model_r, dofs, qa, imgs, robust=True),
-            }
-        for kind in ("plain", "robust"):
-            nom = rows["nominal"][kind]["translation_mm"]["mean"]
-            for r in rows.values():
-                r[kind]["ratio_to_nominal"] = (
-                    r[kind]["translation_mm"]["mean"] / nom if nom > 0 else math.nan
-                )
-        # locate time on the nominal windows, best of 3 passes (the machine is shared)
-        timing = {}
-        for kind, fn in (("plain", model.locate), ("robust", model_r.locate_robust)):
-            best = math.inf
-            for _ in range(3):
-                t0 = time.perf_counter()
-                for im in nominal:
-                    fn(im)
-                best = min(best, (time.perf_counter() - t0) / len(nominal))
-            timing[kind] = best * 1e3
-        out["locate_ms"] = timing
-        out["appearance"] = rows
     return out
+
+
+# --------------------------------------------------------------------------- appearance
+def _calibrated(model0: Any, img_cal: np.ndarray, margin: float, robust: bool) -> Any:
+    """``model0`` with its threshold calibrated on held-out in-range images."""
+    import eigenspace
+
+    cal = eigenspace.calibrate_threshold_from_images(model0, img_cal, margin=margin, robust=robust)
+    return model0.replace(threshold=cal.threshold)
+
+
+def _appearance(
+    scene: str,
+    cfg: RobustnessBenchConfig,
+    log: Any,
+    model0: Any,
+    model: Any,
+    model_r: Any,
+    lcfg: Any,
+    learn_images: np.ndarray,
+    q_in: np.ndarray,
+    img_in: np.ndarray,
+    img_cal: np.ndarray,
+    others: dict[str, np.ndarray],
+    rng: np.random.Generator,
+) -> dict[str, Any]:
+    """The appearance part of one scene: locate error per condition, ordinary and robust.
+
+    Models (each with thresholds calibrated on held-out images of its own rig):
+    ``main`` the engine's (learned as ``eigenservo learn`` does; its exposure mode is
+    ``rig.RigConfig``'s default), the other exposure mode (fixed exposure or
+    auto-exposure, learned again), and the main images fitted with a high-pass
+    prefilter of each :data:`HIGHPASS_SIGMAS` (``LearnConfig.prefilter="highpass"``).
+    Every row's ``reference`` names the row its ``ratio_to_nominal`` divides by.
+    """
+    import rig
+    from app import experiments as ex
+    from app.experiments.learn import rig_config, to_full_q
+
+    from .perturb import add_noise, occlude
+
+    del rng  # the appearance part draws from its own streams (below)
+    dofs = tuple(lcfg.dofs)
+    n = cfg.n_appearance
+    qa, nominal = q_in[:n], img_in[:n]
+    qa_full = to_full_q(qa, dofs)
+    q_cal_full = None
+    rcfg = rig_config(lcfg)
+    main_mode = "auto" if rcfg.auto_exposure else "fixed"
+    other_mode = "fixed" if main_mode == "auto" else "auto"
+
+    def render(**changes: Any) -> np.ndarray:
+        return _render(dataclasses.replace(rcfg, **changes), qa_full, cfg.workers)
+
+    # models: name -> (plain model, robust model or None)
+    models: dict[str, tuple[Any, Any]] = {"main": (model, model_r)}
+    # the other exposure mode: learned again, calibrated on its own held-out renders
+    log(f"  {scene}: learning with {other_mode} exposure ...")
+    other_overrides: dict[str, Any] = {"auto_exposure": other_mode == "auto"}
+    m_other0, _, _, _ = _learn(scene, cfg, log, other_overrides)
+    cal_rng = np.random.default_rng([cfg.seed, sum(map(ord, scene)), 1])
+    q_cal_full = to_full_q(in_range_q(np.asarray(lcfg.half_range), len(img_cal), cal_rng), dofs)
+    img_cal_other = _render(dataclasses.replace(rcfg, **other_overrides), q_cal_full, cfg.workers)
+    models[other_mode] = (
+        _calibrated(m_other0, img_cal_other, cfg.margin, False),
+        _calibrated(m_other0, img_cal_other, cfg.margin, True),
+    )
+    models[main_mode] = models["main"]
+    # high-pass prefiltered models (same learning images; plain locate only)
+    for sg in HIGHPASS_SIGMAS:
+        hp_cfg = dataclasses.replace(lcfg, prefilter="highpass", prefilter_sigma_px=sg)
+        hp0 = ex.fit_images(hp_cfg, learn_images).model
+        models[f"highpass {sg:g} px"] = (_calibrated(hp0, img_cal, cfg.margin, False), None)
+
+    # conditions: name -> (model key, images, reference row)
+    cond: dict[str, tuple[str, np.ndarray, str]] = {}
+    cond["nominal"] = ("main", nominal, "nominal")
+    other_ref = f"{other_mode} exposure, gain x1"
+    cond[other_ref] = (other_mode, render(**other_overrides), other_ref)
+    for mode in ("fixed", "auto"):
+        ref = "nominal" if mode == main_mode else other_ref
+        for g in AUTO_GAINS if mode == "auto" else GAINS:
+            cond[f"gain x{g:g}, {mode} exposure"] = (
+                mode,
+                render(gain=g, auto_exposure=mode == "auto"),
+                ref,
+            )
+    fixed_ref = "nominal" if main_mode == "fixed" else other_ref
+    for e in EXPOSURES:
+        cond[f"exposure x{e:g} (auto off)"] = (
+            "fixed",
+            render(exposure=e, auto_exposure=False),
+            fixed_ref,
+        )
+    nrng = np.random.default_rng([cfg.seed, 99])
+    for sg in NOISE_SIGMAS:
+        cond[f"noise +{sg:g} grey"] = (
+            "main",
+            np.asarray([add_noise(im, sg, nrng) for im in nominal]),
+            "nominal",
+        )
+    with rig.World(rcfg) as w:
+        default_ambient = w.ambient
+    lighting: dict[str, np.ndarray] = {}
+    for amb in AMBIENTS:
+        lighting[f"ambient {amb:g} (default {default_ambient:g})"] = render(ambient=amb)
+    lighting[f"light tilted {LIGHT_TILT_DEG:g} deg"] = render(light_tilt_deg=LIGHT_TILT_DEG)
+    for name, imgs in lighting.items():
+        cond[name] = ("main", imgs, "nominal")
+    for sg in HIGHPASS_SIGMAS:
+        key = f"highpass {sg:g} px"
+        cond[f"{key}: nominal"] = (key, nominal, f"{key}: nominal")
+        for name, imgs in lighting.items():
+            cond[f"{key}: {name}"] = (key, imgs, f"{key}: nominal")
+    # foreign patches: cut from another scene's window at the same place
+    src = np.concatenate(list(others.values()))
+    orng = np.random.default_rng([cfg.seed, 7])
+    for frac in OCCLUSIONS:
+        cond[f"occlusion {frac:.0%}"] = (
+            "main",
+            np.asarray(
+                [occlude(im, src[orng.integers(len(src))], frac, orng)[0] for im in nominal]
+            ),
+            "nominal",
+        )
+
+    log(f"  {scene}: locating {len(cond)} conditions x {n} images ...")
+    rows: dict[str, Any] = {}
+    for name, (key, imgs, ref) in cond.items():
+        plain_m, robust_m = models[key]
+        rows[name] = {
+            "model": key,
+            "reference": ref,
+            "clipped_fraction": float(np.mean((imgs == 255) | (imgs == 0))),
+            "plain": _errors(plain_m, dofs, qa, imgs, robust=False),
+        }
+        if robust_m is not None:
+            rows[name]["robust"] = _errors(robust_m, dofs, qa, imgs, robust=True)
+    for r in rows.values():
+        for kind in ("plain", "robust"):
+            if kind not in r or kind not in rows[r["reference"]]:
+                continue
+            nom = rows[r["reference"]][kind]["translation_mm"]["mean"]
+            r[kind]["ratio_to_nominal"] = (
+                r[kind]["translation_mm"]["mean"] / nom if nom > 0 else math.nan
+            )
+    # locate time on the nominal windows, best of 3 passes (the machine is shared)
+    timing = {}
+    for kind, fn in (("plain", model.locate), ("robust", model_r.locate_robust)):
+        best = math.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for im in nominal:
+                fn(im)
+            best = min(best, (time.perf_counter() - t0) / len(nominal))
+        timing[kind] = best * 1e3
+    return {
+        "default_ambient": default_ambient,
+        "exposure_mode": main_mode,
+        "locate_ms": timing,
+        "appearance": rows,
+    }
 
 
 def run_bench(cfg: RobustnessBenchConfig, log: Any = print) -> dict[str, Any]:
@@ -422,29 +574,40 @@ def format_tables(result: dict[str, Any]) -> str:
             rows = sec["appearance"]
             theta = "rotation_deg" in rows["nominal"]["plain"]
             lines.append("")
-            cols = ["mean mm", "p95 mm"] + (["mean deg"] if theta else []) + ["x nom", "flagged"]
+            cols = ["mean mm", "p95 mm"] + (["mean deg"] if theta else []) + ["x ref", "flagged"]
             lines.append(
-                "| condition | "
+                "| condition | clipped | "
                 + " | ".join(f"plain {c}" for c in cols)
                 + " | "
                 + " | ".join(f"robust {c}" for c in cols)
-                + " |"
+                + " | ref |"
             )
-            lines.append("|---" * (1 + 2 * len(cols)) + "|")
+            lines.append("|---" * (3 + 2 * len(cols)) + "|")
             for name, r in rows.items():
-                cells = []
+                clip = r.get("clipped_fraction")
+                cells = ["-" if clip is None else f"{clip:.1%}"]
                 for kind in ("plain", "robust"):
-                    v = r[kind]
+                    v = r.get(kind)
+                    if v is None:
+                        cells += ["-"] * len(cols)
+                        continue
                     t = v["translation_mm"]
                     cells += [f"{t['mean']:.3f}", f"{t['p95']:.3f}"]
                     if theta:
                         cells.append(f"{v['rotation_deg']['mean']:.3f}")
-                    cells += [f"{v['ratio_to_nominal']:.2f}", f"{v['flagged']}/{v['n']}"]
-                lines.append(f"| {name} | " + " | ".join(cells) + " |")
+                    cells += [
+                        f"{v.get('ratio_to_nominal', math.nan):.2f}",
+                        f"{v['flagged']}/{v['n']}",
+                    ]
+                ref = r.get("reference", "nominal")
+                lines.append(
+                    f"| {name} | " + " | ".join(cells) + f" | {'' if ref == name else ref} |"
+                )
             lt = sec["locate_ms"]
             lines.append(
                 f"\nlocate time per window (best of 3 passes): plain {lt['plain']:.2f} ms, "
-                f"robust {lt['robust']:.2f} ms"
+                f"robust {lt['robust']:.2f} ms; learning and positioning exposure: "
+                f"{sec.get('exposure_mode', 'fixed')}"
             )
     return "\n".join(lines)
 
@@ -455,10 +618,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="fewer test images (a few minutes)")
     parser.add_argument("--json", metavar="OUT", help="write the results JSON here")
     parser.add_argument(
-        "--scenes", default=",".join(BENCH_SCENES), help="comma-separated (pcb,hole-slot)"
+        "--scenes", default=",".join(BENCH_SCENES), help="comma-separated (pcb,hole-slot,socket)"
     )
     parser.add_argument(
         "--parts", default=",".join(PARTS), help="comma-separated: detection,appearance"
+    )
+    parser.add_argument(
+        "--appearance-scenes",
+        default=",".join(APPEARANCE_SCENES),
+        help="scenes that also get the appearance part (pcb,hole-slot)",
     )
     parser.add_argument("--margin", type=float, default=1.5, help="calibration margin (1.5)")
     parser.add_argument("--seed", type=int, default=0)
@@ -475,6 +643,7 @@ def _config_from_args(args: argparse.Namespace) -> RobustnessBenchConfig:
     return RobustnessBenchConfig(
         scenes=tuple(s.strip() for s in args.scenes.split(",") if s.strip()),
         parts=tuple(s.strip() for s in args.parts.split(",") if s.strip()),
+        appearance_scenes=tuple(s.strip() for s in args.appearance_scenes.split(",") if s.strip()),
         margin=args.margin,
         seed=args.seed,
         workers=args.workers,
