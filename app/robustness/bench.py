@@ -1,10 +1,10 @@
 """``python -m app.robustness.bench``: robustness of the eigenspace on the rig's scenes.
 
-For each scene (default pcb and hole-slot) the model is learned through the
-experiments layer (``acquire_images`` + ``fit_images``, the paper's grid) and
-then measured on fresh renders at random displacements:
+For each scene (default pcb, hole-slot and socket) the model is learned through
+the experiments layer (``acquire_images`` + ``fit_images``, the paper's grid)
+and then measured on fresh renders at random displacements:
 
-Detection (out of learned range / wrong object / empty table)
+Detection (out of learned range / wrong object / empty table; every scene)
     The out-of-range threshold on d is calibrated from ``n_calibrate``
     held-out in-range images (:func:`eigenspace.calibrate_threshold_from_images`:
     ``margin`` x the largest held-out d).  On *other* images we then count
@@ -18,15 +18,21 @@ Detection (out of learned range / wrong object / empty table)
     for the model's built-in heuristic threshold and the calibrated one, with
     the ordinary and the robust projection.
 
-Appearance (single-shot locate error against ground truth, calibrated model)
-    nominal; global gain x0.25-x4 (``RigConfig.gain``: exposure/illumination
-    multiplier before noise and quantisation, saturating at 255); extra
+Appearance (single-shot locate error against ground truth, calibrated models;
+``appearance_scenes``, default pcb and hole-slot)
+    nominal; global illumination gain x0.25-x4 (``RigConfig.gain``, before noise
+    and quantisation, saturating at 255) with the fixed exposure and with the
+    rig's auto-exposure (``RigConfig.auto_exposure``; a model learned with it);
+    manual exposure x0.5 and x2 (``RigConfig.exposure``, auto off); extra
     Gaussian sensor noise sigma 1-8 grey levels on top of the rig's own
     (post-render, :func:`app.robustness.perturb.add_noise`); ambient light
     raised (``RigConfig.ambient``); the hand light's direction tilted by 10 deg
-    (``RigConfig.light_tilt_deg``); a foreign patch (cut
-    from another scene's window) over 5/10/20% of the window, with the ordinary
-    and the robust projection (:func:`eigenspace.locate_robust`).
+    (``RigConfig.light_tilt_deg``), also with models fitted with a high-pass
+    prefilter (``LearnConfig.prefilter="highpass"``, several sigmas); a foreign
+    patch (cut from another scene's window) over 5/10/20% of the window, with
+    the ordinary and the robust projection (:func:`eigenspace.locate_robust`).
+    Each row's error ratio is to its ``reference`` row (the same model's
+    nominal images).
 
 Prints the tables; ``--json OUT`` writes everything.  ``--quick`` is a smaller
 version (fewer images; the same learned models).  Learning images are cached
