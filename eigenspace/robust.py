@@ -88,6 +88,22 @@ class RobustOptions:
         is explained to a few percent; another object is not).
     candidates : int
         Learning poses refined (the best by trimmed block cost).
+    min_information : float
+        "blocks": smallest trusted share of the pose information, in [0, 1).
+        The information of block b is sum_a ||dP_b/dq_a||^2 step_a^2 at the
+        answer (the Fisher information of its block share, per learning step);
+        when the blocks kept carry less than this fraction of the window's total,
+        the pose rests on featureless background (the features themselves were
+        rejected) and the result is not trusted.  This is what tells a view
+        far outside the learned range, whose plain background fits some
+        learned pose while the displaced features are rejected as
+        "occluders", from an occluded in-range view.  0 disables the test.
+    extrapolate : float
+        "blocks": how far [learning steps] the Gauss-Newton refinement may
+        follow the B-spline past the learned box.  If the fit ends more than
+        ``box_tolerance`` steps outside, the view is out of range (a view just
+        outside the box otherwise fits the box edge, its new strip rejected).
+        0: clamp to the box.
     cutoff : float
         Tukey biweight constant in units of the residual scale sigma; pixels
         with |r| > cutoff * sigma get weight 0 and are reported as rejected
@@ -129,6 +145,8 @@ class RobustOptions:
     block_floor: float = 0.1
     max_block_residual: float = 0.25
     candidates: int = 3
+    min_information: float = 0.5
+    extrapolate: float = 1.0
     cutoff: float = 4.685
     max_rejected: float = 0.4
     max_sigma_ratio: float = 2.0
@@ -156,6 +174,16 @@ class RobustOptions:
                 "> 0",
             ),
             ("candidates", isinstance(self.candidates, int) and self.candidates >= 1, ">= 1"),
+            (
+                "min_information",
+                math.isfinite(self.min_information) and 0.0 <= self.min_information < 1.0,
+                "in [0, 1)",
+            ),
+            (
+                "extrapolate",
+                math.isfinite(self.extrapolate) and 0.0 <= self.extrapolate <= 3.0,
+                "in [0, 3] learning steps",
+            ),
             ("cutoff", math.isfinite(self.cutoff) and self.cutoff > 1.0, "> 1"),
             ("max_rejected", 0.0 < self.max_rejected < 1.0, "in (0, 1)"),
             (
@@ -192,7 +220,8 @@ class RobustLocation:
         ``rejected.mean()``.
     trusted : bool
         ``rejected_fraction <= max_rejected``, ``sigma_ratio <= max_sigma_ratio``
-        and a positive brightness scale.
+        (blocks: ``max_block_residual``), a positive brightness scale and (blocks)
+        ``information >= min_information``.
     in_range : bool
         ``trusted and location.in_range``: act on the estimate only if True.
     sigma : float
@@ -218,6 +247,14 @@ class RobustLocation:
     block_q : ndarray of shape (m,) or None
         "blocks": the q of the block fit itself (used to find the outliers; on
         coarse learning grids its interpolation error is larger than eq. 15's).
+        It may lie up to ``RobustOptions.extrapolate`` learning steps outside the box.
+    information : float
+        "blocks": the trusted blocks' share of the pose information at ``block_q``
+        (see ``RobustOptions.min_information``); 1.0 for "pixels" (not measured).
+    block_distance : float
+        "blocks": sqrt(sum over the trusted blocks of ||h_b / s - P_b(q)||^2), the
+        residual block by block (``distance`` is the norm of their sum, eq. 15); NaN
+        for "pixels".
     """
 
     location: Location
@@ -232,6 +269,8 @@ class RobustLocation:
     hypothesis: int
     method: str = "pixels"
     block_q: np.ndarray | None = None
+    information: float = 1.0
+    block_distance: float = math.nan
 
     @property
     def q(self) -> np.ndarray:
@@ -603,6 +642,10 @@ def _locate_blocks(
     cands = np.argsort(cost)[: opt.candidates]
     man = c["man"]
     lo, hi = man.lower, man.upper
+    step = model._step
+    # the refinement may follow the spline a little past the box (a view just outside
+    # fits the box edge otherwise, with the strip that entered the window rejected)
+    lo_x, hi_x = lo - opt.extrapolate * step, hi + opt.extrapolate * step
     best: tuple[float, np.ndarray, float, np.ndarray, np.ndarray, int, int] | None = None
     for j in cands:
         if not np.isfinite(cost[j]):
@@ -622,7 +665,7 @@ def _locate_blocks(
             delta = _solve(jw @ jac.T, -(jw @ r))
             if delta is None:
                 break
-            q_new = np.clip(q + delta[:-1], lo, hi)
+            q_new = np.clip(q + delta[:-1], lo_x, hi_x)
             s_new = s + float(delta[-1])
             if not s_new > 0.0:
                 break
@@ -645,19 +688,26 @@ def _locate_blocks(
     _, q, s, rel, jet, it, j = best
     p = jet[0].reshape(nblocks, k)
     rej_b = _block_weights(rel, opt, prior) == 0.0
-    # box test (as eq. 15's refinement): at a bound, would an unconstrained step leave
-    # the learned box by more than box_tolerance learning steps?
-    outside = False
+    # box test.  With extrapolation: the fit ended more than box_tolerance learning steps
+    # past the box.  Without (as eq. 15's refinement): at a bound, would an
+    # unconstrained step leave the box by more than box_tolerance learning steps?
+    lim = model.box_tolerance * step
+    outside = bool(np.any((q < lo - lim) | (q > hi + lim)))
     at_bound = (q <= lo) | (q >= hi)
-    if at_bound.any() and np.count_nonzero(~rej_b) * k > q.size + 1:
+    if opt.extrapolate == 0.0 and at_bound.any() and np.count_nonzero(~rej_b) * k > q.size + 1:
         wd = np.repeat((~rej_b).astype(np.float64), k)
         jac = np.vstack([-s * jet[1:], -jet[0][np.newaxis]])
         jw = jac * wd
         delta = _solve(jw @ jac.T, -(jw @ (h.reshape(-1) - s * jet[0])))
         if delta is not None:
-            lim = model.box_tolerance * model._step
             dq = delta[:-1]
             outside = bool(np.any(((q <= lo) & (dq < -lim)) | ((q >= hi) & (dq > lim))))
+    # pose information kept: Fisher information of the block shares per learning step,
+    # trusted blocks over all (low when the features were rejected and only background fits)
+    jq = jet[1:].reshape(q.size, nblocks, k) * step[:, np.newaxis, np.newaxis]
+    info_b = np.einsum("abk,abk->b", jq, jq)
+    info_all = float(info_b.sum())
+    information = float(info_b[~rej_b].sum()) / info_all if info_all > 0.0 else 0.0
     # complete: rejected blocks take their prediction; eq. (14) sum, minus E c
     f = np.where(rej_b[:, np.newaxis], p, h / s).sum(axis=0) - model._mean_proj
     loc0 = model.locate_point(f, refine=refine, search=search)  # type: ignore[arg-type]
@@ -666,7 +716,12 @@ def _locate_blocks(
     # blocks predicted at q, eq. (15) is ||sum_trusted (h_b / s - P_b(q))||
     q_ans = np.clip(loc0.q, lo, hi)
     p_ans = man.jet(q_ans)[0].reshape(nblocks, k)
-    d_in = float(np.linalg.norm(np.where(rej_b[:, np.newaxis], 0.0, h / s - p_ans).sum(axis=0)))
+    tr = h[~rej_b] / s - p_ans[~rej_b]
+    d_in = float(np.linalg.norm(tr.sum(axis=0)))
+    # the same block by block, D = sqrt(sum_trusted ||h_b / s - P_b(q)||^2): in the sum the
+    # residuals of a view that fits only in part (background matched, features rejected)
+    # cancel, block by block they do not
+    d_blk = math.sqrt(float(np.einsum("bk,bk->", tr, tr)))
     # the box verdict of eq. (15) for the completed point (d0 <= threshold tells it apart)
     box_out = loc0.distance <= model.threshold and not loc0.in_range
     if refine and not box_out and loc0.distance > model.threshold:
@@ -683,7 +738,11 @@ def _locate_blocks(
     rejected = rej_b[c["idx"]].reshape(model.image_shape)
     frac = float(rejected.mean())
     med = float(np.median(rel))
-    trusted = bool(frac <= opt.max_rejected and med <= opt.max_block_residual)
+    trusted = bool(
+        frac <= opt.max_rejected
+        and med <= opt.max_block_residual
+        and information >= opt.min_information
+    )
     return RobustLocation(
         location=loc,
         rejected=rejected,
@@ -697,6 +756,8 @@ def _locate_blocks(
         hypothesis=j,
         method="blocks",
         block_q=q.copy(),
+        information=information,
+        block_distance=d_blk,
     )
 
 
