@@ -482,6 +482,21 @@ def _appearance(
     lighting[f"light tilted {LIGHT_TILT_DEG:g} deg"] = render(light_tilt_deg=LIGHT_TILT_DEG)
     for name, imgs in lighting.items():
         cond[name] = ("main", imgs, "nominal")
+    # the same lighting changes with auto-exposure (much of their error is saturation)
+    auto_ref = "nominal" if main_mode == "auto" else other_ref
+    if main_mode != "auto":
+        for amb in AMBIENTS:
+            name = f"ambient {amb:g} (default {default_ambient:g})"
+            cond[f"{name}, auto exposure"] = (
+                "auto",
+                render(ambient=amb, auto_exposure=True),
+                auto_ref,
+            )
+        cond[f"light tilted {LIGHT_TILT_DEG:g} deg, auto exposure"] = (
+            "auto",
+            render(light_tilt_deg=LIGHT_TILT_DEG, auto_exposure=True),
+            auto_ref,
+        )
     for sg in HIGHPASS_SIGMAS:
         key = f"highpass {sg:g} px"
         cond[f"{key}: nominal"] = (key, nominal, f"{key}: nominal")
