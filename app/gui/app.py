@@ -450,12 +450,15 @@ class App:
             self.world = None
         world = rig.World(rig_config(cfg))
         self.world = world
-        cap = world.capture()  # at rest, q = 0: the camera looks straight down at the object
-        self.scene_view.set_object_decal(
-            cap.rgb, world.camera(), world.metres_per_pixel(), world.object_pose()
-        )
-        center, radius = _turntable_circle(world)
-        self.scene_view.set_turntable(center, radius + 0.06 if center is not None else 0.2)
+        try:
+            self.scene_view.set_scene_parts(_scene_parts(world), world.object_pose())
+        except Exception:  # a mesh or texture viser cannot take: show what the camera sees
+            log.warning("drawing the scene's meshes failed; showing a decal", exc_info=True)
+            cap = world.capture()  # at rest, q = 0: the camera looks straight down
+            self.scene_view.set_object_decal(
+                cap.rgb, world.camera(), world.metres_per_pixel(), world.object_pose()
+            )
+        center, _radius = _turntable_circle(world)
         with self._lock:
             self.state.can_track = center is not None
         self.scene_view.set_grid_points(None)
@@ -1353,6 +1356,22 @@ def _robust_note(fraction: float, qualifier: str = "") -> str:
     if fraction <= 0:
         return "robust: no pixels rejected"
     return f"robust: {qualifier}{100 * fraction:.0f}% of the window rejected"
+
+
+def _scene_parts(world: Any) -> list[Any]:
+    """The rig's bodies to draw (worker thread): which ride on the turntable is found by
+    turning it by 0.5 rad and back."""
+    from .scene_view import scene_parts
+
+    a0 = float(world.turntable_angle)
+    visuals = world.object_visuals()
+    pose = world.object_pose()
+    try:
+        world.set_turntable_angle(a0 + 0.5)
+        turned = world.object_visuals()
+    finally:
+        world.set_turntable_angle(a0)
+    return scene_parts(visuals, turned, pose)
 
 
 def _turntable_circle(world: Any) -> tuple[NDArray[np.float64] | None, float]:

@@ -152,7 +152,9 @@ def _wait_clients(app: Any, n: int, timeout_s: float = 60.0) -> None:
     deadline = time.monotonic() + timeout_s
     while len(app.server.get_clients()) != n:
         if time.monotonic() > deadline:
-            raise RuntimeError(f"expected {n} connected viewer(s), have {len(app.server.get_clients())}")
+            raise RuntimeError(
+                f"expected {n} connected viewer(s), have {len(app.server.get_clients())}"
+            )
         time.sleep(0.05)
 
 

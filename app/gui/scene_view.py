@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -17,12 +18,157 @@ from numpy.typing import NDArray
 
 from .manifold_view import EigenView, ManifoldGeometry
 
-__all__ = ["EIGEN_ORIGIN", "SceneView", "ViewFrame"]
+__all__ = ["EIGEN_ORIGIN", "ScenePart", "SceneView", "ViewFrame", "load_part_mesh", "scene_parts"]
 
 #: Where the eigenspace view stands, beside the rig (world frame) [m].
 EIGEN_ORIGIN = (0.98, 0.3, 0.3)
 EIGEN_SIZE_M = 0.35
 TRAIL_LEN = 30
+#: Longest side of a texture sent to the browser [px] (the rig's are up to 3072 px).
+MAX_TEXTURE_PX = 1024
+
+
+@dataclass(frozen=True)
+class ScenePart:
+    """One body of the rig's scene, as the viewer draws it.
+
+    Attributes
+    ----------
+    name : str
+        Scene-node name (unique within the scene).
+    moves : bool
+        It rides with the object (on the turntable): then ``T`` is
+        T_object_part, else T_world_part.
+    T : (4, 4) float64
+        Its pose (see ``moves``) [m].
+    rgba : (4,) float
+        Colour in [0, 1] (multiplies the texture, as in the rig).
+    mesh : str or None
+        OBJ file, or None for a primitive.
+    texture : str or None
+        Texture image of the mesh.
+    box_half_extents : (3,) or None
+        Half extents [m] of a box primitive.
+    cylinder : (radius, length) or None
+        A cylinder primitive about its +z axis [m].
+    """
+
+    name: str
+    moves: bool
+    T: NDArray[np.float64]
+    rgba: tuple[float, float, float, float]
+    mesh: str | None = None
+    texture: str | None = None
+    box_half_extents: tuple[float, float, float] | None = None
+    cylinder: tuple[float, float] | None = None
+
+
+def _T(position: Any, wxyz: Any) -> NDArray[np.float64]:
+    import viser.transforms as tf
+
+    return np.asarray(
+        tf.SE3.from_rotation_and_translation(
+            tf.SO3(np.asarray(wxyz, dtype=np.float64)), np.asarray(position, dtype=np.float64)
+        ).as_matrix(),
+        dtype=np.float64,
+    )
+
+
+def scene_parts(
+    visuals: list[dict[str, Any]],
+    visuals_turned: list[dict[str, Any]],
+    object_pose: tuple[NDArray[np.float64], NDArray[np.float64]],
+    *,
+    tol_m: float = 1e-7,
+) -> list[ScenePart]:
+    """The parts to draw from ``rig.World.object_visuals()``.
+
+    Parameters
+    ----------
+    visuals : list of dict
+        ``world.object_visuals()`` now (world frame).
+    visuals_turned : list of dict
+        The same with the turntable turned (same order): a body whose pose
+        changed rides with the object, and is drawn in the object's frame
+        (its pose relative to the object is constant); the others are static.
+    object_pose : (position (3,), wxyz (4,))
+        T_world_object at the time of ``visuals``.
+    tol_m : float
+        Pose change [m, and quaternion units] below which a body counts as static.
+
+    Returns
+    -------
+    list of ScenePart
+    """
+    if len(visuals) != len(visuals_turned):
+        raise ValueError(f"visual lists differ in length ({len(visuals)} vs {len(visuals_turned)})")
+    T_world_object = _T(*object_pose)
+    T_object_world = np.linalg.inv(T_world_object)
+    out = []
+    for k, (v, w) in enumerate(zip(visuals, visuals_turned, strict=True)):
+        T_world_part = _T(v["position"], v["wxyz"])
+        moves = not np.allclose(T_world_part, _T(w["position"], w["wxyz"]), atol=tol_m)
+        mesh = v.get("mesh")
+        stem = Path(mesh).stem if mesh else ("box" if v.get("box_half_extents") else "cylinder")
+        out.append(
+            ScenePart(
+                name=f"{k}-{stem}",
+                moves=moves,
+                T=T_object_world @ T_world_part if moves else T_world_part,
+                rgba=tuple(float(c) for c in v["rgba"]),  # type: ignore[arg-type]
+                mesh=mesh,
+                texture=v.get("texture"),
+                box_half_extents=v.get("box_half_extents"),
+                cylinder=v.get("cylinder"),
+            )
+        )
+    return out
+
+
+_MESH_CACHE: dict[tuple[str, float, str | None, float], Any] = {}
+
+
+def load_part_mesh(mesh_path: str, texture_path: str | None, rgba: Any = (1, 1, 1, 1)) -> Any:
+    """A ``trimesh.Trimesh`` of a rig OBJ, textured (texture at most MAX_TEXTURE_PX a side)
+    or coloured by ``rgba``; cached by file and modification time."""
+    import trimesh
+
+    path = Path(mesh_path)
+    tex = Path(texture_path) if texture_path else None
+    key = (
+        str(path),
+        path.stat().st_mtime,
+        str(tex) if tex else None,
+        tex.stat().st_mtime if tex else 0.0,
+    )
+    if key in _MESH_CACHE:
+        return _MESH_CACHE[key]
+    mesh = trimesh.load(str(path), force="mesh", process=False)
+    uv = getattr(mesh.visual, "uv", None)
+    if tex is not None and uv is not None and len(uv) == len(mesh.vertices):
+        import cv2
+        from PIL import Image
+
+        img = cv2.imread(str(tex), cv2.IMREAD_COLOR)
+        if img is None:
+            raise ValueError(f"cannot read the texture {tex}")
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        scale = MAX_TEXTURE_PX / max(img.shape[:2])
+        if scale < 1:
+            img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        # The rig multiplies the texture by the body's colour.
+        img = np.clip(img * np.asarray(rgba, dtype=np.float64)[:3], 0, 255).astype(np.uint8)
+        material = trimesh.visual.material.PBRMaterial(
+            baseColorTexture=Image.fromarray(img), metallicFactor=0.0, roughnessFactor=0.8
+        )
+        mesh.visual = trimesh.visual.TextureVisuals(uv=np.asarray(uv), material=material)
+    else:
+        c = (np.clip(np.asarray(rgba, dtype=np.float64), 0, 1) * 255).astype(np.uint8)
+        mesh.visual = trimesh.visual.ColorVisuals(
+            mesh, face_colors=np.tile(c, (len(mesh.faces), 1))
+        )
+    _MESH_CACHE[key] = mesh
+    return mesh
 
 
 @dataclass(frozen=True)
@@ -134,13 +280,8 @@ class SceneView:
             section_size=0.5,
             position=(0.3, 0.0, -0.021),
         )
-        # The table of rig.scenes.build_table: 1.6 m x 1.6 m, top at z = 0.
-        scene.add_box(
-            "/rig/table",
-            color=(133, 135, 140),
-            dimensions=(1.6, 1.6, 0.02),
-            position=(0.3, 0.0, -0.01),
-        )
+        # The table, the object and the turntable come from the rig (set_scene_parts).
+        self._static_nodes: list[Any] = []
         scene.add_frame("/rig/robot", show_axes=False)
         self._urdf_model = yourdfpy.URDF.load(str(urdf_path))
         self.robot = ViserUrdf(server, self._urdf_model, root_node_name="/rig/robot")
@@ -169,6 +310,46 @@ class SceneView:
         )
 
     # ---- rig ---------------------------------------------------------------------------
+    def set_scene_parts(
+        self,
+        parts: list[ScenePart],
+        object_pose: tuple[NDArray[np.float64], NDArray[np.float64]],
+    ) -> None:
+        """Replace the scene's bodies (table, object, turntable...) by ``parts``.
+
+        Moving parts hang under the object's frame ``/rig/object`` (set to
+        ``object_pose``, then moved by :meth:`update`), static ones under
+        ``/rig/static``. Meshes go through viser's trimesh support (a GLB);
+        boxes and cylinders are viser primitives.
+        """
+        import viser.transforms as tf
+
+        for node in self._object_nodes + self._static_nodes:
+            node.remove()
+        self._object_nodes, self._static_nodes = [], []
+        scene = self.server.scene
+        for part in parts:
+            root = "/rig/object" if part.moves else "/rig/static"
+            name = f"{root}/{part.name}"
+            T = np.asarray(part.T, dtype=np.float64)
+            pose = {"wxyz": tf.SO3.from_matrix(T[:3, :3]).wxyz, "position": T[:3, 3]}
+            rgb = tuple(round(255 * min(1.0, max(0.0, c))) for c in part.rgba[:3])
+            if part.mesh is not None:
+                mesh = load_part_mesh(part.mesh, part.texture, part.rgba)
+                node = scene.add_mesh_trimesh(name, mesh, **pose)
+            elif part.box_half_extents is not None:
+                dims = tuple(2.0 * h for h in part.box_half_extents)
+                node = scene.add_box(name, color=rgb, dimensions=dims, **pose)
+            elif part.cylinder is not None:
+                radius, length = part.cylinder
+                node = scene.add_cylinder(name, radius=radius, height=length, color=rgb, **pose)
+            else:
+                continue
+            (self._object_nodes if part.moves else self._static_nodes).append(node)
+        pos, wxyz = object_pose
+        self.object_frame.position = np.asarray(pos)
+        self.object_frame.wxyz = np.asarray(wxyz)
+
     def set_object_meshes(self, meshes: list[tuple[str, Any, NDArray[np.float64]]]) -> None:
         """Replace the object: (name, trimesh.Trimesh, T_object_part (4, 4)) parts."""
         import viser.transforms as tf
@@ -309,7 +490,7 @@ class SceneView:
             self.light = self.server.scene.add_light_spot(
                 "/rig/camera/hand_light",
                 color=(255, 250, 235),
-                intensity=3.0,
+                intensity=1.5,
                 distance=1.0,
                 angle=0.7,
                 penumbra=0.5,
