@@ -859,13 +859,26 @@ class App:
         def job(cancel: threading.Event) -> None:
             from app.experiments.script import run_script
 
+            from .script_view import ScriptMirror
+
+            # Browsers watch it in 3-D: the engine's steps replayed in the viewer's world.
+            mirror = ScriptMirror(self, path, cancel)
+            self.script_mirror = mirror
+
             def on_result(summary: Any) -> None:
                 self.summary_md.content = f"Script step done: `{_short(summary)}`"
+                mirror.on_result(summary)
 
             result = run_script(
-                path, progress=self._progress_fn("Script"), cancel=cancel, on_result=on_result
+                path,
+                progress=self._progress_fn("Script"),
+                cancel=cancel,
+                on_step=mirror.on_step,
+                on_result=on_result,
             )
-            self._status(f"Script `{path}` finished: {getattr(result, 'run_dir', '')}")
+            if self.world is not None:
+                self._publish_world(self.world, capture_rgb=True)
+            self._status(f"Script `{path}` finished: results in `{result.folder.path}`")
 
         return self._submit(f"Run {Path(path).name}", job, phase="batch")
 

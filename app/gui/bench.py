@@ -38,7 +38,6 @@ import argparse
 import contextlib
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -172,16 +171,10 @@ def _with_page(app: Any, browser: Any) -> Run:
 
 
 def _with_ws_client(app: Any) -> Run:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "app.gui.wsclient", f"ws://127.0.0.1:{app.port}"],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
+    from .wsclient import spawn
+
+    proc = spawn(f"ws://127.0.0.1:{app.port}")
     try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline().strip()
-        if line != "connected":
-            raise RuntimeError(f"the websocket client did not connect: {line!r}")
         _wait_clients(app, 1)
         time.sleep(1.0)  # the backlog (scene, GUI) is sent first
         return _gui_run(app)

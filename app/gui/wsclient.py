@@ -13,12 +13,15 @@ rendering competing for the CPU.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
+import subprocess
 import sys
 import time
+from pathlib import Path
 from types import FrameType
 
-__all__ = ["camera_message", "main", "subprotocol"]
+__all__ = ["camera_message", "main", "spawn", "subprotocol"]
 
 
 def subprotocol() -> str:
@@ -45,6 +48,35 @@ def camera_message() -> bytes:
         up_direction=(0.0, 0.0, 1.0),
     )
     return msgspec.msgpack.encode(msg.as_serializable_dict())
+
+
+def spawn(url: str, timeout_s: float = 60.0) -> subprocess.Popen[str]:
+    """Start a client in its own process on ``url`` and wait until it has connected.
+
+    Raises
+    ------
+    RuntimeError
+        If it could not connect (its stderr says why).
+    """
+    root = str(Path(__file__).resolve().parents[2])  # the project, importable from anywhere
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])),
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "app.gui.wsclient", url, "--seconds", str(24 * 3600)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    assert proc.stdout is not None
+    line = proc.stdout.readline().strip()
+    if line != "connected":
+        proc.kill()
+        _, err = proc.communicate(timeout=timeout_s)
+        raise RuntimeError(f"the websocket client did not connect to {url}: {err.strip()[-300:]}")
+    return proc
 
 
 def main(argv: list[str] | None = None) -> int:
