@@ -53,14 +53,14 @@ def run_soak(
     """
     import rig
     from app import experiments as ex
-    from app.experiments.learn import rig_config
-    from app.experiments.track import turntable_radius_m
+    from app.experiments.learn import learn, rig_config
+    from app.experiments.track import track, turntable_radius_m
 
     lcfg = ex.learn_config_for_scene(
         "socket", grid=None if grid is None else (grid,) * 3, workers=workers
     )
     log(f"learning socket on a {'x'.join(map(str, lcfg.grid))} grid ...")
-    res = ex.learn(lcfg)
+    res = learn(lcfg)
     loaded = ex.LoadedModel(res.model, res.config, None)
     samples: list[tuple[int, float, float]] = []
     n_seg = max(1, round(duration_s / segment_s))
@@ -84,7 +84,7 @@ def run_soak(
         speed = np.radians(turn_deg) / seg * radius
         cfg = ex.TrackConfig(speed_m_s=speed, duration_s=seg, frame_rate_hz=frame_rate_hz)
         for i in range(n_seg):
-            tr = ex.track(loaded, cfg, on_step=on_step, world=world)
+            tr = track(loaded, cfg, on_step=on_step, world=world)
             rep = tr.to_json()
             lost += int(rep.get("lost_frames") or 0)
             rms.append(float(rep.get("rms_distance_error_mm") or math.nan))
