@@ -104,6 +104,15 @@ class RobustOptions:
         ``box_tolerance`` steps outside, the view is out of range (a view just
         outside the box otherwise fits the box edge, its new strip rejected).
         0: clamp to the box.
+    distance_group : int
+        "blocks": the distance d is measured over groups of ``distance_group`` x
+        ``distance_group`` neighbouring blocks: d = sqrt(sum_groups ||sum_{b in group,
+        trusted} (h_b / s - P_b(q))||^2).  1: block by block; the block grid's side
+        (8): eq. (15)'s d of the completed point, the norm of one sum over the window,
+        in which the residuals of a view that fits only in part (background matched,
+        features rejected) cancel.  Within a group they may cancel (a small shift moves
+        energy between neighbouring blocks, so the block shares' own interpolation
+        error cancels there); 2 keeps both.  Must divide the block grid's side.
     cutoff : float
         Tukey biweight constant in units of the residual scale sigma; pixels
         with |r| > cutoff * sigma get weight 0 and are reported as rejected
@@ -147,6 +156,7 @@ class RobustOptions:
     candidates: int = 3
     min_information: float = 0.5
     extrapolate: float = 1.0
+    distance_group: int = 2
     cutoff: float = 4.685
     max_rejected: float = 0.4
     max_sigma_ratio: float = 2.0
@@ -183,6 +193,11 @@ class RobustOptions:
                 "extrapolate",
                 math.isfinite(self.extrapolate) and 0.0 <= self.extrapolate <= 3.0,
                 "in [0, 3] learning steps",
+            ),
+            (
+                "distance_group",
+                isinstance(self.distance_group, int) and self.distance_group >= 1,
+                ">= 1",
             ),
             ("cutoff", math.isfinite(self.cutoff) and self.cutoff > 1.0, "> 1"),
             ("max_rejected", 0.0 < self.max_rejected < 1.0, "in (0, 1)"),
@@ -576,6 +591,20 @@ def _block_model(model: EigenspaceModel) -> dict[str, Any]:
     return c
 
 
+def _groups(c: dict[str, Any], g: int) -> tuple[np.ndarray, int]:
+    """Group number of every block (g x g neighbouring blocks per group) and the count."""
+    key = ("groups", g)
+    if key not in c:
+        nb = math.isqrt(c["B"])
+        if nb % g:
+            raise EigenspaceError(
+                f"RobustOptions.distance_group={g} does not divide the block grid's side {nb}"
+            )
+        b = np.arange(c["B"])
+        c[key] = ((b // nb) // g * (nb // g) + (b % nb) // g, (nb // g) ** 2)
+    return c[key]
+
+
 def _rel_residual(h: np.ndarray, s: float, p: np.ndarray) -> np.ndarray:
     """|h_b / s - P_b| / |P_b| per block (denominator floored at half its median)."""
     r = h / s - p
@@ -713,15 +742,18 @@ def _locate_blocks(
     loc0 = model.locate_point(f, refine=refine, search=search)  # type: ignore[arg-type]
     # d over the trusted blocks at the answer: the block splines sum to the manifold
     # spline (interpolation is linear), so for the completed point with its rejected
-    # blocks predicted at q, eq. (15) is ||sum_trusted (h_b / s - P_b(q))||
+    # blocks predicted at q, eq. (15) is ||sum_trusted (h_b / s - P_b(q))||.  It is
+    # measured per group of neighbouring blocks (``distance_group``): residuals that
+    # cancel across the window (a partial fit) count, interpolation error that cancels
+    # between neighbours does not.
     q_ans = np.clip(loc0.q, lo, hi)
     p_ans = man.jet(q_ans)[0].reshape(nblocks, k)
-    tr = h[~rej_b] / s - p_ans[~rej_b]
-    d_in = float(np.linalg.norm(tr.sum(axis=0)))
-    # the same block by block, D = sqrt(sum_trusted ||h_b / s - P_b(q)||^2): in the sum the
-    # residuals of a view that fits only in part (background matched, features rejected)
-    # cancel, block by block they do not
-    d_blk = math.sqrt(float(np.einsum("bk,bk->", tr, tr)))
+    res_b = np.where(rej_b[:, np.newaxis], 0.0, h / s - p_ans)
+    group, ngroups = _groups(c, opt.distance_group)
+    sums = np.zeros((ngroups, k))
+    np.add.at(sums, group, res_b)
+    d_in = math.sqrt(float(np.einsum("gk,gk->", sums, sums)))
+    d_blk = math.sqrt(float(np.einsum("bk,bk->", res_b, res_b)))
     # the box verdict of eq. (15) for the completed point (d0 <= threshold tells it apart)
     box_out = loc0.distance <= model.threshold and not loc0.in_range
     if refine and not box_out and loc0.distance > model.threshold:
