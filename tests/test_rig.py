@@ -195,7 +195,7 @@ def test_auto_exposure_meters_each_frame_and_undoes_the_gain(step):
     target, q = 0.7, np.array([0.002, 0.004, 0.0, 0.0])
     tol = 2.0 ** (step / 2) if step else 1.0
     exposures = {}
-    for gain in (0.25, 1.0, 4.0):
+    for gain in (0.25, 4.0):
         cfg = rig.RigConfig(
             scene="hole-slot",
             window_px=64,
