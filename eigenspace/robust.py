@@ -113,6 +113,10 @@ class RobustOptions:
         features rejected) cancel.  Within a group they may cancel (a small shift moves
         energy between neighbouring blocks, so the block shares' own interpolation
         error cancels there); 2 keeps both.  Must divide the block grid's side.
+    block_tol : float
+        "blocks": the Gauss-Newton refinement stops when q changes by less than
+        this many learning steps (its q only sorts the blocks; the answer is
+        eq. 15 of the completed point).
     cutoff : float
         Tukey biweight constant in units of the residual scale sigma; pixels
         with |r| > cutoff * sigma get weight 0 and are reported as rejected
@@ -157,6 +161,7 @@ class RobustOptions:
     min_information: float = 0.5
     extrapolate: float = 1.0
     distance_group: int = 2
+    block_tol: float = 0.01
     cutoff: float = 4.685
     max_rejected: float = 0.4
     max_sigma_ratio: float = 2.0
@@ -199,6 +204,7 @@ class RobustOptions:
                 isinstance(self.distance_group, int) and self.distance_group >= 1,
                 ">= 1",
             ),
+            ("block_tol", math.isfinite(self.block_tol) and self.block_tol > 0.0, "> 0"),
             ("cutoff", math.isfinite(self.cutoff) and self.cutoff > 1.0, "> 1"),
             ("max_rejected", 0.0 < self.max_rejected < 1.0, "in (0, 1)"),
             (
@@ -324,6 +330,16 @@ def _peak_scaled(x: np.ndarray) -> np.ndarray:
     """x / max|x| (the methods are brightness-invariant; keeps squares finite)."""
     peak = float(np.max(np.abs(x)))
     return x / peak if peak > 0 else x
+
+
+def _median_exact(a: np.ndarray) -> float:
+    """np.median of a 1-D array without its overhead (partition around the middle)."""
+    n = a.size
+    m = n // 2
+    if n % 2:
+        return float(np.partition(a, m)[m])
+    part = np.partition(a, (m - 1, m))
+    return 0.5 * (float(part[m - 1]) + float(part[m]))
 
 
 def _solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
@@ -576,7 +592,8 @@ def _block_model(model: EigenspaceModel) -> dict[str, Any]:
         )
         grid_q = np.stack([g.ravel() for g in np.meshgrid(*model.axes, indexing="ij")], axis=1)
         c = {
-            "bp": bp,
+            # (B, M, K): block b's share in every learning image, for a batched matmul
+            "bpt": np.ascontiguousarray(bp.transpose(1, 0, 2)),
             "pp": np.einsum("mbk,mbk->mb", bp, bp),
             "perm": perm,
             "starts": np.searchsorted(idx[perm], np.arange(nblocks)),
@@ -610,13 +627,13 @@ def _rel_residual(h: np.ndarray, s: float, p: np.ndarray) -> np.ndarray:
     r = h / s - p
     num = np.sqrt(np.einsum("bk,bk->b", r, r))
     den = np.sqrt(np.einsum("bk,bk->b", p, p))
-    return num / np.maximum(den, 0.5 * float(np.median(den)) + 1e-300)
+    return num / np.maximum(den, 0.5 * _median_exact(den) + 1e-300)
 
 
 def _block_weights(rel: np.ndarray, opt: RobustOptions, prior: np.ndarray) -> np.ndarray:
     """Tukey weights of blocks by relative residual; ``prior`` blocks get 0."""
-    ok = rel[~prior] if not prior.all() else rel
-    thr = max(opt.block_cutoff * float(np.median(ok)), opt.block_floor)
+    ok = rel[~prior] if prior.any() and not prior.all() else rel
+    thr = max(opt.block_cutoff * _median_exact(ok), opt.block_floor)
     u = rel / thr
     w = np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
     w[prior] = 0.0
@@ -654,21 +671,49 @@ def _locate_blocks(
             counts = np.bincount(c["idx"], minlength=nblocks)
             prior = np.bincount(c["idx"], weights=sat, minlength=nblocks) > 0.05 * counts
     h = np.add.reduceat(c["ep"] * x[c["perm"]], c["starts"], axis=1).T  # (B, K) = E_b x_b
-    bp, pp = c["bp"], c["pp"]
-    # hypotheses: every learning pose, brightness = median of the per-block scales,
-    # least-trimmed-squares cost over the better half of the blocks
-    hp = np.einsum("mbk,bk->mb", bp, h)
+    pp = c["pp"]
+    # hypotheses: every learning pose j, brightness s_j = median of the per-block scales
+    # <h_b, P_jb> / |P_jb|^2, least-trimmed-squares cost over the better half of the blocks
+    hp = np.matmul(c["bpt"], h[:, :, np.newaxis])[:, :, 0].T  # (M, B) = <P_jb, h_b>
     hh = np.einsum("bk,bk->b", h, h)
     ppf = np.maximum(pp, 1e-300)
-    s_m = np.median((hp / ppf)[:, ~prior] if not prior.all() else hp / ppf, axis=1)
-    s_safe = np.where(s_m > 0, s_m, np.inf)[:, None]
-    e = (hh[None, :] - 2.0 * s_m[:, None] * hp + s_m[:, None] ** 2 * pp) / (s_safe**2 * ppf)
-    if prior.any():
-        e[:, prior] = np.inf
+    ratio = hp / ppf
+    ok_b = np.flatnonzero(~prior) if not prior.all() else np.arange(nblocks)
     half = max(1, nblocks // 2)
-    cost = np.partition(e, half - 1, axis=1)[:, :half].sum(axis=1)
-    cost = np.where(s_m > 0, cost, np.inf)
-    cands = np.argsort(cost)[: opt.candidates]
+
+    def lts(rows: np.ndarray, s_m: np.ndarray) -> np.ndarray:
+        s_safe = np.where(s_m > 0, s_m, np.inf)[:, None]
+        e = (hh[None, :] - 2.0 * s_m[:, None] * hp[rows] + s_m[:, None] ** 2 * pp[rows]) / (
+            s_safe**2 * ppf[rows]
+        )
+        if prior.any():
+            e[:, prior] = np.inf
+        cost = np.partition(e, half - 1, axis=1)[:, :half].sum(axis=1)
+        return np.where(s_m > 0, cost, np.inf)
+
+    def row_median(a: np.ndarray) -> np.ndarray:
+        n = a.shape[1]
+        mid = n // 2
+        if n % 2:
+            return np.partition(a, mid, axis=1)[:, mid]
+        part = np.partition(a, (mid - 1, mid), axis=1)
+        return 0.5 * (part[:, mid - 1] + part[:, mid])
+
+    # screen: the brightness from every 4th usable block (the median is the costly part),
+    # then the exact scores for the best few
+    n_exact = max(8 * opt.candidates, 24)
+    if ok_b.size >= 32 and ratio.shape[0] > n_exact:
+        rows = np.arange(ratio.shape[0])
+        pre = lts(rows, row_median(ratio[:, ok_b[::4]]))
+        rows = np.argpartition(pre, n_exact - 1)[:n_exact]
+    else:
+        rows = np.arange(ratio.shape[0])
+    s_rows = row_median(ratio[np.ix_(rows, ok_b)])
+    cost_rows = lts(rows, s_rows)
+    order = np.argsort(cost_rows, kind="stable")[: opt.candidates]
+    cands = rows[order]
+    cost = dict(zip(cands.tolist(), cost_rows[order].tolist(), strict=True))
+    s_m = dict(zip(cands.tolist(), s_rows[order].tolist(), strict=True))
     man = c["man"]
     lo, hi = man.lower, man.upper
     step = model._step
@@ -676,8 +721,8 @@ def _locate_blocks(
     # fits the box edge otherwise, with the strip that entered the window rejected)
     lo_x, hi_x = lo - opt.extrapolate * step, hi + opt.extrapolate * step
     best: tuple[float, np.ndarray, float, np.ndarray, np.ndarray, int, int] | None = None
-    for j in cands:
-        if not np.isfinite(cost[j]):
+    for j in cands.tolist():
+        if not math.isfinite(cost[j]):
             continue
         q = c["grid_q"][j].copy()
         s = float(s_m[j])
@@ -698,7 +743,7 @@ def _locate_blocks(
             s_new = s + float(delta[-1])
             if not s_new > 0.0:
                 break
-            done = bool(np.all(np.abs(q_new - q) <= opt.tol * model._step))
+            done = bool(np.all(np.abs(q_new - q) <= opt.block_tol * step))
             q, s = q_new, s_new
             if done:
                 break
@@ -818,6 +863,32 @@ def locate_robust(
         or the point is out of range.
     """
     opt = options if options is not None else RobustOptions()
+    with _one_blas_thread():
+        return _checked(model, image, opt, refine, search)
+
+
+_CONTROLLER: list[Any] = []
+
+
+def _one_blas_thread() -> Any:
+    """Context limiting BLAS (and OpenMP) to one thread for one locate.
+
+    The robust locate is a chain of small matrix products (0.01-0.2 ms each);
+    multithreaded OpenBLAS under CPU contention makes each of them wait for
+    descheduled worker threads (``eigenspace.threads``): on the shared 2-core
+    machine one locate took 31 ms instead of 12 ms.  A cached
+    ``threadpoolctl.ThreadpoolController`` makes the limit cost ~0.05 ms.
+    """
+    if not _CONTROLLER:
+        from threadpoolctl import ThreadpoolController
+
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0].limit(limits=1)
+
+
+def _checked(
+    model: EigenspaceModel, image: Any, opt: RobustOptions, refine: bool, search: str
+) -> RobustLocation:
     # extreme inputs (a 1e300 pixel among ones) may under/overflow inside the fit; the
     # result is checked below instead
     with np.errstate(over="ignore", under="ignore", divide="ignore", invalid="ignore"):
