@@ -9,7 +9,14 @@ import pytest
 from app.experiments import bench
 from app.experiments.config import LearnConfig
 
-NAMES = ["pcb-16", "pcb-21", "hole-slot-5d", "hole-slot-10d"]
+NAMES = [
+    "pcb-16",
+    "pcb-21",
+    "hole-slot-5d",
+    "hole-slot-10d",
+    "hole-slot-5d-w128",
+    "hole-slot-10d-w128",
+]
 POSITION_KEYS = {"trials", "translation_error_mm", "out_of_range", "locate_ms", "errors"}
 
 
@@ -54,6 +61,7 @@ def test_bench_layout_with_tiny_stand_ins(tmp_path, monkeypatch, capsys):
     # the hole-slot pair shares one acquisition
     hs10 = data["experiments"][3]
     assert hs10["images_shared_with"] == "hole-slot-5d"
+    assert data["experiments"][5]["images_shared_with"] == "hole-slot-5d-w128"
     on_disk = json.loads((tmp_path / "run" / "results.json").read_text())
     assert on_disk["experiments"][0]["name"] == "pcb-16"
     for name in NAMES:
@@ -72,6 +80,10 @@ def test_paper_setups_match_the_paper():
     assert by["hole-slot-5d"].learn.grid == (11, 11, 11) and by["hole-slot-5d"].learn.dims == 5
     assert by["hole-slot-10d"].learn.dims == 10
     assert by["hole-slot-10d"].learn.half_range[2] == pytest.approx(math.radians(10))
+    for name in ("hole-slot-5d", "hole-slot-10d", "hole-slot-5d-w128", "hole-slot-10d-w128"):
+        assert by[name].learn.grid == (11, 11, 11) and by[name].learn.dofs == ("x", "y", "theta")
+    assert by["hole-slot-10d"].learn.window_px == 256
+    assert by["hole-slot-10d-w128"].learn.window_px == 128
     assert bench.TRACK_LEARN.grid == (13, 13, 13) and bench.TRACK_LEARN.window_px == 96
 
 

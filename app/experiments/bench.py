@@ -5,8 +5,29 @@ Experiments (names are stable; the JSON layout is documented in the README):
 * ``pcb-16`` / ``pcb-21`` — PCB, x-y over 2 cm x 2 cm, 16 x 16 / 21 x 21 images,
   15-D eigenspace, 128 px window (Fig. 5(c,d): 0.676 / 0.151 mm mean error).
 * ``hole-slot-5d`` / ``hole-slot-10d`` — object with hole and slot, x, y over
-  +-1 cm and theta over +-10 deg, 11^3 images, 5-D / 10-D (Fig. 6(c,d)).  Both
-  use the same learning images (acquired once).
+  +-1 cm and theta over +-10 deg, 11^3 images, 5-D / 10-D (Fig. 6(c,d)), with
+  a 256 px window.  Both use the same learning images (acquired once).
+* ``hole-slot-5d-w128`` / ``hole-slot-10d-w128`` — the same with the PCB's
+  128 px window (this bench's earlier setup), kept for comparison.
+
+Why the hole-slot window is 256 px (the paper gives the PCB's window, 128 x
+128, but not the hole-slot's; it asks only for a window that "includes
+sufficient object detail" with the object filling "a large section of the
+image").  Diagnosis on 400 random displacements, 10-D, 128 px: single-shot
+0.18 mm / 0.21 deg whether the test images are noisy or noiseless, so not
+sensor noise; the error vector lies to 99.6 % along the weakest direction of
+the manifold's Jacobian (y and theta, correlation -1: the camera is 5 cm off
+the roll axis, so a 1 deg turn is a 0.9 mm shift plus an in-window rotation
+of only 1.1 px at the edge); the manifold at the true q is 0.002 away from the
+image's projection (interpolation between the 8 px / 2 deg learning steps;
+rendering jitter along fine sweeps is 0.00025), more than at the estimate.
+That interpolation error is the same for a 0..8 px Gaussian prefilter and for
+B-spline orders 2..4, and weighting the eigenspace coordinates by their
+interpolation error does not help; 5, 8, 12, 15, 20 dimensions are all worse
+than 10.  What helps is more rotation signal: a larger window.  With the same
+grid, 10-D, 1 px prefilter: 192 px 0.073 mm / 0.088 deg, 256 px 0.048 mm /
+0.059 deg (the sensor is 384 px high).  The cost: 4x the pixels to render,
+prefilter and project (see ``learn_s`` and ``locate_ms``).
 * tracking — the socket on the turntable, 13^3 images over +-1 cm, +-10 deg,
   10-D, 96 px window, at 5 cm/s (ten times the paper's speed), 30 Hz camera,
   one frame of delay, for the paper's 19 cm of travel.
@@ -58,6 +79,9 @@ _XY = ("x", "y")
 _PF: dict[str, Any] = {"prefilter": "gaussian", "prefilter_sigma_px": 1.0}
 _XYT = ("x", "y", "theta")
 _TEN_DEG = math.radians(10.0)
+HOLE_SLOT_WINDOW_PX = 256  # see the module docstring (the PCB's 128 px: the -w128 rows)
+_HS: dict[str, Any] = {"scene": "hole-slot", "dofs": _XYT, "half_range": (0.01, 0.01, _TEN_DEG),
+       "grid": (11, 11, 11), **_PF}  # fmt: skip
 
 PAPER_EXPERIMENTS: tuple[PaperExperiment, ...] = (
     PaperExperiment(
@@ -74,16 +98,25 @@ PAPER_EXPERIMENTS: tuple[PaperExperiment, ...] = (
     ),
     PaperExperiment(
         "hole-slot-5d",
-        LearnConfig(scene="hole-slot", dofs=_XYT, half_range=(0.01, 0.01, _TEN_DEG),
-                    grid=(11, 11, 11), dims=5, window_px=128, **_PF),
+        LearnConfig(dims=5, window_px=HOLE_SLOT_WINDOW_PX, **_HS),
         0.291, 0.119, 0.56, 0.45,
     ),
     PaperExperiment(
         "hole-slot-10d",
-        LearnConfig(scene="hole-slot", dofs=_XYT, half_range=(0.01, 0.01, _TEN_DEG),
-                    grid=(11, 11, 11), dims=10, window_px=128, **_PF),
+        LearnConfig(dims=10, window_px=HOLE_SLOT_WINDOW_PX, **_HS),
         0.271, 0.116, 0.44, 0.33,
         shares_images_with="hole-slot-5d",
+    ),
+    PaperExperiment(
+        "hole-slot-5d-w128",
+        LearnConfig(dims=5, window_px=128, **_HS),
+        0.291, 0.119, 0.56, 0.45,
+    ),
+    PaperExperiment(
+        "hole-slot-10d-w128",
+        LearnConfig(dims=10, window_px=128, **_HS),
+        0.271, 0.116, 0.44, 0.33,
+        shares_images_with="hole-slot-5d-w128",
     ),
 )  # fmt: skip
 
@@ -269,7 +302,7 @@ def _f(v: Any, nd: int = 3) -> str:
 def format_table(bench: dict[str, Any]) -> str:
     """The side-by-side table printed by ``eigenservo bench paper``."""
     head = (
-        f"{'experiment':<14} {'images':>6} {'K':>3} | {'paper mm':>13} | {'single-shot mm':>15} | "
+        f"{'experiment':<18} {'images':>6} {'K':>3} | {'paper mm':>13} | {'single-shot mm':>15} | "
         f"{'closed-loop mm':>15} | {'paper deg':>11} | {'single deg':>11} | {'closed deg':>11} | "
         f"{'oor':>4} | {'learn s':>7} | {'locate ms':>9}"
     )
@@ -279,7 +312,7 @@ def format_table(bench: dict[str, Any]) -> str:
         st, ct = s["translation_error_mm"], c["translation_error_mm"]
         sr, cr = s.get("rotation_error_deg", {}), c.get("rotation_error_deg", {})
         lines.append(
-            f"{r['name']:<14} {r['images']:>6} {r['dims']:>3} | "
+            f"{r['name']:<18} {r['images']:>6} {r['dims']:>3} | "
             f"{_f(p['mean_mm']):>6}/{_f(p['std_mm']):<6} | "
             f"{_f(st['mean'], 4):>7}/{_f(st['std'], 4):<7} | "
             f"{_f(ct['mean'], 4):>7}/{_f(ct['std'], 4):<7} | "

@@ -8,7 +8,10 @@ from pathlib import Path
 
 from ._common import TerminalProgress, add_run_dir
 
-NAMES = ("pcb-16", "pcb-21", "hole-slot-5d", "hole-slot-10d", "tracking")
+NAMES = (
+    "pcb-16", "pcb-21", "hole-slot-5d", "hole-slot-10d", "hole-slot-5d-w128",
+    "hole-slot-10d-w128", "tracking",
+)  # fmt: skip
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
