@@ -591,10 +591,14 @@ def _block_model(model: EigenspaceModel) -> dict[str, Any]:
             model.axes, bp.reshape(*model.grid_shape, nblocks * k), model.order
         )
         grid_q = np.stack([g.ravel() for g in np.meshgrid(*model.axes, indexing="ij")], axis=1)
+        pp = np.einsum("mbk,mbk->mb", bp, bp)
+        inv_pp = 1.0 / np.maximum(pp, 1e-300)
         c = {
             # (B, M, K): block b's share in every learning image, for a batched matmul
             "bpt": np.ascontiguousarray(bp.transpose(1, 0, 2)),
-            "pp": np.einsum("mbk,mbk->mb", bp, bp),
+            "pp": pp,
+            "inv_pp": inv_pp,
+            "unit": pp * inv_pp,
             "perm": perm,
             "starts": np.searchsorted(idx[perm], np.arange(nblocks)),
             "ep": np.ascontiguousarray(model._eigenvectors[:, perm], dtype=np.float64),
@@ -671,25 +675,24 @@ def _locate_blocks(
             counts = np.bincount(c["idx"], minlength=nblocks)
             prior = np.bincount(c["idx"], weights=sat, minlength=nblocks) > 0.05 * counts
     h = np.add.reduceat(c["ep"] * x[c["perm"]], c["starts"], axis=1).T  # (B, K) = E_b x_b
-    pp = c["pp"]
     # hypotheses: every learning pose j, brightness s_j = median of the per-block scales
     # <h_b, P_jb> / |P_jb|^2, least-trimmed-squares cost over the better half of the blocks
     hp = np.matmul(c["bpt"], h[:, :, np.newaxis])[:, :, 0].T  # (M, B) = <P_jb, h_b>
     hh = np.einsum("bk,bk->b", h, h)
-    ppf = np.maximum(pp, 1e-300)
-    ratio = hp / ppf
+    ratio = hp * c["inv_pp"]
     ok_b = np.flatnonzero(~prior) if not prior.all() else np.arange(nblocks)
     half = max(1, nblocks // 2)
 
-    def lts(rows: np.ndarray, s_m: np.ndarray) -> np.ndarray:
-        s_safe = np.where(s_m > 0, s_m, np.inf)[:, None]
-        e = (hh[None, :] - 2.0 * s_m[:, None] * hp[rows] + s_m[:, None] ** 2 * pp[rows]) / (
-            s_safe**2 * ppf[rows]
-        )
-        if prior.any():
-            e[:, prior] = np.inf
-        cost = np.partition(e, half - 1, axis=1)[:, :half].sum(axis=1)
-        return np.where(s_m > 0, cost, np.inf)
+    def lts(rows: np.ndarray, cols: np.ndarray, s_m: np.ndarray) -> np.ndarray:
+        # e_jb = |h_b / s_j - P_jb|^2 / |P_jb|^2 = A_jb / s_j^2 - 2 R_jb / s_j + pp / ppf
+        sub = np.ix_(rows, cols)
+        inv = np.where(s_m > 0, 1.0 / np.where(s_m > 0, s_m, 1.0), 0.0)[:, np.newaxis]
+        e = hh_pp[sub] * (inv * inv)
+        e -= ratio[sub] * (2.0 * inv)
+        e += unit[sub]
+        n_half = max(1, cols.size // 2)
+        cost = np.partition(e, n_half - 1, axis=1)[:, :n_half].sum(axis=1)
+        return np.where(s_m > 0, cost * (half / n_half), np.inf)
 
     def row_median(a: np.ndarray) -> np.ndarray:
         n = a.shape[1]
@@ -699,17 +702,20 @@ def _locate_blocks(
         part = np.partition(a, (mid - 1, mid), axis=1)
         return 0.5 * (part[:, mid - 1] + part[:, mid])
 
-    # screen: the brightness from every 4th usable block (the median is the costly part),
-    # then the exact scores for the best few
+    hh_pp = hh[np.newaxis, :] * c["inv_pp"]
+    unit = c["unit"]
+    # screen: brightness from every 4th usable block and the trimmed cost over every
+    # 2nd (the medians and partitions over M x B are the costly part), then the exact
+    # scores for the best few
     n_exact = max(8 * opt.candidates, 24)
     if ok_b.size >= 32 and ratio.shape[0] > n_exact:
         rows = np.arange(ratio.shape[0])
-        pre = lts(rows, row_median(ratio[:, ok_b[::4]]))
+        pre = lts(rows, ok_b[::2], row_median(ratio[:, ok_b[::4]]))
         rows = np.argpartition(pre, n_exact - 1)[:n_exact]
     else:
         rows = np.arange(ratio.shape[0])
     s_rows = row_median(ratio[np.ix_(rows, ok_b)])
-    cost_rows = lts(rows, s_rows)
+    cost_rows = lts(rows, ok_b, s_rows)
     order = np.argsort(cost_rows, kind="stable")[: opt.candidates]
     cands = rows[order]
     cost = dict(zip(cands.tolist(), cost_rows[order].tolist(), strict=True))
@@ -721,22 +727,24 @@ def _locate_blocks(
     # fits the box edge otherwise, with the strip that entered the window rejected)
     lo_x, hi_x = lo - opt.extrapolate * step, hi + opt.extrapolate * step
     best: tuple[float, np.ndarray, float, np.ndarray, np.ndarray, int, int] | None = None
+    found: list[np.ndarray] = []  # refined poses so far
     for j in cands.tolist():
         if not math.isfinite(cost[j]):
             continue
         q = c["grid_q"][j].copy()
         s = float(s_m[j])
         it = 0
+        merged = False
         for it in range(1, opt.max_iter + 1):  # noqa: B007 - reported
             jet = man.jet(q)
-            w = _block_weights(_rel_residual(h, s, jet[0].reshape(nblocks, k)), opt, prior)
+            p = jet[0].reshape(nblocks, k)
+            w = _block_weights(_rel_residual(h, s, p), opt, prior)
             if np.count_nonzero(w) * k <= q.size + 1:
                 break
-            wd = np.repeat(w, k)
-            r = h.reshape(-1) - s * jet[0]
-            jac = np.vstack([-s * jet[1:], -jet[0][np.newaxis]])  # (m + 1, D)
-            jw = jac * wd
-            delta = _solve(jw @ jac.T, -(jw @ r))
+            # Gauss-Newton on (q, s) for sum_b w_b ||h_b - s P_b(q)||^2
+            jac = np.vstack([-s * jet[1:], -jet[0][np.newaxis]])  # (m + 1, B K)
+            jw = (jac.reshape(-1, nblocks, k) * w[np.newaxis, :, np.newaxis]).reshape(jac.shape)
+            delta = _solve(jw @ jac.T, -(jw @ (h.reshape(-1) - s * jet[0])))
             if delta is None:
                 break
             q_new = np.clip(q + delta[:-1], lo_x, hi_x)
@@ -747,6 +755,13 @@ def _locate_blocks(
             q, s = q_new, s_new
             if done:
                 break
+            # joined an earlier candidate's optimum: it would converge there
+            if any(bool(np.all(np.abs(q - qf) <= 5.0 * opt.block_tol * step)) for qf in found):
+                merged = True
+                break
+        if merged:
+            continue
+        found.append(q)
         jet = man.jet(q)
         p = jet[0].reshape(nblocks, k)
         rel = _rel_residual(h, s, p)
