@@ -139,3 +139,23 @@ def test_configs_are_frozen():
         c.speed_m_s = 1.0  # type: ignore[misc]
     assert TrackConfig(duration_s=2.0, frame_rate_hz=30).n_frames == 60
     assert TrackConfig(duration_s=1.0, settle_s=1.0).effective_settle_s == 0.5
+
+
+def test_scene_default_prefilter_and_the_way_out():
+    from app.experiments.learn import learn_config_for_scene
+    from app.experiments.options import parse_learn
+
+    for scene in ("pcb", "hole-slot", "socket"):
+        cfg = learn_config_for_scene(scene)
+        assert (cfg.prefilter, cfg.prefilter_sigma_px) == ("gaussian", 1.0)
+    assert learn_config_for_scene("pcb", prefilter="none").prefilter is None
+    assert learn_config_for_scene("pcb", prefilter=None).prefilter == "gaussian"  # None = default
+    assert parse_learn({"scene": "pcb"}).prefilter == "gaussian"
+    assert parse_learn({"scene": "pcb", "prefilter": "none"}).prefilter is None
+    assert parse_learn({"scene": "pcb", "prefilter": "None"}).prefilter is None
+    hp = parse_learn({"scene": "pcb", "prefilter": "highpass:4"})
+    assert (hp.prefilter, hp.prefilter_sigma_px) == ("highpass", 4.0)
+    with pytest.raises(ConfigError, match="prefilter"):
+        parse_learn({"scene": "pcb", "prefilter": "gaussian:wide"})
+    with pytest.raises(ConfigError, match="prefilter"):
+        parse_learn({"scene": "pcb", "prefilter": "median"})

@@ -43,10 +43,23 @@ METADATA_KEY = "eigenservo_learn_config"
 DOF_INDEX = {"x": 0, "y": 1, "z": 2, "theta": 3}
 
 
+#: The prefilter of every scene's default config (``eigenservo learn``, scripted
+#: runs): a 1 px Gaussian.  The rig's textures are sharper than the paper's optics;
+#: unfiltered, the manifold interpolates the learning steps less well and the
+#: spacing-calibrated out-of-range threshold flags in-range images.  PCB 16 x 16,
+#: 200 single-shot trials (``eigenservo learn --scene pcb --grid 16,16`` then
+#: ``eigenservo position --trials 200``): 50 flagged, 0.148 mm mean without;
+#: see the README for the figures with it.  ``prefilter="none"`` turns it off.
+SCENE_PREFILTER: dict[str, Any] = {"prefilter": "gaussian", "prefilter_sigma_px": 1.0}
+
+
 def learn_config_for_scene(scene: str, **overrides: Any) -> LearnConfig:
     """A :class:`LearnConfig` with the scene's defaults (``rig.scene_defaults``), then overrides.
 
-    ``scene="mesh"`` (a user object) needs ``mesh_path`` in the overrides.
+    The defaults include :data:`SCENE_PREFILTER` (a 1 px Gaussian prefilter);
+    ``prefilter="none"`` (or ``"None"``) asks for no prefilter.  Overrides that
+    are None keep the default.  ``scene="mesh"`` (a user object) needs
+    ``mesh_path`` in the overrides.
     """
     if scene not in rig.SCENES and not (scene == "mesh" and overrides.get("mesh_path")):
         raise ConfigError(f"unknown scene {scene!r} (choose one of {', '.join(rig.SCENES)})")
@@ -63,8 +76,11 @@ def learn_config_for_scene(scene: str, **overrides: Any) -> LearnConfig:
         "grid": grid_t,
         "window_px": int(d.window_px),
         "dims": int(d.dims),
+        **SCENE_PREFILTER,
     }
     base.update({k: v for k, v in overrides.items() if v is not None})
+    if isinstance(base["prefilter"], str) and base["prefilter"].strip().lower() == "none":
+        base["prefilter"] = None
     return LearnConfig(**base)
 
 

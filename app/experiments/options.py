@@ -6,7 +6,7 @@ accept exactly the same names and units:
 learn: ``scene``, ``dofs`` ("x,y"), ``range`` (half-widths, "10mm,10mm" /
   "1cm,1cm,10deg"), ``grid`` ("21,21"), ``window`` (px), ``dims``, ``seed``,
   ``noise``, ``supersample``, ``prefilter`` ("gaussian" / "gaussian:1.5" /
-  "highpass:4"), ``density``, ``mesh``, ``texture``, ``workers``.
+  "highpass:4" / "none"; default the scene's, a 1 px Gaussian), ``density``, ``mesh``, ``texture``, ``workers``.
 position: ``trials``, ``seed``, ``mode`` / ``closed_loop``, ``max_iterations``,
   ``tolerance`` (length), ``tolerance_angle``, ``range_fraction``, ``noise``,
   ``repeatability`` (length), ``workers``, ``robust``.
@@ -110,11 +110,21 @@ def parse_learn(opts: Mapping[str, Any]) -> LearnConfig:
     ):
         if src in o:
             kw[dst] = conv(o[src])
-    if "prefilter" in o and str(o["prefilter"]).lower() not in ("", "none"):
-        kind, _, sigma = str(o["prefilter"]).partition(":")
-        kw["prefilter"] = kind.strip()
-        if sigma:
-            kw["prefilter_sigma_px"] = float(sigma)
+    if "prefilter" in o:
+        # the scene default is a 1 px Gaussian; "none" (or "") turns it off
+        if str(o["prefilter"]).strip().lower() in ("", "none"):
+            kw["prefilter"] = "none"
+        else:
+            kind, _, sigma = str(o["prefilter"]).partition(":")
+            kw["prefilter"] = kind.strip().lower()
+            if sigma:
+                try:
+                    kw["prefilter_sigma_px"] = float(sigma)
+                except ValueError:
+                    raise ConfigError(
+                        f"prefilter={o['prefilter']!r} is invalid: gaussian[:SIGMA_PX], "
+                        "highpass[:SIGMA_PX] or none"
+                    ) from None
     return learn_config_for_scene(scene, **kw)
 
 

@@ -29,7 +29,9 @@ def add_learn_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-noise", dest="noise", action="store_false", help="sensor noise off")
     parser.add_argument("--supersample", type=int, help="render supersampling factor")
     parser.add_argument(
-        "--prefilter", help="image prefilter: gaussian[:SIGMA_PX] or highpass[:SIGMA_PX]"
+        "--prefilter",
+        help="image prefilter: gaussian[:SIGMA_PX], highpass[:SIGMA_PX] or none "
+        "(default gaussian:1, a 1 px Gaussian blur)",
     )
     parser.add_argument("--density", type=int, help="dense manifold samples per DOF")
     parser.add_argument("--mesh", help="learn a user object: mesh file (OBJ/STL/...)")
