@@ -152,9 +152,22 @@ def test_tracking_follows_the_turntable(socket_model):
     assert js["rms_distance_error_mm"] < 0.6
     assert len(frames) == js["frames"] == 45
     assert frames[3].window is not None and frames[3].window.dtype == np.uint8
+    assert all(f.rejected_fraction is None for f in frames)  # plain locate: no outlier mask
     for key in ("t_s", "desired_x_mm", "actual_x_mm", "estimate_x_mm", "distance", "error_mm"):
         assert len(js["series"][key]) == 45
     assert js["cycle_ms"]["median"] > 0
+
+
+def test_robust_tracking_reports_the_rejected_fraction_per_frame(socket_model):
+    frames = []
+    tr = ex.track(
+        socket_model,
+        TrackConfig(speed_m_s=0.005, duration_s=0.3, settle_s=0.1, robust=True),
+        on_step=frames.append,
+    )
+    fr = [f.rejected_fraction for f in frames]
+    assert len(fr) == 9 and all(isinstance(v, float) and 0.0 <= v <= 1.0 for v in fr)
+    np.testing.assert_array_equal(fr, tr.rejected_fraction)  # the event matches the record
 
 
 def test_pid_lags_more_than_the_predictive_law(socket_model):

@@ -63,6 +63,10 @@ def test_robust_positioning_recovers_the_displacement_under_occlusion(pcb_model,
     assert 0.05 < rej["mean"] < 0.4, rej  # about the patch's 10% (blocks round it up)
     for r in robust.records:
         assert len(r.rejected_fractions) == len(r.locate_s)
+        # each step event carries the fraction of its own locate call
+        assert [s.rejected_fraction for s in r.steps] == list(r.rejected_fractions)
+    for r, e in zip(robust.records, js["errors"], strict=True):
+        assert e["rejected_fraction"] == r.rejected_fractions[0]
 
 
 def test_untrusted_robust_result_is_not_acted_on(pcb_model, monkeypatch):
@@ -90,3 +94,5 @@ def test_plain_positioning_is_unchanged_by_the_default(pcb_model):
     js = pr.to_json()
     assert js["robust"] is False and "rejected_fraction" not in js
     assert all(r.rejected_fractions == () for r in pr.records)
+    assert all(s.rejected_fraction is None for r in pr.records for s in r.steps)
+    assert all("rejected_fraction" not in e for e in js["errors"])

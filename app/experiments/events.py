@@ -86,6 +86,9 @@ class TrialStep:
         False if the image was judged out of the learned range (not acted on).
     q_after : ndarray of shape (4,)
         True hand displacement after the move (= ``q_true`` if not acted on).
+    rejected_fraction : float or None
+        Robust locate (``PositionConfig.robust``): the fraction of the window's
+        pixels rejected as outliers for this estimate, in [0, 1]; None otherwise.
     """
 
     trial: int
@@ -95,6 +98,7 @@ class TrialStep:
     distance: float
     in_range: bool
     q_after: np.ndarray
+    rejected_fraction: float | None = None
 
 
 @dataclass(frozen=True)
@@ -124,6 +128,9 @@ class TrackStep:
         Wall-clock time of render + locate + control this frame [s].
     window : ndarray of shape (H, W) uint8 or None
         The window captured this frame (not a copy: do not modify).
+    rejected_fraction : float or None
+        Robust locate (``TrackConfig.robust``): the fraction of this frame's
+        window rejected as outliers, in [0, 1]; None otherwise.
     """
 
     frame: int
@@ -137,6 +144,7 @@ class TrackStep:
     error_m: float
     cycle_s: float
     window: np.ndarray | None = None
+    rejected_fraction: float | None = None
 
 
 ProgressFn = Callable[[Progress], None]

@@ -212,7 +212,9 @@ def run_trial(
             world.move_to(commanded, teleport=True)
             iterations += 1
         q_after = np.asarray(world.hand_q(), float)
-        steps.append(TrialStep(index, len(steps), q_true, est, float(loc.distance), ok, q_after))
+        steps.append(
+            TrialStep(index, len(steps), q_true, est, float(loc.distance), ok, q_after, frac)
+        )
         if not ok:
             out_of_range = True
         if not act:
@@ -317,6 +319,11 @@ class PositionResult:
                         "iterations": r.iterations,
                         "out_of_range": r.out_of_range,
                         "distance": r.distances[0],
+                        **(
+                            {"rejected_fraction": r.rejected_fractions[0]}
+                            if r.rejected_fractions
+                            else {}
+                        ),
                     }
                     for r in self.records
                 ],

@@ -334,6 +334,7 @@ def track(
                             err,
                             c3 - c0,
                             image,
+                            frac,
                         )
                     )
                 if k % 10 == 9 or k == n - 1:
