@@ -336,7 +336,9 @@ class SceneView:
             rgb = tuple(round(255 * min(1.0, max(0.0, c))) for c in part.rgba[:3])
             if part.mesh is not None:
                 mesh = load_part_mesh(part.mesh, part.texture, part.rgba)
-                node = scene.add_mesh_trimesh(name, mesh, **pose)
+                node = scene.add_mesh_trimesh(
+                    name, mesh, cast_shadow=False, receive_shadow=False, **pose
+                )
             elif part.box_half_extents is not None:
                 dims = tuple(2.0 * h for h in part.box_half_extents)
                 node = scene.add_box(name, color=rgb, dimensions=dims, **pose)
