@@ -211,3 +211,34 @@ def test_cli_refuses_hostile_model_files(tmp_path, monkeypatch, capsys, kind):
     err = [ln for ln in capsys.readouterr().err.splitlines() if "pybullet build time" not in ln]
     assert len(err) == 1 and "model" in err[0] and "Traceback" not in err[0], err
     assert not marker.exists()
+
+
+def test_exposure_check_bad_input_and_table(capsys):
+    from app.robustness import exposure
+
+    assert exposure.main(["--scenes", "moon"]) == 2
+    assert exposure.main(["--trials", "0"]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if "pybullet build time" not in ln]
+    assert len(err) == 2 and "unknown scene 'moon'" in err[0]
+    row = {
+        "scene": "pcb",
+        "auto_exposure": True,
+        "trials": 10,
+        "acted": 9,
+        "learning_p99_grey": 178.0,
+        "learning_clipped_fraction": 0.0,
+        "translation_mm": {"mean": 0.07, "median": 0.06, "p95": 0.15, "max": 0.3},
+    }
+    assert "| pcb | auto | 9/10 | 0.0700 | 0.0600 | 0.1500 | - | 178 | 0.000% |" in (
+        exposure.format_table([row])
+    )
+
+
+@pytest.mark.slow
+def test_exposure_check_learns_and_positions_with_auto_exposure():
+    """pcb, a few trials with auto-exposure: a sub-millimetre error, images below saturation."""
+    from app.robustness import exposure
+
+    r = exposure.measure("pcb", True, 8, 2)
+    assert r["acted"] >= 6 and r["translation_mm"]["mean"] < 0.3
+    assert r["learning_clipped_fraction"] == 0.0 and 150 < r["learning_p99_grey"] < 200
