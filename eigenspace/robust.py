@@ -113,6 +113,11 @@ class RobustOptions:
         features rejected) cancel.  Within a group they may cancel (a small shift moves
         energy between neighbouring blocks, so the block shares' own interpolation
         error cancels there); 2 keeps both.  Must divide the block grid's side.
+    border_cutoff : float
+        "blocks": a block next to a rejected one (8-neighbourhood) is rejected
+        too when its relative residual exceeds ``border_cutoff`` times the
+        rejection threshold (hysteresis: an occluder covers its border blocks
+        only in part, and their residual is in between).  1: off.
     block_tol : float
         "blocks": the Gauss-Newton refinement stops when q changes by less than
         this many learning steps (its q only sorts the blocks; the answer is
@@ -161,6 +166,7 @@ class RobustOptions:
     min_information: float = 0.5
     extrapolate: float = 1.0
     distance_group: int = 2
+    border_cutoff: float = 0.7
     block_tol: float = 0.01
     cutoff: float = 4.685
     max_rejected: float = 0.4
@@ -204,6 +210,7 @@ class RobustOptions:
                 isinstance(self.distance_group, int) and self.distance_group >= 1,
                 ">= 1",
             ),
+            ("border_cutoff", 0.0 < self.border_cutoff <= 1.0, "in (0, 1]"),
             ("block_tol", math.isfinite(self.block_tol) and self.block_tol > 0.0, "> 0"),
             ("cutoff", math.isfinite(self.cutoff) and self.cutoff > 1.0, "> 1"),
             ("max_rejected", 0.0 < self.max_rejected < 1.0, "in (0, 1)"),
@@ -634,11 +641,15 @@ def _rel_residual(h: np.ndarray, s: float, p: np.ndarray) -> np.ndarray:
     return num / np.maximum(den, 0.5 * _median_exact(den) + 1e-300)
 
 
+def _block_threshold(rel: np.ndarray, opt: RobustOptions, prior: np.ndarray) -> float:
+    """Rejection threshold on the relative block residual: cutoff x median, floored."""
+    ok = rel[~prior] if prior.any() and not prior.all() else rel
+    return max(opt.block_cutoff * _median_exact(ok), opt.block_floor)
+
+
 def _block_weights(rel: np.ndarray, opt: RobustOptions, prior: np.ndarray) -> np.ndarray:
     """Tukey weights of blocks by relative residual; ``prior`` blocks get 0."""
-    ok = rel[~prior] if prior.any() and not prior.all() else rel
-    thr = max(opt.block_cutoff * _median_exact(ok), opt.block_floor)
-    u = rel / thr
+    u = rel / _block_threshold(rel, opt, prior)
     w = np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
     w[prior] = 0.0
     return w
@@ -776,7 +787,14 @@ def _locate_blocks(
         )
     _, q, s, rel, jet, it, j = best
     p = jet[0].reshape(nblocks, k)
-    rej_b = _block_weights(rel, opt, prior) == 0.0
+    thr_b = _block_threshold(rel, opt, prior)
+    rej_b = prior | (rel >= thr_b)  # weight 0 in _block_weights
+    if opt.border_cutoff < 1.0 and rej_b.any():
+        # hysteresis: a block next to a rejected one is rejected at a lower residual (an
+        # occluder's edge covers its border blocks only in part)
+        nb = math.isqrt(nblocks)
+        near = ndimage.binary_dilation(rej_b.reshape(nb, nb), structure=np.ones((3, 3), bool))
+        rej_b = rej_b | (near.reshape(-1) & (rel > opt.border_cutoff * thr_b))
     # box test.  With extrapolation: the fit ended more than box_tolerance learning steps
     # past the box.  Without (as eq. 15's refinement): at a bound, would an
     # unconstrained step leave the box by more than box_tolerance learning steps?

@@ -233,3 +233,130 @@ def test_block_projections_survive_save_and_load(setup, tmp_path):
     e = model.eigenvectors.reshape(model.dims, -1)
     x = model.grid_points[7] + e @ model.mean
     np.testing.assert_allclose(model.block_points[7].sum(axis=0), x, atol=1e-5)
+
+
+def _directions(n, lo, hi, half, rng):
+    """(n, 2) shifts whose largest |q_j| / half is uniform in [lo, hi] (random direction)."""
+    u = rng.uniform(-1.0, 1.0, (n, 2))
+    u /= np.max(np.abs(u), axis=1, keepdims=True)
+    return u * rng.uniform(lo, hi, (n, 1)) * half
+
+
+@pytest.fixture(scope="module")
+def calibrated(setup):
+    """The texture model with its threshold calibrated for the robust projection."""
+    model, _, test, _ = setup
+    cal = calibrate_threshold_from_images(model, test[:20], robust=True)
+    return model.replace(threshold=cal.threshold)
+
+
+def test_a_view_just_outside_the_box_is_flagged_by_the_robust_locate(setup, calibrated):
+    """1.1-1.3x the half range: the block fit follows the spline past the box edge
+    (``extrapolate``) instead of fitting the edge with the new strip rejected."""
+    spec = syn.texture_spectrum(128, seed=3, blur_px=1.5)
+    rng = np.random.default_rng(4)
+    q_out = _directions(20, 1.1, 1.3, 5.0, rng)
+    q_in = _directions(20, 0.8, 0.95, 5.0, rng)  # as close to the edge, inside
+    out = syn.to_sensor(syn.shifted_windows(spec, q_out, W), noise_sigma=2, seed=7)
+    inside = syn.to_sensor(syn.shifted_windows(spec, q_in, W), noise_sigma=2, seed=8)
+    res_out = [calibrated.locate_robust(im) for im in out]
+    assert not any(r.in_range for r in res_out)
+    # the fit ended past the box (by more than box_tolerance = 0.25 learning steps of 1 px)
+    beyond = np.array([np.max(np.abs(r.block_q)) - 5.0 for r in res_out])
+    assert np.all(beyond > 0.25), beyond
+    # the true excess is 0.5-1.5 px; the fit may go at most `extrapolate` = 1 step past
+    assert np.all(beyond <= 1.0 + 1e-9)
+    res_in = [calibrated.locate_robust(im) for im in inside]
+    assert all(r.in_range for r in res_in)
+    err = np.linalg.norm(np.array([r.q for r in res_in]) - q_in, axis=1)
+    assert err.max() < 0.2, err
+    # clamped to the box (extrapolate=0) the block fit stops at the edge
+    clamped = calibrated.locate_robust(out[0], options=RobustOptions(extrapolate=0.0))
+    assert np.max(np.abs(clamped.block_q)) <= 5.0 + 1e-12
+
+
+@pytest.mark.parametrize(("frac", "least"), [(0.10, 9), (0.20, 6)])
+def test_occluded_in_range_views_are_located_and_in_range(setup, calibrated, frac, least):
+    """The out-of-range tests do not turn occluded in-range views into false alarms.
+
+    The occluder is a texture of the same statistics (the hardest kind); the blocks
+    it covers in part are rejected by hysteresis (``border_cutoff``): without it 6
+    and 3 of these 10 views stay in range (``border_cutoff=1``); located, they all are."""
+    _, q, test, other = setup
+    rng = np.random.default_rng(12)
+    images = [occlude(im, other, frac, rng)[0] for im in test[20:]]
+    res = [calibrated.locate_robust(im) for im in images]
+    assert sum(r.in_range for r in res) >= least, [r.in_range for r in res]
+    err = np.linalg.norm(np.array([r.q for r in res]) - q[20:], axis=1)
+    assert np.median(err) < 0.05 and err.max() < 0.3, err
+    assert min(r.information for r in res) > 0.5
+
+
+def test_a_view_whose_features_are_covered_is_not_trusted():
+    """A dark disk on a faint texture: almost all pose information is in the disk's
+    blocks.  Cover the disk and the blocks left carry little of it (``information``
+    low, not trusted); a foreign patch of the same size on the background leaves the
+    pose well determined."""
+    from scipy import ndimage
+
+    s = 128
+    yy, xx = np.mgrid[:s, :s] - s / 2
+    tex = np.real(np.fft.ifft2(syn.texture_spectrum(s, seed=4, blur_px=1.0)))
+    disk = ndimage.gaussian_filter((np.hypot(yy - 4, xx + 3) < 11).astype(float), 1.5)
+    base = 0.15 * tex / tex.std() - disk
+    spec, con = np.fft.fft2(base), 70 * base.std()
+    ax = np.linspace(-6.0, 6.0, 9)
+    learn = syn.to_sensor(
+        syn.shifted_windows(spec, syn.grid(ax, ax), W, contrast=con), noise_sigma=2, seed=1
+    )
+    model = eigenspace.fit(learn, [ax, ax], dims=10, density=81)
+    q = np.random.default_rng(11).uniform(-6.0, 6.0, (30, 2))
+    test = syn.to_sensor(syn.shifted_windows(spec, q, W, contrast=con), noise_sigma=2, seed=2)
+    model = model.replace(
+        threshold=calibrate_threshold_from_images(model, test[:20], robust=True).threshold
+    )
+    other = syn.to_sensor(
+        syn.shifted_windows(syn.texture_spectrum(128, seed=99), np.zeros((1, 2)), W), seed=3
+    )[0]
+    for im, (dx, dy) in zip(test[20:], q[20:], strict=True):
+        cy, cx = round(W / 2 + 4 + dy), round(W / 2 - 3 + dx)  # the disk's centre
+        covered = im.copy()
+        covered[max(cy - 14, 0) : cy + 14, max(cx - 14, 0) : cx + 14] = int(np.median(im))
+        r = model.locate_robust(covered)
+        assert r.information < 0.5 and not r.trusted and not r.in_range, r.information
+        oy, ox = (0 if cy > W / 2 else W - 24), (0 if cx > W / 2 else W - 24)
+        patched = im.copy()
+        patched[oy : oy + 24, ox : ox + 24] = other[oy : oy + 24, ox : ox + 24]
+        r = model.locate_robust(patched)
+        assert r.information > 0.7 and r.trusted and r.in_range, r.information
+        assert np.linalg.norm(r.q - (dx, dy)) < 0.3
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"min_information": 1.0},
+        {"min_information": -0.1},
+        {"extrapolate": -1.0},
+        {"extrapolate": 4.0},
+        {"distance_group": 0},
+        {"block_tol": 0.0},
+        {"border_cutoff": 0.0},
+        {"border_cutoff": 1.5},
+    ],
+)
+def test_bad_detection_options_are_rejected(kwargs):
+    with pytest.raises(eigenspace.EigenspaceError, match="RobustOptions"):
+        RobustOptions(**kwargs)
+
+
+def test_distance_group_must_divide_the_block_grid(setup):
+    model, _, test, _ = setup
+    with pytest.raises(eigenspace.EigenspaceError, match="distance_group"):
+        model.locate_robust(test[0], options=RobustOptions(distance_group=3))
+    # 1 (block by block) and 8 (the whole window, eq. 15) are both valid
+    a = model.locate_robust(test[0], options=RobustOptions(distance_group=1))
+    b = model.locate_robust(test[0], options=RobustOptions(distance_group=8))
+    assert a.in_range and b.in_range
+    assert a.distance >= b.distance * 0.5  # block by block nothing cancels
+    assert a.block_distance == pytest.approx(a.distance)
