@@ -21,6 +21,21 @@ using eigenimages", CVIU 78, 2000: hypothesise, then fit robustly):
     by their prediction P_b(q), and the completed point
     f = sum_b (h_b / s or P_b(q)) - E c is located by eq. (15) and tested
     against the threshold, so a clean image gives (nearly) the ordinary answer.
+    Blocks next to a rejected one are rejected at ``border_cutoff`` times the
+    threshold (an occluder covers its border blocks in part).
+
+    Out of range: dropping the blocks that do not match lets a view outside
+    the learned box fit part of it (its background fits some learned pose, its
+    displaced features are rejected as if occluded).  Three tests tell it
+    apart.  (i) The refinement follows the spline up to ``extrapolate``
+    learning steps past the box, and a fit ending more than ``box_tolerance``
+    steps outside is out of range.  (ii) d is measured over groups of 2 x 2
+    blocks (``distance_group``) instead of as one sum over the window, in which
+    a partial fit's residuals cancel.  (iii) ``information``: the trusted
+    blocks' share of the pose information (the Fisher information of the
+    block shares, sum_a ||dP_b/dq_a||^2 step_a^2); below ``min_information``
+    the pose rests on what is left after the features were rejected, and the
+    view is not trusted.
 
 ``method="pixels"`` (models without block projections)
     The raw image x is fitted as ``a_0 c + E^T a`` by iteratively reweighted
@@ -621,7 +636,7 @@ def _block_model(model: EigenspaceModel) -> dict[str, Any]:
 
 def _groups(c: dict[str, Any], g: int) -> tuple[np.ndarray, int]:
     """Group number of every block (g x g neighbouring blocks per group) and the count."""
-    key = ("groups", g)
+    key = f"groups{g}"
     if key not in c:
         nb = math.isqrt(c["B"])
         if nb % g:
