@@ -138,6 +138,9 @@ class GuiOptions:
         Most image updates per second (live camera, normalised window,
         reconstruction, the frustum's image), the viewer's heaviest elements;
         a job's final frame always shows its images.
+    shadows : bool
+        Let the 3-D scene's lights cast shadows (off: cheaper for a browser
+        that renders WebGL in software).
     track_duration_s : float
         Longest tracking run (simulated seconds) before it stops by itself.
     seed : int
@@ -153,6 +156,7 @@ class GuiOptions:
     model_path: str = "eigenservo-model.npz"
     view_hz: float = 15.0
     image_hz: float = 7.5
+    shadows: bool = False
     track_duration_s: float = 60.0
     seed: int = 0
 
@@ -267,7 +271,7 @@ class App:
         self.view_stats: list[float] = [0, 0.0, 0.0]
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
-        self.scene_view = SceneView(self.server, rig.URDF_PATH)
+        self.scene_view = SceneView(self.server, rig.URDF_PATH, shadows=self.options.shadows)
         self._build_gui()
         self.server.on_client_connect(self._on_client_connect)
         self.runner = JobRunner(

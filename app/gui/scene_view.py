@@ -265,13 +265,16 @@ def yaw_wxyz(theta: float) -> tuple[float, float, float, float]:
 class SceneView:
     """Owns the scene nodes; every method may be called from any single thread at a time."""
 
-    def __init__(self, server: Any, urdf_path: Any) -> None:
+    def __init__(self, server: Any, urdf_path: Any, *, shadows: bool = False) -> None:
         import yourdfpy
         from viser.extras import ViserUrdf
 
         self.server = server
         scene = server.scene
         scene.set_up_direction("+z")
+        # viser's default lights cast shadows: a shadow pass per light and frame, which a
+        # browser without a GPU (software WebGL) pays on the control loop's CPU.
+        scene.configure_default_lights(enabled=True, cast_shadow=shadows)
         scene.add_grid(
             "/ground",
             width=2.0,
