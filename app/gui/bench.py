@@ -28,8 +28,9 @@ pinned gui + browser        server on core A, Chromium on core B (``taskset``):
 
 The issue's target: one browser must not slow the loop by more than 10 %.
 Also printed per condition: the loop thread's CPU per frame, the whole server
-process's CPU per frame (all its threads: loop, view, viser's event loop) and
-the view thread's CPU per drawn frame.
+process's CPU per frame (all its threads: loop, view, viser's event loop),
+the view thread's CPU per drawn frame and the browser's CPU (all Chromium
+processes) in cores.
 """
 
 from __future__ import annotations
@@ -79,6 +80,8 @@ class Run:
         CPU of the view thread per drawn frame [ms] (NaN if none drawn).
     drawn : int
         Frames the viewer drew during the run.
+    browser_cores : float
+        CPU of all Chromium processes during the run [cores] (0 without a browser).
     """
 
     hz: float
@@ -87,6 +90,26 @@ class Run:
     proc_cpu_ms: float
     view_cpu_ms: float
     drawn: int
+    browser_cores: float = 0.0
+
+
+def _chromium_cpu_s() -> float:
+    """CPU seconds used so far by all Chromium processes on this machine (from /proc)."""
+    tck = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                if b"chrom" not in f.read().split(b"\0")[0]:
+                    continue
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            total += int(fields[11]) + int(fields[12])
+        except (FileNotFoundError, ProcessLookupError, PermissionError):
+            continue
+    return total / tck
 
 
 def _all_threads_affinity(cpus: set[int]) -> None:
@@ -164,7 +187,10 @@ def _with_page(app: Any, browser: Any) -> Run:
         _wait_clients(app, 1)
         page.get_by_text("Connected", exact=True).first.wait_for(timeout=60_000)
         time.sleep(1.0)  # let the page finish loading the scene
-        return _gui_run(app)
+        c0, t0 = _chromium_cpu_s(), time.monotonic()
+        run = _gui_run(app)
+        cores = (_chromium_cpu_s() - c0) / (time.monotonic() - t0)
+        return Run(**{**run.__dict__, "browser_cores": cores})
     finally:
         page.close()
         _wait_clients(app, 0, 20.0)
@@ -190,6 +216,11 @@ def _pinned_chromium(exe: str, core: int, folder: Path) -> str:
     script.write_text(f'#!/bin/sh\nexec taskset -c {core} "{exe}" "$@"\n')
     script.chmod(0o755)
     return str(script)
+
+
+def _brow(rs: list[Run]) -> str:
+    cores = [r.browser_cores for r in rs]
+    return f"{statistics.median(cores):.2f} cores" if any(cores) else ""
 
 
 def _fmt(v: float, spec: str = ".1f") -> str:
@@ -309,7 +340,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     head = (
         f"| {'condition':<22} | {'loop [Hz]':>9} | {'vs no viewer':>12} | {'runs [Hz]':<22} "
-        f"| {'loop CPU/frame':>14} | {'process CPU/frame':>17} | {'view CPU/drawn':>14} |"
+        f"| {'loop CPU/frame':>14} | {'process CPU/frame':>17} | {'view CPU/drawn':>14} "
+        f"| {'browser CPU':>11} |"
     )
     print(head)
     print("|" + "|".join("-" * (len(c)) for c in head.split("|")[1:-1]) + "|")
@@ -328,7 +360,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{', '.join(f'{r.hz:.1f}' for r in rs):<22} "
             f"| {statistics.median(r.loop_cpu_ms for r in rs):>11.2f} ms "
             f"| {statistics.median(r.proc_cpu_ms for r in rs):>14.2f} ms "
-            f"| {_fmt(statistics.median(views) if views else float('nan'), '.2f'):>11} ms |"
+            f"| {_fmt(statistics.median(views) if views else float('nan'), '.2f'):>11} ms "
+            f"| {_brow(rs):>11} |"
         )
     print("target: one browser slows the loop by at most 10 % (the 'vs no viewer' column)")
     return 0
