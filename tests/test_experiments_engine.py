@@ -10,6 +10,7 @@ import pytest
 import rig
 from app import experiments as ex
 from app.experiments.config import LearnConfig, PositionConfig, TrackConfig
+from app.experiments.errors import ConfigError
 
 # +-1 mm at 0.25 mm steps in a 64 px window: small enough to learn in a few seconds
 PCB = LearnConfig(scene="pcb", dofs=("x", "y"), half_range=(0.001, 0.001), grid=(9, 9),
@@ -102,6 +103,38 @@ def test_out_of_range_displacement_is_flagged_and_not_acted_on(pcb_model):
     assert rec.out_of_range
     assert rec.iterations == 0
     np.testing.assert_allclose(rec.q_end, far, atol=1e-9)  # the robot did not move
+
+
+def test_held_out_renders_set_the_threshold(pcb_model, tmp_path):
+    """threshold_images: 1.5 x the largest d of renders between the samples; still flags far q."""
+    import rig
+
+    cfg = dataclasses.replace(PCB, threshold_images=12, prefilter="gaussian")
+    pts = ex.learn.held_out_points(cfg)
+    assert pts.shape == (12, 2) and np.all(np.abs(pts) <= 0.9 * 0.001 + 1e-15)
+    assert np.array_equal(pts, ex.learn.held_out_points(cfg))  # seeded
+    grid = ex.learn.grid_points(cfg)
+    assert np.min(np.linalg.norm(pts[:, None] - grid[None], axis=-1)) > 1e-6  # off the grid
+    images = ex.learn.acquire_images(cfg)
+    held = ex.learn.acquire_held_out(cfg)
+    res = ex.learn.fit_images(cfg, images, held_out=held, out=tmp_path / "m.npz")
+    plain = ex.learn.fit_images(dataclasses.replace(cfg, threshold_images=0), images).model
+    # recomputed independently: the same fit, then d of each held-out render
+    d = [plain.locate(im).distance for im in held]
+    assert res.model.threshold == pytest.approx(1.5 * max(d), rel=1e-9)
+    assert res.model.threshold != pytest.approx(plain.threshold)  # not the spacing heuristic
+    # rendered by fit_images itself when not given, identically
+    again = ex.learn.fit_images(cfg, images).model
+    assert again.threshold == pytest.approx(res.model.threshold, rel=1e-12)
+    loaded = ex.load_model(tmp_path / "m.npz")
+    assert loaded.config.threshold_images == 12
+    assert loaded.model.threshold == pytest.approx(res.model.threshold)
+    with rig.World(ex.learn.rig_config(cfg)) as world:
+        far = np.array([0.004, -0.003, 0.0, 0.0])
+        rec = ex.run_trial(world, loaded.model, cfg, PositionConfig(workers=1), 0, q_start=far)
+    assert rec.out_of_range and rec.iterations == 0
+    with pytest.raises(ConfigError, match="threshold_images"):
+        dataclasses.replace(cfg, threshold_images=5)
 
 
 def test_position_results_do_not_depend_on_the_worker_pool(pcb_model):

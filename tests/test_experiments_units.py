@@ -149,6 +149,10 @@ def test_scene_default_prefilter_and_the_way_out():
         cfg = learn_config_for_scene(scene)
         assert (cfg.prefilter, cfg.prefilter_sigma_px) == ("gaussian", 1.0)
     assert learn_config_for_scene("pcb", prefilter="none").prefilter is None
+    assert learn_config_for_scene("pcb").threshold_images == 30  # held-out threshold renders
+    assert parse_learn({"scene": "pcb", "threshold_images": 0}).threshold_images == 0
+    with pytest.raises(ConfigError, match="threshold_images"):
+        parse_learn({"scene": "pcb", "threshold_images": 3})
     assert learn_config_for_scene("pcb", prefilter=None).prefilter == "gaussian"  # None = default
     assert parse_learn({"scene": "pcb"}).prefilter == "gaussian"
     assert parse_learn({"scene": "pcb", "prefilter": "none"}).prefilter is None

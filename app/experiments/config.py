@@ -72,6 +72,12 @@ class LearnConfig:
         A user object (mesh, optional texture) instead of the scene's own.
     workers : int or None
         Acquisition processes (None = the rig's default).
+    threshold_images : int
+        Held-out renders at seeded random displacements inside the box (not
+        learning images) from which the out-of-range threshold on d is set:
+        1.5 x the largest d among them (``eigenspace.calibrate_threshold_from_images``).
+        0 keeps ``eigenspace.fit``'s spacing heuristic (half a learning step);
+        otherwise >= 10.  The scene defaults use 30.
     """
 
     scene: str = "pcb"
@@ -89,6 +95,7 @@ class LearnConfig:
     mesh_path: str | None = None
     texture_path: str | None = None
     workers: int | None = None
+    threshold_images: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dofs", tuple(self.dofs))
@@ -146,6 +153,12 @@ class LearnConfig:
             "none, gaussian or highpass",
         )
         _check(self.prefilter_sigma_px > 0, "prefilter_sigma_px", self.prefilter_sigma_px, "> 0")
+        _check(
+            self.threshold_images == 0 or 10 <= self.threshold_images <= 1000,
+            "threshold_images",
+            self.threshold_images,
+            "0 (spacing heuristic) or 10..1000 held-out renders",
+        )
 
     @property
     def n_images(self) -> int:

@@ -28,10 +28,12 @@ from .events import Cancelled, ProgressFn, check_cancel, emit
 __all__ = [
     "LearnResult",
     "LoadedModel",
+    "acquire_held_out",
     "acquire_images",
     "fit_images",
     "grid_axes",
     "grid_points",
+    "held_out_points",
     "learn",
     "learn_config_for_scene",
     "load_model",
@@ -51,13 +53,20 @@ DOF_INDEX = {"x": 0, "y": 1, "z": 2, "theta": 3}
 #: ``eigenservo position --trials 200``): 50 flagged, 0.148 mm mean without;
 #: see the README for the figures with it.  ``prefilter="none"`` turns it off.
 SCENE_PREFILTER: dict[str, Any] = {"prefilter": "gaussian", "prefilter_sigma_px": 1.0}
+#: Held-out renders that set the out-of-range threshold in the scene defaults
+#: (``LearnConfig.threshold_images``).
+SCENE_THRESHOLD_IMAGES = 30
+THRESHOLD_MARGIN = 1.5  # threshold = margin x the largest held-out d
+_HELD_OUT_FRACTION = 0.9  # held-out displacements: within 90% of the box (off its edge)
 
 
 def learn_config_for_scene(scene: str, **overrides: Any) -> LearnConfig:
     """A :class:`LearnConfig` with the scene's defaults (``rig.scene_defaults``), then overrides.
 
-    The defaults include :data:`SCENE_PREFILTER` (a 1 px Gaussian prefilter);
-    ``prefilter="none"`` (or ``"None"``) asks for no prefilter.  Overrides that
+    The defaults include :data:`SCENE_PREFILTER` (a 1 px Gaussian prefilter;
+    ``prefilter="none"`` (or ``"None"``) asks for no prefilter) and
+    :data:`SCENE_THRESHOLD_IMAGES` held-out renders for the out-of-range threshold
+    (``threshold_images=0``: the spacing heuristic).  Overrides that
     are None keep the default.  ``scene="mesh"`` (a user object) needs
     ``mesh_path`` in the overrides.
     """
@@ -76,6 +85,7 @@ def learn_config_for_scene(scene: str, **overrides: Any) -> LearnConfig:
         "grid": grid_t,
         "window_px": int(d.window_px),
         "dims": int(d.dims),
+        "threshold_images": SCENE_THRESHOLD_IMAGES,
         **SCENE_PREFILTER,
     }
     base.update({k: v for k, v in overrides.items() if v is not None})
@@ -137,6 +147,39 @@ def to_full_q(q: np.ndarray, dofs: tuple[str, ...]) -> np.ndarray:
     for j, d in enumerate(dofs):
         out[..., DOF_INDEX[d]] = q[..., j]
     return out
+
+
+def held_out_points(config: LearnConfig) -> np.ndarray:
+    """Displacements of the held-out threshold renders, shape (threshold_images, m).
+
+    Seeded by the learning seed (a stream distinct from the positioning trials'
+    ``default_rng([seed, i])``), uniform in 90 % of the box (an estimate on the
+    box edge is out of range by the box test anyway).
+    """
+    rng = np.random.default_rng([config.seed, 1, 0x7E57])
+    half = np.asarray(config.half_range) * _HELD_OUT_FRACTION
+    return rng.uniform(-1.0, 1.0, (config.threshold_images, len(config.dofs))) * half
+
+
+def acquire_held_out(
+    config: LearnConfig,
+    *,
+    progress: ProgressFn | None = None,
+    cancel: threading.Event | None = None,
+) -> np.ndarray:
+    """Render the held-out images of :func:`held_out_points`, (threshold_images, H, W) uint8.
+
+    With the sensor noise of the learning config.  Raises as :func:`acquire_images`.
+    """
+    qs = to_full_q(held_out_points(config), config.dofs)
+    check_cancel(cancel)
+    emit(progress, "held-out", 0, len(qs))
+    try:
+        images = rig.acquire(rig_config(config), qs, workers=config.workers, cancel=cancel)
+    except rig.Cancelled as exc:
+        raise Cancelled("learning cancelled during the held-out renders") from exc
+    emit(progress, "held-out", len(qs), len(qs))
+    return np.asarray(images)
 
 
 @dataclass(frozen=True)
@@ -253,6 +296,8 @@ def fit_images(
     acquire_s: float = 0.0,
     keep_images: bool = False,
     progress: ProgressFn | None = None,
+    held_out: np.ndarray | None = None,
+    cancel: threading.Event | None = None,
 ) -> LearnResult:
     """Fit the eigenspace and manifold to images from :func:`acquire_images` (and save).
 
@@ -260,12 +305,16 @@ def fit_images(
     ----------
     config : LearnConfig
         The config the images were acquired with (its ``dims``, ``prefilter``,
-        ``density`` are used here; it is stored in the model's metadata).
+        ``density``, ``threshold_images`` are used here; it is stored in the
+        model's metadata).
     images : ndarray of shape (M, H, W)
     out : path, optional
         Save the model there (``.npz``).
     acquire_s : float
         Acquisition time to report in the result [s].
+    held_out : ndarray of shape (threshold_images, H, W), optional
+        The held-out renders (:func:`acquire_held_out`); rendered here when
+        ``config.threshold_images > 0`` and not given (their time counts in ``fit_s``).
     """
     emit(progress, "fit", 0, 1)
     t1 = time.perf_counter()
@@ -284,6 +333,13 @@ def fit_images(
         metadata={METADATA_KEY: config_to_dict(config), "dofs": list(config.dofs)},
         seed=config.seed,
     )
+    if config.threshold_images:
+        # the out-of-range threshold from renders between the learning samples:
+        # their d is the interpolation + truncation + noise residual of eq. (15)
+        if held_out is None:
+            held_out = acquire_held_out(config, progress=progress, cancel=cancel)
+        cal = eigenspace.calibrate_threshold_from_images(model, held_out, margin=THRESHOLD_MARGIN)
+        model = model.replace(threshold=cal.threshold)
     fit_s = time.perf_counter() - t1
     emit(progress, "fit", 1, 1)
     path = None
@@ -323,8 +379,9 @@ def learn(
     acquire_s = time.perf_counter() - t0
     check_cancel(cancel)
     return fit_images(
-        config, images, out=out, acquire_s=acquire_s, keep_images=keep_images, progress=progress
-    )
+        config, images, out=out, acquire_s=acquire_s, keep_images=keep_images, progress=progress,
+        cancel=cancel,
+    )  # fmt: skip
 
 
 def config_of(model: Any) -> LearnConfig:

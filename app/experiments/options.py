@@ -6,7 +6,9 @@ accept exactly the same names and units:
 learn: ``scene``, ``dofs`` ("x,y"), ``range`` (half-widths, "10mm,10mm" /
   "1cm,1cm,10deg"), ``grid`` ("21,21"), ``window`` (px), ``dims``, ``seed``,
   ``noise``, ``supersample``, ``prefilter`` ("gaussian" / "gaussian:1.5" /
-  "highpass:4" / "none"; default the scene's, a 1 px Gaussian), ``density``, ``mesh``, ``texture``, ``workers``.
+  "highpass:4" / "none"; default the scene's, a 1 px Gaussian), ``density``,
+  ``mesh``, ``texture``, ``workers``, ``threshold_images`` (held-out renders
+  that set the out-of-range threshold; 0 = the spacing heuristic).
 position: ``trials``, ``seed``, ``mode`` / ``closed_loop``, ``max_iterations``,
   ``tolerance`` (length), ``tolerance_angle``, ``range_fraction``, ``noise``,
   ``repeatability`` (length), ``workers``, ``robust``.
@@ -38,7 +40,7 @@ __all__ = ["parse_learn", "parse_position", "parse_track"]
 
 LEARN_KEYS = {
     "scene", "dofs", "range", "grid", "window", "dims", "seed", "noise", "supersample",
-    "prefilter", "density", "mesh", "texture", "workers",
+    "prefilter", "density", "mesh", "texture", "workers", "threshold_images",
 }  # fmt: skip
 POSITION_KEYS = {
     "trials", "seed", "mode", "closed_loop", "max_iterations", "tolerance", "tolerance_angle",
@@ -107,6 +109,7 @@ def parse_learn(opts: Mapping[str, Any]) -> LearnConfig:
         ("mesh", "mesh_path", str),
         ("texture", "texture_path", str),
         ("workers", "workers", int),
+        ("threshold_images", "threshold_images", int),
     ):
         if src in o:
             kw[dst] = conv(o[src])

@@ -37,6 +37,13 @@ def add_learn_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mesh", help="learn a user object: mesh file (OBJ/STL/...)")
     parser.add_argument("--texture", help="texture image for --mesh")
     parser.add_argument("--workers", type=int, help="acquisition processes (default: all cores)")
+    parser.add_argument(
+        "--threshold-images",
+        type=int,
+        metavar="N",
+        help="held-out renders at random displacements in the box that set the out-of-range "
+        "threshold on d (1.5 x their largest d; default 30); 0 = half a learning step",
+    )
 
 
 def learn_options(args: argparse.Namespace) -> dict[str, object]:
@@ -55,6 +62,7 @@ def learn_options(args: argparse.Namespace) -> dict[str, object]:
         "mesh": args.mesh,
         "texture": args.texture,
         "workers": args.workers,
+        "threshold_images": args.threshold_images,
     }
 
 
