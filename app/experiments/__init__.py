@@ -7,7 +7,9 @@ frozen results with a ``to_json()`` report (mm and degrees).  No UI code.
 Configs (``app.experiments.config``)
     ``LearnConfig(scene, dofs, half_range, grid, window_px, dims, seed, noise,
     supersample, prefilter, prefilter_sigma_px, density, mesh_path,
-    texture_path, workers)`` — half_range in m (x, y, z) / rad (theta).
+    texture_path, workers, threshold_images)`` — half_range in m (x, y, z) / rad (theta);
+    ``learn_config_for_scene`` adds a 1 px Gaussian prefilter and 30 held-out
+    threshold renders (``prefilter="none"`` / ``threshold_images=0`` turn them off).
     ``PositionConfig(trials=1000, seed, mode="single_shot"|"closed_loop",
     max_iterations, tolerance_m, tolerance_rad, range_fraction, noise,
     repeatability_m, workers)``.
@@ -19,6 +21,7 @@ Configs (``app.experiments.config``)
 Events (``app.experiments.events``)
     ``Progress(stage, done, total, message)`` with ``.fraction``;
     ``TrialStep`` (one positioning iteration); ``TrackStep`` (one tracking frame);
+    both carry ``rejected_fraction`` (float, robust locate) or None;
     ``Cancelled`` (raised when ``cancel`` is set); ``check_cancel(cancel)``.
 
 Engine (importing these loads ``rig`` and ``eigenspace``).  ``learn``,
