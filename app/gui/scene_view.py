@@ -143,7 +143,9 @@ def load_part_mesh(mesh_path: str, texture_path: str | None, rgba: Any = (1, 1, 
     )
     if key in _MESH_CACHE:
         return _MESH_CACHE[key]
-    mesh = trimesh.load(str(path), force="mesh", process=False)
+    mesh: Any = trimesh.load(str(path), force="mesh", process=False)
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ValueError(f"{path} holds no triangle mesh")
     uv = getattr(mesh.visual, "uv", None)
     if tex is not None and uv is not None and len(uv) == len(mesh.vertices):
         import cv2
