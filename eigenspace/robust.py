@@ -804,12 +804,18 @@ def _locate_blocks(
     p = jet[0].reshape(nblocks, k)
     thr_b = _block_threshold(rel, opt, prior)
     rej_b = prior | (rel >= thr_b)  # weight 0 in _block_weights
+    unusable = prior  # rejected before the fit (clipped) or next to such blocks
     if opt.border_cutoff < 1.0 and rej_b.any():
         # hysteresis: a block next to a rejected one is rejected at a lower residual (an
         # occluder's edge covers its border blocks only in part)
         nb = math.isqrt(nblocks)
-        near = ndimage.binary_dilation(rej_b.reshape(nb, nb), structure=np.ones((3, 3), bool))
-        rej_b = rej_b | (near.reshape(-1) & (rel > opt.border_cutoff * thr_b))
+        eight = np.ones((3, 3), dtype=bool)
+        high = rel > opt.border_cutoff * thr_b
+        near = ndimage.binary_dilation(rej_b.reshape(nb, nb), structure=eight).reshape(-1)
+        if prior.any():
+            near_prior = ndimage.binary_dilation(prior.reshape(nb, nb), structure=eight)
+            unusable = prior | (near_prior.reshape(-1) & high)
+        rej_b = rej_b | (near & high)
     # box test.  With extrapolation: the fit ended more than box_tolerance learning steps
     # past the box.  Without (as eq. 15's refinement): at a bound, would an
     # unconstrained step leave the box by more than box_tolerance learning steps?
@@ -825,10 +831,13 @@ def _locate_blocks(
             dq = delta[:-1]
             outside = bool(np.any(((q <= lo) & (dq < -lim)) | ((q >= hi) & (dq > lim))))
     # pose information kept: Fisher information of the block shares per learning step,
-    # trusted blocks over all (low when the features were rejected and only background fits)
+    # trusted blocks over usable ones (low when the features were rejected and only
+    # background fits)
     jq = jet[1:].reshape(q.size, nblocks, k) * step[:, np.newaxis, np.newaxis]
     info_b = np.einsum("abk,abk->b", jq, jq)
-    info_all = float(info_b.sum())
+    # over the blocks the sensor left usable: clipped blocks (``prior``) are rejected
+    # before the fit, not by it, and say nothing about a partial fit
+    info_all = float(info_b[~unusable].sum())
     information = float(info_b[~rej_b].sum()) / info_all if info_all > 0.0 else 0.0
     # complete: rejected blocks take their prediction; eq. (14) sum, minus E c
     f = np.where(rej_b[:, np.newaxis], p, h / s).sum(axis=0) - model._mean_proj

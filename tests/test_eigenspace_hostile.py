@@ -115,7 +115,11 @@ def test_locate_point_any_vector(model, f):
     except eigenspace.EigenspaceError as exc:
         assert "eigenspace point" in str(exc)
         return
-    assert f.shape == (model.dims,) and np.all(np.isfinite(f)) and np.max(np.abs(f)) < 1e150
+    # accepted: the right shape, finite, and a norm that does not overflow (|f_i| up to
+    # ~1e154; the refusal is for ||f||^2 = inf, not for a fixed bound)
+    assert f.shape == (model.dims,) and np.all(np.isfinite(f))
+    with np.errstate(over="ignore"):
+        assert np.isfinite(float(f @ f))
     assert np.all(np.isfinite(res.q))
     lo = np.array([a[0] for a in model.axes])
     hi = np.array([a[-1] for a in model.axes])
