@@ -173,12 +173,12 @@ def acquire_held_out(
     """
     qs = to_full_q(held_out_points(config), config.dofs)
     check_cancel(cancel)
-    emit(progress, "held-out", 0, len(qs))
+    emit(progress, "acquire", 0, len(qs), "held-out threshold renders")
     try:
         images = rig.acquire(rig_config(config), qs, workers=config.workers, cancel=cancel)
     except rig.Cancelled as exc:
         raise Cancelled("learning cancelled during the held-out renders") from exc
-    emit(progress, "held-out", len(qs), len(qs))
+    emit(progress, "acquire", len(qs), len(qs), "held-out threshold renders")
     return np.asarray(images)
 
 
