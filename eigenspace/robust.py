@@ -1064,3 +1064,91 @@ def calibrate_threshold_from_images(
     if not thr > 0.0:
         raise EigenspaceError("held-out distances are all zero; cannot calibrate a threshold")
     return ThresholdCalibration(thr, d, float(quantile), float(margin), model.threshold)
+
+
+# ------------------------------------------------------------------ benchmark
+def bench_main(argv: list[str] | None = None) -> int:
+    """``python -m eigenspace.robust``: time the robust locate on a synthetic model.
+
+    (runpy warns that ``eigenspace.robust`` was already imported by the package;
+    harmless.  ``python -c "import eigenspace.robust as r; r.bench_main()"`` is the same.)
+
+    A hole-slot-sized model (128 x 128 window, x, y over +-8 px and theta over
+    +-10 deg on an 11^3 grid, K = 10; the rig's hole-slot scene is 128 px, 11^3,
+    10-D), learned from warped windows of a band-limited texture with sigma = 2
+    grey-level noise; test windows at random in-range poses, clean and with a
+    foreign texture patch over 10% of the window.  Prints a table of the median
+    and 90th-percentile time per window (wall clock and thread CPU time) for
+    the ordinary and the robust locate, and the mean error, BLAS pinned to one
+    thread as in the servo loops.  ``--quick``: a 7^3 grid and 64 px.
+    """
+    import argparse
+    import sys
+    import time
+
+    from . import synthetic as syn
+    from .model import fit
+    from .threads import blas_threads
+
+    ap = argparse.ArgumentParser(prog="python -m eigenspace.robust", description=bench_main.__doc__)
+    ap.add_argument("--quick", action="store_true", help="7^3 grid, 64 px window")
+    ap.add_argument("--images", type=int, default=40, help="test windows per condition")
+    ap.add_argument("--passes", type=int, default=3, help="timing passes (best is reported)")
+    args = ap.parse_args(argv)
+    if args.images < 1 or args.passes < 1:
+        print("python -m eigenspace.robust: --images and --passes must be >= 1", file=sys.stderr)
+        return 2
+    window, n = (64, 7) if args.quick else (128, 11)
+    rng = np.random.default_rng(0)
+    tex = syn.texture(2 * window + 64, seed=5)
+    axes = [np.linspace(-8.0, 8.0, n), np.linspace(-8.0, 8.0, n), np.linspace(-10.0, 10.0, n)]
+    t0 = time.perf_counter()
+    learn = syn.to_sensor(syn.warped_windows(tex, syn.grid(*axes), window, supersample=1), seed=1)
+    model = fit(learn, axes, dims=10)
+    learn_s = time.perf_counter() - t0
+    q = rng.uniform(-1.0, 1.0, (args.images, 3)) * np.array([8.0, 8.0, 10.0])
+    clean = syn.to_sensor(syn.warped_windows(tex, q, window, supersample=1), seed=2)
+    other = syn.to_sensor(
+        syn.warped_windows(syn.texture(2 * window + 64, seed=77), q, window, supersample=1), seed=3
+    )
+    side = round(math.sqrt(0.1 * window * window))
+    occluded = clean.copy()
+    for i in range(len(q)):
+        y, x = rng.integers(0, window - side + 1, 2)
+        occluded[i, y : y + side, x : x + side] = other[i, y : y + side, x : x + side]
+    rows = []
+    with blas_threads(1):
+        for cond, images in (("clean", clean), ("occluded 10%", occluded)):
+            for name, fn in (("locate", model.locate), ("locate_robust", model.locate_robust)):
+                fn(images[0])  # caches (block spline, basis) built outside the timing
+                best_w, best_c, err = math.inf, math.inf, math.nan
+                p90 = math.inf
+                for _ in range(args.passes):
+                    wall, cpu, est = [], [], []
+                    for im in images:
+                        w0, c0 = time.perf_counter(), time.thread_time()
+                        res = fn(im)
+                        cpu.append(time.thread_time() - c0)
+                        wall.append(time.perf_counter() - w0)
+                        est.append(res.q)
+                    if np.median(wall) < best_w:
+                        best_w, p90 = float(np.median(wall)), float(np.quantile(wall, 0.9))
+                    best_c = min(best_c, float(np.median(cpu)))
+                    e = np.array(est) - q
+                    err = float(np.mean(np.linalg.norm(e[:, :2], axis=1)))
+                rows.append((cond, name, best_w * 1e3, p90 * 1e3, best_c * 1e3, err))
+    print(
+        f"robust locate timing: {window} x {window} px, {n}^3 grid, K = 10, "
+        f"{args.images} windows per condition, best of {args.passes} passes, BLAS 1 thread "
+        f"(learning {learn_s:.1f} s)"
+    )
+    print()
+    print("| condition | method | median ms | p90 ms | median CPU ms | mean error px |")
+    print("|---|---|---|---|---|---|")
+    for cond, name, med, p90, cpu_ms, err in rows:
+        print(f"| {cond} | {name} | {med:.2f} | {p90:.2f} | {cpu_ms:.2f} | {err:.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(bench_main())
