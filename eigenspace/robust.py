@@ -122,7 +122,8 @@ class RobustOptions:
     distance_group : int
         "blocks": the distance d is measured over groups of ``distance_group`` x
         ``distance_group`` neighbouring blocks: d = sqrt(sum_groups ||sum_{b in group,
-        trusted} (h_b / s - P_b(q))||^2).  1: block by block; the block grid's side
+        trusted} (h_b / s - P_b(q))||^2 / t), t the trusted fraction of the blocks
+        (the residual scaled to the whole window).  1: block by block; the block grid's side
         (8): eq. (15)'s d of the completed point, the norm of one sum over the window,
         in which the residuals of a view that fits only in part (background matched,
         features rejected) cancel.  Within a group they may cancel (a small shift moves
@@ -854,7 +855,12 @@ def _locate_blocks(
     group, ngroups = _groups(c, opt.distance_group)
     sums = np.zeros((ngroups, k))
     np.add.at(sums, group, res_b)
-    d_in = math.sqrt(float(np.einsum("gk,gk->", sums, sums)))
+    # scaled to the whole window: the residual per trusted group times sqrt(groups), so
+    # that dropping blocks does not by itself make a view look closer (a partial fit
+    # keeps few); an unoccluded view is unchanged
+    kept = np.bincount(group, weights=(~rej_b).astype(np.float64), minlength=ngroups)
+    kept_frac = float(kept.sum()) / nblocks
+    d_in = math.sqrt(float(np.einsum("gk,gk->", sums, sums)) / max(kept_frac, 1e-3))
     d_blk = math.sqrt(float(np.einsum("bk,bk->", res_b, res_b)))
     # the box verdict of eq. (15) for the completed point (d0 <= threshold tells it apart)
     box_out = loc0.distance <= model.threshold and not loc0.in_range
