@@ -285,8 +285,10 @@ class RobustLocation:
     method : {"blocks", "pixels"}
         The method used.  For "blocks", ``location.q`` is eq. (15) for the
         completed point, ``location.distance`` is d over the trusted blocks at
-        that q (the completed point with its rejected blocks predicted there),
-        ``in_range`` adds the box tests; ``sigma_ratio`` is the median relative
+        that q, per group of blocks and scaled to the whole window
+        (``RobustOptions.distance_group``), ``in_range`` adds the box tests
+        (eq. 15's for the completed point, and the block fit's with
+        ``extrapolate``); ``sigma_ratio`` is the median relative
         block residual and ``sigma`` (grey levels) is not defined (NaN).
     block_q : ndarray of shape (m,) or None
         "blocks": the q of the block fit itself (used to find the outliers; on
