@@ -376,6 +376,15 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
 
 
 # --------------------------------------------------------------------------- appearance
+MEAN_SUBTRACTED = "mean-subtracted"
+
+
+def zero_mean(images: np.ndarray) -> np.ndarray:
+    """(..., H, W) images minus each window's mean grey level, float64."""
+    x = np.asarray(images, dtype=np.float64)
+    return x - x.mean(axis=(-2, -1), keepdims=True)
+
+
 def _calibrated(model0: Any, img_cal: np.ndarray, margin: float, robust: bool) -> Any:
     """``model0`` with its threshold calibrated on held-out in-range images."""
     import eigenspace
@@ -405,7 +414,9 @@ def _appearance(
     ``main`` the engine's (learned as ``eigenservo learn`` does; its exposure mode is
     ``rig.RigConfig``'s default), the other exposure mode (fixed exposure or
     auto-exposure, learned again), and the main images fitted with a high-pass
-    prefilter of each :data:`HIGHPASS_SIGMAS` (``LearnConfig.prefilter="highpass"``).
+    prefilter of each :data:`HIGHPASS_SIGMAS` (``LearnConfig.prefilter="highpass"``),
+    and fitted with each window's mean subtracted (:func:`zero_mean`, applied to the
+    test images too).
     Every row's ``reference`` names the row its ``ratio_to_nominal`` divides by.
     """
     import rig
@@ -446,6 +457,9 @@ def _appearance(
         hp_cfg = dataclasses.replace(lcfg, prefilter="highpass", prefilter_sigma_px=sg)
         hp0 = ex.fit_images(hp_cfg, learn_images).model
         models[f"highpass {sg:g} px"] = (_calibrated(hp0, img_cal, cfg.margin, False), None)
+    # the window's mean subtracted before eq. (3) (learning and test images alike)
+    ms0 = ex.fit_images(lcfg, zero_mean(learn_images)).model
+    models[MEAN_SUBTRACTED] = (_calibrated(ms0, zero_mean(img_cal), cfg.margin, False), None)
 
     # conditions: name -> (model key, images, reference row)
     cond: dict[str, tuple[str, np.ndarray, str]] = {}
@@ -497,8 +511,7 @@ def _appearance(
             render(light_tilt_deg=LIGHT_TILT_DEG, auto_exposure=True),
             auto_ref,
         )
-    for sg in HIGHPASS_SIGMAS:
-        key = f"highpass {sg:g} px"
+    for key in [f"highpass {sg:g} px" for sg in HIGHPASS_SIGMAS] + [MEAN_SUBTRACTED]:
         cond[f"{key}: nominal"] = (key, nominal, f"{key}: nominal")
         for name, imgs in lighting.items():
             cond[f"{key}: {name}"] = (key, imgs, f"{key}: nominal")
@@ -522,7 +535,9 @@ def _appearance(
             "model": key,
             "reference": ref,
             "clipped_fraction": float(np.mean((imgs == 255) | (imgs == 0))),
-            "plain": _errors(plain_m, dofs, qa, imgs, robust=False),
+            "plain": _errors(
+                plain_m, dofs, qa, zero_mean(imgs) if key == MEAN_SUBTRACTED else imgs, robust=False
+            ),
         }
         if robust_m is not None:
             rows[name]["robust"] = _errors(robust_m, dofs, qa, imgs, robust=True)
