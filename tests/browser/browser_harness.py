@@ -24,6 +24,7 @@ __all__ = [
     "find_chromium",
     "free_port",
     "wait_connected",
+    "wait_rendered",
     "wait_text",
 ]
 
@@ -40,10 +41,24 @@ def wait_connected(page: Any, server: Any, *, n_before: int, timeout_s: float = 
     )
 
 
+def wait_rendered(page: Any) -> None:
+    """Wait until the page has drawn two more animation frames (its main thread is free).
+
+    Right after loading, software WebGL (SwiftShader) can hold the page's main
+    thread for several seconds (5-11 s measured on a busy 2-core machine: the
+    first frames of the 3-D scene); input sent then waits in the queue.
+    """
+    page.evaluate(
+        "() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(() => r(1))))"
+    )
+
+
 def click_button(page: Any, label: str, *, timeout_s: float = 60.0) -> None:
-    """Click the GUI button whose label is exactly ``label`` (waits until it is enabled)."""
+    """Click the GUI button whose label is exactly ``label`` (waits until it is enabled
+    and the page is drawing frames again)."""
     button = page.get_by_role("button", name=label, exact=True)
     button.wait_for(timeout=timeout_s * 1000)
+    wait_rendered(page)
     button.click(timeout=timeout_s * 1000)
 
 

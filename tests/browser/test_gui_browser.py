@@ -118,3 +118,54 @@ def test_second_client_joins_during_tracking(make_app: Any, open_page: Any) -> N
     assert app.wait_idle(30)
     assert not app.state.errors, app.state.errors
     assert page.get_by_role("button", name="Start tracking", exact=True).is_enabled()
+
+
+WATCH_SCRIPT = """
+name = "browser-watch"
+
+[[steps]]
+kind = "learn"
+name = "sock"
+scene = "socket"
+dofs = "x,y,theta"
+range = "5mm,5mm,5deg"
+grid = "3,3,3"
+window = 32
+dims = 3
+workers = 1
+
+[[steps]]
+kind = "track"
+model = "sock"
+speed = "2cm/s"
+duration = "8s"
+"""
+
+
+@pytest.mark.slow
+def test_browser_watches_a_scripted_run_in_3d(
+    make_app: Any, open_page: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import cv2
+
+    monkeypatch.chdir(tmp_path)  # the run folder goes under ./runs
+    script = tmp_path / "watch.toml"
+    script.write_text(WATCH_SCRIPT)
+    app = make_app(GuiOptions(scene="pcb", workers=1))
+    page = open_page(app.server)
+    wait_text(page, r"Scene pcb loaded")
+    page.screenshot(path=str(tmp_path / "before.png"))
+    assert app.play_script(str(script))
+    # The page shows the tracking frames of the script as they come (from the viewer's
+    # mirror of the engine's steps), then the end.
+    wait_text(page, r"Script step 2 \(track\): t = \d+\.\d\d s", timeout_s=240)
+    wait_text(page, r"Script .*watch\.toml finished", timeout_s=240)
+    assert app.wait_idle(60) and not app.state.errors, app.state.errors
+    assert app.script_mirror.n_shown >= 3
+    page.screenshot(path=str(tmp_path / "after.png"))
+    a = cv2.imread(str(tmp_path / "before.png"), cv2.IMREAD_GRAYSCALE).astype(np.float64)
+    b = cv2.imread(str(tmp_path / "after.png"), cv2.IMREAD_GRAYSCALE).astype(np.float64)
+    h, w = a.shape
+    view = (slice(h // 4, 3 * h // 4), slice(int(w * 0.35), int(w * 0.7)))  # the 3-D viewport
+    changed = float(np.mean(np.abs(a[view] - b[view]) > 8))
+    assert changed > 0.01, f"the 3-D view did not change ({changed:.4f} of its pixels)"
