@@ -1178,6 +1178,7 @@ class App:
         # looked are drawn again from the last frame (unless a newer one waits).
         last = self._last_item
         self._next_image = 0.0  # its images are due at once
+        self._plot_dirty.set()  # and the tracking plot, skipped while nobody looked
         if last is not None and not self.slot.pending:
             self.slot.put(last)
 
@@ -1216,6 +1217,8 @@ class App:
     def _maybe_plot_tracking(self, *, force: bool) -> None:
         if not (self._plot_dirty.is_set() or force):
             return
+        if not force and not self.server.get_clients():
+            return  # nobody looks: a client that connects gets it (_on_client_connect)
         self._plot_dirty.clear()
         arrays = self.history.arrays()
         if arrays[0].size >= 2:

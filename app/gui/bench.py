@@ -29,8 +29,11 @@ pinned gui + browser        server on core A, Chromium on core B (``taskset``):
 The issue's target: one browser must not slow the loop by more than 10 %.
 Also printed per condition: the loop thread's CPU per frame, the whole server
 process's CPU per frame (all its threads: loop, view, viser's event loop),
-the view thread's CPU per drawn frame and the browser's CPU (all Chromium
-processes) in cores.
+the view thread's CPU per drawn frame, the browser's CPU (all Chromium
+processes) in cores, and the CPU per wall-clock second of the server's threads
+other than the loop (view thread, viser's event loop): the share of the GIL
+the viewer takes from the loop, which, unlike the loop rate, hardly depends on
+what else runs on the machine.
 """
 
 from __future__ import annotations
@@ -83,6 +86,12 @@ class Run:
     browser_cores : float
         CPU of all Chromium processes during the run [cores] (0 without a browser).
     """
+
+    @property
+    def other_ms_per_s(self) -> float:
+        """CPU of the server's threads other than the loop (view thread, viser's event
+        loop, ...) per wall-clock second [ms/s]: what the viewer asks of the GIL."""
+        return (self.proc_cpu_ms - self.loop_cpu_ms) * self.hz
 
     hz: float
     frames: int
@@ -341,7 +350,7 @@ def main(argv: list[str] | None = None) -> int:
     head = (
         f"| {'condition':<22} | {'loop [Hz]':>9} | {'vs no viewer':>12} | {'runs [Hz]':<22} "
         f"| {'loop CPU/frame':>14} | {'process CPU/frame':>17} | {'view CPU/drawn':>14} "
-        f"| {'browser CPU':>11} |"
+        f"| {'browser CPU':>11} | {'other threads':>13} |"
     )
     print(head)
     print("|" + "|".join("-" * (len(c)) for c in head.split("|")[1:-1]) + "|")
@@ -361,8 +370,18 @@ def main(argv: list[str] | None = None) -> int:
             f"| {statistics.median(r.loop_cpu_ms for r in rs):>11.2f} ms "
             f"| {statistics.median(r.proc_cpu_ms for r in rs):>14.2f} ms "
             f"| {_fmt(statistics.median(views) if views else float('nan'), '.2f'):>11} ms "
-            f"| {_brow(rs):>11} |"
+            f"| {_brow(rs):>11} "
+            f"| {statistics.median(r.other_ms_per_s for r in rs):>8.1f} ms/s |"
         )
+    other = {c: statistics.median(r.other_ms_per_s for r in rs) for c, rs in runs.items() if rs}
+    for cond in conditions:
+        ref = CONDITIONS[cond]
+        if ref is not None and ref != cond and ref in other:
+            extra = other[cond] - other[ref]
+            print(
+                f"server-side viewer cost, {cond}: {extra:+.1f} ms of CPU per second on threads "
+                f"other than the loop (if all of it waits on the GIL: {extra / 10:.1f} % of the loop's time)"
+            )
     print("target: one browser slows the loop by at most 10 % (the 'vs no viewer' column)")
     return 0
 
