@@ -897,7 +897,9 @@ class App:
             "and track by appearance alone (Nayar, Murase & Nene)."
         )
         self.status_md: Any = gui.add_markdown("Starting…")
-        self.progress: Any = gui.add_progress_bar(0.0, animated=True)
+        # Not animated: the striped animation repaints the panel continuously (about 0.1 core
+        # of a software-rendering browser, measured), even at 0 %.
+        self.progress: Any = gui.add_progress_bar(0.0, animated=False)
         self.progress_md: Any = gui.add_markdown(" ")
         self.buttons: dict[str, Any] = {}
         self._settings_handles: list[Any] = []
