@@ -277,6 +277,9 @@ class SceneView:
         # viser's default lights cast shadows: a shadow pass per light and frame, which a
         # browser without a GPU (software WebGL) pays on the control loop's CPU.
         scene.configure_default_lights(enabled=True, cast_shadow=shadows)
+        # Default lights plus the full environment map wash the textures out (the table's
+        # grey 0.52 showed near white): a dimmer environment keeps the rig's colours.
+        scene.configure_environment_map("warehouse", environment_intensity=0.35)
         scene.add_grid(
             "/ground",
             width=2.0,
@@ -497,7 +500,7 @@ class SceneView:
             self.light = self.server.scene.add_light_spot(
                 "/rig/camera/hand_light",
                 color=(255, 250, 235),
-                intensity=1.5,
+                intensity=0.04,  # three.js candela, decay 2: ~0.45 at the 0.3 m working distance
                 distance=1.0,
                 angle=0.7,
                 penumbra=0.5,
