@@ -27,7 +27,10 @@ interpolation error does not help; 5, 8, 12, 15, 20 dimensions are all worse
 than 10.  What helps is more rotation signal: a larger window.  With the same
 grid, 10-D, 1 px prefilter: 192 px 0.073 mm / 0.088 deg, 256 px 0.048 mm /
 0.059 deg (the sensor is 384 px high).  The cost: 4x the pixels to render,
-prefilter and project (see ``learn_s`` and ``locate_ms``).
+prefilter and project (see ``learn_s`` and ``locate_ms``).  In 5-D the larger
+window's manifold comes closer to itself: 17 of 1000 single-shot trials of
+``hole-slot-5d`` land on a wrong branch (1-14 mm, with d as small as a right
+match), so its mean is 0.157 mm with a median of 0.062 mm; 10-D has none.
 * tracking — the socket on the turntable, 13^3 images over +-1 cm, +-10 deg,
   10-D, 96 px window, at 5 cm/s (ten times the paper's speed), 30 Hz camera,
   one frame of delay, for the paper's 19 cm of travel.
