@@ -193,6 +193,15 @@ def test_uploaded_mesh_becomes_the_scene(app: App, tmp_path: Path) -> None:
     assert app.scene_dropdown.value == "mesh" and app._range_sliders["theta"].visible
     cfg = app.learn_config()
     assert cfg.scene == "mesh" and cfg.dofs == ("x", "y", "theta")
+    # the GUI learns with the scene defaults the CLI uses: the prefilter and the held-out threshold
+    from app.experiments.learn import learn_config_for_scene
+
+    default = learn_config_for_scene("mesh", mesh_path=cfg.mesh_path)
+    assert (cfg.prefilter, cfg.prefilter_sigma_px) == (
+        default.prefilter,
+        default.prefilter_sigma_px,
+    )
+    assert cfg.prefilter is not None and cfg.threshold_images == default.threshold_images > 0
     app.upload._impl.value = UploadedFile("notes.txt", b"hello")
     with pytest.raises(ValueError, match="unsupported mesh file"):
         app._on_upload()

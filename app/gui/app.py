@@ -417,8 +417,12 @@ class App:
 
     # --------------------------------------------------------------------------- scene
     def learn_config(self) -> Any:
-        """The :class:`app.experiments.LearnConfig` the controls describe now."""
-        from app.experiments.config import LearnConfig
+        """The :class:`app.experiments.LearnConfig` the controls describe now.
+
+        The scene's defaults (``learn_config_for_scene``: its prefilter and the
+        held-out threshold) with the ranges, grid, window and dims of the controls.
+        """
+        from app.experiments.learn import learn_config_for_scene
 
         with self._lock:
             scene = self.state.scene
@@ -426,8 +430,8 @@ class App:
         dofs = self._dofs_for(scene)
         half = tuple(float(self._range_sliders[d].value) * DOF_LABELS[d][1] for d in dofs)
         n = int(self.grid_number.value)
-        return LearnConfig(
-            scene=scene,
+        return learn_config_for_scene(
+            scene,
             dofs=dofs,
             half_range=half,
             grid=(n,) * len(dofs),
