@@ -87,7 +87,7 @@ def test_format_tables_renders_a_result():
         "scenes": {
             "pcb": {
                 "threshold": {
-                    "heuristic": 0.05,
+                    "model": 0.05,
                     "calibrated": 0.06,
                     "calibrated_robust": 0.05,
                     "held_out_d": {"median": 0.02, "max": 0.04},

@@ -15,7 +15,9 @@ Detection (out of learned range / wrong object / empty table; every scene)
       every other built-in scene (window of the same size, random in-range
       displacement of that scene); images of the empty table (``RigConfig.empty``).
 
-    for the model's built-in heuristic threshold and the calibrated one, with
+    for the learned model's own threshold (``model``: what the engine stores, from
+    ``LearnConfig.threshold_images`` held-out renders or the fit's grid-spacing
+    heuristic) and the calibrated one, with
     the ordinary and the robust projection.
 
 Appearance (single-shot locate error against ground truth, calibrated models;
@@ -294,7 +296,7 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
         "grid": list(lcfg.grid),
         "learn_s": learn_s,
         "threshold": {
-            "heuristic": model0.threshold,
+            "model": model0.threshold,
             "calibrated": cal.threshold,
             "calibrated_robust": cal_r.threshold,
             "held_out_d": {
@@ -330,7 +332,7 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
         }
         det: dict[str, Any] = {}
         for name, mdl, robust in (
-            ("heuristic", model0, False),
+            ("model", model0, False),
             ("calibrated", model, False),
             ("calibrated_robust", model_r, True),
         ):
@@ -584,7 +586,7 @@ def format_tables(result: dict[str, Any]) -> str:
     for scene, sec in result["scenes"].items():
         thr = sec["threshold"]
         lines.append(
-            f"\n### {scene}  (threshold on d: heuristic {thr['heuristic']:.4f}, calibrated "
+            f"\n### {scene}  (threshold on d: model {thr['model']:.4f}, calibrated "
             f"{thr['calibrated']:.4f}, robust {thr['calibrated_robust']:.4f}; held-out d median "
             f"{thr['held_out_d']['median']:.4f}, max {thr['held_out_d']['max']:.4f})"
         )
