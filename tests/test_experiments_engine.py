@@ -137,6 +137,28 @@ def test_held_out_renders_set_the_threshold(pcb_model, tmp_path):
         dataclasses.replace(cfg, threshold_images=5)
 
 
+def test_auto_exposure_model_is_not_thrown_by_a_brighter_light(pcb_model):
+    """Learned with auto-exposure, a 4x brighter light moves the exposure, not the estimate."""
+    import rig
+
+    cfg = dataclasses.replace(PCB, auto_exposure=True)
+    model = ex.learn.fit_images(cfg, ex.learn.acquire_images(cfg)).model
+    q = np.array([0.0004, -0.0003])
+    full = ex.learn.to_full_q(q, cfg.dofs)
+    est = []
+    for gain in (1.0, 4.0):
+        rcfg = dataclasses.replace(ex.learn.rig_config(cfg), gain=gain)
+        with rig.World(rcfg) as world:
+            world.move_to(full)
+            loc = model.locate(world.window())
+            est.append(loc.q)
+            assert loc.in_range
+            if gain == 4.0:
+                assert world.last_exposure < 0.5  # the camera stopped down
+    np.testing.assert_allclose(est[1], est[0], atol=2e-5)  # within 20 um of the nominal estimate
+    np.testing.assert_allclose(est[0], q, atol=1e-4)
+
+
 def test_position_results_do_not_depend_on_the_worker_pool(pcb_model):
     _, loaded, _ = pcb_model
     one = ex.position(loaded, PositionConfig(trials=6, workers=1, seed=9))

@@ -78,6 +78,12 @@ class LearnConfig:
         1.5 x the largest d among them (``eigenspace.calibrate_threshold_from_images``).
         0 keeps ``eigenspace.fit``'s spacing heuristic (half a learning step);
         otherwise >= 10.  The scene defaults use 30.
+    auto_exposure : bool
+        The rig's per-frame auto-exposure (``rig.RigConfig.auto_exposure``) while
+        learning and in every world made for this model: a brighter or dimmer
+        light changes the exposure instead of clipping the 8-bit sensor.  Off
+        here (the paper's fixed exposure, and models saved before it existed);
+        the scene defaults turn it on.
     """
 
     scene: str = "pcb"
@@ -96,6 +102,7 @@ class LearnConfig:
     texture_path: str | None = None
     workers: int | None = None
     threshold_images: int = 0
+    auto_exposure: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dofs", tuple(self.dofs))

@@ -56,6 +56,11 @@ SCENE_PREFILTER: dict[str, Any] = {"prefilter": "gaussian", "prefilter_sigma_px"
 #: Held-out renders that set the out-of-range threshold in the scene defaults
 #: (``LearnConfig.threshold_images``).
 SCENE_THRESHOLD_IMAGES = 30
+#: The scene defaults meter the exposure every frame (``rig.RigConfig.auto_exposure``):
+#: illumination gain x2 and x4 then leaves the error within 1% instead of
+#: clipping the sensor (``docs/robustness.md``), and accuracy at nominal light is
+#: unchanged (``python -m app.robustness.exposure``).
+SCENE_AUTO_EXPOSURE = True
 THRESHOLD_MARGIN = 1.5  # threshold = margin x the largest held-out d
 _HELD_OUT_FRACTION = 0.9  # held-out displacements: within 90% of the box (off its edge)
 
@@ -86,6 +91,7 @@ def learn_config_for_scene(scene: str, **overrides: Any) -> LearnConfig:
         "window_px": int(d.window_px),
         "dims": int(d.dims),
         "threshold_images": SCENE_THRESHOLD_IMAGES,
+        "auto_exposure": SCENE_AUTO_EXPOSURE,
         **SCENE_PREFILTER,
     }
     base.update({k: v for k, v in overrides.items() if v is not None})
@@ -114,6 +120,7 @@ def rig_config(
         "mesh_path": config.mesh_path,
         "texture_path": config.texture_path,
         "repeatability_m": repeatability_m,
+        "auto_exposure": config.auto_exposure,
     }
     if config.supersample is not None:
         kwargs["supersample"] = config.supersample

@@ -8,7 +8,8 @@ learn: ``scene``, ``dofs`` ("x,y"), ``range`` (half-widths, "10mm,10mm" /
   ``noise``, ``supersample``, ``prefilter`` ("gaussian" / "gaussian:1.5" /
   "highpass:4" / "none"; default the scene's, a 1 px Gaussian), ``density``,
   ``mesh``, ``texture``, ``workers``, ``threshold_images`` (held-out renders
-  that set the out-of-range threshold; 0 = the spacing heuristic).
+  that set the out-of-range threshold; 0 = the spacing heuristic),
+  ``auto_exposure`` (the rig's per-frame auto-exposure; default on).
 position: ``trials``, ``seed``, ``mode`` / ``closed_loop``, ``max_iterations``,
   ``tolerance`` (length), ``tolerance_angle``, ``range_fraction``, ``noise``,
   ``repeatability`` (length), ``workers``, ``robust``.
@@ -41,6 +42,7 @@ __all__ = ["parse_learn", "parse_position", "parse_track"]
 LEARN_KEYS = {
     "scene", "dofs", "range", "grid", "window", "dims", "seed", "noise", "supersample",
     "prefilter", "density", "mesh", "texture", "workers", "threshold_images",
+    "auto_exposure",
 }  # fmt: skip
 POSITION_KEYS = {
     "trials", "seed", "mode", "closed_loop", "max_iterations", "tolerance", "tolerance_angle",
@@ -110,6 +112,7 @@ def parse_learn(opts: Mapping[str, Any]) -> LearnConfig:
         ("texture", "texture_path", str),
         ("workers", "workers", int),
         ("threshold_images", "threshold_images", int),
+        ("auto_exposure", "auto_exposure", bool),
     ):
         if src in o:
             kw[dst] = conv(o[src])

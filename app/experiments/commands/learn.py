@@ -44,6 +44,13 @@ def add_learn_options(parser: argparse.ArgumentParser) -> None:
         help="held-out renders at random displacements in the box that set the out-of-range "
         "threshold on d (1.5 x their largest d; default 30); 0 = half a learning step",
     )
+    parser.add_argument(
+        "--auto-exposure",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="meter the camera's exposure every frame, so that a brighter or dimmer light "
+        "does not clip the 8-bit sensor (default on; --no-auto-exposure: fixed exposure)",
+    )
 
 
 def learn_options(args: argparse.Namespace) -> dict[str, object]:
@@ -63,6 +70,7 @@ def learn_options(args: argparse.Namespace) -> dict[str, object]:
         "texture": args.texture,
         "workers": args.workers,
         "threshold_images": args.threshold_images,
+        "auto_exposure": args.auto_exposure,
     }
 
 
