@@ -494,17 +494,7 @@ class App:
             window, rgb, box = cap.window, cap.rgb, cap.window_box
         elif window is None:
             window = world.window()
-        frame = ViewFrame(
-            joints=world.joint_positions(),
-            tool_pose=world.tool_pose(),
-            hand_q=world.hand_q(),
-            target_q=world.target_q(),
-            camera=world.camera(),
-            rgb=rgb,
-            window_box=box,
-            window=window,
-            object_pose=world.object_pose(),
-        )
+        frame = ViewFrame.of_world(world, window, rgb=rgb, window_box=box)
         with self._lock:
             model = self.state.loaded.model if self.state.loaded is not None else None
         self.slot.put(
@@ -828,16 +818,7 @@ class App:
             # Hand a frame over only as often as the viewer draws, and only if someone looks.
             if now >= next_view[0] and clients():
                 next_view[0] = now + view_period
-                window = step.window
-                frame = ViewFrame(
-                    joints=world.joint_positions(),
-                    tool_pose=world.tool_pose(),
-                    hand_q=world.hand_q(),
-                    target_q=world.target_q(),
-                    camera=world.camera(),
-                    window=window,
-                    object_pose=world.object_pose(),
-                )
+                frame = ViewFrame.of_world(world, step.window)
                 self.slot.put(
                     LiveFrame(frame, model=loaded.model, status=status, status_seq=self._status_seq)
                 )

@@ -196,6 +196,28 @@ class ViewFrame:
     window: NDArray[np.uint8] | None = None
     object_pose: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
+    @classmethod
+    def of_world(
+        cls,
+        world: Any,
+        window: NDArray[np.uint8] | None,
+        *,
+        rgb: NDArray[np.uint8] | None = None,
+        window_box: tuple[int, int, int, int] | None = None,
+    ) -> ViewFrame:
+        """The frame that draws ``world`` (a ``rig.World``) as it is now, with ``window``."""
+        return cls(
+            joints=world.joint_positions(),
+            tool_pose=world.tool_pose(),
+            hand_q=world.hand_q(),
+            target_q=world.target_q(),
+            camera=world.camera(),
+            rgb=rgb,
+            window_box=window_box,
+            window=window,
+            object_pose=world.object_pose(),
+        )
+
 
 class _JointPoser:
     """Pose the URDF's moving links directly: one message per joint that moved.

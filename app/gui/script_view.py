@@ -117,15 +117,7 @@ class ScriptMirror:
                 )
         except (rig.Unreachable, ValueError):
             return  # a state the viewer's arm cannot take: skip the frame
-        frame = ViewFrame(
-            joints=world.joint_positions(),
-            tool_pose=world.tool_pose(),
-            hand_q=world.hand_q(),
-            target_q=world.target_q(),
-            camera=world.camera(),
-            window=window,
-            object_pose=world.object_pose(),
-        )
+        frame = ViewFrame.of_world(world, window)
         from .app import LiveFrame
 
         app.slot.put(
