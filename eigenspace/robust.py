@@ -35,7 +35,17 @@ using eigenimages", CVIU 78, 2000: hypothesise, then fit robustly):
     blocks' share of the pose information (the Fisher information of the
     block shares, sum_a ||dP_b/dq_a||^2 step_a^2); below ``min_information``
     the pose rests on what is left after the features were rejected, and the
-    view is not trusted.
+    view is not trusted.  (iv) ``residual``: the distance from feature space
+    (the pixels' reconstruction residual x / s - (c + E^T f), eq. 10 truncated
+    to K terms) over the trusted blocks, per pixel relative to the learning
+    images' own (``model.residual_rms``).  Every learning image has detail
+    the K eigenimages do not represent (texture and edges that move), so an
+    image of the object leaves about that much (the median over blocks is
+    ~0.2-1.1 on the rig's scenes); a view without the object's detail (an
+    empty table, a bare stretch of the object's face beyond the range) is
+    reconstructed *too well*, and below ``min_residual`` it is not trusted.
+    Its block shares alone cannot tell: they are dominated by the window's
+    mean brightness, which an empty table shares with the object.
 
 ``method="pixels"`` (models without block projections)
     The raw image x is fitted as ``a_0 c + E^T a`` by iteratively reweighted
@@ -113,6 +123,16 @@ class RobustOptions:
         far outside the learned range, whose plain background fits some
         learned pose while the displaced features are rejected as
         "occluders", from an occluded in-range view.  0 disables the test.
+    min_residual : float
+        "blocks": smallest trusted residual ratio (``RobustLocation.residual``):
+        the median over the trusted blocks of the rms per pixel of the completed
+        image's reconstruction residual, divided by the learning images' own
+        (``model.residual_rms``; eq. 10 truncated).  An image of the object
+        keeps about the learning images' residual (the detail K eigenimages
+        do not represent: ratios of 0.2-1.1 on the rig's scenes, lowest on
+        the socket's faint face); a view without the object's detail (an
+        empty table: 0.11-0.15 on the socket scene) is reconstructed too well.
+        0 disables the test.
     extrapolate : float
         "blocks": how far [learning steps] the Gauss-Newton refinement may
         follow the B-spline past the learned box.  If the fit ends more than
@@ -180,6 +200,7 @@ class RobustOptions:
     max_block_residual: float = 0.25
     candidates: int = 3
     min_information: float = 0.5
+    min_residual: float = 0.175
     extrapolate: float = 1.0
     distance_group: int = 2
     border_cutoff: float = 0.7
@@ -214,6 +235,11 @@ class RobustOptions:
             (
                 "min_information",
                 math.isfinite(self.min_information) and 0.0 <= self.min_information < 1.0,
+                "in [0, 1)",
+            ),
+            (
+                "min_residual",
+                math.isfinite(self.min_residual) and 0.0 <= self.min_residual < 1.0,
                 "in [0, 1)",
             ),
             (
@@ -265,7 +291,7 @@ class RobustLocation:
     trusted : bool
         ``rejected_fraction <= max_rejected``, ``sigma_ratio <= max_sigma_ratio``
         (blocks: ``max_block_residual``), a positive brightness scale and (blocks)
-        ``information >= min_information``.
+        ``information >= min_information`` and ``residual >= min_residual``.
     in_range : bool
         ``trusted and location.in_range``: act on the estimate only if True.
     sigma : float
@@ -301,6 +327,13 @@ class RobustLocation:
         "blocks": sqrt(sum over the trusted blocks of ||h_b / s - P_b(q)||^2), the
         residual block by block (``distance`` is the norm of their sum, eq. 15); NaN
         for "pixels".
+    residual : float
+        "blocks": distance from feature space relative to the learning images
+        (see ``RobustOptions.min_residual``): the median over the trusted blocks of
+        sqrt(mean over the block's pixels of ((x / s - c - E^T f) / residual_rms)^2),
+        x the prefiltered image, f the completed point; ~1 for an image like the
+        learning images, NaN when no block is trusted.  NaN for "pixels" (its
+        ``sigma_ratio`` is the pixel residual's robust scale, already relative).
     """
 
     location: Location
@@ -317,6 +350,7 @@ class RobustLocation:
     block_q: np.ndarray | None = None
     information: float = 1.0
     block_distance: float = math.nan
+    residual: float = math.nan
 
     @property
     def q(self) -> np.ndarray:
@@ -877,6 +911,10 @@ def _locate_blocks(
         distance_nearest=loc0.distance_nearest,
         iterations=loc0.iterations,
     )
+    # distance from feature space over the trusted blocks, per pixel relative to the
+    # learning images' residual (eq. 10 truncated to K): the reconstruction of the
+    # completed point is c + E^T f (f = E (x / s) - E c where no block was rejected)
+    residual = _residual_ratio(model, c, x, s, f, rej_b)
     rejected = rej_b[c["idx"]].reshape(model.image_shape)
     frac = float(rejected.mean())
     med = float(np.median(rel))
@@ -884,6 +922,7 @@ def _locate_blocks(
         frac <= opt.max_rejected
         and med <= opt.max_block_residual
         and information >= opt.min_information
+        and residual >= opt.min_residual
     )
     return RobustLocation(
         location=loc,
@@ -900,7 +939,37 @@ def _locate_blocks(
         block_q=q.copy(),
         information=information,
         block_distance=d_blk,
+        residual=residual,
     )
+
+
+def _residual_ratio(
+    model: EigenspaceModel,
+    c: dict[str, Any],
+    x: np.ndarray,
+    s: float,
+    f: np.ndarray,
+    rejected_blocks: np.ndarray,
+) -> float:
+    """Median over the kept blocks of the rms standardised reconstruction residual.
+
+    ``x`` (N,) the prefiltered, peak-scaled image, ``s`` its fitted brightness (x / s
+    has unit energy like eq. 3's), ``f`` (K,) the completed point.  The residual of
+    each pixel is divided by the learning images' rms residual there
+    (:func:`_inv_pixel_scale`); NaN when every block is rejected.
+    """
+    keep = ~rejected_blocks
+    if not keep.any():
+        return math.nan
+    inv, _ = _inv_pixel_scale(model)
+    recon = model.mean + f @ model._eigenvectors  # c + E^T f, (N,)
+    r = (x / s - recon) * inv
+    counts = c.get("counts")
+    if counts is None:
+        counts = np.bincount(c["idx"], minlength=c["B"]).astype(np.float64)
+        c["counts"] = counts
+    per_block = np.bincount(c["idx"], weights=r * r, minlength=c["B"]) / counts
+    return math.sqrt(_median_exact(per_block[keep]))
 
 
 def locate_robust(
