@@ -132,7 +132,7 @@ class RobustOptions:
         do not represent: ratios of 0.2-1.1 on the rig's scenes, lowest on
         the socket's faint face); a view without the object's detail (an
         empty table: 0.11-0.15 on the socket scene) is reconstructed too well.
-        0 disables the test.
+        "pixels": the same bound on ``sigma_ratio``.  0 disables the test.
     extrapolate : float
         "blocks": how far [learning steps] the Gauss-Newton refinement may
         follow the B-spline past the learned box.  If the fit ends more than
@@ -291,7 +291,8 @@ class RobustLocation:
     trusted : bool
         ``rejected_fraction <= max_rejected``, ``sigma_ratio <= max_sigma_ratio``
         (blocks: ``max_block_residual``), a positive brightness scale and (blocks)
-        ``information >= min_information`` and ``residual >= min_residual``.
+        ``information >= min_information`` and ``residual >= min_residual``
+        (pixels: ``sigma_ratio >= min_residual``).
     in_range : bool
         ``trusted and location.in_range``: act on the estimate only if True.
     sigma : float
@@ -1050,7 +1051,13 @@ def _locate_robust(
     f, rejected, sigma, scale, ratio, it, hyp = robust_project(model, image, opt)
     loc = model.locate_point(f, refine=refine, search=search)  # type: ignore[arg-type]
     frac = float(rejected.mean())
-    trusted = bool(frac <= opt.max_rejected and ratio <= opt.max_sigma_ratio and scale > 0.0)
+    # too small a residual: the image lacks the detail every learning image has
+    # (RobustOptions.min_residual; sigma_ratio is already relative to the model's residual)
+    trusted = bool(
+        frac <= opt.max_rejected
+        and opt.min_residual <= ratio <= opt.max_sigma_ratio
+        and scale > 0.0
+    )
     return RobustLocation(
         location=loc,
         rejected=rejected,

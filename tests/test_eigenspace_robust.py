@@ -344,6 +344,9 @@ def test_a_view_whose_features_are_covered_is_not_trusted():
         {"block_tol": 0.0},
         {"border_cutoff": 0.0},
         {"border_cutoff": 1.5},
+        {"min_residual": -0.1},
+        {"min_residual": 1.0},
+        {"min_residual": float("nan")},
     ],
 )
 def test_bad_detection_options_are_rejected(kwargs):
@@ -362,3 +365,66 @@ def test_distance_group_must_divide_the_block_grid(setup):
     assert a.distance >= b.distance * 0.5  # block by block nothing cancels
     # d is the residual scaled to the whole window: / sqrt(trusted fraction)
     assert a.distance == pytest.approx(a.block_distance / np.sqrt(1.0 - a.rejected_fraction))
+
+
+# ------------------------------------------------------------ views that are not the object
+def _blank_views(mean, rng):
+    """An empty table: flat and with a smooth gradient of the object's mean grey, noise 2."""
+    _, xw = np.mgrid[0:W, 0:W]
+    flat = mean + rng.normal(0.0, 2.0, (W, W))
+    ramp = mean + 0.3 * (xw - W / 2) + rng.normal(0.0, 2.0, (W, W))
+    return [np.clip(v, 0, 255).round().astype(np.uint8) for v in (flat, ramp)]
+
+
+@pytest.mark.parametrize("method", ["blocks", "pixels"])
+def test_blank_and_foreign_views_are_not_in_range(setup, method):
+    model, _, test, other = setup
+    opt = RobustOptions(method=method)
+    cal = calibrate_threshold_from_images(model, test[:20], robust=True, options=opt)
+    rng = np.random.default_rng(21)
+    foreign = syn.to_sensor(
+        syn.shifted_windows(syn.texture_spectrum(128, seed=42), rng.uniform(-5, 5, (4, 2)), W),
+        noise_sigma=2,
+        seed=9,
+    )
+    for m in (model, model.replace(threshold=cal.threshold)):
+        for im in [*_blank_views(float(test.mean()), rng), other, *foreign]:
+            r = m.locate_robust(im, options=opt)
+            assert not r.in_range, (method, r.distance, m.threshold, r.residual, r.sigma_ratio)
+        # while held-out views of the object are all in range (occluded ones: below, and
+        # test_occluded_in_range_views_are_located_and_in_range)
+        held = test[20:]
+        assert sum(m.locate_robust(im, options=opt).in_range for im in held) == len(held)
+
+
+def test_residual_ratio_is_about_one_for_views_of_the_object(setup):
+    """The residual test keeps views of the object, clean and occluded: they leave about
+    the learning images' own reconstruction residual (``model.residual_rms``)."""
+    model, _, test, other = setup
+    rng = np.random.default_rng(3)
+    clean = [model.locate_robust(im) for im in test]
+    occ = [model.locate_robust(occlude(im, other, 0.2, rng)[0]) for im in test]
+    for r in clean + occ:
+        assert 0.5 < r.residual < 1.6, r.residual
+        assert r.residual >= RobustOptions().min_residual and r.trusted
+    pix = [model.locate_robust(im, options=RobustOptions(method="pixels")) for im in test]
+    assert min(r.sigma_ratio for r in pix) > 0.5
+
+
+@pytest.mark.parametrize("method", ["blocks", "pixels"])
+def test_a_view_without_the_objects_detail_is_not_trusted(setup, method):
+    """An image the K eigenimages represent exactly -- the model's own reconstruction of a
+    learning pose, c + E^T f_j, without the detail (texture that moves) every learning
+    image has -- sits on the manifold: d, the box and the information tests accept it.
+    Only the residual test (``min_residual``) tells it lacks the object's detail, as an
+    empty table behind a faint object does on the rig's socket scene."""
+    model, *_ = setup
+    for j in (37, 60, 84):  # interior learning poses
+        smooth = (model.mean + model.grid_points[j] @ model._eigenvectors).reshape(W, W) * 1e3
+        off = model.locate_robust(smooth, options=RobustOptions(method=method, min_residual=0.0))
+        assert off.in_range and off.trusted  # every other test accepts it
+        r = model.locate_robust(smooth, options=RobustOptions(method=method))
+        ratio = r.residual if method == "blocks" else r.sigma_ratio
+        assert ratio < 0.1, ratio
+        assert not r.trusted and not r.in_range
+        np.testing.assert_allclose(r.q, off.q)  # the estimate itself is unchanged
