@@ -170,8 +170,9 @@ def test_scene_default_auto_exposure_reaches_the_rig():
     from app.experiments.learn import learn_config_for_scene, rig_config
     from app.experiments.options import parse_learn
 
-    cfg = learn_config_for_scene("socket")
-    assert cfg.auto_exposure and rig_config(cfg).auto_exposure
+    assert not learn_config_for_scene("socket").auto_exposure  # opt-in (docs/robustness.md)
+    on = parse_learn({"scene": "socket", "auto_exposure": True})
+    assert on.auto_exposure and rig_config(on).auto_exposure
     off = parse_learn({"scene": "socket", "auto_exposure": False})
     assert not off.auto_exposure and not rig_config(off).auto_exposure
     assert not LearnConfig().auto_exposure  # the paper's fixed exposure; old model files

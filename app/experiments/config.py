@@ -81,9 +81,9 @@ class LearnConfig:
     auto_exposure : bool
         The rig's per-frame auto-exposure (``rig.RigConfig.auto_exposure``) while
         learning and in every world made for this model: a brighter or dimmer
-        light changes the exposure instead of clipping the 8-bit sensor.  Off
-        here (the paper's fixed exposure, and models saved before it existed);
-        the scene defaults turn it on.
+        light changes the exposure instead of clipping the 8-bit sensor.  Off by
+        default, in the scene defaults too (the paper's fixed exposure; see
+        ``learn.SCENE_AUTO_EXPOSURE``).
     """
 
     scene: str = "pcb"

@@ -56,11 +56,13 @@ SCENE_PREFILTER: dict[str, Any] = {"prefilter": "gaussian", "prefilter_sigma_px"
 #: Held-out renders that set the out-of-range threshold in the scene defaults
 #: (``LearnConfig.threshold_images``).
 SCENE_THRESHOLD_IMAGES = 30
-#: The scene defaults meter the exposure every frame (``rig.RigConfig.auto_exposure``):
-#: illumination gain x2 and x4 then leaves the error within 1% instead of
-#: clipping the sensor (``docs/robustness.md``), and accuracy at nominal light is
-#: unchanged (``python -m app.robustness.exposure``).
-SCENE_AUTO_EXPOSURE = True
+#: The scene defaults keep the rig's fixed exposure.  Auto-exposure
+#: (``LearnConfig(auto_exposure=True)``, ``--auto-exposure``) keeps the error within
+#: 1% from illumination gain x0.25 to x4 instead of clipping the sensor, at the same
+#: accuracy under the nominal light (``docs/robustness.md``), but it lifts an empty
+#: table's dim, uniform window to a mid-grey that the socket model's out-of-range
+#: threshold no longer tells apart (socket detection 99.1% -> 93.0%), so it is opt-in.
+SCENE_AUTO_EXPOSURE = False
 THRESHOLD_MARGIN = 1.5  # threshold = margin x the largest held-out d
 _HELD_OUT_FRACTION = 0.9  # held-out displacements: within 90% of the box (off its edge)
 

@@ -9,7 +9,7 @@ learn: ``scene``, ``dofs`` ("x,y"), ``range`` (half-widths, "10mm,10mm" /
   "highpass:4" / "none"; default the scene's, a 1 px Gaussian), ``density``,
   ``mesh``, ``texture``, ``workers``, ``threshold_images`` (held-out renders
   that set the out-of-range threshold; 0 = the spacing heuristic),
-  ``auto_exposure`` (the rig's per-frame auto-exposure; default on).
+  ``auto_exposure`` (the rig's per-frame auto-exposure; default off).
 position: ``trials``, ``seed``, ``mode`` / ``closed_loop``, ``max_iterations``,
   ``tolerance`` (length), ``tolerance_angle``, ``range_fraction``, ``noise``,
   ``repeatability`` (length), ``workers``, ``robust``.

@@ -49,7 +49,7 @@ def add_learn_options(parser: argparse.ArgumentParser) -> None:
         action=argparse.BooleanOptionalAction,
         default=None,
         help="meter the camera's exposure every frame, so that a brighter or dimmer light "
-        "does not clip the 8-bit sensor (default on; --no-auto-exposure: fixed exposure)",
+        "does not clip the 8-bit sensor (default off: the fixed exposure)",
     )
 
 
