@@ -309,14 +309,23 @@ def main(argv: list[str] | None = None) -> int:
         app.speed_slider.value = speed * 100.0
         app.realtime_check.value = False
         _gui_run(app)  # warm-up (sets app.last_track_config for the engine condition)
+        from contextlib import nullcontext
+
         from playwright.sync_api import sync_playwright
 
-        with sync_playwright() as pw, tempfile.TemporaryDirectory() as tmp:
+        # Playwright only when a browser condition asks for it (its sync API refuses to
+        # start inside another running Playwright, e.g. a test session's browser).
+        wants_browser = any(c.endswith("+ browser") for c in conditions)
+        with (
+            sync_playwright() if wants_browser else nullcontext() as pw,
+            tempfile.TemporaryDirectory() as tmp,
+        ):
             browsers: dict[str, Any] = {}
             if "gui + browser" in conditions:
+                assert pw is not None
                 browsers["free"] = pw.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
             if "pinned gui + browser" in conditions:
-                assert exe is not None
+                assert exe is not None and pw is not None
                 browsers["pinned"] = pw.chromium.launch(
                     executable_path=_pinned_chromium(exe, core_browser, Path(tmp)),
                     args=CHROMIUM_ARGS,
