@@ -78,6 +78,7 @@ from scipy import ndimage
 from .errors import EigenspaceError, ImageError
 from .manifold import SplineManifold
 from .normalize import as_image_stack
+from .threads import one_blas_thread
 
 if TYPE_CHECKING:
     from .model import EigenspaceModel, Location
@@ -998,27 +999,8 @@ def locate_robust(
         or the point is out of range.
     """
     opt = options if options is not None else RobustOptions()
-    with _one_blas_thread():
+    with one_blas_thread():
         return _checked(model, image, opt, refine, search)
-
-
-_CONTROLLER: list[Any] = []
-
-
-def _one_blas_thread() -> Any:
-    """Context limiting BLAS (and OpenMP) to one thread for one locate.
-
-    The robust locate is a chain of small matrix products (0.01-0.2 ms each);
-    multithreaded OpenBLAS under CPU contention makes each of them wait for
-    descheduled worker threads (``eigenspace.threads``): on the shared 2-core
-    machine one locate took 31 ms instead of 12 ms.  A cached
-    ``threadpoolctl.ThreadpoolController`` makes the limit cost ~0.05 ms.
-    """
-    if not _CONTROLLER:
-        from threadpoolctl import ThreadpoolController
-
-        _CONTROLLER.append(ThreadpoolController())
-    return _CONTROLLER[0].limit(limits=1)
 
 
 def _checked(

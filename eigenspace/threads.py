@@ -13,8 +13,11 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from typing import Any
 
-from threadpoolctl import threadpool_info, threadpool_limits
+from threadpoolctl import ThreadpoolController, threadpool_info, threadpool_limits
+
+_CONTROLLER: list[ThreadpoolController] = []
 
 
 @contextlib.contextmanager
@@ -42,3 +45,16 @@ def limit_process_blas_threads(n: int = 1) -> None:
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"thread count must be an integer >= 1, got {n!r}")
     threadpool_limits(limits=n)
+
+
+def one_blas_thread() -> Any:
+    """A cheap context limiting BLAS (and OpenMP) to one thread, for one call in a loop.
+
+    :func:`blas_threads` inspects the pools on every entry (about a millisecond);
+    this reuses one cached ``threadpoolctl.ThreadpoolController``, so the limit
+    costs ~0.05 ms and can wrap each robust locate (a chain of 0.01-0.2 ms
+    products that multithreaded OpenBLAS under contention made 2-3x slower).
+    """
+    if not _CONTROLLER:
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0].limit(limits=1)
