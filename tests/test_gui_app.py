@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from gui_harness import collect_and_train
 
 from app.gui.app import App
 from app.gui.state import BUTTONS
@@ -19,14 +20,6 @@ from app.gui.state import BUTTONS
 
 def _enabled(app: App) -> dict[str, bool]:
     return {label: not app.buttons[label].disabled for label in BUTTONS}
-
-
-def _collect_and_train(app: App) -> None:
-    assert app.on_collect()
-    assert app.wait_idle(60)
-    assert app.on_train()
-    assert app.wait_idle(60)
-    assert not app.state.errors, app.state.errors
 
 
 def test_starts_with_the_default_scene_and_only_sensible_buttons(app: App) -> None:
@@ -82,7 +75,7 @@ def test_collect_train_position_run_through_the_experiment_layer(app: App) -> No
 
 
 def test_position_to_a_displacement_set_with_the_sliders(app: App) -> None:
-    _collect_and_train(app)
+    collect_and_train(app)
     app.random_check.value = False
     app.buttons["Position"]  # exists
     app._disp_sliders["x"].value = 2.0
@@ -93,7 +86,7 @@ def test_position_to_a_displacement_set_with_the_sliders(app: App) -> None:
 
 
 def test_batch_fills_the_histogram_and_summary(app: App) -> None:
-    _collect_and_train(app)
+    collect_and_train(app)
     assert app.on_batch()
     assert app.wait_idle(120)
     assert not app.state.errors, app.state.errors
@@ -133,7 +126,7 @@ def test_one_job_at_a_time_cancel_and_errors_never_stop_the_server(
 
 
 def test_save_and_load_round_trip(app: App, tmp_path: Path) -> None:
-    _collect_and_train(app)
+    collect_and_train(app)
     path = tmp_path / "gui-model.npz"
     app.model_path_text.value = str(path)
     assert app.on_save()
@@ -152,7 +145,7 @@ def test_save_and_load_round_trip(app: App, tmp_path: Path) -> None:
 def test_scene_change_reloads_the_world_and_defaults(app: App) -> None:
     import rig
 
-    _collect_and_train(app)
+    collect_and_train(app)
     app.scene_dropdown.value = "hole-slot"  # as if chosen in the page
     app._on_scene_change()
     assert app.wait_idle(60)

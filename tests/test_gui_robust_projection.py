@@ -2,21 +2,15 @@
 
 from __future__ import annotations
 
+from gui_harness import collect_and_train
+
 from app.gui.app import App
-
-
-def _collect_and_train(app: App) -> None:
-    assert app.on_collect()
-    assert app.wait_idle(60)
-    assert app.on_train()
-    assert app.wait_idle(60)
-    assert not app.state.errors, app.state.errors
 
 
 def test_robust_checkbox_sets_the_flag_of_position_and_trials(app: App) -> None:
     assert app.robust_check.label == "Robust projection"
     assert app.robust_check.value is False
-    _collect_and_train(app)
+    collect_and_train(app)
     assert app.on_position()
     assert app.wait_idle(60)
     assert app.last_position_config.robust is False
@@ -44,7 +38,7 @@ def test_robust_checkbox_sets_the_flag_of_tracking(app: App, monkeypatch) -> Non
     import app.experiments.track as track_mod
     from app.experiments.events import Cancelled
 
-    _collect_and_train(app)
+    collect_and_train(app)
     seen = []
 
     def fake_track(loaded, config, **kwargs):  # the pcb has no turntable: stop at once
