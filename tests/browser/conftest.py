@@ -2,25 +2,34 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import Any, NoReturn
 
 import pytest
 from browser_harness import CHROMIUM_ARGS, find_chromium, wait_connected
+
+
+def _skip_or_fail(reason: str) -> NoReturn:
+    """Skip with ``reason``; in CI (``CI=true``) fail instead, so that CI cannot
+    pass with its browser tests silently skipped."""
+    if os.environ.get("CI", "").lower() in {"1", "true", "yes"}:
+        pytest.fail(f"CI=true but {reason}", pytrace=False)
+    pytest.skip(reason)
 
 
 @pytest.fixture(scope="session")
 def chromium_path() -> str:
     path = find_chromium()
     if path is None:
-        pytest.skip(
+        _skip_or_fail(
             "no headless Chromium installed (apt-get install chromium-headless-shell); "
             "browser tests need /usr/bin/chromium-headless-shell or /usr/bin/chromium"
         )
     try:
         import playwright.sync_api  # noqa: F401
     except ImportError:
-        pytest.skip("the playwright python package is not installed (pip install playwright)")
+        _skip_or_fail("the playwright python package is not installed (pip install playwright)")
     return path
 
 
