@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
 from .errors import ConfigError
+from .option_field import Fields, Switch, option
+from .units import parse_dof_values, parse_int_list
 
 __all__ = [
     "DOF_NAMES",
@@ -35,6 +37,40 @@ Controller = Literal["pid", "alpha_beta", "kalman"]
 def _check(cond: bool, name: str, value: object, allowed: str) -> None:
     if not cond:
         raise ConfigError(f"{name}={value!r} is invalid: {allowed}")
+
+
+def _read_dofs(value: Any, context: Mapping[str, Any]) -> tuple[str, ...]:
+    parts = value.split(",") if isinstance(value, str) else list(value)
+    dofs = tuple(str(p).strip() for p in parts if str(p).strip())
+    if not dofs or any(d not in DOF_NAMES for d in dofs):
+        raise ConfigError(f"dofs={value!r} is invalid: use a comma-separated subset of x,y,z,theta")
+    return dofs
+
+
+def _read_range(value: Any, context: Mapping[str, Any]) -> tuple[float, ...]:
+    return parse_dof_values(value, context["dofs"])
+
+
+def _read_grid(value: Any, context: Mapping[str, Any]) -> tuple[int, ...]:
+    return parse_int_list(value, len(context["dofs"]), name="grid")
+
+
+def _read_prefilter(value: Any, context: Mapping[str, Any]) -> Fields:
+    # "none" (or "") is kept as the string: learn_config_for_scene turns it into no prefilter,
+    # while None there means "the scene's default"
+    text = str(value).strip().lower()
+    if text in ("", "none"):
+        return Fields(prefilter="none")
+    kind, _, sigma = text.partition(":")
+    out = Fields(prefilter=kind.strip())
+    if sigma:
+        try:
+            out["prefilter_sigma_px"] = float(sigma)
+        except ValueError:
+            raise ConfigError(
+                f"prefilter={value!r} is invalid: gaussian[:SIGMA_PX], highpass[:SIGMA_PX] or none"
+            ) from None
+    return out
 
 
 @dataclass(frozen=True)
@@ -86,23 +122,56 @@ class LearnConfig:
         ``learn.SCENE_AUTO_EXPOSURE``).
     """
 
-    scene: str = "pcb"
-    dofs: tuple[str, ...] = ("x", "y")
-    half_range: tuple[float, ...] = (0.01, 0.01)
-    grid: tuple[int, ...] = (21, 21)
-    window_px: int = 128
-    dims: int = 15
-    seed: int = 0
-    noise: bool = True
-    supersample: int | None = None
-    prefilter: Literal["gaussian", "highpass"] | None = None
+    scene: str = option(
+        "pcb", "pcb, hole-slot or socket (a --mesh makes it a user object)", metavar="SCENE"
+    )
+    dofs: tuple[str, ...] = option(
+        ("x", "y"), "learned DOFs, a comma-separated subset of x,y,z,theta", read=_read_dofs,
+        metavar="DOFS", default_text="the scene's", value_text="e.g. x,y,theta",
+    )  # fmt: skip
+    half_range: tuple[float, ...] = option(
+        (0.01, 0.01),
+        "half-width of the learned box per DOF (10mm,10mm: the paper's 2 cm x 2 cm); bare "
+        "numbers are metres / degrees",
+        key="range", read=_read_range, metavar="RANGE", default_text="the scene's",
+        value_text="lengths and angles per DOF, e.g. 1cm,1cm,10deg",
+    )  # fmt: skip
+    grid: tuple[int, ...] = option(
+        (21, 21), "samples per DOF (one number for all)", read=_read_grid, metavar="GRID",
+        default_text="the scene's", value_text="integers per DOF, e.g. 21,21",
+    )  # fmt: skip
+    window_px: int = option(
+        128, "window side [px]", key="window", metavar="PX", default_text="the scene's"
+    )
+    dims: int = option(15, "eigenspace dimension K", metavar="K", default_text="the scene's")
+    seed: int = option(0, "sensor-noise seed of the acquisition")
+    noise: bool = option(True, "sensor noise (the paper's conditions)")
+    supersample: int | None = option(None, "render supersampling factor", default_text="the rig's")
+    prefilter: Literal["gaussian", "highpass"] | None = option(
+        None, "image prefilter before normalising (sets prefilter_sigma_px too)",
+        read=_read_prefilter, metavar="KIND[:SIGMA_PX]", default_text="gaussian:1 (the scene's)",
+        value_text="gaussian[:SIGMA_PX] / highpass[:SIGMA_PX] / none",
+    )  # fmt: skip
     prefilter_sigma_px: float = 1.0
-    density: int | None = None
-    mesh_path: str | None = None
-    texture_path: str | None = None
-    workers: int | None = None
-    threshold_images: int = 0
-    auto_exposure: bool = False
+    density: int | None = option(
+        None, "dense manifold samples per DOF", default_text="eigenspace.fit's"
+    )
+    mesh_path: str | None = option(
+        None, "learn a user object: mesh file (OBJ/STL/...)", key="mesh", metavar="FILE"
+    )
+    texture_path: str | None = option(
+        None, "texture image for the mesh", key="texture", metavar="FILE"
+    )
+    workers: int | None = option(None, "acquisition processes", default_text="all cores")
+    threshold_images: int = option(
+        0, "held-out renders at random displacements in the box that set the out-of-range "
+        "threshold on d (1.5 x their largest d); 0 = half a learning step",
+        metavar="N", default_text="30 (the scene's)",
+    )  # fmt: skip
+    auto_exposure: bool = option(
+        False, "meter the camera's exposure every frame, so that a brighter or dimmer light "
+        "does not clip the 8-bit sensor (off: the paper's fixed exposure)",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dofs", tuple(self.dofs))
@@ -205,17 +274,32 @@ class PositionConfig:
         an untrusted result counts as out of range and is never acted on.
     """
 
-    trials: int = 1000
-    seed: int = 0
-    mode: PositionMode = "single_shot"
-    max_iterations: int = 5
-    tolerance_m: float = 2e-6
-    tolerance_rad: float = math.radians(0.002)
-    range_fraction: float = 1.0
-    noise: bool = True
-    repeatability_m: float = 0.0
-    workers: int | None = None
-    robust: bool = False
+    trials: int = option(1000, "random displacements")
+    seed: int = option(0, "seed of the displacements")
+    mode: PositionMode = option(
+        "single_shot", "one estimate and one move (the paper's protocol), or repeat until "
+        "below the tolerance",
+        switches=(Switch("closed_loop", "closed_loop", "mode = closed_loop: repeat "
+                         "estimate-and-move until below --tolerance or --max-iterations moves"),),
+    )  # fmt: skip
+    max_iterations: int = option(5, "moves allowed in closed loop")
+    tolerance_m: float = option(
+        2e-6, "closed-loop stop tolerance (x-y norm)", key="tolerance", unit="length"
+    )
+    tolerance_rad: float = option(
+        math.radians(0.002), "closed-loop theta tolerance", key="tolerance_angle", unit="angle"
+    )
+    range_fraction: float = option(1.0, "draw displacements from this fraction of the box")
+    noise: bool = option(True, "sensor noise")
+    repeatability_m: float = option(
+        0.0, "robot repeatability (std of the move error)", key="repeatability", unit="length"
+    )
+    workers: int | None = option(None, "worker processes", default_text="all cores")
+    robust: bool = option(
+        False, "occlusion-tolerant locate (model.locate_robust): rejects outlier pixels "
+        "(occluders, highlights) before projecting; an untrusted image counts as out of range "
+        "and is never acted on; slower than the plain locate",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         _check(isinstance(self.robust, bool), "robust", self.robust, "true or false")
@@ -275,25 +359,39 @@ class TrackConfig:
         an untrusted result is a lost frame (the robot holds).
     """
 
-    speed_m_s: float = 0.05
-    duration_s: float = 10.0
-    frame_rate_hz: float = 30.0
-    delay_frames: int = 1
-    controller: Controller = "kalman"
-    kp: float = 1.0
-    ki: float = 0.0
-    kd: float = 0.0
-    alpha: float = 0.7
-    beta: float = 0.3
-    process_noise: float = 1e-3
-    measurement_noise_m: float = 1e-4
-    lead_s: float = 0.0
-    lost_distance: float | None = None
-    settle_s: float = 1.0
-    noise: bool = True
-    seed: int = 0
+    speed_m_s: float = option(0.05, "object speed on its circle", key="speed", unit="speed")
+    duration_s: float = option(10.0, "simulated duration", key="duration", unit="duration")
+    frame_rate_hz: float = option(30.0, "simulated camera frame rate", key="rate", unit="rate")
+    delay_frames: int = option(1, "processing delay in frames (>= 1)", key="delay")
+    controller: Controller = option(
+        "kalman", "control law: kalman (constant-velocity), alpha_beta, pid"
+    )
+    kp: float = option(1.0, "PID proportional gain")
+    ki: float = option(0.0, "PID integral gain per frame")
+    kd: float = option(0.0, "PID derivative gain")
+    alpha: float = option(0.7, "alpha-beta filter alpha")
+    beta: float = option(0.3, "alpha-beta filter beta")
+    process_noise: float = option(1e-3, "Kalman white-acceleration density [m^2/s^3]")
+    measurement_noise_m: float = option(
+        1e-4, "Kalman measurement std", key="measurement_noise", unit="length"
+    )
+    lead_s: float = option(
+        0.0, "extra prediction horizon for the joints' lag", key="lead", unit="duration"
+    )
+    lost_distance: float | None = option(
+        None, "d above which a frame is lost", default_text="the model's threshold"
+    )
+    settle_s: float = option(
+        1.0, "start-up time left out of the statistics", key="settle", unit="duration"
+    )
+    noise: bool = option(True, "sensor noise")
+    seed: int = option(0, "sensor-noise seed")
     joint_max_speed_m_s: float | None = field(default=None, repr=False)
-    robust: bool = False
+    robust: bool = option(
+        False, "occlusion-tolerant locate (model.locate_robust): rejects outlier pixels "
+        "(occluders, highlights) before projecting; an untrusted frame is lost (the robot "
+        "holds); slower than the plain locate",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         _check(isinstance(self.robust, bool), "robust", self.robust, "true or false")

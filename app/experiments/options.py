@@ -1,200 +1,428 @@
-"""User-facing options (CLI flags and TOML keys, with units) -> typed configs.
+"""User options (command-line flags, TOML keys, docs) derived from the config dataclasses.
 
-One parser per config so the command line and ``eigenservo run`` scripts
-accept exactly the same names and units:
+The frozen configs of :mod:`.config` are the one declaration of every option:
+a field declared with :func:`~app.experiments.option_field.option` carries its
+TOML key, help, unit and reader in its metadata.  From it this module derives
 
-learn: ``scene``, ``dofs`` ("x,y"), ``range`` (half-widths, "10mm,10mm" /
-  "1cm,1cm,10deg"), ``grid`` ("21,21"), ``window`` (px), ``dims``, ``seed``,
-  ``noise``, ``supersample``, ``prefilter`` ("gaussian" / "gaussian:1.5" /
-  "highpass:4" / "none"; default the scene's, a 1 px Gaussian), ``density``,
-  ``mesh``, ``texture``, ``workers``, ``threshold_images`` (held-out renders
-  that set the out-of-range threshold; 0 = the spacing heuristic),
-  ``auto_exposure`` (the rig's per-frame auto-exposure; default off).
-position: ``trials``, ``seed``, ``mode`` / ``closed_loop``, ``max_iterations``,
-  ``tolerance`` (length), ``tolerance_angle``, ``range_fraction``, ``noise``,
-  ``repeatability`` (length), ``workers``, ``robust``.
-track: ``speed`` ("5cm/s"), ``duration`` ("10s"), ``rate`` ("30Hz"),
-  ``delay`` (frames), ``controller``, ``kp``, ``ki``, ``kd``, ``alpha``,
-  ``beta``, ``process_noise``, ``measurement_noise`` (length), ``lead``
-  (duration), ``lost_distance``, ``settle`` (duration), ``noise``, ``seed``,
-  ``robust``.
+- the argparse flags of ``eigenservo learn / position / track``
+  (:func:`add_options`, :func:`options_from_args`);
+- the reader of user values, shared by the command line and the TOML steps of
+  ``eigenservo run`` (:func:`read_options`): each value is type-checked or
+  unit-parsed, a TOML ``noise = "false"`` is an error naming the key, an
+  unknown key is an error listing the known ones;
+- the docs table ``docs/options.md`` (:func:`render_docs`;
+  ``python -m app.experiments.options --write docs/options.md``, and a test
+  checks that the committed file matches).
+
+How to add an option: one field in the config dataclass, e.g.
+``lead_s: float = option(0.0, "extra prediction horizon", key="lead",
+unit="duration")``, validated in ``__post_init__``; then regenerate
+``docs/options.md`` (the recipe in full: :mod:`.option_field`).
+
+Why hand-written and not tyro or simple-parsing: both build argparse from a
+dataclass, but (1) the flags and TOML keys are short user names (``--range``,
+``--window``, ``--no-noise``) while the fields carry units (``half_range``,
+``window_px``), so every field would need a rename annotation anyway;
+(2) values are unit strings whose meaning depends on other options (``--range
+10mm,10mm,10deg`` is per DOF of ``--dofs``) and on the scene's defaults; (3)
+neither reads TOML steps with the same names and checks; (4) tyro brings rich,
+typeguard and docstring parsing for what is ~250 lines here.  The metadata
+approach keeps the dataclass the single source with stdlib argparse.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
+import argparse
+import dataclasses
+import math
+import sys
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin
 
-from .config import DOF_NAMES, LearnConfig, PositionConfig, TrackConfig
+from .config import LearnConfig, PositionConfig, TrackConfig
 from .errors import ConfigError
-from .units import (
-    parse_angle_rad,
-    parse_dof_values,
-    parse_duration_s,
-    parse_int_list,
-    parse_length_m,
-    parse_rate_hz,
-    parse_speed_m_s,
-)
+from .option_field import OPTION, Fields, Option
+from .units import parse_quantity
 
-__all__ = ["parse_learn", "parse_position", "parse_track"]
+__all__ = [
+    "OptionSpec",
+    "add_options",
+    "options_from_args",
+    "options_of",
+    "parse_learn",
+    "parse_position",
+    "parse_track",
+    "read_options",
+    "render_docs",
+]
 
-LEARN_KEYS = {
-    "scene", "dofs", "range", "grid", "window", "dims", "seed", "noise", "supersample",
-    "prefilter", "density", "mesh", "texture", "workers", "threshold_images",
-    "auto_exposure",
-}  # fmt: skip
-POSITION_KEYS = {
-    "trials", "seed", "mode", "closed_loop", "max_iterations", "tolerance", "tolerance_angle",
-    "range_fraction", "noise", "repeatability", "workers", "robust",
-}  # fmt: skip
-TRACK_KEYS = {
-    "speed", "duration", "rate", "delay", "controller", "kp", "ki", "kd", "alpha", "beta",
-    "process_noise", "measurement_noise", "lead", "lost_distance", "settle", "noise", "seed",
-    "robust",
-}  # fmt: skip
+Source = Literal["toml", "cli"]
 
 
-def _given(opts: Mapping[str, Any], keys: set[str], what: str) -> dict[str, Any]:
-    unknown = sorted(k for k in opts if k not in keys)
-    if unknown:
-        raise ConfigError(
-            f"unknown {what} option(s): {', '.join(unknown)} (known: {', '.join(sorted(keys))})"
-        )
-    return {k: v for k, v in opts.items() if v is not None}
+@dataclass(frozen=True)
+class OptionSpec:
+    """One resolved user option of a config class."""
+
+    field: str  # the config field it sets
+    key: str  # TOML key (and argparse dest)
+    option: Option
+    annotation: Any  # the field's resolved type
+    default: Any  # the field's default
+
+    @property
+    def flag(self) -> str:
+        return "--" + self.key.replace("_", "-")
+
+    @property
+    def is_bool(self) -> bool:
+        return _strip_none(self.annotation)[0] is bool and self.option.read is None
 
 
-def _flag(name: str, value: Any) -> bool:
-    # a TOML/CLI switch: a real bool (bool("false") would be True)
-    if isinstance(value, bool):
+def _strip_none(tp: Any) -> tuple[Any, bool]:
+    """(type without ``| None``, whether None was allowed)."""
+    if get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        if len(args) == 1:
+            return args[0], True
+    return tp, False
+
+
+@cache
+def options_of(cls: type) -> tuple[OptionSpec, ...]:
+    """The user options of config class ``cls``, in field order."""
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        opt = f.metadata.get(OPTION)
+        if opt is None:
+            continue
+        spec = OptionSpec(f.name, opt.key or f.name, opt, hints[f.name], f.default)
+        base, _ = _strip_none(spec.annotation)
+        if opt.read is None and opt.unit is None and base not in (int, float, bool, str):
+            if get_origin(base) is not Literal:
+                raise TypeError(f"{cls.__name__}.{f.name}: option of type {base} needs read=")
+        out.append(spec)
+    return tuple(out)
+
+
+def _choices(spec: OptionSpec) -> tuple[str, ...] | None:
+    base, _ = _strip_none(spec.annotation)
+    if get_origin(base) is Literal:
+        return tuple(str(a) for a in get_args(base))
+    return None
+
+
+def _read_value(spec: OptionSpec, value: Any, context: Mapping[str, Any], label: str) -> Any:
+    """One user value (a CLI string or a TOML value) -> the field's value."""
+    opt = spec.option
+
+    def bad(allowed: str) -> ConfigError:
+        return ConfigError(f"{label}={value!r} is invalid: {allowed}")
+
+    try:
+        if opt.read is not None:
+            return opt.read(value, context)
+        if opt.unit is not None:
+            if isinstance(value, bool) or not isinstance(value, str | int | float):
+                raise bad(f"a {opt.unit.replace('_', ' ')} such as {_unit_example(opt.unit)}")
+            return parse_quantity(value, opt.unit)
+    except ConfigError:
+        raise
+    except ValueError as exc:
+        raise ConfigError(f"{label}: {exc}") from None
+    base, _ = _strip_none(spec.annotation)
+    choices = _choices(spec)
+    if choices is not None:
+        if not isinstance(value, str) or value.replace("-", "_") not in choices:
+            raise bad(f"one of {', '.join(choices)}")
+        return value.replace("-", "_")
+    if base is bool:
+        # a TOML/CLI switch must be a real bool: bool("false") would be True
+        if not isinstance(value, bool):
+            raise bad("true or false")
         return value
-    raise ConfigError(f"{name}={value!r} is invalid: true or false")
+    if base is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, str):
+            try:
+                return int(value.strip())
+            except ValueError:
+                pass
+        raise bad("an integer")
+    if base is float:
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+        if isinstance(value, str):
+            try:
+                v = float(value.strip())
+            except ValueError:
+                pass
+            else:
+                if math.isfinite(v):
+                    return v
+        raise bad("a number")
+    if base is str:
+        if not isinstance(value, str):
+            raise bad("a string")
+        return value
+    raise TypeError(f"no reader for {spec.field}: {spec.annotation}")  # caught in options_of
 
 
-def _dofs(value: Any) -> tuple[str, ...]:
-    parts = value.split(",") if isinstance(value, str) else list(value)
-    dofs = tuple(str(p).strip() for p in parts if str(p).strip())
-    bad = [d for d in dofs if d not in DOF_NAMES]
-    if bad or not dofs:
-        raise ConfigError(f"dofs={value!r} is invalid: use a comma-separated subset of x,y,z,theta")
-    return dofs
+def read_options(
+    cls: type,
+    opts: Mapping[str, Any],
+    *,
+    context: Mapping[str, Any] | None = None,
+    source: Source = "toml",
+) -> dict[str, Any]:
+    """Read user options (TOML keys / argparse dests) into keyword arguments of ``cls``.
+
+    Parameters
+    ----------
+    cls : type
+        A config dataclass with :func:`option` fields.
+    opts : mapping
+        Key -> value; None values are "not given" and skipped.
+    context : mapping, optional
+        Field values that stand for the defaults while reading (e.g. the
+        scene's ``dofs`` for a per-DOF ``range``).
+    source : {"toml", "cli"}
+        Names keys in errors as TOML keys or as ``--flags``.
+
+    Returns
+    -------
+    dict
+        Field name -> value, only for the options given.
+
+    Raises
+    ------
+    ConfigError
+        An unknown key, or a value of the wrong type or syntax (one line, naming the key).
+    """
+    specs = options_of(cls)
+    known = {s.key for s in specs} | {w.key for s in specs for w in s.option.switches}
+    unknown = sorted(k for k in opts if k not in known)
+    if unknown:
+        what = cls.__name__.removesuffix("Config").lower()
+        raise ConfigError(
+            f"unknown {what} option(s): {', '.join(unknown)} (known: {', '.join(sorted(known))})"
+        )
+
+    def label(key: str) -> str:
+        return "--" + key.replace("_", "-") if source == "cli" else key
+
+    ctx = dict(context or {})
+    out: dict[str, Any] = {}
+    for s in specs:
+        given: dict[str, Any] = {}
+        if opts.get(s.key) is not None:
+            v = _read_value(s, opts[s.key], ctx, label(s.key))
+            given = dict(v) if isinstance(v, Fields) else {s.field: v}
+        for w in s.option.switches:
+            on = opts.get(w.key)
+            if on is None:
+                continue
+            if not isinstance(on, bool):
+                raise ConfigError(f"{label(w.key)}={on!r} is invalid: true or false")
+            if on:
+                given = {s.field: w.value}
+        out.update(given)
+        ctx.update(given)
+    return out
 
 
-def parse_learn(opts: Mapping[str, Any]) -> LearnConfig:
+# -- the command line --------------------------------------------------------------------------
+
+
+def _help(spec: OptionSpec) -> str:
+    text = spec.option.help
+    d = _default_text(spec)
+    if d:
+        text += f" (default {d})"
+    return text.replace("%", "%%")
+
+
+def add_options(parser: argparse.ArgumentParser, cls: type) -> None:
+    """Add a flag per option of ``cls`` (dest = the TOML key, default None = not given)."""
+    for s in options_of(cls):
+        if s.is_bool:
+            parser.add_argument(
+                s.flag, dest=s.key, action=argparse.BooleanOptionalAction, default=None,
+                help=_help(s),
+            )  # fmt: skip
+        else:
+            choices = _choices(s)
+            metavar = s.option.metavar or ("{" + ",".join(choices) + "}" if choices else None)
+            parser.add_argument(s.flag, dest=s.key, metavar=metavar, default=None, help=_help(s))
+        for w in s.option.switches:
+            flag = "--" + w.key.replace("_", "-")
+            parser.add_argument(flag, dest=w.key, action="store_true", default=None, help=w.help)
+
+
+def options_from_args(args: argparse.Namespace, cls: type) -> dict[str, Any]:
+    """The options of ``cls`` given on the command line (key -> value)."""
+    keys = [s.key for s in options_of(cls)]
+    keys += [w.key for s in options_of(cls) for w in s.option.switches]
+    return {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
+
+
+# -- the configs -----------------------------------------------------------------------------
+
+
+def parse_learn(opts: Mapping[str, Any], *, source: Source = "toml") -> LearnConfig:
     """A :class:`LearnConfig` from user options; missing ones from the scene's defaults."""
     from .learn import learn_config_for_scene  # needs rig for the scene defaults
 
-    o = _given(opts, LEARN_KEYS, "learn")
-    scene = "mesh" if "mesh" in o else str(o.get("scene", "pcb"))
-    kw: dict[str, Any] = {}
-    if "dofs" in o:
-        kw["dofs"] = _dofs(o["dofs"])
-    base = learn_config_for_scene(scene, mesh_path=o.get("mesh"))
+    o = {k: v for k, v in opts.items() if v is not None}
+    scene = "mesh" if "mesh" in o else o.get("scene", "pcb")
+    if not isinstance(scene, str):
+        raise ConfigError(f"scene={scene!r} is invalid: a scene name")
+    mesh = o.get("mesh")
+    base = learn_config_for_scene(scene, mesh_path=mesh if isinstance(mesh, str) else None)
+    kw = read_options(LearnConfig, o, context=dataclasses.asdict(base), source=source)
+    kw.pop("scene", None)  # read (type-checked) above; "mesh" when a mesh is given
     dofs = kw.get("dofs", base.dofs)
-    if "range" in o:
-        kw["half_range"] = parse_dof_values(o["range"], dofs)
-    elif "dofs" in o and tuple(dofs) != base.dofs:
+    if tuple(dofs) != base.dofs:
+        # other DOFs than the scene's: a range and grid for them unless given
         defaults = dict(zip(base.dofs, base.half_range, strict=True))
-        fallback = {"x": 0.01, "y": 0.01, "z": 0.005, "theta": parse_angle_rad("10deg")}
-        kw["half_range"] = tuple(defaults.get(d, fallback[d]) for d in dofs)
-    if "grid" in o:
-        kw["grid"] = parse_int_list(o["grid"], len(dofs), name="grid")
-    elif "dofs" in o and tuple(dofs) != base.dofs:
-        kw["grid"] = (base.grid[0],) * len(dofs)
-    for src, dst, conv in (
-        ("window", "window_px", int),
-        ("dims", "dims", int),
-        ("seed", "seed", int),
-        ("noise", "noise", bool),
-        ("supersample", "supersample", int),
-        ("density", "density", int),
-        ("mesh", "mesh_path", str),
-        ("texture", "texture_path", str),
-        ("workers", "workers", int),
-        ("threshold_images", "threshold_images", int),
-        ("auto_exposure", "auto_exposure", bool),
-    ):
-        if src in o:
-            kw[dst] = conv(o[src])
-    if "prefilter" in o:
-        # the scene default is a 1 px Gaussian; "none" (or "") turns it off
-        if str(o["prefilter"]).strip().lower() in ("", "none"):
-            kw["prefilter"] = "none"
-        else:
-            kind, _, sigma = str(o["prefilter"]).partition(":")
-            kw["prefilter"] = kind.strip().lower()
-            if sigma:
-                try:
-                    kw["prefilter_sigma_px"] = float(sigma)
-                except ValueError:
-                    raise ConfigError(
-                        f"prefilter={o['prefilter']!r} is invalid: gaussian[:SIGMA_PX], "
-                        "highpass[:SIGMA_PX] or none"
-                    ) from None
+        fallback = {"x": 0.01, "y": 0.01, "z": 0.005, "theta": math.radians(10.0)}
+        kw.setdefault("half_range", tuple(defaults.get(d, fallback[d]) for d in dofs))
+        kw.setdefault("grid", (base.grid[0],) * len(dofs))
     return learn_config_for_scene(scene, **kw)
 
 
-def parse_position(opts: Mapping[str, Any]) -> PositionConfig:
+def parse_position(opts: Mapping[str, Any], *, source: Source = "toml") -> PositionConfig:
     """A :class:`PositionConfig` from user options."""
-    o = _given(opts, POSITION_KEYS, "position")
-    kw: dict[str, Any] = {}
-    for src, dst, conv in (
-        ("trials", "trials", int),
-        ("seed", "seed", int),
-        ("max_iterations", "max_iterations", int),
-        ("range_fraction", "range_fraction", float),
-        ("noise", "noise", bool),
-        ("workers", "workers", int),
-    ):
-        if src in o:
-            kw[dst] = conv(o[src])
-    if "mode" in o:
-        kw["mode"] = str(o["mode"]).replace("-", "_")
-    if o.get("closed_loop"):
-        kw["mode"] = "closed_loop"
-    if "tolerance" in o:
-        kw["tolerance_m"] = parse_length_m(o["tolerance"])
-    if "tolerance_angle" in o:
-        kw["tolerance_rad"] = parse_angle_rad(o["tolerance_angle"])
-    if "repeatability" in o:
-        kw["repeatability_m"] = parse_length_m(o["repeatability"])
-    if "robust" in o:
-        kw["robust"] = _flag("robust", o["robust"])
-    return PositionConfig(**kw)
+    return PositionConfig(**read_options(PositionConfig, opts, source=source))
 
 
-def parse_track(opts: Mapping[str, Any]) -> TrackConfig:
+def parse_track(opts: Mapping[str, Any], *, source: Source = "toml") -> TrackConfig:
     """A :class:`TrackConfig` from user options."""
-    o = _given(opts, TRACK_KEYS, "track")
-    kw: dict[str, Any] = {}
-    if "speed" in o:
-        kw["speed_m_s"] = parse_speed_m_s(o["speed"])
-    if "duration" in o:
-        kw["duration_s"] = parse_duration_s(o["duration"])
-    if "rate" in o:
-        kw["frame_rate_hz"] = parse_rate_hz(o["rate"])
-    if "lead" in o:
-        kw["lead_s"] = parse_duration_s(o["lead"])
-    if "settle" in o:
-        kw["settle_s"] = parse_duration_s(o["settle"])
-    if "measurement_noise" in o:
-        kw["measurement_noise_m"] = parse_length_m(o["measurement_noise"])
-    for src, dst, conv in (
-        ("delay", "delay_frames", int),
-        ("kp", "kp", float),
-        ("ki", "ki", float),
-        ("kd", "kd", float),
-        ("alpha", "alpha", float),
-        ("beta", "beta", float),
-        ("process_noise", "process_noise", float),
-        ("lost_distance", "lost_distance", float),
-        ("noise", "noise", bool),
-        ("seed", "seed", int),
-    ):
-        if src in o:
-            kw[dst] = conv(o[src])
-    if "controller" in o:
-        kw["controller"] = str(o["controller"]).replace("-", "_")
-    if "robust" in o:
-        kw["robust"] = _flag("robust", o["robust"])
-    return TrackConfig(**kw)
+    return TrackConfig(**read_options(TrackConfig, opts, source=source))
+
+
+# -- the docs table ------------------------------------------------------------------------------
+
+_UNIT_SHOW = {
+    "length": ("mm", 1e3),
+    "angle": ("deg", 180.0 / math.pi),
+    "duration": ("s", 1.0),
+    "rate": ("Hz", 1.0),
+    "speed": ("cm/s", 1e2),
+    "angular_speed": ("deg/s", 180.0 / math.pi),
+}
+
+
+def _unit_example(unit: str) -> str:
+    return {
+        "length": "10mm", "angle": "3deg", "duration": "10s", "rate": "30Hz",
+        "speed": "5cm/s", "angular_speed": "20deg/s",
+    }[unit]  # fmt: skip
+
+
+def _default_text(spec: OptionSpec) -> str:
+    if spec.option.default_text is not None:
+        return spec.option.default_text
+    d = spec.default
+    if d is None or d is dataclasses.MISSING:
+        return ""
+    if isinstance(d, bool):
+        return "on" if d else "off"
+    if spec.option.unit is not None:
+        name, factor = _UNIT_SHOW[spec.option.unit]
+        return f"{float(d) * factor:.6g}{name}"
+    return str(d)
+
+
+def _value_text(spec: OptionSpec) -> str:
+    if spec.option.value_text is not None:
+        return spec.option.value_text
+    if spec.option.unit is not None:
+        return f"{spec.option.unit.replace('_', ' ')}, e.g. {_unit_example(spec.option.unit)}"
+    choices = _choices(spec)
+    if choices is not None:
+        return " / ".join(choices)
+    base, _ = _strip_none(spec.annotation)
+    return {bool: "true / false", int: "integer", float: "number", str: "string"}.get(
+        base, str(base)
+    )
+
+
+DOC_CONFIGS: tuple[tuple[str, type], ...] = (
+    ("eigenservo learn", LearnConfig),
+    ("eigenservo position", PositionConfig),
+    ("eigenservo track", TrackConfig),
+)
+
+
+def options_table(cls: type) -> str:
+    """The markdown table of the options of ``cls``."""
+
+    def cell(text: str) -> str:
+        return text.replace("|", "\\|")
+
+    rows = [
+        "| TOML key | flag | field | value | default | meaning |",
+        "|---|---|---|---|---|---|",
+    ]
+    for s in options_of(cls):
+        flag = f"`--[no-]{s.flag[2:]}`" if s.is_bool else f"`{s.flag}`"
+        rows.append(
+            f"| `{s.key}` | {flag} | `{s.field}` | {cell(_value_text(s))} | "
+            f"{cell(_default_text(s)) or '-'} | {cell(s.option.help)} |"
+        )
+        for w in s.option.switches:
+            rows.append(
+                f"| `{w.key}` | `--{w.key.replace('_', '-')}` | `{s.field}` | true / false | "
+                f"off | {cell(w.help)} |"
+            )
+    return "\n".join(rows)
+
+
+def render_docs() -> str:
+    """The text of ``docs/options.md``."""
+    parts = [
+        "# Options",
+        "",
+        "Generated from the config dataclasses (`app/experiments/config.py`) by",
+        "`python -m app.experiments.options --write docs/options.md`; do not edit by hand",
+        "(`tests/test_options.py` checks that this file matches).",
+        "",
+        "Every option is a command-line flag and the same key in a step of an",
+        "`eigenservo run` script (`examples/*.toml`). Lengths accept mm, cm, m (bare",
+        "numbers are metres), angles deg, rad (bare: degrees), durations s, ms, min,",
+        "rates Hz, speeds mm/s, cm/s, m/s. A switch is `--key` / `--no-key` on the",
+        "command line and `key = true` / `false` in TOML (a string is an error).",
+    ]
+    for title, cls in DOC_CONFIGS:
+        parts += ["", f"## `{title}` ({cls.__name__})", "", options_table(cls)]
+    return "\n".join(parts) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m app.experiments.options [--write PATH | --check PATH]``."""
+    ap = argparse.ArgumentParser(prog="python -m app.experiments.options", description=__doc__)
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--write", metavar="PATH", help="write the docs table (docs/options.md)")
+    g.add_argument("--check", metavar="PATH", help="exit 1 if PATH differs from the generated")
+    args = ap.parse_args(argv)
+    text = render_docs()
+    if args.write:
+        Path(args.write).write_text(text)
+    elif args.check:
+        if Path(args.check).read_text() != text:
+            print(f"{args.check} is out of date: run --write {args.check}", file=sys.stderr)
+            return 1
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -6,72 +6,19 @@ import argparse
 import shutil
 from pathlib import Path
 
-from ..config import config_to_dict
-from ..options import parse_learn
+from ..config import LearnConfig, config_to_dict
+from ..options import add_options, options_from_args, parse_learn
 from ._common import TerminalProgress, add_run_dir
 
 
 def add_learn_options(parser: argparse.ArgumentParser) -> None:
-    """The learning flags (shared with ``bench`` variants)."""
-    parser.add_argument("--scene", default="pcb", help="pcb, hole-slot or socket (default pcb)")
-    parser.add_argument(
-        "--dofs", help="learned DOFs, comma-separated subset of x,y,z,theta (default: the scene's)"
-    )
-    parser.add_argument(
-        "--range",
-        help="half-width of the learned box per DOF, e.g. 10mm,10mm (the paper's 2 cm x 2 cm) "
-        "or 1cm,1cm,10deg; bare numbers are metres / degrees",
-    )
-    parser.add_argument("--grid", help="samples per DOF, e.g. 21,21 (or one number for all)")
-    parser.add_argument("--window", type=int, help="window side in pixels (default: the scene's)")
-    parser.add_argument("--dims", type=int, help="eigenspace dimension K (default: the scene's)")
-    parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
-    parser.add_argument("--no-noise", dest="noise", action="store_false", help="sensor noise off")
-    parser.add_argument("--supersample", type=int, help="render supersampling factor")
-    parser.add_argument(
-        "--prefilter",
-        help="image prefilter: gaussian[:SIGMA_PX], highpass[:SIGMA_PX] or none "
-        "(default gaussian:1, a 1 px Gaussian blur)",
-    )
-    parser.add_argument("--density", type=int, help="dense manifold samples per DOF")
-    parser.add_argument("--mesh", help="learn a user object: mesh file (OBJ/STL/...)")
-    parser.add_argument("--texture", help="texture image for --mesh")
-    parser.add_argument("--workers", type=int, help="acquisition processes (default: all cores)")
-    parser.add_argument(
-        "--threshold-images",
-        type=int,
-        metavar="N",
-        help="held-out renders at random displacements in the box that set the out-of-range "
-        "threshold on d (1.5 x their largest d; default 30); 0 = half a learning step",
-    )
-    parser.add_argument(
-        "--auto-exposure",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="meter the camera's exposure every frame, so that a brighter or dimmer light "
-        "does not clip the 8-bit sensor (default off: the fixed exposure)",
-    )
+    """The learning flags, one per option field of :class:`LearnConfig`."""
+    add_options(parser, LearnConfig)
 
 
 def learn_options(args: argparse.Namespace) -> dict[str, object]:
-    return {
-        "scene": args.scene,
-        "dofs": args.dofs,
-        "range": args.range,
-        "grid": args.grid,
-        "window": args.window,
-        "dims": args.dims,
-        "seed": args.seed,
-        "noise": args.noise,
-        "supersample": args.supersample,
-        "prefilter": args.prefilter,
-        "density": args.density,
-        "mesh": args.mesh,
-        "texture": args.texture,
-        "workers": args.workers,
-        "threshold_images": args.threshold_images,
-        "auto_exposure": args.auto_exposure,
-    }
+    """The learning options given on the command line (TOML key -> value)."""
+    return options_from_args(args, LearnConfig)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -84,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     from ..learn import learn
     from ..runs import make_run_folder
 
-    config = parse_learn(learn_options(args))
+    config = parse_learn(learn_options(args), source="cli")
     if args.mesh and not Path(args.mesh).is_file():
         raise FileNotFoundError(f"mesh file {args.mesh!r} does not exist")
     if args.texture and not Path(args.texture).is_file():

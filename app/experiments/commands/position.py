@@ -6,44 +6,21 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from ..config import config_to_dict
+from ..config import PositionConfig, config_to_dict
 from ..errors import ModelMismatch
-from ..options import parse_position
+from ..options import add_options, options_from_args, parse_position
 from ._common import TerminalProgress, add_run_dir
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", required=True, metavar="MODEL.npz", help="a learned model")
-    parser.add_argument("--trials", type=int, default=1000, help="random displacements (1000)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the displacements (0)")
-    parser.add_argument(
-        "--closed-loop",
-        action="store_true",
-        help="repeat estimate-and-move until below --tolerance or --max-iterations moves "
-        "(default: single shot, the paper's protocol)",
-    )
     parser.add_argument(
         "--fine-model",
         metavar="FINE.npz",
         help="closed loop: a second model of the same scene (e.g. learned without prefilter) "
         "used after the first move (coarse to fine)",
     )
-    parser.add_argument("--max-iterations", type=int, help="moves allowed in closed loop (5)")
-    parser.add_argument("--tolerance", help="closed-loop stop tolerance, e.g. 0.002mm")
-    parser.add_argument("--tolerance-angle", help="closed-loop theta tolerance, e.g. 0.002deg")
-    parser.add_argument(
-        "--range-fraction", type=float, help="draw displacements from this fraction of the box (1)"
-    )
-    parser.add_argument("--repeatability", help="robot repeatability (std), e.g. 0.01mm")
-    parser.add_argument("--no-noise", dest="noise", action="store_false", help="sensor noise off")
-    parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
-    parser.add_argument(
-        "--robust",
-        action="store_true",
-        help="occlusion-tolerant locate (model.locate_robust): rejects outlier pixels "
-        "(occluders, highlights) before projecting; an untrusted image counts as out of range and "
-        "is never acted on; slower than the plain locate",
-    )
+    add_options(parser, PositionConfig)
     parser.add_argument("--scene", help="check that the model was learned on this scene")
     parser.add_argument("--json", metavar="OUT.json", help="also write the results JSON here")
     add_run_dir(parser)
@@ -55,21 +32,7 @@ def run(args: argparse.Namespace) -> int:
     from ..position import position
     from ..runs import make_run_folder, write_json_atomic
 
-    config = parse_position(
-        {
-            "trials": args.trials,
-            "seed": args.seed,
-            "closed_loop": args.closed_loop,
-            "max_iterations": args.max_iterations,
-            "tolerance": args.tolerance,
-            "tolerance_angle": args.tolerance_angle,
-            "range_fraction": args.range_fraction,
-            "repeatability": args.repeatability,
-            "noise": args.noise,
-            "workers": args.workers,
-            "robust": args.robust,
-        }
-    )
+    config = parse_position(options_from_args(args, PositionConfig), source="cli")
     loaded = load_model(args.model)
     check_scene(loaded, args.scene)
     if args.fine_model:
