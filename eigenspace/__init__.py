@@ -11,8 +11,10 @@ over the dense manifold plus continuous refinement on the spline.
 """
 
 from .errors import AxesError, EigenspaceError, ImageError, ModelFileError
-from .io import FORMAT_VERSION, load, save
-from .model import EigenspaceModel, Location, calibrate_threshold, default_density, fit
+from .io import FORMAT_VERSION
+from .learning import calibrate_threshold, fit, from_basis
+from .location import Location
+from .model import EigenspaceModel, default_density, load, save
 from .normalize import Prefilter
 from .robust import (
     RobustLocation,
@@ -38,6 +40,7 @@ __all__ = [
     "calibrate_threshold_from_images",
     "default_density",
     "fit",
+    "from_basis",
     "load",
     "locate_robust",
     "save",

@@ -1,5 +1,10 @@
 """Model files: one ``.npz`` without pickle, versioned, checksummed, written atomically.
 
+This module reads and writes a model's *state dictionary* (the keyword
+arguments of :class:`eigenspace.EigenspaceModel`, see
+``EigenspaceModel.state``); it never imports the model, which is built from
+the dictionary by :func:`eigenspace.load`.
+
 Layout: a JSON header (``header`` entry, a 0-d unicode array) and plain
 numeric arrays.  The header holds the format name and version, the image
 shape, axis lengths, order, dims, density, prefilter (by name and
@@ -14,21 +19,18 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import tempfile
 import tokenize
 import zipfile
 import zlib
+from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
+from .atomic import write_atomic
 from .errors import ModelFileError
 from .normalize import Prefilter
-
-if TYPE_CHECKING:
-    from .model import EigenspaceModel
 
 FORMAT_NAME = "eigenservo.eigenspace-model"
 FORMAT_VERSION = 1
@@ -38,16 +40,13 @@ MAX_HEADER_BYTES = 1 << 20
 MAX_MODEL_BYTES = 8 << 30
 
 
-def _arrays(model: EigenspaceModel) -> dict[str, np.ndarray]:
-    out = {f"axis_{i}": np.asarray(a) for i, a in enumerate(model.axes)}
-    out["mean"] = np.asarray(model.mean)
-    out["eigenvectors"] = np.asarray(model._eigenvectors)
-    out["eigenvalues"] = np.asarray(model.eigenvalues)
-    out["grid_points"] = np.asarray(model.grid_points)
-    if model.residual_rms is not None:
-        out["residual_rms"] = np.asarray(model.residual_rms)
-    if model.block_points is not None:
-        out["block_points"] = np.asarray(model.block_points)
+def _arrays(state: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    out = {f"axis_{i}": np.asarray(a) for i, a in enumerate(state["axes"])}
+    for name in ("mean", "eigenvectors", "eigenvalues", "grid_points"):
+        out[name] = np.asarray(state[name])
+    for optional in ("residual_rms", "block_points"):
+        if state.get(optional) is not None:
+            out[optional] = np.asarray(state[optional])
     return out
 
 
@@ -66,52 +65,49 @@ def _header_checksum(header: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
 
 
-def save(model: EigenspaceModel, path: str | Path) -> Path:
-    """Write ``model`` to ``path`` (a ``.npz`` file), atomically.
+def write_state(state: Mapping[str, Any], path: str | Path) -> Path:
+    """Write a model's state dictionary to ``path`` (a ``.npz`` file), atomically.
 
-    The file is written to a temporary file in the same directory, flushed to
-    disk, then renamed over ``path``, so a crash never leaves half a model.
+    Parameters
+    ----------
+    state : mapping
+        The keyword arguments of :class:`eigenspace.EigenspaceModel`
+        (``model.state()``).
+    path : str or Path
 
     Returns
     -------
     Path
-        The path written.
+        The path written (see :func:`eigenspace.atomic.write_atomic`: a crash
+        never leaves half a model).
     """
-    path = Path(path)
-    arrays = _arrays(model)
+    arrays = _arrays(state)
+    pf = state["prefilter"]
     header = {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
-        "image_shape": list(model.image_shape),
-        "grid_shape": list(model.grid_shape),
-        "order": model.order,
-        "dims": model.dims,
-        "density": list(model.density),
-        "prefilter": model.prefilter.to_dict() if model.prefilter is not None else None,
-        "total_variance": model.total_variance,
-        "threshold": model.threshold,
-        "threshold_source": model.threshold_source,
-        "box_tolerance": model.box_tolerance,
-        "metadata": model.metadata,
-        "residual_rms": model.residual_rms is not None,
-        "block_points": model.block_points is not None,
+        "image_shape": [int(v) for v in state["image_shape"]],
+        "grid_shape": [int(np.asarray(a).size) for a in state["axes"]],
+        "order": int(state["order"]),
+        "dims": int(np.asarray(state["eigenvalues"]).shape[0]),
+        "density": [int(d) for d in state["density"]],
+        "prefilter": pf.to_dict() if pf is not None else None,
+        "total_variance": float(state["total_variance"]),
+        "threshold": float(state["threshold"]),
+        "threshold_source": str(state["threshold_source"]),
+        "box_tolerance": float(state["box_tolerance"]),
+        "metadata": state["metadata"],
+        "residual_rms": state.get("residual_rms") is not None,
+        "block_points": state.get("block_points") is not None,
         "checksum": _checksum(arrays),
     }
     header["header_checksum"] = _header_checksum(header)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            entries: dict[str, Any] = {"header": np.array(json.dumps(header)), **arrays}
-            np.savez(fh, **entries)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    entries: dict[str, Any] = {"header": np.array(json.dumps(header)), **arrays}
+
+    def write(fh: BinaryIO) -> None:
+        np.savez(fh, **entries)
+
+    return write_atomic(path, write)
 
 
 def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -263,8 +259,14 @@ def _validate_header(path: Path, header: dict[str, Any], arrays: dict[str, np.nd
             raise ModelFileError(f"{path} is corrupt: array {name} has dtype {a.dtype}")
 
 
-def load(path: str | Path) -> EigenspaceModel:
-    """Read a model written by :func:`save`.
+def read_state(path: str | Path) -> dict[str, Any]:
+    """Read the state dictionary of a model file written by :func:`write_state`.
+
+    Returns
+    -------
+    dict
+        The keyword arguments of :class:`eigenspace.EigenspaceModel`, checked
+        against the file's checksums and for consistency (shapes, limits).
 
     Raises
     ------
@@ -272,8 +274,6 @@ def load(path: str | Path) -> EigenspaceModel:
         The file is missing, not a model, of another format version, or its
         contents do not match the stored checksum (truncated or corrupt).
     """
-    from .model import EigenspaceModel
-
     path = Path(path)
     header, arrays = _read(path)
     if not isinstance(header, dict):
@@ -306,7 +306,7 @@ def load(path: str | Path) -> EigenspaceModel:
             raise ModelFileError(f"{path} is corrupt: checksum mismatch")
         _validate_header(path, header, arrays)
         pf = header["prefilter"]
-        return EigenspaceModel(
+        return dict(
             image_shape=tuple(header["image_shape"]),
             axes=[arrays[f"axis_{i}"] for i in range(m)],
             order=int(header["order"]),

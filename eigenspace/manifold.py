@@ -217,7 +217,7 @@ class SplineManifold:
         q = np.stack([g.ravel() for g in mesh], axis=1)
         return points, q
 
-    def jet(self, q: Sequence[float]) -> np.ndarray:
+    def jet(self, q: Sequence[float] | np.ndarray) -> np.ndarray:
         """f(q) and its first partial derivatives at one point, stacked.
 
         Parameters

@@ -1,4 +1,4 @@
-"""The parametric eigenspace model: :func:`fit` and :class:`EigenspaceModel`.
+"""The parametric eigenspace model: :class:`EigenspaceModel` (built by :func:`eigenspace.fit`).
 
 A model holds the eigenspace (mean c and eigenvectors e_k, eq. 4-10), the
 learning projections f_j on the grid (eq. 11), the B-spline manifold through
@@ -15,16 +15,17 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
-from .errors import AxesError, EigenspaceError, ImageError
-from .manifold import SplineManifold, validate_axes
-from .normalize import Prefilter, as_image_stack, as_prefilter, normalize
-from .pca import PcaMethod, pca
+from . import io as _io
+from .errors import EigenspaceError, ImageError, ModelFileError
+from .location import Location, readonly
+from .manifold import SplineManifold
+from .normalize import Prefilter, as_image_stack, normalize
+from .robust import RobustLocation, locate_robust
 from .search import DenseIndex, refine
 
 SearchMethod = Literal["index", "exhaustive"]
@@ -38,44 +39,6 @@ DEFAULT_DENSITY = {1: 251, 2: 251, 3: 65, 4: 21}
 def default_density(m: int) -> int:
     """Dense samples per axis used when ``density`` is not given (P ~ 2e5 at most)."""
     return DEFAULT_DENSITY.get(m, max(3, round(2e5 ** (1.0 / m))))
-
-
-@dataclass(frozen=True, eq=False)
-class Location:
-    """Where an image lies on the manifold (eq. 14-15).
-
-    Attributes
-    ----------
-    q : ndarray of shape (m,)
-        Estimated displacement, in the axes' units, inside the learned box.
-    distance : float
-        d of eq. (15): ||f_c - f(q)|| in eigenspace units (unit-energy images).
-    in_range : bool
-        ``distance <= threshold`` and the optimum is inside the learned box
-        (the box clamp is not active beyond ``box_tolerance`` learning steps).
-    point : ndarray of shape (K,)
-        f_c, the projection of the image (eq. 14).
-    q_nearest : ndarray of shape (m,)
-        The nearest dense manifold sample, before refinement.
-    distance_nearest : float
-        Distance to that sample.
-    iterations : int
-        Refinement iterations (0 without refinement).
-    """
-
-    q: np.ndarray
-    distance: float
-    in_range: bool
-    point: np.ndarray
-    q_nearest: np.ndarray
-    distance_nearest: float
-    iterations: int
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.ascontiguousarray(a)
-    a.setflags(write=False)
-    return a
 
 
 class EigenspaceModel:
@@ -133,14 +96,14 @@ class EigenspaceModel:
         block_points: np.ndarray | None = None,
     ) -> None:
         self.image_shape = (int(image_shape[0]), int(image_shape[1]))
-        self.axes = tuple(_readonly(np.asarray(a, dtype=np.float64)) for a in axes)
+        self.axes = tuple(readonly(np.asarray(a, dtype=np.float64)) for a in axes)
         self.order = int(order)
         self.prefilter = prefilter
-        self.mean = _readonly(mean)
-        self._eigenvectors = _readonly(eigenvectors)
-        self.eigenvalues = _readonly(np.asarray(eigenvalues, dtype=np.float64))
+        self.mean = readonly(mean)
+        self._eigenvectors = readonly(eigenvectors)
+        self.eigenvalues = readonly(np.asarray(eigenvalues, dtype=np.float64))
         self.total_variance = float(total_variance)
-        self.grid_points = _readonly(np.asarray(grid_points, dtype=np.float64))
+        self.grid_points = readonly(np.asarray(grid_points, dtype=np.float64))
         self.density = tuple(int(d) for d in density)
         self.threshold = float(threshold)
         self.threshold_source = str(threshold_source)
@@ -149,14 +112,14 @@ class EigenspaceModel:
         self.residual_rms = (
             None
             if residual_rms is None
-            else _readonly(np.asarray(residual_rms, dtype=np.float64).reshape(-1))
+            else readonly(np.asarray(residual_rms, dtype=np.float64).reshape(-1))
         )
         if self.residual_rms is not None and self.residual_rms.shape != self.mean.shape:
             raise EigenspaceError(
                 f"residual_rms must have {self.mean.size} entries, got {self.residual_rms.size}"
             )
         self.block_points = (
-            None if block_points is None else _readonly(np.asarray(block_points, dtype=np.float32))
+            None if block_points is None else readonly(np.asarray(block_points, dtype=np.float32))
         )
         if self.block_points is not None:
             bp = self.block_points
@@ -177,7 +140,7 @@ class EigenspaceModel:
         shape = tuple(a.size for a in self.axes)
         self._shape = shape
         # Projection of the mean, so that f = E i_hat - E c (eq. 14) costs one matvec.
-        self._mean_proj = _readonly(
+        self._mean_proj = readonly(
             self._eigenvectors.astype(np.float64) @ self.mean.astype(np.float64)
         )
         self._step = np.array([float(np.median(np.diff(a))) for a in self.axes])
@@ -185,11 +148,25 @@ class EigenspaceModel:
             self.axes, self.grid_points.reshape(*shape, self.dims), self.order
         )
         points, q = self.manifold.resample(self.density)
-        self.manifold_points = _readonly(points)
-        self.manifold_q = _readonly(q)
+        self.manifold_points = readonly(points)
+        self.manifold_q = readonly(q)
         self._index = DenseIndex(self.manifold_points)
 
-    # -- pickling: compact state only ---------------------------------------------------
+    # -- state: what a model file and a pickle hold -------------------------------------
+    def state(self) -> dict[str, Any]:
+        """The compact state: the constructor's keyword arguments.
+
+        ``EigenspaceModel(**model.state())`` rebuilds the model (the dense
+        manifold and the index are derived); :func:`eigenspace.io.write_state`
+        writes it to a model file.
+        """
+        return self._state()
+
+    @classmethod
+    def from_state(cls, state: Mapping[str, Any]) -> EigenspaceModel:
+        """Build a model from a state dictionary (:meth:`state`, :func:`eigenspace.io.read_state`)."""
+        return cls(**state)
+
     def _state(self) -> dict[str, Any]:
         return {
             "image_shape": self.image_shape,
@@ -235,6 +212,21 @@ class EigenspaceModel:
     def eigenvectors(self) -> np.ndarray:
         """The eigenvectors as images, shape (K, H, W)."""
         return self._eigenvectors.reshape(self.dims, *self.image_shape)
+
+    @property
+    def eigenvectors_flat(self) -> np.ndarray:
+        """E, the eigenvectors as rows, shape (K, N) (float64, or float32 for large M)."""
+        return self._eigenvectors
+
+    @property
+    def mean_projection(self) -> np.ndarray:
+        """E c, shape (K,): f = E i_hat - E c (eq. 14) costs one matrix-vector product."""
+        return self._mean_proj
+
+    @property
+    def learning_step(self) -> np.ndarray:
+        """Median learning step per axis, shape (m,), in the axes' units."""
+        return self._step
 
     @property
     def mean_image(self) -> np.ndarray:
@@ -289,8 +281,8 @@ class EigenspaceModel:
         """Eigenvectors as float32 (K, N) and E c computed from them (cached)."""
         cached = self.__dict__.get("_e32")
         if cached is None:
-            e32 = _readonly(self._eigenvectors.astype(np.float32))
-            cached = (e32, _readonly(e32.astype(np.float64) @ self.mean.astype(np.float64)))
+            e32 = readonly(self._eigenvectors.astype(np.float32))
+            cached = (e32, readonly(e32.astype(np.float64) @ self.mean.astype(np.float64)))
             self.__dict__["_e32"] = cached  # idempotent: a race computes it twice
         return cached
 
@@ -447,14 +439,12 @@ class EigenspaceModel:
         in_range = (d <= self.threshold) and not res.outside
         return Location(q, d, bool(in_range), f, q0.copy(), d0, res.iterations)
 
-    def locate_robust(self, image: Any, **kwargs: Any) -> Any:
+    def locate_robust(self, image: Any, **kwargs: Any) -> RobustLocation:
         """Occlusion-tolerant :meth:`locate`; see :func:`eigenspace.robust.locate_robust`.
 
         Returns a :class:`eigenspace.robust.RobustLocation` (``.location``, ``.rejected``
         (H, W) mask, ``.trusted``, ``.in_range``).
         """
-        from .robust import locate_robust
-
         return locate_robust(self, image, **kwargs)
 
     def locate_many(self, images: Any, **kwargs: Any) -> list[Location]:
@@ -463,230 +453,40 @@ class EigenspaceModel:
 
     def save(self, path: str | Path) -> Path:
         """Write the model to one ``.npz`` file atomically; see :func:`eigenspace.save`."""
-        from .io import save
-
         return save(self, path)
 
 
 _refine = refine
 
 
-def _rebuild(state: dict[str, Any]) -> EigenspaceModel:
-    return EigenspaceModel(**state)
+def save(model: EigenspaceModel, path: str | Path) -> Path:
+    """Write ``model`` to ``path`` (a ``.npz`` file, no pickle), atomically.
 
-
-def _as_density(density: int | Sequence[int] | None, m: int) -> tuple[int, ...]:
-    if density is None:
-        return (default_density(m),) * m
-    if isinstance(density, int | np.integer):
-        dens = (int(density),) * m
-    else:
-        dens = tuple(int(d) for d in density)
-    if len(dens) != m:
-        raise EigenspaceError(f"density needs one value per axis ({m}), got {len(dens)}")
-    if any(d < 2 for d in dens):
-        raise EigenspaceError(f"density must be >= 2 per axis, got {dens}")
-    if math.prod(dens) > 5_000_000:
-        raise EigenspaceError(
-            f"density {dens} gives {math.prod(dens)} dense points; keep it below 5e6"
-        )
-    return dens
-
-
-def _residual_rms(
-    x: np.ndarray, mean: np.ndarray, e: np.ndarray, f: np.ndarray, chunk: int = 256
-) -> np.ndarray:
-    """Per-pixel rms over the images of x - (c + E^T f) (eq. 10 truncated), shape (N,).
-
-    Computed in chunks of rows, so there is no (M, N) temporary.
-    """
-    acc = np.zeros(x.shape[1])
-    c = mean.astype(np.float64)
-    for s in range(0, x.shape[0], chunk):
-        r = x[s : s + chunk] - c - f[s : s + chunk] @ e
-        acc += np.einsum("ij,ij->j", r, r)
-    return np.sqrt(acc / x.shape[0])
-
-
-def block_index(image_shape: tuple[int, int], nb: int) -> np.ndarray:
-    """Block number (0 .. nb^2 - 1, row-major) of every pixel, shape (N,)."""
-    h, w = image_shape
-    rows = np.arange(h) * nb // h
-    cols = np.arange(w) * nb // w
-    return (rows[:, None] * nb + cols[None, :]).reshape(-1)
-
-
-def block_projections(
-    x: np.ndarray, e: np.ndarray, image_shape: tuple[int, int], nb: int
-) -> np.ndarray:
-    """Per-block share of eq. (14)'s E x: P[j, b] = E[:, block b] x_j[block b], (M, nb^2, K).
-
-    Summing over blocks gives E x_j (the projection before subtracting E c).
-    """
-    idx = block_index(image_shape, nb)
-    out = np.empty((x.shape[0], nb * nb, e.shape[0]))
-    for b in range(nb * nb):
-        sel = idx == b
-        out[:, b, :] = x[:, sel] @ e[:, sel].T
-    return out
-
-
-def calibrate_threshold(
-    grid_points: np.ndarray, grid_shape: tuple[int, ...], factor: float
-) -> float:
-    """Out-of-range threshold on d from the learning projections.
-
-    For every axis, take the median distance in eigenspace between learning
-    projections that are neighbours along that axis; keep the smallest of
-    these medians, s (the eigenspace length of one learning step along the
-    axis the appearance is least sensitive to).  The threshold is
-    ``factor * s`` (default factor 0.5: half a learning step).
-
-    Why: an image inside the learned box lies on the interpolated manifold up
-    to interpolation error and noise, far below half a step (a nearest-sample
-    lookup without interpolation would already be within about half a step),
-    while an image of another scene, or displaced well beyond the box, is
-    farther than half a step from every manifold point.
-    """
-    f = grid_points.reshape(*grid_shape, -1)
-    medians = []
-    for a in range(len(grid_shape)):
-        diff = np.diff(f, axis=a)
-        medians.append(float(np.median(np.linalg.norm(diff, axis=-1))))
-    return float(factor * min(medians))
-
-
-def fit(
-    images: Any,
-    axes: Sequence[Any],
-    *,
-    dims: int = 15,
-    order: int = 2,
-    density: int | Sequence[int] | None = None,
-    prefilter: Prefilter | Mapping[str, Any] | None = None,
-    image_shape: tuple[int, int] | None = None,
-    pca_method: PcaMethod = "auto",
-    threshold: float | None = None,
-    threshold_factor: float = 0.5,
-    box_tolerance: float = 0.25,
-    metadata: Mapping[str, Any] | None = None,
-    seed: int = 0,
-    blocks: int = 8,
-) -> EigenspaceModel:
-    """Learn a parametric eigenspace from images taken over a grid of displacements.
-
-    Parameters
-    ----------
-    images : array_like of shape (M, H, W) or (M, N)
-        uint8 or float, in C order over the learning grid (the last axis varies fastest).
-    axes : sequence of m strictly increasing 1-D arrays
-        Displacement samples per degree of freedom (caller's units), with
-        M = prod(len(axis)).  m = 1..8 (defaults tuned for 1..4).
-    dims : int
-        K, eigenspace dimension, 1 <= K < M.
-    order : int
-        B-spline degree of the manifold (2: quadratic, as in the paper).
-    density : int or sequence of int, optional
-        Dense resampling per axis; default 251 (m <= 2), 65 (m = 3), 21 (m = 4).
-    prefilter : Prefilter or dict, optional
-        Applied identically at learning and locate time; stored in the model.
-    image_shape : (H, W), optional
-        Needed only for flattened (M, N) input; default (1, N).
-    pca_method : {"auto", "gram", "randomized"}
-        See :mod:`eigenspace.pca`.  Memory: ``fit`` holds the normalised images
-        as float64 (8 M N bytes) plus the solver's centred copy (8 M N for
-        "gram", 4 M N for "randomized", chosen automatically for M >= 10^4);
-        e.g. 10^4 images of 128 x 128 need about 2 GiB, 10^5 about 20 GiB.
-    threshold : float, optional
-        Out-of-range threshold on d; default calibrated by :func:`calibrate_threshold`.
-    threshold_factor : float
-        Factor of the calibration (half a learning step by default).
-    box_tolerance : float
-        How far beyond the box (in learning steps) the optimum may lie and still be in range.
-    metadata : dict, optional
-        JSON-serialisable data stored verbatim in the model file.
-    seed : int
-        Seed of the randomised PCA.
-    blocks : int
-        Also store the projections of b x b image blocks of every learning
-        image (``block_points``, M x b^2 x K) for the occlusion-tolerant
-        :func:`eigenspace.locate_robust`; 0 (or an image smaller than b) = none.
+    See :mod:`eigenspace.io` for the layout.
 
     Returns
     -------
-    EigenspaceModel
+    Path
+        The path written.
+    """
+    return _io.write_state(model.state(), path)
+
+
+def load(path: str | Path) -> EigenspaceModel:
+    """Read a model written by :func:`save`.
 
     Raises
     ------
-    ImageError, AxesError, EigenspaceError
-        With a message naming the problem.
+    ModelFileError
+        The file is missing, not a model, of another format version, or its
+        contents do not match the stored checksum or each other (truncated or corrupt).
     """
-    if isinstance(order, bool) or not isinstance(order, int | np.integer) or not 1 <= order <= 5:
-        raise EigenspaceError(f"order must be an integer between 1 and 5, got {order!r}")
-    axes_t = validate_axes(axes, int(order))
-    grid_shape = tuple(a.size for a in axes_t)
-    m_expected = math.prod(grid_shape)
-    arr = np.asarray(images)
-    if arr.ndim == 2 and image_shape is None and arr.shape[0] == m_expected:
-        image_shape = (1, arr.shape[1])
-    if arr.ndim not in (2, 3):
-        raise ImageError(
-            f"images must have shape (M, H, W) or (M, N), got an array of shape {arr.shape}"
-        )
-    if arr.shape[0] != m_expected:
-        raise AxesError(
-            f"got {arr.shape[0]} images but the axes {grid_shape} define a grid of {m_expected}; "
-            "images must be in C order over the grid, one per grid point"
-        )
-    stack = as_image_stack(arr, image_shape)
-    pf = as_prefilter(prefilter)
+    state = _io.read_state(path)
     try:
-        meta = json.loads(json.dumps(dict(metadata or {}), allow_nan=False))
-    except (TypeError, ValueError) as exc:
-        raise EigenspaceError(f"metadata must be a JSON-serialisable dict: {exc}") from None
-    dens = _as_density(density, len(axes_t))
-    x = normalize(stack, pf)  # eq. (3)
-    es = pca(x, dims, method=pca_method, seed=seed)  # pca validates dims (an integer)
-    # eq. (11): f_j = E^T (i_hat_j - c)
-    e64 = es.eigenvectors.astype(np.float64, copy=False)
-    grid_points = x @ e64.T - e64 @ es.mean.astype(np.float64)  # no (M, N) temporary
-    residual_rms = _residual_rms(x, es.mean, e64, grid_points)
-    if isinstance(blocks, bool) or not isinstance(blocks, int | np.integer) or blocks < 0:
-        raise EigenspaceError(f"blocks must be an integer >= 0, got {blocks!r}")
-    nb = int(blocks)
-    block_points = (
-        block_projections(x, e64, stack.shape[1:], nb)
-        if nb >= 2 and min(stack.shape[1:]) >= nb
-        else None
-    )
-    if threshold is None:
-        if not (np.isfinite(threshold_factor) and threshold_factor > 0):
-            raise EigenspaceError(f"threshold_factor must be > 0, got {threshold_factor!r}")
-        thr = calibrate_threshold(grid_points, grid_shape, threshold_factor)
-        source = (
-            f"calibrated: {threshold_factor:g} x min over axes of median adjacent-sample distance"
-        )
-    else:
-        if not (np.isfinite(threshold) and threshold > 0):
-            raise EigenspaceError(f"threshold must be a finite number > 0, got {threshold!r}")
-        thr, source = float(threshold), "override"
-    if not (np.isfinite(box_tolerance) and box_tolerance >= 0):
-        raise EigenspaceError(f"box_tolerance must be >= 0, got {box_tolerance!r}")
-    return EigenspaceModel(
-        image_shape=(stack.shape[1], stack.shape[2]),
-        axes=axes_t,
-        order=int(order),
-        prefilter=pf,
-        mean=es.mean,
-        eigenvectors=es.eigenvectors,
-        eigenvalues=es.eigenvalues,
-        total_variance=es.total_variance,
-        grid_points=grid_points,
-        density=dens,
-        threshold=thr,
-        threshold_source=source,
-        box_tolerance=float(box_tolerance),
-        metadata=meta,
-        residual_rms=residual_rms,
-        block_points=block_points,
-    )
+        return EigenspaceModel.from_state(state)
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+        raise ModelFileError(f"{path} is corrupt: bad header or arrays ({exc})") from None
+
+
+def _rebuild(state: dict[str, Any]) -> EigenspaceModel:
+    return EigenspaceModel(**state)

@@ -362,6 +362,9 @@ def test_bench_runs_and_reports_targets(capsys):
     figures = {t["figure"] for t in out["targets"]}
     assert figures == {"mean_err_px", "max_err_px", "locate_ms"}
     assert out["2dof"]["mean_err_px"] < 0.05
+    # measured in the case's own process: more than the bare imports (a 21 x 21 set of
+    # 128 px images and a 251^2 manifold are tens of MB)
+    assert out["2dof"]["peak_rss_mb"] > out["2dof"]["baseline_rss_mb"] + 20
     assert bench.run(parser.parse_args(["--trials", "0"])) == 2
 
 
