@@ -115,6 +115,16 @@ def _load(module: str) -> object | None:
         raise
 
 
+def _version() -> str:
+    """The installed distribution's version (package metadata), or why there is none."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("eigenservo")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed: no package metadata; pip install -e .)"
+
+
 class _Parser(argparse.ArgumentParser):
     """ArgumentParser whose usage errors are one line on stderr (exit status 2)."""
 
@@ -141,6 +151,7 @@ def build_parser(argv: Sequence[str] = ()) -> tuple[argparse.ArgumentParser, dic
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    parser.add_argument("--version", action="version", version=f"eigenservo {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     positional = [a for a in argv if not a.startswith("-")]
     chosen = positional[0] if positional else None

@@ -17,14 +17,15 @@ from .config import (
     SceneDefaults,
     scene_defaults,
 )
-from .robot import URDF_PATH, Unreachable
+from .data import AssetMissing, asset_path
+from .robot import Unreachable, urdf_path
 from .snapshot import save_snapshot
 from .world import Capture, World
 
 __all__ = [
     "AUTO_EXPOSURE_LIMITS",
     "SCENES",
-    "URDF_PATH",
+    "AssetMissing",
     "CameraState",
     "Cancelled",
     "Capture",
@@ -34,7 +35,9 @@ __all__ = [
     "Unreachable",
     "World",
     "acquire",
+    "asset_path",
     "frames",
     "save_snapshot",
     "scene_defaults",
+    "urdf_path",
 ]

@@ -14,19 +14,21 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .data import asset_path
+
 __all__ = [
     "CAMERA_OFFSET",
     "JOINT_NAMES",
-    "URDF_PATH",
+    "URDF_ASSET",
     "JointController",
     "Unreachable",
     "fk",
     "ik",
+    "urdf_path",
     "urdf_text",
 ]
 
-STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
-URDF_PATH = STATIC_DIR / "robot" / "scara.urdf"
+URDF_ASSET = "robot/scara.urdf"  # under rig/data/, see rig.data.asset_path
 
 JOINT_NAMES = ("shoulder", "elbow", "quill", "wrist_roll")
 
@@ -268,8 +270,15 @@ def urdf_text() -> str:
     return "".join(parts)
 
 
-def write_urdf(path: Path = URDF_PATH) -> Path:
-    """Write :func:`urdf_text` to ``path`` (the shipped ``static/robot/scara.urdf``)."""
+def urdf_path() -> Path:
+    """The shipped SCARA URDF as a real file (``rig.data.AssetMissing`` if not installed)."""
+    return asset_path(URDF_ASSET)
+
+
+def write_urdf(path: Path | None = None) -> Path:
+    """Write :func:`urdf_text` to ``path`` (default: the source tree's ``rig/data/robot/scara.urdf``)."""
+    if path is None:
+        path = Path(__file__).resolve().parent / "data" / URDF_ASSET
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(urdf_text())
     return path

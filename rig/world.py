@@ -96,7 +96,7 @@ class World:
         self._scene: SceneBuild = build_scene(
             cid, c.scene, c.seed, c.mesh_path, c.texture_path, c.mesh_scale
         )
-        self._robot = p.loadURDF(str(robot.URDF_PATH), useFixedBase=True, physicsClientId=cid)
+        self._robot = p.loadURDF(str(robot.urdf_path()), useFixedBase=True, physicsClientId=cid)
         self._joint_idx = []
         names = {
             p.getJointInfo(self._robot, j, physicsClientId=cid)[1].decode(): j

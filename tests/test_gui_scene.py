@@ -158,7 +158,7 @@ def test_joint_poser_matches_viser_urdf_update() -> None:
 
     server = viser.ViserServer(port=free_port(), verbose=False)
     try:
-        view = SceneView(server, rig.URDF_PATH)
+        view = SceneView(server, rig.urdf_path())
         assert view._poser is not None, "viser's URDF internals changed: the fast path is off"
         rng = np.random.default_rng(0)
         frames = view.robot._joint_frames

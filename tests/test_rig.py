@@ -256,7 +256,7 @@ def test_ik_fk_round_trip_over_the_workspace():
 def test_fk_matches_pybullet_urdf():
     cid = p.connect(p.DIRECT)
     try:
-        body = p.loadURDF(str(rig.URDF_PATH), useFixedBase=True, physicsClientId=cid)
+        body = p.loadURDF(str(rig.urdf_path()), useFixedBase=True, physicsClientId=cid)
         names = {
             p.getJointInfo(body, j, physicsClientId=cid)[1].decode(): j
             for j in range(p.getNumJoints(body, physicsClientId=cid))
@@ -489,7 +489,7 @@ def test_camera_state_looks_down(quiet_pcb):
 
 
 def test_committed_urdf_is_current():
-    assert rig.URDF_PATH.read_text() == robot.urdf_text()
+    assert rig.urdf_path().read_text() == robot.urdf_text()
 
 
 def test_save_snapshot(tmp_path, quiet_pcb):

@@ -271,7 +271,7 @@ class App:
         self.view_stats: list[float] = [0, 0.0, 0.0]
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
-        self.scene_view = SceneView(self.server, rig.URDF_PATH, shadows=self.options.shadows)
+        self.scene_view = SceneView(self.server, rig.urdf_path(), shadows=self.options.shadows)
         self._build_gui()
         self.server.on_client_connect(self._on_client_connect)
         self.runner = JobRunner(
