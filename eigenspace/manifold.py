@@ -256,7 +256,7 @@ class SplineManifold:
             )
         return np.array(rows) @ block
 
-    def value(self, q: Sequence[float]) -> np.ndarray:
+    def value(self, q: Sequence[float] | np.ndarray) -> np.ndarray:
         """f(q) alone at one point, shape (K,): row 0 of :meth:`jet`, cheaper."""
         k = self.order
         spans = []

@@ -27,6 +27,7 @@ from .manifold import SplineManifold
 from .normalize import Prefilter, as_image_stack, normalize
 from .robust import RobustLocation, locate_robust
 from .search import DenseIndex, refine
+from .uncertainty import gauss_newton_covariance
 
 SearchMethod = Literal["index", "exhaustive"]
 Precision = Literal["float64", "float32"]
@@ -151,6 +152,9 @@ class EigenspaceModel:
         self.manifold_points = readonly(points)
         self.manifold_q = readonly(q)
         self._index = DenseIndex(self.manifold_points)
+        # sigma^2 of the covariance when K = m leaves no residual direction: the variance
+        # per image of the least significant eigenvector, an upper bound of the noise
+        self._floor_variance = float(self.eigenvalues[-1]) / max(self.grid_points.shape[0], 1)
 
     # -- state: what a model file and a pickle hold -------------------------------------
     def state(self) -> dict[str, Any]:
@@ -430,14 +434,54 @@ class EigenspaceModel:
         q0 = self.manifold_q[i]
         if not refine:
             # Without refinement only the distance test applies (no box test).
-            return Location(q0.copy(), d0, bool(d0 <= self.threshold), f, q0.copy(), d0, 0)
+            cov = self.covariance_at(q0, d0)
+            return Location(q0.copy(), d0, bool(d0 <= self.threshold), f, q0.copy(), d0, 0, cov)
         res = _refine(self.manifold, f, q0, step=self._step, box_tolerance=self.box_tolerance)
         if res.distance > d0:  # cannot happen with a monotone LM, kept as a guard
             q, d = q0.copy(), d0
+            cov = self.covariance_at(q, d)
         else:
             q, d = res.q, res.distance
+            cov = (
+                self.covariance_at(q, d)
+                if res.jtj is None
+                else gauss_newton_covariance(res.jtj, d, self.dims, self._floor_variance)
+            )
         in_range = (d <= self.threshold) and not res.outside
-        return Location(q, d, bool(in_range), f, q0.copy(), d0, res.iterations)
+        return Location(q, d, bool(in_range), f, q0.copy(), d0, res.iterations, cov)
+
+    # -- the manifold as a function of q -----------------------------------------------
+    def manifold_value(self, q: Any) -> np.ndarray:
+        """f(q), the manifold point at displacement q (m,), shape (K,).
+
+        q is clamped to the learned box (the spline is not extrapolated).
+        """
+        return self.manifold.value(self._clamped(q))
+
+    def manifold_jacobian(self, q: Any) -> np.ndarray:
+        """df/dq at displacement q (m,), shape (K, m), eigenspace units per axis unit.
+
+        The derivative of the interpolated manifold (eq. 12), clamped to the
+        learned box.  With the sensor noise sigma_f per eigenspace coordinate,
+        sigma_f^2 (J^T J)^-1 is the Cramer-Rao bound of q (see
+        :mod:`eigenspace.uncertainty`).
+        """
+        return self.manifold.jet(self._clamped(q))[1:].T
+
+    def covariance_at(self, q: Any, distance: float) -> np.ndarray:
+        """Covariance (m, m) of an estimate at q whose eq. (15) residual is ``distance``.
+
+        sigma^2 (J^T J)^-1 with sigma^2 = distance^2 / (K - m); see
+        :mod:`eigenspace.uncertainty` for why the residual sets sigma.
+        """
+        j = self.manifold_jacobian(q)
+        return gauss_newton_covariance(j.T @ j, float(distance), self.dims, self._floor_variance)
+
+    def _clamped(self, q: Any) -> np.ndarray:
+        qa = np.asarray(q, dtype=np.float64).reshape(-1)
+        if qa.shape != (self.m,) or not np.all(np.isfinite(qa)):
+            raise EigenspaceError(f"q must be {self.m} finite numbers, got {np.asarray(q)!r}")
+        return np.clip(qa, self.manifold.lower, self.manifold.upper)
 
     def locate_robust(self, image: Any, **kwargs: Any) -> RobustLocation:
         """Occlusion-tolerant :meth:`locate`; see :func:`eigenspace.robust.locate_robust`.

@@ -77,12 +77,16 @@ class Refinement:
     outside : bool
         Whether the unconstrained optimum lies outside the box by more than
         the tolerance (the clamp is active): the image is beyond the learned range.
+    jtj : ndarray of shape (m, m) or None
+        J^T J, J = df/dq, at the answer (on the one-step path: at the start,
+        within ``one_step`` learning steps of it), for the covariance of q.
     """
 
     q: np.ndarray
     distance: float
     iterations: int
     outside: bool
+    jtj: np.ndarray | None = None
 
 
 def _solve_spd(a: list[list[float]], b: list[float]) -> list[float] | None:
@@ -218,7 +222,11 @@ def refine(
                     if (q1[a] <= lo[a] and over < -lim) or (q1[a] >= hi[a] and over > lim):
                         out1 = True
                 return Refinement(
-                    q=np.array(q1), distance=math.sqrt(cost1), iterations=1, outside=out1
+                    q=np.array(q1),
+                    distance=math.sqrt(cost1),
+                    iterations=1,
+                    outside=out1,
+                    jtj=np.array(jtj),
                 )
     mu = 0.0  # plain Gauss-Newton while it decreases the cost; Marquardt damping otherwise
     it = 0
@@ -255,4 +263,10 @@ def refine(
             if (q[a] <= lo[a] and delta[a] < -lim) or (q[a] >= hi[a] and delta[a] > lim):
                 outside = True
     r = jet[0] - f  # exact distance at the answer (no cancellation)
-    return Refinement(q=np.array(q), distance=float(np.sqrt(r @ r)), iterations=it, outside=outside)
+    return Refinement(
+        q=np.array(q),
+        distance=float(np.sqrt(r @ r)),
+        iterations=it,
+        outside=outside,
+        jtj=np.array(jtj),
+    )
