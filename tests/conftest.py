@@ -16,12 +16,22 @@ settings.load_profile("ci" if os.environ.get("CI") else "default")
 
 
 @pytest.fixture
-def app():
-    """A real viewer (viser server on a free loopback port) on a tiny pcb set-up, loaded."""
+def app(tmp_path):
+    """A real viewer (viser server on a free loopback port) on a tiny pcb set-up, loaded;
+    its files folder is ``tmp_path / "files"``."""
     from app.gui.app import App, GuiOptions
     from app.gui.browser import free_port
 
-    small = GuiOptions(scene="pcb", grid=5, window_px=32, dims=4, workers=1, trials=4, view_hz=30.0)
+    small = GuiOptions(
+        scene="pcb",
+        grid=5,
+        window_px=32,
+        dims=4,
+        workers=1,
+        trials=4,
+        view_hz=30.0,
+        files_dir=str(tmp_path / "files"),
+    )
     a = App(small, port=free_port())
     try:
         assert a.wait_idle(60), "the default scene never loaded"

@@ -114,11 +114,10 @@ def test_one_job_at_a_time_cancel_and_errors_never_stop_the_server(
     assert app.wait_idle(60)
     assert app.state.images is None
     assert "cancelled" in app.status_md.content
-    # An error (a missing model file) becomes a message; the server carries on.
-    app.model_path_text.value = str(tmp_path / "missing.npz")
-    assert app.on_load()
-    assert app.wait_idle(30)
-    assert any("Load model" in e and "missing.npz" in e for e in app.state.errors), app.state.errors
+    # An error (a model file that is not there) becomes a message; the server carries on.
+    app.model_path_text.value = "missing.npz"
+    assert not app.on_load()
+    assert "Load model" in app.status_md.content and "missing.npz" in app.status_md.content
     app.grid_number.value = 5
     assert app.on_collect()
     assert app.wait_idle(60)
@@ -127,8 +126,8 @@ def test_one_job_at_a_time_cancel_and_errors_never_stop_the_server(
 
 def test_save_and_load_round_trip(app: App, tmp_path: Path) -> None:
     collect_and_train(app)
-    path = tmp_path / "gui-model.npz"
-    app.model_path_text.value = str(path)
+    path = app.files.root / "gui-model.npz"
+    app.model_path_text.value = "gui-model.npz"
     assert app.on_save()
     assert app.wait_idle(30)
     assert path.is_file()

@@ -11,10 +11,12 @@ from pathlib import Path
 
 import pytest
 
-from app.gui import app as gui_app
-from app.gui.app import App, GuiOptions, check_uploaded_mesh
+from app.gui import uploads
+from app.gui.app import App, GuiOptions
 from app.gui.browser import free_port
+from app.gui.files import FilesFolder
 from app.gui.state import BUTTONS
+from app.gui.uploads import check_uploaded_mesh
 
 
 # --------------------------------------------------------------------------- uploads
@@ -26,9 +28,10 @@ def _stl_bytes(tmp_path: Path) -> bytes:
     return path.read_bytes()
 
 
-def test_a_good_mesh_is_stored(tmp_path: Path) -> None:
-    path = check_uploaded_mesh("part.stl", _stl_bytes(tmp_path))
-    assert path.is_file() and path.name == "part.stl"
+def test_a_good_mesh_is_stored_in_the_files_folder(tmp_path: Path) -> None:
+    folder = FilesFolder.at(tmp_path / "files")
+    path = check_uploaded_mesh("part.stl", _stl_bytes(tmp_path), folder)
+    assert path.is_file() and path == folder.root / "part.stl"
 
 
 @pytest.mark.parametrize(
@@ -40,35 +43,31 @@ def test_a_good_mesh_is_stored(tmp_path: Path) -> None:
         ("part.stl", b"solid x\nfacet normal 0 0 1\nendsolid x\n", "could not read|no triangles"),
         ("part.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", "no triangles|could not read"),
         ("part.obj", b"v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "NaN|could not|no triangles"),
-        ("../../etc/part.obj", b"v 0 0 0\n", "no triangles|could not read"),
+        ("../../etc/part.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "is a path"),
+        ("/tmp/part.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "is a path"),
+        (".part.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "not a usable file name"),
     ],
 )
 def test_bad_uploads_are_refused_and_leave_nothing(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, content: bytes, message: str
+    tmp_path: Path, name: str, content: bytes, message: str
 ) -> None:
-    made: list[str] = []
-    real = gui_app.tempfile.mkdtemp
-
-    def spy(*a, **k):
-        d = real(*a, **k)
-        made.append(d)
-        return d
-
-    monkeypatch.setattr(gui_app.tempfile, "mkdtemp", spy)
+    folder = FilesFolder.at(tmp_path / "files")
     with pytest.raises(ValueError, match=message):
-        check_uploaded_mesh(name, content)
-    assert all(not Path(d).exists() for d in made), "a refused upload left files behind"
+        check_uploaded_mesh(name, content, folder)
+    left = list(folder.root.iterdir()) if folder.root.exists() else []
+    assert left == [], f"a refused upload left files behind: {left}"
+    assert not (tmp_path / "etc").exists()
 
 
 def test_upload_size_limit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     data = _stl_bytes(tmp_path)
-    monkeypatch.setattr(gui_app, "MAX_UPLOAD_BYTES", len(data) - 1)
+    folder = FilesFolder.at(tmp_path / "files")
     with pytest.raises(ValueError, match="the limit is"):
-        check_uploaded_mesh("part.stl", data)
-    monkeypatch.setattr(gui_app, "MAX_UPLOAD_BYTES", 64 * 2**20)
-    monkeypatch.setattr(gui_app, "MAX_UPLOAD_FACES", 4)
+        check_uploaded_mesh("part.stl", data, folder, max_bytes=len(data) - 1)
+    monkeypatch.setattr(uploads, "MAX_UPLOAD_FACES", 4)
     with pytest.raises(ValueError, match="faces; the limit is 4"):
-        check_uploaded_mesh("part.stl", data)
+        check_uploaded_mesh("part.stl", data, folder)
+    assert not folder.root.exists() or not list(folder.root.iterdir())
 
 
 def test_unreadable_upload_is_a_notification_and_the_scene_stays(app: App) -> None:
@@ -140,8 +139,8 @@ def test_a_job_cancelled_at_every_stage_leaves_a_consistent_state(app: App, tmp_
     if loaded is None:
         assert app.on_train() and app.wait_idle(60)
     # save, then a batch cancelled mid-way: the saved model file is intact
-    path = tmp_path / "m.npz"
-    app.model_path_text.value = str(path)
+    path = app.files.root / "m.npz"
+    app.model_path_text.value = "m.npz"
     assert app.on_save() and app.wait_idle(30)
     import eigenspace
 
@@ -150,16 +149,24 @@ def test_a_job_cancelled_at_every_stage_leaves_a_consistent_state(app: App, tmp_
     app.runner_cancel()
     assert app.wait_idle(60)
     assert path.stat().st_size == size and eigenspace.load(path).dims == 4
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.npz"]  # no temp files left
+    assert sorted(p.name for p in app.files.root.iterdir()) == ["m.npz"]  # no temp files left
     # and everything still works
     assert app.on_position() and app.wait_idle(60)
     assert "Error after" in app.status_md.content
     assert not app.state.errors, app.state.errors
 
 
-def test_tracking_stopped_at_once_and_after_frames_then_positioning_works() -> None:
+def test_tracking_stopped_at_once_and_after_frames_then_positioning_works(tmp_path: Path) -> None:
     a = App(
-        GuiOptions(scene="socket", grid=4, window_px=32, dims=4, workers=1, trials=2),
+        GuiOptions(
+            scene="socket",
+            grid=4,
+            window_px=32,
+            dims=4,
+            workers=1,
+            trials=2,
+            files_dir=str(tmp_path / "files"),
+        ),
         port=free_port(),
     )
     try:

@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import logging
 import math
-import shutil
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -33,14 +31,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .access import AccessPolicy, start_viser
+from .files import DEFAULT_FOLDER, MODEL_SUFFIXES, FileRefused, FilesFolder
 from .jobs import Job, JobRunner
 from .manifold_view import EigenView, manifold_geometry
 from .plots import TRACK_SERIES, TrackHistory, histogram_steps, spectrum_series
 from .scene_view import EIGEN_ORIGIN, EIGEN_SIZE_M, SceneView, ViewFrame
 from .slots import LatestSlot
 from .state import BUTTONS, Availability, Phase, Snapshot, availability
+from .uploads import check_uploaded_mesh
 
-__all__ = ["App", "GuiOptions", "LiveFrame"]
+__all__ = ["App", "GuiOptions", "LiveFrame", "check_uploaded_mesh"]
 
 log = logging.getLogger(__name__)
 
@@ -56,61 +57,6 @@ DISP_LABELS = {
     "theta": ("Displacement theta (deg)", math.pi / 180),
 }
 DOF_INDEX = {"x": 0, "y": 1, "z": 2, "theta": 3}
-
-
-#: Largest uploaded mesh accepted [bytes] and its largest face count.
-MAX_UPLOAD_BYTES = 64 * 2**20
-MAX_UPLOAD_FACES = 2_000_000
-MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
-
-
-def check_uploaded_mesh(name: str, content: bytes) -> Path:
-    """Validate an uploaded mesh and store it in a fresh temporary folder.
-
-    Refuses (``ValueError`` with a message for the notification) files of an
-    unsupported type, empty or larger than :data:`MAX_UPLOAD_BYTES`, that
-    trimesh cannot read, or that hold no faces, non-finite vertices or more
-    than :data:`MAX_UPLOAD_FACES` faces.  Nothing is kept of a refused file.
-
-    Returns
-    -------
-    Path
-        The stored file (its folder is the caller's to keep).
-    """
-    base = Path(str(name)).name or "upload"
-    suffix = Path(base).suffix.lower()
-    if suffix not in MESH_SUFFIXES:
-        raise ValueError(f"unsupported mesh file {base!r}: use OBJ, STL, PLY or GLB")
-    size = len(content)
-    if size == 0:
-        raise ValueError(f"the uploaded file {base!r} is empty")
-    if size > MAX_UPLOAD_BYTES:
-        raise ValueError(
-            f"the uploaded file {base!r} is {size / 2**20:.1f} MiB; the limit is "
-            f"{MAX_UPLOAD_BYTES / 2**20:.0f} MiB"
-        )
-    folder = Path(tempfile.mkdtemp(prefix="eigenservo-upload-"))
-    path = folder / base
-    try:
-        path.write_bytes(content)
-        import trimesh
-
-        try:
-            mesh = trimesh.load(str(path), force="mesh")
-        except Exception as exc:  # trimesh raises many types on bad files
-            raise ValueError(f"could not read {base!r} as a mesh: {exc}") from None
-        faces = getattr(mesh, "faces", None)
-        verts = getattr(mesh, "vertices", None)
-        if faces is None or verts is None or len(faces) == 0:
-            raise ValueError(f"{base!r} holds no triangles")
-        if len(faces) > MAX_UPLOAD_FACES:
-            raise ValueError(f"{base!r} has {len(faces)} faces; the limit is {MAX_UPLOAD_FACES}")
-        if not np.all(np.isfinite(np.asarray(verts))):
-            raise ValueError(f"{base!r} has NaN or infinite vertex coordinates")
-    except BaseException:
-        shutil.rmtree(folder, ignore_errors=True)
-        raise
-    return path
 
 
 @dataclass(frozen=True)
@@ -130,7 +76,11 @@ class GuiOptions:
     workers : int or None
         Processes for acquisition and the batch (None: the engine's default).
     model_path : str
-        Default file of "Save model" / "Load model".
+        Default file name of "Save model" / "Load model" (in ``files_dir``).
+    files_dir : str
+        The one folder the GUI reads and writes (models, uploaded meshes);
+        names typed in the page are names in it, never paths
+        (:class:`app.gui.files.FilesFolder`).
     view_hz : float
         Most viewer updates per second (frames in between are dropped): robot,
         camera pose, object, projection marker, status line.
@@ -154,6 +104,7 @@ class GuiOptions:
     trials: int = 1000
     workers: int | None = None
     model_path: str = "eigenservo-model.npz"
+    files_dir: str = DEFAULT_FOLDER
     view_hz: float = 15.0
     image_hz: float = 7.5
     shadows: bool = False
@@ -228,6 +179,9 @@ class App:
         Initial settings.
     host, port : str, int
         Where viser listens (loopback by default; other addresses only when asked).
+    access : AccessPolicy, optional
+        Which origins and which token the server accepts
+        (default ``AccessPolicy.for_host(host)``: a generated token beyond loopback).
     verbose : bool
         Let viser print its banner.
 
@@ -243,10 +197,9 @@ class App:
         *,
         host: str = "127.0.0.1",
         port: int = 8080,
+        access: AccessPolicy | None = None,
         verbose: bool = False,
     ) -> None:
-        import viser
-
         import rig
 
         self.options = options if options is not None else GuiOptions()
@@ -269,7 +222,9 @@ class App:
         self._status_seq = 0
         # frames drawn, seconds spent drawing, CPU seconds of the view thread drawing them
         self.view_stats: list[float] = [0, 0.0, 0.0]
-        self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
+        self.files = FilesFolder.at(self.options.files_dir)
+        self.access = access if access is not None else AccessPolicy.for_host(host)
+        self.server = start_viser(host, port, self.access, verbose=verbose)
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self.scene_view = SceneView(self.server, rig.urdf_path(), shadows=self.options.shadows)
         self._build_gui()
@@ -604,24 +559,39 @@ class App:
             self._publish_world(self.world, capture_rgb=True)
 
     def on_save(self) -> bool:
-        """ "Save model": write the model file (``.npz``, with its LearnConfig)."""
-        path = str(self.model_path_text.value).strip()
+        """ "Save model": write the model file (``.npz``, with its LearnConfig) in the files folder.
+
+        A refused name (a path, ``..``, a link out of the folder, another
+        suffix) is said in the status line and nothing is written.
+        """
+        try:
+            path = self.files.path_for(str(self.model_path_text.value), suffixes=MODEL_SUFFIXES)
+        except FileRefused as exc:
+            self._status(f"**Save model** refused: {exc}")
+            return False
 
         def job(cancel: threading.Event) -> None:
             with self._lock:
                 loaded = self.state.loaded
             if loaded is None:
                 raise ValueError("no model to save: train or load one first")
+            self.files.ensure()
             saved = Path(loaded.model.save(path))
             with self._lock:
                 self.state.loaded = type(loaded)(loaded.model, loaded.config, saved)
-            self._status(f"Saved the model to `{saved}`.")
+            self._status(f"Saved the model to `{saved.name}` (in `{self.files.root}`).")
 
         return self._submit("Save model", job, phase="loading", cancellable=False)
 
     def on_load(self) -> bool:
-        """ "Load model": read a model file and adopt its scene and settings."""
-        path = str(self.model_path_text.value).strip()
+        """ "Load model": read a model file of the files folder and adopt its scene and settings."""
+        try:
+            path = self.files.path_for(
+                str(self.model_path_text.value), suffixes=MODEL_SUFFIXES, must_exist=True
+            )
+        except (FileRefused, FileNotFoundError) as exc:
+            self._status(f"**Load model** refused: {exc}")
+            return False
 
         def job(cancel: threading.Event) -> None:
             from app.experiments.learn import load_model
@@ -637,7 +607,7 @@ class App:
                 self._job_load_scene(cancel)
             self._set_model(loaded)
             self._status(
-                f"Loaded `{path}`: scene **{cfg.scene}**, {loaded.model.dims}-D eigenspace."
+                f"Loaded `{path.name}`: scene **{cfg.scene}**, {loaded.model.dims}-D eigenspace."
             )
 
         return self._submit("Load model", job, phase="loading")
@@ -1119,7 +1089,11 @@ class App:
 
     def _on_upload(self) -> None:
         f = self.upload.value
-        path = check_uploaded_mesh(f.name, f.content)  # ValueError -> a notification
+        try:
+            path = check_uploaded_mesh(f.name, f.content, self.files)
+        except FileRefused as exc:
+            self._status(f"**Upload mesh** refused: {exc}")
+            raise  # and a notification (App._guarded)
         import rig
 
         with self._lock:

@@ -3,8 +3,13 @@
     eigenservo serve                       # http://127.0.0.1:8080, scene pcb
     eigenservo serve --scene socket --port 8081
     eigenservo serve --run examples/quick.toml   # browsers watch a scripted run
+    eigenservo serve --host 0.0.0.0              # on the network: opens with a token
 
-Binds the loopback address unless ``--host`` says otherwise.
+Binds the loopback address unless ``--host`` says otherwise. Pages from other
+origins are refused (``--allow-origin URL`` lets one in); beyond loopback
+every connection needs the token printed in the URL (:mod:`app.gui.access`).
+Models and uploaded meshes are read and written only in ``--files DIR``
+(:mod:`app.gui.files`).
 """
 
 from __future__ import annotations
@@ -15,7 +20,10 @@ import sys
 import threading
 from pathlib import Path
 
-__all__ = ["add_arguments", "run"]
+from .access import AccessPolicy, is_loopback
+from .files import DEFAULT_FOLDER, MODEL_SUFFIXES, FilesFolder
+
+__all__ = ["access_policy", "add_arguments", "run"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -59,7 +67,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="processes for acquisition and trials (default: all cores)",
     )
     parser.add_argument(
-        "--model", default="eigenservo-model.npz", help="default model file for Save / Load"
+        "--model",
+        default="eigenservo-model.npz",
+        help="default model file name for Save / Load (a name in --files)",
+    )
+    parser.add_argument(
+        "--files",
+        metavar="DIR",
+        default=None,
+        help="the one folder the viewer reads and writes: models, uploaded meshes "
+        "(default ./eigenservo-files)",
+    )
+    parser.add_argument(
+        "--allow-origin",
+        metavar="URL",
+        action="append",
+        default=[],
+        help="also accept pages from this origin (http://host:port; repeatable)",
+    )
+    parser.add_argument(
+        "--token",
+        default=None,
+        help="the token browsers must present (default: generated when --host is not loopback)",
+    )
+    parser.add_argument(
+        "--no-token",
+        action="store_true",
+        help="no token even beyond loopback (anyone who reaches the port drives the viewer)",
     )
     parser.add_argument(
         "--run",
@@ -92,10 +126,30 @@ def _validate(args: argparse.Namespace) -> None:
             raise ValueError(f"--{name} must be a positive integer, not {v}")
 
 
+def access_policy(args: argparse.Namespace) -> AccessPolicy:
+    """The origin and token policy of these arguments (raises ValueError for bad ones)."""
+    return AccessPolicy.for_host(
+        args.host,
+        token=args.token,
+        no_token=args.no_token,
+        allow_origins=tuple(args.allow_origin),
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Start the viewer and serve until interrupted (Ctrl-C)."""
     _validate(args)
     from .app import App, GuiOptions
+
+    policy = access_policy(args)
+    folder = FilesFolder.at(args.files if args.files is not None else DEFAULT_FOLDER)
+    folder.check_name(args.model, suffixes=MODEL_SUFFIXES)
+    if args.no_token and not is_loopback(args.host):
+        print(
+            f"warning: --no-token on {args.host}: anyone who can reach port {args.port} "
+            "can drive the viewer (and a robot behind it)",
+            file=sys.stderr,
+        )
 
     options = GuiOptions(
         scene=args.scene,
@@ -105,15 +159,18 @@ def run(args: argparse.Namespace) -> int:
         trials=args.trials,
         workers=args.workers,
         model_path=args.model,
+        files_dir=str(folder.root),
         seed=args.seed,
     )
     try:
-        app = App(options, host=args.host, port=args.port, verbose=False)
+        app = App(options, host=args.host, port=args.port, access=policy, verbose=False)
     except OSError as exc:
         raise ValueError(f"cannot listen on {args.host}:{args.port}: {exc}") from exc
     try:
         print(
-            f"eigenservo viewer: http://{args.host}:{app.port}  (Ctrl-C to stop)", file=sys.stderr
+            f"eigenservo viewer: {policy.url(args.host, app.port)}  (Ctrl-C to stop); "
+            f"files in {folder.root}",
+            file=sys.stderr,
         )
         if args.run is not None:
             app.wait_idle(120.0)
