@@ -3,8 +3,10 @@ wheel works in a fresh virtual environment, outside the checkout."""
 
 from __future__ import annotations
 
+import ast
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -105,6 +107,43 @@ def test_version_comes_from_the_package_metadata(capsys):
         main(["--version"])
     assert e.value.code == 0
     assert capsys.readouterr().out.strip() == f"eigenservo {metadata.version('eigenservo')}"
+
+
+def _declared_distributions() -> set[str]:
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    extras = project["optional-dependencies"].values()
+    reqs = [*project["dependencies"], *(r for extra in extras for r in extra)]
+    return {re.split(r"[\s<>=!~\[;]", r, maxsplit=1)[0].lower().replace("_", "-") for r in reqs}
+
+
+def test_every_third_party_import_is_a_declared_dependency():
+    """A fresh machine gets only what pyproject.toml declares (``pip install -e ".[test]"``
+    in .ci/run): a package imported by the code or the tests but arriving only as some
+    other package's dependency can vanish with that package's next release."""
+    from importlib import metadata
+
+    declared = _declared_distributions()
+    providers = metadata.packages_distributions()
+    local = {"app", "rig", "eigenspace"} | {f.stem for f in (ROOT / "tests").rglob("*.py")}
+    undeclared: dict[str, str] = {}
+    for folder in ("app", "rig", "eigenspace", "tests", "examples"):
+        for f in sorted((ROOT / folder).rglob("*.py")):
+            for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.Import):
+                    modules = [a.name for a in node.names]
+                elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                    modules = [node.module]
+                else:
+                    continue
+                for top in {m.split(".")[0] for m in modules}:
+                    if top in sys.stdlib_module_names or top in local:
+                        continue
+                    dists = {d.lower().replace("_", "-") for d in providers.get(top, [])}
+                    if not dists & declared:
+                        undeclared.setdefault(top, str(f.relative_to(ROOT)))
+    assert not undeclared, f"imported but not declared in pyproject.toml: {undeclared}"
 
 
 # ----------------------------------------------------------------- the wheel, end to end
