@@ -161,6 +161,7 @@ def bench_paper(
     folder: RunFolder | None = None,
     progress: ProgressFn | None = None,
     cancel: threading.Event | None = None,
+    command: str | None = None,
 ) -> dict[str, Any]:
     """Run the paper's experiments and return the bench JSON.
 
@@ -172,14 +173,20 @@ def bench_paper(
         Overrides (trials, seed, workers, which experiments).
     run_dir, folder
         Where models, figures and ``results.json`` go (default ``runs/<ts>-bench-paper``).
+    command : str, optional
+        The command recorded in ``provenance`` (default: this process's
+        arguments as an ``eigenservo bench paper`` command).
 
     Returns
     -------
     dict
         ``{"experiments": [{"name", "paper": {"mean_mm", "std_mm", "mean_deg",
         "std_deg"}, "single_shot": {...}, "closed_loop": {...}, "learn_s",
-        "locate_ms", ...}], "tracking": {...}, "quick", "elapsed_s"}``.
+        "locate_ms", ...}], "tracking": {...}, "quick", "trials", "elapsed_s",
+        "provenance": {"command", "date_utc", "loadavg_*", ...}}``.
     """
+    from .provenance import RunRecord, command_line
+
     from .figures import plot_position_histogram, plot_tracking
     from .learn import LoadedModel, acquire_images, fit_images
     from .position import position
@@ -191,6 +198,7 @@ def bench_paper(
     folder = folder or make_run_folder("bench-paper", run_dir)
     (folder.path / "models").mkdir(exist_ok=True)
     t_start = time.perf_counter()
+    record = RunRecord(command or command_line("bench paper"))
     selected = [e for e in PAPER_EXPERIMENTS if e.name in opts.experiments]
     total = len(selected) + ("tracking" in opts.experiments)
     folder.write_config({"command": "bench paper", "quick": quick, "options": _opts_dict(opts)})
@@ -278,6 +286,9 @@ def bench_paper(
         done += 1
     out["elapsed_s"] = time.perf_counter() - t_start
     out["run_folder"] = str(folder.path)
+    out["provenance"] = record.finish(
+        trials=opts.trials, quick=quick, seed=opts.seed, experiments=list(opts.experiments)
+    )
     folder.write_results(out)
     emit(progress, "bench", total, total)
     return out

@@ -39,7 +39,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -721,12 +721,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"eigenservo bench peers: {exc}", file=sys.stderr)
         return 2
     from app.experiments import ConfigError
+    from app.experiments.provenance import RunRecord, command_line
 
+    record = RunRecord(command_line("bench peers"))
     try:
         result = run_bench(cfg)
     except ConfigError as exc:
         print(f"eigenservo bench peers: {exc}", file=sys.stderr)
         return 2
+    result["config"] = {k: v for k, v in asdict(cfg).items() if k != "log"}
+    result["provenance"] = record.finish(trials=cfg.trials, quick=bool(args.quick))
     print(format_table(result))
     if args.json:
         print(f"wrote {write_json_atomic(args.json, result)}")

@@ -1,0 +1,112 @@
+"""Where a benchmark's figures came from: the command, the date, the machine's load.
+
+Every ``eigenservo bench ... --json`` file carries a ``"provenance"`` block so
+that a figure in the README can be traced to the run that measured it, and a
+timing figure can be read against the load the machine was under (other jobs
+inflate wall-clock times; they do not change accuracy).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import shlex
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["RunRecord", "command_line"]
+
+_ENTRY_NAMES = ("eigenservo", "cli.py", "__main__.py")
+
+
+def command_line(subcommand: str, argv: list[str] | None = None) -> str:
+    """The ``eigenservo ...`` command equivalent to this process's arguments.
+
+    Parameters
+    ----------
+    subcommand : str
+        The subcommand that a module entry point (``python -m app.peers.bench``)
+        stands for, e.g. ``"bench peers"``.
+    argv : list of str, optional
+        Default ``sys.argv``.
+    """
+    argv = list(sys.argv if argv is None else argv)
+    rest = shlex.join(argv[1:])
+    if argv and Path(argv[0]).name in _ENTRY_NAMES:
+        return f"eigenservo {rest}".strip()
+    return f"eigenservo {subcommand} {rest}".strip()
+
+
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+            capture_output=True, text=True, timeout=10, check=False,
+        )  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return (out.stdout.strip() or None) if out.returncode == 0 else None
+
+
+class RunRecord:
+    """Samples the 1-minute load average while a benchmark runs.
+
+    Parameters
+    ----------
+    command : str
+        The command line that reproduces the run (see :func:`command_line`).
+    sample_s : float
+        Seconds between load samples (a daemon thread; stopped by :meth:`finish`).
+    """
+
+    def __init__(self, command: str, sample_s: float = 15.0) -> None:
+        self.command = command
+        self._t0 = time.perf_counter()
+        self._date = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+        self._start = os.getloadavg()
+        self._samples: list[float] = [self._start[0]]
+        self._stop = threading.Event()
+        self._thread = threading.Thread(
+            target=self._sample, args=(sample_s,), daemon=True, name="loadavg"
+        )
+        self._thread.start()
+
+    def _sample(self, every_s: float) -> None:
+        while not self._stop.wait(every_s):
+            self._samples.append(os.getloadavg()[0])
+
+    def finish(self, **extra: Any) -> dict[str, Any]:
+        """Stop sampling and return the ``provenance`` block.
+
+        Parameters
+        ----------
+        **extra
+            Added as is (e.g. ``trials=1000``, ``reduced=True``).
+
+        Returns
+        -------
+        dict
+            ``command``, ``date_utc`` (start), ``elapsed_s``, ``cpus``,
+            ``git_commit``, ``loadavg_start`` (1/5/15 min), ``loadavg_end``,
+            ``loadavg_1min_mean`` / ``_max`` over the run, then ``extra``.
+        """
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+        end = os.getloadavg()
+        samples = [*self._samples, end[0]]
+        return {
+            "command": self.command,
+            "date_utc": self._date,
+            "elapsed_s": round(time.perf_counter() - self._t0, 1),
+            "cpus": os.cpu_count(),
+            "git_commit": _git_commit(),
+            "loadavg_start": [round(v, 2) for v in self._start],
+            "loadavg_end": [round(v, 2) for v in end],
+            "loadavg_1min_mean": round(sum(samples) / len(samples), 2),
+            "loadavg_1min_max": round(max(samples), 2),
+            **extra,
+        }
