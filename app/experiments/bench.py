@@ -185,11 +185,10 @@ def bench_paper(
         "locate_ms", ...}], "tracking": {...}, "quick", "trials", "elapsed_s",
         "provenance": {"command", "date_utc", "loadavg_*", ...}}``.
     """
-    from .provenance import RunRecord, command_line
-
     from .figures import plot_position_histogram, plot_tracking
     from .learn import LoadedModel, acquire_images, fit_images
     from .position import position
+    from .provenance import RunRecord, command_line
     from .track import track
 
     opts = options or BenchOptions()

@@ -66,7 +66,7 @@ class RunRecord:
     def __init__(self, command: str, sample_s: float = 15.0) -> None:
         self.command = command
         self._t0 = time.perf_counter()
-        self._date = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+        self._date = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
         self._start = os.getloadavg()
         self._samples: list[float] = [self._start[0]]
         self._stop = threading.Event()
