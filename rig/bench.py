@@ -1,6 +1,7 @@
 """Benchmark of the rig: acquisition, per-frame render time, supersampling choice.
 
-``python -m rig.bench`` (or ``eigenservo bench rig``) prints a table. The
+``python -m rig.bench`` (or ``eigenservo bench rig``) prints a table
+(``--json OUT`` also writes the figures: ``frames``, ``acquire``, ``jitter``). The
 supersampling section measures, per factor, how well the window's
 appearance interpolates between displacements one pixel apart: images along
 a fine x sweep (noise off) are located by least squares between the two
@@ -12,6 +13,7 @@ and the sub-pixel error grows.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
 import time
@@ -85,6 +87,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--quick", action="store_true", help="skip the full-size acquisitions")
     parser.add_argument("--factors", default="1,2,3,4", help="supersampling factors to measure")
+    parser.add_argument("--json", metavar="OUT", help="also write the figures as JSON here")
 
 
 def _cpu_all() -> float:
@@ -105,8 +108,17 @@ def run(args: argparse.Namespace) -> int:
         f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (wall times grow with load)"
     )
     row("measurement", "value", "notes")
+    out: dict[str, object] = {
+        "workers": workers,
+        "supersample_default": DEFAULT_SUPERSAMPLE,
+        "loadavg_start": list(os.getloadavg()),
+    }
+    frames: list[dict[str, object]] = []
+    acquired: list[dict[str, object]] = []
+    jitters: list[dict[str, object]] = []
     for scene, win in (("socket", 96), ("pcb", 128), ("hole-slot", 128)):
         t, cpu = time_frames(RigConfig(scene=cast(SceneName, scene), window_px=win))
+        frames.append({"scene": scene, "window_px": win, "wall_ms": t * 1e3, "cpu_ms": cpu * 1e3})
         note = f"cpu {cpu * 1e3:.1f} ms" + (
             "; tracking budget 33 ms incl. locate" if win == 96 else ""
         )
@@ -125,6 +137,10 @@ def run(args: argparse.Namespace) -> int:
             )
             row(f"acquire {len(qs)} x {d.window_px}x{d.window_px} ({scene})", f"{dt:.1f} s", note)
             assert imgs.shape[0] == len(qs)
+            acquired.append(
+                {"scene": scene, "images": len(qs), "window_px": d.window_px, "wall_s": dt,
+                 "cpu_s": cpu, "target_s": target}
+            )  # fmt: skip
     for f in (int(s) for s in args.factors.split(",")):
         for scene in ("pcb", "hole-slot"):
             jit = render_jitter(scene, f)
@@ -133,6 +149,16 @@ def run(args: argparse.Namespace) -> int:
             )
             note = f"frame {t * 1e3:.1f} ms (cpu {cpu * 1e3:.1f} ms)"
             row(f"supersample {f}: render jitter ({scene})", f"{jit * 1e6:.1f} um", note)
+            jitters.append(
+                {"scene": scene, "supersample": f, "jitter_um": jit * 1e6, "frame_ms": t * 1e3,
+                 "cpu_ms": cpu * 1e3}
+            )  # fmt: skip
+    if args.json:
+        out.update(frames=frames, acquire=acquired, jitter=jitters, quick=bool(args.quick))
+        out["loadavg_end"] = list(os.getloadavg())
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(out, fh, indent=1)
+            fh.write("\n")
     return 0
 
 

@@ -56,18 +56,56 @@ import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from .config import LearnConfig, PositionConfig, TrackConfig, config_to_dict
 from .events import ProgressFn, check_cancel, emit
 from .runs import RunFolder, make_run_folder
 
-__all__ = ["PAPER_EXPERIMENTS", "PaperExperiment", "bench_paper", "format_table"]
+__all__ = [
+    "PAPER_EXPERIMENTS", "PaperExperiment", "Target", "TargetCheck", "bench_paper",
+    "check_targets", "format_table",
+]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Target:
+    """An accuracy target of one positioning mode: ``figure`` of ``mode`` at most ``at_most``.
+
+    Attributes
+    ----------
+    mode : {"single_shot", "closed_loop"}
+        Which trials of the experiment.
+    figure : {"mean_mm", "mean_deg"}
+        Mean translation error [mm] or mean rotation error [deg] over the trials.
+    at_most : float
+        The bound, in the figure's unit.
+    """
+
+    mode: Literal["single_shot", "closed_loop"]
+    figure: Literal["mean_mm", "mean_deg"]
+    at_most: float
+
+    @property
+    def unit(self) -> str:
+        return "mm" if self.figure == "mean_mm" else "deg"
+
+
+@dataclass(frozen=True)
+class TargetCheck:
+    """A target against the figure a bench run measured (``value`` None: not measured)."""
+
+    target: Target
+    value: float | None
+
+    @property
+    def met(self) -> bool | None:
+        return None if self.value is None else self.value <= self.target.at_most
 
 
 @dataclass(frozen=True)
 class PaperExperiment:
-    """One row of the paper table: the learning setup and the paper's reported errors."""
+    """One row of the paper table: the learning setup, the paper's reported errors, our targets."""
 
     name: str
     learn: LearnConfig
@@ -76,6 +114,13 @@ class PaperExperiment:
     paper_mean_deg: float | None = None
     paper_std_deg: float | None = None
     shares_images_with: str | None = None
+    targets: tuple[Target, ...] = ()
+
+
+def _both_modes(
+    figure: Literal["mean_mm", "mean_deg"], single: float, closed: float
+) -> tuple[Target, ...]:
+    return (Target("single_shot", figure, single), Target("closed_loop", figure, closed))
 
 
 _XY = ("x", "y")
@@ -92,12 +137,14 @@ PAPER_EXPERIMENTS: tuple[PaperExperiment, ...] = (
         LearnConfig(scene="pcb", dofs=_XY, half_range=(0.01, 0.01), grid=(16, 16), dims=15,
                     window_px=128, **_PF),
         0.676, 0.693,
+        targets=_both_modes("mean_mm", 0.1, 0.1),
     ),
     PaperExperiment(
         "pcb-21",
         LearnConfig(scene="pcb", dofs=_XY, half_range=(0.01, 0.01), grid=(21, 21), dims=15,
                     window_px=128, **_PF),
         0.151, 0.107,
+        targets=_both_modes("mean_mm", 0.03, 0.01),
     ),
     PaperExperiment(
         "hole-slot-5d",
@@ -109,6 +156,7 @@ PAPER_EXPERIMENTS: tuple[PaperExperiment, ...] = (
         LearnConfig(dims=10, window_px=HOLE_SLOT_WINDOW_PX, **_HS),
         0.271, 0.116, 0.44, 0.33,
         shares_images_with="hole-slot-5d",
+        targets=_both_modes("mean_mm", 0.1, 0.1) + _both_modes("mean_deg", 0.1, 0.1),
     ),
     PaperExperiment(
         "hole-slot-5d-w128",
@@ -291,6 +339,30 @@ def bench_paper(
     folder.write_results(out)
     emit(progress, "bench", total, total)
     return out
+
+
+def check_targets(row: dict[str, Any]) -> list[TargetCheck]:
+    """The declared targets of one experiment row of the bench JSON, against its figures.
+
+    Parameters
+    ----------
+    row : dict
+        One entry of ``bench_paper(...)["experiments"]``.
+
+    Returns
+    -------
+    list of TargetCheck
+        One per target of the experiment named ``row["name"]`` (empty for
+        experiments without targets or names this bench does not declare).
+    """
+    exp = next((e for e in PAPER_EXPERIMENTS if e.name == row.get("name")), None)
+    if exp is None:
+        return []
+    key = {"mean_mm": "translation_error_mm", "mean_deg": "rotation_error_deg"}
+    return [
+        TargetCheck(t, (row.get(t.mode) or {}).get(key[t.figure], {}).get("mean"))
+        for t in exp.targets
+    ]
 
 
 def _opts_dict(opts: BenchOptions) -> dict[str, Any]:

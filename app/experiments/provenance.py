@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["RunRecord", "command_line"]
+__all__ = ["RunRecord", "command_line", "record"]
 
 _ENTRY_NAMES = ("eigenservo", "cli.py", "__main__.py")
 
@@ -110,3 +110,63 @@ class RunRecord:
             "loadavg_1min_max": round(max(samples), 2),
             **extra,
         }
+
+
+def _eigenservo_command(cmd: list[str]) -> str:
+    """``python -m app.cli bench rig ...`` -> ``eigenservo bench rig ...``."""
+    if cmd[1:3] == ["-m", "app.cli"] or cmd[1:3] == ["-m", "app"]:
+        cmd = ["eigenservo", *cmd[3:]]
+    return shlex.join(cmd)
+
+
+def record(cmd: list[str], out: Path, **extra: Any) -> int:
+    """Run ``cmd``, then add a ``provenance`` block to the JSON file it wrote at ``out``.
+
+    For benchmarks that write their JSON without one; besides the load
+    average it records ``peak_rss_mb``, the peak resident memory of the
+    largest process ``cmd`` started (``getrusage(RUSAGE_CHILDREN)``).
+
+    Returns
+    -------
+    int
+        ``cmd``'s exit status (the file is left alone when it is not 0).
+    """
+    import json
+    import resource
+
+    from .runs import write_json_atomic
+
+    rec = RunRecord(_eigenservo_command(cmd))
+    status = subprocess.run(cmd, check=False).returncode
+    if status != 0:
+        rec.finish()
+        return status
+    peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # kB on Linux
+    data = json.loads(out.read_text(encoding="utf-8"))
+    data["provenance"] = rec.finish(peak_rss_mb=round(peak_kb / 1024.0, 1), **extra)
+    write_json_atomic(out, data)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m app.experiments.provenance --json OUT -- CMD ...``."""
+    import argparse
+
+    ap = argparse.ArgumentParser(
+        prog="python -m app.experiments.provenance",
+        description="run a benchmark command and add a provenance block to the JSON it writes",
+    )
+    ap.add_argument("--json", type=Path, required=True, help="the JSON file CMD writes")
+    ap.add_argument("--trials", type=int, default=None, help="recorded as the trial count")
+    ap.add_argument("cmd", nargs=argparse.REMAINDER, help="-- then the command")
+    args = ap.parse_args(argv)
+    cmd = args.cmd[1:] if args.cmd[:1] == ["--"] else args.cmd
+    if not cmd:
+        print("provenance: no command given (use -- CMD ...)", file=sys.stderr)
+        return 2
+    extra = {} if args.trials is None else {"trials": args.trials}
+    return record(cmd, args.json, **extra)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,403 @@
+"""Render the README's benchmark tables from the committed results files.
+
+Every measured figure in the README lives in a JSON file under ``results/``
+that a benchmark command wrote (``eigenservo bench ... --json results/X.json``;
+the command, date, trial count and load average are in the file's
+``provenance`` block).  The README marks each table with a pair of comments::
+
+    <!-- table:paper -->
+    ...rendered, do not edit by hand...
+    <!-- /table -->
+
+and this module replaces what lies between them with the table rendered
+from the file.  Target columns and "met" / "missed" are computed from the
+targets declared in code (``app.experiments.bench.PAPER_EXPERIMENTS``,
+``app.peers.bench.targets``, ``eigenspace.bench.TARGETS``), never typed.
+
+``python -m app.experiments.readme`` rewrites the README in place;
+``--check`` exits 1 and prints a diff when the README differs from what the
+files give (``tests/test_readme.py`` runs the same check).
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import json
+import math
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+__all__ = ["RENDERERS", "ResultsMissing", "render_readme", "render_table"]
+
+ROOT = Path(__file__).resolve().parents[2]
+README = ROOT / "README.md"
+RESULTS = ROOT / "results"
+
+_BLOCK = re.compile(r"(<!-- table:([a-z0-9-]+) -->\n)(.*?)(<!-- /table -->)", re.S)
+
+
+class ResultsMissing(ValueError):
+    """A table's results file is absent (the message names the command that writes it)."""
+
+
+# ------------------------------------------------------------------ formatting
+def _num(v: float | None, nd: int = 3) -> str:
+    """``nd`` significant digits, never scientific notation; None -> an em dash."""
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "—"
+    v = float(v)
+    if v == 0:
+        return "0"
+    digits = max(0, nd - 1 - math.floor(math.log10(abs(v))))
+    return f"{v:.{digits}f}"
+
+
+def _pct(v: float | None, nd: int = 1) -> str:
+    return "—" if v is None else f"{100.0 * v:.{nd}f}%"
+
+
+def _load(path: Path, command_hint: str) -> dict[str, Any]:
+    if not path.is_file():
+        raise ResultsMissing(f"{path.name} is missing: regenerate it with `{command_hint}`")
+    with path.open(encoding="utf-8") as fh:
+        data: dict[str, Any] = json.load(fh)
+    return data
+
+
+def _caption(data: dict[str, Any], *, what: str = "") -> str:
+    """One line: the command, date, trial count and load the figures were measured at."""
+    p = data.get("provenance")
+    if not p:
+        return f"*{what} (no provenance recorded in the file).*"
+    bits = [f"`{p['command']}`", str(p.get("date_utc", "?"))[:10]]
+    if what:
+        bits.append(what)
+    mean, peak, cpus = p.get("loadavg_1min_mean"), p.get("loadavg_1min_max"), p.get("cpus")
+    if mean is not None:
+        bits.append(f"load average {mean:.1f} mean, {peak:.1f} max on {cpus} cores")
+    if p.get("elapsed_s") is not None:
+        bits.append(f"{p['elapsed_s'] / 60:.0f} min")
+    return "*" + "; ".join(bits) + ".*"
+
+
+def _table(head: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _verdict(ok: bool | None) -> str:
+    return "not measured" if ok is None else ("met" if ok else "**missed**")
+
+
+# ------------------------------------------------------------------ paper
+def _paper_rows(data: dict[str, Any]) -> list[list[str]]:
+    from .bench import PAPER_EXPERIMENTS, check_targets
+
+    declared = {e.name: e for e in PAPER_EXPERIMENTS}
+    rows = []
+    for r in data.get("experiments", []):
+        exp = declared.get(r["name"])
+        window = f", {exp.learn.window_px} px" if exp else ""
+        grid = "x".join(str(g) for g in r["grid"])
+        p = r["paper"]
+        paper = f"{_num(p['mean_mm'])} / {_num(p['std_mm'])} mm"
+        if p.get("mean_deg") is not None:
+            paper += f", {_num(p['mean_deg'])} / {_num(p['std_deg'])} deg"
+        cells = []
+        for mode in ("single_shot", "closed_loop"):
+            m = r[mode]
+            t = m["translation_error_mm"]
+            c = f"{_num(t['mean'])} / {_num(t['std'])} mm (median {_num(t['median'])})"
+            rot = m.get("rotation_error_deg")
+            if rot:
+                c += f", {_num(rot['mean'])} / {_num(rot['std'])} deg"
+            cells.append(c)
+        checks = check_targets(r)
+        short = {"single_shot": "single", "closed_loop": "closed"}
+        target = ", ".join(
+            f"{short[c.target.mode]} <= {_num(c.target.at_most)} {c.target.unit}" for c in checks
+        )
+        if not checks:
+            verdict = ""
+        elif all(c.met for c in checks):
+            verdict = "met"
+        else:
+            missed = [
+                f"{short[c.target.mode]} {_num(c.value)} > {_num(c.target.at_most)} {c.target.unit}"
+                for c in checks
+                if not c.met
+            ]
+            verdict = "**missed**: " + ", ".join(missed)
+        rows.append(
+            [
+                f"{r['name']} ({grid}, {r['dims']}-D{window})",
+                paper,
+                cells[0],
+                cells[1],
+                _num(r.get("locate_ms"), 2),
+                target or "—",
+                verdict,
+            ]
+        )
+    return rows
+
+
+def _trials_note(data: dict[str, Any]) -> str:
+    from .bench import BenchOptions
+
+    full = BenchOptions().trials
+    n = data.get("trials")
+    if data.get("quick") or n != full:
+        return f"**reduced run: {n} trials per mode, not the full {full}-trial protocol**"
+    return f"{n} trials per mode"
+
+
+def render_paper(results: Path) -> str:
+    """The paper table: ``results/paper.json`` (and ``paper-w128.json`` when present)."""
+    data = _load(results / "paper.json", "eigenservo bench paper --json results/paper.json")
+    head = [
+        "experiment", "paper mean / std", "ours single-shot mean / std", "ours closed-loop mean / std",
+        "locate ms (median)", "target", "",
+    ]  # fmt: skip
+    out = [_caption(data, what=_trials_note(data)), "", _table(head, _paper_rows(data))]
+    extra = results / "paper-w128.json"
+    if extra.is_file():
+        w = _load(extra, "")
+        out += ["", _caption(w, what=_trials_note(w)), "", _table(head, _paper_rows(w))]
+    return "\n".join(out)
+
+
+def render_tracking(results: Path) -> str:
+    """The tracking row of the paper bench: ``results/tracking.json``."""
+    data = _load(
+        results / "tracking.json",
+        "eigenservo bench paper --only tracking --json results/tracking.json",
+    )
+    t = data["tracking"]
+    head = [
+        "model", "speed", "camera", "RMS / max distance error", "angle RMS error", "lost frames",
+        "cycle median (p95)", "render / locate median", "stop",
+    ]  # fmt: skip
+    paper = t.get("paper", {})
+    row = [
+        f"{t['name']} ({'x'.join(str(g) for g in t['grid'])}, {t['dims']}-D)",
+        f"{_num(t['speed_mm_s'])} mm/s ({_num(t['speed_deg_s'])} deg/s)",
+        f"{_num(t['frame_rate_hz'])} Hz, {t['delay_frames']} frame delay, {t['controller']}",
+        f"{_num(t['rms_distance_error_mm'])} / {_num(t['max_distance_error_mm'])} mm",
+        f"{_num(t['rms_theta_error_deg'])} deg",
+        str(t["lost_frames"]),
+        f"{_num(t['cycle_ms']['median'])} ms = {_num(t['cycle_hz'])} Hz "
+        f"({_num(t['cycle_ms']['p95'])} ms)",
+        f"{_num(t['render_ms']['median'])} / {_num(t['locate_ms']['median'])} ms",
+        str(t.get("stop_reason") or "duration"),
+    ]
+    note = (
+        f"The paper: {_num(paper.get('speed_mm_s'))} mm/s at {_num(paper.get('cycle_hz'))} Hz."
+        if paper
+        else ""
+    )
+    return "\n".join([_caption(data), "", _table(head, [row]), "", note]).rstrip()
+
+
+# ------------------------------------------------------------------ eigenspace
+def render_eigenspace(results: Path) -> str:
+    """The eigenspace core: ``results/eigenspace.json`` (``eigenservo bench eigenspace``)."""
+    from eigenspace.bench import TARGETS
+
+    data = _load(
+        results / "eigenspace.json", "eigenservo bench eigenspace --json results/eigenspace.json"
+    )
+    target = {(c, k): (op, v, u) for c, k, op, v, u in TARGETS}
+
+    def cell(case: str, key: str, unit: str, nd: int = 2) -> tuple[str, str]:
+        v = data.get(case, {}).get(key)
+        if (case, key) not in target:
+            return f"{_num(v, nd)} {unit}", ""
+        op, bound, u = target[(case, key)]
+        ok = None if v is None else v <= bound
+        return f"{_num(v, nd)} {unit}", f"{op} {_num(bound)} {u}: {_verdict(ok)}"
+
+    rows = []
+    d2, d3 = data.get("2dof"), data.get("3dof")
+    if d2:
+        label = (
+            f"2 DOF, {d2['window_px']}^2, {'x'.join(map(str, d2['grid']))} grid, "
+            f"K = {d2['dims']}, {d2['manifold_points']} manifold points"
+        )
+        for key, what in (("mean_err_px", "mean error"), ("max_err_px", "max error")):
+            rows.append([label, what, *cell("2dof", key, "px")])
+            label = ""
+        rows.append(["", "dense lookup alone, mean error", *cell("2dof", "dense_mean_err_px", "px")])
+        rows.append(["", "locate median (refinement included)", *cell("2dof", "locate_ms", "ms")])
+        rows.append(["", "exhaustive search median", *cell("2dof", "locate_exhaustive_ms", "ms")])
+    if d3:
+        label = (
+            f"3 DOF, {d3['window_px']}^2, {'x'.join(map(str, d3['grid']))} grid, "
+            f"K = {d3['dims']}, {d3['manifold_points']} manifold points"
+        )
+        rows.append([label, "mean error", *cell("3dof", "mean_err_px", "px")])
+        rows.append(["", "mean error", *cell("3dof", "mean_err_deg", "deg")])
+        rows.append(["", "locate median", *cell("3dof", "locate_ms", "ms")])
+        rows.append(["", "exhaustive search median", *cell("3dof", "locate_exhaustive_ms", "ms")])
+    lg = data.get("large")
+    if lg:
+        rows.append(
+            [f"{lg['images']} images ({lg['pca']} PCA)", "fit", f"{_num(lg['fit_s'])} s", ""]
+        )
+        mem = lg.get("peak_memory_mb")
+        if mem is None:
+            mem = (data.get("provenance") or {}).get("peak_rss_mb")
+            what = "peak resident memory of the whole bench process"
+        else:
+            what = "peak memory of the fit"
+        if mem is not None:
+            rows.append(["", what, f"{_num(mem)} MB", ""])
+    cap = _caption(data, what=f"BLAS threads: {data.get('blas_threads')}")
+    return "\n".join([cap, "", _table(["case", "figure", "measured", "target"], rows)])
+
+
+# ------------------------------------------------------------------ rig
+def render_rig(results: Path) -> str:
+    """The rig: ``results/rig.json`` (``eigenservo bench rig --json``)."""
+    data = _load(results / "rig.json", "eigenservo bench rig --json results/rig.json")
+    rows = []
+    for f in data.get("frames", []):
+        rows.append(
+            [
+                f"frame (move + render window), {f['window_px']} px ({f['scene']})",
+                f"{_num(f['wall_ms'])} ms",
+                "",
+            ]
+        )
+    for a in data.get("acquire", []):
+        t = a.get("target_s")
+        ok = None if t is None else a["wall_s"] <= t
+        rows.append(
+            [
+                f"acquire {a['images']} x {a['window_px']}^2 ({a['scene']}), {data['workers']} workers",
+                f"{_num(a['wall_s'])} s",
+                "" if t is None else f"<= {_num(t)} s: {_verdict(ok)}",
+            ]
+        )
+    for j in data.get("jitter", []):
+        rows.append(
+            [
+                f"render jitter at {j['supersample']}x supersampling ({j['scene']})",
+                f"{_num(j['jitter_um'])} um (frame {_num(j['frame_ms'])} ms)",
+                "",
+            ]
+        )
+    return "\n".join([_caption(data), "", _table(["measurement", "measured", "target"], rows)])
+
+
+# ------------------------------------------------------------------ peers
+_PEER_NAMES = {
+    "eigenspace": "**eigenspace**",
+    "template": "template matching",
+    "phase_correlation": "phase correlation",
+    "ecc": "ECC",
+    "photometric": "photometric servoing",
+}
+
+
+def render_peers(results: Path) -> str:
+    """The peers table and its targets: ``results/peers.json`` (``eigenservo bench peers``)."""
+    from app.peers.bench import targets
+
+    data = _load(results / "peers.json", "eigenservo bench peers --json results/peers.json")
+    cfg = data.get("config", {})
+    head = [
+        "scene", "method", "mean mm", "p95 mm", "mean deg", "converged or correctly flagged",
+        "median ms",
+    ]  # fmt: skip
+    rows = []
+    for scene, methods in data["scenes"].items():
+        for m, s in methods.items():
+            ms = _num(s["estimate_ms"]["median"])
+            its = (s.get("iterations") or {}).get("median")
+            if m == "photometric" and its is not None:
+                ms += f" ({_num(its)} moves)"
+            rows.append(
+                [
+                    scene,
+                    _PEER_NAMES.get(m, m),
+                    _num(s["translation_error_mm"]["mean"]),
+                    _num(s["translation_error_mm"]["p95"]),
+                    _num(s["rotation_error_deg"]["mean"]),
+                    f"{s['converged_fraction']:.2f}",
+                    ms,
+                ]
+            )
+    pf = cfg.get("prefilter")
+    what = (
+        f"{cfg.get('trials')} trials per scene, {_pct(cfg.get('out_of_range_fraction'), 0)} "
+        f"outside the learned range; eigenspace prefilter: "
+        + (f"{pf} {_num(cfg.get('prefilter_sigma_px'))} px" if pf else "none")
+    )
+    tg = [f"- {desc}: {detail} — {_verdict(ok)}" for desc, ok, detail in targets(data)]
+    return "\n".join([_caption(data, what=what), "", _table(head, rows), "", "Targets:", "", *tg])
+
+
+RENDERERS: dict[str, Callable[[Path], str]] = {
+    "paper": render_paper,
+    "tracking": render_tracking,
+    "eigenspace": render_eigenspace,
+    "rig": render_rig,
+    "peers": render_peers,
+}
+
+
+# ------------------------------------------------------------------ README
+def render_table(name: str, results: Path = RESULTS) -> str:
+    """The body of the ``<!-- table:name -->`` block (without the markers)."""
+    if name not in RENDERERS:
+        raise ValueError(f"unknown table {name!r} (known: {', '.join(RENDERERS)})")
+    return RENDERERS[name](results).rstrip("\n") + "\n"
+
+
+def render_readme(text: str, results: Path = RESULTS) -> str:
+    """``text`` with every marked table replaced by its rendering from ``results``."""
+
+    def sub(m: re.Match[str]) -> str:
+        return m.group(1) + render_table(m.group(2), results) + m.group(4)
+
+    return _BLOCK.sub(sub, text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m app.experiments.readme [--check]``."""
+    ap = argparse.ArgumentParser(
+        prog="python -m app.experiments.readme", description=__doc__.splitlines()[0]
+    )
+    ap.add_argument("--check", action="store_true", help="exit 1 if the README differs")
+    ap.add_argument("--readme", type=Path, default=README)
+    ap.add_argument("--results", type=Path, default=RESULTS)
+    args = ap.parse_args(argv)
+    try:
+        text = args.readme.read_text(encoding="utf-8")
+        new = render_readme(text, args.results)
+    except (OSError, ValueError) as exc:
+        print(f"readme: {exc}", file=sys.stderr)
+        return 2
+    if args.check:
+        if new == text:
+            return 0
+        sys.stdout.writelines(
+            difflib.unified_diff(
+                text.splitlines(True), new.splitlines(True), "README.md", "rendered"
+            )
+        )
+        return 1
+    if new != text:
+        args.readme.write_text(new, encoding="utf-8")
+        print(f"rendered {args.readme}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
