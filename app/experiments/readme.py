@@ -232,7 +232,9 @@ def render_eigenspace(results: Path) -> str:
         for key, what in (("mean_err_px", "mean error"), ("max_err_px", "max error")):
             rows.append([label, what, *cell("2dof", key, "px")])
             label = ""
-        rows.append(["", "dense lookup alone, mean error", *cell("2dof", "dense_mean_err_px", "px")])
+        rows.append(
+            ["", "dense lookup alone, mean error", *cell("2dof", "dense_mean_err_px", "px")]
+        )
         rows.append(["", "locate median (refinement included)", *cell("2dof", "locate_ms", "ms")])
         rows.append(["", "exhaustive search median", *cell("2dof", "locate_exhaustive_ms", "ms")])
     if d3:
