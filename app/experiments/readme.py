@@ -120,7 +120,7 @@ def _paper_rows(data: dict[str, Any]) -> list[list[str]]:
         checks = check_targets(r)
         short = {"single_shot": "single", "closed_loop": "closed"}
         target = ", ".join(
-            f"{short[c.target.mode]} <= {_num(c.target.at_most)} {c.target.unit}" for c in checks
+            f"{short[c.target.mode]} <= {c.target.at_most:g} {c.target.unit}" for c in checks
         )
         if not checks:
             verdict = ""
@@ -128,7 +128,7 @@ def _paper_rows(data: dict[str, Any]) -> list[list[str]]:
             verdict = "met"
         else:
             missed = [
-                f"{short[c.target.mode]} {_num(c.value)} > {_num(c.target.at_most)} {c.target.unit}"
+                f"{short[c.target.mode]} {_num(c.value)} > {c.target.at_most:g} {c.target.unit}"
                 for c in checks
                 if not c.met
             ]
@@ -220,7 +220,7 @@ def render_eigenspace(results: Path) -> str:
             return f"{_num(v, nd)} {unit}", ""
         op, bound, u = target[(case, key)]
         ok = None if v is None else v <= bound
-        return f"{_num(v, nd)} {unit}", f"{op} {_num(bound)} {u}: {_verdict(ok)}"
+        return f"{_num(v, nd)} {unit}", f"{op} {bound:g} {u}: {_verdict(ok)}"
 
     rows = []
     d2, d3 = data.get("2dof"), data.get("3dof")
@@ -283,7 +283,7 @@ def render_rig(results: Path) -> str:
             [
                 f"acquire {a['images']} x {a['window_px']}^2 ({a['scene']}), {data['workers']} workers",
                 f"{_num(a['wall_s'])} s",
-                "" if t is None else f"<= {_num(t)} s: {_verdict(ok)}",
+                "" if t is None else f"<= {t:g} s: {_verdict(ok)}",
             ]
         )
     for j in data.get("jitter", []):

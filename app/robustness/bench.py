@@ -697,7 +697,13 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"bench robustness: {exc}", file=sys.stderr)
         return 2
+    from app.experiments.provenance import RunRecord, command_line
+
+    record = RunRecord(command_line("bench robustness"))
     result = run_bench(cfg, log=lambda m: print(m, file=sys.stderr, flush=True))
+    result["provenance"] = record.finish(
+        trials=cfg.n_in, quick=bool(args.quick), seed=cfg.seed, margin=cfg.margin
+    )
     print(format_tables(result))
     if args.json:
         write_json_atomic(args.json, result)

@@ -145,6 +145,9 @@ def run(args: argparse.Namespace) -> int:
     if args.every < 1:
         print("soak: --every must be >= 1", file=sys.stderr)
         return 2
+    from app.experiments.provenance import RunRecord, command_line
+
+    record = RunRecord(command_line("bench soak"))
     rep = run_soak(
         duration_s=args.duration,
         frame_rate_hz=args.rate,
@@ -154,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         log=lambda m: print(m, file=sys.stderr, flush=True),
     )
+    rep["provenance"] = record.finish(simulated_s=args.duration, frame_rate_hz=args.rate)
     print(
         f"soak: {rep['frames']} frames, {rep['duration_s']:.0f} s simulated in {rep['wall_s']:.0f} s "
         f"({rep['simulated_over_real']:.2f}x real time); RSS {rep['rss_mb_after_warmup']:.1f} MB "

@@ -1,0 +1,92 @@
+"""The README's benchmark tables are what the committed results files give."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from app.experiments import readme
+from app.experiments.bench import PAPER_EXPERIMENTS, check_targets
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_readme_tables_match_the_committed_results():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    names = readme._BLOCK.findall(text)
+    assert {n for _, n, _, _ in names} >= {"paper", "peers", "eigenspace", "rig"}
+    rendered = readme.render_readme(text, ROOT / "results")
+    assert rendered == text, (
+        "README tables differ from results/: run `python -m app.experiments.readme`"
+    )
+
+
+def test_every_results_file_says_how_it_was_made():
+    files = sorted((ROOT / "results").glob("*.json"))
+    assert files
+    for f in files:
+        p = json.loads(f.read_text(encoding="utf-8")).get("provenance")
+        assert p, f"{f.name}: no provenance block"
+        assert p["command"].startswith("eigenservo "), f.name
+        for key in ("date_utc", "loadavg_1min_mean", "cpus"):
+            assert p.get(key) is not None, f"{f.name}: provenance lacks {key}"
+
+
+def _row(name: str, single_mm: float, closed_mm: float) -> dict:
+    def mode(mean: float) -> dict:
+        s = {"mean": mean, "std": 0.01, "median": mean, "p95": mean, "max": mean}
+        return {"translation_error_mm": s}
+
+    return {"name": name, "single_shot": mode(single_mm), "closed_loop": mode(closed_mm)}
+
+
+def test_targets_are_computed_from_the_declarations():
+    checks = check_targets(_row("pcb-16", 0.049, 0.109))
+    assert [(c.target.mode, c.met) for c in checks] == [
+        ("single_shot", True),
+        ("closed_loop", False),
+    ]
+    bounds = {e.name: {t.at_most for t in e.targets} for e in PAPER_EXPERIMENTS}
+    assert bounds["pcb-21"] == {0.03, 0.01}
+    # a figure the run did not measure is neither met nor missed
+    hs = check_targets(_row("hole-slot-10d", 0.05, 0.01))
+    assert [c.met for c in hs if c.target.figure == "mean_deg"] == [None, None]
+
+
+def test_a_missed_target_renders_as_missed(tmp_path):
+    row = _row("pcb-16", 0.049, 0.109)
+    row.update({"grid": [16, 16], "dims": 15, "locate_ms": 0.5,
+                "paper": {"mean_mm": 0.676, "std_mm": 0.693}})  # fmt: skip
+    data = {"trials": 1000, "quick": False, "experiments": [row]}
+    (tmp_path / "paper.json").write_text(json.dumps(data))
+    table = readme.render_table("paper", tmp_path)
+    line = next(ln for ln in table.splitlines() if ln.startswith("| pcb-16"))
+    assert (
+        "**missed**: closed 0.109 > 0.100 mm" in line or "**missed**: closed 0.109 > 0.1 mm" in line
+    )
+    data["trials"] = 30
+    (tmp_path / "paper.json").write_text(json.dumps(data))
+    assert "reduced run: 30 trials" in readme.render_table("paper", tmp_path)
+
+
+def test_check_fails_on_a_hand_edited_figure(tmp_path):
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    start = text.index("<!-- table:peers -->")
+    end = text.index("<!-- /table -->", start)
+    block = text[start:end]
+    edited = text[:start] + block.replace("|", "| 9.99", 1) + text[end:]
+    (tmp_path / "README.md").write_text(edited)
+    cmd = [sys.executable, "-m", "app.experiments.readme", "--check",
+           "--readme", str(tmp_path / "README.md"), "--results", str(ROOT / "results")]  # fmt: skip
+    out = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, check=False)
+    assert out.returncode == 1, out.stderr
+    assert "9.99" in out.stdout
+
+
+def test_a_missing_results_file_names_its_command(tmp_path):
+    with pytest.raises(readme.ResultsMissing, match="eigenservo bench peers"):
+        readme.render_table("peers", tmp_path)
