@@ -94,6 +94,14 @@ def _verdict(ok: bool | None) -> str:
     return "not measured" if ok is None else ("met" if ok else "**missed**")
 
 
+def _timing_verdict(ok: bool | None, data: dict[str, Any]) -> str:
+    """:func:`_verdict` for a wall-clock target, saying when the machine was overloaded."""
+    p = data.get("provenance") or {}
+    mean, cpus = p.get("loadavg_1min_mean"), p.get("cpus")
+    loaded = mean is not None and cpus is not None and mean > cpus
+    return _verdict(ok) + (f" (measured at load {mean:.0f} on {cpus} cores)" if loaded else "")
+
+
 # ------------------------------------------------------------------ paper
 def _paper_rows(data: dict[str, Any]) -> list[list[str]]:
     from .bench import PAPER_EXPERIMENTS, check_targets
@@ -220,7 +228,8 @@ def render_eigenspace(results: Path) -> str:
             return f"{_num(v, nd)} {unit}", ""
         op, bound, u = target[(case, key)]
         ok = None if v is None else v <= bound
-        return f"{_num(v, nd)} {unit}", f"{op} {bound:g} {u}: {_verdict(ok)}"
+        verdict = _timing_verdict(ok, data) if u == "ms" else _verdict(ok)
+        return f"{_num(v, nd)} {unit}", f"{op} {bound:g} {u}: {verdict}"
 
     rows = []
     d2, d3 = data.get("2dof"), data.get("3dof")
@@ -283,7 +292,7 @@ def render_rig(results: Path) -> str:
             [
                 f"acquire {a['images']} x {a['window_px']}^2 ({a['scene']}), {data['workers']} workers",
                 f"{_num(a['wall_s'])} s",
-                "" if t is None else f"<= {t:g} s: {_verdict(ok)}",
+                "" if t is None else f"<= {t:g} s: {_timing_verdict(ok, data)}",
             ]
         )
     for j in data.get("jitter", []):
@@ -341,8 +350,125 @@ def render_peers(results: Path) -> str:
         f"outside the learned range; eigenspace prefilter: "
         + (f"{pf} {_num(cfg.get('prefilter_sigma_px'))} px" if pf else "none")
     )
-    tg = [f"- {desc}: {detail} — {_verdict(ok)}" for desc, ok, detail in targets(data)]
+    tg = [
+        f"- {desc}: {detail} — "
+        + (_timing_verdict(ok, data) if "faster" in desc or "time" in desc else _verdict(ok))
+        for desc, ok, detail in targets(data)
+    ]
     return "\n".join([_caption(data, what=what), "", _table(head, rows), "", "Targets:", "", *tg])
+
+
+# ------------------------------------------------------------------ robustness
+#: Rows of the robustness summary: (label, appearance conditions, projection).
+#: Each cell lists the conditions' error ratios to their reference row.
+_APPEARANCE_ROWS: tuple[tuple[str, tuple[str, ...], str], ...] = (
+    ("gain x0.25 / x0.5, fixed exposure",
+     ("gain x0.25, fixed exposure", "gain x0.5, fixed exposure"), "plain"),
+    ("gain x2 / x4, fixed exposure (8-bit sensor clips)",
+     ("gain x2, fixed exposure", "gain x4, fixed exposure"), "plain"),
+    ("gain x0.25 / x4, auto-exposure",
+     ("gain x0.25, auto exposure", "gain x4, auto exposure"), "plain"),
+    ("gain x0.25 / x4, auto-exposure, robust projection",
+     ("gain x0.25, auto exposure", "gain x4, auto exposure"), "robust"),
+    ("exposure x0.5 / x2, auto off",
+     ("exposure x0.5 (auto off)", "exposure x2 (auto off)"), "plain"),
+    ("sensor noise +1 / +8 grey levels", ("noise +1 grey", "noise +8 grey"), "plain"),
+    ("ambient 0.3 / 0.5 (fixed exposure)", ("ambient 0.3", "ambient 0.5"), "plain"),
+    ("ambient 0.3 / 0.5, auto-exposure, robust projection",
+     ("ambient 0.3, auto exposure", "ambient 0.5, auto exposure"), "robust"),
+    ("light direction tilted 10 deg", ("light tilted 10 deg",), "plain"),
+    ("10% occlusion, plain / robust", ("occlusion 10%", "occlusion 10%"), "plain+robust"),
+    ("20% occlusion, robust", ("occlusion 20%",), "robust"),
+)  # fmt: skip
+
+
+def _condition(rows: dict[str, Any], name: str) -> dict[str, Any] | None:
+    """The appearance row called ``name``, ignoring the "(default ...)" note of ambient rows."""
+    for key, r in rows.items():
+        if re.sub(r" \(default [^)]*\)", "", key) == name:
+            out: dict[str, Any] = r
+            return out
+    return None
+
+
+def _ratio_cell(rows: dict[str, Any], names: tuple[str, ...], kind: str) -> str:
+    kinds = ["plain", "robust"] if kind == "plain+robust" else [kind] * len(names)
+    parts, flagged, total = [], 0, 0
+    for name, k in zip(names, kinds, strict=True):
+        r = _condition(rows, name)
+        v = None if r is None else r.get(k)
+        if v is None:
+            return ""
+        parts.append(f"{_num(v.get('ratio_to_nominal'))}x")
+        flagged += v["flagged"]
+        total += v["n"]
+    cell = " / ".join(parts)
+    return cell + (f" (flagged {flagged}/{total})" if flagged else "")
+
+
+def render_robustness(results: Path) -> str:
+    """The robustness summary: ``results/robustness.json`` and ``results/soak.json``."""
+    data = _load(
+        results / "robustness.json",
+        "eigenservo bench robustness --json results/robustness.json",
+    )
+    scenes = list(data["scenes"])
+    head = ["", *scenes]
+    rows: list[list[str]] = []
+    for label, key in (
+        ("ordinary locate, the model's own threshold", "model"),
+        ("ordinary locate, threshold calibrated on held-out renders", "calibrated"),
+        ("robust projection, calibrated", "calibrated_robust"),
+    ):
+        cells = []
+        for s in scenes:
+            d = data["scenes"][s].get("detection", {}).get(key)
+            cells.append(
+                ""
+                if d is None
+                else f"{_pct(d['detection_rate'])} / {_pct(d['false_alarm_rate'])} "
+                f"({'met' if d['target_met'] else '**missed**'})"
+            )
+        rows.append([f"detected / false alarms: {label}", *cells])
+    for label, names, kind in _APPEARANCE_ROWS:
+        cells = [_ratio_cell(data["scenes"][s].get("appearance", {}), names, kind) for s in scenes]
+        if any(cells):
+            rows.append([label, *cells])
+    cells = []
+    for s in scenes:
+        lt = data["scenes"][s].get("locate_ms")
+        cells.append("" if not lt else f"{_num(lt['robust'])} ms (plain {_num(lt['plain'])} ms)")
+    if any(cells):
+        rows.append(["robust locate time per window", *cells])
+    cfg = data.get("config", {})
+    what = (
+        f"detection on {cfg.get('n_in')} in-range, {cfg.get('n_out')} out-of-range (1.2-3x), "
+        f"{cfg.get('n_other')} per other object and {cfg.get('n_empty')} empty-table renders "
+        f"per scene; appearance on {cfg.get('n_appearance')} renders per condition; "
+        f"target >= 99% detected at <= 1% false alarms"
+    )
+    out = [_caption(data, what=what), "", _table(head, rows)]
+    soak = results / "soak.json"
+    if soak.is_file():
+        k = _load(soak, "")
+        out += [
+            "",
+            _caption(k),
+            "",
+            _table(
+                ["soak", "simulated", "frames", "memory after warm-up -> end", "lost frames"],
+                [
+                    [
+                        f"tracking the socket, one world, runs of {_num(k['segment_s'])} s",
+                        f"{_num(k['duration_s'] / 60)} min",
+                        str(k["frames"]),
+                        f"{k['rss_mb_after_warmup']:.1f} -> {k['rss_mb_end']:.1f} MB",
+                        str(k["lost_frames"]),
+                    ]
+                ],
+            ),
+        ]
+    return "\n".join(out)
 
 
 RENDERERS: dict[str, Callable[[Path], str]] = {
@@ -351,6 +477,7 @@ RENDERERS: dict[str, Callable[[Path], str]] = {
     "eigenspace": render_eigenspace,
     "rig": render_rig,
     "peers": render_peers,
+    "robustness": render_robustness,
 }
 
 
