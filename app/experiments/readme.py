@@ -281,7 +281,7 @@ def render_rig(results: Path) -> str:
         rows.append(
             [
                 f"frame (move + render window), {f['window_px']} px ({f['scene']})",
-                f"{_num(f['wall_ms'])} ms",
+                f"{_num(f['wall_ms'])} ms wall, {_num(f['cpu_ms'])} ms CPU",
                 "",
             ]
         )
@@ -291,7 +291,7 @@ def render_rig(results: Path) -> str:
         rows.append(
             [
                 f"acquire {a['images']} x {a['window_px']}^2 ({a['scene']}), {data['workers']} workers",
-                f"{_num(a['wall_s'])} s",
+                f"{_num(a['wall_s'])} s wall, {_num(a['cpu_s'])} s CPU (all processes)",
                 "" if t is None else f"<= {t:g} s: {_timing_verdict(ok, data)}",
             ]
         )
@@ -299,7 +299,8 @@ def render_rig(results: Path) -> str:
         rows.append(
             [
                 f"render jitter at {j['supersample']}x supersampling ({j['scene']})",
-                f"{_num(j['jitter_um'])} um (frame {_num(j['frame_ms'])} ms)",
+                f"{_num(j['jitter_um'])} um (frame {_num(j['frame_ms'])} ms wall, "
+                f"{_num(j['cpu_ms'])} ms CPU)",
                 "",
             ]
         )
