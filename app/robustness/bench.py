@@ -18,7 +18,10 @@ Detection (out of learned range / wrong object / empty table; every scene)
     for the learned model's own threshold (``model``: what the engine stores, from
     ``LearnConfig.threshold_images`` held-out renders or the fit's grid-spacing
     heuristic) and the calibrated one, with
-    the ordinary and the robust projection.
+    the ordinary and the robust projection.  The robust projection's residual
+    cut (``RobustOptions.min_residual``) is calibrated on the same held-out
+    images (:func:`calibrate_min_residual`: their smallest residual / ``margin``),
+    never on the images counted here.
 
 Appearance (single-shot locate error against ground truth, calibrated models;
 ``appearance_scenes``, default pcb and hole-slot)
@@ -254,13 +257,75 @@ def _errors(
     return out
 
 
-def _flag_rates(model: Any, images: np.ndarray, robust: bool) -> tuple[int, np.ndarray]:
-    flagged, dists = 0, []
+def _flag_rates(model: Any, images: np.ndarray, robust: bool) -> tuple[int, np.ndarray, list]:
+    flagged, dists, residuals = 0, [], []
     for img in images:
         r = model.locate_robust(img) if robust else model.locate(img)
         flagged += not bool(r.in_range)
         dists.append(float(r.distance))
-    return flagged, np.asarray(dists)
+        if robust:
+            residuals.append(float(r.residual))
+    return flagged, np.asarray(dists), residuals
+
+
+@dataclass(frozen=True)
+class RobustModel:
+    """A model and the robust options its ``locate_robust`` runs with (calibrated cuts).
+
+    ``min_residual`` (the residual test of the robust projection, see
+    ``eigenspace.RobustOptions``) is placed like the threshold on d: from
+    held-out in-range renders, never from the images the bench reports on.
+    """
+
+    model: Any
+    options: Any
+
+    def locate_robust(self, image: Any) -> Any:
+        return self.model.locate_robust(image, options=self.options)
+
+
+def calibrate_min_residual(model: Any, images: np.ndarray, margin: float) -> dict[str, Any]:
+    """The robust residual cut from held-out in-range images: their smallest residual / margin.
+
+    Each image is located with the residual test off (``min_residual=0``); an
+    image of the object leaves about the learning images' own residual, so the
+    smallest held-out one, divided by the same safety margin as the threshold
+    on d, bounds what an in-range view gives.  Returns ``{"min_residual",
+    "held_out_residual": {"min", "median", "max"}, "margin"}``.
+    """
+    import eigenspace
+
+    off = eigenspace.RobustOptions(min_residual=0.0)
+    res = np.array([model.locate_robust(im, options=off).residual for im in images], dtype=float)
+    res = res[np.isfinite(res)]
+    if res.size == 0:  # the pixel method has no block residual: keep the options' default
+        return {"min_residual": None, "held_out_residual": None, "margin": margin}
+    cut = float(min(res.min() / margin, 0.99))  # RobustOptions requires < 1
+    return {
+        "min_residual": cut,
+        "held_out_residual": {
+            "min": float(res.min()),
+            "median": float(np.median(res)),
+            "max": float(res.max()),
+        },
+        "margin": margin,
+    }
+
+
+def _robust_calibrated(model0: Any, img_cal: np.ndarray, margin: float) -> tuple[Any, dict]:
+    """``model0`` for the robust projection: the residual cut, then d, both from ``img_cal``."""
+    import eigenspace
+
+    rc = calibrate_min_residual(model0, img_cal, margin)
+    opts = (
+        eigenspace.RobustOptions()
+        if rc["min_residual"] is None
+        else eigenspace.RobustOptions(min_residual=rc["min_residual"])
+    )
+    cal = eigenspace.calibrate_threshold_from_images(
+        model0, img_cal, margin=margin, robust=True, options=opts
+    )
+    return RobustModel(model0.replace(threshold=cal.threshold), opts), {**rc, "d": cal.threshold}
 
 
 # --------------------------------------------------------------------------- one scene
@@ -283,10 +348,7 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
     img_cal, img_in = both[: cfg.n_calibrate], both[cfg.n_calibrate : n_first]
     cal = eigenspace.calibrate_threshold_from_images(model0, img_cal, margin=cfg.margin)
     model = model0.replace(threshold=cal.threshold)
-    cal_r = eigenspace.calibrate_threshold_from_images(
-        model0, img_cal, margin=cfg.margin, robust=True
-    )
-    model_r = model0.replace(threshold=cal_r.threshold)
+    model_r, cal_r = _robust_calibrated(model0, img_cal, cfg.margin)
     out: dict[str, Any] = {
         "scene": scene,
         "dofs": list(dofs),
@@ -298,7 +360,9 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
         "threshold": {
             "model": model0.threshold,
             "calibrated": cal.threshold,
-            "calibrated_robust": cal_r.threshold,
+            "calibrated_robust": cal_r["d"],
+            "robust_min_residual": cal_r["min_residual"],
+            "robust_held_out_residual": cal_r["held_out_residual"],
             "held_out_d": {
                 "median": float(np.median(cal.distances)),
                 "max": float(cal.distances.max()),
@@ -338,7 +402,7 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
         ):
             row: dict[str, Any] = {}
             for set_name, imgs in sets.items():
-                flagged, d = _flag_rates(mdl, imgs, robust)
+                flagged, d, resid = _flag_rates(mdl, imgs, robust)
                 row[set_name] = {
                     "n": len(imgs),
                     "flagged": flagged,
@@ -347,6 +411,10 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
                     "d_min": float(d.min()),
                     "d_max": float(d.max()),
                 }
+                fin = np.asarray(resid)[np.isfinite(resid)] if resid else np.empty(0)
+                if fin.size:
+                    row[set_name]["residual_min"] = float(fin.min())
+                    row[set_name]["residual_max"] = float(fin.max())
             neg = [v for k, v in row.items() if k != "in_range"]
             row["false_alarm_rate"] = row["in_range"]["rate"]
             row["detection_rate"] = sum(v["flagged"] for v in neg) / sum(v["n"] for v in neg)
@@ -391,6 +459,8 @@ def _calibrated(model0: Any, img_cal: np.ndarray, margin: float, robust: bool) -
     """``model0`` with its threshold calibrated on held-out in-range images."""
     import eigenspace
 
+    if robust:
+        return _robust_calibrated(model0, img_cal, margin)[0]
     cal = eigenspace.calibrate_threshold_from_images(model0, img_cal, margin=margin, robust=robust)
     return model0.replace(threshold=cal.threshold)
 
