@@ -17,12 +17,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_readme_tables_match_the_committed_results():
     text = (ROOT / "README.md").read_text(encoding="utf-8")
-    names = readme._BLOCK.findall(text)
-    assert {n for _, n, _, _ in names} >= {"paper", "peers", "eigenspace", "rig"}
-    rendered = readme.render_readme(text, ROOT / "results")
-    assert rendered == text, (
-        "README tables differ from results/: run `python -m app.experiments.readme`"
-    )
+    names = {n for _, n, _, _ in readme._BLOCK.findall(text)}
+    assert names >= {"paper", "tracking", "peers", "eigenspace", "rig", "robustness"}
+    for doc in readme.DOCUMENTS:
+        text = (ROOT / doc).read_text(encoding="utf-8")
+        assert readme.render_readme(text, ROOT / "results") == text, (
+            f"{doc}: tables differ from results/: run `python -m app.experiments.readme`"
+        )
 
 
 def test_every_results_file_says_how_it_was_made():
@@ -81,7 +82,7 @@ def test_check_fails_on_a_hand_edited_figure(tmp_path):
     edited = text[:start] + block.replace("|", "| 9.99", 1) + text[end:]
     (tmp_path / "README.md").write_text(edited)
     cmd = [sys.executable, "-m", "app.experiments.readme", "--check",
-           "--readme", str(tmp_path / "README.md"), "--results", str(ROOT / "results")]  # fmt: skip
+           str(tmp_path / "README.md"), "--results", str(ROOT / "results")]  # fmt: skip
     out = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, check=False)
     assert out.returncode == 1, out.stderr
     assert "9.99" in out.stdout

@@ -14,9 +14,10 @@ from the file.  Target columns and "met" / "missed" are computed from the
 targets declared in code (``app.experiments.bench.PAPER_EXPERIMENTS``,
 ``app.peers.bench.targets``, ``eigenspace.bench.TARGETS``), never typed.
 
-``python -m app.experiments.readme`` rewrites the README in place;
-``--check`` exits 1 and prints a diff when the README differs from what the
-files give (``tests/test_readme.py`` runs the same check).
+``python -m app.experiments.readme`` rewrites the README (and
+``docs/robustness.md``) in place; ``--check`` exits 1 and prints a diff when
+a file differs from what the results give (``tests/test_readme.py`` runs the
+same check).
 """
 
 from __future__ import annotations
@@ -472,6 +473,18 @@ def render_robustness(results: Path) -> str:
     return "\n".join(out)
 
 
+def render_robustness_full(results: Path) -> str:
+    """Every table of ``results/robustness.json`` (``docs/robustness.md``)."""
+    from app.robustness.bench import format_tables
+
+    data = _load(
+        results / "robustness.json",
+        "eigenservo bench robustness --json results/robustness.json",
+    )
+    tables = format_tables(data).replace("\n### ", "\n#### ").strip("\n")
+    return "\n".join([_caption(data), "", tables])
+
+
 RENDERERS: dict[str, Callable[[Path], str]] = {
     "paper": render_paper,
     "tracking": render_tracking,
@@ -479,7 +492,11 @@ RENDERERS: dict[str, Callable[[Path], str]] = {
     "rig": render_rig,
     "peers": render_peers,
     "robustness": render_robustness,
+    "robustness-full": render_robustness_full,
 }
+
+#: The files whose marked tables are rendered (relative to the repository root).
+DOCUMENTS = ("README.md", "docs/robustness.md")
 
 
 # ------------------------------------------------------------------ README
@@ -500,33 +517,36 @@ def render_readme(text: str, results: Path = RESULTS) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m app.experiments.readme [--check]``."""
+    """``python -m app.experiments.readme [--check] [FILE ...]``."""
     ap = argparse.ArgumentParser(
         prog="python -m app.experiments.readme", description=__doc__.splitlines()[0]
     )
-    ap.add_argument("--check", action="store_true", help="exit 1 if the README differs")
-    ap.add_argument("--readme", type=Path, default=README)
+    ap.add_argument("--check", action="store_true", help="exit 1 if a file differs")
+    ap.add_argument(
+        "files", nargs="*", type=Path, help=f"documents (default: {', '.join(DOCUMENTS)})"
+    )
     ap.add_argument("--results", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
-    try:
-        text = args.readme.read_text(encoding="utf-8")
-        new = render_readme(text, args.results)
-    except (OSError, ValueError) as exc:
-        print(f"readme: {exc}", file=sys.stderr)
-        return 2
-    if args.check:
-        if new == text:
-            return 0
-        sys.stdout.writelines(
-            difflib.unified_diff(
-                text.splitlines(True), new.splitlines(True), "README.md", "rendered"
-            )
-        )
-        return 1
-    if new != text:
-        args.readme.write_text(new, encoding="utf-8")
-        print(f"rendered {args.readme}")
-    return 0
+    status = 0
+    for path in args.files or [ROOT / d for d in DOCUMENTS]:
+        try:
+            text = path.read_text(encoding="utf-8")
+            new = render_readme(text, args.results)
+        except (OSError, ValueError) as exc:
+            print(f"readme: {path}: {exc}", file=sys.stderr)
+            return 2
+        if args.check:
+            if new != text:
+                sys.stdout.writelines(
+                    difflib.unified_diff(
+                        text.splitlines(True), new.splitlines(True), str(path), "rendered"
+                    )
+                )
+                status = 1
+        elif new != text:
+            path.write_text(new, encoding="utf-8")
+            print(f"rendered {path}")
+    return status
 
 
 if __name__ == "__main__":
