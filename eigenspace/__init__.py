@@ -17,9 +17,11 @@ from .location import Location
 from .model import EigenspaceModel, default_density, load, save
 from .normalize import Prefilter
 from .robust import (
+    ResidualCalibration,
     RobustLocation,
     RobustOptions,
     ThresholdCalibration,
+    calibrate_min_residual_from_images,
     calibrate_threshold_from_images,
     locate_robust,
 )
@@ -33,9 +35,11 @@ __all__ = [
     "Location",
     "ModelFileError",
     "Prefilter",
+    "ResidualCalibration",
     "RobustLocation",
     "RobustOptions",
     "ThresholdCalibration",
+    "calibrate_min_residual_from_images",
     "calibrate_threshold",
     "calibrate_threshold_from_images",
     "default_density",

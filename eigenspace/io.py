@@ -99,6 +99,11 @@ def write_state(state: Mapping[str, Any], path: str | Path) -> Path:
         "metadata": state["metadata"],
         "residual_rms": state.get("residual_rms") is not None,
         "block_points": state.get("block_points") is not None,
+        "robust_min_residual": (
+            None
+            if state.get("robust_min_residual") is None
+            else float(state["robust_min_residual"])
+        ),
         "checksum": _checksum(arrays),
     }
     header["header_checksum"] = _header_checksum(header)
@@ -259,6 +264,15 @@ def _validate_header(path: Path, header: dict[str, Any], arrays: dict[str, np.nd
             raise ModelFileError(f"{path} is corrupt: array {name} has dtype {a.dtype}")
 
 
+def _optional_cut(path: Path, value: Any) -> float | None:
+    """The header's ``robust_min_residual``: absent or null (not calibrated), or in [0, 1)."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value < 1.0:
+        raise ModelFileError(f"{path} is corrupt: robust_min_residual {value!r} not in [0, 1)")
+    return float(value)
+
+
 def read_state(path: str | Path) -> dict[str, Any]:
     """Read the state dictionary of a model file written by :func:`write_state`.
 
@@ -323,6 +337,7 @@ def read_state(path: str | Path) -> dict[str, Any]:
             metadata=header["metadata"],
             residual_rms=arrays.get("residual_rms") if "residual_rms" in expected else None,
             block_points=arrays.get("block_points") if "block_points" in expected else None,
+            robust_min_residual=_optional_cut(path, header.get("robust_min_residual")),
         )
     except ModelFileError:
         raise

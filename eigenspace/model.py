@@ -72,6 +72,11 @@ class EigenspaceModel:
         eigenvectors do not represent (unit-energy units): the expected
         reconstruction error, used by :mod:`eigenspace.robust` to standardise
         residuals (None for models saved before it existed).
+    robust_min_residual : float or None
+        The robust projection's residual cut (``RobustOptions.min_residual``)
+        calibrated on held-out in-range images
+        (:func:`eigenspace.calibrate_min_residual_from_images`); None: not
+        calibrated (the robust locate uses ``UNCALIBRATED_MIN_RESIDUAL``).
     metadata : dict
         Opaque JSON-serialisable data of the caller (e.g. the config that made the model).
     """
@@ -95,6 +100,7 @@ class EigenspaceModel:
         metadata: Mapping[str, Any] | None = None,
         residual_rms: np.ndarray | None = None,
         block_points: np.ndarray | None = None,
+        robust_min_residual: float | None = None,
     ) -> None:
         self.image_shape = (int(image_shape[0]), int(image_shape[1]))
         self.axes = tuple(readonly(np.asarray(a, dtype=np.float64)) for a in axes)
@@ -118,6 +124,13 @@ class EigenspaceModel:
         if self.residual_rms is not None and self.residual_rms.shape != self.mean.shape:
             raise EigenspaceError(
                 f"residual_rms must have {self.mean.size} entries, got {self.residual_rms.size}"
+            )
+        self.robust_min_residual = (
+            None if robust_min_residual is None else float(robust_min_residual)
+        )
+        if self.robust_min_residual is not None and not 0.0 <= self.robust_min_residual < 1.0:
+            raise EigenspaceError(
+                f"robust_min_residual must be in [0, 1), got {self.robust_min_residual}"
             )
         self.block_points = (
             None if block_points is None else readonly(np.asarray(block_points, dtype=np.float32))
@@ -189,6 +202,7 @@ class EigenspaceModel:
             "metadata": self.metadata,
             "residual_rms": self.residual_rms,
             "block_points": self.block_points,
+            "robust_min_residual": self.robust_min_residual,
         }
 
     def __reduce__(self) -> tuple[Any, ...]:

@@ -13,7 +13,12 @@ import pytest
 
 import eigenspace
 from eigenspace import synthetic as syn
-from eigenspace.robust import RobustOptions, calibrate_threshold_from_images, locate_robust
+from eigenspace.robust import (
+    UNCALIBRATED_MIN_RESIDUAL,
+    RobustOptions,
+    calibrate_threshold_from_images,
+    locate_robust,
+)
 
 W = 64
 
@@ -406,7 +411,7 @@ def test_residual_ratio_is_about_one_for_views_of_the_object(setup):
     occ = [model.locate_robust(occlude(im, other, 0.2, rng)[0]) for im in test]
     for r in clean + occ:
         assert 0.5 < r.residual < 1.6, r.residual
-        assert r.residual >= RobustOptions().min_residual and r.trusted
+        assert r.residual >= UNCALIBRATED_MIN_RESIDUAL and r.trusted  # an uncalibrated model
     pix = [model.locate_robust(im, options=RobustOptions(method="pixels")) for im in test]
     assert min(r.sigma_ratio for r in pix) > 0.5
 

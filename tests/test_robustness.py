@@ -242,34 +242,3 @@ def test_exposure_check_learns_and_positions_with_auto_exposure():
     r = exposure.measure("pcb", True, 8, 2)
     assert r["acted"] >= 6 and r["translation_mm"]["mean"] < 0.3
     assert r["learning_clipped_fraction"] == 0.0 and 150 < r["learning_p99_grey"] < 200
-
-
-def test_robust_residual_cut_is_placed_on_held_out_views_only():
-    """The residual cut comes from held-out in-range views (smallest / margin); a view
-    without the object's detail falls below it, other in-range views do not."""
-    import eigenspace
-    from app.robustness.bench import RobustModel, calibrate_min_residual
-    from eigenspace import synthetic as syn
-
-    spec = syn.texture_spectrum(128, seed=0, blur_px=1.5)
-    ax = np.linspace(-4.0, 4.0, 9)
-    learn = syn.to_sensor(syn.shifted_windows(spec, syn.grid(ax, ax), 48), noise_sigma=2.0, seed=1)
-    model = eigenspace.fit(learn, [ax, ax], dims=8, density=33)
-    rng = np.random.default_rng(2)
-    held = syn.to_sensor(
-        syn.shifted_windows(spec, rng.uniform(-3.5, 3.5, (12, 2)), 48), noise_sigma=2.0, seed=3
-    )
-    cal = calibrate_min_residual(model, held, margin=1.5)
-    lo = cal["held_out_residual"]["min"]
-    assert cal["min_residual"] == pytest.approx(lo / 1.5)
-    robust = RobustModel(model, eigenspace.RobustOptions(min_residual=cal["min_residual"]))
-    # other in-range views (a different seed) pass the residual test
-    test = syn.to_sensor(
-        syn.shifted_windows(spec, rng.uniform(-3.5, 3.5, (8, 2)), 48), noise_sigma=2.0, seed=4
-    )
-    assert all(robust.locate_robust(im).residual >= cal["min_residual"] for im in test)
-    # the model's own reconstruction of a learning pose has none of the detail K
-    # eigenimages miss (as an empty table): below the cut, not in range
-    smooth = model.reconstruct(model.grid_points[40]) * 1e3
-    r = robust.locate_robust(smooth)
-    assert r.residual < cal["min_residual"] and not r.in_range

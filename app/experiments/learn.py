@@ -348,7 +348,12 @@ def fit_images(
         if held_out is None:
             held_out = acquire_held_out(config, progress=progress, cancel=cancel)
         cal = eigenspace.calibrate_threshold_from_images(model, held_out, margin=THRESHOLD_MARGIN)
-        model = model.replace(threshold=cal.threshold)
+        # the robust projection's residual cut from the same renders, with the same margin
+        # (below the smallest in-range residual, as the threshold is above the largest d)
+        cut = eigenspace.calibrate_min_residual_from_images(
+            model, held_out, margin=THRESHOLD_MARGIN
+        )
+        model = model.replace(threshold=cal.threshold, robust_min_residual=cut.min_residual)
     fit_s = time.perf_counter() - t1
     emit(progress, "fit", 1, 1)
     path = None

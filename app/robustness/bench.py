@@ -285,24 +285,18 @@ class RobustModel:
 
 
 def calibrate_min_residual(model: Any, images: np.ndarray, margin: float) -> dict[str, Any]:
-    """The robust residual cut from held-out in-range images: their smallest residual / margin.
+    """The robust residual cut from held-out in-range images, as the bench JSON records it.
 
-    Each image is located with the residual test off (``min_residual=0``); an
-    image of the object leaves about the learning images' own residual, so the
-    smallest held-out one, divided by the same safety margin as the threshold
-    on d, bounds what an in-range view gives.  Returns ``{"min_residual",
-    "held_out_residual": {"min", "median", "max"}, "margin"}``.
+    :func:`eigenspace.calibrate_min_residual_from_images` (the smallest held-out
+    residual / ``margin``, as the engine does at learn time).  Returns
+    ``{"min_residual", "held_out_residual": {"min", "median", "max"}, "margin"}``.
     """
     import eigenspace
 
-    off = eigenspace.RobustOptions(min_residual=0.0)
-    res = np.array([model.locate_robust(im, options=off).residual for im in images], dtype=float)
-    res = res[np.isfinite(res)]
-    if res.size == 0:  # the pixel method has no block residual: keep the options' default
-        return {"min_residual": None, "held_out_residual": None, "margin": margin}
-    cut = float(min(res.min() / margin, 0.99))  # RobustOptions requires < 1
+    cal = eigenspace.calibrate_min_residual_from_images(model, images, margin=margin)
+    res = cal.residuals[np.isfinite(cal.residuals)]
     return {
-        "min_residual": cut,
+        "min_residual": cal.min_residual,
         "held_out_residual": {
             "min": float(res.min()),
             "median": float(np.median(res)),
@@ -317,11 +311,7 @@ def _robust_calibrated(model0: Any, img_cal: np.ndarray, margin: float) -> tuple
     import eigenspace
 
     rc = calibrate_min_residual(model0, img_cal, margin)
-    opts = (
-        eigenspace.RobustOptions()
-        if rc["min_residual"] is None
-        else eigenspace.RobustOptions(min_residual=rc["min_residual"])
-    )
+    opts = eigenspace.RobustOptions(min_residual=rc["min_residual"])
     cal = eigenspace.calibrate_threshold_from_images(
         model0, img_cal, margin=margin, robust=True, options=opts
     )

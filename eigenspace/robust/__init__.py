@@ -70,22 +70,32 @@ together with the rejection mask and a ``trusted`` flag (False when more than
 ``max_rejected`` of the window was rejected; then ``in_range`` is False too).
 
 :func:`calibrate_threshold_from_images` sets the out-of-range threshold on d
-from held-out in-range images instead of the grid-spacing heuristic.
+from held-out in-range images instead of the grid-spacing heuristic;
+:func:`calibrate_min_residual_from_images` the residual cut from the same
+kind of images (``EigenspaceModel.robust_min_residual``).
 """
 
 from __future__ import annotations
 
-from .calibration import ThresholdCalibration, calibrate_threshold_from_images
+from .calibration import (
+    ResidualCalibration,
+    ThresholdCalibration,
+    calibrate_min_residual_from_images,
+    calibrate_threshold_from_images,
+)
 from .common import expected_sigma
 from .locate import locate_robust
-from .options import RobustLocation, RobustOptions
+from .options import UNCALIBRATED_MIN_RESIDUAL, RobustLocation, RobustOptions
 from .pixels import PixelProjection, robust_project
 
 __all__ = [
+    "UNCALIBRATED_MIN_RESIDUAL",
     "PixelProjection",
+    "ResidualCalibration",
     "RobustLocation",
     "RobustOptions",
     "ThresholdCalibration",
+    "calibrate_min_residual_from_images",
     "calibrate_threshold_from_images",
     "expected_sigma",
     "locate_robust",

@@ -35,7 +35,7 @@ from ..manifold import SplineManifold
 from ..normalize import as_image_stack
 from . import trust
 from .common import PerModelCache, median_exact, peak_scaled, solve
-from .options import RobustLocation, RobustOptions
+from .options import RobustLocation, RobustOptions, residual_cut
 
 if TYPE_CHECKING:
     from ..model import EigenspaceModel
@@ -399,7 +399,7 @@ def locate_blocks(
         frac <= opt.max_rejected
         and med <= opt.max_block_residual
         and information >= opt.min_information
-        and residual >= opt.min_residual
+        and residual >= residual_cut(opt, model.robust_min_residual)
     )
     return RobustLocation(
         location=loc,

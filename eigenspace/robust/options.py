@@ -11,7 +11,13 @@ import numpy as np
 from ..errors import EigenspaceError
 from ..location import Location
 
-__all__ = ["RobustLocation", "RobustOptions"]
+__all__ = ["UNCALIBRATED_MIN_RESIDUAL", "RobustLocation", "RobustOptions"]
+
+#: The residual cut of a model without a held-out calibration
+#: (``EigenspaceModel.robust_min_residual`` is None): a value set by hand on the
+#: rig's scenes.  Models learned with held-out renders carry a cut calibrated on
+#: them instead (:func:`eigenspace.calibrate_min_residual_from_images`).
+UNCALIBRATED_MIN_RESIDUAL = 0.175
 
 
 @dataclass(frozen=True)
@@ -42,7 +48,7 @@ class RobustOptions:
         far outside the learned range, whose plain background fits some
         learned pose while the displaced features are rejected as
         "occluders", from an occluded in-range view.  0 disables the test.
-    min_residual : float
+    min_residual : float or None
         "blocks": smallest trusted residual ratio (``RobustLocation.residual``):
         the median over the trusted blocks of the rms per pixel of the completed
         image's reconstruction residual, divided by the learning images' own
@@ -52,6 +58,9 @@ class RobustOptions:
         the socket's faint face); a view without the object's detail (an
         empty table: 0.11-0.15 on the socket scene) is reconstructed too well.
         "pixels": the same bound on ``sigma_ratio``.  0 disables the test.
+        None (the default): the model's own cut, calibrated on held-out
+        in-range renders (``EigenspaceModel.robust_min_residual``), or
+        :data:`UNCALIBRATED_MIN_RESIDUAL` for a model without one.
     extrapolate : float
         "blocks": how far [learning steps] the Gauss-Newton refinement may
         follow the B-spline past the learned box.  If the fit ends more than
@@ -119,7 +128,7 @@ class RobustOptions:
     max_block_residual: float = 0.25
     candidates: int = 3
     min_information: float = 0.5
-    min_residual: float = 0.175
+    min_residual: float | None = None
     extrapolate: float = 1.0
     distance_group: int = 2
     border_cutoff: float = 0.7
@@ -158,8 +167,9 @@ class RobustOptions:
             ),
             (
                 "min_residual",
-                math.isfinite(self.min_residual) and 0.0 <= self.min_residual < 1.0,
-                "in [0, 1)",
+                self.min_residual is None
+                or (math.isfinite(self.min_residual) and 0.0 <= self.min_residual < 1.0),
+                "None or in [0, 1)",
             ),
             (
                 "extrapolate",
@@ -193,6 +203,13 @@ class RobustOptions:
                 raise EigenspaceError(
                     f"RobustOptions.{name} must be {allowed}, got {getattr(self, name)!r}"
                 )
+
+
+def residual_cut(options: RobustOptions, model_cut: float | None) -> float:
+    """The residual cut ``options`` apply to a model whose calibrated cut is ``model_cut``."""
+    if options.min_residual is not None:
+        return options.min_residual
+    return UNCALIBRATED_MIN_RESIDUAL if model_cut is None else model_cut
 
 
 @dataclass(frozen=True, eq=False)

@@ -20,7 +20,7 @@ from scipy import ndimage
 from ..errors import EigenspaceError
 from ..normalize import as_image_stack
 from .common import MAD_TO_SIGMA, PerModelCache, peak_scaled, pixel_scale, solve
-from .options import RobustLocation, RobustOptions
+from .options import RobustLocation, RobustOptions, residual_cut
 
 if TYPE_CHECKING:
     from ..model import EigenspaceModel
@@ -282,7 +282,7 @@ def locate_pixels(
     # (RobustOptions.min_residual; sigma_ratio is already relative to the model's residual)
     trusted = bool(
         frac <= opt.max_rejected
-        and opt.min_residual <= pr.sigma_ratio <= opt.max_sigma_ratio
+        and residual_cut(opt, model.robust_min_residual) <= pr.sigma_ratio <= opt.max_sigma_ratio
         and pr.scale > 0.0
     )
     return RobustLocation(
