@@ -261,12 +261,15 @@ def render_eigenspace(results: Path) -> str:
         rows.append(
             [f"{lg['images']} images ({lg['pca']} PCA)", "fit", f"{_num(lg['fit_s'])} s", ""]
         )
-        mem = lg.get("peak_memory_mb")
+        mem = lg.get("peak_rss_mb")
         if mem is None:
             mem = (data.get("provenance") or {}).get("peak_rss_mb")
             what = "peak resident memory of the whole bench process"
         else:
-            what = "peak memory of the fit"
+            base = lg.get("baseline_rss_mb")
+            what = "peak resident memory of the case's process" + (
+                f" (after the imports: {_num(base)} MB)" if base is not None else ""
+            )
         if mem is not None:
             rows.append(["", what, f"{_num(mem)} MB", ""])
     cap = _caption(data, what=f"BLAS threads: {data.get('blas_threads')}")
@@ -322,7 +325,10 @@ def render_peers(results: Path) -> str:
     """The peers table and its targets: ``results/peers.json`` (``eigenservo bench peers``)."""
     from app.peers.bench import targets
 
-    data = _load(results / "peers.json", "eigenservo bench peers --json results/peers.json")
+    data = _load(
+        results / "peers.json",
+        "eigenservo bench peers --prefilter gaussian --json results/peers.json",
+    )
     cfg = data.get("config", {})
     head = [
         "scene", "method", "mean mm", "p95 mm", "mean deg", "converged or correctly flagged",
@@ -511,7 +517,11 @@ def render_readme(text: str, results: Path = RESULTS) -> str:
     """``text`` with every marked table replaced by its rendering from ``results``."""
 
     def sub(m: re.Match[str]) -> str:
-        return m.group(1) + render_table(m.group(2), results) + m.group(4)
+        try:
+            body = render_table(m.group(2), results)
+        except ResultsMissing as exc:  # said in the document, not left stale
+            body = f"*Not measured yet: {exc}.*\n"
+        return m.group(1) + body + m.group(4)
 
     return _BLOCK.sub(sub, text)
 
