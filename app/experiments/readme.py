@@ -96,11 +96,17 @@ def _verdict(ok: bool | None) -> str:
 
 
 def _timing_verdict(ok: bool | None, data: dict[str, Any]) -> str:
-    """:func:`_verdict` for a wall-clock target, saying when the machine was overloaded."""
+    """:func:`_verdict` for a wall-clock target; not judged on an overloaded machine.
+
+    With more runnable jobs than cores (mean 1-minute load average above the
+    core count) wall-clock times, and ratios of times taken at different
+    moments, say more about the other jobs than about the code.
+    """
     p = data.get("provenance") or {}
     mean, cpus = p.get("loadavg_1min_mean"), p.get("cpus")
-    loaded = mean is not None and cpus is not None and mean > cpus
-    return _verdict(ok) + (f" (measured at load {mean:.0f} on {cpus} cores)" if loaded else "")
+    if mean is not None and cpus is not None and mean > cpus:
+        return f"not judged (measured at load {mean:.0f} on {cpus} cores)"
+    return _verdict(ok)
 
 
 # ------------------------------------------------------------------ paper
