@@ -36,7 +36,9 @@ def test_tiny_bench_writes_the_documented_layout(tmp_path, capsys):
     )
     assert bench.run(args) == 0
     data = json.loads(out.read_text())
-    assert set(data) == {"scenes", "scaling"}
+    assert set(data) == {"scenes", "scaling", "config", "provenance"}
+    assert data["config"]["trials"] == 4 and data["provenance"]["trials"] == 4
+    assert data["provenance"]["command"].startswith("eigenservo bench peers")
     assert set(data["scenes"]) == {"pcb", "mesh"}
     for scene, methods in data["scenes"].items():
         assert tuple(methods) == bench.METHODS, scene

@@ -76,7 +76,7 @@ def test_a_missed_target_renders_as_missed(tmp_path):
 
 def test_check_fails_on_a_hand_edited_figure(tmp_path):
     text = (ROOT / "README.md").read_text(encoding="utf-8")
-    start = text.index("<!-- table:peers -->")
+    start = text.index("<!-- table:rig -->")
     end = text.index("<!-- /table -->", start)
     block = text[start:end]
     edited = text[:start] + block.replace("|", "| 9.99", 1) + text[end:]
