@@ -20,25 +20,37 @@ from typing import Any
 
 __all__ = ["RunRecord", "command_line", "record"]
 
-_ENTRY_NAMES = ("eigenservo", "cli.py", "__main__.py")
+_APP = Path(__file__).resolve().parents[1]
+_ENTRY_POINTS = (_APP / "cli.py", _APP / "__main__.py")  # python -m app.cli / python -m app
 
 
-def command_line(subcommand: str, argv: list[str] | None = None) -> str:
+def command_line(subcommand: str, module: str | None = None, argv: list[str] | None = None) -> str:
     """The ``eigenservo ...`` command equivalent to this process's arguments.
 
     Parameters
     ----------
     subcommand : str
-        The subcommand that a module entry point (``python -m app.peers.bench``)
-        stands for, e.g. ``"bench peers"``.
+        The subcommand, e.g. ``"bench peers"``.
+    module : str, optional
+        The ``__file__`` of the module that also runs as ``python -m`` (its
+        arguments are then the subcommand's).
     argv : list of str, optional
         Default ``sys.argv``.
+
+    Returns
+    -------
+    str
+        ``eigenservo ...``; when the bench was called from other code (a test,
+        a script), ``eigenservo SUBCOMMAND (called in-process by ...)``.
     """
     argv = list(sys.argv if argv is None else argv)
     rest = shlex.join(argv[1:])
-    if argv and Path(argv[0]).name in _ENTRY_NAMES:
+    first = Path(argv[0]) if argv else Path()
+    if first.name == "eigenservo" or (argv and first.resolve() in _ENTRY_POINTS):
         return f"eigenservo {rest}".strip()
-    return f"eigenservo {subcommand} {rest}".strip()
+    if module is not None and argv and first.resolve() == Path(module).resolve():
+        return f"eigenservo {subcommand} {rest}".strip()
+    return f"eigenservo {subcommand} (called in-process by {shlex.join(argv)})"
 
 
 def _git_commit() -> str | None:

@@ -723,7 +723,7 @@ def run(args: argparse.Namespace) -> int:
     from app.experiments import ConfigError
     from app.experiments.provenance import RunRecord, command_line
 
-    record = RunRecord(command_line("bench peers"))
+    record = RunRecord(command_line("bench peers", __file__))
     try:
         result = run_bench(cfg)
     except ConfigError as exc:

@@ -759,7 +759,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     from app.experiments.provenance import RunRecord, command_line
 
-    record = RunRecord(command_line("bench robustness"))
+    record = RunRecord(command_line("bench robustness", __file__))
     result = run_bench(cfg, log=lambda m: print(m, file=sys.stderr, flush=True))
     result["provenance"] = record.finish(
         trials=cfg.n_in, quick=bool(args.quick), seed=cfg.seed, margin=cfg.margin

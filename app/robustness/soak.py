@@ -147,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     from app.experiments.provenance import RunRecord, command_line
 
-    record = RunRecord(command_line("bench soak"))
+    record = RunRecord(command_line("bench soak", __file__))
     rep = run_soak(
         duration_s=args.duration,
         frame_rate_hz=args.rate,
