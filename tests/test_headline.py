@@ -81,6 +81,7 @@ def test_headline_figures_within_30_percent_of_committed(tmp_path):
                 f"(committed {ref['mean']:.4f} +- {ref['std']:.4f})"
             )
     t = got["tracking"]
+    assert tracking["speed_mm_s"] == pytest.approx(50.0)  # the headline: 5 cm/s
     assert t["speed_mm_s"] == pytest.approx(tracking["speed_mm_s"])
     limit = WORSE * tracking["rms_distance_error_mm"]
     if not t["rms_distance_error_mm"] <= limit:
