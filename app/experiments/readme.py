@@ -407,17 +407,18 @@ def _condition(rows: dict[str, Any], name: str) -> dict[str, Any] | None:
 
 def _ratio_cell(rows: dict[str, Any], names: tuple[str, ...], kind: str) -> str:
     kinds = ["plain", "robust"] if kind == "plain+robust" else [kind] * len(names)
-    parts, flagged, total = [], 0, 0
+    parts = []
     for name, k in zip(names, kinds, strict=True):
         r = _condition(rows, name)
         v = None if r is None else r.get(k)
         if v is None:
             return ""
-        parts.append(f"{_num(v.get('ratio_to_nominal'))}x")
-        flagged += v["flagged"]
-        total += v["n"]
-    cell = " / ".join(parts)
-    return cell + (f" (flagged {flagged}/{total})" if flagged else "")
+        ratio = v.get("ratio_to_nominal")
+        text = "—" if ratio is None else (f"{ratio:.2f}x" if ratio < 10 else f"{_num(ratio)}x")
+        if v["flagged"]:
+            text += f" ({v['flagged']}/{v['n']} flagged)"
+        parts.append(text)
+    return " / ".join(parts)
 
 
 def render_robustness(results: Path) -> str:
@@ -453,7 +454,7 @@ def render_robustness(results: Path) -> str:
         lt = data["scenes"][s].get("locate_ms")
         cells.append("" if not lt else f"{_num(lt['robust'])} ms (plain {_num(lt['plain'])} ms)")
     if any(cells):
-        rows.append(["robust locate time per window", *cells])
+        rows.append(["robust locate time per window (wall-clock, at the caption's load)", *cells])
     cfg = data.get("config", {})
     what = (
         f"detection on {cfg.get('n_in')} in-range, {cfg.get('n_out')} out-of-range (1.2-3x), "
