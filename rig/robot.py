@@ -8,13 +8,14 @@ positive], wrist_roll [rad]).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .data import asset_path
+from .urdf import DARK, GREY, WHITE, Box, Cylinder, UrdfWriter, hand_visuals
 
 __all__ = [
     "CAMERA_OFFSET",
@@ -41,6 +42,8 @@ TOOL_DROP = 0.06  # wrist flange -> gripper tip
 TOOL_Z0 = SHOULDER_Z - QUILL_DROP - TOOL_DROP  # tool z at quill = 0
 # Camera optical centre in the wrist frame (beside the gripper, looking down).
 CAMERA_OFFSET = np.array([0.05, 0.0, -TOOL_DROP + 0.03])
+# Hand light in the wrist frame (on the other side of the gripper).
+LIGHT_OFFSET = np.array([0.0, 0.045, -0.03])
 
 LOWER = np.array([np.radians(-110.0), np.radians(-150.0), 0.0, -2 * np.pi])
 UPPER = np.array([np.radians(110.0), np.radians(150.0), 0.22, 2 * np.pi])
@@ -120,23 +123,39 @@ class JointController:
     """Rate- and acceleration-limited joint position controller (trapezoidal profile).
 
     ``step(dt)`` moves ``position`` towards ``target`` with at most
-    ``MAX_VEL`` and ``MAX_ACC`` per joint; exact once arrived.
+    ``max_vel`` and ``max_acc`` per joint (the SCARA's ``MAX_VEL`` and
+    ``MAX_ACC`` unless given); exact once arrived.  All arrays have shape (n,).
     """
 
     position: NDArray[np.float64]
     target: NDArray[np.float64]
     velocity: NDArray[np.float64]
+    max_vel: NDArray[np.float64] = field(default_factory=lambda: MAX_VEL.copy())
+    max_acc: NDArray[np.float64] = field(default_factory=lambda: MAX_ACC.copy())
 
     @classmethod
-    def at(cls, joints: ArrayLike) -> JointController:
+    def at(
+        cls,
+        joints: ArrayLike,
+        *,
+        max_vel: ArrayLike | None = None,
+        max_acc: ArrayLike | None = None,
+    ) -> JointController:
+        """A controller at rest at ``joints`` (n,)."""
         j = np.array(joints, dtype=np.float64)
-        return cls(position=j.copy(), target=j.copy(), velocity=np.zeros(4))
+        vel = MAX_VEL if max_vel is None else np.asarray(max_vel, dtype=np.float64)
+        acc = MAX_ACC if max_acc is None else np.asarray(max_acc, dtype=np.float64)
+        if vel.shape != j.shape or acc.shape != j.shape:
+            raise ValueError(
+                f"joint limits of shape {vel.shape} / {acc.shape} for {j.shape[0]} joints"
+            )
+        return cls(j.copy(), j.copy(), np.zeros_like(j), vel.copy(), acc.copy())
 
     def step(self, dt: float) -> None:
         err = self.target - self.position
         # velocity that can still stop in time: v = sqrt(2 a |e|)
-        v_stop = np.sign(err) * np.minimum(MAX_VEL, np.sqrt(2.0 * MAX_ACC * np.abs(err)))
-        dv = np.clip(v_stop - self.velocity, -MAX_ACC * dt, MAX_ACC * dt)
+        v_stop = np.sign(err) * np.minimum(self.max_vel, np.sqrt(2.0 * self.max_acc * np.abs(err)))
+        dv = np.clip(v_stop - self.velocity, -self.max_acc * dt, self.max_acc * dt)
         v = self.velocity + dv
         move = v * dt
         arrive = np.abs(move) >= np.abs(err)
@@ -148,126 +167,78 @@ class JointController:
         return bool(np.all(self.position == self.target))
 
 
-def _mat(rgba: str) -> str:
-    return "rgba_" + rgba.replace(" ", "_").replace(".", "p")
-
-
-def _box(size: tuple[float, float, float], xyz: tuple[float, float, float], rgba: str) -> str:
-    return (
-        f'    <visual><origin xyz="{xyz[0]} {xyz[1]} {xyz[2]}"/>'
-        f'<geometry><box size="{size[0]} {size[1]} {size[2]}"/></geometry>'
-        f'<material name="{_mat(rgba)}"><color rgba="{rgba}"/></material></visual>\n'
-    )
-
-
-def _cyl(radius: float, length: float, xyz: tuple[float, float, float], rgba: str) -> str:
-    return (
-        f'    <visual><origin xyz="{xyz[0]} {xyz[1]} {xyz[2]}"/>'
-        f'<geometry><cylinder radius="{radius}" length="{length}"/></geometry>'
-        f'<material name="{_mat(rgba)}"><color rgba="{rgba}"/></material></visual>\n'
-    )
-
-
-def _inertial(mass: float) -> str:
-    return (
-        f'    <inertial><mass value="{mass}"/>'
-        '<inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>\n'
-    )
-
-
 def urdf_text() -> str:
     """The SCARA URDF (primitives only), generated from the constants of this module."""
-    grey, dark, white, black = (
-        "0.75 0.76 0.78 1",
-        "0.25 0.26 0.28 1",
-        "0.93 0.93 0.9 1",
-        "0.08 0.08 0.09 1",
+    u = UrdfWriter("scara")
+    u.link(
+        "base_link",
+        20.0,
+        [
+            Box((0.25, 0.25, 0.02), (0.0, 0.0, 0.01), DARK),
+            Cylinder(0.08, SHOULDER_Z - 0.06, (0.0, 0.0, (SHOULDER_Z - 0.06) / 2 + 0.02), WHITE),
+        ],
     )
-    wrist_len = 0.03
-    parts = ['<?xml version="1.0"?>\n<robot name="scara">\n']
-    parts.append(
-        '  <link name="base_link">\n'
-        + _inertial(20.0)
-        + _box((0.25, 0.25, 0.02), (0.0, 0.0, 0.01), dark)
-        + _cyl(0.08, SHOULDER_Z - 0.06, (0.0, 0.0, (SHOULDER_Z - 0.06) / 2 + 0.02), white)
-        + "  </link>\n"
+    u.link(
+        "upper_arm",
+        8.0,
+        [
+            Cylinder(0.085, 0.09, (0.0, 0.0, 0.0), WHITE),
+            Box((L1, 0.12, 0.08), (L1 / 2, 0.0, 0.0), WHITE),
+        ],
     )
-    parts.append(
-        '  <link name="upper_arm">\n'
-        + _inertial(8.0)
-        + _cyl(0.085, 0.09, (0.0, 0.0, 0.0), white)
-        + _box((L1, 0.12, 0.08), (L1 / 2, 0.0, 0.0), white)
-        + "  </link>\n"
+    u.link(
+        "forearm",
+        5.0,
+        [
+            Cylinder(0.065, 0.08, (0.0, 0.0, 0.07), GREY),
+            Box((L2, 0.10, 0.07), (L2 / 2, 0.0, 0.07), GREY),
+            Cylinder(0.055, 0.10, (L2, 0.0, 0.09), GREY),
+        ],
     )
-    parts.append(
-        '  <link name="forearm">\n'
-        + _inertial(5.0)
-        + _cyl(0.065, 0.08, (0.0, 0.0, 0.07), grey)
-        + _box((L2, 0.10, 0.07), (L2 / 2, 0.0, 0.07), grey)
-        + _cyl(0.055, 0.10, (L2, 0.0, 0.09), grey)
-        + "  </link>\n"
-    )
-    parts.append(
-        '  <link name="quill_link">\n'
-        + _inertial(1.0)
-        + _cyl(0.012, 0.40, (0.0, 0.0, -QUILL_DROP + 0.20), grey)
-        + "  </link>\n"
-    )
-    cam = CAMERA_OFFSET
-    parts.append(
-        '  <link name="wrist_link">\n'
-        + _inertial(0.5)
-        + _cyl(0.03, wrist_len, (0.0, 0.0, -wrist_len / 2), dark)
-        + _box((0.06, 0.02, 0.01), (0.03, 0.0, -0.005), dark)
-        + _box((0.02, 0.03, 0.012), (0.0, 0.03, -0.006), dark)
-        + _cyl(0.006, 0.02, (0.0, 0.045, -0.02), "1 0.95 0.7 1")
-        + _box(
-            (0.012, 0.02, TOOL_DROP - wrist_len), (0.0, 0.008, -(TOOL_DROP + wrist_len) / 2), black
-        )
-        + _box(
-            (0.012, 0.02, TOOL_DROP - wrist_len), (0.0, -0.008, -(TOOL_DROP + wrist_len) / 2), black
-        )
-        + _cyl(0.012, 0.03, (cam[0], cam[1], cam[2] + 0.015), black)
-        + "  </link>\n"
-    )
-    parts.append('  <link name="tool">\n' + _inertial(0.01) + "  </link>\n")
-    parts.append('  <link name="camera">\n' + _inertial(0.01) + "  </link>\n")
-    lim = {n: (LOWER[i], UPPER[i], MAX_VEL[i]) for i, n in enumerate(JOINT_NAMES)}
+    u.link("quill_link", 1.0, [Cylinder(0.012, 0.40, (0.0, 0.0, -QUILL_DROP + 0.20), GREY)])
+    u.link("wrist_link", 0.5, hand_visuals(TOOL_DROP, CAMERA_OFFSET, LIGHT_OFFSET))
+    u.link("tool", 0.01)
+    u.link("camera", 0.01)
 
-    def joint(
-        name: str, kind: str, parent: str, child: str, xyz: tuple[float, ...], axis: str
-    ) -> str:
-        lo, hi, v = lim[name]
-        return (
-            f'  <joint name="{name}" type="{kind}">\n'
-            f'    <parent link="{parent}"/><child link="{child}"/>\n'
-            f'    <origin xyz="{xyz[0]} {xyz[1]} {xyz[2]}" rpy="0 0 0"/>\n'
-            f'    <axis xyz="{axis}"/>\n'
-            f'    <limit lower="{lo:.6f}" upper="{hi:.6f}" effort="100" velocity="{v}"/>\n'
-            "  </joint>\n"
-        )
+    def lim(name: str) -> tuple[float, float, float]:
+        i = JOINT_NAMES.index(name)
+        return float(LOWER[i]), float(UPPER[i]), float(MAX_VEL[i])
 
-    parts.append(
-        joint("shoulder", "revolute", "base_link", "upper_arm", (0, 0, SHOULDER_Z), "0 0 1")
+    z = (0.0, 0.0, 1.0)
+    u.joint(
+        "shoulder",
+        "revolute",
+        "base_link",
+        "upper_arm",
+        (0, 0, SHOULDER_Z),
+        axis=z,
+        limit=lim("shoulder"),
     )
-    parts.append(joint("elbow", "revolute", "upper_arm", "forearm", (L1, 0, 0), "0 0 1"))
-    parts.append(joint("quill", "prismatic", "forearm", "quill_link", (L2, 0, 0), "0 0 -1"))
-    parts.append(
-        joint("wrist_roll", "revolute", "quill_link", "wrist_link", (0, 0, -QUILL_DROP), "0 0 1")
+    u.joint("elbow", "revolute", "upper_arm", "forearm", (L1, 0, 0), axis=z, limit=lim("elbow"))
+    u.joint(
+        "quill",
+        "prismatic",
+        "forearm",
+        "quill_link",
+        (L2, 0, 0),
+        axis=(0, 0, -1),
+        limit=lim("quill"),
     )
-    parts.append(
-        '  <joint name="tool_joint" type="fixed">\n'
-        '    <parent link="wrist_link"/><child link="tool"/>\n'
-        f'    <origin xyz="0 0 {-TOOL_DROP}" rpy="0 0 0"/>\n  </joint>\n'
+    u.joint(
+        "wrist_roll",
+        "revolute",
+        "quill_link",
+        "wrist_link",
+        (0, 0, -QUILL_DROP),
+        axis=z,
+        limit=lim("wrist_roll"),
     )
+    u.joint("tool_joint", "fixed", "wrist_link", "tool", (0, 0, -TOOL_DROP))
     # camera optical frame (x right, y down, z forward = world -z at rest)
-    parts.append(
-        '  <joint name="camera_joint" type="fixed">\n'
-        '    <parent link="wrist_link"/><child link="camera"/>\n'
-        f'    <origin xyz="{cam[0]} {cam[1]} {cam[2]}" rpy="{np.pi:.9f} 0 0"/>\n  </joint>\n'
+    u.joint(
+        "camera_joint", "fixed", "wrist_link", "camera", tuple(CAMERA_OFFSET), rpy=(np.pi, 0, 0)
     )
-    parts.append("</robot>\n")
-    return "".join(parts)
+    return u.text()
 
 
 def urdf_path() -> Path:
