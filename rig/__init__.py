@@ -1,9 +1,11 @@
 """The simulated hand-eye rig (pybullet, TinyRenderer in DIRECT mode).
 
-An Adept-like SCARA arm with a camera and a light on the hand, the paper's
-objects (``pcb``, ``hole-slot``, ``socket`` on a motorised turntable) and user
-meshes. Metres and radians throughout; ``q = (x, y, z, theta)`` is the tool's
-displacement from the desired pose. Never imports eigenspace or viser.
+An Adept-like SCARA arm or a Puma-like six-axis arm (``RigConfig.robot``)
+with a camera and a light on the hand, the paper's objects (``pcb``,
+``hole-slot``, ``socket`` on a motorised turntable) and user meshes. Metres and
+radians throughout; ``q`` is the camera's displacement from the desired pose
+over named DOFs (``rig.displacement``: x, y, z, theta on both robots, rx, ry,
+rz on the arm). Never imports eigenspace or viser.
 """
 
 from . import frames
@@ -11,19 +13,26 @@ from .acquire import acquire
 from .camera import CameraState, Intrinsics
 from .config import (
     AUTO_EXPOSURE_LIMITS,
+    DOF_NAMES,
+    ROBOTS,
     SCENES,
     Cancelled,
     RigConfig,
+    RobotName,
     SceneDefaults,
     scene_defaults,
 )
 from .data import AssetMissing, asset_path
-from .robot import Unreachable, urdf_path
+from .robot import Unreachable
+from .robots import ROBOT_DOFS, urdf_path
 from .snapshot import save_snapshot
 from .world import Capture, World
 
 __all__ = [
     "AUTO_EXPOSURE_LIMITS",
+    "DOF_NAMES",
+    "ROBOTS",
+    "ROBOT_DOFS",
     "SCENES",
     "AssetMissing",
     "CameraState",
@@ -31,6 +40,7 @@ __all__ = [
     "Capture",
     "Intrinsics",
     "RigConfig",
+    "RobotName",
     "SceneDefaults",
     "Unreachable",
     "World",

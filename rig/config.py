@@ -8,8 +8,12 @@ from typing import Literal
 
 import numpy as np
 
+from .displacement import ALL_DOF_NAMES
+
 __all__ = [
     "AUTO_EXPOSURE_LIMITS",
+    "DOF_NAMES",
+    "ROBOTS",
     "SCENES",
     "Cancelled",
     "RigConfig",
@@ -19,7 +23,10 @@ __all__ = [
 
 SCENES: tuple[str, ...] = ("pcb", "hole-slot", "socket")
 SceneName = Literal["pcb", "hole-slot", "socket", "mesh"]
-DOF_NAMES = ("x", "y", "z", "theta")
+RobotName = Literal["scara", "arm6"]
+ROBOTS: tuple[str, ...] = ("scara", "arm6")
+# every displacement name either robot knows; the SCARA has the first four
+DOF_NAMES = ALL_DOF_NAMES
 
 DEFAULT_SUPERSAMPLE = 2  # chosen by `python -m rig.bench` (supersampling table)
 AUTO_EXPOSURE_LIMITS = (1.0 / 32.0, 32.0)  # exposure multipliers the camera can set
@@ -77,6 +84,8 @@ class RigConfig:
     ----------
     scene : the object ("pcb", "hole-slot", "socket"; "mesh" for a user mesh,
         implied by ``mesh_path``).
+    robot : the arm carrying the camera: "scara" (x, y, z, theta) or "arm6", a
+        six-axis arm (x, y, z, theta, rx, ry, rz); the same hand, camera and light.
     seed : seeds the object's procedural texture/geometry and the sensor noise.
     window_px : side of the square camera window [px] (paper: 128 or 96).
     supersample : render factor per axis; pixels are area-averaged down.
@@ -114,6 +123,7 @@ class RigConfig:
 
     scene: SceneName = "pcb"
     seed: int = 0
+    robot: RobotName = "scara"
     window_px: int = 128
     supersample: int = DEFAULT_SUPERSAMPLE
     noise: bool = True
@@ -142,6 +152,8 @@ class RigConfig:
             object.__setattr__(self, "scene", "mesh")
         if self.scene not in (*SCENES, "mesh"):
             raise ValueError(f"unknown scene {self.scene!r}; choose one of {', '.join(SCENES)}")
+        if self.robot not in ROBOTS:
+            raise ValueError(f"unknown robot {self.robot!r}; choose one of {', '.join(ROBOTS)}")
         if self.scene == "mesh" and self.mesh_path is None:
             raise ValueError("scene 'mesh' needs mesh_path")
         if self.texture_path is not None and self.mesh_path is None:

@@ -1,18 +1,20 @@
 """The simulated hand-eye rig: one pybullet DIRECT client with robot, camera, light and object.
 
-Frames: world = robot base, z up, table top z = 0. ``q = (x, y, z, theta)``
-is the tool's displacement from the desired pose at rest: x, y, z along the
-world axes [m], theta about world +z [rad]. The camera is a pinhole beside
-the gripper looking down (``rig.camera``); the light sits on the hand on the
-other side of the gripper and its direction is set from the hand pose every
-frame.
+Frames: world = robot base, z up, table top z = 0. ``q`` is the camera's
+displacement from the desired pose at rest over named DOFs
+(``rig.displacement``): x, y, z along the world axes [m], theta about world +z
+through the tool point [rad] and, on the six-axis arm, rx, ry, rz about the
+camera's own axes [rad]. The SCARA's full q is (x, y, z, theta), the arm's
+(x, y, z, theta, rx, ry, rz). The camera is a pinhole beside the gripper
+looking down (``rig.camera``); the light sits on the hand on the other side of
+the gripper and its direction is set from the hand pose every frame.
 """
 
 from __future__ import annotations
 
 import functools
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -21,8 +23,9 @@ import pybullet as p
 from numpy.typing import ArrayLike, NDArray
 
 from . import camera as cam
-from . import robot
+from . import robot, robots
 from .config import AUTO_EXPOSURE_LIMITS, DOF_NAMES, RigConfig, scene_defaults
+from .displacement import Twist, decompose, twist_for
 from .frames import matrix_from_pose, pose_from_matrix, rot_z, xyzw_to_wxyz
 from .scenes import SceneBuild, build_scene
 
@@ -33,9 +36,9 @@ T = TypeVar("T")
 # Camera optical centre relative to the tool point, in the tool-yaw frame [m].
 CAM_REL_TOOL = robot.CAMERA_OFFSET + np.array([0.0, 0.0, robot.TOOL_DROP])
 # Hand light relative to the tool point, in the tool-yaw frame [m].
-LIGHT_REL_TOOL = np.array([0.0, 0.045, robot.TOOL_DROP - 0.03])
+LIGHT_REL_TOOL = robot.LIGHT_OFFSET + np.array([0.0, 0.0, robot.TOOL_DROP])
 CONTROL_DT = 1.0 / 240.0
-_R_WRIST_CAMERA = np.diag([1.0, -1.0, -1.0])  # rpy (pi, 0, 0)
+_R_WRIST_CAMERA = robots.T_TOOL_CAMERA[:3, :3]  # rpy (pi, 0, 0)
 
 
 @dataclass(frozen=True)
@@ -45,7 +48,7 @@ class Capture:
     window : (H, W) uint8, the fixed window (the visual input).
     rgb : (Hf, Wf, 3) uint8, the full camera image for display.
     window_box : (u0, v0, width, height) of the window in ``rgb`` pixels.
-    hand_q : (4,) true tool displacement when captured.
+    hand_q : (n,) true displacement when captured (:meth:`World.hand_q`).
     time : simulated time [s].
     """
 
@@ -96,13 +99,12 @@ class World:
         self._scene: SceneBuild = build_scene(
             cid, c.scene, c.seed, c.mesh_path, c.texture_path, c.mesh_scale
         )
-        self._robot = p.loadURDF(str(robot.urdf_path()), useFixedBase=True, physicsClientId=cid)
-        self._joint_idx = []
+        self.urdf_path = robots.urdf_path(c.robot)
+        self._robot = p.loadURDF(str(self.urdf_path), useFixedBase=True, physicsClientId=cid)
         names = {
             p.getJointInfo(self._robot, j, physicsClientId=cid)[1].decode(): j
             for j in range(p.getNumJoints(self._robot, physicsClientId=cid))
         }
-        self._joint_idx = [names[n] for n in robot.JOINT_NAMES]
         self._textures = dict(self._scene.textures)
         # bodies left out of window renders (never visible in the window; saves shading passes)
         self._hide = [*self._scene.hidden_in_window, self._robot]
@@ -120,14 +122,16 @@ class World:
         cam_world = look + np.array([0.0, 0.0, cam.WORKING_DISTANCE])
         tool = cam_world - rot_z(self._yaw_des) @ CAM_REL_TOOL
         self._pose_des = np.array([*tool, self._yaw_des])
+        self._kin = robots.kinematics(c.robot, tool, self._yaw_des)
+        self._joint_idx = [names[n] for n in self._kin.joint_names]
         self._angle = 0.0  # turntable angle [rad]
         self.turntable_speed_rad_s = 0.0
         self.time = 0.0
         self._frame = 0  # window() calls, for temporal_noise
         self._last_exposure = float(c.exposure)  # of the last window()
         self._apply_object()  # place bodies attached to the object (turntable mark)
-        j0 = robot.ik(self._pose_des)
-        self._ctrl = robot.JointController.at(j0)
+        j0 = self._kin.joints_for(np.zeros(len(self.q_names)), None)
+        self._ctrl = self._controller(j0)
         self._apply_joints()
         # window geometry: centred on the principal point, rendered supersampled
         w = c.window_px
@@ -166,45 +170,108 @@ class World:
         if self._cid < 0:
             raise RuntimeError("this World is closed")
 
+    def _controller(self, joints: NDArray[np.float64]) -> robot.JointController:
+        return robot.JointController.at(
+            joints, max_vel=self._kin.max_vel, max_acc=self._kin.max_acc
+        )
+
     # ------------------------------------------------------------ q conventions
+    @property
+    def robot(self) -> str:
+        """The robot carrying the camera (``RigConfig.robot``)."""
+        return self._kin.name
+
+    @property
+    def q_names(self) -> tuple[str, ...]:
+        """The robot's displacement names, the entries of its full q:
+        ("x", "y", "z", "theta") on the SCARA, all of ``rig.DOF_NAMES`` on the arm."""
+        return self._kin.dofs
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """The robot's joints, in the URDF's names and the controller's order."""
+        return self._kin.joint_names
+
     @property
     def dofs(self) -> tuple[str, ...]:
         """The scene's learning dofs, e.g. ("x", "y") or ("x", "y", "theta")."""
         return self.defaults.dofs
 
-    def full_q(self, q: ArrayLike) -> NDArray[np.float64]:
-        """(4,) q from a (4,) q or an (m,) q over :attr:`dofs` (others zero)."""
-        a = np.asarray(q, dtype=np.float64).reshape(-1)
-        if a.shape == (4,):
-            out = a.copy()
-        elif a.shape == (len(self.dofs),):
-            out = np.zeros(4)
-            for name, val in zip(self.dofs, a, strict=True):
-                out[DOF_NAMES.index(name)] = val
+    def full_q(
+        self, q: ArrayLike | Mapping[str, float], dofs: Sequence[str] | None = None
+    ) -> NDArray[np.float64]:
+        """The robot's full q (over :attr:`q_names`) of a displacement given by name.
+
+        ``q`` is a mapping DOF name -> value [m or rad], or an array over
+        ``dofs``; without ``dofs`` an array may be over :attr:`q_names`, over
+        all of ``rig.DOF_NAMES`` or over the scene's :attr:`dofs`.  Names not
+        given are zero.
+
+        Raises
+        ------
+        ValueError
+            For a name the robot does not have (a nonzero rx on the SCARA), a
+            wrong length or a value that is not finite.
+        """
+        names = self.q_names
+        if isinstance(q, Mapping):
+            pairs = [(str(k), float(v)) for k, v in q.items()]
         else:
-            raise ValueError(
-                f"q must have 4 entries (x, y, z, theta) or {len(self.dofs)} {self.dofs}, got shape {a.shape}"
-            )
+            a = np.asarray(q, dtype=np.float64).reshape(-1)
+            if dofs is not None:
+                given = tuple(dofs)
+            elif a.shape == (len(names),):
+                given = names
+            elif a.shape == (len(DOF_NAMES),):
+                given = DOF_NAMES
+            elif a.shape == (len(self.dofs),):
+                given = self.dofs
+            else:
+                raise ValueError(
+                    f"q must have {len(names)} entries {names}, {len(DOF_NAMES)} "
+                    f"{DOF_NAMES} or {len(self.dofs)} {self.dofs}, got shape {a.shape}"
+                )
+            if a.shape != (len(given),):
+                raise ValueError(f"q has shape {a.shape} but dofs {given} name {len(given)}")
+            pairs = list(zip(given, a.tolist(), strict=True))
+        out = np.zeros(len(names))
+        for name, val in pairs:
+            if name in names:
+                out[names.index(name)] = val
+            elif name in DOF_NAMES:
+                if val != 0.0:
+                    raise ValueError(
+                        f"the {self.robot} has no DOF {name!r} (its DOFs: {', '.join(names)})"
+                    )
+            else:
+                raise ValueError(f"unknown DOF {name!r}; the {self.robot} has {', '.join(names)}")
         if not np.all(np.isfinite(out)):
             raise ValueError(f"q must be finite, got {out}")
         return out
 
-    def _pose_of_q(self, q4: NDArray[np.float64]) -> NDArray[np.float64]:
-        return self._pose_des + q4
-
-    def _q_with_error(self, q4: NDArray[np.float64]) -> NDArray[np.float64]:
+    def _q_with_error(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
         r = self.config.repeatability_m
         if r <= 0:
-            return q4
-        rng = np.random.default_rng([self.config.seed, 77, *_seed_ints(q4)])
-        e = rng.uniform(-r, r, 4)
-        e[3] *= 1.0 / 0.4  # angular error ~ r over the 0.4 m arm
-        return q4 + e
+            return q
+        rng = np.random.default_rng([self.config.seed, 77, *_seed_ints(q)])
+        e = rng.uniform(-r, r, len(q))
+        e[3:] *= 1.0 / 0.4  # angular error ~ r over the 0.4 m arm
+        if len(q) > 4:
+            e[3] = 0.0  # the arm's orientation error is carried by rx, ry, rz
+        return q + e
+
+    def _joints_for(
+        self, q: NDArray[np.float64], near: NDArray[np.float64] | None
+    ) -> NDArray[np.float64]:
+        return self._kin.joints_for(q, near)
 
     # ------------------------------------------------------------ motion
     @_locked
-    def move_to(self, q: ArrayLike, *, teleport: bool = True, timeout_s: float = 10.0) -> None:
-        """Move the tool to displacement ``q`` (see :meth:`full_q`).
+    def move_to(
+        self, q: ArrayLike | Mapping[str, float], *, teleport: bool = True, timeout_s: float = 10.0
+    ) -> None:
+        """Move the camera to displacement ``q`` (see :meth:`full_q`: an array or a mapping
+        DOF name -> value).
 
         ``teleport=True`` resets the joints exactly (learning acquisition);
         otherwise the joint controller drives there at finite speed, advancing
@@ -216,12 +283,12 @@ class World:
             When q lies outside the workspace or joint limits.
         """
         self._check_thread()
-        q4 = self._q_with_error(self.full_q(q))
+        qf = self._q_with_error(self.full_q(q))
         # a teleport is history-free (wrist roll wrapped); a driven move avoids wrist flips
-        near = None if teleport else float(self._ctrl.position[3])
-        joints = robot.ik(self._pose_of_q(q4), near_roll=near)
+        near = None if teleport else self._ctrl.position
+        joints = self._joints_for(qf, near)
         if teleport:
-            self._ctrl = robot.JointController.at(joints)
+            self._ctrl = self._controller(joints)
             self._apply_joints()
             return
         self._ctrl.target = joints
@@ -230,11 +297,11 @@ class World:
             self.step(CONTROL_DT)
 
     @_locked
-    def set_target(self, q: ArrayLike) -> None:
+    def set_target(self, q: ArrayLike | Mapping[str, float]) -> None:
         """Set the joint controller's reference to displacement ``q``; :meth:`step` drives there."""
         self._check_thread()
-        q4 = self._q_with_error(self.full_q(q))
-        self._ctrl.target = robot.ik(self._pose_of_q(q4), near_roll=float(self._ctrl.target[3]))
+        qf = self._q_with_error(self.full_q(q))
+        self._ctrl.target = self._joints_for(qf, self._ctrl.target)
 
     @_locked
     def step(self, dt: float) -> None:
@@ -313,26 +380,46 @@ class World:
     # ------------------------------------------------------------ state
     def joint_positions(self) -> dict[str, float]:
         """Joint name -> position [rad or m], in the URDF's joint names."""
-        return {n: float(v) for n, v in zip(robot.JOINT_NAMES, self._ctrl.position, strict=True)}
+        return {
+            n: float(v) for n, v in zip(self._kin.joint_names, self._ctrl.position, strict=True)
+        }
 
     def tool_pose(self) -> NDArray[np.float64]:
-        """(4,) true tool pose (x, y, z [m], yaw [rad]) in the world, from the joints."""
-        return robot.fk(self._ctrl.position)
+        """(4,) true tool pose (x, y, z [m], yaw [rad] of the tool's x axis about world +z)."""
+        return self._kin.tool_pose(self._ctrl.position)
 
-    def hand_q(self) -> NDArray[np.float64]:
-        """(4,) true tool displacement from the desired pose at rest (world axes)."""
-        d = self.tool_pose() - self._pose_des
-        d[3] = (d[3] + np.pi) % (2 * np.pi) - np.pi
-        return d
+    def T_world_tool(self) -> NDArray[np.float64]:
+        """(4, 4) true tool frame in the world (z up at the desired pose), from the joints."""
+        return self._kin.T_world_tool(self._ctrl.position)
+
+    def _twist(self, dofs: Sequence[str] | None) -> Twist:
+        return twist_for(tuple(self.dofs if dofs is None else dofs))
+
+    def hand_q(self, dofs: Sequence[str] | None = None) -> NDArray[np.float64]:
+        """True displacement from the desired pose at rest, over :attr:`q_names`.
+
+        On the arm, theta and rz both turn the camera about the vertical: the
+        rotation is read into theta when ``dofs`` (default: the scene's) has
+        theta and not rz, otherwise into rx, ry, rz with theta = 0.
+        """
+        return self._kin.hand_q(self._ctrl.position, self._twist(dofs))
 
     def target_q(self) -> NDArray[np.float64]:
-        """(4,) where the desired pose is now, as a displacement from its rest (the turntable moves it)."""
+        """Where the desired pose is now, as a displacement from its rest (the turntable
+        moves it), over :attr:`q_names`."""
         T = self._T_turn()
         p_now = T[:3, :3] @ self._pose_des[:3] + T[:3, 3]
-        return np.array([*(p_now - self._pose_des[:3]), self._angle])
+        out = np.zeros(len(self.q_names))
+        out[:4] = [*(p_now - self._pose_des[:3]), self._angle]
+        return out
 
-    def relative_q(self) -> NDArray[np.float64]:
-        """(4,) tool displacement from the current desired pose, in that pose's (rotated) frame."""
+    def relative_q(self, dofs: Sequence[str] | None = None) -> NDArray[np.float64]:
+        """Displacement from the current desired pose, in that pose's (rotated) frame,
+        over :attr:`q_names` (``dofs`` as in :meth:`hand_q`)."""
+        if isinstance(self._kin, robots.Arm6Kinematics):
+            T_rel = np.linalg.inv(self._T_turn()) @ self._T_world_camera()
+            k = self._kin
+            return decompose(T_rel, k.T_world_camera0, k.pivot, twist=self._twist(dofs))
         t = self.target_q()
         h = self.hand_q()
         xyz = rot_z(-t[3]) @ (h[:3] - t[:3])
@@ -376,11 +463,11 @@ class World:
         return out
 
     def _T_world_camera(self) -> NDArray[np.float64]:
-        x, y, z, yaw = self.tool_pose()
-        R = rot_z(yaw)
+        T_wt = self.T_world_tool()
+        R = T_wt[:3, :3]
         T = np.eye(4)
         T[:3, :3] = R @ _R_WRIST_CAMERA
-        T[:3, 3] = np.array([x, y, z]) + R @ CAM_REL_TOOL
+        T[:3, 3] = T_wt[:3, 3] + R @ CAM_REL_TOOL
         return T
 
     def camera(self) -> cam.CameraState:
@@ -400,8 +487,8 @@ class World:
 
     # ------------------------------------------------------------ rendering
     def _light(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        x, y, z, yaw = self.tool_pose()
-        light = np.array([x, y, z]) + rot_z(yaw) @ LIGHT_REL_TOOL
+        T_wt = self.T_world_tool()
+        light = T_wt[:3, 3] + T_wt[:3, :3] @ LIGHT_REL_TOOL
         # direction from the object's reference point (the q = 0 look point, moved by the
         # turntable) towards the hand light: changes as the hand moves, as a point source would
         T = self._T_turn()
@@ -502,7 +589,7 @@ class World:
     def _rng(self) -> np.random.Generator | None:
         if not self.config.noise:
             return None
-        state = np.append(self.tool_pose(), self._angle)  # pose, not joints: roll branch-free
+        state = np.append(self._kin.noise_state(self._ctrl.position), self._angle)
         if self.config.temporal_noise:
             self._frame += 1
             state = np.append(state, self._frame * 1e-9)
