@@ -106,16 +106,17 @@ def _limit_message(joints: NDArray[np.float64], what: str) -> str | None:
     return f"{what} violates joint limits: {names}"
 
 
-def _wrist_candidates(a: float, b: float, c: float) -> list[NDArray[np.float64]]:
-    """The wrist triples equal to Rx(a) Ry(b) Rx(c): both pitch signs, 2 pi shifts within limits."""
-    out = []
+def _wrist_candidates(a: float, b: float, c: float) -> NDArray[np.float64]:
+    """(k, 3) wrist triples equal to Rx(a) Ry(b) Rx(c) within the limits: both pitch signs,
+    2 pi shifts of the rolls."""
+    ks = 2 * np.pi * np.arange(-2, 3)
+    rows = []
     for a0, b0, c0 in ((a, b, c), (a + np.pi, -b, c + np.pi)):
-        for ka in (-2, -1, 0, 1, 2):
-            for kc in (-2, -1, 0, 1, 2):
-                w = np.array([a0 + 2 * np.pi * ka, b0, c0 + 2 * np.pi * kc])
-                if np.all(w >= LOWER[3:] - 1e-12) and np.all(w <= UPPER[3:] + 1e-12):
-                    out.append(w)
-    return out
+        aa, cc = np.meshgrid(a0 + ks, c0 + ks, indexing="ij")
+        rows.append(np.stack([aa.ravel(), np.full(aa.size, b0), cc.ravel()], axis=1))
+    w = np.concatenate(rows)
+    ok = np.all((w >= LOWER[3:] - 1e-12) & (w <= UPPER[3:] + 1e-12), axis=1)
+    return w[ok]
 
 
 def ik(T_world_tool: ArrayLike, *, near: ArrayLike | None = None) -> NDArray[np.float64]:
@@ -177,17 +178,18 @@ def ik(T_world_tool: ArrayLike, *, near: ArrayLike | None = None) -> NDArray[np.
     a4 = float(np.arctan2(M[1, 0], -M[2, 0]))
     c6 = float(np.arctan2(M[0, 1], M[0, 2]))
     cands = _wrist_candidates(a4, b5, c6)
-    if not cands:
+    if near is None:
+        # history-free: positive pitch, then the rolls nearest zero
+        positive = cands[cands[:, 1] > 0]
+        cands = positive if len(positive) else cands
+    if not len(cands):
         joints = np.array([*arm, a4, b5, c6])
         raise Unreachable(
             _limit_message(joints, "the pose's wrist solution")
             or "no wrist solution within the joint limits"
         )
     ref = np.zeros(3) if near is None else np.asarray(near, float).reshape(6)[3:]
-    if near is None:
-        # history-free: positive pitch, then the rolls nearest zero
-        cands = [w for w in cands if w[1] > 0] or cands
-    best = min(cands, key=lambda w: float(np.sum((w - ref) ** 2)))
+    best = cands[int(np.argmin(np.sum((cands - ref) ** 2, axis=1)))]
     return np.array([*arm, *best])
 
 

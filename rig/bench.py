@@ -1,13 +1,15 @@
-"""Benchmark of the rig: acquisition, per-frame render time, supersampling choice.
+"""Benchmark of the rig: acquisition, per-frame render time, supersampling choice, arm IK.
 
 ``python -m rig.bench`` (or ``eigenservo bench rig``) prints a table
-(``--json OUT`` also writes the figures: ``frames``, ``acquire``, ``jitter``). The
+(``--json OUT`` also writes the figures: ``frames``, ``acquire``, ``jitter``, ``arm6``). The
 supersampling section measures, per factor, how well the window's
 appearance interpolates between displacements one pixel apart: images along
 a fine x sweep (noise off) are located by least squares between the two
 bracketing 1-pixel-grid images; without area integration the window is a
 step function of q (nearest-neighbour texture sampling, hard geometry edges)
-and the sub-pixel error grows.
+and the sub-pixel error grows. The arm section checks the six-axis arm's
+inverse kinematics against its forward kinematics over random displacements
+in the 6-DOF learning box (+-5 mm, +-3, +-3, +-5 deg).
 """
 
 from __future__ import annotations
@@ -21,11 +23,18 @@ from typing import cast
 
 import numpy as np
 
+from . import arm6
 from .acquire import acquire, default_workers
 from .config import DEFAULT_SUPERSAMPLE, RigConfig, SceneName, scene_defaults
+from .displacement import compose
+from .frames import rotvec_from_matrix
+from .robots import T_TOOL_CAMERA, Arm6Kinematics
 from .world import World
 
-__all__ = ["add_arguments", "grid_qs", "run"]
+__all__ = ["add_arguments", "arm_ik_accuracy", "grid_qs", "run"]
+
+# half-ranges of the 6-DOF box: x, y, z [m], theta, rx, ry, rz [rad]
+ARM_BOX = np.array([5e-3, 5e-3, 5e-3, 0.0, *np.radians([3.0, 3.0, 5.0])])
 
 
 def grid_qs(scene: str) -> np.ndarray:
@@ -37,7 +46,10 @@ def grid_qs(scene: str) -> np.ndarray:
 
 
 def time_frames(config: RigConfig, n: int = 40) -> tuple[float, float]:
-    """Median wall time and mean CPU time [s] of move_to + window() at random poses in range."""
+    """Median wall time and mean CPU time [s] of move_to + window() at random poses in range.
+
+    On the arm the poses are in the 6-DOF box :data:`ARM_BOX`.
+    """
     d = scene_defaults(config.scene)
     rng = np.random.default_rng(0)
     with World(config) as w:
@@ -45,13 +57,40 @@ def time_frames(config: RigConfig, n: int = 40) -> tuple[float, float]:
         ts = []
         c0 = time.process_time()
         for _ in range(n):
-            q = rng.uniform(-1, 1, len(d.dofs)) * np.array(d.half_range)
+            if config.robot == "arm6":
+                q = rng.uniform(-1, 1, 7) * ARM_BOX
+            else:
+                q = rng.uniform(-1, 1, len(d.dofs)) * np.array(d.half_range)
             t0 = time.perf_counter()
             w.move_to(q)
             w.window()
             ts.append(time.perf_counter() - t0)
         cpu = (time.process_time() - c0) / n
     return float(np.median(ts)), cpu
+
+
+def arm_ik_accuracy(n: int, *, scene: str = "pcb", seed: int = 0) -> tuple[float, float, float]:
+    """Worst camera-pose error of FK(IK(q)) over ``n`` random q in :data:`ARM_BOX`.
+
+    Returns (translation [m], rotation [deg], mean IK time [s]).
+    """
+    rng = np.random.default_rng(seed)
+    with World(RigConfig(scene=cast(SceneName, scene), robot="arm6", window_px=32)) as w:
+        kin = w._kin
+        assert isinstance(kin, Arm6Kinematics)
+        T_ct = np.linalg.inv(T_TOOL_CAMERA)
+        worst_t = worst_r = 0.0
+        t_ik = 0.0
+        for _ in range(n):
+            T_want = compose(rng.uniform(-1, 1, 7) * ARM_BOX, kin.T_world_camera0, kin.pivot)
+            t0 = time.perf_counter()
+            j = arm6.ik(T_want @ T_ct)
+            t_ik += time.perf_counter() - t0
+            T = arm6.fk(j) @ T_TOOL_CAMERA
+            worst_t = max(worst_t, float(np.linalg.norm(T[:3, 3] - T_want[:3, 3])))
+            dr = np.linalg.norm(rotvec_from_matrix(T_want[:3, :3].T @ T[:3, :3]))
+            worst_r = max(worst_r, float(np.degrees(dr)))
+    return worst_t, worst_r, t_ik / n
 
 
 def render_jitter(scene: str, factor: int, *, steps: int = 26, step_m: float = 0.02e-3) -> float:
@@ -88,6 +127,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="skip the full-size acquisitions")
     parser.add_argument("--factors", default="1,2,3,4", help="supersampling factors to measure")
     parser.add_argument("--json", metavar="OUT", help="also write the figures as JSON here")
+    parser.add_argument(
+        "--robots", default="scara,arm6", help="scara,arm6: also the six-axis arm's frames and IK"
+    )
+    parser.add_argument(
+        "--ik-poses", type=int, default=10000, help="random poses for the arm's IK accuracy"
+    )
 
 
 def _cpu_all() -> float:
@@ -123,6 +168,35 @@ def run(args: argparse.Namespace) -> int:
             "; tracking budget 33 ms incl. locate" if win == 96 else ""
         )
         row(f"frame: move_to + window() {win}x{win} ({scene})", f"{t * 1e3:.1f} ms", note)
+    robots = [r.strip() for r in args.robots.split(",") if r.strip()]
+    if "arm6" in robots:
+        arm_frames: list[dict[str, object]] = []
+        for scene, win in (("socket", 96), ("pcb", 128), ("hole-slot", 128)):
+            t, cpu = time_frames(
+                RigConfig(scene=cast(SceneName, scene), window_px=win, robot="arm6")
+            )
+            arm_frames.append(
+                {"scene": scene, "window_px": win, "wall_ms": t * 1e3, "cpu_ms": cpu * 1e3}
+            )
+            what = f"arm6 frame: move_to + window() {win}x{win} ({scene})"
+            row(what, f"{t * 1e3:.1f} ms", f"cpu {cpu * 1e3:.1f} ms")
+        arm: dict[str, object] = {"frames": arm_frames}
+        if args.ik_poses > 0:
+            et, er, t_ik = arm_ik_accuracy(args.ik_poses)
+            note = (
+                f"worst of {args.ik_poses} random q in the 6-DOF box; IK {t_ik * 1e6:.0f} us each"
+            )
+            row("arm6 IK: camera position error FK(IK(q))", f"{et * 1e6:.2e} um", note)
+            row(
+                "arm6 IK: camera rotation error FK(IK(q))",
+                f"{er:.2e} deg",
+                "target 1 um, 0.001 deg",
+            )
+            arm["ik"] = {
+                "poses": args.ik_poses, "max_position_error_um": et * 1e6,
+                "max_rotation_error_deg": er, "ik_us": t_ik * 1e6,
+            }  # fmt: skip
+        out["arm6"] = arm
     if not args.quick:
         for scene, target in (("pcb", 15.0), ("hole-slot", None), ("socket", 60.0)):
             qs = grid_qs(scene)
