@@ -30,7 +30,11 @@ def cache_dir() -> Path:
     return d
 
 
-def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+def atomic_write(path: Path, write: Callable[[Path], object]) -> None:
+    """Run ``write(tmp)`` on a temporary file beside ``path``, then rename it to ``path``.
+
+    Readers (other worker processes) see the old file or the whole new one, never a part.
+    """
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=path.suffix)
     os.close(fd)
     try:
@@ -51,7 +55,7 @@ def cached_png(name: str, make: Callable[[], NDArray[np.uint8]]) -> Path:
             if not cv2.imwrite(str(p), np.ascontiguousarray(img[:, :, ::-1])):
                 raise OSError(f"could not write texture {p}")
 
-        _atomic_write(path, write)
+        atomic_write(path, write)
     return path
 
 
@@ -95,7 +99,7 @@ def cached_obj(
         def write(p: Path) -> None:
             p.write_text(text)
 
-        _atomic_write(path, write)
+        atomic_write(path, write)
     return path
 
 

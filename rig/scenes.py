@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -26,7 +25,7 @@ from numpy.typing import NDArray
 if TYPE_CHECKING:
     import trimesh
 
-from .assets import cached_obj, cached_png, obj_text, planar_uv
+from .assets import atomic_write, cache_dir, cached_obj, cached_png, obj_text, planar_uv
 
 __all__ = ["SceneBuild", "build_scene"]
 
@@ -245,9 +244,8 @@ def build_pcb(cid: int, seed: int) -> SceneBuild:
     chips_path = tex.with_suffix(".json")
     if "chips" in tex_holder or not chips_path.exists():
         chips = tex_holder.get("chips") or _pcb_texture(seed)[1]
-        tmp = chips_path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(chips))
-        os.replace(tmp, chips_path)
+        text = json.dumps(chips)
+        atomic_write(chips_path, lambda p: p.write_text(text))
     else:
         chips = [tuple(c) for c in json.loads(chips_path.read_text())]
     sx, sy, sz = PCB_SIZE
@@ -679,10 +677,9 @@ def build_user_mesh(
     key = hashlib.sha1(
         f"{Path(mesh_path).resolve()}|{Path(mesh_path).stat().st_mtime_ns}|{scale}".encode()
     ).hexdigest()[:16]
-    from .assets import cache_dir
-
     obj = cache_dir() / f"user-{key}.obj"
-    obj.write_text(obj_text(m2, uv2))
+    text = obj_text(m2, uv2)
+    atomic_write(obj, lambda p: p.write_text(text))
     T = _pose_T(OBJECT_XY)
     body = _mesh_body(cid, obj, (0.8, 0.8, 0.8, 1.0), tex)
     p.resetBasePositionAndOrientation(body, T[:3, 3].tolist(), [0, 0, 0, 1], physicsClientId=cid)
