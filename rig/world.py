@@ -204,7 +204,8 @@ class World:
 
         ``q`` is a mapping DOF name -> value [m or rad], or an array over
         ``dofs``; without ``dofs`` an array may be over :attr:`q_names`, over
-        all of ``rig.DOF_NAMES`` or over the scene's :attr:`dofs`.  Names not
+        all of ``rig.DOF_NAMES``, over (x, y, z, theta) or over the scene's
+        :attr:`dofs`.  Names not
         given are zero.
 
         Raises
@@ -224,6 +225,8 @@ class World:
                 given = names
             elif a.shape == (len(DOF_NAMES),):
                 given = DOF_NAMES
+            elif a.shape == (4,):  # the SCARA's full q, on the arm too
+                given = DOF_NAMES[:4]
             elif a.shape == (len(self.dofs),):
                 given = self.dofs
             else:

@@ -29,7 +29,12 @@ __all__ = [
     "config_to_dict",
 ]
 
-DOF_NAMES = ("x", "y", "z", "theta")
+DOF_NAMES = ("x", "y", "z", "theta", "rx", "ry", "rz")
+#: DOFs that are angles (radians); the others are lengths (metres)
+ANGLE_DOFS = ("theta", "rx", "ry", "rz")
+#: what each robot can move (``rig.ROBOT_DOFS``)
+ROBOT_DOF_NAMES = {"scara": ("x", "y", "z", "theta"), "arm6": DOF_NAMES}
+Robot = Literal["scara", "arm6"]
 PositionMode = Literal["single_shot", "closed_loop"]
 Controller = Literal["pid", "alpha_beta", "kalman"]
 
@@ -43,7 +48,9 @@ def _read_dofs(value: Any, context: Mapping[str, Any]) -> tuple[str, ...]:
     parts = value.split(",") if isinstance(value, str) else list(value)
     dofs = tuple(str(p).strip() for p in parts if str(p).strip())
     if not dofs or any(d not in DOF_NAMES for d in dofs):
-        raise ConfigError(f"dofs={value!r} is invalid: use a comma-separated subset of x,y,z,theta")
+        raise ConfigError(
+            f"dofs={value!r} is invalid: use a comma-separated subset of x,y,z,theta,rx,ry,rz"
+        )
     return dofs
 
 
@@ -82,10 +89,12 @@ class LearnConfig:
     scene : str
         One of ``rig.SCENES`` ("pcb", "hole-slot", "socket").
     dofs : tuple of str
-        Learned DOFs, a subset of ("x", "y", "z", "theta") in that order.
+        Learned DOFs, a subset of ``DOF_NAMES`` ("x", "y", "z", "theta", "rx",
+        "ry", "rz") in that order; rx, ry, rz (rotations about the camera's own
+        axes) need ``robot="arm6"``.
     half_range : tuple of float
         Half-width of the learned box per DOF: metres for x/y/z, radians for
-        theta (the paper's 2 cm x 2 cm is ``(0.01, 0.01)``).
+        theta, rx, ry, rz (the paper's 2 cm x 2 cm is ``(0.01, 0.01)``).
     grid : tuple of int
         Samples per DOF, R_l (>= 3 for a quadratic B-spline), M = prod(grid).
     window_px : int
@@ -125,8 +134,13 @@ class LearnConfig:
     scene: str = option(
         "pcb", "pcb, hole-slot or socket (a --mesh makes it a user object)", metavar="SCENE"
     )
+    robot: Robot = option(
+        "scara", "the arm carrying the camera: scara (x, y, z, theta) or arm6, a six-axis arm "
+        "(also rx, ry, rz)",
+    )  # fmt: skip
     dofs: tuple[str, ...] = option(
-        ("x", "y"), "learned DOFs, a comma-separated subset of x,y,z,theta", read=_read_dofs,
+        ("x", "y"), "learned DOFs, a comma-separated subset of x,y,z,theta,rx,ry,rz",
+        read=_read_dofs,
         metavar="DOFS", default_text="the scene's", value_text="e.g. x,y,theta",
     )  # fmt: skip
     half_range: tuple[float, ...] = option(
@@ -180,15 +194,23 @@ class LearnConfig:
         _check(
             isinstance(self.scene, str) and bool(self.scene), "scene", self.scene, "a scene name"
         )
+        _check(self.robot in ROBOT_DOF_NAMES, "robot", self.robot, "scara or arm6")
         _check(len(self.dofs) >= 1, "dofs", self.dofs, "at least one of x, y, z, theta")
         for d in self.dofs:
-            _check(d in DOF_NAMES, "dofs", self.dofs, "each one of x, y, z, theta")
+            _check(d in DOF_NAMES, "dofs", self.dofs, "each one of x, y, z, theta, rx, ry, rz")
+            _check(
+                d in ROBOT_DOF_NAMES[self.robot],
+                "dofs",
+                self.dofs,
+                f"the {self.robot} has no DOF {d!r} (its DOFs: "
+                f"{', '.join(ROBOT_DOF_NAMES[self.robot])})",
+            )
         _check(len(set(self.dofs)) == len(self.dofs), "dofs", self.dofs, "no repeats")
         _check(
             list(self.dofs) == sorted(self.dofs, key=DOF_NAMES.index),
             "dofs",
             self.dofs,
-            "in the order x, y, z, theta",
+            "in the order x, y, z, theta, rx, ry, rz",
         )
         n = len(self.dofs)
         _check(
@@ -196,12 +218,12 @@ class LearnConfig:
         )
         _check(len(self.grid) == n, "grid", self.grid, f"{n} values (one per dof)")
         for d, h in zip(self.dofs, self.half_range, strict=True):
-            limit = math.radians(90) if d == "theta" else 0.1
+            limit = math.radians(90) if d in ANGLE_DOFS else 0.1
             _check(
                 math.isfinite(h) and 0 < h <= limit,
                 "half_range",
                 self.half_range,
-                f"{d} half-range must be in (0, {'90 deg' if d == 'theta' else '10 cm'}]",
+                f"{d} half-range must be in (0, {'90 deg' if d in ANGLE_DOFS else '10 cm'}]",
             )
         for g in self.grid:
             _check(3 <= g <= 129, "grid", self.grid, "3..129 samples per dof")

@@ -21,7 +21,7 @@ import numpy as np
 import eigenspace
 import rig
 
-from .config import LearnConfig, config_from_dict, config_to_dict
+from .config import ANGLE_DOFS, LearnConfig, config_from_dict, config_to_dict
 from .errors import ConfigError, ExperimentError, ModelMismatch
 from .events import Cancelled, ProgressFn, check_cancel, emit
 
@@ -42,7 +42,7 @@ __all__ = [
 ]
 
 METADATA_KEY = "eigenservo_learn_config"
-DOF_INDEX = {"x": 0, "y": 1, "z": 2, "theta": 3}
+DOF_INDEX = {name: i for i, name in enumerate(rig.DOF_NAMES)}
 
 
 #: The prefilter of every scene's default config (``eigenservo learn``, scripted
@@ -116,6 +116,7 @@ def rig_config(
     """
     kwargs: dict[str, Any] = {
         "scene": config.scene,
+        "robot": config.robot,
         "seed": config.seed if seed is None else seed,
         "window_px": config.window_px,
         "noise": config.noise if noise is None else noise,
@@ -131,7 +132,7 @@ def rig_config(
 
 def _describe_box(config: LearnConfig) -> str:
     parts = [
-        f"{d} +-{np.degrees(h):g} deg" if d == "theta" else f"{d} +-{h * 1e3:g} mm"
+        f"{d} +-{np.degrees(h):g} deg" if d in ANGLE_DOFS else f"{d} +-{h * 1e3:g} mm"
         for d, h in zip(config.dofs, config.half_range, strict=True)
     ]
     return ", ".join(parts)
@@ -150,9 +151,11 @@ def grid_points(config: LearnConfig) -> np.ndarray:
 
 
 def to_full_q(q: np.ndarray, dofs: tuple[str, ...]) -> np.ndarray:
-    """Embed (..., m) displacements over ``dofs`` into (..., 4) = (x, y, z, theta)."""
+    """Embed (..., m) displacements over ``dofs`` into (..., 4) = (x, y, z, theta), or
+    (..., 7) over all of ``rig.DOF_NAMES`` when ``dofs`` has rx, ry or rz (the arm's)."""
     q = np.asarray(q, dtype=float)
-    out = np.zeros((*q.shape[:-1], 4))
+    width = 4 if all(DOF_INDEX[d] < 4 for d in dofs) else len(rig.DOF_NAMES)
+    out = np.zeros((*q.shape[:-1], width))
     for j, d in enumerate(dofs):
         out[..., DOF_INDEX[d]] = q[..., j]
     return out

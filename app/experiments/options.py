@@ -292,6 +292,7 @@ def parse_learn(opts: Mapping[str, Any], *, source: Source = "toml") -> LearnCon
         # other DOFs than the scene's: a range and grid for them unless given
         defaults = dict(zip(base.dofs, base.half_range, strict=True))
         fallback = {"x": 0.01, "y": 0.01, "z": 0.005, "theta": math.radians(10.0)}
+        fallback.update({r: math.radians(3.0) for r in ("rx", "ry", "rz")})
         kw.setdefault("half_range", tuple(defaults.get(d, fallback[d]) for d in dofs))
         kw.setdefault("grid", (base.grid[0],) * len(dofs))
     return learn_config_for_scene(scene, **kw)

@@ -34,7 +34,7 @@ import numpy as np
 import rig
 from eigenspace.threads import blas_threads, limit_process_blas_threads
 
-from .config import LearnConfig, PositionConfig, config_to_dict
+from .config import ANGLE_DOFS, LearnConfig, PositionConfig, config_to_dict
 from .events import ProgressFn, TrialStep, check_cancel, emit
 from .learn import LoadedModel, load_model, rig_config, to_full_q
 from .stats import summary
@@ -66,7 +66,7 @@ class TrialRecord:
     translation_error_m : float
         ||(x, y, z)|| of ``q_end`` [m].
     rotation_error_rad : float
-        |theta| of ``q_end`` [rad].
+        |theta| of ``q_end`` [rad] (the norm of theta, rx, ry, rz on the arm).
     iterations : int
         Moves made (0 if the first image was out of range).
     out_of_range : bool
@@ -181,8 +181,8 @@ def run_trial(
     distances: list[float] = []
     steps: list[TrialStep] = []
     rejected: list[float] = []
-    theta_j = dofs.index("theta") if "theta" in dofs else None
-    trans_j = [j for j, d in enumerate(dofs) if d != "theta"]
+    rot_j = [j for j, d in enumerate(dofs) if d in ANGLE_DOFS]
+    trans_j = [j for j, d in enumerate(dofs) if d not in ANGLE_DOFS]
     while True:
         image = world.window()
         t0 = time.perf_counter()
@@ -204,7 +204,7 @@ def run_trial(
         converged = False
         if ok and iterations > 0:
             small_t = float(np.linalg.norm(est[trans_j])) <= config.tolerance_m
-            small_r = theta_j is None or abs(float(est[theta_j])) <= config.tolerance_rad
+            small_r = float(np.linalg.norm(est[rot_j])) <= config.tolerance_rad
             converged = small_t and small_r
         act = ok and not converged and iterations < moves_allowed
         if act:
@@ -227,7 +227,8 @@ def run_trial(
         q_start=q_start,
         q_end=q_end,
         translation_error_m=float(np.linalg.norm(q_end[:3])),
-        rotation_error_rad=float(abs(q_end[3])),
+        # |theta| on the SCARA; on the arm the norm of (theta, rx, ry, rz)
+        rotation_error_rad=float(np.linalg.norm(q_end[3:])),
         iterations=iterations,
         out_of_range=out_of_range,
         locate_s=tuple(locate_s),
@@ -256,7 +257,8 @@ class PositionResult:
 
     @property
     def has_theta(self) -> bool:
-        return "theta" in self.learn_config.dofs
+        """Whether the model learned a rotation (theta, or rx, ry, rz on the arm)."""
+        return any(d in ANGLE_DOFS for d in self.learn_config.dofs)
 
     @property
     def acted(self) -> tuple[TrialRecord, ...]:

@@ -125,7 +125,7 @@ def parse_speed_m_s(text: str | float) -> float:
 
 
 def parse_dof_values(text: str | Sequence[str | float], dofs: Sequence[str]) -> tuple[float, ...]:
-    """Parse a comma list of per-DOF quantities: lengths for x/y/z, angles for theta.
+    """Parse a comma list of per-DOF quantities: lengths for x/y/z, angles for theta/rx/ry/rz.
 
     Parameters
     ----------
@@ -133,16 +133,16 @@ def parse_dof_values(text: str | Sequence[str | float], dofs: Sequence[str]) -> 
         ``"10mm,10mm,10deg"`` or ``["10mm", "10mm", "10deg"]``; one entry per DOF,
         or a single entry broadcast to all translational DOFs (angles must be given).
     dofs : sequence of str
-        DOF names, each one of ``x``, ``y``, ``z``, ``theta``.
+        DOF names, each one of ``x``, ``y``, ``z``, ``theta``, ``rx``, ``ry``, ``rz``.
 
     Returns
     -------
     tuple of float
-        Metres for translations, radians for theta, in ``dofs`` order.
+        Metres for translations, radians for the angles, in ``dofs`` order.
     """
     parts = [p.strip() for p in text.split(",")] if isinstance(text, str) else list(text)
     parts = [p for p in parts if p != ""]
-    if len(parts) == 1 and len(dofs) > 1 and all(d != "theta" for d in dofs):
+    if len(parts) == 1 and len(dofs) > 1 and all(d in ("x", "y", "z") for d in dofs):
         parts = parts * len(dofs)
     if len(parts) != len(dofs):
         raise ValueError(
@@ -151,12 +151,12 @@ def parse_dof_values(text: str | Sequence[str | float], dofs: Sequence[str]) -> 
         )
     out = []
     for dof, p in zip(dofs, parts, strict=True):
-        if dof == "theta":
+        if dof in ("theta", "rx", "ry", "rz"):
             out.append(parse_angle_rad(p))
         elif dof in ("x", "y", "z"):
             out.append(parse_length_m(p))
         else:
-            raise ValueError(f"unknown dof {dof!r} (use x, y, z, theta)")
+            raise ValueError(f"unknown dof {dof!r} (use x, y, z, theta, rx, ry, rz)")
     return tuple(out)
 
 
