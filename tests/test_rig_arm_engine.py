@@ -125,3 +125,14 @@ def test_issue_command_arm6_six_dof_grid_acquires_and_fits(tmp_path, capsys):
     assert code == 0, capsys.readouterr().err
     loaded = L.load_model(out)
     assert loaded.config.dofs == ("x", "y", "z", "rx", "ry", "rz")
+
+
+def test_snapshot_on_the_arm_with_named_dofs(tmp_path, capsys):
+    out = tmp_path / "snap.png"
+    args = ["snapshot", "--robot", "arm6", "--scene", "pcb", "--dofs", "x,z,rx",
+            "--q", "1mm,-2mm,1deg", "--window", "48", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    assert out.is_file() and "wrote" in capsys.readouterr().out
+    bad = ["snapshot", "--dofs", "x,rx", "--q", "1mm,1deg", "--out", str(tmp_path / "b.png")]
+    err = _one_line_error(capsys, main(bad))
+    assert "scara has no DOF 'rx'" in err

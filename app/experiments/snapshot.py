@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +24,7 @@ def snapshot(
     seed: int = 0,
     noise: bool = True,
     turntable_angle_rad: float = 0.0,
+    robot: str = "scara",
 ) -> Any:
     """Render ``scene`` with the hand at displacement ``q`` and write PNGs via ``rig.save_snapshot``.
 
@@ -30,8 +32,9 @@ def snapshot(
     ----------
     scene : str
         One of ``rig.SCENES``.
-    q : array_like of shape (2,), (3,) or (4,)
-        (x, y) [m], (x, y, theta) [m, m, rad] or (x, y, z, theta).
+    q : array_like of shape (2,), (3,) or (4,), or mapping
+        (x, y) [m], (x, y, theta) [m, m, rad] or (x, y, z, theta); or DOF name
+        -> value (``rig.DOF_NAMES``: rx, ry, rz need ``robot="arm6"``).
     out : path
         The window PNG; the full image is written beside it (see ``rig.save_snapshot``).
     window_px : int, optional
@@ -40,6 +43,8 @@ def snapshot(
         Sensor noise.
     turntable_angle_rad : float
         Turntable angle (scenes with a turntable).
+    robot : {"scara", "arm6"}
+        The arm carrying the camera.
 
     Returns
     -------
@@ -47,16 +52,13 @@ def snapshot(
     """
     if scene not in rig.SCENES:
         raise ConfigError(f"unknown scene {scene!r} (choose one of {', '.join(rig.SCENES)})")
-    q = np.asarray(q, dtype=float).ravel()
-    if q.size == 2:
-        q4 = np.array([q[0], q[1], 0.0, 0.0])
-    elif q.size == 3:
-        q4 = np.array([q[0], q[1], 0.0, q[2]])
-    elif q.size == 4:
-        q4 = q
+    if isinstance(q, Mapping):
+        q4: Any = dict(q)
     else:
-        raise ConfigError(f"q needs 2 (x,y), 3 (x,y,theta) or 4 values, got {q.size}")
-    kw: dict[str, Any] = {"scene": scene, "seed": seed, "noise": noise}
+        q4 = _q4(np.asarray(q, dtype=float).ravel())
+    kw: dict[str, Any] = {"scene": scene, "seed": seed, "noise": noise, "robot": robot}
+    if robot not in rig.ROBOTS:
+        raise ConfigError(f"unknown robot {robot!r} (choose one of {', '.join(rig.ROBOTS)})")
     if window_px is not None:
         kw["window_px"] = window_px
     out = Path(out)
@@ -66,6 +68,18 @@ def snapshot(
             world.set_turntable_angle(turntable_angle_rad)
         world.move_to(q4, teleport=True)
         return rig.save_snapshot(world.capture(), out)
+
+
+def _q4(q: np.ndarray) -> np.ndarray:
+    if q.size == 2:
+        q4 = np.array([q[0], q[1], 0.0, 0.0])
+    elif q.size == 3:
+        q4 = np.array([q[0], q[1], 0.0, q[2]])
+    elif q.size == 4:
+        q4 = q
+    else:
+        raise ConfigError(f"q needs 2 (x,y), 3 (x,y,theta) or 4 values, got {q.size}")
+    return q4
 
 
 from ._callable import make_module_callable  # noqa: E402
