@@ -271,3 +271,9 @@ def write_urdf(path: Path | None = None) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(urdf_text())
     return path
+
+
+if __name__ == "__main__":
+    from .robot import URDF_PATH
+
+    print(write_urdf(URDF_PATH.parent / URDF_NAME))
