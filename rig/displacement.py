@@ -16,6 +16,7 @@ the rotation about the vertical goes (:func:`decompose`, ``twist``).
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from typing import Literal
 
 import numpy as np
@@ -23,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .frames import matrix_from_rotvec, rot_z, rotvec_from_matrix
 
-__all__ = ["ALL_DOF_NAMES", "Twist", "compose", "decompose", "twist_for"]
+__all__ = ["ALL_DOF_NAMES", "Twist", "compose", "decompose", "named_q", "twist_for"]
 
 ALL_DOF_NAMES = ("x", "y", "z", "theta", "rx", "ry", "rz")
 Twist = Literal["theta", "rz"]
@@ -92,3 +93,60 @@ def decompose(
 def twist_for(dofs: tuple[str, ...]) -> Twist:
     """Where the rotation about the vertical is read back: ``theta`` if ``dofs`` has it and not rz."""
     return "theta" if "theta" in dofs and "rz" not in dofs else "rz"
+
+
+def named_q(
+    q: ArrayLike | Mapping[str, float],
+    names: tuple[str, ...],
+    *,
+    robot: str,
+    dofs: Sequence[str] | None = None,
+    scene_dofs: tuple[str, ...] = (),
+) -> NDArray[np.float64]:
+    """A displacement given by name as a vector over a robot's DOF ``names``.
+
+    ``q`` is a mapping DOF name -> value [m or rad], or an array over
+    ``dofs``; without ``dofs`` an array may be over ``names``, over all of
+    :data:`ALL_DOF_NAMES`, over (x, y, z, theta) or over ``scene_dofs``.
+    Names not given are zero.
+
+    Raises
+    ------
+    ValueError
+        For a name the robot does not have (a nonzero rx on the SCARA), an
+        unknown name, a wrong length or a value that is not finite.
+    """
+    if isinstance(q, Mapping):
+        pairs = [(str(k), float(v)) for k, v in q.items()]
+    else:
+        a = np.asarray(q, dtype=np.float64).reshape(-1)
+        if dofs is not None:
+            given = tuple(dofs)
+        elif a.shape == (len(names),):
+            given = names
+        elif a.shape == (len(ALL_DOF_NAMES),):
+            given = ALL_DOF_NAMES
+        elif a.shape == (4,):  # the SCARA's full q, on the arm too
+            given = ALL_DOF_NAMES[:4]
+        elif a.shape == (len(scene_dofs),):
+            given = scene_dofs
+        else:
+            raise ValueError(
+                f"q must have {len(names)} entries {names}, {len(ALL_DOF_NAMES)} "
+                f"{ALL_DOF_NAMES} or {len(scene_dofs)} {scene_dofs}, got shape {a.shape}"
+            )
+        if a.shape != (len(given),):
+            raise ValueError(f"q has shape {a.shape} but dofs {given} name {len(given)}")
+        pairs = list(zip(given, a.tolist(), strict=True))
+    out = np.zeros(len(names))
+    for name, val in pairs:
+        if name in names:
+            out[names.index(name)] = val
+        elif name in ALL_DOF_NAMES:
+            if val != 0.0:
+                raise ValueError(f"the {robot} has no DOF {name!r} (its DOFs: {', '.join(names)})")
+        else:
+            raise ValueError(f"unknown DOF {name!r}; the {robot} has {', '.join(names)}")
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"q must be finite, got {out}")
+    return out

@@ -24,8 +24,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import camera as cam
 from . import robot, robots
-from .config import AUTO_EXPOSURE_LIMITS, DOF_NAMES, RigConfig, scene_defaults
-from .displacement import Twist, decompose, twist_for
+from .config import AUTO_EXPOSURE_LIMITS, RigConfig, scene_defaults
+from .displacement import Twist, decompose, named_q, twist_for
 from .frames import matrix_from_pose, pose_from_matrix, rot_z, xyzw_to_wxyz
 from .scenes import SceneBuild, build_scene
 
@@ -205,8 +205,7 @@ class World:
         ``q`` is a mapping DOF name -> value [m or rad], or an array over
         ``dofs``; without ``dofs`` an array may be over :attr:`q_names`, over
         all of ``rig.DOF_NAMES``, over (x, y, z, theta) or over the scene's
-        :attr:`dofs`.  Names not
-        given are zero.
+        :attr:`dofs`.  Names not given are zero (``rig.displacement.named_q``).
 
         Raises
         ------
@@ -214,43 +213,7 @@ class World:
             For a name the robot does not have (a nonzero rx on the SCARA), a
             wrong length or a value that is not finite.
         """
-        names = self.q_names
-        if isinstance(q, Mapping):
-            pairs = [(str(k), float(v)) for k, v in q.items()]
-        else:
-            a = np.asarray(q, dtype=np.float64).reshape(-1)
-            if dofs is not None:
-                given = tuple(dofs)
-            elif a.shape == (len(names),):
-                given = names
-            elif a.shape == (len(DOF_NAMES),):
-                given = DOF_NAMES
-            elif a.shape == (4,):  # the SCARA's full q, on the arm too
-                given = DOF_NAMES[:4]
-            elif a.shape == (len(self.dofs),):
-                given = self.dofs
-            else:
-                raise ValueError(
-                    f"q must have {len(names)} entries {names}, {len(DOF_NAMES)} "
-                    f"{DOF_NAMES} or {len(self.dofs)} {self.dofs}, got shape {a.shape}"
-                )
-            if a.shape != (len(given),):
-                raise ValueError(f"q has shape {a.shape} but dofs {given} name {len(given)}")
-            pairs = list(zip(given, a.tolist(), strict=True))
-        out = np.zeros(len(names))
-        for name, val in pairs:
-            if name in names:
-                out[names.index(name)] = val
-            elif name in DOF_NAMES:
-                if val != 0.0:
-                    raise ValueError(
-                        f"the {self.robot} has no DOF {name!r} (its DOFs: {', '.join(names)})"
-                    )
-            else:
-                raise ValueError(f"unknown DOF {name!r}; the {self.robot} has {', '.join(names)}")
-        if not np.all(np.isfinite(out)):
-            raise ValueError(f"q must be finite, got {out}")
-        return out
+        return named_q(q, self.q_names, robot=self.robot, dofs=dofs, scene_dofs=self.dofs)
 
     def _q_with_error(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
         r = self.config.repeatability_m
