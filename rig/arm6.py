@@ -274,6 +274,4 @@ def write_urdf(path: Path | None = None) -> Path:
 
 
 if __name__ == "__main__":
-    from .robot import URDF_PATH
-
-    print(write_urdf(URDF_PATH.parent / URDF_NAME))
+    print(write_urdf())
