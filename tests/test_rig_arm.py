@@ -146,6 +146,20 @@ def test_arm_joint_limits_and_reach_raise_unreachable(arm_pcb):
     assert np.allclose(arm_pcb.hand_q(), 0, atol=1e-12)
 
 
+def test_arm_turn_about_the_vertical_reads_as_theta_or_rz():
+    """theta pivots about the tool axis, rz about the optical axis: hand_q(dofs) picks the reading."""
+    with rig.World(rig.RigConfig(scene="hole-slot", robot="arm6", noise=False)) as w:
+        assert "theta" in w.dofs  # the scene's default reading is theta
+        w.move_to({"rz": 0.01})
+        as_rz = w.hand_q(("x", "y", "rz"))
+        assert np.allclose(as_rz, w.full_q({"rz": 0.01}), atol=1e-12)
+        as_theta = w.hand_q()
+        assert as_theta[3] == pytest.approx(-0.01, abs=1e-12) and as_theta[6] == 0.0
+        # the same pose as a turn about the tool axis 50 mm away: the camera swings ~0.5 mm
+        assert np.linalg.norm(as_theta[:3]) == pytest.approx(0.05 * 0.01, rel=0.01)
+        w.move_to({})
+
+
 def test_named_q_and_dofs_the_robot_lacks():
     with rig.World(rig.RigConfig(scene="pcb", noise=False)) as scara:
         assert scara.q_names == ("x", "y", "z", "theta") and scara.robot == "scara"

@@ -198,7 +198,8 @@ def run_trial(
             rejected.append(frac)
         locate_s.append(time.perf_counter() - t0)
         distances.append(float(loc.distance))
-        q_true = np.asarray(world.hand_q(), float)
+        # the learned DOFs say whether the arm's turn about the vertical reads as theta or rz
+        q_true = np.asarray(world.hand_q(dofs), float)
         est = np.asarray(loc.q, float)
         ok = in_learned_range(loc, half)
         converged = False
@@ -211,7 +212,7 @@ def run_trial(
             commanded = commanded - to_full_q(est, dofs)
             world.move_to(commanded, teleport=True)
             iterations += 1
-        q_after = np.asarray(world.hand_q(), float)
+        q_after = np.asarray(world.hand_q(dofs), float)
         steps.append(
             TrialStep(index, len(steps), q_true, est, float(loc.distance), ok, q_after, frac)
         )
@@ -221,7 +222,7 @@ def run_trial(
             break
         if iterations >= moves_allowed and config.mode == "single_shot":
             break
-    q_end = np.asarray(world.hand_q(), float)
+    q_end = np.asarray(world.hand_q(dofs), float)
     return TrialRecord(
         index=index,
         q_start=q_start,
