@@ -64,11 +64,11 @@ def test_bound_formula():
 def test_headline_figures_within_30_percent_of_committed(tmp_path):
     from app.experiments.bench import BenchOptions, bench_paper
 
-    paper = {e["name"]: e for e in _committed("paper.json")["experiments"]}
-    tracking = _committed("tracking.json")["tracking"]
     names = tuple(dict.fromkeys(n for n, _, _ in HEADLINES))
     opts = BenchOptions(trials=TRIALS, experiments=(*names, "tracking"))
     got = bench_paper(options=opts, run_dir=tmp_path / "bench")
+    paper = {e["name"]: e for e in _committed("paper.json")["experiments"]}
+    tracking = _committed("tracking.json")["tracking"]
     rows = {e["name"]: e for e in got["experiments"]}
     failures = []
     for name, mode, figure in HEADLINES:
