@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .frames import angle_difference_rad
 from .robot import CAMERA_OFFSET, LIGHT_OFFSET, TOOL_DROP, Unreachable
 from .urdf import DARK, GREY, WHITE, Box, Cylinder, UrdfWriter, hand_visuals
 
@@ -163,8 +164,7 @@ def ik(T_world_tool: ArrayLike, *, near: ArrayLike | None = None) -> NDArray[np.
     elbow = float(np.arcsin(np.clip(sin_e, -1.0, 1.0)))
     a, b = L_UPPER - L_FORE * np.sin(elbow), L_FORE * np.cos(elbow)
     # (s + i r) = (a + i b) exp(i shoulder)
-    shoulder = float(np.arctan2(r, s) - np.arctan2(b, a))
-    shoulder = float((shoulder + np.pi) % (2 * np.pi) - np.pi)
+    shoulder = float(angle_difference_rad(np.arctan2(r, s), np.arctan2(b, a)))
     arm = np.array([waist, shoulder, elbow])
     msg = _limit_message(np.concatenate([arm, np.zeros(3)]), "the pose's arm solution")
     if msg is not None:

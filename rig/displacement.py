@@ -22,7 +22,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .frames import matrix_from_rotvec, rot_z, rotvec_from_matrix
+from .frames import angle_difference_rad, matrix_from_rotvec, rot_z, rotvec_from_matrix
 
 __all__ = ["ALL_DOF_NAMES", "Twist", "compose", "decompose", "named_q", "twist_for"]
 
@@ -74,8 +74,9 @@ def decompose(
     theta = 0.0
     if twist == "theta":
         # rz grows with theta at unit rate to first order: Newton converges in a few steps
-        theta = float(np.arctan2(R[1, 0], R[0, 0]) - np.arctan2(R0[1, 0], R0[0, 0]))
-        theta = (theta + np.pi) % (2 * np.pi) - np.pi
+        theta = float(
+            angle_difference_rad(np.arctan2(R[1, 0], R[0, 0]), np.arctan2(R0[1, 0], R0[0, 0]))
+        )
         for _ in range(50):
             g = float(rot_part(theta)[2])
             theta -= g

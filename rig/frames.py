@@ -13,12 +13,14 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 __all__ = [
+    "angle_difference_rad",
     "matrix_from_pose",
     "matrix_from_rotvec",
     "pose_from_matrix",
     "quat_from_matrix",
     "rot_z",
     "rotvec_from_matrix",
+    "wrap_angle_rad",
     "wxyz_to_xyzw",
     "xyzw_to_wxyz",
     "yaw_quat_xyzw",
@@ -35,6 +37,21 @@ def wxyz_to_xyzw(q: ArrayLike) -> NDArray[np.float64]:
     """Reorder a quaternion (or (N, 4) array of them) from viser ``wxyz`` to pybullet ``xyzw``."""
     a = np.asarray(q, dtype=np.float64)
     return np.concatenate([a[..., 1:4], a[..., 0:1]], axis=-1)
+
+
+def wrap_angle_rad(angle: ArrayLike) -> NDArray[np.float64]:
+    """An angle (or array of them) [rad] wrapped into [-pi, pi)."""
+    return (np.asarray(angle, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
+
+
+def angle_difference_rad(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
+    """``a - b`` [rad] wrapped into [-pi, pi): the shortest turn from ``b`` to ``a``.
+
+    The one place an angle difference is taken: yaws read from the joints wrap
+    at +-180 deg while a turntable angle keeps counting, so a plain difference
+    can be off by a multiple of 360 deg.
+    """
+    return wrap_angle_rad(np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64))
 
 
 def rot_z(theta: float) -> NDArray[np.float64]:

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .data import asset_path
+from .frames import wrap_angle_rad
 from .urdf import DARK, GREY, WHITE, Box, Cylinder, UrdfWriter, hand_visuals
 
 __all__ = [
@@ -56,7 +57,7 @@ class Unreachable(ValueError):
 
 
 def _wrap(a: float) -> float:
-    return float((a + np.pi) % (2 * np.pi) - np.pi)
+    return float(wrap_angle_rad(a))
 
 
 def ik(pose: ArrayLike, *, near_roll: float | None = None) -> NDArray[np.float64]:

@@ -17,7 +17,7 @@ from . import arm6, robot
 from .config import ROBOTS, RobotName
 from .data import asset_path
 from .displacement import ALL_DOF_NAMES, Twist, compose, decompose
-from .frames import rot_z, rotvec_from_matrix
+from .frames import rot_z, rotvec_from_matrix, wrap_angle_rad
 
 __all__ = [
     "ROBOTS",
@@ -107,7 +107,7 @@ class ScaraKinematics:
 
     def hand_q(self, joints: NDArray[np.float64], twist: Twist) -> NDArray[np.float64]:
         d = robot.fk(joints) - self.pose_des
-        d[3] = (d[3] + np.pi) % (2 * np.pi) - np.pi
+        d[3] = float(wrap_angle_rad(d[3]))
         return d
 
     def noise_state(self, joints: NDArray[np.float64]) -> NDArray[np.float64]:

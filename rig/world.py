@@ -26,7 +26,13 @@ from . import camera as cam
 from . import robot, robots
 from .config import AUTO_EXPOSURE_LIMITS, RigConfig, scene_defaults
 from .displacement import Twist, decompose, named_q, twist_for
-from .frames import matrix_from_pose, pose_from_matrix, rot_z, xyzw_to_wxyz
+from .frames import (
+    angle_difference_rad,
+    matrix_from_pose,
+    pose_from_matrix,
+    rot_z,
+    xyzw_to_wxyz,
+)
 from .scenes import SceneBuild, build_scene
 
 __all__ = ["Capture", "World"]
@@ -389,7 +395,7 @@ class World:
         t = self.target_q()
         h = self.hand_q()
         xyz = rot_z(-t[3]) @ (h[:3] - t[:3])
-        th = (h[3] - t[3] + np.pi) % (2 * np.pi) - np.pi
+        th = float(angle_difference_rad(h[3], t[3]))
         return np.array([*xyz, th])
 
     def object_pose(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal, get_args
 
 from .errors import ConfigError
@@ -342,7 +342,9 @@ class TrackConfig:
     Attributes
     ----------
     speed_m_s : float
-        Linear speed of the object's desired pose on its circle [m/s].
+        Linear speed on its circle of the object's origin (the socket's centre,
+        0.12 m from the turntable axis) [m/s]; the hand's desired pose, nearer
+        the axis, moves slower (``track.turntable_radius_m``).
     duration_s : float
         Simulated duration [s].
     frame_rate_hz : float
@@ -371,17 +373,18 @@ class TrackConfig:
         At most half of ``duration_s`` is excluded.
     noise : bool
         Sensor noise on.
-    seed : int
-        Reserved (the rig's noise is seeded by the learning seed and the pose).
-    joint_max_speed_m_s : float or None
-        Not used by the engine (the rig's joints have their own finite speed);
-        recorded for the run's documentation when given.
+    seed : int or None
+        Sensor-noise seed of the run (``rig.RigConfig.noise_seed``); None = the
+        learning seed (the object's texture always keeps the learning seed).
     robust : bool
         Locate with the occlusion-tolerant ``model.locate_robust`` (slower);
         an untrusted result is a lost frame (the robot holds).
     """
 
-    speed_m_s: float = option(0.05, "object speed on its circle", key="speed", unit="speed")
+    speed_m_s: float = option(
+        0.05, "speed of the object's origin (the socket's centre) on its circle", key="speed",
+        unit="speed",
+    )  # fmt: skip
     duration_s: float = option(10.0, "simulated duration", key="duration", unit="duration")
     frame_rate_hz: float = option(30.0, "simulated camera frame rate", key="rate", unit="rate")
     delay_frames: int = option(1, "processing delay in frames (>= 1)", key="delay")
@@ -407,8 +410,7 @@ class TrackConfig:
         1.0, "start-up time left out of the statistics", key="settle", unit="duration"
     )
     noise: bool = option(True, "sensor noise")
-    seed: int = option(0, "sensor-noise seed")
-    joint_max_speed_m_s: float | None = field(default=None, repr=False)
+    seed: int | None = option(None, "sensor-noise seed", default_text="the learning seed")
     robust: bool = option(
         False, "occlusion-tolerant locate (model.locate_robust): rejects outlier pixels "
         "(occluders, highlights) before projecting; an untrusted frame is lost (the robot "
@@ -418,6 +420,7 @@ class TrackConfig:
     def __post_init__(self) -> None:
         _check(isinstance(self.robust, bool), "robust", self.robust, "true or false")
         _check(0 <= self.speed_m_s <= 1.0, "speed_m_s", self.speed_m_s, "0..1 m/s")
+        _check(self.seed is None or self.seed >= 0, "seed", self.seed, ">= 0")
         _check(0 < self.duration_s <= 3600, "duration_s", self.duration_s, "(0, 3600] s")
         _check(1 <= self.frame_rate_hz <= 1000, "frame_rate_hz", self.frame_rate_hz, "1..1000 Hz")
         _check(1 <= self.delay_frames <= 30, "delay_frames", self.delay_frames, "1..30 frames")

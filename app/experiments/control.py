@@ -16,7 +16,9 @@ prediction scheme"; we provide:
   recomputed per step (white-acceleration process noise).
 
 All laws are deterministic and pure numpy so they can be unit-tested on
-synthetic signals.
+synthetic signals.  Their theta errors and residuals are wrapped
+(:func:`pose_difference`): a yaw read from the joints wraps at +-180 deg
+while the turntable keeps turning.
 """
 
 from __future__ import annotations
@@ -24,10 +26,23 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+from rig.frames import angle_difference_rad
 
 from .config import TrackConfig
 
-__all__ = ["PID", "AlphaBeta", "ControlLaw", "Kalman", "make_controller"]
+__all__ = ["PID", "AlphaBeta", "ControlLaw", "Kalman", "make_controller", "pose_difference"]
+
+
+def pose_difference(a: ArrayLike, b: ArrayLike) -> np.ndarray:
+    """``a - b`` for poses (x [m], y [m], theta [rad]) of shape (3,) or (N, 3), theta wrapped.
+
+    The theta component is :func:`rig.frames.angle_difference_rad`, in [-pi, pi).
+    """
+    d = np.asarray(a, float) - np.asarray(b, float)
+    d[..., 2] = angle_difference_rad(np.asarray(a, float)[..., 2], np.asarray(b, float)[..., 2])
+    return d
 
 
 class ControlLaw:
@@ -84,7 +99,7 @@ class PID(ControlLaw):
         self._last_ref = np.asarray(q0, float).copy()
 
     def update(self, t_s: float, z: np.ndarray, hand: np.ndarray, t_now_s: float) -> np.ndarray:
-        e = np.asarray(z, float) - np.asarray(hand, float)
+        e = pose_difference(z, hand)
         self._integral = self._integral + e
         de = np.zeros(3) if self._last_e is None else e - self._last_e
         self._last_e = e
@@ -125,7 +140,7 @@ class _ConstantVelocity(ControlLaw):
             if dt <= 0:
                 raise ValueError(f"measurements must come in time order (dt = {dt} s)")
             self._x = self._x + self._v * dt  # predict
-            self._correct(dt, z - self._x)
+            self._correct(dt, pose_difference(z, self._x))
             self._t = t_s
         # predict from the capture time to when the reference acts (removes the lag)
         self._last_ref = self._x + self._v * (t_now_s - t_s + self.lead_s)

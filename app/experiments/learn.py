@@ -108,11 +108,13 @@ def rig_config(
     seed: int | None = None,
     noise: bool | None = None,
     repeatability_m: float = 0.0,
+    noise_seed: int | None = None,
 ) -> rig.RigConfig:
     """The ``rig.RigConfig`` of the world a model was (or will be) learned in.
 
     ``seed`` should stay the learning seed: the rig uses it for the object's
-    procedural texture as well as for the sensor noise.
+    procedural texture as well as for the sensor noise.  ``noise_seed`` seeds
+    the sensor noise alone (None: ``seed``'s noise).
     """
     kwargs: dict[str, Any] = {
         "scene": config.scene,
@@ -124,6 +126,7 @@ def rig_config(
         "texture_path": config.texture_path,
         "repeatability_m": repeatability_m,
         "auto_exposure": config.auto_exposure,
+        "noise_seed": noise_seed,
     }
     if config.supersample is not None:
         kwargs["supersample"] = config.supersample

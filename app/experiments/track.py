@@ -28,6 +28,7 @@ import numpy as np
 
 import rig
 from eigenspace.threads import blas_threads
+from rig.frames import angle_difference_rad
 
 from .config import LearnConfig, TrackConfig, config_to_dict
 from .errors import ModelMismatch
@@ -51,32 +52,38 @@ def desired_from_relative(hand: np.ndarray, rel: np.ndarray) -> np.ndarray:
     hand, rel : ndarray of shape (3,)
         (x [m], y [m], theta [rad]).
     """
-    th = float(hand[2] - rel[2])
+    th = float(angle_difference_rad(hand[2], rel[2]))
     c, s = math.cos(th), math.sin(th)
     x = hand[0] - (c * rel[0] - s * rel[1])
     y = hand[1] - (s * rel[0] + c * rel[1])
     return np.array([x, y, th])
 
 
-def turntable_radius_m(world: Any) -> float:
-    """Distance of the desired pose from the turntable axis [m] (to set a speed in m/s).
+SPEED_POINT = "the object's origin (the socket's centre)"
 
-    Measured from the chord the desired pose travels for a turn of 90 deg
-    (r = chord / (2 sin 45 deg)); the turntable is put back where it was.
+
+def turntable_radius_m(world: Any) -> float:
+    """Distance of the object's origin from the turntable axis [m] (to set a speed in m/s).
+
+    ``TrackConfig.speed_m_s`` is the speed of this point, the object's origin
+    (``T_world_object``; the socket's centre, 0.12 m from the axis, where 90 deg
+    of table is 19 cm of travel as in the paper).  The desired pose of the hand,
+    nearer the axis, moves slower.  Measured from the chord the origin travels
+    for a turn of 90 deg (r = chord / (2 sin 45 deg)); the turntable is put back.
     """
     a0 = float(world.turntable_angle)
     try:
         world.set_turntable_angle(a0 + math.pi / 2)
-        t1 = np.asarray(world.target_q(), float)
+        p1 = np.asarray(world.object_pose()[0], float)
         world.set_turntable_angle(a0)
-        t0 = np.asarray(world.target_q(), float)
+        p0 = np.asarray(world.object_pose()[0], float)
     finally:
         world.set_turntable_angle(a0)
-    chord = float(np.linalg.norm(t1[:2] - t0[:2]))
-    if abs(t1[3] - t0[3]) < 1e-9:
+    if np.allclose(p0, p1, atol=1e-12):
         raise ModelMismatch(
             "this scene has no turntable (tracking needs a scene with one, e.g. socket)"
         )
+    chord = float(np.linalg.norm(p1[:2] - p0[:2]))
     return chord / (2 * math.sin(math.pi / 4))
 
 
@@ -112,6 +119,7 @@ class TrackResult:
     lost_threshold: float
     speed_rad_s: float
     stop_reason: str | None = None
+    speed_radius_m: float = float("nan")  # the object's origin from the turntable axis [m]
     rejected_fraction: np.ndarray | None = None  # (F,) robust mode: window fraction rejected
 
     @property
@@ -133,6 +141,8 @@ class TrackResult:
         out: dict[str, Any] = {
             "frames": int(self.t_s.size),
             "speed_mm_s": self.config.speed_m_s * 1e3,
+            "speed_point": SPEED_POINT,
+            "speed_radius_mm": self.speed_radius_m * 1e3,
             "speed_deg_s": math.degrees(self.speed_rad_s),
             "frame_rate_hz": self.config.frame_rate_hz,
             "delay_frames": self.config.delay_frames,
@@ -143,7 +153,11 @@ class TrackResult:
             "mean_distance_error_mm": float(np.mean(e_mm[ok])),
             "rms_distance_error_mm_all": float(np.sqrt(np.mean(e_mm**2))),
             "rms_theta_error_deg": float(
-                np.degrees(np.sqrt(np.mean((self.actual[ok, 2] - self.desired[ok, 2]) ** 2)))
+                np.degrees(
+                    np.sqrt(
+                        np.mean(angle_difference_rad(self.actual[ok, 2], self.desired[ok, 2]) ** 2)
+                    )
+                )
             ),
             "lost_frames": int(self.lost.sum()),
             "lost_threshold": self.lost_threshold,
@@ -249,7 +263,7 @@ def track(
         )
     }
     # the rig seed also makes the object's texture: it must be the learning seed
-    cfg = rig_config(learn, noise=config.noise)
+    cfg = rig_config(learn, noise=config.noise, noise_seed=config.seed)
     own = world is None
     if own:
         world = rig.World(cfg)
@@ -361,6 +375,7 @@ def track(
         lost_threshold=thr,
         speed_rad_s=omega,
         stop_reason=stop_reason,
+        speed_radius_m=radius,
         rejected_fraction=np.array(cols["rejected"], float) if config.robust else None,
     )
 
