@@ -1,12 +1,13 @@
-"""Helpers shared by the subcommands: terminal progress bar, common flags, output."""
+"""Helpers shared by the subcommands: the terminal progress bar (tqdm), common flags, output."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
-import time
 from typing import Any
+
+from tqdm import tqdm
 
 from ..events import Progress
 
@@ -14,42 +15,47 @@ __all__ = ["TerminalProgress", "add_run_dir", "print_json_summary"]
 
 
 class TerminalProgress:
-    """A one-line progress bar on stderr (plain periodic lines when not a TTY)."""
+    """The engine's :class:`Progress` events as one tqdm bar per stage on stderr.
+
+    Not a TTY (a log file, CI): the bar is redrawn at most every 5 s.  Nothing is
+    drawn before the first unit of work, so an early error stays one line.
+    """
 
     def __init__(self, enabled: bool = True, stream: Any = None) -> None:
         self.enabled = enabled
         self.stream = stream if stream is not None else sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self._last = 0.0
+        self._bar: tqdm[Any] | None = None
         self._stage: str | None = None
-        self._t0 = time.perf_counter()
 
     def __call__(self, p: Progress) -> None:
         if not self.enabled or (p.done == 0 and p.total > 0):
-            return  # nothing to show yet (and no stray line before an early error)
-        now = time.perf_counter()
-        if p.stage != self._stage:
-            if self._stage is not None and self.tty:
-                self.stream.write("\n")
-            self._stage, self._t0 = p.stage, now
-        final = p.done >= p.total
-        if not final and now - self._last < (0.1 if self.tty else 5.0):
             return
-        self._last = now
-        width = 30
-        fill = round(width * p.fraction)
-        bar = "#" * fill + "-" * (width - fill)
-        eta = ""
-        if 0 < p.done < p.total:
-            eta = f" eta {(now - self._t0) / p.done * (p.total - p.done):.0f}s"
-        msg = f"{p.stage:>8} [{bar}] {p.done}/{p.total}{eta} {p.message}".rstrip()
-        if self.tty:
-            self.stream.write("\r" + msg.ljust(79) + ("\n" if final else ""))
-            if final:
-                self._stage = None
-        else:
-            self.stream.write(msg + "\n")
-        self.stream.flush()
+        final = p.done >= p.total
+        if self._bar is None or p.stage != self._stage:
+            self.close()
+            if final and p.stage == self._stage:
+                return  # a repeated final event of the stage just finished
+            self._stage = p.stage
+            self._bar = tqdm(
+                total=p.total, desc=f"{p.stage:>8}", file=self.stream, leave=True,
+                mininterval=0.1 if self.tty else 5.0, dynamic_ncols=self.tty,
+                ascii=not self.tty,
+            )  # fmt: skip
+        bar = self._bar
+        if bar.total != p.total:
+            bar.total = p.total
+        if p.message:
+            bar.set_postfix_str(p.message, refresh=False)
+        bar.update(p.done - bar.n)
+        if final:
+            self.close()
+
+    def close(self) -> None:
+        """Finish the current bar (if any)."""
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
 
 
 def add_run_dir(parser: argparse.ArgumentParser) -> None:
