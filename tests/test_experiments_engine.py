@@ -97,7 +97,7 @@ def test_out_of_range_displacement_is_flagged_and_not_acted_on(pcb_model):
     import rig
 
     cfg = PositionConfig(trials=1, workers=1)
-    with rig.World(ex.learn.rig_config(loaded.config)) as world:
+    with rig.World(ex.learning.rig_config(loaded.config)) as world:
         far = np.array([0.004, -0.003, 0.0, 0.0])  # 4x the learned half-range
         rec = ex.run_trial(world, loaded.model, loaded.config, cfg, 0, q_start=far)
     assert rec.out_of_range
@@ -110,26 +110,26 @@ def test_held_out_renders_set_the_threshold(pcb_model, tmp_path):
     import rig
 
     cfg = dataclasses.replace(PCB, threshold_images=12, prefilter="gaussian")
-    pts = ex.learn.held_out_points(cfg)
+    pts = ex.learning.held_out_points(cfg)
     assert pts.shape == (12, 2) and np.all(np.abs(pts) <= 0.9 * 0.001 + 1e-15)
-    assert np.array_equal(pts, ex.learn.held_out_points(cfg))  # seeded
-    grid = ex.learn.grid_points(cfg)
+    assert np.array_equal(pts, ex.learning.held_out_points(cfg))  # seeded
+    grid = ex.learning.grid_points(cfg)
     assert np.min(np.linalg.norm(pts[:, None] - grid[None], axis=-1)) > 1e-6  # off the grid
-    images = ex.learn.acquire_images(cfg)
-    held = ex.learn.acquire_held_out(cfg)
-    res = ex.learn.fit_images(cfg, images, held_out=held, out=tmp_path / "m.npz")
-    plain = ex.learn.fit_images(dataclasses.replace(cfg, threshold_images=0), images).model
+    images = ex.learning.acquire_images(cfg)
+    held = ex.learning.acquire_held_out(cfg)
+    res = ex.learning.fit_images(cfg, images, held_out=held, out=tmp_path / "m.npz")
+    plain = ex.learning.fit_images(dataclasses.replace(cfg, threshold_images=0), images).model
     # recomputed independently: the same fit, then d of each held-out render
     d = [plain.locate(im).distance for im in held]
     assert res.model.threshold == pytest.approx(1.5 * max(d), rel=1e-9)
     assert res.model.threshold != pytest.approx(plain.threshold)  # not the spacing heuristic
     # rendered by fit_images itself when not given, identically
-    again = ex.learn.fit_images(cfg, images).model
+    again = ex.learning.fit_images(cfg, images).model
     assert again.threshold == pytest.approx(res.model.threshold, rel=1e-12)
     loaded = ex.load_model(tmp_path / "m.npz")
     assert loaded.config.threshold_images == 12
     assert loaded.model.threshold == pytest.approx(res.model.threshold)
-    with rig.World(ex.learn.rig_config(cfg)) as world:
+    with rig.World(ex.learning.rig_config(cfg)) as world:
         far = np.array([0.004, -0.003, 0.0, 0.0])
         rec = ex.run_trial(world, loaded.model, cfg, PositionConfig(workers=1), 0, q_start=far)
     assert rec.out_of_range and rec.iterations == 0
@@ -142,12 +142,12 @@ def test_auto_exposure_model_is_not_thrown_by_a_brighter_light(pcb_model):
     import rig
 
     cfg = dataclasses.replace(PCB, auto_exposure=True)
-    model = ex.learn.fit_images(cfg, ex.learn.acquire_images(cfg)).model
+    model = ex.learning.fit_images(cfg, ex.learning.acquire_images(cfg)).model
     q = np.array([0.0004, -0.0003])
-    full = ex.learn.to_full_q(q, cfg.dofs)
+    full = ex.learning.to_full_q(q, cfg.dofs)
     est = []
     for gain in (1.0, 4.0):
-        rcfg = dataclasses.replace(ex.learn.rig_config(cfg), gain=gain)
+        rcfg = dataclasses.replace(ex.learning.rig_config(cfg), gain=gain)
         with rig.World(rcfg) as world:
             world.move_to(full)
             loc = model.locate(world.window())

@@ -81,7 +81,7 @@ def test_untrusted_robust_result_is_not_acted_on(pcb_model, monkeypatch):
     monkeypatch.setattr(rig.World, "window", window)
     cfg = PositionConfig(trials=1, workers=1, robust=True)
     q0 = np.array([0.0004, -0.0003, 0.0, 0.0])
-    with rig.World(ex.learn.rig_config(pcb_model.config)) as world:
+    with rig.World(ex.learning.rig_config(pcb_model.config)) as world:
         rec = ex.run_trial(world, pcb_model.model, pcb_model.config, cfg, 0, q_start=q0)
         loc = pcb_model.model.locate_robust(world.window())
     assert not (loc.trusted and loc.in_range)

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 import rig
-from app.experiments import track as track_mod
+from app.experiments import tracking as track_mod
 from app.experiments.config import LearnConfig, TrackConfig
 from app.experiments.control import PID, Kalman, pose_difference
-from app.experiments.learn import rig_config
-from app.experiments.track import TrackResult, desired_from_relative, turntable_radius_m
+from app.experiments.learning import rig_config
+from app.experiments.tracking import TrackResult, desired_from_relative, turntable_radius_m
 from rig.frames import angle_difference_rad, wrap_angle_rad
 
 DEG = math.pi / 180

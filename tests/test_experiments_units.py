@@ -142,7 +142,7 @@ def test_configs_are_frozen():
 
 
 def test_scene_default_prefilter_and_the_way_out():
-    from app.experiments.learn import learn_config_for_scene
+    from app.experiments.learning import learn_config_for_scene
     from app.experiments.options import parse_learn
 
     for scene in ("pcb", "hole-slot", "socket"):
@@ -167,7 +167,7 @@ def test_scene_default_prefilter_and_the_way_out():
 
 def test_scene_default_auto_exposure_reaches_the_rig():
     from app.experiments.config import LearnConfig
-    from app.experiments.learn import learn_config_for_scene, rig_config
+    from app.experiments.learning import learn_config_for_scene, rig_config
     from app.experiments.options import parse_learn
 
     assert not learn_config_for_scene("socket").auto_exposure  # opt-in (docs/robustness.md)

@@ -44,7 +44,7 @@ def test_starts_with_the_default_scene_and_only_sensible_buttons(app: App) -> No
 
 
 def test_collect_train_position_run_through_the_experiment_layer(app: App) -> None:
-    from app.experiments.learn import grid_points
+    from app.experiments.learning import grid_points
 
     assert app.on_collect()
     assert app.wait_idle(60)
@@ -186,7 +186,7 @@ def test_uploaded_mesh_becomes_the_scene(app: App, tmp_path: Path) -> None:
     cfg = app.learn_config()
     assert cfg.scene == "mesh" and cfg.dofs == ("x", "y", "theta")
     # the GUI learns with the scene defaults the CLI uses: the prefilter and the held-out threshold
-    from app.experiments.learn import learn_config_for_scene
+    from app.experiments.learning import learn_config_for_scene
 
     default = learn_config_for_scene("mesh", mesh_path=cfg.mesh_path)
     assert (cfg.prefilter, cfg.prefilter_sigma_px) == (

@@ -35,7 +35,7 @@ def test_robust_checkbox_sets_the_flag_of_position_and_trials(app: App) -> None:
 
 
 def test_robust_checkbox_sets_the_flag_of_tracking(app: App, monkeypatch) -> None:
-    import app.experiments.track as track_mod
+    import app.experiments.tracking as track_mod
     from app.experiments.events import Cancelled
 
     collect_and_train(app)

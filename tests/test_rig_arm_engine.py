@@ -7,7 +7,7 @@ import pytest
 
 import rig
 from app.cli import main
-from app.experiments import learn as L
+from app.experiments import learning as L
 from app.experiments.config import LearnConfig
 from app.experiments.errors import ConfigError
 

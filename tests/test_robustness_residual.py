@@ -70,7 +70,7 @@ def test_the_cut_survives_a_model_file(synthetic, tmp_path):
 
 def test_learning_with_held_out_renders_calibrates_the_cut(tmp_path):
     from app import experiments as ex
-    from app.experiments.learn import acquire_held_out
+    from app.experiments.learning import acquire_held_out
 
     cfg = ex.LearnConfig(
         scene="pcb", dofs=("x", "y"), half_range=(0.004, 0.004), grid=(5, 5), window_px=32,

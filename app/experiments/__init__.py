@@ -24,9 +24,10 @@ Events (``app.experiments.events``)
     both carry ``rejected_fraction`` (float, robust locate) or None;
     ``Cancelled`` (raised when ``cancel`` is set); ``check_cancel(cancel)``.
 
-Engine (importing these loads ``rig`` and ``eigenspace``).  ``learn``,
-``position``, ``track`` and ``snapshot`` are modules that are also callable
-as their main function: ``ex.learn(cfg)`` and ``ex.learn.acquire_images(cfg)``.
+Engine (importing these loads ``rig`` and ``eigenspace``).  The functions
+``learn``, ``position``, ``track`` and ``snapshot`` live in the modules
+``learning``, ``positioning``, ``tracking`` and ``snapshots`` (a module and a
+function never share a name): ``ex.learn(cfg)``, ``ex.learning.acquire_images(cfg)``.
     ``learn(config, *, out=None, keep_images=False, progress, cancel) -> LearnResult``
     (``.model``, ``.config``, ``.path``, ``.learn_s``, ``.summary()``);
     = ``acquire_images(config, *, progress, cancel) -> (M, H, W) uint8`` then
@@ -67,23 +68,23 @@ from .errors import ConfigError, ExperimentError, ModelMismatch
 from .events import Cancelled, Progress, TrackStep, TrialStep, check_cancel
 
 _LAZY = {
-    "learn": "learn",
-    "acquire_images": "learn",
-    "fit_images": "learn",
-    "learn_config_for_scene": "learn",
-    "load_model": "learn",
-    "LearnResult": "learn",
-    "LoadedModel": "learn",
-    "grid_points": "learn",
-    "grid_axes": "learn",
-    "position": "position",
-    "run_trial": "position",
-    "trial_displacement": "position",
-    "PositionResult": "position",
-    "TrialRecord": "position",
-    "track": "track",
-    "TrackResult": "track",
-    "snapshot": "snapshot",
+    "learn": "learning",
+    "acquire_images": "learning",
+    "fit_images": "learning",
+    "learn_config_for_scene": "learning",
+    "load_model": "learning",
+    "LearnResult": "learning",
+    "LoadedModel": "learning",
+    "grid_points": "learning",
+    "grid_axes": "learning",
+    "position": "positioning",
+    "run_trial": "positioning",
+    "trial_displacement": "positioning",
+    "PositionResult": "positioning",
+    "TrialRecord": "positioning",
+    "track": "tracking",
+    "TrackResult": "tracking",
+    "snapshot": "snapshots",
     "run_script": "script",
     "ScriptResult": "script",
     "bench_paper": "bench",
@@ -117,14 +118,13 @@ __all__ = [
 ]
 
 
-_CALLABLE_MODULES = ("learn", "position", "track", "snapshot")
+# the engine's modules: a module and a function never share a name (``learning.learn``)
+_MODULES = ("learning", "positioning", "tracking", "snapshots", "script", "bench", "control")
 
 
 def __getattr__(name: str) -> Any:
-    # engine names load rig/eigenspace on first use, so configs import fast.
-    # learn / position / track / snapshot are callable modules (see _callable.py):
-    # ``ex.learn(cfg)`` and ``ex.learn.acquire_images`` both work.
-    if name in _CALLABLE_MODULES:
+    # engine names load rig/eigenspace on first use, so configs import fast
+    if name in _MODULES:
         return importlib.import_module(f".{name}", __name__)
     if name in _LAZY:
         mod = importlib.import_module(f".{_LAZY[name]}", __name__)

@@ -234,10 +234,10 @@ def bench_paper(
         "provenance": {"command", "date_utc", "loadavg_*", ...}}``.
     """
     from .figures import plot_position_histogram, plot_tracking
-    from .learn import LoadedModel, acquire_images, fit_images
-    from .position import position
+    from .learning import LoadedModel, acquire_images, fit_images
+    from .positioning import position
     from .provenance import RunRecord, command_line
-    from .track import track
+    from .tracking import track
 
     opts = options or BenchOptions()
     if quick and options is None:

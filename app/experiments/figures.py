@@ -19,8 +19,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 if TYPE_CHECKING:
-    from .position import PositionResult
-    from .track import TrackResult
+    from .positioning import PositionResult
+    from .tracking import TrackResult
 
 __all__ = ["plot_position_histogram", "plot_tracking"]
 

@@ -277,7 +277,7 @@ def options_from_args(args: argparse.Namespace, cls: type) -> dict[str, Any]:
 
 def parse_learn(opts: Mapping[str, Any], *, source: Source = "toml") -> LearnConfig:
     """A :class:`LearnConfig` from user options; missing ones from the scene's defaults."""
-    from .learn import learn_config_for_scene  # needs rig for the scene defaults
+    from .learning import learn_config_for_scene  # needs rig for the scene defaults
 
     o = {k: v for k, v in opts.items() if v is not None}
     scene = "mesh" if "mesh" in o else o.get("scene", "pcb")

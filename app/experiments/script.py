@@ -128,10 +128,10 @@ def run_script(
     """
     from .bench import bench_paper, format_table
     from .figures import plot_position_histogram, plot_tracking
-    from .learn import LoadedModel, learn, load_model
-    from .position import position
-    from .snapshot import snapshot
-    from .track import track
+    from .learning import LoadedModel, learn, load_model
+    from .positioning import position
+    from .snapshots import snapshot
+    from .tracking import track
     from .units import parse_angle_rad, parse_length_m
 
     data = load_script(source)

@@ -377,7 +377,7 @@ class App:
         The scene's defaults (``learn_config_for_scene``: its prefilter and the
         held-out threshold) with the ranges, grid, window and dims of the controls.
         """
-        from app.experiments.learn import learn_config_for_scene
+        from app.experiments.learning import learn_config_for_scene
 
         with self._lock:
             scene = self.state.scene
@@ -405,7 +405,7 @@ class App:
 
     def _job_load_scene(self, cancel: threading.Event) -> None:
         import rig
-        from app.experiments.learn import rig_config
+        from app.experiments.learning import rig_config
 
         cfg = self.learn_config()
         if self.world is not None:
@@ -487,7 +487,7 @@ class App:
         )
 
     def _job_collect(self, cfg: Any, cancel: threading.Event) -> None:
-        from app.experiments import learn as L
+        from app.experiments import learning as L
 
         if self.world is None or self.world.config.scene != cfg.scene:
             self._job_load_scene(cancel)
@@ -527,7 +527,7 @@ class App:
         )
 
     def _job_train(self, cfg: Any, images: NDArray[np.uint8], cancel: threading.Event) -> None:
-        from app.experiments import learn as L
+        from app.experiments import learning as L
 
         t0 = time.perf_counter()
         result = L.fit_images(cfg, images)
@@ -594,7 +594,7 @@ class App:
             return False
 
         def job(cancel: threading.Event) -> None:
-            from app.experiments.learn import load_model
+            from app.experiments.learning import load_model
 
             loaded = load_model(path)
             cfg = loaded.config
@@ -644,7 +644,7 @@ class App:
         robust: bool = False,
     ) -> None:
         from app.experiments.config import PositionConfig
-        from app.experiments.position import run_trial
+        from app.experiments.positioning import run_trial
 
         if self.world is None or self.world.config.scene != loaded.config.scene:
             self._job_load_scene(cancel)
@@ -689,7 +689,7 @@ class App:
         self, loaded: Any, n: int, cancel: threading.Event, robust: bool = False
     ) -> None:
         from app.experiments.config import PositionConfig
-        from app.experiments.position import position
+        from app.experiments.positioning import position
 
         pcfg = PositionConfig(
             trials=n, seed=self.options.seed, workers=self.options.workers, robust=robust
@@ -744,7 +744,7 @@ class App:
     ) -> None:
         from app.experiments.config import TrackConfig
         from app.experiments.events import Cancelled
-        from app.experiments.track import track, turntable_radius_m
+        from app.experiments.tracking import track, turntable_radius_m
 
         if self.world is None or self.world.config.scene != loaded.config.scene:
             self._job_load_scene(cancel)
@@ -1362,7 +1362,7 @@ def _turntable_circle(world: Any) -> tuple[NDArray[np.float64] | None, float]:
     (worker thread only); p1 = c + R(90 deg)(p0 - c) gives the centre c.
     """
     from app.experiments.errors import ModelMismatch
-    from app.experiments.track import turntable_radius_m
+    from app.experiments.tracking import turntable_radius_m
 
     try:
         radius = turntable_radius_m(world)

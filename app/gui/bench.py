@@ -12,7 +12,7 @@ slow-down against the matching no-viewer condition.
 ==========================  =====================================================
 condition                   what runs
 ==========================  =====================================================
-engine                      ``app.experiments.track`` without the GUI (as the CLI)
+engine                      ``app.experiments.tracking`` without the GUI (as the CLI)
 gui                         the GUI's tracking job, nobody connected
 gui + ws client             plus :mod:`app.gui.wsclient` in its own process: it
                             receives every message and renders nothing (the
@@ -156,7 +156,7 @@ def _gui_run(app: Any) -> Run:
 
 
 def _engine_run(app: Any) -> Run:
-    from app.experiments.track import track
+    from app.experiments.tracking import track
 
     ticks: list[float] = []
     cpus: list[float] = []

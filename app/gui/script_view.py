@@ -142,7 +142,7 @@ class ScriptMirror:
 
     def _adopt(self, model_path: Path) -> None:
         """Load the model, its scene in the viewer's world, and draw its manifold."""
-        from app.experiments.learn import load_model
+        from app.experiments.learning import load_model
 
         app = self._app
         if self._loaded is not None and self._loaded.path == model_path:

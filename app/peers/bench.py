@@ -381,7 +381,7 @@ def bench_scene(
     """Learn ``scene`` and run every method on the same trials; see the module docstring."""
     import rig
     from app import experiments as ex
-    from app.experiments.learn import rig_config, to_full_q
+    from app.experiments.learning import rig_config, to_full_q
 
     lc = _learn_config(scene, cfg, mesh)
     dofs = tuple(lc.dofs)
@@ -475,7 +475,7 @@ def _servo(
 def scaling_table(run: SceneRun, cfg: PeersBenchConfig) -> list[dict[str, Any]]:
     """Locate time vs manifold size for exhaustive search, KD-tree and the shipped method."""
     import eigenspace
-    from app.experiments.learn import grid_axes
+    from app.experiments.learning import grid_axes
 
     lc = run.learn_config
     m = len(lc.dofs)

@@ -183,7 +183,7 @@ def _learn(
     """
     import rig
     from app import experiments as ex
-    from app.experiments.learn import grid_points, rig_config, to_full_q
+    from app.experiments.learning import grid_points, rig_config, to_full_q
 
     lcfg = ex.learn_config_for_scene(scene, workers=cfg.workers)
     overrides = dict(rig_overrides or {})
@@ -323,7 +323,7 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
     """Both parts of the benchmark for one scene; returns its JSON section."""
     import eigenspace
     import rig
-    from app.experiments.learn import rig_config, to_full_q
+    from app.experiments.learning import rig_config, to_full_q
 
     rng = np.random.default_rng([cfg.seed, sum(map(ord, scene))])
     model0, lcfg, learn_s, learn_images = _learn(scene, cfg, log)
@@ -483,7 +483,7 @@ def _appearance(
     """
     import rig
     from app import experiments as ex
-    from app.experiments.learn import rig_config, to_full_q
+    from app.experiments.learning import rig_config, to_full_q
 
     from .perturb import add_noise, occlude
 

@@ -4,7 +4,7 @@ For each scene the model is learned twice on the paper's grid, as
 ``eigenservo learn`` does (``acquire`` + ``app.experiments.fit_images``),
 once with the rig's fixed exposure and once with ``RigConfig(auto_exposure=
 True)``, and each is used for the same ``--trials`` single-shot positioning
-trials (``app.experiments.position.run_trial``, the trials of ``eigenservo
+trials (``app.experiments.positioning.run_trial``, the trials of ``eigenservo
 position``: the same seeded start displacements) in a rig with the same
 exposure mode.  Errors are over the trials acted on (those judged in range,
 with the model's own threshold), as ``eigenservo position`` reports them.
@@ -32,8 +32,8 @@ def measure(scene: str, auto: bool, trials: int, workers: int | None) -> dict[st
     import rig
     from app import experiments as ex
     from app.experiments.config import PositionConfig
-    from app.experiments.learn import grid_points, rig_config, to_full_q
-    from app.experiments.position import run_trial
+    from app.experiments.learning import grid_points, rig_config, to_full_q
+    from app.experiments.positioning import run_trial
 
     lcfg = ex.learn_config_for_scene(scene, workers=workers)
     rcfg = dataclasses.replace(rig_config(lcfg), auto_exposure=auto)

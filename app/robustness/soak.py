@@ -1,6 +1,6 @@
 """``python -m app.robustness.soak``: track for minutes of simulated time, watch the memory.
 
-Learns the turntable scene (``socket``, the paper's grid), then runs :func:`app.experiments.track` headless for
+Learns the turntable scene (``socket``, the paper's grid), then runs :func:`app.experiments.tracking` headless for
 ``--duration`` simulated seconds (10 minutes by default) at ``--rate`` frames
 per second of simulated time -- faster than real time when rendering allows,
 slower on a loaded machine -- as consecutive runs of ``--segment`` seconds in
@@ -53,8 +53,8 @@ def run_soak(
     """
     import rig
     from app import experiments as ex
-    from app.experiments.learn import learn, rig_config
-    from app.experiments.track import track, turntable_radius_m
+    from app.experiments.learning import learn, rig_config
+    from app.experiments.tracking import track, turntable_radius_m
 
     lcfg = ex.learn_config_for_scene(
         "socket", grid=None if grid is None else (grid,) * 3, workers=workers

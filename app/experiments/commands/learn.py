@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..learn import learn
+    from ..learning import learn
     from ..runs import make_run_folder
 
     config = parse_learn(learn_options(args), source="cli")

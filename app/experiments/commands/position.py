@@ -28,8 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..figures import plot_position_histogram
-    from ..learn import check_scene, load_model
-    from ..position import position
+    from ..learning import check_scene, load_model
+    from ..positioning import position
     from ..runs import make_run_folder, write_json_atomic
 
     config = parse_position(options_from_args(args, PositionConfig), source="cli")

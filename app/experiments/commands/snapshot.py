@@ -42,7 +42,7 @@ def parse_q(text: str, dofs: str | None = None) -> list[float] | dict[str, float
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..snapshot import snapshot
+    from ..snapshots import snapshot
 
     written = snapshot(
         args.scene,

@@ -20,9 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..figures import plot_tracking
-    from ..learn import check_scene, load_model
+    from ..learning import check_scene, load_model
     from ..runs import make_run_folder, write_json_atomic
-    from ..track import track
+    from ..tracking import track
 
     config = parse_track(options_from_args(args, TrackConfig), source="cli")
     loaded = load_model(args.model)

@@ -80,8 +80,3 @@ def _q4(q: np.ndarray) -> np.ndarray:
     else:
         raise ConfigError(f"q needs 2 (x,y), 3 (x,y,theta) or 4 values, got {q.size}")
     return q4
-
-
-from ._callable import make_module_callable  # noqa: E402
-
-make_module_callable(__name__, snapshot)

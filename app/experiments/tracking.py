@@ -33,9 +33,9 @@ from rig.frames import angle_difference_rad
 from .config import LearnConfig, TrackConfig, config_to_dict
 from .errors import ModelMismatch
 from .events import ProgressFn, TrackStep, check_cancel, emit
-from .learn import LoadedModel, load_model, rig_config, to_full_q
-from .position import in_learned_range
-from .position import locate as _locate
+from .learning import LoadedModel, load_model, rig_config, to_full_q
+from .positioning import in_learned_range
+from .positioning import locate as _locate
 
 __all__ = ["TrackResult", "desired_from_relative", "track", "turntable_radius_m"]
 
@@ -378,8 +378,3 @@ def track(
         speed_radius_m=radius,
         rejected_fraction=np.array(cols["rejected"], float) if config.robust else None,
     )
-
-
-from ._callable import make_module_callable  # noqa: E402
-
-make_module_callable(__name__, track)

@@ -247,7 +247,7 @@ class LoadedModel:
 
     ``fine`` / ``fine_path`` optionally hold a second model learned from the same
     images without the prefilter: closed-loop positioning uses it after the first
-    move (coarse to fine; see :func:`app.experiments.position.position`).
+    move (coarse to fine; see :func:`app.experiments.positioning.position`).
     """
 
     model: Any
@@ -430,8 +430,3 @@ def check_scene(loaded: LoadedModel, scene: str | None) -> None:
         raise ModelMismatch(
             f"the model was learned on scene {loaded.config.scene!r}, not {scene!r}"
         )
-
-
-from ._callable import make_module_callable  # noqa: E402
-
-make_module_callable(__name__, learn)

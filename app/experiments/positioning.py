@@ -36,7 +36,7 @@ from eigenspace.threads import blas_threads, limit_process_blas_threads
 
 from .config import ANGLE_DOFS, LearnConfig, PositionConfig, config_to_dict
 from .events import ProgressFn, TrialStep, check_cancel, emit
-from .learn import LoadedModel, load_model, rig_config, to_full_q
+from .learning import LoadedModel, load_model, rig_config, to_full_q
 from .stats import summary
 
 __all__ = [
@@ -475,8 +475,3 @@ def position(
     return PositionResult(
         config, loaded.config, tuple(records), time.perf_counter() - t0, fine is not None
     )
-
-
-from ._callable import make_module_callable  # noqa: E402
-
-make_module_callable(__name__, position)
