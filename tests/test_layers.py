@@ -1,4 +1,4 @@
-"""The layers import in one direction only (docs/contracts.md, ARCHITECTURE.md).
+"""The layers import in one direction only: app on eigenspace and rig, never back (docs/contracts.md).
 
 Each check runs in a fresh interpreter in which the forbidden packages are
 made unimportable, then imports the layer and every one of its modules.

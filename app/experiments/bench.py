@@ -8,7 +8,7 @@ Experiments (names are stable; the JSON layout is documented in the README):
   +-1 cm and theta over +-10 deg, 11^3 images, 5-D / 10-D (Fig. 6(c,d)), with
   a 256 px window.  Both use the same learning images (acquired once).
 * ``hole-slot-5d-w128`` / ``hole-slot-10d-w128`` — the same with the PCB's
-  128 px window (this bench's earlier setup), kept for comparison.
+  128 px window, kept for comparison.
 
 Why the hole-slot window is 256 px (the paper gives the PCB's window, 128 x
 128, but not the hole-slot's; it asks only for a window that "includes

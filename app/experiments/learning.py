@@ -61,7 +61,7 @@ SCENE_THRESHOLD_IMAGES = 30
 #: 1% from illumination gain x0.25 to x4 instead of clipping the sensor, at the same
 #: accuracy under the nominal light (``docs/robustness.md``), but it lifts an empty
 #: table's dim, uniform window to a mid-grey that the socket model's out-of-range
-#: threshold no longer tells apart (socket detection 99.1% -> 93.0%), so it is opt-in.
+#: threshold does not tell apart (socket detection 99.1% -> 93.0%), so it is opt-in.
 SCENE_AUTO_EXPOSURE = False
 THRESHOLD_MARGIN = 1.5  # threshold = margin x the largest held-out d
 _HELD_OUT_FRACTION = 0.9  # held-out displacements: within 90% of the box (off its edge)

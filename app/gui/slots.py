@@ -1,7 +1,7 @@
 """Hand-over points between the control loop and the viewer.
 
-The control loop must never wait on the GUI (ARCHITECTURE: "a newer image
-replaces an older one rather than queueing"). A :class:`LatestSlot` holds at
+The control loop must never wait on the GUI: a newer image replaces an older
+one rather than queueing. A :class:`LatestSlot` holds at
 most one value: ``put`` overwrites whatever the viewer has not yet taken, and
 ``take`` hands the newest value over exactly once. Both are O(1) and never
 block beyond a short lock.
