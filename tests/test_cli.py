@@ -139,7 +139,7 @@ def _one_line_error(capsys, code):
         (["position"], "--model"),
         (["track", "--model", "m.npz", "--speed", "fast"], "cannot read 'fast'"),
         (["track", "--model", "m.npz", "--delay", "0"], "delay"),
-        (["snapshot", "--scene", "pcb", "--q", "1,2,3,4", "--out", "x.png"], "--q needs"),
+        (["snapshot", "--scene", "pcb", "--q", "1,2,3,4", "--out", "x.png"], "--q: needs X,Y"),
         (["bench", "paper", "--only", "pcb-99"], "unknown experiment"),
         (["run", "/nonexistent.toml"], "does not exist"),
         (["lern"], "invalid choice"),

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from app.experiments.config import LearnConfig, PositionConfig, TrackConfig
+from app.experiments.config import LearnConfig, PositionConfig, SnapshotConfig, TrackConfig
 from app.experiments.errors import ConfigError
 from app.experiments.option_field import OPTION
 from app.experiments.options import (
@@ -18,6 +18,7 @@ from app.experiments.options import (
     options_of,
     parse_learn,
     parse_position,
+    parse_snapshot,
     parse_track,
     read_options,
     render_docs,
@@ -32,14 +33,14 @@ def test_committed_docs_match_the_declarations():
     )
 
 
-@pytest.mark.parametrize("cls", [LearnConfig, PositionConfig, TrackConfig])
+@pytest.mark.parametrize("cls", [LearnConfig, PositionConfig, TrackConfig, SnapshotConfig])
 def test_every_declared_option_is_a_flag_a_key_and_a_docs_row(cls):
     parser = argparse.ArgumentParser()
     add_options(parser, cls)
     flags = {s for a in parser._actions for s in a.option_strings}
     text = render_docs()
     declared = [f for f in dataclasses.fields(cls) if OPTION in f.metadata]
-    assert len(declared) == len(options_of(cls)) >= 10
+    assert len(declared) == len(options_of(cls)) >= 6
     for s in options_of(cls):
         assert s.flag in flags
         assert f"| `{s.key}` |" in text and f"`{s.field}`" in text
@@ -105,3 +106,13 @@ def test_command_line_flags_parse_to_the_same_options():
     assert (cfg.trials, cfg.mode, cfg.noise, cfg.robust) == (7, "closed_loop", False, True)
     assert options_from_args(parser.parse_args([]), PositionConfig) == {}
     assert read_options(PositionConfig, {}) == {}
+
+
+def test_snapshot_options():
+    cfg = parse_snapshot({"scene": "socket", "q": "2mm,-1mm,3deg", "turntable": "10deg"})
+    assert cfg.q == pytest.approx((0.002, -0.001, math.radians(3)))
+    assert cfg.turntable_angle_rad == pytest.approx(math.radians(10))
+    with pytest.raises(ConfigError, match="--q: needs X,Y or X,Y,THETA"):
+        parse_snapshot({"q": "1,2,3,4"}, source="cli")
+    with pytest.raises(ConfigError, match="unknown snapshot option"):
+        parse_snapshot({"angle": "3deg"})

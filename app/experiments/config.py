@@ -16,7 +16,7 @@ from typing import Any, Literal, get_args
 
 from .errors import ConfigError
 from .option_field import Fields, Switch, option
-from .units import parse_dof_values, parse_int_list
+from .units import parse_angle_rad, parse_dof_values, parse_int_list, parse_length_m
 
 __all__ = [
     "DOF_NAMES",
@@ -24,6 +24,7 @@ __all__ = [
     "LearnConfig",
     "PositionConfig",
     "PositionMode",
+    "SnapshotConfig",
     "TrackConfig",
     "config_from_dict",
     "config_to_dict",
@@ -459,10 +460,97 @@ class TrackConfig:
         return max(1, round(self.duration_s * self.frame_rate_hz))
 
 
+def _read_q(value: Any, context: Mapping[str, Any]) -> tuple[float, ...]:
+    if context.get("dofs"):
+        return parse_dof_values(value, context["dofs"])
+    parts = [p.strip() for p in value.split(",")] if isinstance(value, str) else list(value)
+    parts = [p for p in parts if p != ""]
+    if len(parts) not in (2, 3):
+        raise ValueError(f"needs X,Y or X,Y,THETA (e.g. 2mm,-1mm,3deg), got {value!r}")
+    q = [parse_length_m(parts[0]), parse_length_m(parts[1])]
+    if len(parts) == 3:
+        q.append(parse_angle_rad(parts[2]))
+    return tuple(q)
+
+
+@dataclass(frozen=True)
+class SnapshotConfig:
+    """What ``eigenservo snapshot`` (and a script's snapshot step) renders.
+
+    Attributes
+    ----------
+    scene : str
+        One of ``rig.SCENES``.
+    robot : {"scara", "arm6"}
+        The arm carrying the camera.
+    dofs : tuple of str or None
+        The DOFs ``q`` gives (``DOF_NAMES``; rx, ry, rz need ``robot="arm6"``);
+        None: (x, y) or (x, y, theta).
+    q : tuple of float
+        The hand's displacement: over ``dofs`` (metres, radians), or (x, y) [m]
+        or (x, y, theta) [m, m, rad].
+    window_px : int or None
+        Window side [px]; None = the scene's.
+    seed : int
+        Sensor-noise seed (and the object's texture).
+    noise : bool
+        Sensor noise on.
+    turntable_angle_rad : float
+        Turntable angle (scenes with a turntable) [rad].
+    """
+
+    scene: str = option("pcb", "pcb, hole-slot or socket", metavar="SCENE")
+    robot: Robot = option("scara", "the arm carrying the camera")
+    dofs: tuple[str, ...] | None = option(
+        None, "the DOFs --q gives, e.g. x,y,z,rx,ry,rz", read=_read_dofs, metavar="DOFS",
+        default_text="x,y[,theta]", value_text="e.g. x,y,z,rx,ry,rz",
+    )  # fmt: skip
+    q: tuple[float, ...] = option(
+        (0.0, 0.0), "the hand's displacement X,Y[,THETA], or one value per --dofs; bare "
+        "numbers are metres, degrees",
+        read=_read_q, metavar="X,Y[,THETA]", default_text="0,0",
+        value_text="lengths and an angle, e.g. 2mm,-1mm,3deg",
+    )  # fmt: skip
+    window_px: int | None = option(
+        None, "window side [px]", key="window", metavar="PX", default_text="the scene's"
+    )
+    seed: int = option(0, "sensor-noise seed")
+    noise: bool = option(True, "sensor noise")
+    turntable_angle_rad: float = option(
+        0.0, "turntable angle (socket scene)", key="turntable", unit="angle"
+    )
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "q", tuple(float(v) for v in self.q))
+        _check(self.robot in ROBOT_DOF_NAMES, "robot", self.robot, "scara or arm6")
+        if self.dofs is None:
+            _check(len(self.q) in (2, 3), "q", self.q, "(x, y) or (x, y, theta)")
+        else:
+            object.__setattr__(self, "dofs", tuple(self.dofs))
+            _check(len(self.q) == len(self.dofs), "q", self.q, "one value per dof")
+            for d in self.dofs:
+                _check(
+                    d in ROBOT_DOF_NAMES[self.robot], "dofs", self.dofs,
+                    f"the {self.robot} has no DOF {d!r}",
+                )  # fmt: skip
+        _check(
+            self.window_px is None or 16 <= self.window_px <= 512,
+            "window_px", self.window_px, "16..512 pixels",
+        )  # fmt: skip
+        _check(self.seed >= 0, "seed", self.seed, ">= 0")
+
+    def displacement(self) -> list[float] | dict[str, float]:
+        """``q`` as ``snapshot`` takes it: DOF name -> value over ``dofs``, else (x, y[, theta])."""
+        if self.dofs is None:
+            return list(self.q)
+        return dict(zip(self.dofs, self.q, strict=True))
+
+
 _CONFIGS: dict[str, type] = {
     "LearnConfig": LearnConfig,
     "PositionConfig": PositionConfig,
     "TrackConfig": TrackConfig,
+    "SnapshotConfig": SnapshotConfig,
 }
 
 

@@ -4,7 +4,7 @@ The frozen configs of :mod:`.config` are the one declaration of every option:
 a field declared with :func:`~app.experiments.option_field.option` carries its
 TOML key, help, unit and reader in its metadata.  From it this module derives
 
-- the argparse flags of ``eigenservo learn / position / track``
+- the argparse flags of ``eigenservo learn / position / track / snapshot``
   (:func:`add_options`, :func:`options_from_args`);
 - the reader of user values, shared by the command line and the TOML steps of
   ``eigenservo run`` (:func:`read_options`): each value is type-checked or
@@ -44,7 +44,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
-from .config import LearnConfig, PositionConfig, TrackConfig
+from .config import LearnConfig, PositionConfig, SnapshotConfig, TrackConfig
 from .errors import ConfigError
 from .option_field import OPTION, Fields, Option
 from .units import parse_quantity
@@ -56,6 +56,7 @@ __all__ = [
     "options_of",
     "parse_learn",
     "parse_position",
+    "parse_snapshot",
     "parse_track",
     "read_options",
     "render_docs",
@@ -308,6 +309,11 @@ def parse_track(opts: Mapping[str, Any], *, source: Source = "toml") -> TrackCon
     return TrackConfig(**read_options(TrackConfig, opts, source=source))
 
 
+def parse_snapshot(opts: Mapping[str, Any], *, source: Source = "toml") -> SnapshotConfig:
+    """A :class:`SnapshotConfig` from user options."""
+    return SnapshotConfig(**read_options(SnapshotConfig, opts, source=source))
+
+
 # -- the docs table ------------------------------------------------------------------------------
 
 _UNIT_SHOW = {
@@ -359,6 +365,7 @@ DOC_CONFIGS: tuple[tuple[str, type], ...] = (
     ("eigenservo learn", LearnConfig),
     ("eigenservo position", PositionConfig),
     ("eigenservo track", TrackConfig),
+    ("eigenservo snapshot", SnapshotConfig),
 )
 
 

@@ -41,7 +41,7 @@ from typing import Any
 from .config import config_to_dict
 from .errors import ConfigError
 from .events import ProgressFn, check_cancel
-from .options import parse_learn, parse_position, parse_track
+from .options import parse_learn, parse_position, parse_snapshot, parse_track
 from .runs import RunFolder, make_run_folder
 
 __all__ = ["ScriptResult", "load_script", "run_script"]
@@ -94,6 +94,8 @@ def _validate(data: dict[str, Any]) -> None:
                 parse_position(o)
             elif st["kind"] == "track":
                 parse_track(o)
+            elif st["kind"] == "snapshot":
+                parse_snapshot(o)
         except ValueError as exc:
             raise ConfigError(f"step {i} ({st['kind']}): {exc}") from None
         if st["kind"] in ("position", "track"):
@@ -132,7 +134,6 @@ def run_script(
     from .positioning import position
     from .snapshots import snapshot
     from .tracking import track
-    from .units import parse_angle_rad, parse_length_m
 
     data = load_script(source)
     _validate(data)
@@ -194,11 +195,12 @@ def run_script(
                              progress=progress, cancel=cancel)  # fmt: skip
             summary["table"] = format_table(bj)
         elif kind == "snapshot":
-            q = [parse_length_m(v) for v in str(opts.get("q", "0,0")).split(",")[:2]]
-            parts = str(opts.get("q", "0,0")).split(",")
-            if len(parts) > 2:
-                q.append(parse_angle_rad(parts[2]))
-            written = snapshot(str(opts.get("scene", "pcb")), q, sub.path / "window.png")
+            scfg = parse_snapshot(opts)
+            sub.write_config({"snapshot": config_to_dict(scfg)})
+            written = snapshot(
+                scfg.scene, scfg.displacement(), sub.path / "window.png", robot=scfg.robot,
+                window_px=scfg.window_px, seed=scfg.seed, noise=scfg.noise, turntable_angle_rad=scfg.turntable_angle_rad,
+            )  # fmt: skip
             summary["written"] = str(written)
         summaries.append(summary)
         if on_result is not None:
