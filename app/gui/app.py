@@ -1124,8 +1124,10 @@ class App:
         @gizmo.on_update
         def _(_event: Any) -> None:
             d = np.asarray(gizmo.position)[:2] - rest[:2]
-            yaw = float(tf.SO3(np.asarray(gizmo.wxyz)).as_rpy_radians().yaw) - float(rest[3])
-            yaw = (yaw + math.pi) % (2 * math.pi) - math.pi
+            from rig.frames import angle_difference_rad
+
+            yaw_world = float(tf.SO3(np.asarray(gizmo.wxyz)).as_rpy_radians().yaw)
+            yaw = float(angle_difference_rad(yaw_world, rest[3]))
             values = {"x": d[0] * 1e3, "y": d[1] * 1e3, "theta": math.degrees(yaw)}
             for dof, handle in self._disp_sliders.items():
                 handle.value = float(np.clip(round(values[dof], 1), handle.min, handle.max))
