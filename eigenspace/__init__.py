@@ -2,19 +2,23 @@
 
 Pure numpy/scipy.  Normalise images to unit energy (eq. 3), compress them by
 PCA (eq. 4-10), interpolate the grid projections by a tensor-product B-spline
-manifold (eq. 11-12), and locate new images on it (eq. 14-15) with a KD-tree
-over the dense manifold plus continuous refinement on the spline.
+manifold (eq. 11-12) -- or scattered projections by a regularization network
+(:mod:`eigenspace.scattered`) --, and locate new images on it (eq. 14-15)
+with a KD-tree start plus continuous refinement.
 
 >>> model = fit(images, [xs, ys], dims=15)      # doctest: +SKIP
+>>> model = fit(images, poses=Q, dims=40)        # doctest: +SKIP
 >>> res = model.locate(image)                    # doctest: +SKIP
 >>> res.q, res.distance, res.in_range            # doctest: +SKIP
+>>> res.covariance                               # doctest: +SKIP
 """
 
+from .basis import from_basis
 from .errors import AxesError, EigenspaceError, ImageError, ModelFileError
 from .io import FORMAT_VERSION
-from .learning import calibrate_threshold, fit, from_basis
+from .learning import calibrate_threshold, default_density, fit
 from .location import Location
-from .model import EigenspaceModel, default_density, load, save
+from .model import EigenspaceModel, load, save
 from .normalize import Prefilter
 from .robust import (
     ResidualCalibration,

@@ -35,7 +35,6 @@ Run ``python -m eigenspace.bench`` (or ``eigenservo bench eigenspace``);
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import math
 import os
@@ -43,7 +42,6 @@ import resource
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -51,31 +49,15 @@ import numpy as np
 
 from . import synthetic as syn
 from .atomic import write_text_atomic
+from .bench_6dof import bench_conditioning, bench_scattered
 from .learning import fit
 from .model import EigenspaceModel
 from .threads import blas_threads
+from .timing import median_time
 
 #: The cases ``--case all`` runs (each in its own process).
 ALL_CASES = ("2dof", "3dof", "large")
-CASES = (*ALL_CASES, "robust")
-
-
-def median_time(fn: Callable[[int], Any], calls: int) -> float:
-    """Median wall time of ``fn(i)`` over ``calls`` single calls, in ms."""
-    for i in range(min(20, calls)):  # warm up caches
-        fn(i)
-    times = np.empty(calls)
-    gc_was = gc.isenabled()
-    gc.disable()
-    try:
-        for i in range(calls):
-            t0 = time.perf_counter()
-            fn(i)
-            times[i] = time.perf_counter() - t0
-    finally:
-        if gc_was:
-            gc.enable()
-    return float(np.median(times) * 1e3)
+CASES = (*ALL_CASES, "robust", "scattered", "conditioning")
 
 
 def _errors(
@@ -362,6 +344,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--quick", action="store_true", help="robust case: 7^3 grid, 64 px window")
     parser.add_argument(
+        "--samples", type=int, default=8192, help="scattered case: Sobol learning poses"
+    )
+    parser.add_argument("--window", type=int, default=256, help="scattered case: window side px")
+    parser.add_argument(
         "--json", nargs="?", const="-", default=None, metavar="PATH",
         help="print the figures as JSON (or write them to PATH)",
     )  # fmt: skip
@@ -400,6 +386,10 @@ def _run_case(case: str, args: argparse.Namespace) -> dict[str, Any]:
             out = bench_large(max(1, args.trials // 4), args.seed)
         elif case == "robust":
             out = bench_robust(args.images, args.passes, args.quick, args.seed)
+        elif case == "scattered":
+            out = bench_scattered(args.samples, args.window, max(1, args.trials // 10), args.seed)
+        elif case == "conditioning":
+            out = bench_conditioning(args.seed)
         else:  # pragma: no cover - argparse restricts the choices
             raise ValueError(f"unknown case {case!r}")
     out["baseline_rss_mb"] = baseline
@@ -413,6 +403,7 @@ def _case_in_subprocess(case: str, args: argparse.Namespace) -> dict[str, Any]:
         sys.executable, "-m", "eigenspace.bench", "--child", case,
         "--trials", str(args.trials), "--calls", str(args.calls), "--seed", str(args.seed),
         "--images", str(args.images), "--passes", str(args.passes),
+        "--samples", str(args.samples), "--window", str(args.window),
     ]  # fmt: skip
     if args.quick:
         argv.append("--quick")
@@ -456,9 +447,14 @@ def _run_cases(args: argparse.Namespace) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark; print the table (or JSON).  Returns 0 (figures, not a test)."""
-    if args.trials < 1 or args.calls < 1 or args.images < 1 or args.passes < 1:
+    if (
+        min(args.trials, args.calls, args.images, args.passes) < 1
+        or args.samples < 64
+        or args.window < 8
+    ):
         print(
-            "eigenspace bench: --trials, --calls, --images and --passes must be >= 1",
+            "eigenspace bench: --trials, --calls, --images and --passes must be >= 1, "
+            "--samples >= 64, --window >= 8",
             file=sys.stderr,
         )
         return 2

@@ -6,7 +6,10 @@ arguments of :class:`eigenspace.EigenspaceModel`, see
 the dictionary by :func:`eigenspace.load`.
 
 Layout: a JSON header (``header`` entry, a 0-d unicode array) and plain
-numeric arrays.  The header holds the format name and version, the image
+numeric arrays.  Version 2 (written) adds ``layout``: ``"grid"`` (axes
+``axis_i``) or ``"scattered"`` (``poses`` (M, m) and the regularization
+networks' arrays ``net_*``, stored so that loading does not refit them);
+version 1 files are grid models and still load.  The header holds the format name and version, the image
 shape, axis lengths, order, dims, density, prefilter (by name and
 parameters), threshold, the caller's ``metadata`` and a SHA-256 checksum over
 the arrays (name, dtype, shape and bytes).  The dense manifold and the search
@@ -33,7 +36,10 @@ from .errors import ModelFileError
 from .normalize import Prefilter
 
 FORMAT_NAME = "eigenservo.eigenspace-model"
-FORMAT_VERSION = 1
+#: Version written.  2 added scattered models (``layout``, ``poses`` and the
+#: regularization networks); version 1 files (grid models) still load.
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 #: Largest header entry accepted [bytes] (the JSON is a few kB; a huge one is hostile).
 MAX_HEADER_BYTES = 1 << 20
 #: Largest total uncompressed size of a model file's entries [bytes].
@@ -41,7 +47,12 @@ MAX_MODEL_BYTES = 8 << 30
 
 
 def _arrays(state: Mapping[str, Any]) -> dict[str, np.ndarray]:
-    out = {f"axis_{i}": np.asarray(a) for i, a in enumerate(state["axes"])}
+    if state.get("poses") is None:
+        out = {f"axis_{i}": np.asarray(a) for i, a in enumerate(state["axes"])}
+    else:
+        out = {"poses": np.asarray(state["poses"])}
+        for name, a in dict(state["networks"]).items():
+            out[f"net_{name}"] = np.asarray(a)
     for name in ("mean", "eigenvectors", "eigenvalues", "grid_points"):
         out[name] = np.asarray(state[name])
     for optional in ("residual_rms", "block_points"):
@@ -83,11 +94,15 @@ def write_state(state: Mapping[str, Any], path: str | Path) -> Path:
     """
     arrays = _arrays(state)
     pf = state["prefilter"]
+    scattered = state.get("poses") is not None
     header = {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
+        "layout": "scattered" if scattered else "grid",
         "image_shape": [int(v) for v in state["image_shape"]],
-        "grid_shape": [int(np.asarray(a).size) for a in state["axes"]],
+        "grid_shape": ([] if scattered else [int(np.asarray(a).size) for a in state["axes"]]),
+        "pose_shape": list(np.asarray(state["poses"]).shape) if scattered else None,
+        "networks": sorted(dict(state["networks"])) if scattered else None,
         "order": int(state["order"]),
         "dims": int(np.asarray(state["eigenvalues"]).shape[0]),
         "density": [int(d) for d in state["density"]],
@@ -238,6 +253,7 @@ def _validate_header(path: Path, header: dict[str, Any], arrays: dict[str, np.nd
     grid = header["grid_shape"]
     dens = header["density"]
     order = header["order"]
+    scattered = header.get("layout", "grid") == "scattered"
     ok_ints = all(
         isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in [*shape, *grid, *dens]
     )
@@ -245,7 +261,19 @@ def _validate_header(path: Path, header: dict[str, Any], arrays: dict[str, np.nd
         raise ModelFileError(f"{path} is corrupt: bad image_shape/grid_shape/density in header")
     if not (isinstance(order, int) and 1 <= order <= 5):
         raise ModelFileError(f"{path} is corrupt: spline order {order!r} not in 1..5")
-    if len(dens) != len(grid) or math.prod(dens) > 5_000_000 or min(dens) < 2:
+    if scattered:
+        ps = header["pose_shape"]
+        if not (
+            isinstance(ps, list)
+            and len(ps) == 2
+            and arrays["poses"].shape == tuple(ps)
+            and 1 <= ps[1] <= 6
+            and arrays["grid_points"].shape[0] == ps[0]
+            and not grid
+            and not dens
+        ):
+            raise ModelFileError(f"{path} is corrupt: poses do not match pose_shape {ps}")
+    elif len(dens) != len(grid) or math.prod(dens) > 5_000_000 or min(dens) < 2:
         raise ModelFileError(
             f"{path} is corrupt: density {dens} (one value >= 2 per axis, at most 5e6 points)"
         )
@@ -297,14 +325,23 @@ def read_state(path: str | Path) -> dict[str, Any]:
             f"{path} is not an eigenspace model file (format {header.get('format')!r})"
         )
     version = header.get("version")
-    if version != FORMAT_VERSION:
+    if not (isinstance(version, int) and version in READABLE_VERSIONS):
         raise ModelFileError(
-            f"{path} has model format version {version}, this eigenspace reads version {FORMAT_VERSION}; "
-            "re-learn the model with this version"
+            f"{path} has model format version {version}, this eigenspace reads versions "
+            f"{', '.join(map(str, READABLE_VERSIONS))}; re-learn the model with this version"
         )
     try:
+        layout = header.get("layout", "grid") if version >= 2 else "grid"
+        if layout not in ("grid", "scattered"):
+            raise ModelFileError(f"{path} is corrupt: layout {layout!r}")
+        scattered = layout == "scattered"
         m = len(header["grid_shape"])
-        expected = {f"axis_{i}" for i in range(m)} | {
+        nets = [str(n) for n in header["networks"]] if scattered else []
+        expected = (
+            ({"poses"} | {f"net_{n}" for n in nets})
+            if scattered
+            else {f"axis_{i}" for i in range(m)}
+        ) | {
             "mean",
             "eigenvectors",
             "eigenvalues",
@@ -322,7 +359,9 @@ def read_state(path: str | Path) -> dict[str, Any]:
         pf = header["prefilter"]
         return dict(
             image_shape=tuple(header["image_shape"]),
-            axes=[arrays[f"axis_{i}"] for i in range(m)],
+            axes=None if scattered else [arrays[f"axis_{i}"] for i in range(m)],
+            poses=arrays["poses"] if scattered else None,
+            networks={n: arrays[f"net_{n}"] for n in nets} if scattered else None,
             order=int(header["order"]),
             prefilter=Prefilter.from_dict(pf) if pf is not None else None,
             mean=arrays["mean"],

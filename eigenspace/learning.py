@@ -17,11 +17,21 @@ import numpy as np
 from .errors import AxesError, EigenspaceError, ImageError
 from .location import block_index
 from .manifold import validate_axes
-from .model import EigenspaceModel, default_density
+from .model import EigenspaceModel
 from .normalize import Prefilter, as_image_stack, as_prefilter, normalize
 from .pca import PcaMethod, pca
+from .scattered import PoseError, scattered_threshold, validate_poses
 
-__all__ = ["block_projections", "calibrate_threshold", "fit", "from_basis"]
+__all__ = ["block_projections", "calibrate_threshold", "default_density", "fit"]
+
+#: Default dense resampling per axis, by number of degrees of freedom m
+#: (paper: 251 x 251 for 2 DOF, 65^3 for 3 DOF).
+DEFAULT_DENSITY = {1: 251, 2: 251, 3: 65, 4: 21}
+
+
+def default_density(m: int) -> int:
+    """Dense samples per axis used when ``density`` is not given (P ~ 2e5 at most)."""
+    return DEFAULT_DENSITY.get(m, max(3, round(2e5 ** (1.0 / m))))
 
 
 def _as_density(density: int | Sequence[int] | None, m: int) -> tuple[int, ...]:
@@ -99,8 +109,9 @@ def calibrate_threshold(
 
 def fit(
     images: Any,
-    axes: Sequence[Any],
+    axes: Sequence[Any] | None = None,
     *,
+    poses: Any = None,
     dims: int = 15,
     order: int = 2,
     density: int | Sequence[int] | None = None,
@@ -114,15 +125,27 @@ def fit(
     seed: int = 0,
     blocks: int = 8,
 ) -> EigenspaceModel:
-    """Learn a parametric eigenspace from images taken over a grid of displacements.
+    """Learn a parametric eigenspace from images taken over a grid or at scattered poses.
+
+    Give exactly one of ``axes`` (a tensor grid; the manifold is a B-spline,
+    eq. 12) or ``poses`` (any set of displacements; the manifold is a
+    regularization network, :mod:`eigenspace.scattered`).
 
     Parameters
     ----------
     images : array_like of shape (M, H, W) or (M, N)
-        uint8 or float, in C order over the learning grid (the last axis varies fastest).
-    axes : sequence of m strictly increasing 1-D arrays
+        uint8 or float; grid: in C order over the learning grid (the last axis
+        varies fastest); scattered: one per row of ``poses``.
+    axes : sequence of m strictly increasing 1-D arrays, optional
         Displacement samples per degree of freedom (caller's units), with
         M = prod(len(axis)).  m = 1..8 (defaults tuned for 1..4).
+    poses : array_like of shape (M, m), optional
+        Scattered displacements, m = 1..6, caller's units, any order, no
+        duplicates (e.g. :func:`eigenspace.scattered.sobol_poses`).  The learned
+        box is their bounding box.  ``order``, ``density`` and ``blocks`` do not
+        apply (the robust locate uses its pixel method).  Memory and time of
+        the networks: see :mod:`eigenspace.scattered` (M = 8192: ~170 MB and
+        tens of seconds beyond the PCA).
     dims : int
         K, eigenspace dimension, 1 <= K < M.
     order : int
@@ -162,6 +185,26 @@ def fit(
     ImageError, AxesError, EigenspaceError
         With a message naming the problem.
     """
+    if (axes is None) == (poses is None):
+        raise EigenspaceError(
+            "give exactly one of axes (a tensor grid) or poses= (an (M, m) array of scattered "
+            "displacements)"
+        )
+    if poses is not None:
+        return _fit_scattered(
+            images,
+            poses,
+            dims=dims,
+            prefilter=prefilter,
+            image_shape=image_shape,
+            pca_method=pca_method,
+            threshold=threshold,
+            threshold_factor=threshold_factor,
+            box_tolerance=box_tolerance,
+            metadata=metadata,
+            seed=seed,
+        )
+    assert axes is not None
     if isinstance(order, bool) or not isinstance(order, int | np.integer) or not 1 <= order <= 5:
         raise EigenspaceError(f"order must be an integer between 1 and 5, got {order!r}")
     axes_t = validate_axes(axes, int(order))
@@ -217,6 +260,144 @@ def fit(
     )
 
 
+def _fit_scattered(
+    images: Any,
+    poses: Any,
+    *,
+    dims: int,
+    prefilter: Prefilter | Mapping[str, Any] | None,
+    image_shape: tuple[int, int] | None,
+    pca_method: PcaMethod,
+    threshold: float | None,
+    threshold_factor: float,
+    box_tolerance: float,
+    metadata: Mapping[str, Any] | None,
+    seed: int,
+) -> EigenspaceModel:
+    """:func:`fit` with ``poses``: PCA, projections, then the networks."""
+    q = validate_poses(poses, dims if isinstance(dims, int | np.integer) else None)
+    arr = np.asarray(images)
+    if arr.ndim not in (2, 3):
+        raise ImageError(
+            f"images must have shape (M, H, W) or (M, N), got an array of shape {arr.shape}"
+        )
+    if arr.shape[0] != q.shape[0]:
+        raise PoseError(
+            f"got {arr.shape[0]} images but {q.shape[0]} poses; give one pose per image"
+        )
+    if arr.ndim == 2 and image_shape is None:
+        image_shape = (1, arr.shape[1])
+    pf = as_prefilter(prefilter)
+    meta = _as_metadata(metadata)
+    n_pixels = math.prod(arr.shape[1:])
+    if arr.shape[0] * n_pixels * 8 <= LEAN_BYTES:
+        stack = as_image_stack(arr, image_shape)
+        x = normalize(stack, pf)  # eq. (3)
+        hw = (stack.shape[1], stack.shape[2])
+    else:
+        # large sets (8192 images of 256 x 256 are 4 GiB in float64, and each full-size
+        # temporary another 4): validate and normalise in chunks into one float32 matrix,
+        # and let the randomised float32 PCA work on it
+        x, hw = _normalized_float32(arr, image_shape, pf)
+        if pca_method == "auto":
+            pca_method = "randomized"
+    es = pca(x, dims, method=pca_method, seed=seed)
+    e64 = es.eigenvectors.astype(np.float64, copy=False)
+    points = _project_rows(x, e64, es.mean)  # eq. (11)
+    residual_rms = _residual_rms(x, es.mean, e64, points)
+    return _assemble_scattered(
+        image_shape=hw,
+        poses=q,
+        prefilter=pf,
+        mean=es.mean,
+        eigenvectors=es.eigenvectors,
+        eigenvalues=es.eigenvalues,
+        total_variance=es.total_variance,
+        grid_points=points,
+        threshold=threshold,
+        threshold_factor=threshold_factor,
+        box_tolerance=box_tolerance,
+        metadata=meta,
+        residual_rms=residual_rms,
+    )
+
+
+#: Above this size of the normalised set in float64 [bytes], scattered learning works
+#: in chunks and float32 (see :func:`_fit_scattered`).
+LEAN_BYTES = 1 << 30
+
+
+def _normalized_float32(
+    arr: np.ndarray, image_shape: tuple[int, int] | None, pf: Prefilter | None, chunk: int = 256
+) -> tuple[np.ndarray, tuple[int, int]]:
+    """eq. (3) chunk by chunk into an (M, N) float32 matrix; the window (H, W)."""
+    x: np.ndarray | None = None
+    hw = (0, 0)
+    for s in range(0, arr.shape[0], chunk):
+        part = as_image_stack(arr[s : s + chunk], image_shape)
+        xs = normalize(part, pf)
+        if x is None:
+            hw = (part.shape[1], part.shape[2])
+            x = np.empty((arr.shape[0], xs.shape[1]), dtype=np.float32)
+        x[s : s + chunk] = xs
+    assert x is not None
+    return x, hw
+
+
+def _project_rows(
+    x: np.ndarray, e64: np.ndarray, mean: np.ndarray, chunk: int = 1024
+) -> np.ndarray:
+    """f_j = E (x_j - c) (eq. 11) for every row, in chunks (no (M, N) float64 temporary)."""
+    mean_proj = e64 @ mean.astype(np.float64)
+    out = np.empty((x.shape[0], e64.shape[0]))
+    for s in range(0, x.shape[0], chunk):
+        out[s : s + chunk] = x[s : s + chunk].astype(np.float64) @ e64.T - mean_proj
+    return out
+
+
+def _check_threshold(
+    threshold: float | None, threshold_factor: float, box_tolerance: float
+) -> None:
+    if threshold is None:
+        if not (np.isfinite(threshold_factor) and threshold_factor > 0):
+            raise EigenspaceError(f"threshold_factor must be > 0, got {threshold_factor!r}")
+    elif not (np.isfinite(threshold) and threshold > 0):
+        raise EigenspaceError(f"threshold must be a finite number > 0, got {threshold!r}")
+    if not (np.isfinite(box_tolerance) and box_tolerance >= 0):
+        raise EigenspaceError(f"box_tolerance must be >= 0, got {box_tolerance!r}")
+
+
+def _assemble_scattered(
+    *,
+    poses: np.ndarray,
+    grid_points: np.ndarray,
+    threshold: float | None,
+    threshold_factor: float,
+    box_tolerance: float,
+    **fields: Any,
+) -> EigenspaceModel:
+    """The threshold (calibrated on the scattered samples or given), then the model."""
+    _check_threshold(threshold, threshold_factor, box_tolerance)
+    if threshold is None:
+        thr = scattered_threshold(poses, grid_points, threshold_factor)
+        source = (
+            f"calibrated: {threshold_factor:g} x median distance to the nearest learning sample"
+        )
+    else:
+        thr, source = float(threshold), "override"
+    return EigenspaceModel(
+        axes=None,
+        poses=poses,
+        grid_points=grid_points,
+        order=2,
+        density=(),
+        threshold=thr,
+        threshold_source=source,
+        box_tolerance=float(box_tolerance),
+        **fields,
+    )
+
+
 def _assemble(
     *,
     axes: tuple[np.ndarray, ...],
@@ -257,148 +438,3 @@ def _as_metadata(metadata: Mapping[str, Any] | None) -> dict[str, Any]:
     except (TypeError, ValueError) as exc:
         raise EigenspaceError(f"metadata must be a JSON-serialisable dict: {exc}") from None
     return out
-
-
-def _finite_array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
-    a = np.asarray(value)
-    if a.dtype.kind not in "fiu":
-        raise EigenspaceError(f"{name} must be a numeric array, got dtype {a.dtype}")
-    if a.shape != shape:
-        raise EigenspaceError(f"{name} must have shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise EigenspaceError(f"{name} contains NaN or inf")
-    return a
-
-
-def from_basis(
-    *,
-    axes: Sequence[Any],
-    image_shape: tuple[int, int],
-    mean: Any,
-    eigenvectors: Any,
-    eigenvalues: Any,
-    total_variance: float,
-    projections: Any,
-    prefilter: Prefilter | Mapping[str, Any] | None = None,
-    order: int = 2,
-    density: int | Sequence[int] | None = None,
-    threshold: float | None = None,
-    threshold_factor: float = 0.5,
-    box_tolerance: float = 0.25,
-    residual_rms: Any = None,
-    block_points: Any = None,
-    metadata: Mapping[str, Any] | None = None,
-) -> EigenspaceModel:
-    """Build a model from an eigenspace computed elsewhere (e.g. an out-of-core PCA).
-
-    :func:`fit` is this function after its own PCA.  The caller computes, over
-    the M learning images normalised exactly as the model will normalise
-    images at locate time (``x = eigenspace.normalize.normalize(stack,
-    prefilter)``: the prefilter, then unit energy, eq. 3; it works on any
-    chunk of images), the mean c, the K leading eigenvectors of the centred
-    set, and the projections f_j = E (x_j - c) (eq. 11).
-
-    Parameters
-    ----------
-    axes : sequence of m strictly increasing 1-D arrays
-        The learning grid (caller's units); M = prod(len(axis)), the
-        projections in C order over it (the last axis varies fastest).
-    image_shape : (H, W)
-        Window size; N = H * W.
-    mean : array_like of shape (N,)
-        c (eq. 4) of the normalised images.
-    eigenvectors : array_like of shape (K, N)
-        Orthonormal rows, float64 or float32 (kept as given).
-    eigenvalues : array_like of shape (K,)
-        Non-increasing, >= 0: the eigenvalues of the centred set's scatter
-        matrix, sum_j (x_j - c)(x_j - c)^T (not divided by M).
-    total_variance : float
-        sum_j ||x_j - c||^2 (>= the sum of the eigenvalues): explained
-        variance fractions and the residual the robust projection expects
-        derive from it.
-    projections : array_like of shape (M, K)
-        f_j = E (x_j - c), the learning projections.
-    prefilter : Prefilter or dict, optional
-        The prefilter that was applied before normalisation (stored in the model).
-    order, density, threshold, threshold_factor, box_tolerance, metadata
-        As :func:`fit`.
-    residual_rms : array_like of shape (N,), optional
-        Per pixel, the rms over the learning images of x_j - (c + E^T f_j);
-        without it :func:`eigenspace.locate_robust` assumes a uniform residual.
-    block_points : array_like of shape (M, b*b, K), optional
-        Block shares for the robust block method (see :func:`block_projections`).
-
-    Returns
-    -------
-    EigenspaceModel
-        Locates exactly as a model from :func:`fit` on the same eigenspace.
-
-    Raises
-    ------
-    EigenspaceError, AxesError
-        A shape, a non-finite value, eigenvectors that are not orthonormal
-        (to 1e-3), eigenvalues that increase or are negative.
-    """
-    if isinstance(order, bool) or not isinstance(order, int | np.integer) or not 1 <= order <= 5:
-        raise EigenspaceError(f"order must be an integer between 1 and 5, got {order!r}")
-    axes_t = validate_axes(axes, int(order))
-    grid_shape = tuple(a.size for a in axes_t)
-    m_images = math.prod(grid_shape)
-    try:
-        h, w = (int(v) for v in image_shape)
-    except (TypeError, ValueError):
-        raise EigenspaceError(f"image_shape must be (H, W), got {image_shape!r}") from None
-    if h < 1 or w < 1:
-        raise EigenspaceError(f"image_shape must be positive, got {image_shape!r}")
-    n = h * w
-    ev = np.asarray(eigenvectors)
-    if ev.ndim != 2 or ev.shape[1] != n:
-        raise EigenspaceError(f"eigenvectors must have shape (K, {n}), got {ev.shape}")
-    k = ev.shape[0]
-    if not 1 <= k < m_images:
-        raise EigenspaceError(f"need 1 <= K < M = {m_images} eigenvectors, got K = {k}")
-    ev = _finite_array("eigenvectors", ev, (k, n))
-    if ev.dtype not in (np.float32, np.float64):
-        ev = ev.astype(np.float64)
-    gram = ev.astype(np.float64) @ ev.astype(np.float64).T
-    if not np.allclose(gram, np.eye(k), atol=1e-3, rtol=0.0):
-        raise EigenspaceError(
-            "eigenvectors must be orthonormal rows (E E^T = I to 1e-3); "
-            f"largest deviation {float(np.max(np.abs(gram - np.eye(k)))):.3g}"
-        )
-    mean_a = _finite_array("mean", mean, (n,)).astype(np.float64)
-    lam = _finite_array("eigenvalues", eigenvalues, (k,)).astype(np.float64)
-    if np.any(lam < 0) or np.any(np.diff(lam) > 1e-9 * max(float(lam[0]), 1e-300)):
-        raise EigenspaceError("eigenvalues must be >= 0 and non-increasing")
-    if not (math.isfinite(total_variance) and total_variance >= float(lam.sum()) * (1 - 1e-6)):
-        raise EigenspaceError(
-            f"total_variance ({total_variance!r}) must be finite and >= the sum of the "
-            f"eigenvalues ({float(lam.sum()):.6g})"
-        )
-    proj = np.asarray(projections)
-    if proj.ndim != 2 or proj.shape[0] != m_images:
-        raise AxesError(
-            f"projections must have shape (M, K) = ({m_images}, {k}) for the grid "
-            f"{grid_shape}, got {proj.shape}"
-        )
-    proj = _finite_array("projections", proj, (m_images, k)).astype(np.float64)
-    rr = None if residual_rms is None else _finite_array("residual_rms", residual_rms, (n,))
-    bp = None if block_points is None else np.asarray(block_points)
-    return _assemble(
-        image_shape=(h, w),
-        axes=axes_t,
-        order=int(order),
-        prefilter=as_prefilter(prefilter),
-        mean=mean_a,
-        eigenvectors=ev,
-        eigenvalues=lam,
-        total_variance=float(total_variance),
-        grid_points=proj,
-        density=_as_density(density, len(axes_t)),
-        threshold=threshold,
-        threshold_factor=threshold_factor,
-        box_tolerance=box_tolerance,
-        metadata=_as_metadata(metadata),
-        residual_rms=rr,
-        block_points=bp,
-    )

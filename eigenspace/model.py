@@ -26,20 +26,12 @@ from .location import Location, readonly
 from .manifold import SplineManifold
 from .normalize import Prefilter, as_image_stack, normalize
 from .robust import RobustLocation, locate_robust
+from .scattered import InverseNetwork, RbfManifold
 from .search import DenseIndex, refine
 from .uncertainty import gauss_newton_covariance
 
-SearchMethod = Literal["index", "exhaustive"]
+SearchMethod = Literal["index", "exhaustive", "inverse"]
 Precision = Literal["float64", "float32"]
-
-#: Default dense resampling per axis, by number of degrees of freedom m
-#: (paper: 251 x 251 for 2 DOF, 65^3 for 3 DOF).
-DEFAULT_DENSITY = {1: 251, 2: 251, 3: 65, 4: 21}
-
-
-def default_density(m: int) -> int:
-    """Dense samples per axis used when ``density`` is not given (P ~ 2e5 at most)."""
-    return DEFAULT_DENSITY.get(m, max(3, round(2e5 ** (1.0 / m))))
 
 
 class EigenspaceModel:
@@ -85,7 +77,7 @@ class EigenspaceModel:
         self,
         *,
         image_shape: tuple[int, int],
-        axes: Sequence[np.ndarray],
+        axes: Sequence[np.ndarray] | None,
         order: int,
         prefilter: Prefilter | None,
         mean: np.ndarray,
@@ -101,9 +93,13 @@ class EigenspaceModel:
         residual_rms: np.ndarray | None = None,
         block_points: np.ndarray | None = None,
         robust_min_residual: float | None = None,
+        poses: np.ndarray | None = None,
+        networks: Mapping[str, np.ndarray] | None = None,
     ) -> None:
         self.image_shape = (int(image_shape[0]), int(image_shape[1]))
-        self.axes = tuple(readonly(np.asarray(a, dtype=np.float64)) for a in axes)
+        self.poses = None if poses is None else readonly(np.asarray(poses, dtype=np.float64))
+        if (axes is None) == (poses is None):
+            raise EigenspaceError("give exactly one of axes (a grid) or poses (scattered samples)")
         self.order = int(order)
         self.prefilter = prefilter
         self.mean = readonly(mean)
@@ -150,24 +146,65 @@ class EigenspaceModel:
                     f"b*b, {self.eigenvalues.shape[0]}), got {bp.shape}"
                 )
         self.dims = int(self.eigenvalues.shape[0])
-        self.m = len(self.axes)
-        shape = tuple(a.size for a in self.axes)
-        self._shape = shape
         # Projection of the mean, so that f = E i_hat - E c (eq. 14) costs one matvec.
         self._mean_proj = readonly(
             self._eigenvectors.astype(np.float64) @ self.mean.astype(np.float64)
         )
-        self._step = np.array([float(np.median(np.diff(a))) for a in self.axes])
-        self.manifold = SplineManifold.interpolate(
-            self.axes, self.grid_points.reshape(*shape, self.dims), self.order
-        )
-        points, q = self.manifold.resample(self.density)
+        self.manifold: SplineManifold | RbfManifold
+        self.inverse: InverseNetwork | None = None
+        if self.poses is None:
+            assert axes is not None
+            self.axes = tuple(readonly(np.asarray(a, dtype=np.float64)) for a in axes)
+            self.m = len(self.axes)
+            shape = tuple(a.size for a in self.axes)
+            self._shape = shape
+            self._step = np.array([float(np.median(np.diff(a))) for a in self.axes])
+            self.manifold = SplineManifold.interpolate(
+                self.axes, self.grid_points.reshape(*shape, self.dims), self.order
+            )
+            points, q = self.manifold.resample(self.density)
+        else:
+            self._init_scattered(networks)
+            points, q = self.grid_points, self.poses
         self.manifold_points = readonly(points)
         self.manifold_q = readonly(q)
         self._index = DenseIndex(self.manifold_points)
         # sigma^2 of the covariance when K = m leaves no residual direction: the variance
         # per image of the least significant eigenvector, an upper bound of the noise
         self._floor_variance = float(self.eigenvalues[-1]) / max(self.grid_points.shape[0], 1)
+
+    def _init_scattered(self, networks: Mapping[str, np.ndarray] | None) -> None:
+        """The regularization networks over scattered poses (:mod:`eigenspace.scattered`)."""
+        poses = self.poses
+        assert poses is not None
+        if poses.ndim != 2 or poses.shape[0] != self.grid_points.shape[0]:
+            raise EigenspaceError(
+                f"poses must have shape (M, m) with M = {self.grid_points.shape[0]} "
+                f"(one per learning projection), got {poses.shape}"
+            )
+        if self.block_points is not None:
+            raise EigenspaceError(
+                "block projections (the robust block method) need a grid model; "
+                "scattered models use the robust pixel method"
+            )
+        self.m = poses.shape[1]
+        self._shape = (poses.shape[0],)
+        lower, upper = poses.min(axis=0), poses.max(axis=0)
+        #: for a scattered model: the learned box per axis, [lower, upper]
+        self.axes = tuple(readonly(np.array([lo, hi])) for lo, hi in zip(lower, upper, strict=True))
+        # a typical learning step per axis: the box over the samples per axis, M^(1/m)
+        self._step = (upper - lower) / max(poses.shape[0] ** (1.0 / self.m) - 1.0, 1.0)
+        if networks:
+            self.manifold = RbfManifold.from_arrays(dict(networks))
+            self.inverse = InverseNetwork.from_arrays(dict(networks))
+        else:
+            self.manifold = RbfManifold.fit(poses, self.grid_points)
+            self.inverse = InverseNetwork.fit(self.grid_points, poses)
+
+    @property
+    def layout(self) -> Literal["grid", "scattered"]:
+        """``"grid"`` (a tensor grid of axes, B-spline manifold) or ``"scattered"`` (poses, RBF)."""
+        return "grid" if self.poses is None else "scattered"
 
     # -- state: what a model file and a pickle hold -------------------------------------
     def state(self) -> dict[str, Any]:
@@ -203,7 +240,14 @@ class EigenspaceModel:
             "residual_rms": self.residual_rms,
             "block_points": self.block_points,
             "robust_min_residual": self.robust_min_residual,
+            "poses": self.poses,
+            "networks": None if self.poses is None else self._network_arrays(),
+            **({} if self.poses is None else {"axes": None}),
         }
+
+    def _network_arrays(self) -> dict[str, np.ndarray]:
+        assert isinstance(self.manifold, RbfManifold) and self.inverse is not None
+        return {**self.manifold.arrays(), **self.inverse.arrays()}
 
     def __reduce__(self) -> tuple[Any, ...]:
         return (_rebuild, (self._state(),))
@@ -400,8 +444,11 @@ class EigenspaceModel:
         refine : bool
             Refine q continuously on the spline (default) or return the nearest
             dense manifold sample.
-        search : {"index", "exhaustive"}
-            KD-tree (default) or the exhaustive reference search.
+        search : {"index", "exhaustive", "inverse"}
+            Start of the refinement: the nearest dense manifold point (grid) or
+            learning projection (scattered) by a KD-tree (default) or by the
+            exhaustive reference search; or (scattered models) the inverse
+            regularization network q(f), one evaluation and no index.
         precision : {"float64", "float32"}
             Arithmetic of the prefilter and projection (eq. 14).  ``"float32"``
             halves the memory the projection streams (the eigenvectors), which
@@ -441,11 +488,22 @@ class EigenspaceModel:
         """:meth:`locate_point` without validation of f (float64, shape (K,), finite)."""
         if search == "index":
             i, d0 = self._index.nearest(f)
+            q0 = self.manifold_q[i]
         elif search == "exhaustive":
             i, d0 = self._index.nearest_exhaustive(f)
+            q0 = self.manifold_q[i]
+        elif search == "inverse":
+            if self.inverse is None:
+                raise EigenspaceError(
+                    "search='inverse' needs a scattered model (fit(images, poses=...))"
+                )
+            q0 = np.clip(self.inverse(f), self.manifold.lower, self.manifold.upper)
+            r0 = self.manifold.value(q0) - f
+            d0 = float(np.sqrt(r0 @ r0))
         else:
-            raise EigenspaceError(f"search must be 'index' or 'exhaustive', got {search!r}")
-        q0 = self.manifold_q[i]
+            raise EigenspaceError(
+                f"search must be 'index', 'exhaustive' or 'inverse', got {search!r}"
+            )
         if not refine:
             # Without refinement only the distance test applies (no box test).
             cov = self.covariance_at(q0, d0)

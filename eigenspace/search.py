@@ -16,12 +16,33 @@ Everything here is read-only on shared arrays, hence thread-safe.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .manifold import SplineManifold
+
+class Manifold(Protocol):
+    """What :func:`refine` needs of a manifold: f(q), its jet, the box.
+
+    :class:`eigenspace.manifold.SplineManifold` (grid) and
+    :class:`eigenspace.scattered.RbfManifold` (scattered samples) provide it.
+    """
+
+    @property
+    def m(self) -> int: ...
+
+    @property
+    def lower(self) -> np.ndarray: ...
+
+    @property
+    def upper(self) -> np.ndarray: ...
+
+    def jet(self, q: Sequence[float] | np.ndarray) -> np.ndarray: ...
+
+    def value(self, q: Sequence[float] | np.ndarray) -> np.ndarray: ...
 
 
 class DenseIndex:
@@ -147,7 +168,7 @@ def _solve_spd(a: list[list[float]], b: list[float]) -> list[float] | None:
 
 
 def refine(
-    manifold: SplineManifold,
+    manifold: Manifold,
     f: np.ndarray,
     q0: np.ndarray,
     *,
@@ -164,7 +185,7 @@ def refine(
 
     Parameters
     ----------
-    manifold : SplineManifold
+    manifold : Manifold
     f : ndarray of shape (K,)
         The projected image f_c (eq. 14).
     q0 : ndarray of shape (m,)

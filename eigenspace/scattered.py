@@ -1,0 +1,440 @@
+"""The manifold over scattered samples: regularization networks forward and inverse.
+
+The paper interpolates the learning projections f_j over a tensor grid of
+displacements (eq. 12); a grid of n samples per axis costs n^m images, 1.8
+million for 11 per axis in 6 DOF.  Here the displacements q_j (M, m) are
+anywhere in the box (e.g. :func:`sobol_poses`) and f(q) is a radial-basis
+network in the sense of Poggio and Girosi (1990), the paper's own suggestion:
+
+    f(q) = sum_c w_c phi(||u - u_c||) + a_0 + A u,   u = (q - offset) / scale,
+
+with the polyharmonic kernel phi(r) = r^3 (valid in every dimension,
+scale-free, C^2, so its gradient is analytic and continuous) on coordinates
+scaled to the box [-1, 1]^m, and a linear polynomial.  Centres u_c:
+
+* M <= ``max_centers``: every sample, the network interpolates the f_j (a
+  small smoothing ``smoothing`` on the diagonal keeps the system regular);
+* M > ``max_centers``: ``max_centers`` centres spread by farthest-point
+  sampling (starting at q = 0), weights by regularised least squares over all
+  M samples (a generalized RBF network, fewer centres than examples).
+
+:meth:`RbfManifold.jet` gives f(q) and df/dq at any q, so the continuous
+refinement of :mod:`eigenspace.search` (Gauss-Newton / Levenberg-Marquardt
+with analytic gradients) runs on it unchanged.
+
+The paper's alternative to a search is the inverse map: :class:`InverseNetwork`
+is a Gaussian regularization network trained on (f_j -> q_j) that gives the
+starting point of the refinement in one evaluation, without a dense index.
+
+Memory and cost (C = min(M, max_centers) centres, K = dims, m DOF):
+
+* fit: interpolation (C = M) solves one (M + m + 1)^2 system, 8 M^2 bytes and
+  ~M^3 / 3 flops (M = 2048: 34 MB, ~3e9 flops, about a second); regression
+  (C < M) a least-squares problem of (M + C) x C, 8 (M + C) C bytes and
+  ~2 (M + C) C^2 flops (M = 8192, C = 2048: 170 MB, ~9e10 flops, tens of
+  seconds on 2 cores).  M = 10^5 fits in about 2 GB with C = 2048; the
+  time grows linearly in M beyond C, and cubically in C.
+* locate: one evaluation is O(C (m + K)) (jet: O(C m K)), independent of M
+  beyond C; the KD-tree start is O(log M) over the M learning projections.
+* m enters only through the sample count needed: the density of samples
+  per axis is M^(1/m) (8192 samples: 90 per axis in 2 DOF, 4.5 in 6 DOF),
+  and the interpolation error falls with the fill distance.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import linalg
+from scipy.stats import qmc
+
+from .errors import EigenspaceError
+
+__all__ = [
+    "InverseNetwork",
+    "PoseError",
+    "RbfManifold",
+    "farthest_points",
+    "sobol_poses",
+    "validate_poses",
+]
+
+#: Centres of the forward network at most (beyond: regression, see the module docstring).
+MAX_CENTERS = 2048
+#: Centres of the inverse network at most.
+MAX_INVERSE_CENTERS = 1024
+
+
+class PoseError(EigenspaceError):
+    """A scattered pose array is unusable: shape, NaN, duplicates, too few samples."""
+
+
+def validate_poses(poses: object, dims: int | None = None) -> np.ndarray:
+    """Check scattered learning displacements and return them as float64 (M, m).
+
+    Raises
+    ------
+    PoseError
+        Not a 2-D numeric array with 1..6 columns, NaN or inf, duplicate rows,
+        a DOF that does not vary, or fewer samples than the network needs
+        (m + 2, and more than ``dims`` so that K < M).
+    """
+    try:
+        q = np.asarray(poses, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise PoseError(f"poses must be a numeric (M, m) array: {exc}") from None
+    if q.ndim == 1:
+        raise PoseError(
+            f"poses must have shape (M, m) (one row per image, one column per DOF), got {q.shape}; "
+            "for one DOF use poses[:, None]"
+        )
+    if q.ndim != 2 or not 1 <= q.shape[1] <= 6:
+        raise PoseError(f"poses must have shape (M, m) with m = 1..6 DOF, got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        bad = np.flatnonzero(~np.all(np.isfinite(q), axis=1))
+        raise PoseError(f"poses contain NaN or inf (rows {bad[:5].tolist()})")
+    m_samples, m = q.shape
+    need = max(m + 2, (dims or 0) + 1)
+    if m_samples < need:
+        raise PoseError(
+            f"{m_samples} poses are too few: a {m}-DOF network with K = {dims} needs at least {need}"
+        )
+    _, first, counts = np.unique(q, axis=0, return_index=True, return_counts=True)
+    if np.any(counts > 1):
+        dup = np.sort(first[counts > 1])[:5].tolist()
+        raise PoseError(
+            f"poses contain {int(np.sum(counts - 1))} duplicate rows (first at rows {dup}); "
+            "each pose must be learned once"
+        )
+    span = q.max(axis=0) - q.min(axis=0)
+    if np.any(span <= 0):
+        raise PoseError(f"pose column(s) {np.flatnonzero(span <= 0).tolist()} do not vary")
+    return q
+
+
+def sobol_poses(
+    n: int, half_range: Sequence[float], *, seed: int = 0, include_zero: bool = True
+) -> np.ndarray:
+    """Scrambled Sobol points over the box [-r, r]^m, with q = 0 first.
+
+    Parameters
+    ----------
+    n : int
+        Number of poses (a power of two keeps the Sobol balance properties;
+        other counts are allowed).
+    half_range : sequence of m floats
+        Half-width of the box per DOF, in the caller's units.
+    seed : int
+        Scrambling seed.
+    include_zero : bool
+        Replace the point nearest the centre by q = 0 (the desired pose).
+
+    Returns
+    -------
+    ndarray of shape (n, m)
+    """
+    r = np.asarray(half_range, dtype=np.float64).reshape(-1)
+    if not (1 <= r.size <= 6 and np.all(np.isfinite(r)) and np.all(r > 0)):
+        raise PoseError(f"half_range must be 1..6 positive numbers, got {list(half_range)}")
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 2:
+        raise PoseError(f"n must be an integer >= 2, got {n!r}")
+    sampler = qmc.Sobol(d=r.size, scramble=True, seed=seed)
+    m_pow = math.ceil(math.log2(n))
+    u = sampler.random_base2(m_pow)[:n]
+    q = (2.0 * u - 1.0) * r
+    if include_zero:
+        i = int(np.argmin(np.sum((q / r) ** 2, axis=1)))
+        q[i] = 0.0
+        q[[0, i]] = q[[i, 0]]
+    return q
+
+
+def farthest_points(u: np.ndarray, count: int, start: int = 0) -> np.ndarray:
+    """Indices of ``count`` rows of u (M, d) spread by greedy farthest-point sampling."""
+    n = u.shape[0]
+    if count >= n:
+        return np.arange(n)
+    chosen = np.empty(count, dtype=np.int64)
+    chosen[0] = start
+    d2 = np.sum((u - u[start]) ** 2, axis=1)
+    for i in range(1, count):
+        j = int(np.argmax(d2))
+        chosen[i] = j
+        d2 = np.minimum(d2, np.sum((u - u[j]) ** 2, axis=1))
+    return chosen
+
+
+def _cubic(u: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """phi(||u_i - c_j||) = r^3 for every pair, (len(u), len(centers))."""
+    d2 = (
+        np.sum(u * u, axis=1)[:, None]
+        + np.sum(centers * centers, axis=1)[None, :]
+        - 2.0 * (u @ centers.T)
+    )
+    r = np.sqrt(np.maximum(d2, 0.0))
+    return r * r * r
+
+
+@dataclass(frozen=True, eq=False)
+class RbfManifold:
+    """f(q) over scattered samples: a polyharmonic (r^3) network plus a linear term.
+
+    Attributes
+    ----------
+    offset, scale : ndarray of shape (m,)
+        u = (q - offset) / scale maps the box to [-1, 1]^m.
+    centers : ndarray of shape (C, m)
+        Centres in u.
+    weights : ndarray of shape (C, K)
+    poly : ndarray of shape (m + 1, K)
+        Constant row, then one row per u_a.
+    lower, upper : ndarray of shape (m,)
+        The learned box (q units).
+    """
+
+    offset: np.ndarray
+    scale: np.ndarray
+    centers: np.ndarray
+    weights: np.ndarray
+    poly: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @property
+    def m(self) -> int:
+        """Degrees of freedom."""
+        return int(self.centers.shape[1])
+
+    @property
+    def dims(self) -> int:
+        """K."""
+        return int(self.weights.shape[1])
+
+    @classmethod
+    def fit(
+        cls,
+        poses: np.ndarray,
+        points: np.ndarray,
+        *,
+        max_centers: int = MAX_CENTERS,
+        smoothing: float = 1e-10,
+    ) -> RbfManifold:
+        """Fit the network to samples f_j = points[j] at q_j = poses[j].
+
+        Parameters
+        ----------
+        poses : ndarray of shape (M, m)
+        points : ndarray of shape (M, K)
+        max_centers : int
+            C at most (see the module docstring).
+        smoothing : float
+            Ridge on the kernel weights, relative to the kernel matrix's mean
+            diagonal scale (interpolation: the f_j are reproduced to about this).
+        """
+        lower, upper = poses.min(axis=0), poses.max(axis=0)
+        offset = 0.5 * (lower + upper)
+        scale = 0.5 * (upper - lower)
+        u = (poses - offset) / scale
+        m_samples, m = u.shape
+        k = points.shape[1]
+        p = np.hstack([np.ones((m_samples, 1)), u])  # (M, m + 1)
+        start = int(np.argmin(np.sum(poses * poses, axis=1)))  # q = 0 (or nearest) first
+        idx = farthest_points(u, max_centers, start=start)
+        centers = u[idx]
+        phi = _cubic(u, centers)  # (M, C)
+        lam = smoothing * float(np.mean(phi * phi)) ** 0.5
+        c = centers.shape[0]
+        if c == m_samples:
+            # interpolation: [[Phi + lam I, P], [P^T, 0]] [w; a] = [F; 0]
+            a = np.zeros((c + m + 1, c + m + 1))
+            a[:c, :c] = phi + lam * np.eye(c)
+            a[:c, c:] = p
+            a[c:, :c] = p.T
+            rhs = np.vstack([points, np.zeros((m + 1, k))])
+            sol = linalg.solve(a, rhs, assume_a="sym", check_finite=False)
+        else:
+            # regression: min ||Phi w + P a - F||^2 + lam^2 ||w||^2 (fewer centres than samples)
+            a = np.zeros((m_samples + c, c + m + 1))
+            a[:m_samples, :c] = phi
+            a[:m_samples, c:] = p
+            a[m_samples:, :c] = lam * np.eye(c)
+            rhs = np.vstack([points, np.zeros((c, k))])
+            sol = linalg.lstsq(a, rhs, lapack_driver="gelsy", check_finite=False)[0]
+        return cls(
+            offset=offset,
+            scale=scale,
+            centers=np.ascontiguousarray(centers),
+            weights=np.ascontiguousarray(sol[:c]),
+            poly=np.ascontiguousarray(sol[c:]),
+            lower=lower,
+            upper=upper,
+        )
+
+    def value(self, q: Sequence[float] | np.ndarray) -> np.ndarray:
+        """f(q) at one point, shape (K,)."""
+        u = (np.asarray(q, dtype=np.float64) - self.offset) / self.scale
+        diff = u - self.centers
+        r = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        return (r * r * r) @ self.weights + self.poly[0] + u @ self.poly[1:]
+
+    def jet(self, q: Sequence[float] | np.ndarray) -> np.ndarray:
+        """f(q) and df/dq_a at one point, stacked: shape (m + 1, K).
+
+        d r^3 / du = 3 r (u - c), so the gradient costs one more (m, C) x (C, K) product.
+        """
+        u = (np.asarray(q, dtype=np.float64) - self.offset) / self.scale
+        diff = u - self.centers
+        r = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        lhs = np.empty((self.m + 1, r.size))
+        lhs[0] = r * r * r
+        lhs[1:] = (3.0 * r) * diff.T
+        out = lhs @ self.weights
+        out[0] += self.poly[0] + u @ self.poly[1:]
+        out[1:] += self.poly[1:]
+        out[1:] /= self.scale[:, None]
+        return out
+
+    def evaluate(self, q: np.ndarray) -> np.ndarray:
+        """f(q) at points q of shape (P, m), shape (P, K)."""
+        u = (np.atleast_2d(q) - self.offset) / self.scale
+        return _cubic(u, self.centers) @ self.weights + self.poly[0] + u @ self.poly[1:]
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The network as named arrays (for the model file)."""
+        return {
+            "rbf_offset": self.offset,
+            "rbf_scale": self.scale,
+            "rbf_centers": self.centers,
+            "rbf_weights": self.weights,
+            "rbf_poly": self.poly,
+            "rbf_lower": self.lower,
+            "rbf_upper": self.upper,
+        }
+
+    @classmethod
+    def from_arrays(cls, a: dict[str, np.ndarray]) -> RbfManifold:
+        """Inverse of :meth:`arrays`."""
+        return cls(
+            offset=np.asarray(a["rbf_offset"], dtype=np.float64),
+            scale=np.asarray(a["rbf_scale"], dtype=np.float64),
+            centers=np.asarray(a["rbf_centers"], dtype=np.float64),
+            weights=np.asarray(a["rbf_weights"], dtype=np.float64),
+            poly=np.asarray(a["rbf_poly"], dtype=np.float64),
+            lower=np.asarray(a["rbf_lower"], dtype=np.float64),
+            upper=np.asarray(a["rbf_upper"], dtype=np.float64),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class InverseNetwork:
+    """q(f): a Gaussian regularization network from eigenspace points to displacements.
+
+    q(f) = offset + scale * (sum_c w_c exp(-||f - f_c||^2 / (2 s^2)) + b_0 + B f),
+    centres f_c a farthest-point subset of the learning projections, s the
+    median distance from a centre to its nearest other centre (so neighbouring
+    Gaussians overlap), weights by ridge regression over all M samples.
+    """
+
+    centers: np.ndarray  # (C, K)
+    width: float
+    weights: np.ndarray  # (C, m)
+    linear: np.ndarray  # (K + 1, m)
+    offset: np.ndarray  # (m,)
+    scale: np.ndarray  # (m,)
+
+    @classmethod
+    def fit(
+        cls,
+        points: np.ndarray,
+        poses: np.ndarray,
+        *,
+        max_centers: int = MAX_INVERSE_CENTERS,
+        ridge: float = 1e-6,
+    ) -> InverseNetwork:
+        """Train on f_j = points[j] (M, K) -> q_j = poses[j] (M, m)."""
+        lower, upper = poses.min(axis=0), poses.max(axis=0)
+        offset, scale = 0.5 * (lower + upper), 0.5 * (upper - lower)
+        u = (poses - offset) / scale
+        start = int(np.argmin(np.sum(poses * poses, axis=1)))
+        idx = farthest_points(points, max_centers, start=start)
+        centers = points[idx]
+        d2c = np.sum((centers[:, None, :] - centers[None, :, :]) ** 2, axis=2)
+        np.fill_diagonal(d2c, np.inf)
+        width = float(np.median(np.sqrt(d2c.min(axis=1)))) if len(centers) > 1 else 1.0
+        g = cls._features(points, centers, width)
+        lin = np.hstack([np.ones((len(points), 1)), points])
+        c = centers.shape[0]
+        a = np.zeros((len(points) + c, c + lin.shape[1]))
+        a[: len(points), :c] = g
+        a[: len(points), c:] = lin
+        a[len(points) :, :c] = math.sqrt(ridge) * np.eye(c)
+        rhs = np.vstack([u, np.zeros((c, u.shape[1]))])
+        sol = linalg.lstsq(a, rhs, lapack_driver="gelsy", check_finite=False)[0]
+        # contiguous, as a loaded model's arrays are: the same BLAS path, the same bits
+        return cls(
+            np.ascontiguousarray(centers),
+            width,
+            np.ascontiguousarray(sol[:c]),
+            np.ascontiguousarray(sol[c:]),
+            offset,
+            scale,
+        )
+
+    @staticmethod
+    def _features(f: np.ndarray, centers: np.ndarray, width: float) -> np.ndarray:
+        d2 = (
+            np.sum(f * f, axis=1)[:, None]
+            + np.sum(centers * centers, axis=1)[None, :]
+            - 2.0 * (f @ centers.T)
+        )
+        return np.exp(-np.maximum(d2, 0.0) / (2.0 * width * width))
+
+    def __call__(self, f: np.ndarray) -> np.ndarray:
+        """q for one eigenspace point f (K,), shape (m,) (not clamped to the box)."""
+        d = f - self.centers
+        g = np.exp(-np.einsum("ij,ij->i", d, d) / (2.0 * self.width * self.width))
+        u = g @ self.weights + self.linear[0] + f @ self.linear[1:]
+        return self.offset + self.scale * u
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The network as named arrays (for the model file)."""
+        return {
+            "inv_centers": self.centers,
+            "inv_width": np.array([self.width]),
+            "inv_weights": self.weights,
+            "inv_linear": self.linear,
+            "inv_offset": self.offset,
+            "inv_scale": self.scale,
+        }
+
+    @classmethod
+    def from_arrays(cls, a: dict[str, np.ndarray]) -> InverseNetwork:
+        """Inverse of :meth:`arrays`."""
+        return cls(
+            centers=np.asarray(a["inv_centers"], dtype=np.float64),
+            width=float(np.asarray(a["inv_width"]).reshape(-1)[0]),
+            weights=np.asarray(a["inv_weights"], dtype=np.float64),
+            linear=np.asarray(a["inv_linear"], dtype=np.float64),
+            offset=np.asarray(a["inv_offset"], dtype=np.float64),
+            scale=np.asarray(a["inv_scale"], dtype=np.float64),
+        )
+
+
+def scattered_threshold(poses: np.ndarray, points: np.ndarray, factor: float) -> float:
+    """Out-of-range threshold on d for scattered samples: ``factor`` x a typical step.
+
+    The grid rule (:func:`eigenspace.learning.calibrate_threshold`) takes the
+    median eigenspace distance between neighbouring learning samples along the
+    least sensitive axis.  Without axes: the median over samples of the
+    eigenspace distance to the nearest other sample in the box-scaled q space.
+    """
+    from scipy.spatial import cKDTree
+
+    lower, upper = poses.min(axis=0), poses.max(axis=0)
+    u = (poses - 0.5 * (lower + upper)) / (0.5 * (upper - lower))
+    _, nn = cKDTree(u).query(u, k=2)
+    d = np.linalg.norm(points - points[nn[:, 1]], axis=1)
+    return float(factor * np.median(d))
