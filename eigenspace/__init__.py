@@ -15,10 +15,11 @@ with a KD-tree start plus continuous refinement.
 
 from .basis import from_basis
 from .errors import AxesError, EigenspaceError, ImageError, ModelFileError
+from .files import load, save
 from .io import FORMAT_VERSION
 from .learning import calibrate_threshold, default_density, fit
 from .location import Location
-from .model import EigenspaceModel, load, save
+from .model import EigenspaceModel
 from .normalize import Prefilter
 from .robust import (
     ResidualCalibration,

@@ -21,7 +21,7 @@ from typing import Any, Literal
 import numpy as np
 
 from . import io as _io
-from .errors import EigenspaceError, ImageError, ModelFileError
+from .errors import EigenspaceError, ImageError
 from .location import Location, readonly
 from .manifold import SplineManifold
 from .normalize import Prefilter, as_image_stack, normalize
@@ -569,39 +569,10 @@ class EigenspaceModel:
 
     def save(self, path: str | Path) -> Path:
         """Write the model to one ``.npz`` file atomically; see :func:`eigenspace.save`."""
-        return save(self, path)
+        return _io.write_state(self.state(), path)
 
 
 _refine = refine
-
-
-def save(model: EigenspaceModel, path: str | Path) -> Path:
-    """Write ``model`` to ``path`` (a ``.npz`` file, no pickle), atomically.
-
-    See :mod:`eigenspace.io` for the layout.
-
-    Returns
-    -------
-    Path
-        The path written.
-    """
-    return _io.write_state(model.state(), path)
-
-
-def load(path: str | Path) -> EigenspaceModel:
-    """Read a model written by :func:`save`.
-
-    Raises
-    ------
-    ModelFileError
-        The file is missing, not a model, of another format version, or its
-        contents do not match the stored checksum or each other (truncated or corrupt).
-    """
-    state = _io.read_state(path)
-    try:
-        return EigenspaceModel.from_state(state)
-    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
-        raise ModelFileError(f"{path} is corrupt: bad header or arrays ({exc})") from None
 
 
 def _rebuild(state: dict[str, Any]) -> EigenspaceModel:
