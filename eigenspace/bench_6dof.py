@@ -52,17 +52,17 @@ def bench_scattered(samples: int, window: int, trials: int, seed: int) -> dict[s
     t0 = time.perf_counter()
     learn = _render_u8(tex, q, window, cam, seed + 31)
     render_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     model = fit(learn, poses=q, dims=40, prefilter={"kind": "gaussian", "sigma_px": 2.0})
-    fit_s = time.perf_counter() - t0
+    fit_s, fit_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     del learn
-    t0 = time.perf_counter()
     poses = np.asarray(model.poses)
+    t0, c0 = time.perf_counter(), time.process_time()
     RbfManifold.fit(poses, model.grid_points)
-    forward_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    forward_s, forward_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    t0, c0 = time.perf_counter(), time.process_time()
     InverseNetwork.fit(model.grid_points, poses)
-    inverse_s = time.perf_counter() - t0
+    inverse_s, inverse_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     rng = np.random.default_rng(seed + 32)
     qt = rng.uniform(-0.8, 0.8, (trials, 6)) * half
     test = _render_u8(tex, qt, window, cam, seed + 33)
@@ -77,18 +77,24 @@ def bench_scattered(samples: int, window: int, trials: int, seed: int) -> dict[s
         "trials": trials,
         "render_s": render_s,
         "fit_s": fit_s,
+        "fit_cpu_s": fit_cpu_s,
         "forward_network_s": forward_s,
+        "forward_network_cpu_s": forward_cpu_s,
         "inverse_network_s": inverse_s,
+        "inverse_network_cpu_s": inverse_cpu_s,
     }
     n = len(test)
     for search in ("index", "inverse"):
+        c0 = time.process_time()
         locs = [model.locate(im, search=search) for im in test]  # type: ignore[arg-type]
+        locate_cpu_ms = (time.process_time() - c0) / n * 1e3
         err = np.abs(np.array([loc.q for loc in locs]) - qt)
         out[search] = {
             "locate_ms": median_time(
                 lambda i, s=search: model.locate(test[i % n], search=s),  # type: ignore[misc]
                 max(20, 3 * n),
             ),
+            "locate_cpu_ms": locate_cpu_ms,
             "mean_abs_error": err.mean(axis=0).tolist(),
             "median_abs_error": np.median(err, axis=0).tolist(),
             "in_range_fraction": float(np.mean([loc.in_range for loc in locs])),
