@@ -10,7 +10,7 @@ rz on the arm). Never imports eigenspace or viser.
 
 from . import frames
 from .acquire import acquire
-from .camera import CameraState, Intrinsics
+from .camera import CameraState, Intrinsics, sensor_noise_var
 from .config import (
     AUTO_EXPOSURE_LIMITS,
     DOF_NAMES,
@@ -26,6 +26,7 @@ from .data import AssetMissing, asset_path
 from .robot import Unreachable
 from .robots import ROBOT_DOFS, urdf_path
 from .snapshot import save_snapshot
+from .user_mesh import MeshPart, UserObject, check_window_on_object, load_user_object
 from .world import Capture, World
 
 __all__ = [
@@ -39,15 +40,20 @@ __all__ = [
     "Cancelled",
     "Capture",
     "Intrinsics",
+    "MeshPart",
     "RigConfig",
     "RobotName",
     "SceneDefaults",
     "Unreachable",
+    "UserObject",
     "World",
     "acquire",
     "asset_path",
+    "check_window_on_object",
     "frames",
+    "load_user_object",
     "save_snapshot",
     "scene_defaults",
+    "sensor_noise_var",
     "urdf_path",
 ]

@@ -17,10 +17,13 @@ from numpy.typing import NDArray
 __all__ = [
     "CameraState",
     "Intrinsics",
+    "WindowGeometry",
     "auto_exposure",
     "gl_projection",
     "gl_view",
     "sensor_image",
+    "sensor_noise_var",
+    "window_geometry",
 ]
 
 WORKING_DISTANCE = 0.12  # m, camera optical centre to object surface at q = 0
@@ -28,6 +31,8 @@ PIXEL_FOOTPRINT = 0.25e-3  # m per window pixel on the object plane at q = 0
 SENSOR_W, SENSOR_H = 512, 384
 FOCAL_PX = WORKING_DISTANCE / PIXEL_FOOTPRINT  # 480 px
 NEAR, FAR = 0.01, 2.0
+FULL_WELL_E = 20000.0  # electrons at full scale
+READ_NOISE_DN = 0.6  # read noise std [DN]
 
 
 @dataclass(frozen=True)
@@ -76,6 +81,63 @@ class CameraState:
     cy: float
     width: int
     height: int
+
+
+@dataclass(frozen=True)
+class WindowGeometry:
+    """One fixed window of the sensor and how it is rendered.
+
+    Attributes
+    ----------
+    box_sensor : (u0, v0, width, height)
+        The window in full-sensor pixels (top-left corner).
+    K : Intrinsics
+        The window's own (cropped, supersampled) intrinsics.
+    proj : list of 16 floats
+        Its column-major OpenGL projection.
+    ray_u, ray_v : ndarray of shape (w, w)
+        Normalised image coordinates (x / z, y / z) of the window pixel centres.
+    corner_rays : ndarray of shape (4, 3)
+        Camera-frame rays through the window's corners.
+    """
+
+    box_sensor: tuple[float, float, float, float]
+    K: Intrinsics
+    proj: list[float]
+    ray_u: NDArray[np.float64]
+    ray_v: NDArray[np.float64]
+    corner_rays: NDArray[np.float64]
+
+
+def window_geometry(
+    center_px: tuple[float, float] | None, window_px: int, supersample: int
+) -> WindowGeometry:
+    """The square window of ``window_px`` pixels centred at ``center_px`` of the sensor.
+
+    ``center_px`` (u, v) [px] in the full 512 x 384 sensor image (None: the principal
+    point).  The corner is rounded to whole pixels, so the window is a crop of the sensor.
+    Raises ValueError when the window does not lie inside the sensor.
+    """
+    w = int(window_px)
+    cu, cv = (SENSOR.cx, SENSOR.cy) if center_px is None else map(float, center_px)
+    u0, v0 = round(cu - w / 2), round(cv - w / 2)
+    if u0 < 0 or v0 < 0 or u0 + w > SENSOR_W or v0 + w > SENSOR_H:
+        raise ValueError(
+            f"a {w} px window centred at ({cu:g}, {cv:g}) does not fit the {SENSOR_W} x "
+            f"{SENSOR_H} sensor (centres from ({w / 2:g}, {w / 2:g}) to "
+            f"({SENSOR_W - w / 2:g}, {SENSOR_H - w / 2:g}))"
+        )
+    K_win = SENSOR.crop(u0, v0, w, w)
+    K = K_win.scaled(supersample)
+    u = (np.arange(w) + 0.5 - K_win.cx) / K_win.fx
+    v = (np.arange(w) + 0.5 - K_win.cy) / K_win.fy
+    ray_u, ray_v = np.meshgrid(u, v)
+    cu4 = (np.array([0.0, w, w, 0.0]) - K_win.cx) / K_win.fx
+    cv4 = (np.array([0.0, 0.0, w, w]) - K_win.cy) / K_win.fy
+    corners = np.stack([cu4, cv4, np.ones(4)], axis=1)
+    return WindowGeometry(
+        (float(u0), float(v0), float(w), float(w)), K, gl_projection(K), ray_u, ray_v, corners
+    )
 
 
 def gl_projection(K: Intrinsics, near: float = NEAR, far: float = FAR) -> list[float]:
@@ -159,8 +221,8 @@ def sensor_image(
     gain: float,
     rng: np.random.Generator | None,
     exposure: float = 1.0,
-    full_well_e: float = 20000.0,
-    read_noise_dn: float = 0.6,
+    full_well_e: float = FULL_WELL_E,
+    read_noise_dn: float = READ_NOISE_DN,
 ) -> NDArray[np.uint8]:
     """Radiance in [0, 1] -> 8-bit sensor image with shot + read noise and quantisation.
 
@@ -177,3 +239,18 @@ def sensor_image(
         shot = np.sqrt(s * full_well_e) * (255.0 / full_well_e)
         dn = dn + shot * rng.standard_normal(s.shape) + read_noise_dn * rng.standard_normal(s.shape)
     return np.clip(np.rint(dn), 0, 255).astype(np.uint8)
+
+
+def sensor_noise_var(
+    dn: NDArray[Any],
+    *,
+    full_well_e: float = FULL_WELL_E,
+    read_noise_dn: float = READ_NOISE_DN,
+) -> NDArray[np.float64]:
+    """Noise variance [DN^2] of :func:`sensor_image` at grey levels ``dn`` (any shape).
+
+    Shot noise (``dn * 255 / full_well_e``), read noise and the 8-bit quantisation
+    (1/12); a clipped pixel (0 or 255) carries no information, whatever its variance.
+    """
+    d = np.asarray(dn, dtype=np.float64)
+    return np.clip(d, 0.0, 255.0) * (255.0 / full_well_e) + read_noise_dn**2 + 1.0 / 12.0

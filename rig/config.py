@@ -88,6 +88,10 @@ class RigConfig:
         six-axis arm (x, y, z, theta, rx, ry, rz); the same hand, camera and light.
     seed : seeds the object's procedural texture/geometry and the sensor noise.
     window_px : side of the square camera window [px] (paper: 128 or 96).
+    window_centers_px : several windows of ``window_px`` (the paper's footnote 1): their
+        centres (u, v) [px] in the full 512 x 384 sensor image; the window image is
+        their contents stacked top to bottom, (n * window_px, window_px).  None: one
+        window at the principal point.
     supersample : render factor per axis; pixels are area-averaged down.
     noise : add shot + read noise (seeded by ``noise_seed``, or ``seed``, and the pose).
     temporal_noise : also seed the noise by a frame counter, so a still hand sees fresh
@@ -125,6 +129,7 @@ class RigConfig:
     seed: int = 0
     robot: RobotName = "scara"
     window_px: int = 128
+    window_centers_px: tuple[tuple[float, float], ...] | None = None
     supersample: int = DEFAULT_SUPERSAMPLE
     noise: bool = True
     temporal_noise: bool = False
@@ -160,6 +165,15 @@ class RigConfig:
             raise ValueError("texture_path only applies to a user mesh (set mesh_path)")
         if not isinstance(self.window_px, int | np.integer) or not 8 <= self.window_px <= 384:
             raise ValueError(f"window_px must be an integer in 8..384, got {self.window_px!r}")
+        if self.window_centers_px is not None:
+            from .camera import window_geometry
+
+            centres = tuple((float(u), float(v)) for u, v in self.window_centers_px)
+            if not 1 <= len(centres) <= 16:
+                raise ValueError(f"window_centers_px needs 1..16 centres, got {len(centres)}")
+            for ctr in centres:
+                window_geometry(ctr, int(self.window_px), 1)  # raises if it leaves the sensor
+            object.__setattr__(self, "window_centers_px", centres)
         if not isinstance(self.supersample, int | np.integer) or not 1 <= self.supersample <= 8:
             raise ValueError(f"supersample must be an integer in 1..8, got {self.supersample!r}")
         if not (np.isfinite(self.gain) and self.gain > 0):

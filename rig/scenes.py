@@ -11,6 +11,7 @@ a rendered pixel and band-limited by a small blur).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -26,6 +27,7 @@ if TYPE_CHECKING:
     import trimesh
 
 from .assets import atomic_write, cache_dir, cached_obj, cached_png, obj_text, planar_uv
+from .user_mesh import load_user_object
 
 __all__ = ["SceneBuild", "build_scene"]
 
@@ -634,56 +636,54 @@ def build_socket(cid: int, seed: int) -> SceneBuild:
 
 # ---------------------------------------------------------------- user mesh
 def load_user_mesh(mesh_path: str | Path, scale: float) -> trimesh.Trimesh:
-    """Read a mesh trimesh understands; raise FileNotFoundError / ValueError with the reason."""
+    """The user's mesh as one trimesh (appearance dropped), scaled to metres.
+
+    Raises FileNotFoundError / ValueError with the reason (see
+    :func:`rig.user_mesh.load_user_object`, which keeps the appearance).
+    """
     import trimesh
 
-    path = Path(mesh_path)
-    if not path.is_file():
-        raise FileNotFoundError(f"mesh file {str(path)!r} does not exist")
-    try:
-        m = trimesh.load(str(path), force="mesh")
-    except Exception as exc:  # trimesh raises many types for bad files
-        raise ValueError(f"could not read mesh {str(path)!r}: {exc}") from exc
-    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
-        raise ValueError(f"mesh {str(path)!r} has no triangles")
-    m = m.copy()
-    m.apply_scale(scale)
-    return m
+    obj = load_user_object(mesh_path, None, scale)
+    v = np.concatenate([p_.vertices for p_ in obj.parts])
+    return trimesh.Trimesh(v, np.arange(len(v)).reshape(-1, 3), process=False)
+
+
+def _write_text(path: Path, text: str) -> None:
+    path.write_text(text)
 
 
 def build_user_mesh(
     cid: int, mesh_path: str | Path, texture_path: str | Path | None, scale: float
 ) -> SceneBuild:
-    m = load_user_mesh(mesh_path, scale)
-    lo, hi = m.bounds
-    m.apply_translation((-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]))
-    lo, hi = m.bounds
-    tex: Path | None = None
-    if texture_path is not None:
-        tex = Path(texture_path)
-        if not tex.is_file():
-            raise FileNotFoundError(f"texture file {str(tex)!r} does not exist")
-        if cv2.imread(str(tex)) is None:
-            raise ValueError(f"could not read texture image {str(tex)!r}")
-    uv = getattr(m.visual, "uv", None)
-    m2 = m.copy()
-    m2.unmerge_vertices()
-    if uv is not None and len(uv) == len(m.vertices):
-        uv2 = np.asarray(uv)[m.faces.reshape(-1)]
-    else:
-        uv2 = planar_uv(
-            m2.vertices, lo[0], lo[1], max(hi[0] - lo[0], 1e-9), max(hi[1] - lo[1], 1e-9)
-        )
+    """The user's object, one body per material (see :mod:`rig.user_mesh`)."""
+    import trimesh
+
+    obj = load_user_object(mesh_path, texture_path, scale)
+    st = Path(mesh_path).stat()
     key = hashlib.sha1(
-        f"{Path(mesh_path).resolve()}|{Path(mesh_path).stat().st_mtime_ns}|{scale}".encode()
+        f"{Path(mesh_path).resolve()}|{st.st_mtime_ns}|{st.st_size}|{scale}|{texture_path}".encode()
     ).hexdigest()[:16]
-    obj = cache_dir() / f"user-{key}.obj"
-    text = obj_text(m2, uv2)
-    atomic_write(obj, lambda p: p.write_text(text))
     T = _pose_T(OBJECT_XY)
-    body = _mesh_body(cid, obj, (0.8, 0.8, 0.8, 1.0), tex)
-    p.resetBasePositionAndOrientation(body, T[:3, 3].tolist(), [0, 0, 0, 1], physicsClientId=cid)
-    return SceneBuild(body, np.array([0.0, 0.0, hi[2]]), T, specular=0.3)
+    bodies = []
+    for i, part in enumerate(obj.parts):
+        path = cache_dir() / f"user-{key}-{i}.obj"
+        if not path.exists():
+            faces = np.arange(len(part.vertices)).reshape(-1, 3)
+            mesh = trimesh.Trimesh(part.vertices, faces, process=False)
+            atomic_write(path, functools.partial(_write_text, text=obj_text(mesh, part.uv)))
+        body = _mesh_body(cid, path, part.rgba, part.texture)
+        p.resetBasePositionAndOrientation(
+            body, T[:3, 3].tolist(), [0, 0, 0, 1], physicsClientId=cid
+        )
+        bodies.append(body)
+    hi = obj.bounds_m[1]
+    return SceneBuild(
+        bodies[0],
+        np.array([0.0, 0.0, hi[2]]),
+        T,
+        specular=0.3,
+        extra_bodies=[(b, np.eye(4)) for b in bodies[1:]],
+    )
 
 
 def build_scene(

@@ -15,7 +15,7 @@ __all__ = ["save_snapshot"]
 def save_snapshot(capture: Capture, path: str | Path) -> tuple[Path, Path]:
     """Write ``capture.window`` to ``path`` (PNG) and the full image to ``<stem>_full.png``.
 
-    The full image has the window box outlined in red. Returns both paths.
+    The full image has the window box (every window's) outlined in red. Returns both paths.
     """
     out = Path(path)
     if out.suffix.lower() != ".png":
@@ -23,10 +23,10 @@ def save_snapshot(capture: Capture, path: str | Path) -> tuple[Path, Path]:
     out.parent.mkdir(parents=True, exist_ok=True)
     full = out.with_name(out.stem + "_full.png")
     bgr = np.ascontiguousarray(capture.rgb[:, :, ::-1])
-    u0, v0, w, h = capture.window_box
-    cv2.rectangle(
-        bgr, (round(u0), round(v0)), (round(u0 + w) - 1, round(v0 + h) - 1), (0, 0, 255), 1
-    )
+    for u0, v0, w, h in capture.window_boxes or (capture.window_box,):
+        cv2.rectangle(
+            bgr, (round(u0), round(v0)), (round(u0 + w) - 1, round(v0 + h) - 1), (0, 0, 255), 1
+        )
     for p_, img in ((out, capture.window), (full, bgr)):
         if not cv2.imwrite(str(p_), img):
             raise OSError(f"could not write {str(p_)!r}")

@@ -53,9 +53,11 @@ class Capture:
 
     window : (H, W) uint8, the fixed window (the visual input).
     rgb : (Hf, Wf, 3) uint8, the full camera image for display.
-    window_box : (u0, v0, width, height) of the window in ``rgb`` pixels.
+    window_box : (u0, v0, width, height) of the (first) window in ``rgb`` pixels.
     hand_q : (n,) true displacement when captured (:meth:`World.hand_q`).
     time : simulated time [s].
+    window_boxes : every window's box in ``rgb`` pixels (several windows are stacked
+        top to bottom in ``window``, in this order).
     """
 
     window: NDArray[np.uint8]
@@ -63,6 +65,7 @@ class Capture:
     window_box: tuple[float, float, float, float]
     hand_q: NDArray[np.float64]
     time: float
+    window_boxes: tuple[tuple[float, float, float, float], ...] = ()
 
 
 def _locked(method: Callable[..., T]) -> Callable[..., T]:
@@ -139,22 +142,15 @@ class World:
         j0 = self._kin.joints_for(np.zeros(len(self.q_names)), None)
         self._ctrl = self._controller(j0)
         self._apply_joints()
-        # window geometry: centred on the principal point, rendered supersampled
-        w = c.window_px
-        self._window_box_sensor = (cam.SENSOR.cx - w / 2, cam.SENSOR.cy - w / 2, float(w), float(w))
-        K_win = cam.SENSOR.crop(round(cam.SENSOR.cx - w / 2), round(cam.SENSOR.cy - w / 2), w, w)
-        self._K_win = K_win.scaled(c.supersample)
-        self._proj_win = cam.gl_projection(self._K_win)
+        # window geometry: centred on the principal point (or the configured centres),
+        # rendered supersampled; several windows are stacked top to bottom
+        centres = c.window_centers_px or (None,)
+        self._wins = [cam.window_geometry(ctr, c.window_px, c.supersample) for ctr in centres]
+        self._window_box_sensor = self._wins[0].box_sensor
         self._K_full = cam.SENSOR.scaled(c.full_image_scale)
         self._proj_full = cam.gl_projection(self._K_full)
         self._ambient = self._scene.ambient if c.ambient is None else c.ambient
-        # object-plane offsets of the window pixel centres (for the fall-off), camera frame
-        u = (np.arange(w) + 0.5 - K_win.cx) / K_win.fx
-        v = (np.arange(w) + 0.5 - K_win.cy) / K_win.fy
-        self._ray_u, self._ray_v = np.meshgrid(u, v)
-        cu = (np.array([0.0, w, w, 0.0]) - K_win.cx) / K_win.fx
-        cv = (np.array([0.0, 0.0, w, w]) - K_win.cy) / K_win.fy
-        self._corner_rays = np.stack([cu, cv, np.ones(4)], axis=1)  # camera frame
+        self._corner_rays = np.concatenate([g.corner_rays for g in self._wins])  # camera frame
 
     # ------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -535,14 +531,14 @@ class World:
         )
         return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
 
-    def _falloff(self) -> NDArray[np.float64]:
-        """Inverse-square irradiance of the hand light over the window, 1 at q = 0's centre."""
+    def _falloff(self, geom: cam.WindowGeometry) -> NDArray[np.float64]:
+        """Inverse-square irradiance of the hand light over a window, 1 at q = 0's centre."""
         T = self._T_world_camera()
         _, light = self._light()
         z_obj = self._look_world0[2]
         depth = T[2, 3] - z_obj
         pts_cam = np.stack(
-            [self._ray_u * depth, self._ray_v * depth, np.full_like(self._ray_u, depth)], -1
+            [geom.ray_u * depth, geom.ray_v * depth, np.full_like(geom.ray_u, depth)], -1
         )
         pts = pts_cam @ T[:3, :3].T + T[:3, 3]
         r2 = np.sum((pts - light) ** 2, axis=-1)
@@ -550,13 +546,16 @@ class World:
         return r0 / r2
 
     def _window_radiance(self) -> NDArray[np.float64]:
-        K = self._K_win
-        rgb = self._render(K.width, K.height, self._proj_win, window=True)
-        grey = rgb @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
-        rad = cam.area_average(grey, self.config.supersample) / 255.0
-        if self.config.falloff:
-            rad = rad * self._falloff()
-        return rad
+        out = []
+        for geom in self._wins:
+            K = geom.K
+            rgb = self._render(K.width, K.height, geom.proj, window=True)
+            grey = rgb @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+            rad = cam.area_average(grey, self.config.supersample) / 255.0
+            if self.config.falloff:
+                rad = rad * self._falloff(geom)
+            out.append(rad)
+        return out[0] if len(out) == 1 else np.concatenate(out, axis=0)
 
     def _rng(self) -> np.random.Generator | None:
         if not self.config.noise:
@@ -602,7 +601,7 @@ class World:
         K = self._K_full
         rgb = self._render(K.width, K.height, self._proj_full, window=False)
         s = self.config.full_image_scale
-        u0, v0, w, h = self._window_box_sensor
-        return Capture(
-            win, np.ascontiguousarray(rgb), (u0 * s, v0 * s, w * s, h * s), self.hand_q(), self.time
+        boxes = tuple(
+            (u0 * s, v0 * s, w * s, h * s) for u0, v0, w, h in (g.box_sensor for g in self._wins)
         )
+        return Capture(win, np.ascontiguousarray(rgb), boxes[0], self.hand_q(), self.time, boxes)

@@ -81,6 +81,22 @@ def _read_prefilter(value: Any, context: Mapping[str, Any]) -> Fields:
     return out
 
 
+def _read_window_at(value: Any, context: Mapping[str, Any]) -> tuple[tuple[float, float], ...]:
+    text = value if isinstance(value, str) else ";".join(",".join(map(str, c)) for c in value)
+    try:
+        centres = tuple(
+            (float(a), float(b))
+            for a, b in (part.split(",") for part in text.split(";") if part.strip())
+        )
+    except ValueError:
+        raise ConfigError(
+            f"window_at={value!r} is invalid: pixel centres X,Y[;X,Y...], e.g. 192,192;320,64"
+        ) from None
+    if not centres:
+        raise ConfigError(f"window_at={value!r} is invalid: at least one X,Y centre")
+    return centres
+
+
 @dataclass(frozen=True)
 class LearnConfig:
     """How to learn a model: scene, window, the displacement grid and the eigenspace.
@@ -115,7 +131,21 @@ class LearnConfig:
     density : int or None
         Manifold resampling density per DOF passed to ``eigenspace.fit``.
     mesh_path, texture_path : str or None
-        A user object (mesh, optional texture) instead of the scene's own.
+        A user object (mesh, optional texture) instead of the scene's own; without
+        ``texture_path`` the mesh's own appearance (MTL textures, glTF materials,
+        vertex colours) is rendered.
+    mesh_scale : float
+        Factor from the mesh file's units to metres (0.001 for a file in mm).
+    allow_weak : bool
+        Learn even when the learnability report says a DOF cannot be observed
+        (Cramer-Rao std above half a learning step); the model then carries the
+        warning into every positioning output.
+    windows : int
+        Several windows of ``window_px`` concatenated into one vector (the paper's
+        footnote 1): with no ``window_centers_px`` they are placed where the
+        learnability is best (``app.experiments.windows.choose_windows``, at learn time).
+    window_centers_px : tuple of (u, v) or None
+        The windows' centres [px] in the full 512 x 384 sensor image (sets ``windows``).
     workers : int or None
         Acquisition processes (None = the rig's default).
     threshold_images : int
@@ -177,6 +207,22 @@ class LearnConfig:
     texture_path: str | None = option(
         None, "texture image for the mesh", key="texture", metavar="FILE"
     )
+    mesh_scale: float = option(
+        1.0, "mesh file units to metres (0.001 for a file in mm)", metavar="S"
+    )
+    allow_weak: bool = option(
+        False, "learn even when the learnability report says a DOF cannot be observed "
+        "(the model then warns in every position output)",
+    )  # fmt: skip
+    windows: int = option(
+        1, "several windows of --window px, concatenated (the paper's footnote 1), placed "
+        "where the learnability is best", metavar="N",
+    )  # fmt: skip
+    window_centers_px: tuple[tuple[float, float], ...] | None = option(
+        None, "place the windows: their centres in the full 512 x 384 image [px] (sets "
+        "--windows)", key="window_at", read=_read_window_at, metavar="X,Y[;X,Y...]",
+        value_text="pixel centres, e.g. 192,192;320,64",
+    )  # fmt: skip
     workers: int | None = option(None, "acquisition processes", default_text="all cores")
     threshold_images: int = option(
         0, "held-out renders at random displacements in the box that set the out-of-range "
@@ -192,6 +238,10 @@ class LearnConfig:
         object.__setattr__(self, "dofs", tuple(self.dofs))
         object.__setattr__(self, "half_range", tuple(float(v) for v in self.half_range))
         object.__setattr__(self, "grid", tuple(int(v) for v in self.grid))
+        if self.window_centers_px is not None:
+            centres = tuple((float(c[0]), float(c[1])) for c in self.window_centers_px)
+            object.__setattr__(self, "window_centers_px", centres)
+            object.__setattr__(self, "windows", len(centres))
         _check(
             isinstance(self.scene, str) and bool(self.scene), "scene", self.scene, "a scene name"
         )
@@ -231,6 +281,16 @@ class LearnConfig:
         _check(math.prod(self.grid) <= 70_000, "grid", self.grid, "at most 70000 images in all")
         _check(16 <= self.window_px <= 512, "window_px", self.window_px, "16..512 pixels")
         _check(1 <= self.dims <= 64, "dims", self.dims, "1..64")
+        _check(1 <= self.windows <= 16, "windows", self.windows, "1..16 windows")
+        half = self.window_px / 2
+        for u, v in self.window_centers_px or ():
+            _check(
+                half <= u <= 512 - half and half <= v <= 384 - half,
+                "window_centers_px",
+                self.window_centers_px,
+                f"centres of {self.window_px} px windows inside the 512 x 384 sensor "
+                f"(u in {half:g}..{512 - half:g}, v in {half:g}..{384 - half:g})",
+            )
         _check(
             self.dims < math.prod(self.grid),
             "dims",
@@ -238,6 +298,12 @@ class LearnConfig:
             f"fewer than the {math.prod(self.grid)} learning images",
         )
         _check(self.workers is None or self.workers >= 1, "workers", self.workers, ">= 1")
+        _check(
+            math.isfinite(self.mesh_scale) and self.mesh_scale > 0,
+            "mesh_scale",
+            self.mesh_scale,
+            "> 0 (mesh units to metres)",
+        )
         _check(
             self.supersample is None or 1 <= self.supersample <= 8,
             "supersample",
@@ -497,6 +563,10 @@ class SnapshotConfig:
         Sensor noise on.
     turntable_angle_rad : float
         Turntable angle (scenes with a turntable) [rad].
+    mesh_path, texture_path : str or None
+        A user object instead of ``scene`` (its own appearance unless a texture is given).
+    mesh_scale : float
+        Factor from the mesh file's units to metres.
     """
 
     scene: str = option("pcb", "pcb, hole-slot or socket", metavar="SCENE")
@@ -519,6 +589,14 @@ class SnapshotConfig:
     turntable_angle_rad: float = option(
         0.0, "turntable angle (socket scene)", key="turntable", unit="angle"
     )
+    mesh_path: str | None = option(
+        None, "a user object: mesh file (OBJ/GLB/PLY/...)", key="mesh", metavar="FILE"
+    )
+    texture_path: str | None = option(
+        None, "texture image for the mesh (default: the mesh's own)", key="texture",
+        metavar="IMG",
+    )  # fmt: skip
+    mesh_scale: float = option(1.0, "mesh file units to metres (0.001 for mm)", metavar="S")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "q", tuple(float(v) for v in self.q))

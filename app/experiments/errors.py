@@ -6,7 +6,7 @@ input (one line, exit status 2) and the GUI can show them in a notification.
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "ExperimentError", "ModelMismatch"]
+__all__ = ["ConfigError", "ExperimentError", "LearnabilityError", "ModelMismatch"]
 
 
 class ExperimentError(ValueError):
@@ -19,3 +19,7 @@ class ConfigError(ExperimentError):
 
 class ModelMismatch(ExperimentError):
     """A model file does not match the scene, window or DOFs it is used with."""
+
+
+class LearnabilityError(ExperimentError):
+    """The learning images cannot tell a DOF apart (says why and what to do)."""

@@ -20,9 +20,10 @@ import numpy as np
 
 import eigenspace
 import rig
+from eigenspace.learnability import Learnability, learnability
 
 from .config import ANGLE_DOFS, LearnConfig, config_from_dict, config_to_dict
-from .errors import ConfigError, ExperimentError, ModelMismatch
+from .errors import ConfigError, ExperimentError, LearnabilityError, ModelMismatch
 from .events import Cancelled, ProgressFn, check_cancel, emit
 
 __all__ = [
@@ -36,9 +37,11 @@ __all__ = [
     "held_out_points",
     "learn",
     "learn_config_for_scene",
+    "learnability_of",
     "load_model",
     "rig_config",
     "to_full_q",
+    "user_object_appearance",
 ]
 
 METADATA_KEY = "eigenservo_learn_config"
@@ -124,6 +127,8 @@ def rig_config(
         "noise": config.noise if noise is None else noise,
         "mesh_path": config.mesh_path,
         "texture_path": config.texture_path,
+        "mesh_scale": config.mesh_scale,
+        "window_centers_px": config.window_centers_px,
         "repeatability_m": repeatability_m,
         "auto_exposure": config.auto_exposure,
         "noise_seed": noise_seed,
@@ -131,6 +136,29 @@ def rig_config(
     if config.supersample is not None:
         kwargs["supersample"] = config.supersample
     return rig.RigConfig(**kwargs)
+
+
+def user_object_appearance(config: LearnConfig) -> str | None:
+    """For a user mesh: read it, check the window sees only the object, say what it looks like.
+
+    Returns the appearance line (which texture or colours the renderer uses), or
+    None when ``config`` is not a user mesh.  Raises FileNotFoundError / ValueError
+    (bad mesh, missing or unreadable texture, object smaller than the window) before
+    anything is rendered or written.
+    """
+    if config.mesh_path is None:
+        return None
+    obj = rig.load_user_object(config.mesh_path, config.texture_path, config.mesh_scale)
+    rig.check_window_on_object(obj, config.window_px)
+    return obj.appearance
+
+
+def _check_windows_resolved(config: LearnConfig) -> None:
+    if config.windows > 1 and config.window_centers_px is None:
+        raise ConfigError(
+            "windows > 1 needs the window centres: pass the config through "
+            "app.experiments.windows.with_windows first (learn() does)"
+        )
 
 
 def _describe_box(config: LearnConfig) -> str:
@@ -197,6 +225,54 @@ def acquire_held_out(
     return np.asarray(images)
 
 
+LEARNABILITY_KEY = "learnability"
+
+
+def learnability_of(config: LearnConfig, images: np.ndarray) -> Learnability:
+    """The Cramer-Rao bound of q from the learning images (``eigenspace.learnability``).
+
+    Under the rig's sensor-noise model (``rig.sensor_noise_var``); reported in mm
+    and deg.
+    """
+    scale = [np.degrees(1.0) if d == "theta" else 1e3 for d in config.dofs]
+    units = ["deg" if d == "theta" else "mm" for d in config.dofs]
+    return learnability(
+        images, grid_axes(config), rig.sensor_noise_var, dofs=config.dofs, units=units,
+        scale=scale, noisy=config.noise,
+    )  # fmt: skip
+
+
+def check_learnable(config: LearnConfig, report: Learnability) -> None:
+    """Raise :class:`LearnabilityError` when a DOF cannot be observed (unless ``allow_weak``)."""
+    weak = report.weak_dofs
+    if not weak or config.allow_weak:
+        return
+    d = report.to_dict()["predicted_std"]
+    why = ", ".join(
+        f"{k}: predicted std {'unbounded' if d[k] is None else f'{d[k]:.3g} {u}'} > half the "
+        f"{s * f:.3g} {u} learning step"
+        for k, u, s, f in zip(config.dofs, report.units, report.step, report.scale, strict=True)
+        if k in weak
+    )
+    raise LearnabilityError(
+        f"the window cannot tell {', '.join(weak)} apart ({why}): it sees too little "
+        f"detail (a featureless or uniform object). Give the object a texture (--texture IMG), "
+        f"use a bigger --window or look at another place, or pass --allow-weak to learn anyway"
+    )
+
+
+def weak_warning(model: Any) -> str | None:
+    """The warning a model learned with ``--allow-weak`` carries into every output, or None."""
+    rep = (getattr(model, "metadata", {}) or {}).get(LEARNABILITY_KEY) or {}
+    weak = rep.get("weak_dofs") or []
+    if not weak:
+        return None
+    return (
+        f"warning: this model was learned with --allow-weak; the window cannot tell "
+        f"{', '.join(weak)} apart (Cramer-Rao std above half a learning step)"
+    )
+
+
 @dataclass(frozen=True)
 class LearnResult:
     """A learned model and how it was made.
@@ -212,6 +288,8 @@ class LearnResult:
         Wall-clock time of image acquisition and of the eigenspace fit [s].
     images : ndarray of shape (M, H, W) uint8 or None
         The learning images (kept only if asked for).
+    learnability : Learnability or None
+        The Cramer-Rao report of the learning images (also in the model's metadata).
     """
 
     model: Any
@@ -220,6 +298,7 @@ class LearnResult:
     acquire_s: float
     fit_s: float
     images: np.ndarray | None = None
+    learnability: Learnability | None = None
 
     @property
     def learn_s(self) -> float:
@@ -238,6 +317,11 @@ class LearnResult:
             "dims": int(self.model.dims),
             "threshold": float(self.model.threshold),
             "explained_variance": np.asarray(self.model.explained_variance).tolist(),
+            **(
+                {LEARNABILITY_KEY: self.learnability.to_dict()}
+                if self.learnability is not None
+                else {}
+            ),
         }
 
 
@@ -280,6 +364,8 @@ def acquire_images(
     """
     if config.scene not in rig.SCENES and not (config.scene == "mesh" and config.mesh_path):
         raise ConfigError(f"unknown scene {config.scene!r} (choose one of {', '.join(rig.SCENES)})")
+    user_object_appearance(config)
+    _check_windows_resolved(config)
     check_cancel(cancel)
     qs = to_full_q(grid_points(config), config.dofs)
     total = len(qs)
@@ -333,6 +419,8 @@ def fit_images(
     """
     emit(progress, "fit", 0, 1)
     t1 = time.perf_counter()
+    report = learnability_of(config, images)
+    check_learnable(config, report)
     prefilter = (
         None
         if config.prefilter is None
@@ -345,7 +433,11 @@ def fit_images(
         order=2,  # quadratic B-spline, as the paper
         density=config.density,
         prefilter=prefilter,
-        metadata={METADATA_KEY: config_to_dict(config), "dofs": list(config.dofs)},
+        metadata={
+            METADATA_KEY: config_to_dict(config),
+            "dofs": list(config.dofs),
+            LEARNABILITY_KEY: report.to_dict(),
+        },
         seed=config.seed,
     )
     if config.threshold_images:
@@ -367,7 +459,9 @@ def fit_images(
         emit(progress, "save", 0, 1)
         path = Path(model.save(out))
         emit(progress, "save", 1, 1)
-    return LearnResult(model, config, path, acquire_s, fit_s, images if keep_images else None)
+    return LearnResult(
+        model, config, path, acquire_s, fit_s, images if keep_images else None, report
+    )
 
 
 def learn(
@@ -394,7 +488,10 @@ def learn(
     cancel : threading.Event, optional
         Raises :class:`Cancelled` once set.
     """
+    from .windows import with_windows
+
     t0 = time.perf_counter()
+    config = with_windows(config)
     images = acquire_images(config, progress=progress, cancel=cancel)
     acquire_s = time.perf_counter() - t0
     check_cancel(cancel)

@@ -36,7 +36,15 @@ from eigenspace.threads import blas_threads, limit_process_blas_threads
 
 from .config import ANGLE_DOFS, LearnConfig, PositionConfig, config_to_dict
 from .events import ProgressFn, TrialStep, check_cancel, emit
-from .learning import LoadedModel, load_model, rig_config, to_full_q
+from .learning import (
+    DOF_INDEX,
+    LEARNABILITY_KEY,
+    LoadedModel,
+    load_model,
+    rig_config,
+    to_full_q,
+    weak_warning,
+)
 from .stats import summary
 
 __all__ = [
@@ -255,6 +263,8 @@ class PositionResult:
     records: tuple[TrialRecord, ...]
     elapsed_s: float
     coarse_to_fine: bool = False
+    learnability: dict[str, Any] | None = None  # the model's learnability report (JSON form)
+    warning: str | None = None  # the model's --allow-weak warning
 
     @property
     def has_theta(self) -> bool:
@@ -282,6 +292,14 @@ class PositionResult:
     def rejected_fractions(self) -> np.ndarray:
         """Robust mode: rejected fraction of every locate call of every trial."""
         return np.array([f for r in self.records for f in r.rejected_fractions], float)
+
+    def measured_std(self) -> dict[str, float | None]:
+        """Std of the final error per learned DOF [mm / deg] over the acted trials."""
+        out: dict[str, float | None] = {}
+        for d in self.learn_config.dofs:
+            e = np.array([_dof_error(r, d) for r in self.acted])
+            out[d] = float(e.std()) if e.size > 1 else None
+        return out
 
     def to_json(self) -> dict[str, Any]:
         loc_ms = np.array([t * 1e3 for r in self.records for t in r.locate_s])
@@ -332,6 +350,11 @@ class PositionResult:
                 ],
             }
         )
+        if self.learnability is not None:
+            out["learnability"] = self.learnability
+            out["measured_std"] = self.measured_std()
+        if self.warning is not None:
+            out["warning"] = self.warning
         if self.config.robust:
             rf = self.rejected_fractions
             out["rejected_fraction"] = {
@@ -339,6 +362,12 @@ class PositionResult:
                 "max": float(rf.max()) if rf.size else None,
             }
         return out
+
+
+def _dof_error(record: TrialRecord, dof: str) -> float:
+    """The trial's final error along ``dof`` [mm, or deg for theta]."""
+    v = float(record.q_end[DOF_INDEX[dof]])
+    return math.degrees(v) if dof == "theta" else v * 1e3
 
 
 # ---- worker pool ----------------------------------------------------------------------------
@@ -472,6 +501,8 @@ def position(
             if tmp_dir is not None:
                 tmp_dir.cleanup()
     records.sort(key=lambda r: r.index)
+    meta = getattr(loaded.model, "metadata", {}) or {}
     return PositionResult(
-        config, loaded.config, tuple(records), time.perf_counter() - t0, fine is not None
-    )
+        config, loaded.config, tuple(records), time.perf_counter() - t0, fine is not None,
+        learnability=meta.get(LEARNABILITY_KEY), warning=weak_warning(loaded.model),
+    )  # fmt: skip

@@ -25,6 +25,9 @@ def snapshot(
     noise: bool = True,
     turntable_angle_rad: float = 0.0,
     robot: str = "scara",
+    mesh_path: str | Path | None = None,
+    texture_path: str | Path | None = None,
+    mesh_scale: float = 1.0,
 ) -> Any:
     """Render ``scene`` with the hand at displacement ``q`` and write PNGs via ``rig.save_snapshot``.
 
@@ -45,12 +48,20 @@ def snapshot(
         Turntable angle (scenes with a turntable).
     robot : {"scara", "arm6"}
         The arm carrying the camera.
+    mesh_path, texture_path, mesh_scale
+        A user object instead of ``scene`` (its own appearance unless
+        ``texture_path`` is given; ``mesh_scale`` from the file's units to metres).
+        A bad mesh raises before anything is written.
 
     Returns
     -------
     The value of ``rig.save_snapshot`` (the written path(s)).
     """
-    if scene not in rig.SCENES:
+    if mesh_path is not None:
+        scene = "mesh"
+        obj = rig.load_user_object(mesh_path, texture_path, mesh_scale)
+        rig.check_window_on_object(obj, window_px or rig.scene_defaults("mesh").window_px)
+    elif scene not in rig.SCENES:
         raise ConfigError(f"unknown scene {scene!r} (choose one of {', '.join(rig.SCENES)})")
     if isinstance(q, Mapping):
         q4: Any = dict(q)
@@ -61,6 +72,8 @@ def snapshot(
         raise ConfigError(f"unknown robot {robot!r} (choose one of {', '.join(rig.ROBOTS)})")
     if window_px is not None:
         kw["window_px"] = window_px
+    if mesh_path is not None:
+        kw.update(mesh_path=mesh_path, texture_path=texture_path, mesh_scale=mesh_scale)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with rig.World(rig.RigConfig(**kw)) as world:

@@ -74,5 +74,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"out of range: {data['out_of_range']}; locate median {data['locate_ms']['median']:.2f} ms"
     )
+    if result.warning:
+        print(result.warning)
     print(f"run folder: {folder.path}")
     return 0

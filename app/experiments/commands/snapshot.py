@@ -26,6 +26,9 @@ def run(args: argparse.Namespace) -> int:
         seed=cfg.seed,
         noise=cfg.noise,
         turntable_angle_rad=cfg.turntable_angle_rad,
+        mesh_path=cfg.mesh_path,
+        texture_path=cfg.texture_path,
+        mesh_scale=cfg.mesh_scale,
     )
     if isinstance(written, list | tuple):
         for w in written:

@@ -1,0 +1,69 @@
+"""Several windows (the paper's footnote 1): concatenated windows against one of the same pixels."""
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+import eigenspace
+from eigenspace import synthetic as syn
+from eigenspace.learnability import learnability
+
+SIGMA = 3.0
+ROLL_AXIS = np.array([-200.0, 0.0])  # px from the image centre: the camera sits off the roll axis
+
+
+def _render(coeffs, scale, poses, centres, w, supersample=2):
+    """Windows (side ``w``) at ``centres`` (px from the image centre) of a plane seen under
+    (y px, theta deg): the camera turns about ``ROLL_AXIS`` and moves along y; the windows
+    are stacked top to bottom, (M, n * w, w)."""
+    s = coeffs.shape[0]
+    n = w * supersample
+    u = (np.arange(n) + 0.5) / supersample - w / 2.0
+    yy, xx = np.meshgrid(u, u, indexing="ij")
+    out = np.empty((len(poses), len(centres) * w, w))
+    for k, (dy, th) in enumerate(poses):
+        t = np.deg2rad(th)
+        c, s_ = np.cos(t), np.sin(t)
+        for i, (cx, cy) in enumerate(centres):
+            px, py = xx + cx - ROLL_AXIS[0], yy + cy - ROLL_AXIS[1]
+            tx = c * px - s_ * py + ROLL_AXIS[0]
+            ty = s_ * px + c * py + ROLL_AXIS[1] + dy
+            coords = np.stack([ty + s / 2 - 0.5, tx + s / 2 - 0.5])
+            fine = ndimage.map_coordinates(coeffs, coords, order=3, mode="grid-wrap",
+                                           prefilter=False)  # fmt: skip
+            img = fine.reshape(w, supersample, w, supersample).mean(axis=(1, 3))
+            out[k, i * w : (i + 1) * w] = 128.0 + scale * img
+    return out
+
+
+@pytest.fixture(scope="module")
+def plane():
+    tex = syn.texture(512, seed=4, blur_px=2.0)
+    return ndimage.spline_filter(tex, order=3, mode="grid-wrap"), 40.0 / tex.std()
+
+
+def _run(plane, centres, w):
+    coeffs, scale = plane
+    ay, at = np.linspace(-4.0, 4.0, 9), np.linspace(-1.5, 1.5, 9)  # px, deg
+    clean = _render(coeffs, scale, syn.grid(ay, at), centres, w)
+    learn = clean + np.random.default_rng(0).normal(0, SIGMA, clean.shape)
+    rep = learnability(learn, (ay, at), lambda x: np.full(x.shape, SIGMA**2), dofs=("y", "theta"))
+    model = eigenspace.fit(learn, (ay, at), dims=10, order=2)
+    rng = np.random.default_rng(1)
+    q = rng.uniform([-3.5, -1.3], [3.5, 1.3], (60, 2))
+    test = _render(coeffs, scale, q, centres, w) + rng.normal(0, SIGMA, (60, len(centres) * w, w))
+    err = np.abs(np.array([model.locate(t).q for t in test]) - q)
+    return rep, err.mean(axis=0)
+
+
+@pytest.mark.slow
+def test_two_windows_beat_one_of_the_same_pixel_count(plane):
+    one_rep, one = _run(plane, [(0.0, 0.0)], 48)
+    two_rep, two = _run(plane, [(-70.0, 0.0), (70.0, 0.0)], 34)  # 2 x 34^2 ~ 48^2 pixels
+    # one window: theta is told from y mostly by the shift it makes, so the information
+    # of y and theta is nearly collinear; windows far apart see theta as different shifts
+    f = one_rep.fisher
+    assert abs(f[0, 1]) / np.sqrt(f[0, 0] * f[1, 1]) > 0.95
+    assert two_rep.condition < 0.5 * one_rep.condition
+    assert np.all(two_rep.predicted_std < 0.5 * one_rep.predicted_std)
+    assert np.all(two < 0.5 * one), (one, two)  # measured: mean |error| per DOF
