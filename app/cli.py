@@ -64,6 +64,10 @@ BENCH_COMMANDS: dict[str, _Command] = {
         "app.robustness.bench", "out-of-range detection, appearance changes, occlusion"
     ),
     "soak": _Command("app.robustness.soak", "tracking soak: memory over minutes of simulated time"),
+    "user": _Command(
+        "app.experiments.user_bench",
+        "user objects: own texture, untextured refusal, two windows, covariance calibration",
+    ),
 }
 
 _EPILOG = """\

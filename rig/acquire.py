@@ -32,7 +32,7 @@ def _init_worker(config: RigConfig) -> None:
 
 def _render_chunk(qs: NDArray[np.float64]) -> NDArray[np.uint8]:
     assert _WORLD is not None, "worker not initialised"
-    out = np.empty((len(qs), _WORLD.config.window_px, _WORLD.config.window_px), np.uint8)
+    out = np.empty((len(qs), *_WORLD.config.window_shape), np.uint8)
     for i, q in enumerate(qs):
         _WORLD.move_to(q, teleport=True)
         out[i] = _WORLD.window()
@@ -87,7 +87,7 @@ def acquire(
     workers = min(workers, max(1, n // chunk))
     done = 0
     if workers == 1:
-        out = np.empty((n, config.window_px, config.window_px), np.uint8)
+        out = np.empty((n, *config.window_shape), np.uint8)
         with World(config) as world:
             for i in range(n):
                 world.full_q(q[i])
@@ -102,7 +102,7 @@ def acquire(
                     progress(done, n)
         return out
     ctx = mp.get_context("spawn")
-    out = np.empty((n, config.window_px, config.window_px), np.uint8)
+    out = np.empty((n, *config.window_shape), np.uint8)
     pool = cf.ProcessPoolExecutor(
         workers, mp_context=ctx, initializer=_init_worker, initargs=(config,)
     )

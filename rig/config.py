@@ -115,6 +115,7 @@ class RigConfig:
     falloff : inverse-square brightness fall-off of the hand light across the image.
     mesh_path, texture_path : user object (any mesh trimesh reads) and optional image.
     mesh_scale : factor from the mesh file's units to metres (0.001 for mm files).
+    on_turntable : a user mesh stands on the turntable, where the socket stands (to track it).
     repeatability_m : Adept-class positioning repeatability; each commanded pose is
         reached with a seeded error uniform in +-repeatability_m per axis (0 = exact).
     full_image_scale : resolution of ``capture().rgb`` relative to the 512 x 384 sensor.
@@ -139,6 +140,7 @@ class RigConfig:
     mesh_path: str | Path | None = None
     texture_path: str | Path | None = None
     mesh_scale: float = 1.0
+    on_turntable: bool = False
     repeatability_m: float = 0.0
     full_image_scale: float = 0.5
     light_tilt_deg: float = 0.0
@@ -149,6 +151,12 @@ class RigConfig:
     auto_exposure_percentile: float = 99.0
     auto_exposure_step_ev: float = 1.0 / 3.0
     noise_seed: int | None = None
+
+    @property
+    def window_shape(self) -> tuple[int, int]:
+        """(H, W) of :meth:`World.window`: the windows stacked top to bottom."""
+        n = 1 if self.window_centers_px is None else len(self.window_centers_px)
+        return (n * self.window_px, self.window_px)
 
     def __post_init__(self) -> None:
         if self.mesh_path is not None:
@@ -161,6 +169,8 @@ class RigConfig:
             raise ValueError(f"unknown robot {self.robot!r}; choose one of {', '.join(ROBOTS)}")
         if self.scene == "mesh" and self.mesh_path is None:
             raise ValueError("scene 'mesh' needs mesh_path")
+        if self.on_turntable and self.mesh_path is None:
+            raise ValueError("on_turntable only applies to a user mesh (set mesh_path)")
         if self.texture_path is not None and self.mesh_path is None:
             raise ValueError("texture_path only applies to a user mesh (set mesh_path)")
         if not isinstance(self.window_px, int | np.integer) or not 8 <= self.window_px <= 384:

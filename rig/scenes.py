@@ -584,20 +584,11 @@ def socket_rest_pose(angle: float = 0.0) -> NDArray[np.float64]:
     return _pose_T(xy, TURNTABLE_TOP, a)
 
 
-def build_socket(cid: int, seed: int) -> SceneBuild:
-    sx, sy, _ = PLATE
-    tex = cached_png(f"socket-{seed}.png", lambda: _socket_texture(seed))
-
-    def make() -> tuple[trimesh.Trimesh, NDArray[np.float64]]:
-        m = _socket_mesh(seed)
-        m.unmerge_vertices()
-        return m, planar_uv(m.vertices, -sx / 2, -sy / 2, sx, sy)
-
-    obj = cached_obj(f"socket-{seed}.obj", make)
-    T = socket_rest_pose(0.0)
-    body = _mesh_body(cid, obj, (1, 1, 1, 1), tex)
-    pos, quat = T[:3, 3], p.getQuaternionFromEuler([0, 0, SOCKET_START_ANGLE])
-    p.resetBasePositionAndOrientation(body, pos.tolist(), quat, physicsClientId=cid)
+def _add_turntable(
+    cid: int, T_world_object: NDArray[np.float64]
+) -> tuple[int, tuple[int, NDArray[np.float64]]]:
+    """The turntable and its index mark; returns (turntable body, (mark, T_object_mark))."""
+    T = T_world_object
     vs = p.createVisualShape(
         p.GEOM_CYLINDER,
         radius=TURNTABLE_RADIUS,
@@ -620,6 +611,24 @@ def build_socket(cid: int, seed: int) -> SceneBuild:
         TURNTABLE_TOP + 0.0005,
         SOCKET_START_ANGLE + 0.5,
     )
+    return tt, (mark, T_obj_mark)
+
+
+def build_socket(cid: int, seed: int) -> SceneBuild:
+    sx, sy, _ = PLATE
+    tex = cached_png(f"socket-{seed}.png", lambda: _socket_texture(seed))
+
+    def make() -> tuple[trimesh.Trimesh, NDArray[np.float64]]:
+        m = _socket_mesh(seed)
+        m.unmerge_vertices()
+        return m, planar_uv(m.vertices, -sx / 2, -sy / 2, sx, sy)
+
+    obj = cached_obj(f"socket-{seed}.obj", make)
+    T = socket_rest_pose(0.0)
+    body = _mesh_body(cid, obj, (1, 1, 1, 1), tex)
+    pos, quat = T[:3, 3], p.getQuaternionFromEuler([0, 0, SOCKET_START_ANGLE])
+    p.resetBasePositionAndOrientation(body, pos.tolist(), quat, physicsClientId=cid)
+    tt, mark = _add_turntable(cid, T)
     return SceneBuild(
         body,
         np.array([0.0, 0.0195, PLATE[2]]),
@@ -630,7 +639,7 @@ def build_socket(cid: int, seed: int) -> SceneBuild:
         specular=0.3,
         turntable_body=tt,
         turntable_center=TURNTABLE_CENTER.copy(),
-        extra_bodies=[(mark, T_obj_mark)],
+        extra_bodies=[mark],
     )
 
 
@@ -653,9 +662,16 @@ def _write_text(path: Path, text: str) -> None:
 
 
 def build_user_mesh(
-    cid: int, mesh_path: str | Path, texture_path: str | Path | None, scale: float
+    cid: int,
+    mesh_path: str | Path,
+    texture_path: str | Path | None,
+    scale: float,
+    on_turntable: bool = False,
 ) -> SceneBuild:
-    """The user's object, one body per material (see :mod:`rig.user_mesh`)."""
+    """The user's object, one body per material (see :mod:`rig.user_mesh`).
+
+    ``on_turntable`` stands it on the turntable where the socket stands (to track it).
+    """
     import trimesh
 
     obj = load_user_object(mesh_path, texture_path, scale)
@@ -663,7 +679,8 @@ def build_user_mesh(
     key = hashlib.sha1(
         f"{Path(mesh_path).resolve()}|{st.st_mtime_ns}|{st.st_size}|{scale}|{texture_path}".encode()
     ).hexdigest()[:16]
-    T = _pose_T(OBJECT_XY)
+    T = socket_rest_pose(0.0) if on_turntable else _pose_T(OBJECT_XY)
+    quat = p.getQuaternionFromEuler([0, 0, SOCKET_START_ANGLE if on_turntable else 0.0])
     bodies = []
     for i, part in enumerate(obj.parts):
         path = cache_dir() / f"user-{key}-{i}.obj"
@@ -672,33 +689,42 @@ def build_user_mesh(
             mesh = trimesh.Trimesh(part.vertices, faces, process=False)
             atomic_write(path, functools.partial(_write_text, text=obj_text(mesh, part.uv)))
         body = _mesh_body(cid, path, part.rgba, part.texture)
-        p.resetBasePositionAndOrientation(
-            body, T[:3, 3].tolist(), [0, 0, 0, 1], physicsClientId=cid
-        )
+        p.resetBasePositionAndOrientation(body, T[:3, 3].tolist(), quat, physicsClientId=cid)
         bodies.append(body)
     hi = obj.bounds_m[1]
-    return SceneBuild(
+    out = SceneBuild(
         bodies[0],
         np.array([0.0, 0.0, hi[2]]),
         T,
         specular=0.3,
         extra_bodies=[(b, np.eye(4)) for b in bodies[1:]],
     )
+    if on_turntable:
+        out.turntable_body, mark = _add_turntable(cid, T)
+        out.turntable_center = TURNTABLE_CENTER.copy()
+        out.extra_bodies.append(mark)
+    return out
 
 
 def build_scene(
-    cid: int, scene: str, seed: int, mesh_path=None, texture_path=None, mesh_scale: float = 1.0
+    cid: int,
+    scene: str,
+    seed: int,
+    mesh_path=None,
+    texture_path=None,
+    mesh_scale: float = 1.0,
+    on_turntable: bool = False,
 ) -> SceneBuild:
-    """Build the table and scene ``scene`` in client ``cid``."""
+    """Build the table and scene ``scene`` in client ``cid`` (``on_turntable``: a user mesh)."""
     for k in [k for k in _TEXTURES if k[0] == cid]:
         del _TEXTURES[k]
-    out = _build_scene(cid, scene, seed, mesh_path, texture_path, mesh_scale)
+    out = _build_scene(cid, scene, seed, mesh_path, texture_path, mesh_scale, on_turntable)
     out.textures = {b: t for (c, b), t in _TEXTURES.items() if c == cid}
     return out
 
 
 def _build_scene(
-    cid: int, scene: str, seed: int, mesh_path, texture_path, mesh_scale: float
+    cid: int, scene: str, seed: int, mesh_path, texture_path, mesh_scale: float, on_turntable: bool
 ) -> SceneBuild:
     table = build_table(cid)
     if scene == "pcb":
@@ -712,7 +738,7 @@ def _build_scene(
             out.hidden_in_window.append(out.turntable_body)
     elif scene == "mesh":
         # a user object may be smaller than the window: keep the table in view
-        return build_user_mesh(cid, mesh_path, texture_path, mesh_scale)
+        return build_user_mesh(cid, mesh_path, texture_path, mesh_scale, on_turntable)
     else:
         raise ValueError(f"unknown scene {scene!r}")
     out.hidden_in_window.append(table)

@@ -106,7 +106,7 @@ class World:
         c = self.config
         cid = self._cid
         self._scene: SceneBuild = build_scene(
-            cid, c.scene, c.seed, c.mesh_path, c.texture_path, c.mesh_scale
+            cid, c.scene, c.seed, c.mesh_path, c.texture_path, c.mesh_scale, c.on_turntable
         )
         self.urdf_path = robots.urdf_path(c.robot)
         self._robot = p.loadURDF(str(self.urdf_path), useFixedBase=True, physicsClientId=cid)
@@ -569,7 +569,9 @@ class World:
 
     @_locked
     def window(self) -> NDArray[np.uint8]:
-        """The camera window now: (window_px, window_px) uint8 grey, noisy like a sensor.
+        """The camera window now: ``config.window_shape`` uint8 grey, noisy like a sensor.
+
+        (window_px, window_px) for one window; several windows are stacked top to bottom.
 
         Deterministic: the same joints, turntable angle and seed give the same image.
         """

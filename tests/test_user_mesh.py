@@ -242,3 +242,18 @@ def test_cli_refuses_an_untextured_mesh_with_the_learnability_message(tmp_path):
     line = r.stderr.strip().splitlines()
     assert len(line) == 1 and "cannot tell x, y apart" in line[0] and "--texture" in line[0]
     assert not (tmp_path / "m.npz").exists()
+
+
+@pytest.mark.slow
+def test_a_user_mesh_on_the_turntable_is_tracked(tmp_path):
+    from app.experiments.config import TrackConfig
+
+    path = tmp_path / "board.obj"
+    _board(size_m=0.07).export(path)
+    cfg = LearnConfig(scene="mesh", mesh_path=str(path), turntable=True,
+                      dofs=("x", "y", "theta"), half_range=(0.002, 0.002, np.radians(2.0)),
+                      grid=(7, 7, 7), window_px=64, dims=8, workers=2)  # fmt: skip
+    res = ex.learn(cfg, out=tmp_path / "tt.npz")
+    tr = ex.track(ex.load_model(res.path), TrackConfig(speed_m_s=0.01, duration_s=2.0))
+    js = tr.to_json()
+    assert js["lost_frames"] == 0 and js["rms_distance_error_mm"] < 0.5

@@ -67,3 +67,60 @@ def test_two_windows_beat_one_of_the_same_pixel_count(plane):
     assert two_rep.condition < 0.5 * one_rep.condition
     assert np.all(two_rep.predicted_std < 0.5 * one_rep.predicted_std)
     assert np.all(two < 0.5 * one), (one, two)  # measured: mean |error| per DOF
+
+
+# ---------------------------------------------------------------- on the rig
+def test_rig_stacks_the_windows_each_as_rendered_alone():
+    import rig
+
+    centres = ((160.0, 192.0), (352.0, 120.0))
+    with rig.World(rig.RigConfig(scene="pcb", window_px=48, window_centers_px=centres)) as w:
+        w.move_to([0.001, -0.002, 0.0, 0.0])
+        both = w.window()
+        boxes = w.capture().window_boxes
+    assert both.shape == (96, 48)
+    for i, c in enumerate(centres):
+        with rig.World(rig.RigConfig(scene="pcb", window_px=48, window_centers_px=(c,))) as w1:
+            w1.move_to([0.001, -0.002, 0.0, 0.0])
+            one = w1.window()
+        # the same pixels up to the sensor noise (seeded by the pose, drawn over the stack)
+        assert np.abs(both[48 * i : 48 * (i + 1)].astype(float) - one).mean() < 2.0
+    assert [b[:2] for b in boxes] == [(68.0, 84.0), (164.0, 48.0)]  # half-scale full image
+    with pytest.raises(ValueError, match="does not fit"):
+        rig.RigConfig(window_px=128, window_centers_px=((10.0, 10.0),))
+
+
+def test_window_at_option_and_a_two_window_model_positions(tmp_path):
+    from app import experiments as ex
+    from app.experiments.config import PositionConfig
+    from app.experiments.options import parse_learn
+
+    cfg = parse_learn({"scene": "pcb", "dofs": "x,y", "range": "1mm,1mm", "grid": "5,5",
+                       "window": 48, "dims": 6, "window_at": "160,192;352,120", "workers": 1},
+                      source="cli")  # fmt: skip
+    assert cfg.window_centers_px == ((160.0, 192.0), (352.0, 120.0)) and cfg.windows == 2
+    with pytest.raises(ValueError, match="window_at"):
+        parse_learn({"window_at": "160;x"}, source="cli")
+    res = ex.learn(cfg, out=tmp_path / "two.npz")
+    loaded = ex.load_model(res.path)
+    assert loaded.config.window_centers_px == cfg.window_centers_px  # survives the model file
+    js = ex.position(loaded, PositionConfig(trials=4, workers=1, seed=2)).to_json()
+    assert js["acted"] >= 3 and js["translation_error_mm"]["mean"] < 0.1
+
+
+@pytest.mark.slow
+def test_windows_n_are_chosen_where_the_information_is():
+    from app.experiments.config import LearnConfig
+    from app.experiments.windows import candidate_centres, choose_windows, window_information
+
+    cfg = LearnConfig(scene="hole-slot", dofs=("x", "y", "theta"),
+                      half_range=(0.002, 0.002, np.radians(2.0)), grid=(5, 5, 5), window_px=128,
+                      dims=6, windows=2)  # fmt: skip
+    cands = candidate_centres(128)
+    assert len(cands) == 12  # 4 x 3 tiles of the 512 x 384 sensor
+    info = window_information(cfg, cands)
+    picked = choose_windows(cfg, 2)
+    first = cands[int(np.argmax([np.linalg.eigvalsh(f)[0] for f in info]))]
+    assert picked[0] == first and len(set(picked)) == 2
+    with pytest.raises(ValueError, match="windows=13"):
+        choose_windows(cfg, 13)

@@ -136,6 +136,9 @@ class LearnConfig:
         vertex colours) is rendered.
     mesh_scale : float
         Factor from the mesh file's units to metres (0.001 for a file in mm).
+    turntable : bool
+        Stand the user mesh on the turntable (where the socket stands), so that
+        ``track`` can follow it.
     allow_weak : bool
         Learn even when the learnability report says a DOF cannot be observed
         (Cramer-Rao std above half a learning step); the model then carries the
@@ -210,6 +213,9 @@ class LearnConfig:
     mesh_scale: float = option(
         1.0, "mesh file units to metres (0.001 for a file in mm)", metavar="S"
     )
+    turntable: bool = option(
+        False, "stand the user mesh on the turntable, where the socket stands (to track it)"
+    )
     allow_weak: bool = option(
         False, "learn even when the learnability report says a DOF cannot be observed "
         "(the model then warns in every position output)",
@@ -282,6 +288,12 @@ class LearnConfig:
         _check(16 <= self.window_px <= 512, "window_px", self.window_px, "16..512 pixels")
         _check(1 <= self.dims <= 64, "dims", self.dims, "1..64")
         _check(1 <= self.windows <= 16, "windows", self.windows, "1..16 windows")
+        _check(
+            not self.turntable or self.mesh_path is not None,
+            "turntable",
+            self.turntable,
+            "only for a user mesh (--mesh)",
+        )
         half = self.window_px / 2
         for u, v in self.window_centers_px or ():
             _check(

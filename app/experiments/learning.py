@@ -128,6 +128,7 @@ def rig_config(
         "mesh_path": config.mesh_path,
         "texture_path": config.texture_path,
         "mesh_scale": config.mesh_scale,
+        "on_turntable": config.turntable,
         "window_centers_px": config.window_centers_px,
         "repeatability_m": repeatability_m,
         "auto_exposure": config.auto_exposure,
@@ -234,8 +235,8 @@ def learnability_of(config: LearnConfig, images: np.ndarray) -> Learnability:
     Under the rig's sensor-noise model (``rig.sensor_noise_var``); reported in mm
     and deg.
     """
-    scale = [np.degrees(1.0) if d == "theta" else 1e3 for d in config.dofs]
-    units = ["deg" if d == "theta" else "mm" for d in config.dofs]
+    scale = [np.degrees(1.0) if d in ANGLE_DOFS else 1e3 for d in config.dofs]
+    units = ["deg" if d in ANGLE_DOFS else "mm" for d in config.dofs]
     return learnability(
         images, grid_axes(config), rig.sensor_noise_var, dofs=config.dofs, units=units,
         scale=scale, noisy=config.noise,

@@ -100,6 +100,7 @@ class TrialRecord:
     distances: tuple[float, ...]
     steps: tuple[TrialStep, ...]
     rejected_fractions: tuple[float, ...] = ()
+    predicted_std: tuple[float, ...] = ()  # first estimate's std per DOF (m, rad), if known
 
 
 def _on_edge(q: np.ndarray, half_range: np.ndarray) -> bool:
@@ -189,6 +190,7 @@ def run_trial(
     distances: list[float] = []
     steps: list[TrialStep] = []
     rejected: list[float] = []
+    predicted: tuple[float, ...] = ()
     rot_j = [j for j, d in enumerate(dofs) if d in ANGLE_DOFS]
     trans_j = [j for j, d in enumerate(dofs) if d not in ANGLE_DOFS]
     while True:
@@ -205,6 +207,9 @@ def run_trial(
         if frac is not None:
             rejected.append(frac)
         locate_s.append(time.perf_counter() - t0)
+        cov = getattr(loc, "covariance", None)
+        if not steps and cov is not None:  # the single-shot estimate's own uncertainty
+            predicted = tuple(float(v) for v in np.sqrt(np.clip(np.diag(cov), 0.0, None)))
         distances.append(float(loc.distance))
         # the learned DOFs say whether the arm's turn about the vertical reads as theta or rz
         q_true = np.asarray(world.hand_q(dofs), float)
@@ -244,6 +249,7 @@ def run_trial(
         distances=tuple(distances),
         steps=tuple(steps),
         rejected_fractions=tuple(rejected),
+        predicted_std=predicted,
     )
 
 
@@ -301,6 +307,18 @@ class PositionResult:
             out[d] = float(e.std()) if e.size > 1 else None
         return out
 
+    def predicted_std(self) -> dict[str, float] | None:
+        """Mean over the acted trials of the first estimate's predicted std per DOF
+        (``Location.covariance``) [mm / deg], or None when the model gives none."""
+        rows = [r.predicted_std for r in self.acted if r.predicted_std]
+        if not rows:
+            return None
+        mean = np.mean(np.array(rows), axis=0)
+        return {
+            d: float(np.degrees(v) if d in ANGLE_DOFS else v * 1e3)
+            for d, v in zip(self.learn_config.dofs, mean, strict=True)
+        }
+
     def to_json(self) -> dict[str, Any]:
         loc_ms = np.array([t * 1e3 for r in self.records for t in r.locate_s])
         its = np.array([r.iterations for r in self.records])
@@ -350,9 +368,12 @@ class PositionResult:
                 ],
             }
         )
+        out["measured_std"] = self.measured_std()
+        predicted = self.predicted_std()
+        if predicted is not None:
+            out["predicted_std"] = predicted
         if self.learnability is not None:
             out["learnability"] = self.learnability
-            out["measured_std"] = self.measured_std()
         if self.warning is not None:
             out["warning"] = self.warning
         if self.config.robust:
@@ -367,7 +388,7 @@ class PositionResult:
 def _dof_error(record: TrialRecord, dof: str) -> float:
     """The trial's final error along ``dof`` [mm, or deg for theta]."""
     v = float(record.q_end[DOF_INDEX[dof]])
-    return math.degrees(v) if dof == "theta" else v * 1e3
+    return math.degrees(v) if dof in ANGLE_DOFS else v * 1e3
 
 
 # ---- worker pool ----------------------------------------------------------------------------

@@ -19,7 +19,7 @@ import numpy as np
 
 import rig
 
-from .config import LearnConfig
+from .config import ANGLE_DOFS, LearnConfig
 from .errors import ConfigError
 
 __all__ = ["candidate_centres", "choose_windows", "with_windows"]
@@ -37,7 +37,7 @@ def candidate_centres(window_px: int) -> list[tuple[float, float]]:
 
 
 def _report_scale(config: LearnConfig) -> np.ndarray:
-    return np.array([np.degrees(1.0) if d == "theta" else 1e3 for d in config.dofs])
+    return np.array([np.degrees(1.0) if d in ANGLE_DOFS else 1e3 for d in config.dofs])
 
 
 def window_information(config: LearnConfig, centres: list[tuple[float, float]]) -> np.ndarray:

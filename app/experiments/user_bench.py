@@ -1,0 +1,203 @@
+"""``eigenservo bench user``: a user's object, several windows, and calibrated uncertainty.
+
+Cases (``--only``):
+
+* ``board`` — a textured board written by trimesh (``board.obj`` +
+  ``material.mtl`` + ``material_0.png``), learned with its own texture (no
+  ``--texture``): 21 x 21 over +-5 mm, 128 px, 15-D; single-shot mean error.
+* ``untextured`` — the same board without its material: ``learn`` must refuse
+  it with the learnability message.
+* ``two-windows`` — the hole-slot, 11^3 over +-1 cm / +-10 deg, 10-D, two
+  128 px windows placed by the learnability (``--windows 2``); single shot.
+* ``covariance`` — on pcb, hole-slot and socket (the scene defaults): the
+  measured single-shot error std per DOF against the mean predicted std of
+  ``Location.covariance``; calibrated when the ratio lies in 0.5-2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["add_arguments", "run", "textured_board"]
+
+CASES = ("board", "untextured", "two-windows", "covariance")
+CALIBRATION_BAND = (0.5, 2.0)
+
+
+def textured_board(folder: str | Path, *, seed: int = 3, textured: bool = True) -> Path:
+    """Write a 100 x 100 x 4 mm board the way a user would with trimesh; return the OBJ.
+
+    Textured: ``board.obj``, ``material.mtl`` and ``material_0.png`` (1024 px of
+    random coloured discs, blurred), planar UVs over the top.
+    """
+    import cv2
+    import trimesh
+    from PIL import Image
+
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    m = trimesh.creation.box(extents=(0.1, 0.1, 0.004))
+    m.apply_translation((0, 0, 0.002))
+    if textured:
+        rng = np.random.default_rng(seed)
+        img = np.full((1024, 1024, 3), 128, np.uint8)
+        for _ in range(400):
+            colour = tuple(int(v) for v in rng.integers(0, 255, 3))
+            x, y = (int(v) for v in rng.integers(0, 1024, 2))
+            cv2.circle(img, (x, y), int(rng.integers(5, 40)), colour, -1, cv2.LINE_AA)
+        img = np.asarray(cv2.GaussianBlur(img, (0, 0), 2), dtype=np.uint8)
+        m.unmerge_vertices()
+        uv = (m.vertices[:, :2] + 0.05) / 0.1
+        m.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(img))
+    path = out / "board.obj"
+    m.export(path)
+    return path
+
+
+def _position(config: Any, trials: int, workers: int | None, seed: int) -> dict[str, Any]:
+    from .config import PositionConfig
+    from .learn import learn, load_model
+    from .position import position
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        res = learn(config, out=Path(tmp) / "model.npz")
+        learn_s = time.perf_counter() - t0
+        assert res.path is not None
+        pr = position(load_model(res.path), PositionConfig(trials=trials, seed=seed,
+                                                           workers=workers))  # fmt: skip
+    js = pr.to_json()
+    keep = ("trials", "translation_error_mm", "rotation_error_deg", "out_of_range",
+            "measured_std", "predicted_std", "learnability")  # fmt: skip
+    out = {k: js[k] for k in keep if k in js}
+    out["learn_s"] = learn_s
+    out["window_centers_px"] = res.config.window_centers_px
+    return out
+
+
+def bench_board(trials: int, workers: int | None, seed: int) -> dict[str, Any]:
+    from .learn import learn_config_for_scene
+
+    with tempfile.TemporaryDirectory() as tmp:
+        obj = textured_board(tmp)
+        cfg = learn_config_for_scene(
+            "mesh", mesh_path=str(obj), dofs=("x", "y"), half_range=(0.005, 0.005),
+            grid=(21, 21), window_px=128, dims=15, workers=workers,
+        )  # fmt: skip
+        from .learn import user_object_appearance
+
+        appearance = user_object_appearance(cfg)
+        out = _position(cfg, trials, workers, seed)
+    out["appearance"] = appearance
+    mean = out["translation_error_mm"]["mean"]
+    out["target_mm"] = 0.03
+    out["met"] = mean is not None and mean <= 0.03
+    return out
+
+
+def bench_untextured(workers: int | None) -> dict[str, Any]:
+    from .errors import LearnabilityError
+    from .learn import learn, learn_config_for_scene
+
+    with tempfile.TemporaryDirectory() as tmp:
+        obj = textured_board(tmp, textured=False)
+        cfg = learn_config_for_scene(
+            "mesh", mesh_path=str(obj), dofs=("x", "y"), half_range=(0.005, 0.005),
+            grid=(21, 21), window_px=128, dims=15, workers=workers,
+        )  # fmt: skip
+        try:
+            learn(cfg)
+        except LearnabilityError as exc:
+            return {"refused": True, "message": str(exc), "met": True}
+    return {"refused": False, "message": None, "met": False}
+
+
+def bench_two_windows(trials: int, workers: int | None, seed: int) -> dict[str, Any]:
+    from .learn import learn_config_for_scene
+
+    cfg = learn_config_for_scene("hole-slot", grid=(11, 11, 11), window_px=128, dims=10,
+                                 windows=2, workers=workers)  # fmt: skip
+    out = _position(cfg, trials, workers, seed)
+    t, r = out["translation_error_mm"]["mean"], out["rotation_error_deg"]["mean"]
+    out["target"] = {"mm": 0.05, "deg": 0.05}
+    out["met"] = t is not None and r is not None and t <= 0.05 and r <= 0.05
+    return out
+
+
+def bench_covariance(trials: int, workers: int | None, seed: int) -> dict[str, Any]:
+    from .learn import learn_config_for_scene
+
+    lo, hi = CALIBRATION_BAND
+    out: dict[str, Any] = {}
+    for scene in ("pcb", "hole-slot", "socket"):
+        res = _position(learn_config_for_scene(scene, workers=workers), trials, workers, seed)
+        measured, predicted = res.get("measured_std") or {}, res.get("predicted_std")
+        rows: dict[str, Any] = {}
+        for d, m in measured.items():
+            p = None if predicted is None else predicted.get(d)
+            ratio = None if (p is None or m is None or p <= 0) else m / p
+            rows[d] = {"measured_std": m, "predicted_std": p, "ratio": ratio,
+                       "met": ratio is not None and lo <= ratio <= hi}  # fmt: skip
+        out[scene] = {"dofs": rows, "translation_error_mm": res["translation_error_mm"],
+                      "out_of_range": res["out_of_range"], "learn_s": res["learn_s"]}  # fmt: skip
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", metavar="OUT.json", help="also write the bench JSON here")
+    parser.add_argument("--trials", type=int, help="trials per case (100 board, 1000 others)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the trials")
+    parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    parser.add_argument("--only", help=f"comma-separated subset of {','.join(CASES)}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from .runs import write_json_atomic
+
+    cases = CASES if not args.only else tuple(c.strip() for c in args.only.split(","))
+    bad = [c for c in cases if c not in CASES]
+    if bad:
+        raise ValueError(f"unknown case(s) {', '.join(bad)} (choose from {', '.join(CASES)})")
+    if args.trials is not None and args.trials < 2:
+        raise ValueError(f"--trials must be >= 2, got {args.trials}")
+    data: dict[str, Any] = {"load_average_start": list(os.getloadavg())}
+    t0 = time.perf_counter()
+    for case in cases:
+        if case == "board":
+            data[case] = bench_board(args.trials or 100, args.workers, args.seed)
+            b = data[case]
+            print(f"board (own texture: {b['appearance']}): mean "
+                  f"{b['translation_error_mm']['mean']:.4f} mm, {b['out_of_range']} flagged "
+                  f"(target <= 0.03 mm: {'met' if b['met'] else 'MISSED'})")  # fmt: skip
+        elif case == "untextured":
+            data[case] = bench_untextured(args.workers)
+            print(f"untextured board: {'refused' if data[case]['refused'] else 'NOT refused'}")
+        elif case == "two-windows":
+            data[case] = bench_two_windows(args.trials or 1000, args.workers, args.seed)
+            b = data[case]
+            print(f"hole-slot two 128 px windows at {b['window_centers_px']}: mean "
+                  f"{b['translation_error_mm']['mean']:.4f} mm, "
+                  f"{b['rotation_error_deg']['mean']:.4f} deg "
+                  f"(target <= 0.05 / 0.05: {'met' if b['met'] else 'MISSED'})")  # fmt: skip
+        else:
+            data[case] = bench_covariance(args.trials or 1000, args.workers, args.seed)
+            for scene, rows in data[case].items():
+                cells = ", ".join(
+                    f"{d} {r['measured_std']:.4g}/"
+                    f"{'n/a' if r['predicted_std'] is None else format(r['predicted_std'], '.4g')}"
+                    f" ({'met' if r['met'] else 'missed'})"
+                    for d, r in rows["dofs"].items()
+                )
+                print(f"covariance {scene}: measured/predicted std {cells}")
+    data["elapsed_s"] = time.perf_counter() - t0
+    data["load_average_end"] = list(os.getloadavg())
+    if args.json:
+        write_json_atomic(Path(args.json), data)
+    return 0
