@@ -112,6 +112,8 @@ class PeersBenchConfig:
     scaling_points: tuple[int, ...] = (10**3, 10**4, 10**5, 10**6)
     scaling_queries: int = 100
     workers: int | None = None
+    mesh_path: str | None = None
+    texture_path: str | None = None
     log: Callable[[str], None] = field(default=lambda msg: None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -196,7 +198,7 @@ def write_demo_mesh(directory: str | Path, seed: int = 0) -> tuple[Path, Path]:
     return mesh_path, texture_path
 
 
-def _learn_config(scene: str, cfg: PeersBenchConfig, mesh: tuple[Path, Path] | None) -> Any:
+def _learn_config(scene: str, cfg: PeersBenchConfig, mesh: tuple[Path, Path | None] | None) -> Any:
     import rig
     from app import experiments as ex
 
@@ -224,7 +226,7 @@ def _learn_config(scene: str, cfg: PeersBenchConfig, mesh: tuple[Path, Path] | N
             "window_px": cfg.window_px or d.window_px,
             "dims": min(d.dims, (grid_for(d) or d.grid) ** len(d.dofs) - 1),
             "mesh_path": str(mesh[0]),
-            "texture_path": str(mesh[1]),
+            "texture_path": None if mesh[1] is None else str(mesh[1]),
             "workers": cfg.workers,
             "prefilter": cfg.prefilter,
             "prefilter_sigma_px": cfg.prefilter_sigma_px,
@@ -376,7 +378,7 @@ class SceneRun:
 
 
 def bench_scene(
-    scene: str, cfg: PeersBenchConfig, mesh: tuple[Path, Path] | None = None
+    scene: str, cfg: PeersBenchConfig, mesh: tuple[Path, Path | None] | None = None
 ) -> SceneRun:
     """Learn ``scene`` and run every method on the same trials; see the module docstring."""
     import rig
@@ -640,7 +642,14 @@ def run_bench(cfg: PeersBenchConfig) -> dict[str, Any]:
     scenes: dict[str, Any] = {}
     first: SceneRun | None = None
     with tempfile.TemporaryDirectory(prefix="eigenservo-peers-") as tmp:
-        mesh = write_demo_mesh(tmp, seed=cfg.seed) if "mesh" in cfg.scenes else None
+        mesh: tuple[Path, Path | None] | None = None
+        if "mesh" in cfg.scenes:
+            # the user's own mesh (its own appearance unless a texture is given), else a demo
+            mesh = (
+                (Path(cfg.mesh_path), None if cfg.texture_path is None else Path(cfg.texture_path))
+                if cfg.mesh_path is not None
+                else write_demo_mesh(tmp, seed=cfg.seed)
+            )
         for scene in cfg.scenes:
             run = bench_scene(scene, cfg, mesh)
             scenes[scene] = run.methods
@@ -660,6 +669,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=",".join(BENCH_SCENES),
         help="comma-separated scenes among pcb, hole-slot, socket, mesh (default: %(default)s)",
     )
+    parser.add_argument(
+        "--mesh", metavar="FILE", help="the mesh scene's object (default: a generated demo part)"
+    )
+    parser.add_argument("--texture", metavar="IMG", help="texture for --mesh (default: its own)")
     parser.add_argument(
         "--trials", type=int, default=None, help="trials per scene (default 200; quick 12)"
     )
@@ -701,6 +714,8 @@ def _config_from_args(args: argparse.Namespace) -> PeersBenchConfig:
         "workers": args.workers,
         "prefilter": args.prefilter,
         "prefilter_sigma_px": args.prefilter_sigma_px,
+        "mesh_path": args.mesh,
+        "texture_path": args.texture,
         "log": lambda msg: print(msg, file=sys.stderr, flush=True),
     }
     if args.trials is not None:
