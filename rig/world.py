@@ -498,6 +498,23 @@ class World:
         margin = 1e-3
         return bool(np.all(np.abs(xy) < np.array(half) - margin))
 
+    @_locked
+    def windows_on_object(self) -> list[bool]:
+        """Per window: whether its footprint lies inside the object's flat top face now.
+
+        False for every window when the scene does not say where its top face is.
+        """
+        self._check_thread()
+        rays = self._corner_rays
+        out = []
+        for i in range(len(self._wins)):
+            self._corner_rays = rays[4 * i : 4 * i + 4]
+            try:
+                out.append(self._window_on_object())
+            finally:
+                self._corner_rays = rays
+        return out
+
     def _render(
         self, width: int, height: int, proj: list[float], *, window: bool
     ) -> NDArray[np.uint8]:

@@ -118,9 +118,13 @@ def test_windows_n_are_chosen_where_the_information_is():
                       dims=6, windows=2)  # fmt: skip
     cands = candidate_centres(128)
     assert len(cands) == 12  # 4 x 3 tiles of the 512 x 384 sensor
-    info = window_information(cfg, cands)
+    info, on_object = window_information(cfg, cands)
     picked = choose_windows(cfg, 2)
-    first = cands[int(np.argmax([np.linalg.eigvalsh(f)[0] for f in info]))]
-    assert picked[0] == first and len(set(picked)) == 2
-    with pytest.raises(ValueError, match="windows=13"):
-        choose_windows(cfg, 13)
+    # only the two middle tiles of the middle row see the block alone (the others its edge)
+    assert [c for c, ok in zip(cands, on_object, strict=True) if ok] == [(192.0, 192.0),
+                                                                         (320.0, 192.0)]  # fmt: skip
+    score = [np.linalg.eigvalsh(f)[0] if ok else -np.inf for f, ok in zip(info, on_object,
+                                                                          strict=True)]  # fmt: skip
+    assert picked[0] == cands[int(np.argmax(score))] and len(set(picked)) == 2
+    with pytest.raises(ValueError, match="windows=3"):
+        choose_windows(cfg, 3)

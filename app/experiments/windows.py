@@ -6,7 +6,12 @@ tile the sensor with non-overlapping windows; each is scored by the Fisher
 information of q it holds at q = 0 (central differences of noiseless renders
 one learning step either side, under the rig's sensor-noise model, in mm and
 deg), and N are picked greedily so that the smallest eigenvalue of their
-summed information (the weakest direction in q) is largest.  One central
+summed information (the weakest direction in q) is largest.  A window that
+sees past the object's top face at q = 0 is no candidate when the scene says
+where that face is: an edge against the table holds much information at
+q = 0, but its appearance jumps as the edge crosses the window and the
+manifold interpolates it poorly (on the hole-slot, a window over the block's
+edge made the two-window model worse than one window).  One central
 window on the hole-slot knows y against theta poorly; a window farther from
 the roll axis sees theta as a different shift, which breaks that coupling.
 """
@@ -40,8 +45,11 @@ def _report_scale(config: LearnConfig) -> np.ndarray:
     return np.array([np.degrees(1.0) if d in ANGLE_DOFS else 1e3 for d in config.dofs])
 
 
-def window_information(config: LearnConfig, centres: list[tuple[float, float]]) -> np.ndarray:
-    """Fisher information of q at q = 0 per candidate window, (n, m, m) in mm / deg units."""
+def window_information(
+    config: LearnConfig, centres: list[tuple[float, float]]
+) -> tuple[np.ndarray, list[bool]]:
+    """Fisher information of q at q = 0 per candidate window, (n, m, m) in mm / deg units,
+    and whether each window sees only the object's top face at q = 0."""
     from .learning import grid_axes, rig_config, to_full_q
 
     step = np.array([a[1] - a[0] for a in grid_axes(config)])
@@ -50,6 +58,7 @@ def window_information(config: LearnConfig, centres: list[tuple[float, float]]) 
     m, w, n = len(config.dofs), config.window_px, len(centres)
     with rig.World(cfg) as world:
         world.move_to(np.zeros(4))
+        on_object = world.windows_on_object()
         centre = world.window().astype(np.float64)
         diffs = []
         for j in range(m):
@@ -64,7 +73,7 @@ def window_information(config: LearnConfig, centres: list[tuple[float, float]]) 
     scale = _report_scale(config)
     d = np.stack(diffs, -1).reshape(n, w * w, m) / scale  # per report unit
     wv = inv_var.reshape(n, w * w)
-    return np.einsum("npj,npk,np->njk", d, d, wv)
+    return np.einsum("npj,npk,np->njk", d, d, wv), on_object
 
 
 def choose_windows(config: LearnConfig, n: int) -> tuple[tuple[float, float], ...]:
@@ -75,12 +84,20 @@ def choose_windows(config: LearnConfig, n: int) -> tuple[tuple[float, float], ..
             f"windows={n} is invalid: {len(centres)} windows of {config.window_px} px fit the "
             f"sensor without overlapping (use a smaller --window or --window-at)"
         )
-    info = window_information(config, centres)
+    info, on_object = window_information(config, centres)
+    allowed = [i for i in range(len(centres)) if on_object[i]] if any(on_object) else []
+    if any(on_object) and len(allowed) < n:
+        raise ConfigError(
+            f"windows={n} is invalid: only {len(allowed)} windows of {config.window_px} px see "
+            f"the object alone at q = 0 (use a smaller --window, or place them with --window-at)"
+        )
+    if not allowed:  # a user mesh: the rig does not know its top face
+        allowed = list(range(len(centres)))
     chosen: list[int] = []
     total = np.zeros(info.shape[1:])
     for _ in range(n):
         best, best_score = -1, -np.inf
-        for i in range(len(centres)):
+        for i in allowed:
             if i in chosen:
                 continue
             f = total + info[i]
