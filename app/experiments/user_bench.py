@@ -63,8 +63,8 @@ def textured_board(folder: str | Path, *, seed: int = 3, textured: bool = True) 
 
 def _position(config: Any, trials: int, workers: int | None, seed: int) -> dict[str, Any]:
     from .config import PositionConfig
-    from .learn import learn, load_model
-    from .position import position
+    from .learning import learn, load_model
+    from .positioning import position
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
@@ -83,7 +83,7 @@ def _position(config: Any, trials: int, workers: int | None, seed: int) -> dict[
 
 
 def bench_board(trials: int, workers: int | None, seed: int) -> dict[str, Any]:
-    from .learn import learn_config_for_scene
+    from .learning import learn_config_for_scene
 
     with tempfile.TemporaryDirectory() as tmp:
         obj = textured_board(tmp)
@@ -91,7 +91,7 @@ def bench_board(trials: int, workers: int | None, seed: int) -> dict[str, Any]:
             "mesh", mesh_path=str(obj), dofs=("x", "y"), half_range=(0.005, 0.005),
             grid=(21, 21), window_px=128, dims=15, workers=workers,
         )  # fmt: skip
-        from .learn import user_object_appearance
+        from .learning import user_object_appearance
 
         appearance = user_object_appearance(cfg)
         out = _position(cfg, trials, workers, seed)
@@ -104,7 +104,7 @@ def bench_board(trials: int, workers: int | None, seed: int) -> dict[str, Any]:
 
 def bench_untextured(workers: int | None) -> dict[str, Any]:
     from .errors import LearnabilityError
-    from .learn import learn, learn_config_for_scene
+    from .learning import learn, learn_config_for_scene
 
     with tempfile.TemporaryDirectory() as tmp:
         obj = textured_board(tmp, textured=False)
@@ -120,7 +120,7 @@ def bench_untextured(workers: int | None) -> dict[str, Any]:
 
 
 def bench_two_windows(trials: int, workers: int | None, seed: int) -> dict[str, Any]:
-    from .learn import learn_config_for_scene
+    from .learning import learn_config_for_scene
 
     cfg = learn_config_for_scene("hole-slot", grid=(11, 11, 11), window_px=128, dims=10,
                                  windows=2, workers=workers)  # fmt: skip
@@ -132,7 +132,7 @@ def bench_two_windows(trials: int, workers: int | None, seed: int) -> dict[str, 
 
 
 def bench_covariance(trials: int, workers: int | None, seed: int) -> dict[str, Any]:
-    from .learn import learn_config_for_scene
+    from .learning import learn_config_for_scene
 
     lo, hi = CALIBRATION_BAND
     out: dict[str, Any] = {}
