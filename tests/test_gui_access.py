@@ -189,15 +189,18 @@ def test_save_model_outside_the_folder_writes_nothing(app: Any, tmp_path: Path) 
     before = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.is_file()}
     escape = tmp_path / "escape.npz"
     for name in ("../x.npz", str(escape), "/tmp/x.npz", "link.npz"):
-        app.model_path_text.value = name
+        app.controls.model_path_text.value = name
         assert not app.on_save(), name
         assert app.wait_idle(30)
-        assert "Save model** refused" in app.status_md.content, (name, app.status_md.content)
+        assert "Save model** refused" in app.controls.status_md.content, (
+            name,
+            app.controls.status_md.content,
+        )
     after = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.is_file()}
     assert after == before, "a refused save wrote a file"
     assert not (tmp_path / "x.npz").exists() and not escape.exists()
     assert target.read_bytes() == b"keep me"
     # A plain name is written inside the folder.
-    app.model_path_text.value = "ok.npz"
+    app.controls.model_path_text.value = "ok.npz"
     assert app.on_save() and app.wait_idle(30)
     assert (root / "ok.npz").is_file() and not app.state.errors, app.state.errors

@@ -19,19 +19,19 @@ from app.gui.state import BUTTONS
 
 
 def _enabled(app: App) -> dict[str, bool]:
-    return {label: not app.buttons[label].disabled for label in BUTTONS}
+    return {label: not app.controls.buttons[label].disabled for label in BUTTONS}
 
 
 def test_starts_with_the_default_scene_and_only_sensible_buttons(app: App) -> None:
     assert app.world is not None and app.world.config.scene == "pcb"
     assert app.state.phase == "idle"
-    assert "pcb" in app.status_md.content
+    assert "pcb" in app.controls.status_md.content
     enabled = _enabled(app)
     assert enabled["Collect learning images"] and enabled["Load model"]
     for label in (
         "Train",
         "Position",
-        "Run 1000 trials",
+        "Run trials",
         "Save model",
         "Start tracking",
         "Stop tracking",
@@ -60,29 +60,31 @@ def test_collect_train_position_run_through_the_experiment_layer(app: App) -> No
     assert app.wait_idle(60)
     model = app.state.loaded.model
     assert model.dims == 4 and model.image_shape == (32, 32)
-    _k, frac = app.spectrum_plot.data
+    _k, frac = app.controls.spectrum_plot.data
     np.testing.assert_allclose(frac, model.eigenvalues / model.eigenvalues.sum())
     assert app.scene_view.eigen_view is not None
     e = _enabled(app)
-    assert e["Position"] and e["Run 1000 trials"] and e["Save model"]
+    assert e["Position"] and e["Run trials"] and e["Save model"]
     assert not e["Start tracking"], "pcb has no turntable"
 
     assert app.on_position()
     assert app.wait_idle(60)
-    text = app.status_md.content
+    text = app.controls.status_md.content
     assert "Estimate:" in text and "Error after" in text and " mm" in text, text
     assert app.state.trial_index == 1
 
 
 def test_position_to_a_displacement_set_with_the_sliders(app: App) -> None:
     collect_and_train(app)
-    app.random_check.value = False
-    app.buttons["Position"]  # exists
-    app._disp_sliders["x"].value = 2.0
-    app._disp_sliders["y"].value = -1.5
+    app.controls.random_check.value = False
+    app.controls.buttons["Position"]  # exists
+    app.controls.disp_sliders["x"].value = 2.0
+    app.controls.disp_sliders["y"].value = -1.5
     assert app.on_position()
     assert app.wait_idle(60)
-    assert "Start: x = +2.000 mm, y = -1.500 mm" in app.status_md.content, app.status_md.content
+    assert "Start: x = +2.000 mm, y = -1.500 mm" in app.controls.status_md.content, (
+        app.controls.status_md.content
+    )
 
 
 def test_batch_fills_the_histogram_and_summary(app: App) -> None:
@@ -92,18 +94,20 @@ def test_batch_fills_the_histogram_and_summary(app: App) -> None:
     assert not app.state.errors, app.state.errors
     report = app.state.batch_json
     assert report is not None and report["trials"] == 4
-    _x, y = app.hist_plot.data
-    acted = report["acted"]
-    # The stepped histogram holds each count twice.
-    assert y[1::2].sum() == pytest.approx(acted)
-    assert "4 trials" in app.summary_md.content
+    x, _y, mean_line, p95_line = app.controls.hist_plot.data
+    t = report["translation_error_mm"]
+    # The mean and the 95th percentile are vertical lines at their values [mm].
+    assert x[~np.isnan(mean_line)] == pytest.approx([t["mean"]] * 2, rel=1e-5)
+    assert x[~np.isnan(p95_line)] == pytest.approx([t["p95"]] * 2, rel=1e-5)
+    assert "4 trials" in app.controls.summary_md.content
+    assert f"p95 {t['p95']:.3f} mm" in app.controls.summary_md.content
 
 
 def test_one_job_at_a_time_cancel_and_errors_never_stop_the_server(
     app: App, tmp_path: Path
 ) -> None:
     # A long collection (15 x 15), cancelled soon after it starts.
-    app.grid_number.value = 15
+    app.controls.grid_number.value = 15
     assert app.on_collect()
     assert not app.on_train(), "a second job must be refused while one runs"
     deadline = time.monotonic() + 10
@@ -113,12 +117,15 @@ def test_one_job_at_a_time_cancel_and_errors_never_stop_the_server(
     assert app.runner_cancel()
     assert app.wait_idle(60)
     assert app.state.images is None
-    assert "cancelled" in app.status_md.content
+    assert "cancelled" in app.controls.status_md.content
     # An error (a model file that is not there) becomes a message; the server carries on.
-    app.model_path_text.value = "missing.npz"
+    app.controls.model_path_text.value = "missing.npz"
     assert not app.on_load()
-    assert "Load model" in app.status_md.content and "missing.npz" in app.status_md.content
-    app.grid_number.value = 5
+    assert (
+        "Load model" in app.controls.status_md.content
+        and "missing.npz" in app.controls.status_md.content
+    )
+    app.controls.grid_number.value = 5
     assert app.on_collect()
     assert app.wait_idle(60)
     assert app.state.images is not None and len(app.state.images) == 25
@@ -127,7 +134,7 @@ def test_one_job_at_a_time_cancel_and_errors_never_stop_the_server(
 def test_save_and_load_round_trip(app: App, tmp_path: Path) -> None:
     collect_and_train(app)
     path = app.files.root / "gui-model.npz"
-    app.model_path_text.value = "gui-model.npz"
+    app.controls.model_path_text.value = "gui-model.npz"
     assert app.on_save()
     assert app.wait_idle(30)
     assert path.is_file()
@@ -145,12 +152,12 @@ def test_scene_change_reloads_the_world_and_defaults(app: App) -> None:
     import rig
 
     collect_and_train(app)
-    app.scene_dropdown.value = "hole-slot"  # as if chosen in the page
+    app.controls.scene_dropdown.value = "hole-slot"  # as if chosen in the page
     app._on_scene_change()
     assert app.wait_idle(60)
     assert app.world.config.scene == "hole-slot"
     d = rig.scene_defaults("hole-slot")
-    assert app._range_sliders["theta"].visible and app.dims_number.value == d.dims
+    assert app.controls.range_sliders["theta"].visible and app.controls.dims_number.value == d.dims
     assert app.state.loaded is None and app.state.images is None
     assert not _enabled(app)["Position"]
 
@@ -159,15 +166,15 @@ def test_view_thread_drops_frames_rather_than_queueing(app: App) -> None:
     from app.gui.app import LiveFrame
     from app.gui.scene_view import ViewFrame
 
-    taken_before = app.slot.n_taken
+    taken_before = app.view.slot.n_taken
     t0 = time.perf_counter()
     for _ in range(2000):
-        app.slot.put(LiveFrame(ViewFrame()))
+        app.view.slot.put(LiveFrame(ViewFrame()))
     put_s = time.perf_counter() - t0
     time.sleep(0.3)
     assert put_s < 0.5, f"offering frames must not wait on the viewer ({put_s:.3f} s)"
-    assert app.slot.n_dropped > 1000
-    assert app.slot.n_taken - taken_before < 100
+    assert app.view.slot.n_dropped > 1000
+    assert app.view.slot.n_taken - taken_before < 100
 
 
 def test_uploaded_mesh_becomes_the_scene(app: App, tmp_path: Path) -> None:
@@ -177,12 +184,16 @@ def test_uploaded_mesh_becomes_the_scene(app: App, tmp_path: Path) -> None:
     mesh = trimesh.creation.box(extents=(0.06, 0.05, 0.01))
     path = tmp_path / "part.stl"
     mesh.export(path)
-    app.upload._impl.value = UploadedFile("part.stl", path.read_bytes())  # as the page would
+    app.controls.upload._impl.value = UploadedFile(
+        "part.stl", path.read_bytes()
+    )  # as the page would
     app._on_upload()
     assert app.wait_idle(60)
     assert not app.state.errors, app.state.errors
     assert app.world.config.scene == "mesh" and app.world.config.mesh_path.endswith("part.stl")
-    assert app.scene_dropdown.value == "mesh" and app._range_sliders["theta"].visible
+    assert (
+        app.controls.scene_dropdown.value == "mesh" and app.controls.range_sliders["theta"].visible
+    )
     cfg = app.learn_config()
     assert cfg.scene == "mesh" and cfg.dofs == ("x", "y", "theta")
     # the GUI learns with the scene defaults the CLI uses: the prefilter and the held-out threshold
@@ -194,7 +205,7 @@ def test_uploaded_mesh_becomes_the_scene(app: App, tmp_path: Path) -> None:
         default.prefilter_sigma_px,
     )
     assert cfg.prefilter is not None and cfg.threshold_images == default.threshold_images > 0
-    app.upload._impl.value = UploadedFile("notes.txt", b"hello")
+    app.controls.upload._impl.value = UploadedFile("notes.txt", b"hello")
     with pytest.raises(ValueError, match="unsupported mesh file"):
         app._on_upload()
 
@@ -209,7 +220,57 @@ def test_dragging_the_gizmo_sets_the_displacement(app: App) -> None:
     g.position = rest + np.array([0.003, -0.002, 0.0])
     for cb in g._impl_aux.update_cb:
         cb(None)
-    assert app._disp_sliders["x"].value == pytest.approx(3.0)
-    assert app._disp_sliders["y"].value == pytest.approx(-2.0)
-    assert app._disp_sliders["theta"].value == pytest.approx(5.0)
-    assert app.random_check.value is False
+    assert app.controls.disp_sliders["x"].value == pytest.approx(3.0)
+    assert app.controls.disp_sliders["y"].value == pytest.approx(-2.0)
+    assert app.controls.disp_sliders["theta"].value == pytest.approx(5.0)
+    assert app.controls.random_check.value is False
+
+
+def test_after_training_the_camera_frames_the_manifold_and_the_marker_has_its_nearest_point(
+    app: App,
+) -> None:
+    from app.gui.framing import RIG_BOX, corners, free_rect, project
+
+    collect_and_train(app)
+    eig = app.scene_view.eigen
+    bounds = eig.drawn_bounds()
+    assert bounds is not None
+    # New pages open on a camera that shows the rig and the whole manifold clear of
+    # the panels (a 1280 x 720 window: 936 x 720 of canvas beside the docked panel).
+    cam = app.server.initial_camera
+    uv = project(
+        np.concatenate([corners(*RIG_BOX), corners(*bounds)]),
+        cam.position,
+        cam.look_at,
+        cam.fov,
+        936,
+        720,
+    )
+    u0, u1, v0, v1 = free_rect(936, 720)
+    assert np.all(
+        (uv[:, 0] >= u0 - 0.5)
+        & (uv[:, 0] <= u1 + 0.5)
+        & (uv[:, 1] >= v0 - 0.5)
+        & (uv[:, 1] <= v1 + 0.5)
+    )
+    # "View: rig" and "View: manifold" frame one box each.
+    ((rig_lo, rig_hi),) = app.director.boxes("rig")
+    ((m_lo, m_hi),) = app.director.boxes("manifold")
+    np.testing.assert_array_equal(np.r_[rig_lo, rig_hi], np.r_[RIG_BOX[0], RIG_BOX[1]])
+    np.testing.assert_array_equal(np.r_[m_lo, m_hi], np.r_[bounds[0], bounds[1]])
+    assert len(app.director.boxes("both")) == 2
+    # The current projection, its nearest manifold point (drawn beside it) and their gap.
+    model = app.state.loaded.model
+    f = model.project(app.world.window())
+    eig.set_projection(f)
+    dense = np.asarray(model.manifold_points)
+    nearest = dense[np.argmin(np.sum((dense - f) ** 2, axis=1))]
+    np.testing.assert_allclose(eig.nearest.position, eig.view.to_world(nearest), atol=1e-6)
+    np.testing.assert_allclose(eig.marker.position, eig.view.to_world(f), atol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(eig.gap_line.points)[0],
+        [eig.view.to_world(f), eig.view.to_world(nearest)],
+        atol=1e-5,
+    )
+    # The marker is sized to the manifold's drawn box.
+    assert eig.marker.radius == pytest.approx(0.045 * eig.size_m)

@@ -93,12 +93,12 @@ def test_availability_rules() -> None:
     a = availability(_snap())
     assert set(a.buttons) == set(BUTTONS)
     assert a.enabled("Collect learning images") and a.enabled("Load model")
-    for label in ("Train", "Position", "Run 1000 trials", "Save model", "Start tracking"):
+    for label in ("Train", "Position", "Run trials", "Save model", "Start tracking"):
         assert not a.enabled(label), label
     assert not a.enabled("Cancel") and not a.enabled("Stop tracking")
     assert availability(_snap(has_images=True)).enabled("Train")
     m = availability(_snap(has_model=True))
-    assert m.enabled("Position") and m.enabled("Run 1000 trials") and m.enabled("Start tracking")
+    assert m.enabled("Position") and m.enabled("Run trials") and m.enabled("Start tracking")
     assert not availability(_snap(has_model=True, can_track=False)).enabled("Start tracking")
     busy = availability(_snap(phase="collecting", has_model=True, has_images=True))
     assert busy.enabled("Cancel") and not busy.settings
@@ -182,3 +182,67 @@ def _xy(n: int) -> np.ndarray:
     a = np.linspace(-1, 1, n)
     X, Y = np.meshgrid(a, a, indexing="ij")
     return np.c_[X.ravel(), Y.ravel()]
+
+
+def test_marked_histogram_keeps_the_counts_and_marks_mean_and_p95() -> None:
+    from app.gui.plots import histogram_marked, histogram_steps
+
+    v = np.random.default_rng(3).gamma(2.0, 0.05, 500)
+    x, y, mean_line, p95_line = histogram_marked(v, bins=12)
+    assert np.all(np.diff(x) >= 0)
+    assert x[~np.isnan(mean_line)] == pytest.approx([v.mean()] * 2, rel=1e-5)
+    assert x[~np.isnan(p95_line)] == pytest.approx([np.percentile(v, 95)] * 2, rel=1e-5)
+    _x0, _y0, counts = histogram_steps(v, bins=12)
+    assert np.nanmax(mean_line) == counts.max()
+    plain = np.isnan(mean_line) & np.isnan(p95_line)
+    np.testing.assert_array_equal(x[plain], _x0)  # the stepped curve itself is unchanged
+    np.testing.assert_array_equal(y[plain], _y0)
+
+
+@pytest.mark.parametrize(("w", "h"), [(936, 720), (1056, 900), (1576, 1080), (1200, 1000)])
+def test_framing_puts_every_box_corner_in_the_free_part_of_the_canvas(w: int, h: int) -> None:
+    from app.gui.framing import RIG_BOX, corners, frame_boxes, free_rect, project
+
+    manifold = (np.array([0.8, 0.12, 0.12]), np.array([1.16, 0.48, 0.55]))
+    pose = frame_boxes([RIG_BOX, manifold], canvas_w_px=w, canvas_h_px=h, fov_y_rad=0.9)
+    uv = project(
+        np.concatenate([corners(*RIG_BOX), corners(*manifold)]),
+        pose.position,
+        pose.look_at,
+        0.9,
+        w,
+        h,
+    )
+    u0, u1, v0, v1 = free_rect(w, h)
+    assert np.all((uv[:, 0] >= u0 - 1e-6) & (uv[:, 0] <= u1 + 1e-6)), uv
+    assert np.all((uv[:, 1] >= v0 - 1e-6) & (uv[:, 1] <= v1 + 1e-6)), uv
+    # As close as it can: the boxes touch the free part's edge on some side.
+    gaps = [uv[:, 0].min() - u0, u1 - uv[:, 0].max(), uv[:, 1].min() - v0, v1 - uv[:, 1].max()]
+    assert min(gaps) < 1.0, gaps
+
+
+def test_the_batch_button_says_how_many_trials_it_runs() -> None:
+    from app.gui.widgets import trials_label
+
+    assert trials_label(1000) == "Run 1000 trials"
+    assert trials_label(25) == "Run 25 trials"
+    assert trials_label(1) == "Run 1 trial"
+
+
+def test_the_normalised_window_is_the_models_input() -> None:
+    import eigenspace
+    from app.gui.compositing import model_input
+    from eigenspace.normalize import as_prefilter
+
+    rng = np.random.default_rng(0)
+    win = rng.integers(0, 255, (24, 24)).astype(np.uint8)
+    pf = as_prefilter({"kind": "gaussian", "sigma_px": 1.0})
+    shown = model_input(win, pf)
+    assert np.linalg.norm(shown) == pytest.approx(1.0)
+    assert not np.allclose(shown, model_input(win, None)), "the prefilter must show"
+    # What the model projects is exactly this image: f = E i_hat - E c (eq. 14).
+    images = rng.integers(0, 255, (25, 24, 24)).astype(np.uint8)
+    axes = [np.linspace(-1.0, 1.0, 5), np.linspace(-1.0, 1.0, 5)]
+    model = eigenspace.fit(images, axes, dims=4, prefilter=pf)
+    f = model.eigenvectors_flat @ model_input(win, model.prefilter).ravel() - model.mean_projection
+    np.testing.assert_allclose(model.project(win), f, atol=1e-9)

@@ -8,20 +8,20 @@ from app.gui.app import App
 
 
 def test_robust_checkbox_sets_the_flag_of_position_and_trials(app: App) -> None:
-    assert app.robust_check.label == "Robust projection"
-    assert app.robust_check.value is False
+    assert app.controls.robust_check.label == "Robust projection"
+    assert app.controls.robust_check.value is False
     collect_and_train(app)
     assert app.on_position()
     assert app.wait_idle(60)
     assert app.last_position_config.robust is False
-    assert "robust:" not in app.status_md.content
+    assert "robust:" not in app.controls.status_md.content
 
-    app.robust_check.value = True
+    app.controls.robust_check.value = True
     assert app.on_position()
     assert app.wait_idle(60)
     assert not app.state.errors, app.state.errors
     assert app.last_position_config.robust is True
-    assert "robust: " in app.status_md.content, app.status_md.content
+    assert "robust: " in app.controls.status_md.content, app.controls.status_md.content
 
     assert app.on_batch()
     assert app.wait_idle(120)
@@ -29,8 +29,8 @@ def test_robust_checkbox_sets_the_flag_of_position_and_trials(app: App) -> None:
     report = app.state.batch_json
     assert report is not None and report["config"]["robust"] is True
     assert "rejected_fraction" in report
-    assert "of the window rejected" in app.summary_md.content or (
-        "no pixels rejected" in app.summary_md.content
+    assert "of the window rejected" in app.controls.summary_md.content or (
+        "no pixels rejected" in app.controls.summary_md.content
     )
 
 
@@ -47,7 +47,7 @@ def test_robust_checkbox_sets_the_flag_of_tracking(app: App, monkeypatch) -> Non
 
     monkeypatch.setattr(track_mod, "track", fake_track)
     monkeypatch.setattr(track_mod, "turntable_radius_m", lambda world: 0.05)
-    app.robust_check.value = True
+    app.controls.robust_check.value = True
     assert app.on_start_tracking()
     assert app.wait_idle(60)
     assert [c.robust for c in seen] == [True]

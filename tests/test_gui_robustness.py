@@ -74,7 +74,7 @@ def test_unreadable_upload_is_a_notification_and_the_scene_stays(app: App) -> No
     from viser._gui_handles import UploadedFile
 
     before = app.world
-    app.upload._impl.value = UploadedFile("part.obj", b"\x00garbage\xff" * 100)
+    app.controls.upload._impl.value = UploadedFile("part.obj", b"\x00garbage\xff" * 100)
     app._guarded(app._on_upload)  # as the upload callback runs it
     assert app.state.scene == "pcb" and app.state.mesh_path is None
     assert app.world is before and app.world.config.scene == "pcb"
@@ -108,7 +108,7 @@ def test_rapid_repeated_clicks_start_one_job_and_keep_the_state_consistent(app: 
     assert app.wait_idle(60)
     assert app.state.images is not None and len(app.state.images) == 25
     assert app.state.phase == "idle"
-    enabled = {b: not app.buttons[b].disabled for b in BUTTONS}
+    enabled = {b: not app.controls.buttons[b].disabled for b in BUTTONS}
     assert enabled["Train"] and not enabled["Cancel"]
 
 
@@ -123,13 +123,13 @@ def _cancel_when(app: App, phase: str, timeout: float = 30.0) -> bool:
 
 def test_a_job_cancelled_at_every_stage_leaves_a_consistent_state(app: App, tmp_path: Path) -> None:
     # collection cancelled: no images
-    app.grid_number.value = 11
+    app.controls.grid_number.value = 11
     assert app.on_collect()
     assert _cancel_when(app, "collecting")
     assert app.wait_idle(60)
     assert app.state.images is None and app.state.phase == "idle"
     # a full collection, then training cancelled (or finished first: then it is whole)
-    app.grid_number.value = 5
+    app.controls.grid_number.value = 5
     assert app.on_collect() and app.wait_idle(60)
     assert app.on_train()
     app.runner_cancel()
@@ -140,7 +140,7 @@ def test_a_job_cancelled_at_every_stage_leaves_a_consistent_state(app: App, tmp_
         assert app.on_train() and app.wait_idle(60)
     # save, then a batch cancelled mid-way: the saved model file is intact
     path = app.files.root / "m.npz"
-    app.model_path_text.value = "m.npz"
+    app.controls.model_path_text.value = "m.npz"
     assert app.on_save() and app.wait_idle(30)
     import eigenspace
 
@@ -152,7 +152,7 @@ def test_a_job_cancelled_at_every_stage_leaves_a_consistent_state(app: App, tmp_
     assert sorted(p.name for p in app.files.root.iterdir()) == ["m.npz"]  # no temp files left
     # and everything still works
     assert app.on_position() and app.wait_idle(60)
-    assert "Error after" in app.status_md.content
+    assert "Error after" in app.controls.status_md.content
     assert not app.state.errors, app.state.errors
 
 
@@ -181,6 +181,6 @@ def test_tracking_stopped_at_once_and_after_frames_then_positioning_works(tmp_pa
             assert a.state.phase == "idle"
         assert not a.state.errors, a.state.errors
         assert a.on_position() and a.wait_idle(60)
-        assert "Error after" in a.status_md.content
+        assert "Error after" in a.controls.status_md.content
     finally:
         a.stop()

@@ -53,7 +53,7 @@ def _drawn_spy(app: Any) -> dict[str, list[Any]]:
         update(frame, **kw)
 
     def spy_project(f: Any) -> None:
-        seen["projections"].append(np.array(view.marker.position))
+        seen["projections"].append(np.array(view.eigen.marker.position))
         project(f)
 
     view.update = spy_update  # type: ignore[method-assign]
@@ -117,7 +117,7 @@ def test_a_watched_script_moves_the_robot_turntable_and_marker(
         assert len(joints) >= 3, "the robot did not move in the viewer"
         marks = np.array(seen["projections"])
         assert len(marks) >= 3 and np.ptp(marks, axis=0).max() > 1e-4, "marker never moved"
-        assert "finished" in app.status_md.content
+        assert "finished" in app.controls.status_md.content
     finally:
         if client is not None:
             client.terminate()

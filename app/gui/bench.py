@@ -306,8 +306,8 @@ def main(argv: list[str] | None = None) -> int:
         assert app.on_train() and app.wait_idle(600)
         if app.state.errors:
             raise RuntimeError(app.state.errors[-1])
-        app.speed_slider.value = speed * 100.0
-        app.realtime_check.value = False
+        app.controls.speed_slider.value = speed * 100.0
+        app.controls.realtime_check.value = False
         _gui_run(app)  # warm-up (sets app.last_track_config for the engine condition)
         from contextlib import nullcontext
 

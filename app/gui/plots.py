@@ -11,7 +11,13 @@ from collections import deque
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["TRACK_SERIES", "TrackHistory", "histogram_steps", "spectrum_series"]
+__all__ = [
+    "TRACK_SERIES",
+    "TrackHistory",
+    "histogram_marked",
+    "histogram_steps",
+    "spectrum_series",
+]
 
 
 def spectrum_series(
@@ -52,6 +58,36 @@ def histogram_steps(
     x.append(edges[-1])
     y.append(0.0)
     return np.asarray(x), np.asarray(y), counts.astype(np.float64)
+
+
+def histogram_marked(
+    values: NDArray[np.floating], *, bins: int = 30
+) -> tuple[NDArray[np.float64], ...]:
+    """:func:`histogram_steps` with the mean and the 95th percentile drawn as vertical lines.
+
+    Returns
+    -------
+    x, y : the stepped histogram, with two more points at each mark
+    mean, p95 : same length; NaN but at the two points of their mark (0 and
+        the highest count), so uPlot draws one vertical line each
+    """
+    v = np.asarray(values, dtype=np.float64).ravel()
+    v = v[np.isfinite(v)]
+    x, y, counts = histogram_steps(v, bins=bins)
+    top = float(counts.max()) if counts.size else 1.0
+    eps = (x[-1] - x[0]) * 1e-7 or 1e-12
+    marks = [float(np.mean(v)), float(np.percentile(v, 95))]
+    lines: list[NDArray[np.float64]] = [np.full(x.shape, np.nan) for _ in marks]
+    for k, m in enumerate(marks):
+        i = int(np.searchsorted(x, m, side="right"))
+        h = float(y[i - 1]) if 0 < i <= len(y) else 0.0  # the step's height at m
+        x = np.insert(x, i, [m, m + eps])
+        y = np.insert(y, i, [h, h])
+        for j in range(len(lines)):
+            fill = [0.0, top] if j == k else [np.nan, np.nan]
+            lines[j] = np.insert(lines[j], i, fill)
+    order = np.argsort(x, kind="stable")  # marks closer than eps: keep x increasing
+    return (x[order], y[order], *(line[order] for line in lines))
 
 
 #: Series of the live tracking plot: (label, unit).

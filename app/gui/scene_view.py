@@ -8,7 +8,6 @@ z up, metres); quaternions are viser's ``wxyz`` (converted by ``rig.frames``).
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -16,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .eigen_scene import EigenScene
 from .manifold_view import EigenView, ManifoldGeometry
 
 __all__ = ["EIGEN_ORIGIN", "ScenePart", "SceneView", "ViewFrame", "load_part_mesh", "scene_parts"]
@@ -23,7 +23,6 @@ __all__ = ["EIGEN_ORIGIN", "ScenePart", "SceneView", "ViewFrame", "load_part_mes
 #: Where the eigenspace view stands, beside the rig (world frame) [m].
 EIGEN_ORIGIN = (0.98, 0.3, 0.3)
 EIGEN_SIZE_M = 0.35
-TRAIL_LEN = 30
 #: Longest side of a texture sent to the browser [px] (the rig's are up to 3072 px).
 MAX_TEXTURE_PX = 1024
 
@@ -327,17 +326,7 @@ class SceneView:
         )
         self.grid_points: Any = None
         self._camera_intr: tuple[float, float] | None = None
-        # Eigenspace view.
-        self.eigen_view: EigenView | None = None
-        self._eigen_nodes: list[Any] = []
-        self.marker: Any = None
-        self.trail_line: Any = None
-        self._trail: deque[NDArray[np.float64]] = deque(maxlen=TRAIL_LEN)
-        scene.add_label(
-            "/eigen/label",
-            "eigenspace (e1, e2, e3)",
-            position=(EIGEN_ORIGIN[0], EIGEN_ORIGIN[1], EIGEN_ORIGIN[2] + EIGEN_SIZE_M * 0.65),
-        )
+        self.eigen = EigenScene(server, origin=EIGEN_ORIGIN, size_m=EIGEN_SIZE_M)
 
     # ---- rig ---------------------------------------------------------------------------
     def set_scene_parts(
@@ -537,62 +526,17 @@ class SceneView:
         if image is not None:
             self.frustum.image = image
 
-    # ---- eigenspace ------------------------------------------------------------------------
-    def set_manifold(self, geometry: ManifoldGeometry | None, view: EigenView | None) -> None:
-        """Draw (or with None, clear) the manifold; resets the trail."""
-        for node in self._eigen_nodes:
-            node.remove()
-        self._eigen_nodes = []
-        self._trail.clear()
-        if self.marker is not None:
-            self.marker.remove()
-            self.marker = None
-        if self.trail_line is not None:
-            self.trail_line.remove()
-            self.trail_line = None
-        self.eigen_view = view
-        if geometry is None or view is None:
-            return
-        scene = self.server.scene
-        if len(geometry.surface_faces):
-            import trimesh
+    # ---- eigenspace (drawn by EigenScene) ----------------------------------------------------
+    @property
+    def eigen_view(self) -> EigenView | None:
+        return self.eigen.view
 
-            # Both windings, so the surface shows from either side; vertex colours by displacement.
-            faces = np.concatenate([geometry.surface_faces, geometry.surface_faces[:, ::-1]])
-            rgba = np.c_[
-                geometry.surface_colors, np.full(len(geometry.surface_colors), 255, np.uint8)
-            ]
-            mesh = trimesh.Trimesh(
-                geometry.surface_vertices, faces, vertex_colors=rgba, process=False
-            )
-            self._eigen_nodes.append(scene.add_mesh_trimesh("/eigen/manifold", mesh))
-        if len(geometry.points):
-            self._eigen_nodes.append(
-                scene.add_point_cloud(
-                    "/eigen/manifold_points",
-                    points=geometry.points.astype(np.float32),
-                    colors=geometry.point_colors,
-                    point_size=0.004,
-                    point_shape="circle",
-                )
-            )
-        self.marker = scene.add_icosphere(
-            "/eigen/current", radius=0.012, color=(230, 30, 30), position=view.origin
-        )
+    def set_manifold(
+        self, geometry: ManifoldGeometry | None, view: EigenView | None, model: Any = None
+    ) -> None:
+        """Draw (or with None, clear) the manifold; see :meth:`EigenScene.set_manifold`."""
+        self.eigen.set_manifold(geometry, view, model)
 
     def set_projection(self, f: NDArray[np.float64]) -> None:
-        """Move the current-projection marker to eigen-coordinates ``f`` (K,), with a short trail."""
-        if self.eigen_view is None or self.marker is None:
-            return
-        p = self.eigen_view.to_world(np.asarray(f, dtype=np.float64))
-        self.marker.position = p
-        self._trail.append(p)
-        if len(self._trail) >= 2:
-            pts = np.asarray(self._trail)
-            segs = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
-            if self.trail_line is None:
-                self.trail_line = self.server.scene.add_line_segments(
-                    "/eigen/trail", points=segs, colors=(230, 60, 60), thickness=0.003
-                )
-            else:
-                self.trail_line.points = segs
+        """Move the current-projection marker; see :meth:`EigenScene.set_projection`."""
+        self.eigen.set_projection(f)

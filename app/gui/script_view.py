@@ -21,13 +21,28 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from .scene_view import ViewFrame
 
-__all__ = ["ScriptMirror"]
+__all__ = ["ScriptMirror", "ViewerHost"]
+
+
+class ViewerHost(Protocol):
+    """What the mirror needs of the viewer (:class:`app.gui.app.App` is one)."""
+
+    world: Any  # the viewer's rig world (worker thread)
+
+    @property
+    def view_hz(self) -> float: ...
+
+    def has_viewers(self) -> bool: ...
+
+    def show(self, frame: ViewFrame, *, model: Any = None, status: str | None = None) -> None: ...
+
+    def adopt_model(self, loaded: Any, cancel: Any) -> None: ...
 
 
 class ScriptMirror:
@@ -35,8 +50,8 @@ class ScriptMirror:
 
     Parameters
     ----------
-    app : App
-        The viewer (its world, controls and slot are used on the worker thread).
+    app : ViewerHost
+        The viewer (its world and :meth:`ViewerHost.show` are used on the worker thread).
     path : str or Path
         The script (its steps tell which model each step uses).
     cancel : threading.Event
@@ -50,7 +65,7 @@ class ScriptMirror:
         Scene of each model adopted (its manifold drawn), in order.
     """
 
-    def __init__(self, app: Any, path: str | Path, cancel: Any) -> None:
+    def __init__(self, app: ViewerHost, path: str | Path, cancel: Any) -> None:
         from app.experiments.script import load_script
 
         self._app = app
@@ -81,9 +96,9 @@ class ScriptMirror:
         """A positioning step or tracking frame: mirror it in the viewer's world."""
         app = self._app
         now = time.perf_counter()
-        if now < self._next or not app.server.get_clients():
+        if now < self._next or not app.has_viewers():
             return
-        self._next = now + 1.0 / max(1.0, app.options.view_hz)
+        self._next = now + 1.0 / max(1.0, app.view_hz)
         if self._prepared != self._index:
             self._prepared = self._index
             model = self._model_of(self._index)
@@ -117,12 +132,7 @@ class ScriptMirror:
                 )
         except (rig.Unreachable, ValueError):
             return  # a state the viewer's arm cannot take: skip the frame
-        frame = ViewFrame.of_world(world, window)
-        from .app import LiveFrame
-
-        app.slot.put(
-            LiveFrame(frame, model=self._loaded.model, status=status, status_seq=app._status_seq)
-        )
+        app.show(ViewFrame.of_world(world, window), model=self._loaded.model, status=status)
         self.n_shown += 1
 
     # ---- helpers ------------------------------------------------------------------------
@@ -148,13 +158,6 @@ class ScriptMirror:
         if self._loaded is not None and self._loaded.path == model_path:
             return
         loaded = load_model(model_path)
-        cfg = loaded.config
-        with app._lock:
-            app.state.scene = cfg.scene
-            app.state.mesh_path = cfg.mesh_path
-        app._apply_config_to_controls(cfg)
-        if app.world is None or app.world.config.scene != cfg.scene:
-            app._job_load_scene(self._cancel)
-        app._set_model(loaded)
+        app.adopt_model(loaded, self._cancel)
         self._loaded = loaded
-        self.models_shown.append(cfg.scene)
+        self.models_shown.append(loaded.config.scene)

@@ -31,7 +31,7 @@ BUTTONS: tuple[str, ...] = (
     "Save model",
     "Load model",
     "Position",
-    "Run 1000 trials",
+    "Run trials",
     "Start tracking",
     "Stop tracking",
 )
@@ -84,7 +84,7 @@ def availability(s: Snapshot) -> Availability:
         "Save model": idle and s.has_model,
         "Load model": idle,
         "Position": idle and s.has_model,
-        "Run 1000 trials": idle and s.has_model,
+        "Run trials": idle and s.has_model,
         "Start tracking": idle and s.has_model and s.can_track,
         "Stop tracking": s.phase == "tracking",
     }

@@ -20,12 +20,14 @@ from app.gui.browser import CHROMIUM_ARGS, CHROMIUM_CANDIDATES, find_chromium, f
 __all__ = [
     "CHROMIUM_ARGS",
     "CHROMIUM_CANDIDATES",
+    "button",
     "click_button",
     "find_chromium",
     "free_port",
     "wait_connected",
     "wait_rendered",
     "wait_text",
+    "wait_until",
 ]
 
 
@@ -53,13 +55,36 @@ def wait_rendered(page: Any) -> None:
     )
 
 
+def button(page: Any, label: str) -> Any:
+    """The locator of the GUI button whose label is exactly ``label``."""
+    return page.get_by_role("button", name=label, exact=True)
+
+
 def click_button(page: Any, label: str, *, timeout_s: float = 60.0) -> None:
     """Click the GUI button whose label is exactly ``label`` (waits until it is enabled
-    and the page is drawing frames again)."""
-    button = page.get_by_role("button", name=label, exact=True)
-    button.wait_for(timeout=timeout_s * 1000)
+    and the page is drawing frames again).
+
+    Returns once the page has taken the click (its handler has sent the message),
+    not after the page is idle again: Playwright's default also waits, after the
+    click, for navigations the click may have scheduled, which needs the page's
+    main thread; the click makes the server send new 3-D content, and software
+    WebGL then holds that thread for 5-60 s on a busy machine (first draws of
+    new materials). A job started by the click can end in that time; callers
+    wait for the state the click leads to (:func:`wait_until`, ``wait_text``).
+    """
+    target = button(page, label)
+    target.wait_for(timeout=timeout_s * 1000)
     wait_rendered(page)
-    button.click(timeout=timeout_s * 1000)
+    target.click(timeout=timeout_s * 1000, no_wait_after=True)
+
+
+def wait_until(predicate: Any, what: str, timeout_s: float = 60.0) -> None:
+    """Wait until ``predicate()`` (server-side state) holds; fail naming ``what``."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"never happened within {timeout_s:.0f} s: {what}")
+        time.sleep(0.02)
 
 
 def page_text(page: Any) -> str:

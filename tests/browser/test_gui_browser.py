@@ -9,14 +9,21 @@ leaves in the middle of a job, and a second client joining during tracking.
 from __future__ import annotations
 
 import re
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from browser_harness import click_button, free_port, screenshot_variance, wait_text
+from browser_harness import (
+    button,
+    click_button,
+    free_port,
+    screenshot_variance,
+    wait_text,
+    wait_until,
+)
+from playwright.sync_api import expect
 
 from app.gui.app import App, GuiOptions
 
@@ -46,7 +53,7 @@ def test_collect_train_position_in_the_browser(
     app = make_app()
     page = open_page(app.server)
     wait_text(page, r"Scene pcb loaded")
-    assert page.get_by_role("button", name="Position", exact=True).is_disabled()
+    expect(button(page, "Position")).to_be_disabled()
     click_button(page, "Collect learning images")
     wait_text(page, r"Collected 49 learning images")
     click_button(page, "Train")
@@ -66,27 +73,25 @@ def test_collect_train_position_in_the_browser(
 
 
 def test_server_survives_a_client_leaving_mid_job(make_app: Any, open_page: Any) -> None:
-    app = make_app(GuiOptions(scene="pcb", grid=12, window_px=32, dims=6, workers=1))
+    # 16 x 16 images: the collection outlasts the click's round trip under load.
+    app = make_app(GuiOptions(scene="pcb", grid=16, window_px=32, dims=6, workers=1))
     page = open_page(app.server)
     wait_text(page, r"Scene pcb loaded")  # the page has its controls and their state
-    # A click now and then does not reach the server (about 1 in 5 runs here, under
-    # investigation); click again if the job has not started after a few seconds.
-    for _attempt in range(3):
-        click_button(page, "Collect learning images")
-        deadline = time.monotonic() + 5
-        while app.state.phase != "collecting" and time.monotonic() < deadline:
-            time.sleep(0.01)
-        if app.state.phase == "collecting":
-            break
-    assert app.state.phase == "collecting"
+    expect(button(page, "Collect learning images")).to_be_enabled(timeout=60_000)
+    click_button(page, "Collect learning images")
+    wait_until(
+        lambda: app.state.phase == "collecting" or app.state.images is not None,
+        "the click started the collection",
+    )
+    assert app.state.phase == "collecting", "the collection ended before the page could leave"
     page.context.close()  # the only client leaves while the job runs
-    assert app.wait_idle(120)
-    assert app.state.images is not None and len(app.state.images) == 144
+    assert app.wait_idle(180)
+    assert app.state.images is not None and len(app.state.images) == 256
     assert not app.state.errors, app.state.errors
     # A new client sees the finished state and can go on.
     page2 = open_page(app.server)
-    wait_text(page2, r"Collected 144 learning images")
-    assert page2.get_by_role("button", name="Train", exact=True).is_enabled()
+    wait_text(page2, r"Collected 256 learning images")
+    expect(button(page2, "Train")).to_be_enabled(timeout=60_000)
 
 
 @pytest.mark.slow
@@ -101,23 +106,22 @@ def test_second_client_joins_during_tracking(make_app: Any, open_page: Any) -> N
     wait_text(page, r"Trained a 8-D eigenspace")
     # A still turntable: this test is about the server, not the tracking accuracy (and a
     # tiny 7^3 model loses a moving socket quickly).
-    app.speed_slider.value = 0.0
+    app.controls.speed_slider.value = 0.0
     click_button(page, "Start tracking")
     wait_text(page, r"Tracking: estimate")
-    n0 = len(app.history)
     page2 = open_page(app.server)  # returns once the server sees the second client
+    n0 = len(app.history)
     assert app.state.phase == "tracking", "the second client should join during tracking"
     assert len(app.server.get_clients()) == 2
-    time.sleep(1.0)
-    assert len(app.history) > n0, "the control loop stalled when a second client joined"
+    wait_until(lambda: len(app.history) > n0 + 5, "the control loop went on after a client joined")
     text2 = wait_text(page2, r"Tracking: estimate .* loop \d+\.\d Hz")
     assert "Stop tracking" in text2
     click_button(page2, "Stop tracking")
     wait_text(page, r"Tracking stopped after \d+ frames")
-    assert app.state.loop_hz is not None and app.state.loop_hz > 5.0
     assert app.wait_idle(30)
+    assert app.state.loop_hz is not None and app.state.loop_hz > 5.0
     assert not app.state.errors, app.state.errors
-    assert page.get_by_role("button", name="Start tracking", exact=True).is_enabled()
+    expect(button(page, "Start tracking")).to_be_enabled(timeout=60_000)
 
 
 WATCH_SCRIPT = """

@@ -11,7 +11,8 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from browser_harness import click_button, free_port, wait_text
+from browser_harness import button, click_button, free_port, wait_text, wait_until
+from playwright.sync_api import expect
 
 from app.gui.app import App, GuiOptions
 
@@ -59,7 +60,7 @@ def test_five_clients_while_tracking_some_leave_rapid_clicks(socket_app: App, br
     click_button(pages[1], "Train")
     for p in pages:
         wait_text(p, r"Trained a 6-D eigenspace")
-    app.speed_slider.value = 0.0  # about the server, not the tracking accuracy
+    app.controls.speed_slider.value = 0.0  # about the server, not the tracking accuracy
     click_button(pages[2], "Start tracking")
     for p in pages:
         wait_text(p, r"Tracking: estimate")
@@ -70,17 +71,13 @@ def test_five_clients_while_tracking_some_leave_rapid_clicks(socket_app: App, br
             for label in ("Collect learning images", "Train", "Start tracking"):
                 btn = p.get_by_role("button", name=label, exact=True)
                 if btn.is_enabled():
-                    btn.click(timeout=2000)
+                    btn.click(timeout=2000, no_wait_after=True)
     assert app.state.phase == "tracking"
     # two clients leave mid-job
     pages[3].context.close()
     pages[4].context.close()
-    time.sleep(1.5)
-    assert len(app.history) > n0, "the control loop stalled"
-    deadline = time.monotonic() + 10
-    while len(app.server.get_clients()) != 3 and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert len(app.server.get_clients()) == 3
+    wait_until(lambda: len(app.history) > n0 + 5, "the control loop went on")
+    wait_until(lambda: len(app.server.get_clients()) == 3, "the two pages left", 30)
     for p in pages[:3]:
         wait_text(p, r"Tracking: estimate .* loop \d+\.\d Hz")
     click_button(pages[0], "Stop tracking")
@@ -92,12 +89,9 @@ def test_five_clients_while_tracking_some_leave_rapid_clicks(socket_app: App, br
     for p in pages[:3]:
         p.context.close()
     # wait until the server has let them go, so the late joiner is counted alone
-    deadline = time.monotonic() + 30
-    while app.server.get_clients() and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not app.server.get_clients(), "closed pages still connected"
+    wait_until(lambda: not app.server.get_clients(), "the closed pages left", 30)
     (late,) = _open_many(browser, app.server, 1)
     wait_text(late, r"Tracking stopped after \d+ frames", 120)
-    assert late.get_by_role("button", name="Start tracking", exact=True).is_enabled()
-    assert late.get_by_role("button", name="Stop tracking", exact=True).is_disabled()
+    expect(button(late, "Start tracking")).to_be_enabled(timeout=60_000)
+    expect(button(late, "Stop tracking")).to_be_disabled(timeout=60_000)
     late.context.close()

@@ -1,0 +1,355 @@
+"""The learning side of the viewer: scenes, uploads, collecting, training, model files.
+
+:class:`LearnFeatures` is a part of :class:`app.gui.app.App` (mixed into it):
+the button handlers (``on_*``, run on viser's threads) read the controls and
+submit a job; the jobs (``_job_*``, on the worker thread) call
+:mod:`app.experiments` with the configs the CLI builds. The attributes
+declared below are the app's, which it shares with this part.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rig.turntable import turntable_circle, visuals_turned
+
+from .files import MODEL_SUFFIXES, FileRefused, FilesFolder
+from .manifold_view import EigenView, manifold_geometry
+from .plots import spectrum_series
+from .scene_view import EIGEN_ORIGIN, EIGEN_SIZE_M, SceneView, scene_parts
+from .uploads import check_uploaded_mesh
+from .widgets import DOF_LABELS, Controls
+
+__all__ = ["LearnFeatures"]
+
+log = logging.getLogger(__name__)
+
+
+class LearnFeatures:
+    """Scene, upload, "Collect learning images", "Train", "Save model", "Load model"."""
+
+    # The app's, shared with this part (see App).
+    _lock: threading.RLock
+    state: Any
+    world: Any
+    options: Any
+    server: Any
+    files: FilesFolder
+    controls: Controls
+    scene_view: SceneView
+    gizmo: Any
+    _submit: Any
+    _status: Any
+    _notify: Any
+    _progress_fn: Any
+    _publish_world: Any
+    _refresh_controls: Any
+    frame_view: Any
+
+    # --------------------------------------------------------------------------- scene
+    def learn_config(self) -> Any:
+        """The :class:`app.experiments.LearnConfig` the controls describe now.
+
+        The scene's defaults (``learn_config_for_scene``: its prefilter and the
+        held-out threshold) with the ranges, grid, window and dims of the controls.
+        """
+        from app.experiments.learning import learn_config_for_scene
+
+        with self._lock:
+            scene = self.state.scene
+            mesh = self.state.mesh_path
+        dofs = self._dofs_for(scene)
+        half = tuple(float(self.controls.range_sliders[d].value) * DOF_LABELS[d][1] for d in dofs)
+        n = int(self.controls.grid_number.value)
+        return learn_config_for_scene(
+            scene,
+            dofs=dofs,
+            half_range=half,
+            grid=(n,) * len(dofs),
+            window_px=int(self.controls.window_number.value),
+            dims=int(self.controls.dims_number.value),
+            workers=self.options.workers,
+            seed=self.options.seed,
+            mesh_path=mesh,
+        )
+
+    @staticmethod
+    def _dofs_for(scene: str) -> tuple[str, ...]:
+        import rig
+
+        return tuple(rig.scene_defaults(scene).dofs)
+
+    def _job_load_scene(self, cancel: threading.Event) -> None:
+        import rig
+        from app.experiments.learning import rig_config
+
+        cfg = self.learn_config()
+        if self.world is not None:
+            self.world.close()
+            self.world = None
+        world = rig.World(rig_config(cfg))
+        self.world = world
+        try:
+            self.scene_view.set_scene_parts(_scene_parts(world), world.object_pose())
+        except Exception:  # a mesh or texture viser cannot take: show what the camera sees
+            log.warning("drawing the scene's meshes failed; showing a decal", exc_info=True)
+            cap = world.capture()  # at rest, q = 0: the camera looks straight down
+            self.scene_view.set_object_decal(
+                cap.rgb, world.camera(), world.metres_per_pixel(), world.object_pose()
+            )
+        with self._lock:
+            self.state.can_track = turntable_circle(world) is not None
+        self.scene_view.set_grid_points(None)
+        rest = world.tool_pose() - world.hand_q()  # the desired pose at rest (world)
+        self._add_gizmo(rest)
+        self._publish_world(world, capture_rgb=True)
+        self._status(
+            f"Scene **{cfg.scene}** loaded: DOFs {', '.join(cfg.dofs)}. "
+            "Next: “Collect learning images”."
+        )
+
+    # --------------------------------------------------------------------------- learning
+    def on_collect(self) -> bool:
+        """ "Collect learning images": acquire the window over the learning grid."""
+        try:
+            cfg = self.learn_config()
+        except ValueError as exc:
+            self._notify("Invalid settings", str(exc), error=True)
+            return False
+        return self._submit(
+            "Collect learning images", lambda c: self._job_collect(cfg, c), phase="collecting"
+        )
+
+    def _job_collect(self, cfg: Any, cancel: threading.Event) -> None:
+        from app.experiments import learning as L
+
+        if self.world is None or self.world.config.scene != cfg.scene:
+            self._job_load_scene(cancel)
+        progress = self._progress_fn("Learning images")
+        t0 = time.perf_counter()
+        images = L.acquire_images(cfg, progress=progress, cancel=cancel)
+        elapsed = time.perf_counter() - t0
+        with self._lock:
+            self.state.images = images
+            self.state.images_config = cfg
+        # The learning grid's tool positions (world): rest pose + each displacement.
+        world = self.world
+        rest = world.tool_pose() - world.hand_q()
+        qs = L.to_full_q(L.grid_points(cfg), cfg.dofs)
+        self.scene_view.set_grid_points(rest[:3] + qs[:, :3])
+        self._status(
+            f"Collected **{len(images)}** learning images ({'×'.join(map(str, cfg.grid))}, "
+            f"{cfg.window_px} px window) in {elapsed:.1f} s. Next: “Train”."
+        )
+
+    def on_train(self) -> bool:
+        """ "Train": fit the eigenspace and the manifold to the collected images."""
+        with self._lock:
+            images, icfg = self.state.images, self.state.images_config
+        if images is None:
+            self._notify("Nothing to train on", "Collect learning images first.", error=True)
+            return False
+        try:
+            cfg = self.learn_config()
+        except ValueError as exc:
+            self._notify("Invalid settings", str(exc), error=True)
+            return False
+        # Only the eigenspace settings may differ from the collection's.
+        cfg = type(cfg)(**{**icfg.__dict__, "dims": cfg.dims, "prefilter": cfg.prefilter})
+        return self._submit(
+            "Train", lambda c: self._job_train(cfg, images, c), phase="training", cancellable=False
+        )
+
+    def _job_train(self, cfg: Any, images: NDArray[np.uint8], cancel: threading.Event) -> None:
+        from app.experiments import learning as L
+
+        t0 = time.perf_counter()
+        result = L.fit_images(cfg, images)
+        loaded = L.LoadedModel(result.model, cfg, None)
+        self.set_model(loaded)
+        ev = np.asarray(result.model.explained_variance)
+        self._status(
+            f"Trained a **{result.model.dims}-D** eigenspace on {len(images)} images in "
+            f"{time.perf_counter() - t0:.1f} s (explains {100 * float(ev.sum() if ev.size else 0):.1f} % "
+            "of the variance). Next: “Position”."
+        )
+
+    def set_model(self, loaded: Any) -> None:
+        """Adopt a model (worker thread): manifold in the eigenspace view, spectrum plot,
+        projection marker, and the 3-D view moved to show them."""
+        model = loaded.model
+        with self._lock:
+            self.state.loaded = loaded
+        view = EigenView.fit(model.manifold_points, origin=EIGEN_ORIGIN, size_m=EIGEN_SIZE_M)
+        geom = manifold_geometry(
+            model.manifold_points,
+            model.manifold_q,
+            view,
+            half_range=np.asarray(loaded.config.half_range),
+        )
+        self.scene_view.set_manifold(geom, view, model)
+        self.frame_view(animate=True)
+        k, frac = spectrum_series(model.eigenvalues)
+        self.controls.spectrum_plot.data = (k, frac)
+        if self.world is not None:
+            self._publish_world(self.world, capture_rgb=True)
+
+    def on_save(self) -> bool:
+        """ "Save model": write the model file (``.npz``, with its LearnConfig) in the files folder.
+
+        A refused name (a path, ``..``, a link out of the folder, another
+        suffix) is said in the status line and nothing is written.
+        """
+        try:
+            path = self.files.path_for(
+                str(self.controls.model_path_text.value), suffixes=MODEL_SUFFIXES
+            )
+        except FileRefused as exc:
+            self._status(f"**Save model** refused: {exc}")
+            return False
+
+        def job(cancel: threading.Event) -> None:
+            with self._lock:
+                loaded = self.state.loaded
+            if loaded is None:
+                raise ValueError("no model to save: train or load one first")
+            self.files.ensure()
+            saved = Path(loaded.model.save(path))
+            with self._lock:
+                self.state.loaded = type(loaded)(loaded.model, loaded.config, saved)
+            self._status(f"Saved the model to `{saved.name}` (in `{self.files.root}`).")
+
+        return self._submit("Save model", job, phase="loading", cancellable=False)
+
+    def on_load(self) -> bool:
+        """ "Load model": read a model file of the files folder and adopt its scene and settings."""
+        try:
+            path = self.files.path_for(
+                str(self.controls.model_path_text.value), suffixes=MODEL_SUFFIXES, must_exist=True
+            )
+        except (FileRefused, FileNotFoundError) as exc:
+            self._status(f"**Load model** refused: {exc}")
+            return False
+
+        def job(cancel: threading.Event) -> None:
+            from app.experiments.learning import load_model
+
+            loaded = load_model(path)
+            cfg = loaded.config
+            with self._lock:
+                self.state.scene = cfg.scene
+                self.state.images = None
+                self.state.images_config = None
+            self.adopt_model(loaded, cancel)
+            self._status(
+                f"Loaded `{path.name}`: scene **{cfg.scene}**, {loaded.model.dims}-D eigenspace."
+            )
+
+        return self._submit("Load model", job, phase="loading")
+
+    def adopt_model(self, loaded: Any, cancel: threading.Event) -> None:
+        """Take a loaded model (worker thread): its scene in the world, its settings in
+        the controls, its manifold drawn."""
+        cfg = loaded.config
+        with self._lock:
+            self.state.scene = cfg.scene
+            self.state.mesh_path = cfg.mesh_path
+        self._apply_config_to_controls(cfg)
+        if self.world is None or self.world.config.scene != cfg.scene:
+            self._job_load_scene(cancel)
+        self.set_model(loaded)
+
+    def _apply_config_to_controls(self, cfg: Any) -> None:
+        self.controls.scene_dropdown.value = cfg.scene
+        self.controls.set_learning(
+            tuple(cfg.dofs), tuple(cfg.half_range), int(cfg.grid[0]), cfg.window_px, cfg.dims
+        )
+
+    def _on_scene_change(self) -> None:
+        scene = str(self.controls.scene_dropdown.value)
+        if scene == "mesh":
+            return  # chosen by an upload, which loads it
+        with self._lock:
+            if scene == self.state.scene and self.state.mesh_path is None:
+                return
+            self.state.scene = scene
+            self.state.mesh_path = None
+            self.state.images = None
+            self.state.images_config = None
+            keep = self.state.loaded is not None and self.state.loaded.config.scene == scene
+            if not keep:
+                self.state.loaded = None
+        if not keep:
+            self.scene_view.set_manifold(None, None)
+        self._apply_scene_defaults(scene)
+        self._submit("Load scene", self._job_load_scene, phase="loading")
+
+    def _apply_scene_defaults(self, scene: str) -> None:
+        """Set the learning controls to the paper's defaults for ``scene`` (``rig.scene_defaults``)."""
+        import rig
+
+        d = rig.scene_defaults(scene)
+        self.controls.set_learning(tuple(d.dofs), tuple(d.half_range), d.grid, d.window_px, d.dims)
+
+    def _on_upload(self) -> None:
+        f = self.controls.upload.value
+        try:
+            path = check_uploaded_mesh(f.name, f.content, self.files)
+        except FileRefused as exc:
+            self._status(f"**Upload mesh** refused: {exc}")
+            raise  # and a notification (App._guarded)
+        import rig
+
+        with self._lock:
+            self.state.scene = "mesh"
+            self.state.mesh_path = str(path)
+            self.state.images = None
+            self.state.images_config = None
+            self.state.loaded = None
+        self.scene_view.set_manifold(None, None)
+        self.controls.scene_dropdown.options = (*rig.SCENES, "mesh")
+        self.controls.scene_dropdown.value = "mesh"  # its update handler ignores "mesh"
+        self._apply_scene_defaults("mesh")
+        self._submit("Load scene", self._job_load_scene, phase="loading")
+
+    def _add_gizmo(self, rest: NDArray[np.float64]) -> None:
+        """A drag handle at the desired pose: dragging it sets the displacement sliders."""
+        import viser.transforms as tf
+
+        gizmo = self.server.scene.add_transform_controls(
+            "/rig/displacement_gizmo",
+            scale=0.08,
+            active_axes=(True, True, False),
+            disable_sliders=True,
+            position=rest[:3] + np.array([0.0, 0.0, 0.005]),
+            wxyz=tf.SO3.from_z_radians(float(rest[3])).wxyz,
+        )
+
+        @gizmo.on_update
+        def _(_event: Any) -> None:
+            d = np.asarray(gizmo.position)[:2] - rest[:2]
+            from rig.frames import angle_difference_rad
+
+            yaw_world = float(tf.SO3(np.asarray(gizmo.wxyz)).as_rpy_radians().yaw)
+            yaw = float(angle_difference_rad(yaw_world, rest[3]))
+            values = {"x": d[0] * 1e3, "y": d[1] * 1e3, "theta": math.degrees(yaw)}
+            for dof, handle in self.controls.disp_sliders.items():
+                handle.value = float(np.clip(round(values[dof], 1), handle.min, handle.max))
+            self.controls.random_check.value = False
+            self._refresh_controls()
+
+        self.gizmo = gizmo
+
+
+def _scene_parts(world: Any) -> list[Any]:
+    """The rig's bodies to draw (worker thread); those that ride on the turntable are
+    found by turning it by 0.5 rad and back."""
+    return scene_parts(world.object_visuals(), visuals_turned(world, 0.5), world.object_pose())
