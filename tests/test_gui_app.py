@@ -274,3 +274,21 @@ def test_after_training_the_camera_frames_the_manifold_and_the_marker_has_its_ne
     )
     # The marker is sized to the manifold's drawn box.
     assert eig.marker.radius == pytest.approx(0.045 * eig.size_m)
+
+
+def test_plots_and_labels_a_person_can_read(app: App) -> None:
+    c = app.controls
+    # The batch button says how many trials the field beside it asks for.
+    assert c.buttons["Run trials"].label == "Run 4 trials"
+    c.trials_number.value = 25
+    app._on_trials_change()  # what the field's update callback runs
+    assert c.buttons["Run trials"].label == "Run 25 trials"
+    # The distance error has its own (right) axis in the tracking plot.
+    error_series = [
+        s for s in c.track_plot.series if str(s.get("label", "")).startswith("distance error")
+    ]
+    assert len(error_series) == 1 and error_series[0]["scale"] == "error"
+    assert any(a.get("scale") == "error" and a.get("side") == 1 for a in c.track_plot.axes)
+    # The histogram says its unit and draws its mean and 95th percentile.
+    assert "(mm)" in c.hist_plot.title
+    assert [s["label"] for s in c.hist_plot.series][2:] == ["mean", "p95"]

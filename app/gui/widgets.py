@@ -260,7 +260,7 @@ def build_controls(server: Any, options: Any) -> Controls:
             s = uplot.Series(label=f"{name} ({unit_name})", stroke=c, width=1.5)
             if name.startswith("desired"):
                 s["dash"] = (6.0, 4.0)
-            if name.startswith("error"):
+            if name == "distance error":
                 s["scale"] = "error"  # its own axis: 0.1 mm beside 100 mm positions
             series.append(s)
         track_plot = gui.add_uplot(
