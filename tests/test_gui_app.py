@@ -97,8 +97,8 @@ def test_batch_fills_the_histogram_and_summary(app: App) -> None:
     x, _y, mean_line, p95_line = app.controls.hist_plot.data
     t = report["translation_error_mm"]
     # The mean and the 95th percentile are vertical lines at their values [mm].
-    assert x[~np.isnan(mean_line)] == pytest.approx([t["mean"]] * 2, rel=1e-5)
-    assert x[~np.isnan(p95_line)] == pytest.approx([t["p95"]] * 2, rel=1e-5)
+    assert x[np.argmax(mean_line)] == pytest.approx(t["mean"], rel=1e-5)
+    assert x[np.argmax(p95_line)] == pytest.approx(t["p95"], rel=1e-5)
     assert "4 trials" in app.controls.summary_md.content
     assert f"p95 {t['p95']:.3f} mm" in app.controls.summary_md.content
 

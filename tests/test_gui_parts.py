@@ -189,14 +189,18 @@ def test_marked_histogram_keeps_the_counts_and_marks_mean_and_p95() -> None:
 
     v = np.random.default_rng(3).gamma(2.0, 0.05, 500)
     x, y, mean_line, p95_line = histogram_marked(v, bins=12)
+    assert np.all(np.isfinite(np.c_[x, y, mean_line, p95_line])), "uPlot needs finite data"
     assert np.all(np.diff(x) >= 0)
-    assert x[~np.isnan(mean_line)] == pytest.approx([v.mean()] * 2, rel=1e-5)
-    assert x[~np.isnan(p95_line)] == pytest.approx([np.percentile(v, 95)] * 2, rel=1e-5)
     _x0, _y0, counts = histogram_steps(v, bins=12)
-    assert np.nanmax(mean_line) == counts.max()
-    plain = np.isnan(mean_line) & np.isnan(p95_line)
-    np.testing.assert_array_equal(x[plain], _x0)  # the stepped curve itself is unchanged
-    np.testing.assert_array_equal(y[plain], _y0)
+    assert x[np.argmax(mean_line)] == pytest.approx(v.mean(), rel=1e-6)
+    assert x[np.argmax(p95_line)] == pytest.approx(np.percentile(v, 95), rel=1e-6)
+    assert mean_line.max() == p95_line.max() == counts.max()
+    assert np.count_nonzero(mean_line) == np.count_nonzero(p95_line) == 1
+    added = np.zeros(x.shape, bool)
+    for m in (v.mean(), np.percentile(v, 95)):
+        added |= np.abs(x - m) <= 2e-6 * (x[-1] - x[0])
+    np.testing.assert_array_equal(x[~added], _x0)  # the stepped curve itself is unchanged
+    np.testing.assert_array_equal(y[~added], _y0)
 
 
 @pytest.mark.parametrize(("w", "h"), [(936, 720), (1056, 900), (1576, 1080), (1200, 1000)])

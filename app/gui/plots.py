@@ -67,25 +67,25 @@ def histogram_marked(
 
     Returns
     -------
-    x, y : the stepped histogram, with two more points at each mark
-    mean, p95 : same length; NaN but at the two points of their mark (0 and
-        the highest count), so uPlot draws one vertical line each
+    x, y : the stepped histogram, with three more points about each mark
+    mean, p95 : same length; 0 but a spike to the highest count at their mark
+        (uPlot cannot take NaN gaps in a typed array: they spoil its y range)
     """
     v = np.asarray(values, dtype=np.float64).ravel()
     v = v[np.isfinite(v)]
     x, y, counts = histogram_steps(v, bins=bins)
     top = float(counts.max()) if counts.size else 1.0
-    eps = (x[-1] - x[0]) * 1e-7 or 1e-12
+    eps = (x[-1] - x[0]) * 1e-6 or 1e-12
     marks = [float(np.mean(v)), float(np.percentile(v, 95))]
-    lines: list[NDArray[np.float64]] = [np.full(x.shape, np.nan) for _ in marks]
+    lines: list[NDArray[np.float64]] = [np.zeros(x.shape) for _ in marks]
     for k, m in enumerate(marks):
         i = int(np.searchsorted(x, m, side="right"))
         h = float(y[i - 1]) if 0 < i <= len(y) else 0.0  # the step's height at m
-        x = np.insert(x, i, [m, m + eps])
-        y = np.insert(y, i, [h, h])
+        x = np.insert(x, i, [m - eps, m, m + eps])
+        y = np.insert(y, i, [h, h, h])
         for j in range(len(lines)):
-            fill = [0.0, top] if j == k else [np.nan, np.nan]
-            lines[j] = np.insert(lines[j], i, fill)
+            spike = [0.0, top, 0.0] if j == k else [0.0, 0.0, 0.0]
+            lines[j] = np.insert(lines[j], i, spike)
     order = np.argsort(x, kind="stable")  # marks closer than eps: keep x increasing
     return (x[order], y[order], *(line[order] for line in lines))
 

@@ -238,7 +238,7 @@ def build_controls(server: Any, options: Any) -> Controls:
             aspect=1.6,
         )
         hist_plot = gui.add_uplot(
-            (np.array([0.0, 1.0]), np.zeros(2), np.full(2, np.nan), np.full(2, np.nan)),
+            (np.array([0.0, 1.0]), np.zeros(2), np.zeros(2), np.zeros(2)),
             (
                 uplot.Series(label="translation error (mm)"),
                 uplot.Series(label="trials", stroke="#e8590c", fill="rgba(232,89,12,0.3)", width=1),
