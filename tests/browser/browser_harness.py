@@ -17,9 +17,14 @@ import numpy as np
 
 from app.gui.browser import CHROMIUM_ARGS, CHROMIUM_CANDIDATES, find_chromium, free_port
 
+#: Playwright's timeout for one page operation [ms]: a page drawing WebGL in software on
+#: a busy 2-core machine can hold its main thread for a minute (first draws of a scene).
+PAGE_TIMEOUT_MS = 180_000
+
 __all__ = [
     "CHROMIUM_ARGS",
     "CHROMIUM_CANDIDATES",
+    "PAGE_TIMEOUT_MS",
     "button",
     "click_button",
     "find_chromium",
@@ -31,7 +36,7 @@ __all__ = [
 ]
 
 
-def wait_connected(page: Any, server: Any, *, n_before: int, timeout_s: float = 30.0) -> None:
+def wait_connected(page: Any, server: Any, *, n_before: int, timeout_s: float = 120.0) -> None:
     """Wait until the page's websocket is up (server side) and the client says so."""
     deadline = time.monotonic() + timeout_s
     while len(server.get_clients()) <= n_before:
@@ -109,7 +114,7 @@ def screenshot_variance(page: Any, path: Path) -> float:
     return float(np.var(image.astype(np.float64)))
 
 
-def wait_text(page: Any, pattern: str, timeout_s: float = 60.0) -> str:
+def wait_text(page: Any, pattern: str, timeout_s: float = 180.0) -> str:
     """Wait until the page text matches ``pattern`` (regex); return the text."""
     deadline = time.monotonic() + timeout_s
     rx = re.compile(pattern)

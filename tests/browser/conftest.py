@@ -7,7 +7,7 @@ from collections.abc import Callable, Iterator
 from typing import Any, NoReturn
 
 import pytest
-from browser_harness import CHROMIUM_ARGS, find_chromium, wait_connected
+from browser_harness import CHROMIUM_ARGS, PAGE_TIMEOUT_MS, find_chromium, wait_connected
 
 
 def _skip_or_fail(reason: str) -> NoReturn:
@@ -55,8 +55,9 @@ def open_page(browser: Any) -> Iterator[Callable[..., Any]]:
     """
     contexts: list[Any] = []
 
-    def _open(server: Any, *, timeout_s: float = 30.0) -> Any:
+    def _open(server: Any, *, timeout_s: float = 120.0) -> Any:
         context = browser.new_context(viewport={"width": 1100, "height": 700})
+        context.set_default_timeout(PAGE_TIMEOUT_MS)
         contexts.append(context)
         page = context.new_page()
         n_before = len(server.get_clients())

@@ -113,7 +113,9 @@ def test_second_client_joins_during_tracking(make_app: Any, open_page: Any) -> N
     n0 = len(app.history)
     assert app.state.phase == "tracking", "the second client should join during tracking"
     assert len(app.server.get_clients()) == 2
-    wait_until(lambda: len(app.history) > n0 + 5, "the control loop went on after a client joined")
+    wait_until(
+        lambda: len(app.history) > n0 + 5, "the control loop went on after a client joined", 120
+    )
     text2 = wait_text(page2, r"Tracking: estimate .* loop \d+\.\d Hz")
     assert "Stop tracking" in text2
     click_button(page2, "Stop tracking")

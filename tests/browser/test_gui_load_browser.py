@@ -11,7 +11,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from browser_harness import button, click_button, free_port, wait_text, wait_until
+from browser_harness import PAGE_TIMEOUT_MS, button, click_button, free_port, wait_text, wait_until
 from playwright.sync_api import expect
 
 from app.gui.app import App, GuiOptions
@@ -39,6 +39,7 @@ def _open_many(browser: Any, server: Any, n: int, timeout_s: float = 120.0) -> l
     pages = []
     for _ in range(n):
         ctx = browser.new_context(viewport={"width": 1000, "height": 650})
+        ctx.set_default_timeout(PAGE_TIMEOUT_MS)
         page = ctx.new_page()
         page.goto(f"http://127.0.0.1:{server.get_port()}/")
         pages.append(page)

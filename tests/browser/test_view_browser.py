@@ -14,7 +14,14 @@ from typing import Any
 
 import numpy as np
 import pytest
-from browser_harness import click_button, free_port, wait_connected, wait_text, wait_until
+from browser_harness import (
+    PAGE_TIMEOUT_MS,
+    click_button,
+    free_port,
+    wait_connected,
+    wait_text,
+    wait_until,
+)
 
 from app.gui.app import App, GuiOptions
 from app.gui.framing import corners, project
@@ -38,7 +45,9 @@ def trained_app(tmp_path: Any) -> Iterator[App]:
 
 
 def _page(browser: Any, app: App, width: int, height: int) -> Any:
-    page = browser.new_context(viewport={"width": width, "height": height}).new_page()
+    context = browser.new_context(viewport={"width": width, "height": height})
+    context.set_default_timeout(PAGE_TIMEOUT_MS)
+    page = context.new_page()
     n0 = len(app.server.get_clients())
     page.goto(f"http://127.0.0.1:{app.port}/")
     wait_connected(page, app.server, n_before=n0, timeout_s=120)
@@ -97,14 +106,14 @@ def test_after_training_the_manifold_is_inside_the_visible_canvas(
     wait_text(page, r"Trained a 6-D eigenspace", 180)
     # The view moves once, smoothly, after training: wait until the page's camera
     # shows the whole manifold box clear of the panels.
-    wait_until(lambda: _in_view(app, client, page), "the manifold came into view", 60)
+    wait_until(lambda: _in_view(app, client, page), "the manifold came into view", 180)
     # A second, larger window that joins now is framed for its own canvas.
     page2 = _page(browser, app, 1400, 900)
     (client2,) = [c for c in app.server.get_clients().values() if c is not client]
-    wait_until(lambda: _in_view(app, client2, page2), "the manifold is in view at 1400 x 900", 60)
+    wait_until(lambda: _in_view(app, client2, page2), "the manifold is in view at 1400 x 900", 180)
     # "View: manifold" frames the manifold alone (closer): it stays whole and in view.
     app.controls.view_dropdown.value = "manifold"
     app.frame_view(animate=False)
-    wait_until(lambda: _in_view(app, client, page), "the manifold view shows the manifold", 60)
+    wait_until(lambda: _in_view(app, client, page), "the manifold view shows the manifold", 180)
     bad = [c for c in _corners_on_page(app, client, page) if c[2] != "CANVAS"]
     assert not bad, bad
