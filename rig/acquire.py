@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from .config import Cancelled, RigConfig
 from .world import World
 
-__all__ = ["acquire"]
+__all__ = ["acquire", "check_reachable", "render_block"]
 
 _WORLD: World | None = None
 
@@ -30,13 +30,45 @@ def _init_worker(config: RigConfig) -> None:
     _WORLD = World(config)
 
 
+def render_block(world: World, qs: ArrayLike) -> NDArray[np.uint8]:
+    """Render the window at each displacement of ``qs`` in ``world`` (teleporting).
+
+    The one rendering loop of every acquisition path (this process, the process
+    pool, the Dask workers of ``app.cluster``): an image depends only on
+    (config, pose), so any split of ``qs`` into blocks gives the same bytes.
+
+    Parameters
+    ----------
+    world : an open :class:`World`.
+    qs : (B, 4) or (B, m) displacements [m, rad].
+
+    Returns
+    -------
+    (B, H, W) uint8 windows, in the order of ``qs``.
+    """
+    q = np.asarray(qs, dtype=np.float64)
+    out = np.empty((len(q), *world.config.window_shape), np.uint8)
+    for i in range(len(q)):
+        world.move_to(q[i], teleport=True)
+        out[i] = world.window()
+    return out
+
+
+def check_reachable(config: RigConfig, qs: ArrayLike) -> None:
+    """Raise :class:`rig.Unreachable` (or ValueError) if a displacement cannot be reached.
+
+    Checked in the caller's process before rendering elsewhere, so that a bad q
+    raises its own clear error rather than a worker traceback.
+    """
+    q = np.asarray(qs, dtype=np.float64)
+    with World(config) as probe:
+        for i in range(len(q)):
+            probe.move_to(q[i], teleport=True)
+
+
 def _render_chunk(qs: NDArray[np.float64]) -> NDArray[np.uint8]:
     assert _WORLD is not None, "worker not initialised"
-    out = np.empty((len(qs), *_WORLD.config.window_shape), np.uint8)
-    for i, q in enumerate(qs):
-        _WORLD.move_to(q, teleport=True)
-        out[i] = _WORLD.window()
-    return out
+    return render_block(_WORLD, qs)
 
 
 def default_workers() -> int:
@@ -94,9 +126,7 @@ def acquire(
             for start in range(0, n, chunk):
                 if cancel is not None and cancel.is_set():
                     raise Cancelled(f"acquisition cancelled after {done} of {n} images")
-                for i in range(start, min(n, start + chunk)):
-                    world.move_to(q[i], teleport=True)
-                    out[i] = world.window()
+                out[start : start + chunk] = render_block(world, q[start : start + chunk])
                 done = min(n, start + chunk)
                 if progress is not None:
                     progress(done, n)
@@ -108,11 +138,8 @@ def acquire(
     )
     try:
         futs = {pool.submit(_render_chunk, q[s : s + chunk]): s for s in range(0, n, chunk)}
-        # while the workers start, check every q here (shape, reachability) so a bad one
-        # raises its own clear error rather than a worker traceback
-        with World(config) as probe:
-            for i in range(n):
-                probe.move_to(q[i], teleport=True)
+        # while the workers start, check every q here (shape, reachability)
+        check_reachable(config, q)
         pending = set(futs)
         while pending:
             finished, pending = cf.wait(pending, timeout=0.1, return_when=cf.FIRST_COMPLETED)

@@ -1,0 +1,166 @@
+"""Where the learning stage runs: ``local[:N]`` or ``tcp://HOST:PORT``, and the client to it.
+
+``local[:N]`` starts a :class:`distributed.LocalCluster` of N single-threaded
+worker processes on this machine (N defaults to the available cores) and
+stops it afterwards; ``tcp://HOST:PORT`` connects to a scheduler started
+with the stock commands (``dask scheduler``, then ``dask worker
+tcp://HOST:PORT`` on every machine) and leaves it running.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import re
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from ..experiments.errors import ConfigError, ExperimentError
+
+__all__ = [
+    "CONNECT_TIMEOUT_S",
+    "ClusterAddress",
+    "ClusterKind",
+    "ClusterUnreachable",
+    "open_cluster",
+    "parse_cluster",
+]
+
+ClusterKind = Literal["local", "tcp"]
+#: How long to try a scheduler before giving up (the promise is one line within 10 s).
+CONNECT_TIMEOUT_S = 5.0
+_TCP = re.compile(r"^tcp://(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>\d{1,5})$")
+_USAGE = "must be local, local:N (N worker processes) or tcp://HOST:PORT (a running scheduler)"
+
+
+class ClusterUnreachable(ExperimentError):
+    """The scheduler of ``--cluster tcp://...`` cannot be reached."""
+
+
+@dataclass(frozen=True)
+class ClusterAddress:
+    """A parsed ``--cluster`` value.
+
+    Attributes
+    ----------
+    kind : {"local", "tcp"}
+    workers : int or None
+        ``local``: worker processes (None = the available cores).
+    address : str or None
+        ``tcp``: the scheduler's address, ``tcp://HOST:PORT``.
+    """
+
+    kind: ClusterKind
+    workers: int | None = None
+    address: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind == "local":
+            if self.address is not None:
+                raise ConfigError("cluster: a local cluster takes no address")
+            if self.workers is not None and not 1 <= self.workers <= 512:
+                raise ConfigError(f"cluster=local:{self.workers} is invalid: N must be 1..512")
+        elif self.kind == "tcp":
+            if self.address is None or not _TCP.match(self.address):
+                raise ConfigError(f"cluster={self.address!r} is invalid: {_USAGE}")
+        else:
+            raise ConfigError(f"cluster kind {self.kind!r} is invalid: {_USAGE}")
+
+    def __str__(self) -> str:
+        if self.kind == "tcp":
+            return str(self.address)
+        return "local" if self.workers is None else f"local:{self.workers}"
+
+
+def parse_cluster(text: str) -> ClusterAddress:
+    """Parse ``local``, ``local:N`` or ``tcp://HOST:PORT``.
+
+    Raises
+    ------
+    ConfigError
+        Anything else (one line naming the value and the accepted forms).
+    """
+    s = str(text).strip()
+    if s == "local":
+        return ClusterAddress("local")
+    if s.startswith("local:"):
+        n = s[len("local:") :]
+        if not n.isdigit():
+            raise ConfigError(f"cluster={s!r} is invalid: {_USAGE}")
+        return ClusterAddress("local", workers=int(n))
+    m = _TCP.match(s)
+    if m is None:
+        raise ConfigError(f"cluster={s!r} is invalid: {_USAGE}")
+    if not 1 <= int(m["port"]) <= 65535:
+        raise ConfigError(f"cluster={s!r} is invalid: the port must be 1..65535")
+    return ClusterAddress("tcp", address=s)
+
+
+def _local_workers(addr: ClusterAddress) -> int:
+    from rig.acquire import default_workers
+
+    return addr.workers if addr.workers is not None else default_workers()
+
+
+@contextlib.contextmanager
+def open_cluster(
+    cluster: ClusterAddress | str, *, timeout_s: float = CONNECT_TIMEOUT_S
+) -> Iterator[Any]:
+    """A :class:`distributed.Client` to ``cluster``, closed (and a local cluster stopped) on exit.
+
+    Parameters
+    ----------
+    cluster : ClusterAddress or its text form
+    timeout_s : float
+        How long to try a ``tcp://`` scheduler [s].
+
+    Yields
+    ------
+    distributed.Client
+
+    Raises
+    ------
+    ClusterUnreachable
+        No scheduler answers at the address within ``timeout_s``.
+    """
+    from distributed import Client, LocalCluster
+
+    addr = parse_cluster(cluster) if isinstance(cluster, str) else cluster
+    if addr.kind == "local":
+        # one thread per worker: a pybullet client and its renders are not shared between
+        # threads, and BLAS inside each worker stays single-threaded (no oversubscription)
+        with (
+            LocalCluster(
+                n_workers=_local_workers(addr),
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=logging.ERROR,
+            ) as lc,
+            Client(lc) as client,
+        ):
+            yield client
+        return
+    t0 = time.perf_counter()
+    try:
+        client = Client(addr.address, timeout=timeout_s)
+    except (OSError, TimeoutError) as exc:
+        raise ClusterUnreachable(
+            f"cannot reach the Dask scheduler at {addr.address} within {timeout_s:g} s "
+            f"({type(exc).__name__}; start one with `dask scheduler` and `dask worker "
+            f"{addr.address}`)"
+        ) from None
+    try:
+        remaining = max(0.5, timeout_s - (time.perf_counter() - t0))
+        try:
+            client.wait_for_workers(1, timeout=remaining)
+        except TimeoutError:
+            raise ClusterUnreachable(
+                f"the Dask scheduler at {addr.address} has no workers "
+                f"(start them with `dask worker {addr.address}`)"
+            ) from None
+        yield client
+    finally:
+        client.close()
