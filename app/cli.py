@@ -68,6 +68,9 @@ BENCH_COMMANDS: dict[str, _Command] = {
         "app.experiments.user_bench",
         "user objects: own texture, untextured refusal, two windows, covariance calibration",
     ),
+    "cluster": _Command(
+        "app.cluster.bench", "learning on a Dask cluster vs the local pool (memory, time, equality)"
+    ),
 }
 
 _EPILOG = """\

@@ -1,0 +1,428 @@
+"""``eigenservo bench cluster``: the learning stage on a Dask cluster against the local pool.
+
+Measured here (one run; timings on a shared machine say its load average):
+
+* local-cluster start overhead: ``open_cluster("local:N")`` until the client
+  has its N workers, and the rig-world registration on them;
+* per-image render cost (CPU seconds, one process) and per-chunk PCA costs
+  (normalise one chunk; one streamed product with it);
+* equality: a model learned on ``local:N`` against ``eigenservo learn``'s
+  local path on the same config (eigenvalues relative, eigenvectors up to
+  sign, positioning errors of the same trials in mm);
+* full size (each side in its own process, so that its peak RSS is its own):
+  M images through ``--cluster local:N`` (driver peak RSS, wall) and the local
+  process pool's acquisition of the same images (the local fit of 20,000
+  windows of 256 px needs ~21 GB and is not run);
+* a scaling model for 10^5 and 10^6 images on 8, 32 and 128 workers from the
+  measured costs.
+
+Targets (issue 13) with met/missed computed: driver peak RSS <= 2 GB, wall
+within 15% of the local pool, eigenvalues 1e-5 relative, eigenvectors 1e-4
+up to sign, positioning identical to 1e-6 mm, start overhead <= 5 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["ClusterBenchConfig", "add_arguments", "run", "scaling_model"]
+
+RESULTS_DIR = Path(__file__).resolve().parent / "results"
+TARGETS = {
+    "driver_peak_rss_gb": 2.0,
+    "wall_ratio_vs_local_pool": 1.15,
+    "eigenvalues_rel": 1e-5,
+    "eigenvectors_abs": 1e-4,
+    "positioning_mm": 1e-6,
+    "start_overhead_s": 5.0,
+}
+
+
+@dataclass(frozen=True)
+class ClusterBenchConfig:
+    """What the cluster bench runs.
+
+    Attributes
+    ----------
+    images : int
+        M of the full-size run (a near-square x, y grid with exactly M points).
+    window_px : int
+        Window side of the full-size run [px].
+    supersample : int or None
+        Render supersampling of the full-size run (None: the rig's default).
+    workers : int
+        N of ``local:N`` and of the local pool.
+    equality_grid, equality_window_px : int
+        The equality run: an n x n pcb grid at that window (10^4 images select
+        the randomised solver on both sides; fewer, the Gram solver).
+    trials : int
+        Positioning trials compared between the two equality models.
+    full : bool
+        Run the full-size pair (heavy).
+    """
+
+    images: int = 20_000
+    window_px: int = 256
+    supersample: int | None = None
+    workers: int = 2
+    equality_grid: int = 100
+    equality_window_px: int = 64
+    trials: int = 50
+    full: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("images", "window_px", "workers", "equality_grid", "equality_window_px"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.trials < 1:
+            raise ValueError(f"trials must be >= 1, got {self.trials}")
+
+
+def _grid_for(m: int) -> tuple[int, int]:
+    """The most square (a, b) with a * b = m, a <= b, a >= 3 (a quadratic spline needs 3)."""
+    best = (1, m)
+    for a in range(3, math.isqrt(m) + 1):
+        if m % a == 0:
+            best = (a, m // a)
+    if best[0] < 3:
+        raise ValueError(f"images={m} has no grid factorisation a x b with 3 <= a <= b")
+    return best
+
+
+def _peak_rss_gb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2  # Linux: KiB
+
+
+def _learn_config(grid: tuple[int, int], window_px: int, supersample: int | None, workers: int):
+    from app.experiments.learn import learn_config_for_scene
+
+    return learn_config_for_scene(
+        "pcb", grid=grid, window_px=window_px, dims=15, workers=workers,
+        supersample=supersample, threshold_images=30,
+    )  # fmt: skip
+
+
+# ---------------------------------------------------------------- measurements
+
+
+def start_overhead(workers: int) -> dict[str, float]:
+    """Seconds to start ``local:N`` (client up, N workers) and to register the rig world."""
+    import rig
+
+    from .address import open_cluster
+    from .render import RigWorldPlugin
+
+    t0 = time.perf_counter()
+    with open_cluster(f"local:{workers}") as client:
+        t1 = time.perf_counter()
+        client.register_plugin(RigWorldPlugin(rig.RigConfig(scene="pcb", window_px=64)))
+        t2 = time.perf_counter()
+    return {"start_s": t1 - t0, "world_setup_s": t2 - t1, "stop_s": time.perf_counter() - t2}
+
+
+def unit_costs(window_px: int, supersample: int | None, block: int) -> dict[str, float]:
+    """CPU seconds per rendered image and per PCA chunk operation, in this process."""
+    import rig
+    from eigenspace.normalize import Prefilter
+    from rig.acquire import render_block
+
+    from .outofcore import _normalize_block
+
+    kw: dict[str, Any] = {"scene": "pcb", "window_px": window_px}
+    if supersample is not None:
+        kw["supersample"] = supersample
+    rng = np.random.default_rng(0)
+    qs = np.zeros((12, 4))
+    qs[:, :2] = rng.uniform(-0.01, 0.01, (12, 2))
+    with rig.World(rig.RigConfig(**kw)) as w:
+        render_block(w, qs[:2])
+        c0 = time.process_time()
+        imgs = render_block(w, qs[2:])
+        render = (time.process_time() - c0) / 10
+    chunk = np.resize(imgs, (block, window_px, window_px))
+    pf = Prefilter("gaussian", 1.0)
+    n = window_px * window_px
+    c0 = time.process_time()
+    x32 = _normalize_block(chunk.reshape(block, n), (window_px, window_px), pf, np.float32)
+    norm = time.process_time() - c0
+    omega = rng.standard_normal((n, 25)).astype(np.float32)
+    c0 = time.process_time()
+    for _ in range(3):
+        y = x32 @ omega
+        _ = x32.T @ y
+    product = (time.process_time() - c0) / 6
+    return {
+        "render_cpu_s_per_image": render,
+        "chunk_images": block,
+        "normalize_cpu_s_per_chunk": norm,
+        "product_cpu_s_per_chunk": product,
+    }
+
+
+def _compare(a: Any, b: Any) -> dict[str, float]:
+    ev = float(np.max(np.abs(b.eigenvalues / a.eigenvalues - 1.0)))
+    va = a.eigenvectors.reshape(a.dims, -1).astype(np.float64)
+    vb = b.eigenvectors.reshape(b.dims, -1).astype(np.float64)
+    s = np.sign(np.sum(va * vb, axis=1))
+    s[s == 0] = 1.0
+    vec = float(np.max(np.abs(va - s[:, None] * vb)))
+    return {"eigenvalues_rel": ev, "eigenvectors_abs": vec}
+
+
+def equality(cfg: ClusterBenchConfig, folder: Path) -> dict[str, Any]:
+    """The cluster model against the local one on one config, and positioning on the same trials."""
+    from app.experiments.config import PositionConfig
+    from app.experiments.learn import learn, load_model
+    from app.experiments.position import position
+
+    from .engine import learn_on_cluster
+    from .outofcore import solver_for
+
+    g = cfg.equality_grid
+    lcfg = _learn_config((g, g), cfg.equality_window_px, None, cfg.workers)
+    t0 = time.perf_counter()
+    local = learn(lcfg, out=folder / "local.npz")
+    t_local = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    learn_on_cluster(lcfg, f"local:{cfg.workers}", out=folder / "cluster.npz", work_dir=folder)
+    t_cluster = time.perf_counter() - t0
+    out: dict[str, Any] = {
+        "images": g * g,
+        "window_px": cfg.equality_window_px,
+        "solver": solver_for(g * g),
+        "local_learn_s": t_local,
+        "cluster_learn_s": t_cluster,
+        **_compare(local.model, load_model(folder / "cluster.npz").model),
+    }
+    pc = PositionConfig(trials=cfg.trials, workers=1)
+    ra = position(load_model(folder / "local.npz"), pc)
+    rb = position(load_model(folder / "cluster.npz"), pc)
+    qa = np.array([r.q_end for r in ra.records])
+    qb = np.array([r.q_end for r in rb.records])
+    out["trials"] = cfg.trials
+    out["positioning_mm"] = float(np.max(np.abs(qa[:, :3] - qb[:, :3])) * 1e3)
+    out["positioning_rad"] = float(np.max(np.abs(qa[:, 3] - qb[:, 3])))
+    return out
+
+
+def _child(side: str, cfg: ClusterBenchConfig, folder: Path) -> dict[str, Any]:
+    """One full-size side, in this (child) process: its wall, stages and peak RSS."""
+    grid = _grid_for(cfg.images)
+    lcfg = _learn_config(grid, cfg.window_px, cfg.supersample, cfg.workers)
+    t0 = time.perf_counter()
+    if side == "cluster":
+        from .engine import learn_on_cluster
+
+        res = learn_on_cluster(
+            lcfg, f"local:{cfg.workers}", out=folder / "cluster-full.npz", work_dir=folder
+        )
+        stages = {"acquire_s": res.acquire_s, "fit_s": res.fit_s}
+    else:
+        import rig
+        from app.experiments.learn import grid_points, rig_config, to_full_q
+
+        qs = to_full_q(grid_points(lcfg), lcfg.dofs)
+        imgs = rig.acquire(rig_config(lcfg), qs, workers=cfg.workers)
+        assert imgs.shape == (cfg.images, cfg.window_px, cfg.window_px)
+        stages = {"acquire_s": time.perf_counter() - t0, "fit_s": None}
+    return {
+        "side": side,
+        "grid": list(grid),
+        "wall_s": time.perf_counter() - t0,
+        **stages,
+        "driver_peak_rss_gb": _peak_rss_gb(),
+        "load_average_end": os.getloadavg()[0],
+    }
+
+
+def _run_child(side: str, cfg: ClusterBenchConfig, folder: Path) -> dict[str, Any]:
+    cmd = [sys.executable, "-m", "app.cluster.bench", "--child", side,
+           "--config", json.dumps(asdict(cfg)), "--folder", str(folder)]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"bench child {side} failed:\n{proc.stderr[-3000:]}")
+    return dict(json.loads(proc.stdout.strip().splitlines()[-1]))
+
+
+def scaling_model(
+    costs: dict[str, float], *, window_px: int, dims: int = 15, blocks: int = 8,
+    start_s: float = 5.0, pass_latency_s: float = 0.5,
+) -> list[dict[str, Any]]:  # fmt: skip
+    """Time and memory of learning 10^5 and 10^6 images on 8, 32 and 128 workers.
+
+    Model: workers are single cores; render time = M r / W; the randomised PCA
+    (M >= 10^4) runs 2 normalising passes (cost n per chunk) and 11 streamed
+    products (cost p per chunk) over M / c chunks, spread over W workers, plus
+    a scheduling latency per pass; the driver's thin QR factorisations cost
+    O(M (K + 10)^2) each.  Memory: driver 4 (M + 2 N)(K + 10) + 8 M K (1 + b^2)
+    bytes; disk (or cluster memory) M N uint8 images + 4 M N float32 rows.
+    """
+    n = window_px * window_px
+    c = costs["chunk_images"]
+    ell = dims + 10
+    rows = []
+    for m in (100_000, 1_000_000):
+        chunks = math.ceil(m / c)
+        for w in (8, 32, 128):
+            render = m * costs["render_cpu_s_per_image"] / w
+            waves = math.ceil(chunks / w)
+            pca = waves * (2 * costs["normalize_cpu_s_per_chunk"]
+                           + 11 * costs["product_cpu_s_per_chunk"]) + 13 * pass_latency_s  # fmt: skip
+            qr = 10 * 2.0 * m * ell * ell / 5e9  # ~5 GFlop/s in the driver
+            driver_b = 4 * (m + 2 * n) * ell + 8 * m * dims * (1 + blocks * blocks)
+            rows.append({
+                "images": m, "workers": w, "render_min": render / 60,
+                "pca_min": (pca + qr) / 60, "total_min": (start_s + render + pca + qr) / 60,
+                "driver_gb": driver_b / 1e9, "storage_gb": 5 * m * n / 1e9,
+            })  # fmt: skip
+    return rows
+
+
+# ---------------------------------------------------------------- command
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--quick", action="store_true",
+                        help="small sizes for development: a 400-image pair at 64 px, a 15 x 15 "
+                        "equality grid at 32 px")  # fmt: skip
+    parser.add_argument("--images", type=int, default=20_000, help="M of the full-size run")
+    parser.add_argument("--window", type=int, default=256, help="window of the full-size run [px]")
+    parser.add_argument("--supersample", type=int, default=None,
+                        help="render supersampling of the full-size run (default: the rig's)")  # fmt: skip
+    parser.add_argument("--workers", type=int, default=2, help="N of local:N and of the pool")
+    parser.add_argument("--trials", type=int, default=50, help="positioning trials compared")
+    parser.add_argument("--json", metavar="PATH", help="where to write the results JSON "
+                        "(default app/cluster/results/bench_cluster[_quick].json)")  # fmt: skip
+    parser.add_argument("--child", choices=("cluster", "local"), help=argparse.SUPPRESS)
+    parser.add_argument("--config", help=argparse.SUPPRESS)
+    parser.add_argument("--folder", help=argparse.SUPPRESS)
+
+
+def _met(value: float | None, target: float) -> str:
+    if value is None or not math.isfinite(value):
+        return "n/a"
+    return "met" if value <= target else "missed"
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.child:
+        cfg = ClusterBenchConfig(**json.loads(args.config))
+        print(json.dumps(_child(args.child, cfg, Path(args.folder))))
+        return 0
+    if args.quick:
+        cfg = ClusterBenchConfig(images=400, window_px=64, supersample=args.supersample,
+                                 workers=args.workers, equality_grid=15, equality_window_px=32,
+                                 trials=min(args.trials, 10))  # fmt: skip
+    else:
+        cfg = ClusterBenchConfig(images=args.images, window_px=args.window,
+                                 supersample=args.supersample, workers=args.workers,
+                                 trials=args.trials)  # fmt: skip
+    load0 = os.getloadavg()
+    print(f"cluster bench: local:{cfg.workers} vs the local pool; load average "
+          f"{load0[0]:.1f} {load0[1]:.1f} {load0[2]:.1f} on {os.cpu_count()} cores "
+          "(wall times grow with load)", flush=True)  # fmt: skip
+    from .render import block_size
+
+    results: dict[str, Any] = {"config": asdict(cfg), "load_average_start": list(load0)}
+    results["start"] = start_overhead(cfg.workers)
+    block = block_size(cfg.images, cfg.window_px**2, cfg.workers)
+    results["costs"] = unit_costs(cfg.window_px, cfg.supersample, block)
+    with tempfile.TemporaryDirectory(prefix="bench-cluster-") as tmp:
+        results["equality"] = equality(cfg, Path(tmp))
+        if cfg.full:
+            results["cluster"] = _run_child("cluster", cfg, Path(tmp))
+            results["local_pool"] = _run_child("local", cfg, Path(tmp))
+    results["load_average_end"] = list(os.getloadavg())
+    results["scaling"] = scaling_model(
+        results["costs"], window_px=cfg.window_px, start_s=results["start"]["start_s"]
+    )
+    eq = results["equality"]
+    full = results.get("cluster")
+    pool = results.get("local_pool")
+    acq_ratio = full["acquire_s"] / pool["acquire_s"] if full and pool else None
+    wall_ratio = full["wall_s"] / pool["wall_s"] if full and pool else None
+    measured = {
+        "driver_peak_rss_gb": full["driver_peak_rss_gb"] if full else None,
+        "wall_ratio_vs_local_pool": wall_ratio,
+        "eigenvalues_rel": eq["eigenvalues_rel"],
+        "eigenvectors_abs": eq["eigenvectors_abs"],
+        "positioning_mm": eq["positioning_mm"],
+        "start_overhead_s": results["start"]["start_s"],
+    }
+    results["acquire_ratio_vs_local_pool"] = acq_ratio
+    results["targets"] = {
+        k: {"measured": measured[k], "target": t, "status": _met(measured[k], t)}
+        for k, t in TARGETS.items()
+    }
+    print(format_table(results), flush=True)
+    path = Path(args.json) if args.json else RESULTS_DIR / (
+        "bench_cluster_quick.json" if args.quick else "bench_cluster.json"
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    from app.experiments.runs import write_json_atomic
+
+    write_json_atomic(path, results)
+    print(f"results: {path}")
+    return 0
+
+
+def format_table(results: dict[str, Any]) -> str:
+    """The bench's tables (targets, costs, scaling model) as text."""
+    lines = [f"{'target':<28} {'measured':>12} {'target':>10}  status"]
+    for k, t in results["targets"].items():
+        v = t["measured"]
+        lines.append(f"{k:<28} {'-' if v is None else f'{v:.3g}':>12} {t['target']:>10.3g}  "
+                     f"{t['status']}")  # fmt: skip
+    eq = results["equality"]
+    lines.append(f"equality run: {eq['images']} images of {eq['window_px']} px, {eq['solver']} "
+                 f"solver, {eq['trials']} trials; learn local {eq['local_learn_s']:.1f} s, "
+                 f"cluster {eq['cluster_learn_s']:.1f} s")  # fmt: skip
+    if "cluster" in results:
+        c, p = results["cluster"], results["local_pool"]
+        lines.append(f"full size: cluster wall {c['wall_s']:.0f} s (acquire {c['acquire_s']:.0f} s, "
+                     f"fit {c['fit_s']:.0f} s, driver peak RSS {c['driver_peak_rss_gb']:.2f} GB); "
+                     f"local pool acquisition {p['acquire_s']:.0f} s (peak RSS "
+                     f"{p['driver_peak_rss_gb']:.2f} GB); acquisition ratio "
+                     f"{results['acquire_ratio_vs_local_pool']:.2f}")  # fmt: skip
+    s, co = results["start"], results["costs"]
+    lines.append(f"local cluster start {s['start_s']:.2f} s, rig worlds {s['world_setup_s']:.2f} s, "
+                 f"stop {s['stop_s']:.2f} s; render {co['render_cpu_s_per_image'] * 1e3:.1f} ms cpu/image; "
+                 f"chunk of {co['chunk_images']}: normalise {co['normalize_cpu_s_per_chunk']:.3f} s, "
+                 f"product {co['product_cpu_s_per_chunk']:.3f} s cpu")  # fmt: skip
+    lines.append("")
+    lines.append(format_scaling(results["scaling"]))
+    return "\n".join(lines)
+
+
+def format_scaling(rows: list[dict[str, Any]]) -> str:
+    """The scaling model as a Markdown table."""
+    out = ["| images | workers | render [min] | PCA [min] | total [min] | driver [GB] | "
+           "images + rows on disk [GB] |", "|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for r in rows:
+        out.append(f"| {r['images']:,} | {r['workers']} | {r['render_min']:.1f} | "
+                   f"{r['pca_min']:.1f} | {r['total_min']:.1f} | {r['driver_gb']:.2f} | "
+                   f"{r['storage_gb']:.0f} |")  # fmt: skip
+    return "\n".join(out)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(prog="python -m app.cluster.bench", description=__doc__)
+    add_arguments(parser)
+    return run(parser.parse_args())
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,152 @@
+"""The learning stage on a real Dask LocalCluster (2 worker processes) equals the local path."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import eigenspace
+import rig
+from app.cluster import (
+    ClusterAddress,
+    ClusterUnreachable,
+    fit_chunked,
+    learn_on_cluster,
+    open_cluster,
+    parse_cluster,
+    render_on_cluster,
+)
+from app.experiments import learn as learn_mod
+from app.experiments.errors import ConfigError
+from app.experiments.events import Cancelled
+
+# small: 5 x 5 windows of 32 px, noise on (the noise is a function of the pose too)
+CFG = learn_mod.learn_config_for_scene(
+    "pcb", grid=(5, 5), window_px=32, dims=6, workers=1, threshold_images=10
+)
+
+
+@pytest.fixture(scope="module")
+def client():
+    with open_cluster("local:2") as c:
+        yield c
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("local", ClusterAddress("local")),
+        ("local:3", ClusterAddress("local", workers=3)),
+        ("tcp://127.0.0.1:8786", ClusterAddress("tcp", address="tcp://127.0.0.1:8786")),
+        ("tcp://node-7.lab:9000", ClusterAddress("tcp", address="tcp://node-7.lab:9000")),
+    ],
+)
+def test_parse_cluster(text, expected):
+    assert parse_cluster(text) == expected
+    assert str(parse_cluster(text)) == text
+
+
+@pytest.mark.parametrize(
+    "text", ["", "locale", "local:", "local:0", "local:x", "tcp://host", "http://h:1", "tcp://h:0"]
+)
+def test_parse_cluster_rejects(text):
+    with pytest.raises(ConfigError, match="cluster"):
+        parse_cluster(text)
+
+
+def test_unreachable_scheduler_is_one_error_within_10_s():
+    t0 = time.perf_counter()
+    with pytest.raises(ClusterUnreachable, match="cannot reach the Dask scheduler"):
+        with open_cluster(f"tcp://127.0.0.1:{_free_port()}"):
+            pass
+    assert time.perf_counter() - t0 < 10.0
+
+
+@pytest.mark.parametrize("storage", ["memory", "shards"])
+def test_render_equals_local_bit_for_bit(client, tmp_path, storage):
+    rcfg = learn_mod.rig_config(CFG)
+    qs = learn_mod.to_full_q(learn_mod.grid_points(CFG), CFG.dofs)
+    local = rig.acquire(rcfg, qs, workers=1)
+    # blocks of 4: uneven last block, several blocks per worker
+    blocks = render_on_cluster(client, rcfg, qs, storage=storage, folder=tmp_path, block=4)
+    try:
+        assert blocks.storage == storage
+        assert blocks.array.chunks[0] == (4,) * 6 + (1,)
+        assert len(blocks.shards) == (7 if storage == "shards" else 0)
+        got = blocks.array.compute()
+        assert got.dtype == np.uint8 and got.shape == local.shape
+        assert np.array_equal(got, local)
+    finally:
+        blocks.release()
+    assert not list(tmp_path.glob("*.npy"))
+
+
+def test_learn_on_cluster_equals_local_model(client, tmp_path):
+    ref = learn_mod.learn(CFG)
+    out = tmp_path / "model.npz"
+    got = learn_on_cluster(CFG, "local:2", client=client, out=out, work_dir=tmp_path)
+    a, b = ref.model, eigenspace.load(out)
+    np.testing.assert_allclose(b.eigenvalues, a.eigenvalues, rtol=1e-10)
+    np.testing.assert_allclose(b.mean, a.mean, rtol=0, atol=1e-12)
+    signs = np.sign(np.sum(a.eigenvectors * b.eigenvectors, axis=(1, 2)))
+    assert np.all(signs == 1)  # the same sign convention as eigenspace.pca
+    np.testing.assert_allclose(b.eigenvectors, a.eigenvectors, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(b.grid_points, a.grid_points, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(b.residual_rms, a.residual_rms, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.block_points, a.block_points, rtol=0, atol=1e-6)
+    assert b.threshold == pytest.approx(a.threshold, rel=1e-9)
+    assert b.metadata == a.metadata
+    # the same located displacement for a fresh image
+    with rig.World(learn_mod.rig_config(CFG)) as w:
+        w.move_to(np.array([0.003, -0.002, 0.0, 0.0]), teleport=True)
+        img = w.window()
+    qa, qb = a.locate(img).q, b.locate(img).q
+    np.testing.assert_allclose(qb, qa, rtol=0, atol=1e-9)  # metres: 1e-6 mm
+    assert got.acquire_s > 0 and got.fit_s > 0
+
+
+@pytest.mark.slow
+def test_randomized_route_equals_local_fit(client):
+    # M >= 10^4 selects the randomised solver in both eigenspace.fit and fit_chunked
+    from eigenspace import synthetic as syn
+
+    import dask.array as da
+
+    axes = [np.linspace(-3.0, 3.0, 100), np.linspace(-3.0, 3.0, 100)]
+    imgs = syn.to_sensor(syn.shifted_windows(syn.texture_spectrum(32), syn.grid(*axes), 8), seed=1)
+    pf = {"kind": "gaussian", "sigma_px": 1.0}
+    ref = eigenspace.fit(imgs, axes, dims=6, prefilter=pf, density=40, seed=3)
+    got = fit_chunked(
+        client, da.from_array(imgs, chunks=(1250, 8, 8)), axes, dims=6, prefilter=pf,
+        density=40, seed=3,
+    )  # fmt: skip
+    np.testing.assert_allclose(got.eigenvalues, ref.eigenvalues, rtol=1e-5)
+    np.testing.assert_allclose(got.eigenvectors, ref.eigenvectors, rtol=0, atol=1e-4)
+    np.testing.assert_allclose(got.grid_points, ref.grid_points, rtol=0, atol=1e-5)
+
+
+def test_cancel_leaves_no_model_and_no_shards(client, tmp_path):
+    cancel = threading.Event()
+
+    def _progress(p):
+        if p.stage == "acquire" and p.done > 0:
+            cancel.set()
+
+    out = tmp_path / "model.npz"
+    with pytest.raises(Cancelled):
+        learn_on_cluster(
+            CFG, "local:2", client=client, out=out, work_dir=tmp_path, storage="shards",
+            progress=_progress, cancel=cancel,
+        )  # fmt: skip
+    assert not out.exists()
+    assert not list(tmp_path.rglob("*.npy")) and not list(tmp_path.rglob("*.tmp"))
