@@ -118,9 +118,9 @@ def test_learn_on_cluster_equals_local_model(client, tmp_path):
 @pytest.mark.slow
 def test_randomized_route_equals_local_fit(client):
     # M >= 10^4 selects the randomised solver in both eigenspace.fit and fit_chunked
-    from eigenspace import synthetic as syn
-
     import dask.array as da
+
+    from eigenspace import synthetic as syn
 
     axes = [np.linspace(-3.0, 3.0, 100), np.linspace(-3.0, 3.0, 100)]
     imgs = syn.to_sensor(syn.shifted_windows(syn.texture_spectrum(32), syn.grid(*axes), 8), seed=1)
@@ -150,3 +150,25 @@ def test_cancel_leaves_no_model_and_no_shards(client, tmp_path):
         )  # fmt: skip
     assert not out.exists()
     assert not list(tmp_path.rglob("*.npy")) and not list(tmp_path.rglob("*.tmp"))
+
+
+@pytest.mark.parametrize(
+    ("address", "message"),
+    [
+        ("local:zero", "is invalid: must be local, local:N"),
+        ("tcp://127.0.0.1", "is invalid: must be local, local:N"),
+        ("tcp://127.0.0.1:{port}", "cannot reach the Dask scheduler"),
+    ],
+)
+def test_cli_bad_cluster_address_exits_2_with_one_line(tmp_path, capsys, address, message):
+    from app.cli import main
+
+    address = address.format(port=_free_port())
+    argv = ["learn", "--grid", "3,3", "--window", "32", "--dims", "2", "--cluster", address,
+            "--run-dir", str(tmp_path), "--quiet"]  # fmt: skip
+    t0 = time.perf_counter()
+    assert main(argv) == 2
+    assert time.perf_counter() - t0 < 10.0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not list(tmp_path.rglob("model.npz"))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import re
+import socket
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -144,13 +145,27 @@ def open_cluster(
             yield client
         return
     t0 = time.perf_counter()
+    hint = f"start one with `dask scheduler` and `dask worker {addr.address}`"
+    # a plain TCP probe first: a refused port or an unknown host fails at once instead of
+    # after the client's whole retry timeout
+    m = _TCP.match(str(addr.address))
+    assert m is not None  # validated by ClusterAddress
     try:
-        client = Client(addr.address, timeout=timeout_s)
+        with socket.create_connection((m["host"].strip("[]"), int(m["port"])), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        if isinstance(exc, TimeoutError):
+            why = f"no answer within {timeout_s:g} s"
+        raise ClusterUnreachable(
+            f"cannot reach the Dask scheduler at {addr.address} ({why}; {hint})"
+        ) from None
+    try:
+        client = Client(addr.address, timeout=max(0.5, timeout_s - (time.perf_counter() - t0)))
     except (OSError, TimeoutError) as exc:
         raise ClusterUnreachable(
             f"cannot reach the Dask scheduler at {addr.address} within {timeout_s:g} s "
-            f"({type(exc).__name__}; start one with `dask scheduler` and `dask worker "
-            f"{addr.address}`)"
+            f"({type(exc).__name__}; {hint})"
         ) from None
     try:
         remaining = max(0.5, timeout_s - (time.perf_counter() - t0))

@@ -70,6 +70,9 @@ class ClusterBenchConfig:
         the randomised solver on both sides; fewer, the Gram solver).
     trials : int
         Positioning trials compared between the two equality models.
+    ratio_images : int or None
+        M of the wall-time pair (cluster and local pool, same window); None =
+        ``images``.  The driver's peak RSS is measured on ``images``.
     full : bool
         Run the full-size pair (heavy).
     """
@@ -79,8 +82,9 @@ class ClusterBenchConfig:
     supersample: int | None = None
     workers: int = 2
     equality_grid: int = 100
-    equality_window_px: int = 64
-    trials: int = 50
+    equality_window_px: int = 32
+    trials: int = 30
+    ratio_images: int | None = None
     full: bool = True
 
     def __post_init__(self) -> None:
@@ -91,27 +95,39 @@ class ClusterBenchConfig:
             raise ValueError(f"trials must be >= 1, got {self.trials}")
 
 
-def _grid_for(m: int) -> tuple[int, int]:
-    """The most square (a, b) with a * b = m, a <= b, a >= 3 (a quadratic spline needs 3)."""
-    best = (1, m)
-    for a in range(3, math.isqrt(m) + 1):
-        if m % a == 0:
-            best = (a, m // a)
-    if best[0] < 3:
-        raise ValueError(f"images={m} has no grid factorisation a x b with 3 <= a <= b")
-    return best
+def _grid_for(m: int) -> tuple[int, ...]:
+    """A grid of exactly m points over (x, y), or (x, y, theta) when no 2-D one fits.
+
+    The most square factorisation with 3..129 samples per DOF (``LearnConfig``'s
+    limits): 20,000 images are 25 x 25 x 32 over x, y, theta.
+    """
+    ok = range(3, 130)
+    two = [(a, m // a) for a in ok if m % a == 0 and m // a in ok and a <= m // a]
+    if two:
+        return two[-1]
+    three = [
+        (a, b, m // (a * b))
+        for a in ok
+        for b in ok
+        if a <= b and m % (a * b) == 0 and b <= m // (a * b) <= 129
+    ]
+    if not three:
+        raise ValueError(f"images={m} has no grid of 3..129 samples per DOF over 2 or 3 DOFs")
+    return min(three, key=lambda g: g[2] - g[0])
 
 
 def _peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2  # Linux: KiB
 
 
-def _learn_config(grid: tuple[int, int], window_px: int, supersample: int | None, workers: int):
+def _learn_config(grid: tuple[int, ...], window_px: int, supersample: int | None, workers: int):
     from app.experiments.learn import learn_config_for_scene
 
+    dofs = ("x", "y") if len(grid) == 2 else ("x", "y", "theta")
+    half = (0.01, 0.01) if len(grid) == 2 else (0.01, 0.01, math.radians(10.0))
     return learn_config_for_scene(
-        "pcb", grid=grid, window_px=window_px, dims=15, workers=workers,
-        supersample=supersample, threshold_images=30,
+        "pcb", dofs=dofs, half_range=half, grid=grid, window_px=window_px, dims=15,
+        workers=workers, supersample=supersample, threshold_images=30,
     )  # fmt: skip
 
 
@@ -192,7 +208,7 @@ def equality(cfg: ClusterBenchConfig, folder: Path) -> dict[str, Any]:
     from .outofcore import solver_for
 
     g = cfg.equality_grid
-    lcfg = _learn_config((g, g), cfg.equality_window_px, None, cfg.workers)
+    lcfg = _learn_config((g, g), cfg.equality_window_px, cfg.supersample, cfg.workers)
     t0 = time.perf_counter()
     local = learn(lcfg, out=folder / "local.npz")
     t_local = time.perf_counter() - t0
@@ -218,9 +234,9 @@ def equality(cfg: ClusterBenchConfig, folder: Path) -> dict[str, Any]:
     return out
 
 
-def _child(side: str, cfg: ClusterBenchConfig, folder: Path) -> dict[str, Any]:
-    """One full-size side, in this (child) process: its wall, stages and peak RSS."""
-    grid = _grid_for(cfg.images)
+def _child(side: str, cfg: ClusterBenchConfig, folder: Path, m: int) -> dict[str, Any]:
+    """One side of M images, in this (child) process: its wall, stages and peak RSS."""
+    grid = _grid_for(m)
     lcfg = _learn_config(grid, cfg.window_px, cfg.supersample, cfg.workers)
     t0 = time.perf_counter()
     if side == "cluster":
@@ -229,17 +245,18 @@ def _child(side: str, cfg: ClusterBenchConfig, folder: Path) -> dict[str, Any]:
         res = learn_on_cluster(
             lcfg, f"local:{cfg.workers}", out=folder / "cluster-full.npz", work_dir=folder
         )
-        stages = {"acquire_s": res.acquire_s, "fit_s": res.fit_s}
+        stages: dict[str, float | None] = {"acquire_s": res.acquire_s, "fit_s": res.fit_s}
     else:
         import rig
         from app.experiments.learn import grid_points, rig_config, to_full_q
 
         qs = to_full_q(grid_points(lcfg), lcfg.dofs)
         imgs = rig.acquire(rig_config(lcfg), qs, workers=cfg.workers)
-        assert imgs.shape == (cfg.images, cfg.window_px, cfg.window_px)
+        assert imgs.shape == (m, cfg.window_px, cfg.window_px)
         stages = {"acquire_s": time.perf_counter() - t0, "fit_s": None}
     return {
         "side": side,
+        "images": m,
         "grid": list(grid),
         "wall_s": time.perf_counter() - t0,
         **stages,
@@ -248,8 +265,8 @@ def _child(side: str, cfg: ClusterBenchConfig, folder: Path) -> dict[str, Any]:
     }
 
 
-def _run_child(side: str, cfg: ClusterBenchConfig, folder: Path) -> dict[str, Any]:
-    cmd = [sys.executable, "-m", "app.cluster.bench", "--child", side,
+def _run_child(side: str, cfg: ClusterBenchConfig, folder: Path, m: int) -> dict[str, Any]:
+    cmd = [sys.executable, "-m", "app.cluster.bench", "--child", side, "--images", str(m),
            "--config", json.dumps(asdict(cfg)), "--folder", str(folder)]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
@@ -303,7 +320,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--supersample", type=int, default=None,
                         help="render supersampling of the full-size run (default: the rig's)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=2, help="N of local:N and of the pool")
-    parser.add_argument("--trials", type=int, default=50, help="positioning trials compared")
+    parser.add_argument("--trials", type=int, default=30, help="positioning trials compared")
+    parser.add_argument("--ratio-images", type=int, default=None,
+                        help="M of the wall-time pair (default: --images)")  # fmt: skip
     parser.add_argument("--json", metavar="PATH", help="where to write the results JSON "
                         "(default app/cluster/results/bench_cluster[_quick].json)")  # fmt: skip
     parser.add_argument("--child", choices=("cluster", "local"), help=argparse.SUPPRESS)
@@ -320,7 +339,7 @@ def _met(value: float | None, target: float) -> str:
 def run(args: argparse.Namespace) -> int:
     if args.child:
         cfg = ClusterBenchConfig(**json.loads(args.config))
-        print(json.dumps(_child(args.child, cfg, Path(args.folder))))
+        print(json.dumps(_child(args.child, cfg, Path(args.folder), args.images)))
         return 0
     if args.quick:
         cfg = ClusterBenchConfig(images=400, window_px=64, supersample=args.supersample,
@@ -329,22 +348,43 @@ def run(args: argparse.Namespace) -> int:
     else:
         cfg = ClusterBenchConfig(images=args.images, window_px=args.window,
                                  supersample=args.supersample, workers=args.workers,
-                                 trials=args.trials)  # fmt: skip
+                                 trials=args.trials, ratio_images=args.ratio_images)  # fmt: skip
     load0 = os.getloadavg()
     print(f"cluster bench: local:{cfg.workers} vs the local pool; load average "
           f"{load0[0]:.1f} {load0[1]:.1f} {load0[2]:.1f} on {os.cpu_count()} cores "
           "(wall times grow with load)", flush=True)  # fmt: skip
+    from app.experiments.runs import write_json_atomic
+
     from .render import block_size
 
+    path = (
+        Path(args.json)
+        if args.json
+        else RESULTS_DIR / ("bench_cluster_quick.json" if args.quick else "bench_cluster.json")
+    )
+    partial = path.with_suffix(".partial.json")
     results: dict[str, Any] = {"config": asdict(cfg), "load_average_start": list(load0)}
-    results["start"] = start_overhead(cfg.workers)
+
+    def _stage(name: str, value: Any) -> None:
+        # each stage as it finishes, so that a long run that is stopped keeps what it measured
+        results[name] = value
+        results[f"load_average_after_{name}"] = list(os.getloadavg())
+        write_json_atomic(partial, results)
+        print(f"  {name}: done (load average {os.getloadavg()[0]:.1f})", flush=True)
+
+    _stage("start", start_overhead(cfg.workers))
     block = block_size(cfg.images, cfg.window_px**2, cfg.workers)
-    results["costs"] = unit_costs(cfg.window_px, cfg.supersample, block)
+    _stage("costs", unit_costs(cfg.window_px, cfg.supersample, block))
     with tempfile.TemporaryDirectory(prefix="bench-cluster-") as tmp:
-        results["equality"] = equality(cfg, Path(tmp))
+        _stage("equality", equality(cfg, Path(tmp)))
         if cfg.full:
-            results["cluster"] = _run_child("cluster", cfg, Path(tmp))
-            results["local_pool"] = _run_child("local", cfg, Path(tmp))
+            m2 = cfg.ratio_images or cfg.images
+            _stage("local_pool", _run_child("local", cfg, Path(tmp), m2))
+            _stage("ratio_cluster", _run_child("cluster", cfg, Path(tmp), m2))
+            if m2 != cfg.images:
+                _stage("cluster", _run_child("cluster", cfg, Path(tmp), cfg.images))
+            else:
+                results["cluster"] = results["ratio_cluster"]
     results["load_average_end"] = list(os.getloadavg())
     results["scaling"] = scaling_model(
         results["costs"], window_px=cfg.window_px, start_s=results["start"]["start_s"]
@@ -352,8 +392,9 @@ def run(args: argparse.Namespace) -> int:
     eq = results["equality"]
     full = results.get("cluster")
     pool = results.get("local_pool")
-    acq_ratio = full["acquire_s"] / pool["acquire_s"] if full and pool else None
-    wall_ratio = full["wall_s"] / pool["wall_s"] if full and pool else None
+    pair = results.get("ratio_cluster")
+    acq_ratio = pair["acquire_s"] / pool["acquire_s"] if pair and pool else None
+    wall_ratio = pair["wall_s"] / pool["wall_s"] if pair and pool else None
     measured = {
         "driver_peak_rss_gb": full["driver_peak_rss_gb"] if full else None,
         "wall_ratio_vs_local_pool": wall_ratio,
@@ -368,13 +409,8 @@ def run(args: argparse.Namespace) -> int:
         for k, t in TARGETS.items()
     }
     print(format_table(results), flush=True)
-    path = Path(args.json) if args.json else RESULTS_DIR / (
-        "bench_cluster_quick.json" if args.quick else "bench_cluster.json"
-    )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    from app.experiments.runs import write_json_atomic
-
     write_json_atomic(path, results)
+    partial.unlink(missing_ok=True)
     print(f"results: {path}")
     return 0
 
@@ -391,11 +427,14 @@ def format_table(results: dict[str, Any]) -> str:
                  f"solver, {eq['trials']} trials; learn local {eq['local_learn_s']:.1f} s, "
                  f"cluster {eq['cluster_learn_s']:.1f} s")  # fmt: skip
     if "cluster" in results:
-        c, p = results["cluster"], results["local_pool"]
-        lines.append(f"full size: cluster wall {c['wall_s']:.0f} s (acquire {c['acquire_s']:.0f} s, "
-                     f"fit {c['fit_s']:.0f} s, driver peak RSS {c['driver_peak_rss_gb']:.2f} GB); "
-                     f"local pool acquisition {p['acquire_s']:.0f} s (peak RSS "
-                     f"{p['driver_peak_rss_gb']:.2f} GB); acquisition ratio "
+        c, r, p = results["cluster"], results["ratio_cluster"], results["local_pool"]
+        lines.append(f"full size: {c['images']} images, cluster wall {c['wall_s']:.0f} s (acquire "
+                     f"{c['acquire_s']:.0f} s, fit {c['fit_s']:.0f} s), driver peak RSS "
+                     f"{c['driver_peak_rss_gb']:.2f} GB")  # fmt: skip
+        lines.append(f"wall pair: {p['images']} images, cluster wall {r['wall_s']:.0f} s (acquire "
+                     f"{r['acquire_s']:.0f} s, fit {r['fit_s']:.0f} s); local pool acquisition "
+                     f"{p['acquire_s']:.0f} s (peak RSS {p['driver_peak_rss_gb']:.2f} GB; its "
+                     f"in-memory fit is not run); acquisition ratio "
                      f"{results['acquire_ratio_vs_local_pool']:.2f}")  # fmt: skip
     s, co = results["start"], results["costs"]
     lines.append(f"local cluster start {s['start_s']:.2f} s, rig worlds {s['world_setup_s']:.2f} s, "

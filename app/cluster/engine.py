@@ -34,7 +34,7 @@ from ..experiments.learn import (
 )
 from .address import ClusterAddress, open_cluster, parse_cluster
 from .outofcore import fit_chunked
-from .render import Storage, render_on_cluster
+from .render import Storage, drop_world, render_on_cluster
 
 __all__ = ["learn_on_cluster"]
 
@@ -93,12 +93,26 @@ def learn_on_cluster(
     """
     if config.scene not in rig.SCENES and not (config.scene == "mesh" and config.mesh_path):
         raise ConfigError(f"unknown scene {config.scene!r} (choose one of {', '.join(rig.SCENES)})")
+    if config.windows > 1 or config.window_centers_px is not None:
+        raise ConfigError(
+            "cluster: learning with several windows runs on the local pool only "
+            "(drop --cluster or use one window)"
+        )
     addr = parse_cluster(cluster) if isinstance(cluster, str) else cluster
     check_cancel(cancel)
-    if client is None:
-        with open_cluster(addr) as c:
-            return _learn(c, addr, config, out, work_dir, storage, keep_images, progress, cancel)
-    return _learn(client, addr, config, out, work_dir, storage, keep_images, progress, cancel)
+    args = (addr, config, out, work_dir, storage, keep_images, progress, cancel)
+    if client is not None:
+        return _learn_and_drop(client, *args)
+    with open_cluster(addr) as c:
+        return _learn_and_drop(c, *args)
+
+
+def _learn_and_drop(client: Any, *args: Any) -> LearnResult:
+    try:
+        return _learn(client, *args)
+    finally:
+        # a long-lived cluster keeps no pybullet client of this run
+        drop_world(client, rig_config(args[1]))
 
 
 def _learn(
@@ -151,7 +165,9 @@ def _learn(
             prefilter=prefilter,
             metadata={METADATA_KEY: config_to_dict(config), "dofs": list(config.dofs)},
             seed=config.seed,
-            work_dir=Path(work_dir) if (work_dir is not None and blocks.storage == "shards") else None,
+            work_dir=Path(work_dir)
+            if (work_dir is not None and blocks.storage == "shards")
+            else None,
             progress=lambda d, n: emit(progress, "fit", d, n + 1),
             cancel=cancel,
         )

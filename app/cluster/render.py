@@ -29,6 +29,7 @@ import hashlib
 import math
 import os
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +47,8 @@ __all__ = [
     "RigWorldPlugin",
     "Storage",
     "block_size",
+    "drop_world",
+    "ensure_world",
     "render_on_cluster",
 ]
 
@@ -88,12 +91,37 @@ class RigWorldPlugin(WorkerPlugin):
             self.world = None
 
 
+def _has_plugin(name: str, dask_worker: Any = None) -> bool:
+    return dask_worker is not None and name in dask_worker.plugins
+
+
+def ensure_world(client: Any, config: rig.RigConfig) -> str:
+    """Register the :class:`RigWorldPlugin` of ``config`` unless every worker has it; its name.
+
+    Registering again would tear down and rebuild every worker's world (about a
+    second each), so the held-out renders of a run reuse the learning renders' worlds.
+    """
+    plugin = RigWorldPlugin(config)
+    have = client.run(_has_plugin, plugin.name)
+    if not have or not all(have.values()):
+        client.register_plugin(plugin)
+    return plugin.name
+
+
+def drop_world(client: Any, config: rig.RigConfig) -> None:
+    """Unregister the plugin of ``config`` (closing the workers' worlds of a long-lived cluster)."""
+    name = RigWorldPlugin(config).name
+    try:
+        client.unregister_worker_plugin(name)
+    except (ValueError, KeyError):  # never registered (e.g. the run failed before rendering)
+        pass
+
+
 def _world(plugin_name: str) -> rig.World:
     from distributed import get_worker
 
     plugin = get_worker().plugins[plugin_name]
-    if plugin.world is None:  # pragma: no cover - setup always runs before tasks
-        plugin.setup(None)
+    assert isinstance(plugin, RigWorldPlugin) and plugin.world is not None  # setup ran first
     return plugin.world
 
 
@@ -142,8 +170,23 @@ class ImageBlocks:
                 p.unlink(missing_ok=True)
 
 
-def _cancel_all(client: Any, futures: list[Any], shards: list[Path]) -> None:
+def _executing(prefix: str, dask_worker: Any = None) -> int:
+    state = getattr(dask_worker, "state", None)
+    return sum(str(ts.key).startswith(prefix) for ts in getattr(state, "executing", ()))
+
+
+def _cancel_all(client: Any, futures: list[Any], shards: list[Path], prefix: str) -> None:
     client.cancel(futures, force=True)
+    # a cancelled task that is already running finishes (and may write its shard) anyway:
+    # wait for those before removing the shards, so that none is left behind
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        try:
+            if not any(client.run(_executing, prefix).values()):
+                break
+        except OSError:  # a worker went away meanwhile: it writes nothing more
+            break
+        time.sleep(0.1)
     for p in shards:
         p.unlink(missing_ok=True)
         for tmp in p.parent.glob(p.name + ".*.tmp"):
@@ -194,9 +237,8 @@ def render_on_cluster(
         A displacement is outside the workspace (checked here before any task runs).
     rig.Cancelled
     """
-    from distributed import wait
-
     import dask.array as da
+    from distributed import wait
 
     q = np.asarray(qs, dtype=np.float64)
     if q.ndim != 2 or len(q) == 0:
@@ -214,18 +256,18 @@ def render_on_cluster(
     elif storage != "memory":
         raise ValueError(f"storage must be 'auto', 'memory' or 'shards', got {storage!r}")
     check_reachable(config, q)
-    plugin = RigWorldPlugin(config)
-    client.register_plugin(plugin)
+    plugin_name = ensure_world(client, config)
     starts = list(range(0, n, b))
     shards = [Path(folder, f"images-{i:06d}.npy") for i in range(len(starts))] if folder else []
-    token = hashlib.sha1(q.tobytes() + plugin.name.encode()).hexdigest()[:12]
+    token = hashlib.sha1(q.tobytes() + plugin_name.encode()).hexdigest()[:12]
+    prefix = f"eigenservo-render-{token}-"
     futures = [
         client.submit(
             _render_task,
-            plugin.name,
+            plugin_name,
             q[s : s + b],
             str(shards[i]) if storage == "shards" else None,
-            key=f"eigenservo-render-{token}-{i:06d}",
+            key=f"{prefix}{i:06d}",
             pure=False,
         )
         for i, s in enumerate(starts)
@@ -250,7 +292,7 @@ def render_on_cluster(
             if finished and progress is not None:
                 progress(done, n)
     except BaseException:
-        _cancel_all(client, futures, shards if storage == "shards" else [])
+        _cancel_all(client, futures, shards if storage == "shards" else [], prefix)
         raise
     chunks = []
     for f, s in zip(futures, starts, strict=True):
@@ -262,6 +304,4 @@ def render_on_cluster(
         else:
             chunks.append(da.from_delayed(f, shape, np.uint8))
     arr = da.concatenate(chunks, axis=0)
-    return ImageBlocks(
-        arr, storage, tuple(shards) if storage == "shards" else (), futures
-    )
+    return ImageBlocks(arr, storage, tuple(shards) if storage == "shards" else (), futures)

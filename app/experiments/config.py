@@ -163,6 +163,11 @@ class LearnConfig:
         light changes the exposure instead of clipping the 8-bit sensor.  Off by
         default, in the scene defaults too (the paper's fixed exposure; see
         ``learn.SCENE_AUTO_EXPOSURE``).
+    cluster : str or None
+        Where acquisition and PCA run: None = this machine's process pool;
+        ``"local"`` / ``"local:N"`` = a Dask LocalCluster of N single-threaded
+        worker processes; ``"tcp://HOST:PORT"`` = a running Dask scheduler
+        (``app.cluster``; the model equals the local one to round-off).
     """
 
     scene: str = option(
@@ -239,6 +244,11 @@ class LearnConfig:
         False, "meter the camera's exposure every frame, so that a brighter or dimmer light "
         "does not clip the 8-bit sensor (off: the paper's fixed exposure)",
     )  # fmt: skip
+    cluster: str | None = option(
+        None, "learn on a Dask cluster: local[:N] starts N single-threaded worker processes "
+        "here, tcp://HOST:PORT uses a running scheduler (app.cluster)",
+        metavar="ADDRESS", default_text="the local process pool",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dofs", tuple(self.dofs))
@@ -310,6 +320,10 @@ class LearnConfig:
             f"fewer than the {math.prod(self.grid)} learning images",
         )
         _check(self.workers is None or self.workers >= 1, "workers", self.workers, ">= 1")
+        if self.cluster is not None:
+            from app.cluster.address import parse_cluster  # raises ConfigError naming the value
+
+            object.__setattr__(self, "cluster", str(parse_cluster(self.cluster)))
         _check(
             math.isfinite(self.mesh_scale) and self.mesh_scale > 0,
             "mesh_scale",

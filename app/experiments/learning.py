@@ -475,7 +475,9 @@ def learn(
 ) -> LearnResult:
     """Acquire the learning images over the grid and fit the model.
 
-    ``learn = acquire_images + fit_images``.
+    ``learn = acquire_images + fit_images`` on this machine's process pool, or,
+    with ``config.cluster``, :func:`app.cluster.learn_on_cluster` (the same
+    stages on Dask workers; the same model to round-off).
 
     Parameters
     ----------
@@ -491,6 +493,15 @@ def learn(
     """
     from .windows import with_windows
 
+    if config.cluster is not None:
+        from app.cluster import learn_on_cluster
+
+        # shards of large sets go to the model's folder (the run folder), removed after the fit
+        work = Path(out).parent if out is not None else None
+        return learn_on_cluster(
+            config, config.cluster, out=out, work_dir=work, keep_images=keep_images,
+            progress=progress, cancel=cancel,
+        )  # fmt: skip
     t0 = time.perf_counter()
     config = with_windows(config)
     images = acquire_images(config, progress=progress, cancel=cancel)
