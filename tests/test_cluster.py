@@ -172,3 +172,14 @@ def test_cli_bad_cluster_address_exits_2_with_one_line(tmp_path, capsys, address
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
     assert not list(tmp_path.rglob("model.npz"))
+
+
+def test_toml_learn_step_takes_the_cluster_key():
+    from app.experiments.options import parse_learn
+
+    assert parse_learn({"scene": "pcb", "cluster": "local:2"}).cluster == "local:2"
+    assert parse_learn({"scene": "pcb"}).cluster is None
+    with pytest.raises(ConfigError, match="cluster"):
+        parse_learn({"scene": "pcb", "cluster": "tcp://nowhere"})
+    with pytest.raises(ConfigError):
+        parse_learn({"scene": "pcb", "cluster": 2})

@@ -376,15 +376,16 @@ def run(args: argparse.Namespace) -> int:
     block = block_size(cfg.images, cfg.window_px**2, cfg.workers)
     _stage("costs", unit_costs(cfg.window_px, cfg.supersample, block))
     with tempfile.TemporaryDirectory(prefix="bench-cluster-") as tmp:
-        _stage("equality", equality(cfg, Path(tmp)))
         if cfg.full:
+            # the heaviest first: on a loaded machine a stopped run keeps the driver's RSS
             m2 = cfg.ratio_images or cfg.images
+            _stage("cluster", _run_child("cluster", cfg, Path(tmp), cfg.images))
             _stage("local_pool", _run_child("local", cfg, Path(tmp), m2))
-            _stage("ratio_cluster", _run_child("cluster", cfg, Path(tmp), m2))
             if m2 != cfg.images:
-                _stage("cluster", _run_child("cluster", cfg, Path(tmp), cfg.images))
+                _stage("ratio_cluster", _run_child("cluster", cfg, Path(tmp), m2))
             else:
-                results["cluster"] = results["ratio_cluster"]
+                results["ratio_cluster"] = results["cluster"]
+        _stage("equality", equality(cfg, Path(tmp)))
     results["load_average_end"] = list(os.getloadavg())
     results["scaling"] = scaling_model(
         results["costs"], window_px=cfg.window_px, start_s=results["start"]["start_s"]

@@ -46,8 +46,8 @@ import numpy as np
 
 import eigenspace
 from eigenspace.errors import EigenspaceError
+from eigenspace.learning import block_projections, from_basis
 from eigenspace.manifold import validate_axes
-from eigenspace.model import block_projections, default_density
 from eigenspace.normalize import Prefilter, as_image_stack, as_prefilter, normalize
 from eigenspace.pca import RANDOMIZED_MIN_IMAGES
 
@@ -189,12 +189,6 @@ def fit_chunked(
     k = _check_dims(dims, m, n)
     pf = as_prefilter(prefilter)
     meta = json.loads(json.dumps(dict(metadata or {}), allow_nan=False))
-    if density is None:
-        dens = (default_density(len(axes_t)),) * len(axes_t)
-    elif isinstance(density, int | np.integer):
-        dens = (int(density),) * len(axes_t)
-    else:
-        dens = tuple(int(d) for d in density)
     nb = int(blocks) if blocks >= 2 and min(shape) >= blocks else 0
     solver = solver_for(m)
     passes = 3 if solver == "gram" else 5 + 2 * POWER_ITERATIONS
@@ -270,24 +264,22 @@ def fit_chunked(
     grid_points = np.concatenate([f for f, _, _ in parts])
     residual_rms = np.sqrt(np.sum([sq for _, sq, _ in parts], axis=0) / m)
     block_points = np.concatenate([bp for _, _, bp in parts]) if nb else None
-    thr = eigenspace.calibrate_threshold(grid_points, grid_shape, threshold_factor)
-    return eigenspace.EigenspaceModel(
-        image_shape=shape,
+    # the public constructor from a precomputed basis: the same checks, spacing-calibrated
+    # threshold and manifold as eigenspace.fit after its own PCA
+    return from_basis(
         axes=axes_t,
-        order=int(order),
-        prefilter=pf,
+        image_shape=shape,
         mean=np.asarray(mean),
         eigenvectors=vecs,
         eigenvalues=np.ascontiguousarray(lam, dtype=np.float64),
         total_variance=total,
-        grid_points=grid_points,
-        density=dens,
-        threshold=thr,
-        threshold_source=(
-            f"calibrated: {threshold_factor:g} x min over axes of median adjacent-sample distance"
-        ),
+        projections=grid_points,
+        prefilter=pf,
+        order=int(order),
+        density=density,
+        threshold_factor=threshold_factor,
         box_tolerance=float(box_tolerance),
-        metadata=meta,
         residual_rms=residual_rms,
         block_points=block_points,
+        metadata=meta,
     )
