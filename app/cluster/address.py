@@ -137,7 +137,9 @@ def open_cluster(
                 n_workers=_local_workers(addr),
                 threads_per_worker=1,
                 processes=True,
-                dashboard_address=None,
+                # any free port: None still binds the HTTP server to 8787, and a second
+                # local cluster on this machine (another run, a test) would fail to start
+                dashboard_address=":0",
                 silence_logs=logging.ERROR,
             ) as lc,
             Client(lc) as client,

@@ -321,10 +321,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="render supersampling of the full-size run (default: the rig's)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=2, help="N of local:N and of the pool")
     parser.add_argument("--trials", type=int, default=30, help="positioning trials compared")
+    parser.add_argument("--equality-grid", type=int, default=100,
+                        help="n of the n x n equality run (n >= 100: the randomised solver)")  # fmt: skip
     parser.add_argument("--ratio-images", type=int, default=None,
                         help="M of the wall-time pair (default: --images)")  # fmt: skip
     parser.add_argument("--json", metavar="PATH", help="where to write the results JSON "
                         "(default app/cluster/results/bench_cluster[_quick].json)")  # fmt: skip
+    parser.add_argument("--table", metavar="JSON",
+                        help="print the README's scaling table from a results JSON and exit")  # fmt: skip
     parser.add_argument("--child", choices=("cluster", "local"), help=argparse.SUPPRESS)
     parser.add_argument("--config", help=argparse.SUPPRESS)
     parser.add_argument("--folder", help=argparse.SUPPRESS)
@@ -337,6 +341,9 @@ def _met(value: float | None, target: float) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.table:
+        print(format_scaling(json.loads(Path(args.table).read_text())["scaling"]))
+        return 0
     if args.child:
         cfg = ClusterBenchConfig(**json.loads(args.config))
         print(json.dumps(_child(args.child, cfg, Path(args.folder), args.images)))
@@ -348,7 +355,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         cfg = ClusterBenchConfig(images=args.images, window_px=args.window,
                                  supersample=args.supersample, workers=args.workers,
-                                 trials=args.trials, ratio_images=args.ratio_images)  # fmt: skip
+                                 trials=args.trials, ratio_images=args.ratio_images,
+                                 equality_grid=args.equality_grid)  # fmt: skip
     load0 = os.getloadavg()
     print(f"cluster bench: local:{cfg.workers} vs the local pool; load average "
           f"{load0[0]:.1f} {load0[1]:.1f} {load0[2]:.1f} on {os.cpu_count()} cores "
