@@ -105,6 +105,7 @@ def test_learn_on_cluster_equals_local_model(client, tmp_path):
     np.testing.assert_allclose(b.residual_rms, a.residual_rms, rtol=0, atol=1e-12)
     np.testing.assert_allclose(b.block_points, a.block_points, rtol=0, atol=1e-6)
     assert b.threshold == pytest.approx(a.threshold, rel=1e-9)
+    assert b.robust_min_residual == pytest.approx(a.robust_min_residual, rel=1e-9)
     assert b.metadata == a.metadata
     # the same located displacement for a fresh image
     with rig.World(learn_mod.rig_config(CFG)) as w:

@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 
-import eigenspace
 import rig
 
 from ..experiments.config import LearnConfig, config_to_dict
@@ -24,8 +23,8 @@ from ..experiments.errors import ConfigError, ExperimentError
 from ..experiments.events import Cancelled, ProgressFn, check_cancel, emit
 from ..experiments.learn import (
     METADATA_KEY,
-    THRESHOLD_MARGIN,
     LearnResult,
+    calibrate_on_held_out,
     grid_axes,
     grid_points,
     held_out_points,
@@ -180,10 +179,7 @@ def _learn(
                 raise Cancelled("learning cancelled during the held-out renders") from exc
             held_out = np.asarray(held.array.compute())
             held.release()
-            cal = eigenspace.calibrate_threshold_from_images(
-                model, held_out, margin=THRESHOLD_MARGIN
-            )
-            model = model.replace(threshold=cal.threshold)
+            model = calibrate_on_held_out(model, held_out)
         fit_s = time.perf_counter() - t1
         emit(progress, "fit", 1, 1)
         check_cancel(cancel)

@@ -31,6 +31,7 @@ __all__ = [
     "LoadedModel",
     "acquire_held_out",
     "acquire_images",
+    "calibrate_on_held_out",
     "fit_images",
     "grid_axes",
     "grid_points",
@@ -390,6 +391,24 @@ def acquire_images(
     return np.asarray(images)
 
 
+def calibrate_on_held_out(model: Any, held_out: np.ndarray) -> Any:
+    """The model with its out-of-range threshold and robust residual cut set from held-out renders.
+
+    Shared by the local fit and the cluster's (``app.cluster``), so both models agree.
+
+    Parameters
+    ----------
+    model : eigenspace.EigenspaceModel
+    held_out : ndarray of shape (threshold_images, H, W)
+        From :func:`acquire_held_out` (or the same displacements rendered elsewhere).
+    """
+    cal = eigenspace.calibrate_threshold_from_images(model, held_out, margin=THRESHOLD_MARGIN)
+    # the robust projection's residual cut from the same renders, with the same margin
+    # (below the smallest in-range residual, as the threshold is above the largest d)
+    cut = eigenspace.calibrate_min_residual_from_images(model, held_out, margin=THRESHOLD_MARGIN)
+    return model.replace(threshold=cal.threshold, robust_min_residual=cut.min_residual)
+
+
 def fit_images(
     config: LearnConfig,
     images: np.ndarray,
@@ -446,13 +465,7 @@ def fit_images(
         # their d is the interpolation + truncation + noise residual of eq. (15)
         if held_out is None:
             held_out = acquire_held_out(config, progress=progress, cancel=cancel)
-        cal = eigenspace.calibrate_threshold_from_images(model, held_out, margin=THRESHOLD_MARGIN)
-        # the robust projection's residual cut from the same renders, with the same margin
-        # (below the smallest in-range residual, as the threshold is above the largest d)
-        cut = eigenspace.calibrate_min_residual_from_images(
-            model, held_out, margin=THRESHOLD_MARGIN
-        )
-        model = model.replace(threshold=cal.threshold, robust_min_residual=cut.min_residual)
+        model = calibrate_on_held_out(model, held_out)
     fit_s = time.perf_counter() - t1
     emit(progress, "fit", 1, 1)
     path = None
