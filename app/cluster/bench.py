@@ -283,8 +283,10 @@ def scaling_model(
     Model: workers are single cores; render time = M r / W; the randomised PCA
     (M >= 10^4) runs 2 normalising passes (cost n per chunk) and 11 streamed
     products (cost p per chunk) over M / c chunks, spread over W workers, plus
-    a scheduling latency per pass; the driver's thin QR factorisations cost
-    O(M (K + 10)^2) each.  Memory: driver 4 (M + 2 N)(K + 10) + 8 M K (1 + b^2)
+    a scheduling latency per pass (``pass_latency_s``, assumed, not measured); the
+    driver's thin QR factorisations cost O(M (K + 10)^2) each (at an assumed 5 GFlop/s).
+    Render and chunk costs are the measured single-process CPU seconds, so the model
+    assumes one uncontended core per worker and a network that keeps up.  Memory: driver 4 (M + 2 N)(K + 10) + 8 M K (1 + b^2)
     bytes; disk (or cluster memory) M N uint8 images + 4 M N float32 rows.
     """
     n = window_px * window_px
