@@ -20,7 +20,7 @@ from app.cluster import (
     parse_cluster,
     render_on_cluster,
 )
-from app.experiments import learn as learn_mod
+from app.experiments import learning as learn_mod
 from app.experiments.errors import ConfigError
 from app.experiments.events import Cancelled
 

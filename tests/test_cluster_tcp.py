@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import eigenspace
-from app.experiments import learn as learn_mod
+from app.experiments import learning as learn_mod
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -121,7 +121,7 @@ def _peak_rss_gb() -> float:
 
 
 def _learn_config(grid: tuple[int, ...], window_px: int, supersample: int | None, workers: int):
-    from app.experiments.learn import learn_config_for_scene
+    from app.experiments.learning import learn_config_for_scene
 
     dofs = ("x", "y") if len(grid) == 2 else ("x", "y", "theta")
     half = (0.01, 0.01) if len(grid) == 2 else (0.01, 0.01, math.radians(10.0))
@@ -201,8 +201,8 @@ def _compare(a: Any, b: Any) -> dict[str, float]:
 def equality(cfg: ClusterBenchConfig, folder: Path) -> dict[str, Any]:
     """The cluster model against the local one on one config, and positioning on the same trials."""
     from app.experiments.config import PositionConfig
-    from app.experiments.learn import learn, load_model
-    from app.experiments.position import position
+    from app.experiments.learning import learn, load_model
+    from app.experiments.positioning import position
 
     from .engine import learn_on_cluster
     from .outofcore import solver_for
@@ -248,7 +248,7 @@ def _child(side: str, cfg: ClusterBenchConfig, folder: Path, m: int) -> dict[str
         stages: dict[str, float | None] = {"acquire_s": res.acquire_s, "fit_s": res.fit_s}
     else:
         import rig
-        from app.experiments.learn import grid_points, rig_config, to_full_q
+        from app.experiments.learning import grid_points, rig_config, to_full_q
 
         qs = to_full_q(grid_points(lcfg), lcfg.dofs)
         imgs = rig.acquire(rig_config(lcfg), qs, workers=cfg.workers)

@@ -1,6 +1,6 @@
 """Learning on a Dask cluster: the engine's ``learn`` with acquisition and PCA on workers.
 
-The same stages as :func:`app.experiments.learn.learn` (grid -> images ->
+The same stages as :func:`app.experiments.learning.learn` (grid -> images ->
 eigenspace -> held-out threshold -> model file) and the same result type;
 only where the work runs differs.  The model is saved atomically after the
 fit (``EigenspaceModel.save``), so a cancelled or failed run leaves no model
@@ -21,7 +21,7 @@ import rig
 from ..experiments.config import LearnConfig, config_to_dict
 from ..experiments.errors import ConfigError, ExperimentError
 from ..experiments.events import Cancelled, ProgressFn, check_cancel, emit
-from ..experiments.learn import (
+from ..experiments.learning import (
     METADATA_KEY,
     LearnResult,
     calibrate_on_held_out,
@@ -84,7 +84,7 @@ def learn_on_cluster(
     Returns
     -------
     LearnResult
-        As :func:`app.experiments.learn.learn`.
+        As :func:`app.experiments.learning.learn`.
 
     Raises
     ------
