@@ -45,8 +45,9 @@ from typing import Any
 import numpy as np
 
 import eigenspace
+from eigenspace.basis import from_basis
 from eigenspace.errors import EigenspaceError
-from eigenspace.learning import block_projections, from_basis
+from eigenspace.learning import block_projections
 from eigenspace.manifold import validate_axes
 from eigenspace.normalize import Prefilter, as_image_stack, as_prefilter, normalize
 from eigenspace.pca import RANDOMIZED_MIN_IMAGES
