@@ -243,11 +243,11 @@ def render_on_cluster(
     q = np.asarray(qs, dtype=np.float64)
     if q.ndim != 2 or len(q) == 0:
         raise ValueError(f"qs must be a non-empty (M, m) array, got shape {q.shape}")
-    n, px = len(q), config.window_px
+    n, (h, w) = len(q), config.window_shape
     n_workers = max(1, len(client.scheduler_info().get("workers", {})))
-    b = block or block_size(n, px * px, n_workers)
+    b = block or block_size(n, h * w, n_workers)
     if storage == "auto":
-        big = n * px * px >= SHARD_MIN_BYTES
+        big = n * h * w >= SHARD_MIN_BYTES
         storage = "shards" if (big and local and folder is not None) else "memory"
     if storage == "shards":
         if folder is None:
@@ -296,7 +296,7 @@ def render_on_cluster(
         raise
     chunks = []
     for f, s in zip(futures, starts, strict=True):
-        shape = (min(b, n - s), px, px)
+        shape = (min(b, n - s), h, w)
         if storage == "shards":
             import dask
 
