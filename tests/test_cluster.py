@@ -106,7 +106,8 @@ def test_learn_on_cluster_equals_local_model(client, tmp_path):
     np.testing.assert_allclose(b.block_points, a.block_points, rtol=0, atol=1e-6)
     assert b.threshold == pytest.approx(a.threshold, rel=1e-9)
     assert b.robust_min_residual == pytest.approx(a.robust_min_residual, rel=1e-9)
-    assert b.metadata == a.metadata
+    # the learnability report (an in-memory pass over all images) is not made on a cluster
+    assert {k: v for k, v in a.metadata.items() if k != learn_mod.LEARNABILITY_KEY} == b.metadata
     # the same located displacement for a fresh image
     with rig.World(learn_mod.rig_config(CFG)) as w:
         w.move_to(np.array([0.003, -0.002, 0.0, 0.0]), teleport=True)
