@@ -33,6 +33,14 @@ COMMANDS: dict[str, _Command] = {
         "app.experiments.commands.learn",
         "move over a grid of displacements, acquire the window, fit and save a model",
     ),
+    "record": _Command(
+        "app.experiments.commands.record",
+        "write a simulated learning set to a folder (PNG images and poses.csv)",
+    ),
+    "locate": _Command(
+        "app.experiments.commands.locate",
+        "the displacement in each of some images (PNG), from a learned model",
+    ),
     "position": _Command(
         "app.experiments.commands.position",
         "positioning trials (single-shot or closed-loop) with a learned model",

@@ -24,6 +24,7 @@ __all__ = [
     "LearnConfig",
     "PositionConfig",
     "PositionMode",
+    "RecordedConfig",
     "SnapshotConfig",
     "TrackConfig",
     "config_from_dict",
@@ -648,6 +649,28 @@ class SnapshotConfig:
         if self.dofs is None:
             return list(self.q)
         return dict(zip(self.dofs, self.q, strict=True))
+
+
+@dataclass(frozen=True)
+class RecordedConfig:
+    """Where ``eigenservo learn --images`` reads a learning set from disk.
+
+    The eigenspace options (window, dims, prefilter, density, seed) and
+    ``--window-at X,Y`` (the window's centre in images larger than the window,
+    ``LearnConfig.window_centers_px``, one centre) are the :class:`LearnConfig`
+    ones; this says where the images are.
+
+    Attributes
+    ----------
+    images_dir : str or None
+        A learning-set folder (``poses.csv`` and PNG images;
+        :mod:`app.experiments.recorded`).
+    """
+
+    images_dir: str | None = option(
+        None, "learn from a folder of PNG images and poses.csv instead of the simulator",
+        key="images", metavar="DIR",
+    )  # fmt: skip
 
 
 _CONFIGS: dict[str, type] = {

@@ -44,7 +44,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
-from .config import LearnConfig, PositionConfig, SnapshotConfig, TrackConfig
+from .config import LearnConfig, PositionConfig, RecordedConfig, SnapshotConfig, TrackConfig
 from .errors import ConfigError
 from .option_field import OPTION, Fields, Option
 from .units import parse_quantity
@@ -366,6 +366,7 @@ DOC_CONFIGS: tuple[tuple[str, type], ...] = (
     ("eigenservo position", PositionConfig),
     ("eigenservo track", TrackConfig),
     ("eigenservo snapshot", SnapshotConfig),
+    ("eigenservo learn --images", RecordedConfig),
 )
 
 

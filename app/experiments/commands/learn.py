@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 import shutil
 from pathlib import Path
+from typing import Any
 
-from ..config import LearnConfig, config_to_dict
-from ..options import add_options, options_from_args, parse_learn
+from ..config import LearnConfig, RecordedConfig, config_to_dict
+from ..errors import ConfigError
+from ..options import add_options, options_from_args, parse_learn, read_options
 from ._common import TerminalProgress, add_run_dir
 
 
@@ -23,6 +25,7 @@ def learn_options(args: argparse.Namespace) -> dict[str, object]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_learn_options(parser)
+    add_options(parser, RecordedConfig)
     parser.add_argument("--out", metavar="MODEL.npz", help="where to save the model")
     parser.add_argument(
         "--json", metavar="LEARN.json", help="write the learn summary (and learnability) here"
@@ -30,7 +33,69 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_run_dir(parser)
 
 
+#: the LearnConfig options that apply to a recorded set (the rest describe the simulator)
+_RECORDED_KEYS = ("window", "window_at", "dims", "prefilter", "density", "seed")
+
+
+def _run_images(args: argparse.Namespace) -> int:
+    """``learn --images DIR``: fit a model to a learning set on disk (no simulator)."""
+    from ..recorded import fit_recorded, read_set
+    from ..runs import make_run_folder
+
+    rec = read_options(RecordedConfig, options_from_args(args, RecordedConfig), source="cli")
+    given = learn_options(args)
+    other = sorted(k for k in given if k not in _RECORDED_KEYS)
+    if other:
+        flags = ", ".join("--" + k.replace("_", "-") for k in other)
+        raise ConfigError(
+            f"{flags} describe(s) the simulator and cannot be used with --images "
+            f"(use --window, --window-at, --dims, --prefilter, --density, --seed)"
+        )
+    # the scene defaults' 1 px Gaussian prefilter, as for a simulated set
+    kw: dict[str, Any] = {"prefilter": "gaussian", "prefilter_sigma_px": 1.0, "dims": 15, "seed": 0}
+    kw.update(read_options(LearnConfig, given, source="cli"))
+    config = RecordedConfig(**rec)
+    centres = kw.get("window_centers_px")
+    if centres is not None and len(centres) != 1:
+        raise ConfigError("--window-at with --images takes one centre X,Y (one window)")
+    window_at = None if centres is None else (round(centres[0][0]), round(centres[0][1]))
+    recorded = read_set(str(config.images_dir))
+    prefilter = kw["prefilter"]
+    pre = (
+        None
+        if prefilter in (None, "none")
+        else {"kind": prefilter, "sigma_px": float(kw["prefilter_sigma_px"])}
+    )
+    folder = make_run_folder("learn", args.run_dir)
+    folder.write_config({"command": "learn", "images": str(config.images_dir), "options": given})
+    model = fit_recorded(
+        recorded, window_px=kw.get("window_px"), window_at_px=window_at,
+        dims=int(kw["dims"]), prefilter=pre, density=kw.get("density"), seed=int(kw["seed"]),
+    )  # fmt: skip
+    model.save(folder.model_path)
+    out = Path(args.out) if args.out else folder.model_path
+    if args.out:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(folder.model_path, out)
+    ev = [float(v) for v in model.explained_variance]
+    folder.write_results(
+        {"model": str(out), "images": len(recorded.files), "dofs": list(recorded.dofs),
+         "dims": int(model.dims), "threshold": float(model.threshold),
+         "explained_variance": ev}
+    )  # fmt: skip
+    print(
+        f"learned {len(recorded.files)} images from {config.images_dir} over "
+        f"{','.join(recorded.dofs)} into a {model.dims}-D eigenspace "
+        f"({100 * sum(ev):.1f}% of the variance)"
+    )
+    print(f"model: {out}")
+    print(f"run folder: {folder.path}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "images", None) is not None:
+        return _run_images(args)
     from ..learning import learn, user_object_appearance, weak_warning
     from ..runs import make_run_folder, write_json_atomic
 
