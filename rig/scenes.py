@@ -7,6 +7,10 @@ surface) and how the scene is lit. Textures are drawn with OpenCV at about
 25 texels/mm (window pixels are 0.25 mm, rendered at 0.25/supersample mm;
 TinyRenderer samples textures nearest-neighbour, so the texture is finer than
 a rendered pixel and band-limited by a small blur).
+
+Why one module of ~750 lines: the three scene builders share the texture
+and mesh drawing helpers and the caching by seed; a user's own meshes are
+read in ``rig.user_mesh``.
 """
 
 from __future__ import annotations

@@ -8,6 +8,11 @@ camera's own axes [rad]. The SCARA's full q is (x, y, z, theta), the arm's
 (x, y, z, theta, rx, ry, rz). The camera is a pinhole beside the gripper
 looking down (``rig.camera``); the light sits on the hand on the other side of
 the gripper and its direction is set from the hand pose every frame.
+
+Why one module of ~600 lines: :class:`World` is one object over one pybullet
+client; its methods (move, render, light, exposure, turntable) share that
+client's state and its body ids, and the helpers it needs live elsewhere
+(``rig.camera``, ``rig.displacement``, ``rig.robots``).
 """
 
 from __future__ import annotations

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
 import threading
 import time
 from collections.abc import Callable
@@ -39,6 +38,7 @@ import numpy as np
 from distributed import WorkerPlugin
 
 import rig
+from eigenspace.atomic import write_atomic
 from rig.acquire import check_reachable, render_block
 
 __all__ = [
@@ -129,10 +129,7 @@ def _render_task(plugin_name: str, qs: np.ndarray, shard: str | None) -> Any:
     images = render_block(_world(plugin_name), qs)
     if shard is None:
         return images
-    tmp = f"{shard}.{os.getpid()}.tmp"
-    with open(tmp, "wb") as fh:
-        np.save(fh, images)
-    os.replace(tmp, shard)
+    write_atomic(shard, lambda fh: np.save(fh, images))
     return shard
 
 

@@ -4,6 +4,11 @@ All fields are SI (metres, radians, seconds, hertz) unless the name says
 otherwise.  A config is validated on construction and raises
 :class:`~app.experiments.errors.ConfigError` naming the field.  ``to_dict`` /
 ``from_dict`` round-trip through JSON (model metadata, run folders).
+
+Why one module of ~700 lines: every field carries its own option declaration
+(``option(...)``: help text, key, unit), which is most of the length, and the
+configs share the validators and ``to_dict`` / ``from_dict``; splitting them by
+command would scatter the one place an option is declared.
 """
 
 from __future__ import annotations

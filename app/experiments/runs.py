@@ -13,12 +13,13 @@ import math
 import os
 import re
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from eigenspace.atomic import write_text_atomic
 
 __all__ = ["RunFolder", "make_run_folder", "to_jsonable", "write_json_atomic"]
 
@@ -46,20 +47,9 @@ def to_jsonable(value: Any) -> Any:
 
 
 def write_json_atomic(path: str | os.PathLike[str], data: Any) -> Path:
-    """Write ``data`` as JSON to ``path`` atomically (temp file in the same folder + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(to_jsonable(data), f, indent=1, allow_nan=False)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    """Write ``data`` as JSON to ``path`` atomically (``eigenspace.atomic``: temp file + rename)."""
+    text = json.dumps(to_jsonable(data), indent=1, allow_nan=False) + "\n"
+    return write_text_atomic(Path(path), text)
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,10 @@ points) for exhaustive search, a KD-tree alone and what the eigenspace ships
 (KD-tree + refinement on the spline).
 
 Run ``python -m app.peers.bench --quick --json out.json`` (or ``eigenservo bench peers``).
+
+Why one module of ~750 lines: one benchmark, whose trial loop, per-method
+records, table and JSON share the same trial records; the methods themselves
+live in ``app.peers.*``.
 """
 
 from __future__ import annotations

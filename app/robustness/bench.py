@@ -42,6 +42,11 @@ Appearance (single-shot locate error against ground truth, calibrated models;
 Prints the tables; ``--json OUT`` writes everything.  ``--quick`` is a smaller
 version (fewer images; the same learned models).  Learning images are cached
 in ``--cache`` (default ``runs/.cache/robustness``) as plain ``.npy``.
+
+Why one module of ~780 lines: one benchmark, whose detection, appearance and
+occlusion sections share the learned models, the held-out calibration and
+the trial records; the perturbations live in ``app.robustness.perturb`` and
+``app.robustness.exposure``.
 """
 
 from __future__ import annotations
