@@ -96,8 +96,12 @@ def test_server_survives_a_client_leaving_mid_job(make_app: Any, open_page: Any)
 
 @pytest.mark.slow
 def test_second_client_joins_during_tracking(make_app: Any, open_page: Any) -> None:
+    # The test stops tracking itself: the run must not end on its own first. With realtime
+    # pacing 60 s of simulated time is 60 s of wall clock, less than opening a second page
+    # and waiting for its first frames can take under software WebGL; the run then ended by
+    # its duration and "Stop tracking" found nothing to stop.
     app = make_app(
-        GuiOptions(scene="socket", grid=7, window_px=64, dims=8, workers=1, track_duration_s=60.0)
+        GuiOptions(scene="socket", grid=7, window_px=64, dims=8, workers=1, track_duration_s=900.0)
     )
     page = open_page(app.server)
     click_button(page, "Collect learning images")
