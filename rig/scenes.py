@@ -24,8 +24,9 @@ from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-import pybullet as p
 from numpy.typing import NDArray
+
+from .bullet import pybullet as p
 
 if TYPE_CHECKING:
     import trimesh

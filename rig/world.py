@@ -24,11 +24,11 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
-import pybullet as p
 from numpy.typing import ArrayLike, NDArray
 
 from . import camera as cam
 from . import robot, robots
+from .bullet import pybullet as p
 from .config import AUTO_EXPOSURE_LIMITS, RigConfig, scene_defaults
 from .displacement import Twist, decompose, named_q, twist_for
 from .frames import (

@@ -13,6 +13,7 @@ from app.gui.manifold_view import EigenView, grid_shape, manifold_geometry
 from app.gui.plots import TRACK_SERIES, TrackHistory, histogram_steps, spectrum_series
 from app.gui.slots import LatestSlot
 from app.gui.state import BUTTONS, Snapshot, availability
+from app.gui.status import StatusLine
 
 
 def test_latest_slot_keeps_only_the_newest() -> None:
@@ -87,6 +88,56 @@ def _snap(**kw: object) -> Snapshot:
     base = dict(phase="idle", has_world=True, has_images=False, has_model=False, can_track=True)
     base.update(kw)
     return Snapshot(**base)  # type: ignore[arg-type]
+
+
+class _Markdown:
+    def __init__(self) -> None:
+        self.writes: list[str] = []
+
+    @property
+    def content(self) -> str:
+        return self.writes[-1]
+
+    @content.setter
+    def content(self, text: str) -> None:
+        self.writes.append(text)
+
+
+def test_a_frames_status_made_before_a_jobs_message_never_overwrites_it() -> None:
+    md = _Markdown()
+    line = StatusLine(md)
+    seq = line.seq  # a tracking frame is made ...
+    line.set("Tracking stopped after 12 frames")  # ... the job ends while it is drawn ...
+    assert not line.offer("Tracking: estimate x = 0", seq)  # ... and its text comes late
+    assert md.content == "Tracking stopped after 12 frames" == line.text
+    assert line.offer("Tracking: estimate x = 1", line.seq)
+    assert md.content == "Tracking: estimate x = 1"
+
+
+def test_status_line_under_threads_ends_with_the_jobs_last_message() -> None:
+    md = _Markdown()
+    line = StatusLine(md)
+    done = threading.Event()
+
+    def frames() -> None:
+        while True:
+            seq = line.seq  # made before the check below: so before any final message
+            if done.is_set():  # the job has ended: no frame is made after its message
+                return
+            time.sleep(0.0005)  # drawing the frame's images
+            line.offer("Tracking: estimate", seq)
+
+    threads = [threading.Thread(target=frames) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for i in range(100):
+        line.set(f"message {i}")
+        time.sleep(0.0002)
+    done.set()
+    line.set("Tracking stopped")
+    for t in threads:
+        t.join()
+    assert md.content == "Tracking stopped" == line.text
 
 
 def test_availability_rules() -> None:

@@ -239,7 +239,8 @@ def test_cli_refuses_an_untextured_mesh_with_the_learnability_message(tmp_path):
              "--grid", "7,7", "--window", "64", "--dims", "6", "--run-dir", str(tmp_path / "run"),
              "--out", str(tmp_path / "m.npz"), cwd=tmp_path)  # fmt: skip
     assert r.returncode == 2, r.stderr
-    line = r.stderr.strip().splitlines()
+    # stderr holds the acquisition's progress bar, then the one line of the refusal
+    line = [ln for ln in r.stderr.splitlines() if ln.strip() and "%|" not in ln]
     assert len(line) == 1 and "cannot tell x, y apart" in line[0] and "--texture" in line[0]
     assert not (tmp_path / "m.npz").exists()
 

@@ -42,6 +42,7 @@ from .plots import TrackHistory
 from .running import RunFeatures
 from .scene_view import SceneView, ViewFrame
 from .state import BUTTONS, Availability, Phase, Snapshot, availability
+from .status import StatusLine
 from .uploads import check_uploaded_mesh
 from .view import LiveFrame, ViewLoop
 from .widgets import build_controls, trials_label
@@ -164,20 +165,20 @@ class App(LearnFeatures, RunFeatures):
         self.state = _State(scene=self.options.scene)
         self.world: Any = None  # touched on the worker thread only
         self.history = TrackHistory()
-        self._status_seq = 0
         self.files = FilesFolder.at(self.options.files_dir)
         self.access = access if access is not None else AccessPolicy.for_host(host)
         self.server = start_viser(host, port, self.access, verbose=verbose)
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self.scene_view = SceneView(self.server, rig.urdf_path(), shadows=self.options.shadows)
         self.controls = build_controls(self.server, self.options)
+        self.status_line = StatusLine(self.controls.status_md)
         self._bind_callbacks()
         self.view = ViewLoop(
             self.server,
             self.controls,
             self.scene_view,
             self.history,
-            lambda: self._status_seq,
+            self.status_line,
             view_hz=self.options.view_hz,
             image_hz=self.options.image_hz,
         )
@@ -241,7 +242,7 @@ class App(LearnFeatures, RunFeatures):
     def show(self, frame: ViewFrame, *, model: Any = None, status: str | None = None) -> None:
         """Offer a frame to the viewer (any thread; a newer one replaces it if not drawn yet)."""
         self.view.slot.put(
-            LiveFrame(frame, model=model, status=status, status_seq=self._status_seq)
+            LiveFrame(frame, model=model, status=status, status_seq=self.status_line.seq)
         )
 
     # =========================================================================== state
@@ -271,8 +272,7 @@ class App(LearnFeatures, RunFeatures):
     def _status(self, text: str) -> None:
         with self._lock:
             self.state.last_status = text
-            self._status_seq += 1  # older frames' status lines no longer apply
-        self.controls.status_md.content = text
+        self.status_line.set(text)  # older frames' status lines no longer apply
 
     def _notify(self, title: str, body: str, *, error: bool = False) -> None:
         for client in self.server.get_clients().values():
@@ -354,7 +354,7 @@ class App(LearnFeatures, RunFeatures):
                 model=model,
                 status=status,
                 rgb_fresh=rgb is not None,
-                status_seq=self._status_seq,
+                status_seq=self.status_line.seq,
             )
         )
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 from typing import Any
 
 import numpy as np
@@ -10,6 +11,7 @@ from numpy.typing import NDArray
 
 __all__ = [
     "DOF_INDEX",
+    "StatusLine",
     "batch_summary",
     "fmt_q",
     "fmt_value",
@@ -20,6 +22,45 @@ __all__ = [
     "track_done_status",
     "track_step_status",
 ]
+
+class StatusLine:
+    """The page's status line, written by jobs directly and by the view thread from frames.
+
+    A frame carries the status of the moment it was made, numbered; a job's own
+    message (``set``) bumps the number, and a frame's text is written only if its
+    number is still current. Check and write happen under one lock: the view
+    thread spends milliseconds to seconds (under load) drawing a frame's images, and
+    a job's "Tracking stopped" written meanwhile must not be overwritten by the
+    frame's older "Tracking: estimate ..." afterwards.
+    """
+
+    def __init__(self, markdown: Any) -> None:
+        self._markdown = markdown
+        self._lock = threading.Lock()
+        self._seq = 0
+        self.text = ""
+
+    @property
+    def seq(self) -> int:
+        """The current status number (a frame made now carries it)."""
+        return self._seq
+
+    def set(self, text: str) -> None:
+        """Show ``text``; frames made before this call no longer write their status."""
+        with self._lock:
+            self._seq += 1
+            self.text = text
+            self._markdown.content = text
+
+    def offer(self, text: str, seq: int) -> bool:
+        """Show a frame's ``text`` if no newer status was set since ``seq``; True if shown."""
+        with self._lock:
+            if seq != self._seq:
+                return False
+            self.text = text
+            self._markdown.content = text
+            return True
+
 
 #: Index of each DOF in the engine's full pose q = (x, y, z, theta).
 DOF_INDEX = {"x": 0, "y": 1, "z": 2, "theta": 3}

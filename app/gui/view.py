@@ -22,6 +22,7 @@ from .compositing import model_input, outline_window, paste_window, to_u8
 from .plots import TrackHistory
 from .scene_view import SceneView, ViewFrame
 from .slots import LatestSlot
+from .status import StatusLine
 from .widgets import Controls
 
 __all__ = ["LiveFrame", "ViewLoop"]
@@ -52,8 +53,8 @@ class ViewLoop:
         The 3-D scene.
     history : TrackHistory
         The tracking series drawn in the plot.
-    status_seq : callable () -> int
-        The app's current status number (an older frame's status is stale).
+    status_line : StatusLine
+        The page's status line; a frame's status is offered to it (a newer one wins).
     view_hz, image_hz : float
         Most frames and most image updates per second.
 
@@ -69,7 +70,7 @@ class ViewLoop:
         controls: Controls,
         scene_view: SceneView,
         history: TrackHistory,
-        status_seq: Any,
+        status_line: StatusLine,
         *,
         view_hz: float,
         image_hz: float,
@@ -79,7 +80,7 @@ class ViewLoop:
         self.scene_view = scene_view
         self.history = history
         self.slot: LatestSlot[LiveFrame] = LatestSlot()
-        self._status_seq = status_seq
+        self._status_line = status_line
         self._view_hz = view_hz
         self._image_hz = image_hz
         self._stopped = threading.Event()
@@ -171,12 +172,10 @@ class ViewLoop:
             live = rgb
         elif frame.window is not None:
             live = np.repeat(np.asarray(frame.window)[:, :, None], 3, axis=2)
-        fresh_status = item.status and item.status_seq == self._status_seq()
         if not have_clients:
             # Nothing to show it to: keep the 3-D state current (cheap), skip the images.
             self.scene_view.update(frame)
-            if fresh_status:
-                c.status_md.content = item.status
+            self._offer_status(item)
             return
         # Images (the heavy part: encoding, bytes on the wire) at most image_hz;
         # a fresh full capture (a job's start or end) always.
@@ -208,5 +207,8 @@ class ViewLoop:
                     self.scene_view.set_projection(f)
                 except Exception:
                     log.debug("projection of a frame failed", exc_info=True)
-        if fresh_status:
-            c.status_md.content = item.status
+        self._offer_status(item)
+
+    def _offer_status(self, item: LiveFrame) -> None:
+        if item.status:
+            self._status_line.offer(item.status, item.status_seq)

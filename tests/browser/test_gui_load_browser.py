@@ -66,13 +66,20 @@ def test_five_clients_while_tracking_some_leave_rapid_clicks(socket_app: App, br
     for p in pages:
         wait_text(p, r"Tracking: estimate")
     n0 = len(app.history)
-    # rapid repeated clicks from two clients on buttons that must be refused now
+    # Buttons that must be refused now are disabled on every page, and stay so under
+    # rapid repeated (forced) clicks from two clients; the server refuses them too.
+    refused = ("Collect learning images", "Train", "Start tracking")
+    for p in pages[3:5]:
+        for label in refused:
+            expect(button(p, label)).to_be_disabled(timeout=60_000)
     for _ in range(10):
         for p in pages[3:5]:
-            for label in ("Collect learning images", "Train", "Start tracking"):
-                btn = p.get_by_role("button", name=label, exact=True)
-                if btn.is_enabled():
-                    btn.click(timeout=2000, no_wait_after=True)
+            for label in refused:
+                button(p, label).click(timeout=10_000, force=True, no_wait_after=True)
+    assert not app.on_collect() and not app.on_train() and not app.on_start_tracking()
+    for p in pages[3:5]:
+        for label in refused:
+            expect(button(p, label)).to_be_disabled()
     assert app.state.phase == "tracking"
     # two clients leave mid-job
     pages[3].context.close()

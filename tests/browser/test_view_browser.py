@@ -114,6 +114,8 @@ def test_after_training_the_manifold_is_inside_the_visible_canvas(
     # "View: manifold" frames the manifold alone (closer): it stays whole and in view.
     app.controls.view_dropdown.value = "manifold"
     app.frame_view(animate=False)
-    wait_until(lambda: _in_view(app, client, page), "the manifold view shows the manifold", 180)
-    bad = [c for c in _corners_on_page(app, client, page) if c[2] != "CANVAS"]
-    assert not bad, bad
+    try:
+        wait_until(lambda: _in_view(app, client, page), "the manifold view shows it", 180)
+    except AssertionError:
+        bad = [c for c in _corners_on_page(app, client, page) if c[2] != "CANVAS"]
+        raise AssertionError(f"corners of the manifold box not on the canvas: {bad}") from None
