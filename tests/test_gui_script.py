@@ -13,33 +13,19 @@ from typing import Any
 
 import numpy as np
 import pytest
+from gui_harness import socket_script
 
-SCRIPT = """
-name = "gui-watch"
-
-[[steps]]
-kind = "learn"
-name = "sock"
-scene = "socket"
-dofs = "x,y,theta"
-range = "5mm,5mm,5deg"
-grid = "3,3,3"
-window = 32
-dims = 3
-workers = 1
-
-[[steps]]
-kind = "track"
-model = "sock"
-speed = "2cm/s"
-duration = "1s"
-
+SCRIPT = socket_script(
+    "gui-watch",
+    track_s=1.0,
+    extra="""
 [[steps]]
 kind = "position"
 trials = 3
 mode = "closed_loop"
 workers = 1
-"""
+""",
+)
 
 
 def _drawn_spy(app: Any) -> dict[str, list[Any]]:

@@ -128,27 +128,27 @@ class EigenScene:
             q = self.view.to_world(near)
             self.nearest.position = q
             seg = np.asarray([[p, q]], dtype=np.float32)
-            if self.gap_line is None:
-                self.gap_line = self.server.scene.add_line_segments(
-                    "/eigen/gap",
-                    points=seg,
-                    colors=(250, 250, 250),
-                    thickness=2.0,
-                    thickness_units="screen",
-                )
-            else:
-                self.gap_line.points = seg
+            self.gap_line = self._segments(self.gap_line, "/eigen/gap", seg, (250, 250, 250), 2.0)
         self._trail.append(p)
         if len(self._trail) >= 2:
             pts = np.asarray(self._trail)
             segs = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
-            if self.trail_line is None:
-                self.trail_line = self.server.scene.add_line_segments(
-                    "/eigen/trail",
-                    points=segs,
-                    colors=(230, 60, 60),
-                    thickness=3.0,
-                    thickness_units="screen",
-                )
-            else:
-                self.trail_line.points = segs
+            self.trail_line = self._segments(
+                self.trail_line, "/eigen/trail", segs, (230, 60, 60), 3.0
+            )
+
+    def _segments(
+        self,
+        handle: Any,
+        name: str,
+        segs: NDArray[np.float32],
+        color: tuple[int, int, int],
+        thickness_px: float,
+    ) -> Any:
+        """Move the line segments ``handle`` to ``segs`` (N, 2, 3), or add them if new."""
+        if handle is None:
+            return self.server.scene.add_line_segments(
+                name, points=segs, colors=color, thickness=thickness_px, thickness_units="screen"
+            )
+        handle.points = segs
+        return handle

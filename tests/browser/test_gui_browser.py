@@ -23,6 +23,7 @@ from browser_harness import (
     wait_text,
     wait_until,
 )
+from gui_harness import socket_script
 from playwright.sync_api import expect
 
 from app.gui.app import App, GuiOptions
@@ -130,26 +131,7 @@ def test_second_client_joins_during_tracking(make_app: Any, open_page: Any) -> N
     expect(button(page, "Start tracking")).to_be_enabled(timeout=60_000)
 
 
-WATCH_SCRIPT = """
-name = "browser-watch"
-
-[[steps]]
-kind = "learn"
-name = "sock"
-scene = "socket"
-dofs = "x,y,theta"
-range = "5mm,5mm,5deg"
-grid = "3,3,3"
-window = 32
-dims = 3
-workers = 1
-
-[[steps]]
-kind = "track"
-model = "sock"
-speed = "2cm/s"
-duration = "8s"
-"""
+WATCH_SCRIPT = socket_script("browser-watch", track_s=8.0)
 
 
 @pytest.mark.slow
