@@ -372,6 +372,37 @@ def render_peers(results: Path) -> str:
     return "\n".join([_caption(data, what=what), "", _table(head, rows), "", "Targets:", "", *tg])
 
 
+# ------------------------------------------------------------------ user objects
+def render_user(results: Path) -> str:
+    """User objects, several windows, calibrated covariance: ``results/user.json``."""
+    from .user_bench import CALIBRATION_BAND, DEFAULT_TRIALS, targets
+
+    data = _load(results / "user.json", "eigenservo bench user --json results/user.json")
+    trials = (data.get("provenance") or {}).get("trials") or {}
+    reduced = {c: n for c, n in trials.items() if n < DEFAULT_TRIALS.get(c, 0)}
+    what = "trials " + ", ".join(f"{c} {n}" for c, n in trials.items()) if trials else ""
+    if reduced:
+        what = f"**reduced run**: {what} (full: " + ", ".join(
+            f"{c} {DEFAULT_TRIALS[c]}" for c in reduced) + ")"  # fmt: skip
+    rows = [[desc, detail, _verdict(ok)] for desc, ok, detail in targets(data)]
+    out = [_caption(data, what=what), "", _table(["target", "measured", ""], rows)]
+    cov = data.get("covariance")
+    if cov:
+        lo, hi = CALIBRATION_BAND
+        crow = []
+        for scene, block in cov.items():
+            for d, r in block["dofs"].items():
+                unit = "deg" if d in ("theta", "rx", "ry", "rz") else "mm"
+                ratio = r.get("ratio")
+                ok = None if ratio is None else lo <= ratio <= hi
+                crow.append([scene, d, f"{_num(r['measured_std'])} {unit}",
+                             f"{_num(r['predicted_std'])} {unit}",
+                             "—" if ratio is None else f"{ratio:.2f}", _verdict(ok)])  # fmt: skip
+        out += ["", _table(["scene", "DOF", "measured std", "mean predicted std",
+                            "measured / predicted", f"in {lo}-{hi}x"], crow)]  # fmt: skip
+    return "\n".join(out)
+
+
 # ------------------------------------------------------------------ robustness
 #: Rows of the robustness summary: (label, appearance conditions, projection).
 #: Each cell lists the conditions' error ratios to their reference row.
@@ -504,6 +535,7 @@ RENDERERS: dict[str, Callable[[Path], str]] = {
     "eigenspace": render_eigenspace,
     "rig": render_rig,
     "peers": render_peers,
+    "user": render_user,
     "robustness": render_robustness,
     "robustness-full": render_robustness_full,
 }

@@ -25,10 +25,16 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["add_arguments", "run", "textured_board"]
+__all__ = ["TARGETS", "add_arguments", "run", "targets", "textured_board"]
 
 CASES = ("board", "untextured", "two-windows", "covariance")
+#: measured / predicted std per DOF for a calibrated ``Location.covariance`` (issue 12)
 CALIBRATION_BAND = (0.5, 2.0)
+#: The issue's targets: the board's single-shot mean [mm]; the two-window hole-slot's
+#: single-shot means [mm, deg].
+TARGETS: dict[str, float] = {"board_mm": 0.03, "two_windows_mm": 0.05, "two_windows_deg": 0.05}
+DEFAULT_TRIALS: dict[str, int] = {"board": 100, "untextured": 0, "two-windows": 1000,
+                                  "covariance": 1000}  # fmt: skip
 
 
 def textured_board(folder: str | Path, *, seed: int = 3, textured: bool = True) -> Path:
@@ -97,8 +103,8 @@ def bench_board(trials: int, workers: int | None, seed: int) -> dict[str, Any]:
         out = _position(cfg, trials, workers, seed)
     out["appearance"] = appearance
     mean = out["translation_error_mm"]["mean"]
-    out["target_mm"] = 0.03
-    out["met"] = mean is not None and mean <= 0.03
+    out["target_mm"] = TARGETS["board_mm"]
+    out["met"] = mean is not None and mean <= TARGETS["board_mm"]
     return out
 
 
@@ -126,8 +132,9 @@ def bench_two_windows(trials: int, workers: int | None, seed: int) -> dict[str, 
                                  windows=2, workers=workers)  # fmt: skip
     out = _position(cfg, trials, workers, seed)
     t, r = out["translation_error_mm"]["mean"], out["rotation_error_deg"]["mean"]
-    out["target"] = {"mm": 0.05, "deg": 0.05}
-    out["met"] = t is not None and r is not None and t <= 0.05 and r <= 0.05
+    tm, td = TARGETS["two_windows_mm"], TARGETS["two_windows_deg"]
+    out["target"] = {"mm": tm, "deg": td}
+    out["met"] = t is not None and r is not None and t <= tm and r <= td
     return out
 
 
@@ -150,6 +157,59 @@ def bench_covariance(trials: int, workers: int | None, seed: int) -> dict[str, A
     return out
 
 
+def _mean(block: dict[str, Any] | None, key: str) -> float | None:
+    v = ((block or {}).get(key) or {}).get("mean")
+    return None if v is None else float(v)
+
+
+def targets(data: dict[str, Any]) -> list[tuple[str, bool | None, str]]:
+    """The issue's targets judged on a ``bench user`` JSON: (target, met or None, figures).
+
+    Computed from :data:`TARGETS` and :data:`CALIBRATION_BAND`, not from the
+    file's own "met" fields; a case the file lacks is None (not measured).
+    """
+    out: list[tuple[str, bool | None, str]] = []
+    b = data.get("board")
+    t = _mean(b, "translation_error_mm")
+    out.append((
+        f"textured board, its own MTL texture: mean <= {TARGETS['board_mm']} mm",
+        None if t is None else t <= TARGETS["board_mm"],
+        "not measured" if b is None else
+        f"{t:.4f} mm over {b['trials']} trials, {b['out_of_range']} flagged",
+    ))  # fmt: skip
+    u = data.get("untextured")
+    out.append(("an untextured mesh: learn refuses it (exit 2, the learnability message)",
+                None if u is None else bool(u["refused"]),
+                "not measured" if u is None else
+                ("refused" if u["refused"] else "learned (not refused)")))  # fmt: skip
+    w = data.get("two-windows")
+    tm, td = _mean(w, "translation_error_mm"), _mean(w, "rotation_error_deg")
+    ok = None if tm is None or td is None else (
+        tm <= TARGETS["two_windows_mm"] and td <= TARGETS["two_windows_deg"])  # fmt: skip
+    out.append((
+        f"hole-slot, two 128 px windows: single-shot mean <= {TARGETS['two_windows_mm']} mm "
+        f"and <= {TARGETS['two_windows_deg']} deg",
+        ok,
+        "not measured" if w is None or tm is None or td is None else
+        f"{tm:.4f} mm, {td:.4f} deg over {w['trials']} trials (windows at "
+        f"{'; '.join(f'{x:g},{y:g}' for x, y in w.get('window_centers_px') or ())} px)",
+    ))  # fmt: skip
+    c = data.get("covariance")
+    lo, hi = CALIBRATION_BAND
+    if c is None:
+        out.append((f"measured / predicted std in {lo}-{hi}x", None, "not measured"))
+    for scene, rows in (c or {}).items():
+        ratios = {d: r.get("ratio") for d, r in rows["dofs"].items()}
+        met = all(v is not None and lo <= v <= hi for v in ratios.values())
+        out.append((
+            f"{scene}: measured / predicted std per DOF in {lo}-{hi}x",
+            met,
+            ", ".join(f"{d} {'n/a' if v is None else format(v, '.2f')}x"
+                      for d, v in ratios.items()),
+        ))  # fmt: skip
+    return out
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="OUT.json", help="also write the bench JSON here")
     parser.add_argument("--trials", type=int, help="trials per case (100 board, 1000 others)")
@@ -159,6 +219,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from .provenance import RunRecord, command_line
     from .runs import write_json_atomic
 
     cases = CASES if not args.only else tuple(c.strip() for c in args.only.split(","))
@@ -167,6 +228,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"unknown case(s) {', '.join(bad)} (choose from {', '.join(CASES)})")
     if args.trials is not None and args.trials < 2:
         raise ValueError(f"--trials must be >= 2, got {args.trials}")
+    record = RunRecord(command_line("bench user", __file__))
     data: dict[str, Any] = {"load_average_start": list(os.getloadavg())}
     t0 = time.perf_counter()
     for case in cases:
@@ -198,6 +260,10 @@ def run(args: argparse.Namespace) -> int:
                 print(f"covariance {scene}: measured/predicted std {cells}")
     data["elapsed_s"] = time.perf_counter() - t0
     data["load_average_end"] = list(os.getloadavg())
+    trials = {c: args.trials or DEFAULT_TRIALS[c] for c in cases if c != "untextured"}
+    data["provenance"] = record.finish(
+        trials=trials, reduced=any(n < DEFAULT_TRIALS[c] for c, n in trials.items())
+    )
     if args.json:
         write_json_atomic(Path(args.json), data)
     return 0
