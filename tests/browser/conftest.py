@@ -1,4 +1,4 @@
-"""Fixtures for the browser tests: one headless Chromium per session, pages on a viser server."""
+"""Fixtures for the browser tests: one headless Chromium per test module, pages on a viser server."""
 
 from __future__ import annotations
 
@@ -33,9 +33,13 @@ def chromium_path() -> str:
     return path
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser(chromium_path: str) -> Iterator[Any]:
-    """One headless Chromium for the session (software WebGL)."""
+    """One headless Chromium per test module (software WebGL).
+
+    Not one per session: a page left open keeps Chromium's GPU process drawing in
+    software, about half a core, through every test that runs after it.
+    """
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as pw:
