@@ -30,6 +30,7 @@ from .robust import (
     calibrate_threshold_from_images,
     locate_robust,
 )
+from .scattered import PoseError, sobol_poses
 
 __all__ = [
     "FORMAT_VERSION",
@@ -39,6 +40,7 @@ __all__ = [
     "ImageError",
     "Location",
     "ModelFileError",
+    "PoseError",
     "Prefilter",
     "ResidualCalibration",
     "RobustLocation",
@@ -53,4 +55,5 @@ __all__ = [
     "load",
     "locate_robust",
     "save",
+    "sobol_poses",
 ]

@@ -215,6 +215,12 @@ def test_tracking_follows_the_turntable(socket_model):
     for key in ("t_s", "desired_x_mm", "actual_x_mm", "estimate_x_mm", "distance", "error_mm"):
         assert len(js["series"][key]) == 45
     assert js["cycle_ms"]["median"] > 0
+    # per-axis errors after settling: |x|, |y| <= the distance error, |theta| as rotation_error
+    ax = js["axis_error"]
+    assert set(ax) == {"x", "y", "theta"}
+    assert max(ax["x"]["max"], ax["y"]["max"]) <= js["translation_error_mm"]["max"] + 1e-12
+    assert ax["theta"] == js["rotation_error_deg"]
+    assert js["translation_error_mm"]["max"] == pytest.approx(js["max_distance_error_mm"])
 
 
 def test_robust_tracking_reports_the_rejected_fraction_per_frame(socket_model):

@@ -136,3 +136,77 @@ def test_snapshot_on_the_arm_with_named_dofs(tmp_path, capsys):
     bad = ["snapshot", "--dofs", "x,rx", "--q", "1mm,1deg", "--out", str(tmp_path / "b.png")]
     err = _one_line_error(capsys, main(bad))
     assert "scara has no DOF 'rx'" in err
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"sampling": "grid", "samples": 64}, "only with sampling = sobol"),
+        ({"sampling": "sobol"}, "needs the number of poses"),
+        ({"sampling": "sobol", "samples": 3}, "4..70000 poses for 2 DOF"),
+        ({"sampling": "sobol", "samples": 16, "dims": 16}, "fewer than the 16 learning images"),
+        ({"sampling": "sobol", "samples": 64, "cluster": "local:1"}, "cluster takes a grid"),
+        ({"sampling": "halton", "samples": 64}, "grid or sobol"),
+    ],
+)
+def test_scattered_sampling_config_is_checked(kw, match):
+    base = {"dofs": ("x", "y"), "half_range": (0.002, 0.002), "grid": (5, 5), "dims": 4}
+    with pytest.raises(ConfigError, match=match):
+        LearnConfig(**{**base, **kw})
+
+
+def test_sobol_learning_points_are_seeded_and_start_at_the_desired_pose():
+    c = LearnConfig(
+        robot="arm6", dofs=("x", "rz"), half_range=(0.002, 0.03), sampling="sobol", samples=32,
+        dims=4, seed=3,
+    )  # fmt: skip
+    q = L.learning_points(c)
+    assert q.shape == (32, 2) and c.n_images == 32 and c.describe_sampling() == "32 sobol poses"
+    assert np.all(q[0] == 0.0) and np.all(np.abs(q) <= np.array(c.half_range))
+    assert np.array_equal(q, L.learning_points(c))  # the learning seed fixes them
+    assert not np.array_equal(q, L.learning_points(LearnConfig(**{**c.__dict__, "seed": 4})))
+
+
+def test_learn_sobol_through_the_cli_then_position_reports_axis_errors(tmp_path, capsys):
+    """learn --samples N --sampling sobol (any robot, any m), then position: per-axis JSON."""
+    import json
+
+    model = tmp_path / "s.npz"
+    code = main(
+        ["learn", "--robot", "scara", "--scene", "pcb", "--dofs", "x,y",
+         "--range", "2mm,2mm", "--samples", "128", "--sampling", "sobol", "--window", "64",
+         "--dims", "8", "--workers", "1", "--threshold-images", "10", "--out", str(model),
+         "--quiet", "--run-dir", str(tmp_path / "learn")]
+    )  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    assert "128 sobol poses over x,y" in capsys.readouterr().out
+    loaded = L.load_model(model)
+    assert loaded.model.layout == "scattered" and loaded.config.samples == 128
+    assert np.allclose(loaded.model.poses, L.learning_points(loaded.config))
+    out = tmp_path / "pos.json"
+    code = main(
+        ["position", "--model", str(model), "--trials", "8", "--workers", "1", "--json",
+         str(out), "--quiet", "--run-dir", str(tmp_path / "pos")]
+    )  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    res = json.loads(out.read_text())
+    ax = res["axis_error"]
+    assert list(ax) == ["x", "y"]
+    assert all(set(v) == {"mean", "std", "median", "p95", "max"} for v in ax.values())
+    # |x|, |y| never exceed the translation norm, and together they make it up
+    t = res["translation_error_mm"]
+    assert max(ax["x"]["max"], ax["y"]["max"]) <= t["max"] + 1e-12
+    assert t["mean"] <= ax["x"]["mean"] + ax["y"]["mean"] + 1e-12
+    # one move from starts within +-2 mm: a small fraction of the box
+    assert res["acted"] >= 6 and t["mean"] < 0.3
+
+
+def test_sobol_from_a_toml_script_key():
+    from app.experiments.options import parse_learn
+
+    c = parse_learn(
+        {"robot": "arm6", "dofs": "x,y,z,rx,ry,rz", "sampling": "sobol", "samples": 512,
+         "range": "5mm,5mm,5mm,3deg,3deg,5deg", "window": 64},
+        source="toml",
+    )  # fmt: skip
+    assert c.scattered and c.n_images == 512 and len(L.learning_points(c)) == 512

@@ -76,6 +76,7 @@ _LAZY = {
     "LearnResult": "learning",
     "LoadedModel": "learning",
     "grid_points": "learning",
+    "learning_points": "learning",
     "grid_axes": "learning",
     "position": "positioning",
     "run_trial": "positioning",

@@ -30,6 +30,7 @@ __all__ = [
     "PositionConfig",
     "PositionMode",
     "RecordedConfig",
+    "Sampling",
     "SnapshotConfig",
     "TrackConfig",
     "config_from_dict",
@@ -42,6 +43,7 @@ ANGLE_DOFS = ("theta", "rx", "ry", "rz")
 #: what each robot can move (``rig.ROBOT_DOFS``)
 ROBOT_DOF_NAMES = {"scara": ("x", "y", "z", "theta"), "arm6": DOF_NAMES}
 Robot = Literal["scara", "arm6"]
+Sampling = Literal["grid", "sobol"]
 PositionMode = Literal["single_shot", "closed_loop"]
 Controller = Literal["pid", "alpha_beta", "kalman"]
 
@@ -119,7 +121,16 @@ class LearnConfig:
         Half-width of the learned box per DOF: metres for x/y/z, radians for
         theta, rx, ry, rz (the paper's 2 cm x 2 cm is ``(0.01, 0.01)``).
     grid : tuple of int
-        Samples per DOF, R_l (>= 3 for a quadratic B-spline), M = prod(grid).
+        Samples per DOF, R_l (>= 3 for a quadratic B-spline), M = prod(grid)
+        (``sampling="grid"``).
+    sampling : {"grid", "sobol"}
+        ``"grid"``: the tensor grid of ``grid`` (B-spline manifold, the paper);
+        ``"sobol"``: ``samples`` scrambled Sobol poses over the box, q = 0 among
+        them (``eigenspace.sobol_poses``; a regularization-network manifold),
+        for 4-6 DOF where a grid is too many images.
+    samples : int or None
+        M for ``sampling="sobol"`` (a power of two keeps Sobol's balance); None
+        with the grid.
     window_px : int
         Side of the square fixed window [px].
     dims : int
@@ -198,6 +209,14 @@ class LearnConfig:
     grid: tuple[int, ...] = option(
         (21, 21), "samples per DOF (one number for all)", read=_read_grid, metavar="GRID",
         default_text="the scene's", value_text="integers per DOF, e.g. 21,21",
+    )  # fmt: skip
+    sampling: Sampling = option(
+        "grid", "learning poses: grid (--grid samples per DOF) or sobol (--samples scattered "
+        "scrambled Sobol poses over the box, q = 0 among them)",
+    )  # fmt: skip
+    samples: int | None = option(
+        None, "scattered learning poses with --sampling sobol (e.g. 8192)", metavar="N",
+        default_text="none (the grid)",
     )  # fmt: skip
     window_px: int = option(
         128, "window side [px]", key="window", metavar="PX", default_text="the scene's"
@@ -289,7 +308,6 @@ class LearnConfig:
         _check(
             len(self.half_range) == n, "half_range", self.half_range, f"{n} values (one per dof)"
         )
-        _check(len(self.grid) == n, "grid", self.grid, f"{n} values (one per dof)")
         for d, h in zip(self.dofs, self.half_range, strict=True):
             limit = math.radians(90) if d in ANGLE_DOFS else 0.1
             _check(
@@ -298,9 +316,26 @@ class LearnConfig:
                 self.half_range,
                 f"{d} half-range must be in (0, {'90 deg' if d in ANGLE_DOFS else '10 cm'}]",
             )
-        for g in self.grid:
-            _check(3 <= g <= 129, "grid", self.grid, "3..129 samples per dof")
-        _check(math.prod(self.grid) <= 70_000, "grid", self.grid, "at most 70000 images in all")
+        _check(self.sampling in get_args(Sampling), "sampling", self.sampling, "grid or sobol")
+        if self.sampling == "grid":
+            _check(
+                self.samples is None, "samples", self.samples,
+                "only with sampling = sobol (--sampling sobol); the grid has prod(grid) images",
+            )  # fmt: skip
+            _check(len(self.grid) == n, "grid", self.grid, f"{n} values (one per dof)")
+            for g in self.grid:
+                _check(3 <= g <= 129, "grid", self.grid, "3..129 samples per dof")
+            _check(math.prod(self.grid) <= 70_000, "grid", self.grid, "at most 70000 images in all")
+        else:
+            _check(
+                self.samples is not None, "samples", self.samples,
+                "sampling = sobol needs the number of poses (--samples N)",
+            )  # fmt: skip
+            assert self.samples is not None
+            _check(
+                not isinstance(self.samples, bool) and n + 2 <= self.samples <= 70_000,
+                "samples", self.samples, f"{n + 2}..70000 poses for {n} DOF",
+            )  # fmt: skip
         _check(16 <= self.window_px <= 512, "window_px", self.window_px, "16..512 pixels")
         _check(1 <= self.dims <= 64, "dims", self.dims, "1..64")
         _check(1 <= self.windows <= 16, "windows", self.windows, "1..16 windows")
@@ -320,12 +355,16 @@ class LearnConfig:
                 f"(u in {half:g}..{512 - half:g}, v in {half:g}..{384 - half:g})",
             )
         _check(
-            self.dims < math.prod(self.grid),
+            self.dims < self.n_images,
             "dims",
             self.dims,
-            f"fewer than the {math.prod(self.grid)} learning images",
+            f"fewer than the {self.n_images} learning images",
         )
         _check(self.workers is None or self.workers >= 1, "workers", self.workers, ">= 1")
+        _check(
+            self.cluster is None or not self.scattered, "cluster", self.cluster,
+            "learning on a cluster takes a grid (sampling = grid); learn scattered poses here",
+        )  # fmt: skip
         if self.cluster is not None:
             from app.cluster.address import parse_cluster  # raises ConfigError naming the value
 
@@ -359,8 +398,21 @@ class LearnConfig:
 
     @property
     def n_images(self) -> int:
-        """M = prod(grid), the number of learning images."""
+        """M, the number of learning images: prod(grid), or ``samples`` when scattered."""
+        if self.sampling == "sobol" and self.samples is not None:
+            return int(self.samples)
         return math.prod(self.grid)
+
+    @property
+    def scattered(self) -> bool:
+        """Whether the learning poses are scattered (``sampling != "grid"``)."""
+        return self.sampling != "grid"
+
+    def describe_sampling(self) -> str:
+        """``"21x21"`` for a grid, ``"8192 sobol poses"`` when scattered."""
+        if self.scattered:
+            return f"{self.n_images} {self.sampling} poses"
+        return "x".join(map(str, self.grid))
 
 
 @dataclass(frozen=True)

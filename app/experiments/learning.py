@@ -39,6 +39,7 @@ __all__ = [
     "learn",
     "learn_config_for_scene",
     "learnability_of",
+    "learning_points",
     "load_model",
     "rig_config",
     "to_full_q",
@@ -181,6 +182,19 @@ def grid_points(config: LearnConfig) -> np.ndarray:
     axes = grid_axes(config)
     mesh = np.meshgrid(*axes, indexing="ij")
     return np.stack([g.ravel() for g in mesh], axis=1)
+
+
+def learning_points(config: LearnConfig) -> np.ndarray:
+    """The learning displacements, shape (M, m) (m or rad).
+
+    The grid (:func:`grid_points`), or with ``sampling="sobol"`` ``samples``
+    scrambled Sobol points over the box seeded by the learning seed, q = 0 first
+    (``eigenspace.sobol_poses``).
+    """
+    if config.scattered:
+        assert config.samples is not None
+        return eigenspace.sobol_poses(config.samples, config.half_range, seed=config.seed)
+    return grid_points(config)
 
 
 def to_full_q(q: np.ndarray, dofs: tuple[str, ...]) -> np.ndarray:
@@ -349,12 +363,13 @@ def acquire_images(
     progress: ProgressFn | None = None,
     cancel: threading.Event | None = None,
 ) -> np.ndarray:
-    """Move over the grid and acquire the window at each displacement.
+    """Move over the learning poses and acquire the window at each displacement.
 
     Returns
     -------
     ndarray of shape (M, H, W) uint8
-        One image per row of :func:`grid_points` (C order over the axes).
+        One image per row of :func:`learning_points` (the grid in C order over
+        the axes, or the scattered poses).
 
     Raises
     ------
@@ -369,7 +384,7 @@ def acquire_images(
     user_object_appearance(config)
     _check_windows_resolved(config)
     check_cancel(cancel)
-    qs = to_full_q(grid_points(config), config.dofs)
+    qs = to_full_q(learning_points(config), config.dofs)
     total = len(qs)
     emit(progress, "acquire", 0, total)
 
@@ -439,27 +454,38 @@ def fit_images(
     """
     emit(progress, "fit", 0, 1)
     t1 = time.perf_counter()
-    report = learnability_of(config, images)
-    check_learnable(config, report)
+    # the Cramer-Rao report differences neighbouring grid images; scattered poses have none
+    report = None if config.scattered else learnability_of(config, images)
+    if report is not None:
+        check_learnable(config, report)
     prefilter = (
         None
         if config.prefilter is None
         else {"kind": config.prefilter, "sigma_px": config.prefilter_sigma_px}
     )
-    model = eigenspace.fit(
-        images,
-        grid_axes(config),  # metres / radians
-        dims=config.dims,
-        order=2,  # quadratic B-spline, as the paper
-        density=config.density,
-        prefilter=prefilter,
-        metadata={
-            METADATA_KEY: config_to_dict(config),
-            "dofs": list(config.dofs),
-            LEARNABILITY_KEY: report.to_dict(),
-        },
-        seed=config.seed,
-    )
+    metadata: dict[str, Any] = {METADATA_KEY: config_to_dict(config), "dofs": list(config.dofs)}
+    if report is not None:
+        metadata[LEARNABILITY_KEY] = report.to_dict()
+    if config.scattered:
+        model = eigenspace.fit(
+            images,
+            poses=learning_points(config),  # metres / radians
+            dims=config.dims,
+            prefilter=prefilter,
+            metadata=metadata,
+            seed=config.seed,
+        )
+    else:
+        model = eigenspace.fit(
+            images,
+            grid_axes(config),  # metres / radians
+            dims=config.dims,
+            order=2,  # quadratic B-spline, as the paper
+            density=config.density,
+            prefilter=prefilter,
+            metadata=metadata,
+            seed=config.seed,
+        )
     if config.threshold_images:
         # the out-of-range threshold from renders between the learning samples:
         # their d is the interpolation + truncation + noise residual of eq. (15)

@@ -45,7 +45,7 @@ from .learning import (
     to_full_q,
     weak_warning,
 )
-from .stats import summary
+from .stats import axis_error, summary
 
 __all__ = [
     "PositionResult",
@@ -259,7 +259,10 @@ class PositionResult:
 
     ``to_json()`` gives the documented report: ``trials``, ``mode``,
     ``translation_error_mm`` and ``rotation_error_deg`` (``mean``, ``std``,
-    ``median``, ``p95``, ``max``; over the trials that were acted on),
+    ``median``, ``p95``, ``max``; over the trials that were acted on; the
+    rotation is |theta| on the SCARA, the norm of theta, rx, ry, rz on the arm),
+    ``axis_error`` (the same statistics of |error| per learned DOF, keyed by
+    its name, mm or deg),
     ``out_of_range``, ``iterations``, ``locate_ms`` {``median``, ``mean``, ``p95``},
     ``errors`` (per trial), ``elapsed_s``.
     """
@@ -299,6 +302,12 @@ class PositionResult:
         """Robust mode: rejected fraction of every locate call of every trial."""
         return np.array([f for r in self.records for f in r.rejected_fractions], float)
 
+    def axis_error(self) -> dict[str, dict[str, float | None]]:
+        """Per learned DOF: mean/std/median/p95/max of the final |error| [mm / deg] (acted trials)."""
+        dofs = self.learn_config.dofs
+        err = np.array([[r.q_end[DOF_INDEX[d]] for d in dofs] for r in self.acted], float)
+        return axis_error(err.reshape(-1, len(dofs)), dofs)
+
     def measured_std(self) -> dict[str, float | None]:
         """Std of the final error per learned DOF [mm / deg] over the acted trials."""
         out: dict[str, float | None] = {}
@@ -332,6 +341,7 @@ class PositionResult:
         }
         if self.has_theta:
             out["rotation_error_deg"] = summary(self.rotation_errors_deg)
+        out["axis_error"] = self.axis_error()
         out.update(
             {
                 "out_of_range": self.out_of_range,

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["summary"]
+__all__ = ["axis_error", "summary"]
 
 
 def summary(values: Any) -> dict[str, float | None]:
@@ -21,4 +21,31 @@ def summary(values: Any) -> dict[str, float | None]:
         "median": float(np.median(v)),
         "p95": float(np.percentile(v, 95)),
         "max": float(v.max()),
+    }
+
+
+def axis_error(
+    errors: Any, dofs: tuple[str, ...] | list[str]
+) -> dict[str, dict[str, float | None]]:
+    """Per-DOF :func:`summary` of the absolute errors, keyed by DOF name.
+
+    Parameters
+    ----------
+    errors : array_like of shape (n, m)
+        Signed errors over ``dofs`` in SI units (metres; radians for the angle
+        DOFs theta, rx, ry, rz).
+    dofs : sequence of m str
+        DOF names (``app.experiments.config.DOF_NAMES``).
+
+    Returns
+    -------
+    dict
+        DOF name -> summary of |error| in mm (lengths) or deg (angles).
+    """
+    from .config import ANGLE_DOFS
+
+    e = np.asarray(errors, dtype=float).reshape(-1, len(dofs))
+    return {
+        d: summary(np.degrees(np.abs(e[:, j])) if d in ANGLE_DOFS else np.abs(e[:, j]) * 1e3)
+        for j, d in enumerate(dofs)
     }

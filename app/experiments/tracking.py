@@ -36,6 +36,7 @@ from .events import ProgressFn, TrackStep, check_cancel, emit
 from .learning import LoadedModel, load_model, rig_config, to_full_q
 from .positioning import in_learned_range
 from .positioning import locate as _locate
+from .stats import axis_error, summary
 
 __all__ = ["TrackResult", "desired_from_relative", "track", "turntable_radius_m"]
 
@@ -97,7 +98,10 @@ class TrackResult:
     ``to_json()`` gives ``rms_distance_error_mm``, ``max_distance_error_mm``
     (after ``settle_s``), ``rms_distance_error_mm_all``, ``lost_frames``,
     ``cycle_ms`` {``median``, ``mean``, ``p95``, ``max``}, ``cycle_hz``
-    (1000 / median), ``render_ms``/``locate_ms``/``control_ms`` medians, and
+    (1000 / median), ``render_ms``/``locate_ms``/``control_ms`` medians,
+    ``translation_error_mm`` / ``rotation_error_deg`` (mean, std, median, p95,
+    max of the distance and |theta| errors after ``settle_s``), ``axis_error``
+    (the same per DOF x, y [mm], theta [deg], keyed by name), and
     ``series`` {``t_s``, ``desired_x_mm``, ``desired_y_mm``,
     ``desired_theta_deg``, ``actual_*``, ``estimate_*``, ``distance``,
     ``error_mm``, ``lost``, ``cycle_ms``}.
@@ -175,6 +179,12 @@ class TrackResult:
             "robust": self.config.robust,
             "config": config_to_dict(self.config),
         }
+        # per tracked DOF (the turntable moves the desired pose in x, y, theta), after settling
+        theta_err = angle_difference_rad(self.actual[ok, 2], self.desired[ok, 2])
+        xy_err = self.actual[ok, :2] - self.desired[ok, :2]
+        out["translation_error_mm"] = summary(e_mm[ok])
+        out["rotation_error_deg"] = summary(np.degrees(np.abs(theta_err)))
+        out["axis_error"] = axis_error(np.column_stack([xy_err, theta_err]), ("x", "y", "theta"))
         if self.rejected_fraction is not None and self.rejected_fraction.size:
             out["rejected_fraction"] = {
                 "mean": float(self.rejected_fraction.mean()),

@@ -1,4 +1,4 @@
-"""``eigenservo learn``: acquire the learning images over a grid and fit a model."""
+"""``eigenservo learn``: acquire the learning images (a grid or scattered poses), fit a model."""
 
 from __future__ import annotations
 
@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
         write_json_atomic(Path(args.json), summary)
     ev = summary["explained_variance"]
     print(
-        f"learned {config.n_images} images ({'x'.join(map(str, config.grid))} over "
+        f"learned {config.n_images} images ({config.describe_sampling()} over "
         f"{','.join(config.dofs)}) into a {config.dims}-D eigenspace "
         f"({100 * sum(ev):.1f}% of the variance) in {result.learn_s:.1f} s"
     )
