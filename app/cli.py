@@ -79,6 +79,10 @@ BENCH_COMMANDS: dict[str, _Command] = {
     "cluster": _Command(
         "app.cluster.bench", "learning on a Dask cluster vs the local pool (memory, time, equality)"
     ),
+    "basin": _Command(
+        "app.experiments.basin",
+        "convergence basin: eigenspace closed loop vs photometric servoing (in-house, ViSP)",
+    ),
 }
 
 _EPILOG = """\

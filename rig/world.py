@@ -613,6 +613,42 @@ class World:
         self._last_exposure = float(exposure)
         return cam.sensor_image(radiance, gain=c.gain, exposure=exposure, rng=self._rng())
 
+    @_locked
+    def window_depth(self) -> NDArray[np.float64]:
+        """Depth [m] along the optical axis of every window pixel now, ``config.window_shape``.
+
+        The renderer's depth buffer, linearised and area-averaged like the image:
+        ground truth that photometric servoing needs (its interaction matrix) and
+        the eigenspace does not.
+        """
+        self._check_thread()
+        hide = self._window_on_object()
+        if hide:
+            self._show(False)
+        try:
+            out = []
+            for geom in self._wins:
+                K = geom.K
+                _, _, _, buf, _ = p.getCameraImage(
+                    K.width, K.height, cam.gl_view(self._T_world_camera()), geom.proj,
+                    renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK,
+                    physicsClientId=self._cid,
+                )  # fmt: skip
+                d = np.asarray(buf, dtype=np.float64).reshape(K.height, K.width)
+                z = cam.FAR * cam.NEAR / (cam.FAR - (cam.FAR - cam.NEAR) * d)
+                out.append(cam.area_average(z, self.config.supersample))
+        finally:
+            if hide:
+                self._show(True)
+        return out[0] if len(out) == 1 else np.concatenate(out, axis=0)
+
+    def window_intrinsics(self) -> tuple[cam.Intrinsics, ...]:
+        """Each window's pinhole intrinsics at window resolution [px], in stacking order.
+
+        Pixel (row i, column j) of a window has its centre at (j + 0.5, i + 0.5).
+        """
+        return tuple(cam.SENSOR.crop(*(int(v) for v in g.box_sensor)) for g in self._wins)
+
     @property
     def last_exposure(self) -> float:
         """The exposure multiplier of the last :meth:`window` (``RigConfig.exposure`` before any)."""

@@ -169,8 +169,9 @@ def run_trial(
     config : PositionConfig
     index : int
         Trial index (seeds the displacement).
-    q_start : ndarray of shape (4,), optional
-        Use this start displacement (m, rad) instead of the seeded random one.
+    q_start : ndarray of shape (4,) or (7,), optional
+        Use this start displacement (m, rad; the full q of :func:`to_full_q`) instead of
+        the seeded random one.
     fine_model : eigenspace model, optional
         Used instead of ``model`` after the first move (closed loop, coarse to
         fine), unless it judges the image out of range (then ``model`` decides).
@@ -180,7 +181,7 @@ def run_trial(
     q_start = (
         trial_displacement(learn, config, index)
         if q_start is None
-        else np.asarray(q_start, float).reshape(4).copy()
+        else np.asarray(q_start, float).reshape(-1).copy()
     )
     world.move_to(q_start, teleport=True)
     commanded = q_start.copy()  # the robot knows what it commanded, not where it truly is
