@@ -95,3 +95,38 @@ def test_config_refuses_nonsense():
         BasinConfig(max_moves=0)
     with pytest.raises(ValueError, match="distinct"):
         BasinConfig(methods=("eigenspace", "eigenspace"))
+
+
+def test_reach_and_ratio_read_the_success_curves():
+    from app.experiments.basin import reach, reach_ratio
+
+    offs = [0.25, 0.5, 1.0, 2.0]
+    assert reach(offs, [1.0, 0.96, 0.5, 1.0]) == 0.5  # the first shortfall ends the reach
+    assert reach(offs, [0.9, 1.0, 1.0, 1.0]) is None
+    data = {
+        "offsets": offs,
+        "methods": {
+            "eigenspace": {"success": [1.0, 1.0, 0.97, 0.2]},
+            "photometric": {"success": [1.0, 0.5, 0.0, 0.0]},
+            "visp": {"success": [0.5, 0.0, 0.0, 0.0]},
+        },
+    }
+    assert reach_ratio(data, "photometric") == (4.0, False)
+    assert reach_ratio(data, "visp") == (4.0, True)  # visp's reach is below 0.25x: a bound
+
+
+def test_readme_table_is_rendered_from_the_results_file(tiny_model, tmp_path):
+    from app.experiments.readme import render_table
+
+    out = tmp_path / "results" / "basin-tiny.json"
+    out.parent.mkdir()
+    argv = ["bench", "basin", "--model", str(tiny_model), "--trials", "2", "--offsets", "0.25",
+            "--methods", "eigenspace,photometric", "--json", str(out),
+            "--run-dir", str(tmp_path / "run"), "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    data = json.loads(out.read_text())
+    assert data["provenance"]["trials"] == 2
+    table = render_table("basin", out.parent)
+    assert "basin-tiny.json" in table and "| photometric |" in table
+    s = data["methods"]["eigenspace"]["success"][0]
+    assert f"| eigenspace | {100 * s:.0f}% |" in table

@@ -28,7 +28,8 @@ commanded step is below the positioning tolerance.
 
 JSON: ``{"offsets": [...], "methods": {NAME: {"success": [...],
 "final_error_mm": [...], "final_error_deg": [...], "moves": [...],
-"ms_per_move": ...}}, "config": {...}, "skipped": {NAME: reason}}``, per
+"ms_per_move": ...}}, "config": {...}, "skipped": {NAME: reason},
+"provenance": {...}}`` (the last three only beside the issue's shape), per
 offset: the success fraction, the median final errors, the mean moves;
 ``ms_per_move`` is the median computation per move (renders excluded).  A
 PNG of the success curves goes to the run folder.
@@ -54,11 +55,25 @@ from .config import ANGLE_DOFS, LearnConfig, PositionConfig
 from .learning import LoadedModel, load_model, rig_config, to_full_q
 from .positioning import run_trial
 
-__all__ = ["BASIN_METHODS", "BasinConfig", "basin", "basin_starts", "plot_basin"]
+__all__ = [
+    "BASIN_METHODS",
+    "REACH_LEVEL",
+    "REACH_RATIO_TARGET",
+    "BasinConfig",
+    "basin",
+    "basin_starts",
+    "plot_basin",
+    "reach",
+    "reach_ratio",
+]
 
 Method = Literal["eigenspace", "photometric", "visp"]
 BASIN_METHODS: tuple[Method, ...] = ("eigenspace", "photometric", "visp")
 DEFAULT_OFFSETS = (0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
+#: The issue's basin target: at this success rate the eigenspace reaches at
+#: least this many times farther than photometric servoing.
+REACH_LEVEL = 0.95
+REACH_RATIO_TARGET = 2.0
 
 
 @dataclass(frozen=True)
@@ -178,7 +193,8 @@ def _photometric_inputs(world: Any, learn: LearnConfig) -> dict[str, Any]:
         world.move_to(to_full_q(q, dofs), teleport=True)
         return _T_world_camera(world)
 
-    steps = [1e-4 if d in ANGLE_DOFS else 1e-5 for d in dofs]  # rad, m: well inside the box
+    # rad, m: large against the IK error (~1 um), small against the box (central differences)
+    steps = [1e-3 if d in ANGLE_DOFS else 1e-4 for d in dofs]
     J = camera_jacobian(pose, len(dofs), steps)
     world.move_to(to_full_q(np.zeros(len(dofs)), dofs), teleport=True)
     return {
@@ -346,10 +362,41 @@ def basin(model: LoadedModel | str | Path, config: BasinConfig) -> dict[str, Any
             "half_range_units": ["deg" if d in ANGLE_DOFS else "mm" for d in learn.dofs],
             "window_px": learn.window_px,
             "fine_model": loaded.fine is not None,
-            "load_average": list(os.getloadavg()),
         },
         "skipped": skipped,
     }
+
+
+def reach(
+    offsets: Sequence[float], success: Sequence[float], level: float = REACH_LEVEL
+) -> float | None:
+    """The largest offset up to which every measured offset succeeds at ``level`` or better.
+
+    None when even the smallest offset falls short (the reach is below it).
+    """
+    out = None
+    for s, r in sorted(zip(offsets, success, strict=True)):
+        if r < level:
+            break
+        out = float(s)
+    return out
+
+
+def reach_ratio(data: dict[str, Any], peer: str) -> tuple[float | None, bool]:
+    """Eigenspace reach over ``peer``'s reach, and whether it is only a lower bound.
+
+    When the peer falls short at the smallest offset its reach is below it, so the
+    ratio is at least eigenspace reach / smallest offset (``True``: a bound).
+    None when the eigenspace itself reaches no offset.
+    """
+    offs = data["offsets"]
+    eig = reach(offs, data["methods"]["eigenspace"]["success"])
+    other = reach(offs, data["methods"][peer]["success"])
+    if eig is None:
+        return None, False
+    if other is None:
+        return eig / min(offs), True
+    return eig / other, False
 
 
 def plot_basin(data: dict[str, Any], path: str | os.PathLike[str]) -> Path:
@@ -452,6 +499,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from .errors import ModelMismatch
+    from .provenance import RunRecord, command_line
     from .runs import make_run_folder, write_json_atomic
 
     config = BasinConfig(
@@ -467,7 +515,9 @@ def run(args: argparse.Namespace) -> int:
             raise ModelMismatch("--fine-model must be learned on the model's scene and DOFs")
         loaded = replace(loaded, fine=fine.model, fine_path=fine.path)
     folder = make_run_folder("bench-basin", args.run_dir)
+    record = RunRecord(command_line("bench basin", __file__))
     data = basin(loaded, config)
+    data["provenance"] = record.finish(trials=config.trials)
     data["config"]["model"] = str(args.model)
     if args.fine_model:
         data["config"]["fine_model_file"] = str(args.fine_model)

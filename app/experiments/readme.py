@@ -403,6 +403,54 @@ def render_user(results: Path) -> str:
     return "\n".join(out)
 
 
+# ------------------------------------------------------------------ basin
+def render_basin(results: Path) -> str:
+    """The convergence basins: every ``results/basin-*.json`` (``eigenservo bench basin``)."""
+    from .basin import REACH_LEVEL, REACH_RATIO_TARGET, reach, reach_ratio
+
+    files = sorted(results.glob("basin-*.json"))
+    if not files:
+        raise ResultsMissing(
+            "no results/basin-*.json: write one with "
+            "`eigenservo bench basin --model M.npz --json results/basin-NAME.json`"
+        )
+    out: list[str] = []
+    for f in files:
+        data = _load(f, "eigenservo bench basin")
+        c = data["config"]
+        box = ", ".join(
+            f"{d} ±{_num(h)} {u}"
+            for d, h, u in zip(c["dofs"], c["half_range"], c["half_range_units"], strict=True)
+        )
+        offs = data["offsets"]
+        head = ["method", *[f"{_num(s)}x" for s in offs], f"reach at {REACH_LEVEL:.0%}",
+                "median moves at 0.25x", "ms per move"]  # fmt: skip
+        rows = []
+        for name, r in data["methods"].items():
+            rch = reach(offs, r["success"])
+            rows.append([name, *[_pct(v, 0) for v in r["success"]],
+                         f"< {_num(min(offs))}x" if rch is None else f"{_num(rch)}x",
+                         _num(r["moves"][0], 2), _num(r["ms_per_move"])])  # fmt: skip
+        what = (f"`{f.name}`: {c['scene']} on the {c['robot']}, box {box}, {c['window_px']} px window, "
+                f"{c['trials']} starts per offset, success = error < {c['tolerance_mm']:g} mm and "
+                f"{c['tolerance_deg']:g} deg within {c['max_moves']} moves")  # fmt: skip
+        out += [_caption(data, what=what), "", _table(head, rows), ""]
+        verdicts = []
+        for peer in data["methods"]:
+            if peer == "eigenspace" or "eigenspace" not in data["methods"]:
+                continue
+            ratio, bound = reach_ratio(data, peer)
+            cell = "—" if ratio is None else f"{'> ' if bound else ''}{ratio:.1f}x"
+            ok = None if ratio is None else ratio >= REACH_RATIO_TARGET
+            verdicts.append(
+                f"eigenspace reach / {peer} reach: {cell} (target >= {REACH_RATIO_TARGET:g}x: {_verdict(ok)})"
+            )
+        for peer, why in data.get("skipped", {}).items():
+            verdicts.append(f"{peer}: not run ({why})")
+        out += ["; ".join(verdicts), ""]
+    return "\n".join(out).rstrip()
+
+
 # ------------------------------------------------------------------ robustness
 #: Rows of the robustness summary: (label, appearance conditions, projection).
 #: Each cell lists the conditions' error ratios to their reference row.
@@ -536,6 +584,7 @@ RENDERERS: dict[str, Callable[[Path], str]] = {
     "rig": render_rig,
     "peers": render_peers,
     "user": render_user,
+    "basin": render_basin,
     "robustness": render_robustness,
     "robustness-full": render_robustness_full,
 }
