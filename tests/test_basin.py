@@ -65,7 +65,7 @@ def test_bench_basin_writes_the_issue_json_and_the_figure(tiny_model, tmp_path):
             len(r[k]) == 2 for k in ("success", "final_error_mm", "final_error_deg", "moves")
         )
         assert all(0 <= v <= 1 for v in r["success"])
-        assert all(v <= 10 for v in r["moves"])
+        assert all(v is None or 1 <= v <= 10 for v in r["moves"])
     eig, pho = data["methods"]["eigenspace"], data["methods"]["photometric"]
     # a quarter of the box: both converge
     assert eig["success"][0] == 1.0 and eig["final_error_mm"][0] < 0.05

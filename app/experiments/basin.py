@@ -30,8 +30,10 @@ JSON: ``{"offsets": [...], "methods": {NAME: {"success": [...],
 "final_error_mm": [...], "final_error_deg": [...], "moves": [...],
 "ms_per_move": ...}}, "config": {...}, "skipped": {NAME: reason},
 "provenance": {...}}`` (the last three only beside the issue's shape), per
-offset: the success fraction, the median final errors, the mean moves;
-``ms_per_move`` is the median computation per move (renders excluded).  A
+offset: the success fraction, the median final errors and, over the starts
+that succeeded, the median number of moves after which the true error was
+first within the tolerance (None when none succeeded); ``ms_per_move`` is
+the median computation per move (renders excluded).  A
 PNG of the success curves goes to the run folder.
 """
 
@@ -90,6 +92,11 @@ class BasinConfig:
         Moves allowed to each method.
     tolerance_mm, tolerance_deg : float
         Success: final translation error norm and rotation error norm below these.
+    stop_mm, stop_deg : float
+        Every method stops once its own estimate (the eigenspace's located q, a
+        photometric peer's commanded step) is below these (norms over the
+        translation and the rotation DOF for the eigenspace, per DOF for the
+        peers); below the noise floor a loop would only spend its moves.
     methods : tuple of str
         Among ``BASIN_METHODS``.
     seed : int
@@ -110,6 +117,8 @@ class BasinConfig:
     max_moves: int = 10
     tolerance_mm: float = 0.05
     tolerance_deg: float = 0.05
+    stop_mm: float = 0.01
+    stop_deg: float = 0.01
     methods: tuple[str, ...] = BASIN_METHODS
     seed: int = 0
     noise: bool = True
@@ -125,7 +134,7 @@ class BasinConfig:
             raise ValueError(f"trials must be in 1..100000, got {self.trials}")
         if not 1 <= self.max_moves <= 1000:
             raise ValueError(f"max_moves must be in 1..1000, got {self.max_moves}")
-        if not (self.tolerance_mm > 0 and self.tolerance_deg > 0):
+        if not (min(self.tolerance_mm, self.tolerance_deg, self.stop_mm, self.stop_deg) > 0):
             raise ValueError("tolerances must be positive")
         bad = [m for m in self.methods if m not in BASIN_METHODS]
         if bad or not self.methods or len(set(self.methods)) != len(self.methods):
@@ -162,13 +171,18 @@ def basin_starts(
 class _Outcome:
     error_mm: float
     error_deg: float
-    moves: int
+    moves_to_tolerance: int | None  # moves after which the true error was first within tolerance
     ms_per_move: float
 
 
-def _errors(world: Any, dofs: tuple[str, ...]) -> tuple[float, float]:
-    q = np.asarray(world.hand_q(dofs), float)  # the full q: (x, y, z, angles...)
+def _q_errors(q: np.ndarray) -> tuple[float, float]:
+    """(translation norm [mm], rotation norm [deg]) of a full q (x, y, z, angles...)."""
+    q = np.asarray(q, float)
     return float(np.linalg.norm(q[:3]) * 1e3), float(np.degrees(np.linalg.norm(q[3:])))
+
+
+def _errors(world: Any, dofs: tuple[str, ...]) -> tuple[float, float]:
+    return _q_errors(world.hand_q(dofs))
 
 
 def _T_world_camera(world: Any) -> np.ndarray:
@@ -214,6 +228,7 @@ def _make_peer(
 ) -> Any:
     from app.peers.photometric6 import LuminanceServo
 
+    # the same stop as the eigenspace's: a commanded step below the stop tolerance
     tol = np.array([pos.tolerance_rad if d in ANGLE_DOFS else pos.tolerance_m for d in learn.dofs])
     kw = dict(
         dofs=learn.dofs, gain=config.gain, mu=config.mu, border=config.border_px,
@@ -231,14 +246,17 @@ class _Unreachable(Exception):
     pass
 
 
-def _servo_trial(world: Any, peer: Any, learn: LearnConfig, q0: np.ndarray) -> _Outcome:
+def _servo_trial(
+    world: Any, peer: Any, learn: LearnConfig, q0: np.ndarray, config: BasinConfig
+) -> _Outcome:
     dofs = learn.dofs
     commanded = to_full_q(q0, dofs)
     world.move_to(commanded, teleport=True)
     moves = 0
+    first: int | None = None
 
     def move(dq: np.ndarray) -> np.ndarray:
-        nonlocal commanded, moves
+        nonlocal commanded, moves, first
         target = commanded + to_full_q(dq, dofs)
         try:
             world.move_to(target, teleport=True)
@@ -246,6 +264,8 @@ def _servo_trial(world: Any, peer: Any, learn: LearnConfig, q0: np.ndarray) -> _
             raise _Unreachable from exc
         commanded = target
         moves += 1
+        if first is None and _within(config, *_errors(world, dofs)):
+            first = moves
         return np.asarray(world.window())
 
     ms = float("nan")
@@ -255,11 +275,20 @@ def _servo_trial(world: Any, peer: Any, learn: LearnConfig, q0: np.ndarray) -> _
     except _Unreachable:
         pass  # diverged out of the workspace: judged where it stopped
     e_mm, e_deg = _errors(world, dofs)
-    return _Outcome(e_mm, e_deg, moves, ms)
+    return _Outcome(e_mm, e_deg, first, ms)
+
+
+def _within(config: BasinConfig, error_mm: float, error_deg: float) -> bool:
+    return error_mm < config.tolerance_mm and error_deg < config.tolerance_deg
 
 
 def _eigen_trial(
-    world: Any, loaded: LoadedModel, pos: PositionConfig, index: int, q0: np.ndarray
+    world: Any,
+    loaded: LoadedModel,
+    pos: PositionConfig,
+    index: int,
+    q0: np.ndarray,
+    config: BasinConfig,
 ) -> _Outcome:
     learn = loaded.config
     try:
@@ -269,10 +298,15 @@ def _eigen_trial(
         )  # fmt: skip
     except rig.Unreachable:
         e_mm, e_deg = _errors(world, learn.dofs)
-        return _Outcome(e_mm, e_deg, 0, float("nan"))
+        return _Outcome(e_mm, e_deg, None, float("nan"))
     e_mm, e_deg = _errors(world, learn.dofs)
     ms = 1e3 * float(np.mean(rec.locate_s)) if rec.locate_s else float("nan")
-    return _Outcome(e_mm, e_deg, rec.iterations, ms)
+    # step k's image was taken after k moves; the end pose follows the last move
+    poses = [s.q_true for s in rec.steps]
+    if rec.iterations == len(poses):
+        poses.append(rec.q_end)
+    first = next((k for k, q in enumerate(poses) if _within(config, *_q_errors(q))), None)
+    return _Outcome(e_mm, e_deg, first, ms)
 
 
 def _median(values: list[float]) -> float | None:
@@ -288,8 +322,9 @@ def basin(model: LoadedModel | str | Path, config: BasinConfig) -> dict[str, Any
     half = np.asarray(learn.half_range, dtype=np.float64)
     starts = basin_starts(half, config.offsets, config.trials, config.seed)
     pos = PositionConfig(
-        trials=1, mode="closed_loop", max_iterations=config.max_moves, noise=config.noise, workers=1
-    )
+        trials=1, mode="closed_loop", max_iterations=config.max_moves, noise=config.noise,
+        workers=1, tolerance_m=config.stop_mm * 1e-3, tolerance_rad=math.radians(config.stop_deg),
+    )  # fmt: skip
     skipped: dict[str, str] = {}
     methods: dict[str, Any] = {}
     with rig.World(rig_config(learn, noise=config.noise)) as world:
@@ -323,22 +358,27 @@ def basin(model: LoadedModel | str | Path, config: BasinConfig) -> dict[str, Any
                     for j in range(config.trials):
                         q0 = starts[i, j]
                         if m == "eigenspace":
-                            outs.append(_eigen_trial(world, loaded, pos, j, q0))
+                            outs.append(_eigen_trial(world, loaded, pos, j, q0, config))
                         else:
-                            outs.append(_servo_trial(world, peers[m], learn, q0))
-                    ok = [
-                        o.error_mm < config.tolerance_mm and o.error_deg < config.tolerance_deg
-                        for o in outs
-                    ]
+                            outs.append(_servo_trial(world, peers[m], learn, q0, config))
+                    ok = [_within(config, o.error_mm, o.error_deg) for o in outs]
                     per["success"].append(float(np.mean(ok)))
                     per["final_error_mm"].append(_median([o.error_mm for o in outs]))
                     per["final_error_deg"].append(_median([o.error_deg for o in outs]))
-                    per["moves"].append(float(np.mean([o.moves for o in outs])))
+                    per["moves"].append(
+                        _median(
+                            [
+                                float(o.moves_to_tolerance or 0)
+                                for o, y in zip(outs, ok, strict=True)
+                                if y
+                            ]
+                        )
+                    )
                     ms_all += [o.ms_per_move for o in outs]
                     config.log(
                         f"{m:>12} offset {s:g}x: success {per['success'][-1]:.2f}, "
                         f"median error {per['final_error_mm'][-1]:.4f} mm "
-                        f"{per['final_error_deg'][-1]:.4f} deg, {per['moves'][-1]:.1f} moves"
+                        f"{per['final_error_deg'][-1]:.4f} deg, moves {per['moves'][-1]}"
                     )
                 methods[m] = {**per, "ms_per_move": _median(ms_all)}
                 config.log(f"{m}: {time.perf_counter() - t0:.0f} s")
@@ -482,6 +522,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument("--seed", type=int, default=d.seed, help="seed of the start directions")
     parser.add_argument(
+        "--stop", type=float, nargs=2, metavar=("MM", "DEG"), default=(d.stop_mm, d.stop_deg),
+        help="each method stops once its estimate / step is below these (default %(default)s)",
+    )  # fmt: skip
+    parser.add_argument(
         "--mu", type=float, default=d.mu, help="photometric LM damping (default %(default)s)"
     )
     parser.add_argument(
@@ -506,6 +550,7 @@ def run(args: argparse.Namespace) -> int:
         offsets=_floats(args.offsets), trials=args.trials, max_moves=args.max_moves,
         methods=tuple(m.strip() for m in args.methods.split(",") if m.strip()), seed=args.seed,
         mu=args.mu, gain=args.gain, noise=not args.no_noise,
+        stop_mm=args.stop[0], stop_deg=args.stop[1],
         log=(lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True)),
     )  # fmt: skip
     loaded = load_model(args.model)

@@ -424,7 +424,7 @@ def render_basin(results: Path) -> str:
         )
         offs = data["offsets"]
         head = ["method", *[f"{_num(s)}x" for s in offs], f"reach at {REACH_LEVEL:.0%}",
-                "median moves at 0.25x", "ms per move"]  # fmt: skip
+                f"median moves at {_num(offs[0])}x", "ms per move"]  # fmt: skip
         rows = []
         for name, r in data["methods"].items():
             rch = reach(offs, r["success"])
