@@ -49,6 +49,10 @@ COMMANDS: dict[str, _Command] = {
         "app.experiments.commands.track",
         "track the socket on the turntable with a learned model",
     ),
+    "insert": _Command(
+        "app.experiments.commands.insert",
+        "position with a method, then insert the peg (hole-slot) or the chip (pcb)",
+    ),
     "snapshot": _Command(
         "app.experiments.commands.snapshot",
         "render the camera window and full image at a displacement to PNG",
@@ -75,6 +79,10 @@ BENCH_COMMANDS: dict[str, _Command] = {
     "user": _Command(
         "app.experiments.user_bench",
         "user objects: own texture, untextured refusal, two windows, covariance calibration",
+    ),
+    "insertion": _Command(
+        "app.experiments.insertion_bench",
+        "insertion success against clearance for each positioning method (peg, chip)",
     ),
     "cluster": _Command(
         "app.cluster.bench", "learning on a Dask cluster vs the local pool (memory, time, equality)"

@@ -26,6 +26,8 @@ from .units import parse_angle_rad, parse_dof_values, parse_int_list, parse_leng
 __all__ = [
     "DOF_NAMES",
     "Controller",
+    "InsertConfig",
+    "InsertMethod",
     "LearnConfig",
     "PositionConfig",
     "PositionMode",
@@ -46,6 +48,7 @@ Robot = Literal["scara", "arm6"]
 Sampling = Literal["grid", "sobol"]
 PositionMode = Literal["single_shot", "closed_loop"]
 Controller = Literal["pid", "alpha_beta", "kalman"]
+InsertMethod = Literal["eigenspace", "closed_loop", "ecc", "none"]
 
 
 def _check(cond: bool, name: str, value: object, allowed: str) -> None:
@@ -487,6 +490,54 @@ class PositionConfig:
 
 
 @dataclass(frozen=True)
+class InsertConfig:
+    """Insertion trials: position with a method, then insert the part (issue 16).
+
+    Attributes
+    ----------
+    trials : int
+        Number of random start displacements (uniform in the learned box).
+    seed : int
+        Seed of the start displacements (trial i draws from ``default_rng([seed, i])``,
+        as positioning does, so the same seed gives the same starts).
+    method : {"eigenspace", "closed_loop", "ecc", "none"}
+        How the hand is positioned before inserting: one eigenspace estimate and
+        one move (the paper's single shot), eigenspace in closed loop, OpenCV's ECC
+        registration against the desired image (given the true calibration; one
+        move), or not at all (insert blind from the start pose).
+    clearance_m : float
+        Radial clearance between the part and its receptacle, per side [m].
+    max_iterations : int
+        Moves allowed in closed loop.
+    noise : bool
+        Sensor noise on.
+    """
+
+    trials: int = option(200, "random start displacements")
+    seed: int = option(0, "seed of the start displacements")
+    method: InsertMethod = option(
+        "closed_loop", "position before inserting: eigenspace (one estimate, one move), "
+        "closed-loop (eigenspace, repeated), ecc (OpenCV ECC registration, true calibration "
+        "given, one move) or none (insert blind from the start)",
+    )  # fmt: skip
+    clearance_m: float = option(
+        1e-4, "radial clearance between part and receptacle (per side)", key="clearance",
+        unit="length",
+    )  # fmt: skip
+    max_iterations: int = option(5, "moves allowed in closed loop")
+    noise: bool = option(True, "sensor noise")
+
+    def __post_init__(self) -> None:
+        _check(1 <= self.trials <= 100_000, "trials", self.trials, "1..100000")
+        _check(self.method in get_args(InsertMethod), "method", self.method,
+               "eigenspace, closed_loop, ecc or none")  # fmt: skip
+        _check(math.isfinite(self.clearance_m) and 0 < self.clearance_m <= 2e-3, "clearance",
+               f"{self.clearance_m * 1e3:g} mm", "positive, at most 2 mm")  # fmt: skip
+        _check(1 <= self.max_iterations <= 100, "max_iterations", self.max_iterations, "1..100")
+        _check(isinstance(self.noise, bool), "noise", self.noise, "true or false")
+
+
+@dataclass(frozen=True)
 class TrackConfig:
     """Tracking the object on the turntable (the paper's "Visual Tracking", Fig. 7).
 
@@ -734,6 +785,7 @@ _CONFIGS: dict[str, type] = {
     "LearnConfig": LearnConfig,
     "PositionConfig": PositionConfig,
     "TrackConfig": TrackConfig,
+    "InsertConfig": InsertConfig,
     "SnapshotConfig": SnapshotConfig,
 }
 

@@ -44,7 +44,14 @@ from functools import cache
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
-from .config import LearnConfig, PositionConfig, RecordedConfig, SnapshotConfig, TrackConfig
+from .config import (
+    InsertConfig,
+    LearnConfig,
+    PositionConfig,
+    RecordedConfig,
+    SnapshotConfig,
+    TrackConfig,
+)
 from .errors import ConfigError
 from .option_field import OPTION, Fields, Option
 from .units import parse_quantity
@@ -54,6 +61,7 @@ __all__ = [
     "add_options",
     "options_from_args",
     "options_of",
+    "parse_insert",
     "parse_learn",
     "parse_position",
     "parse_snapshot",
@@ -304,6 +312,11 @@ def parse_position(opts: Mapping[str, Any], *, source: Source = "toml") -> Posit
     return PositionConfig(**read_options(PositionConfig, opts, source=source))
 
 
+def parse_insert(opts: Mapping[str, Any], *, source: Source = "toml") -> InsertConfig:
+    """An :class:`InsertConfig` from user options."""
+    return InsertConfig(**read_options(InsertConfig, opts, source=source))
+
+
 def parse_track(opts: Mapping[str, Any], *, source: Source = "toml") -> TrackConfig:
     """A :class:`TrackConfig` from user options."""
     return TrackConfig(**read_options(TrackConfig, opts, source=source))
@@ -365,6 +378,7 @@ DOC_CONFIGS: tuple[tuple[str, type], ...] = (
     ("eigenservo learn", LearnConfig),
     ("eigenservo position", PositionConfig),
     ("eigenservo track", TrackConfig),
+    ("eigenservo insert", InsertConfig),
     ("eigenservo snapshot", SnapshotConfig),
     ("eigenservo learn --images", RecordedConfig),
 )
