@@ -77,7 +77,8 @@ class Inserter:
     Parameters
     ----------
     world : rig.World
-        Owned by the calling thread; left at the desired pose by the constructor.
+        Owned by the calling thread (the constructor reads the desired pose and puts
+        the hand back).
     config : rig.insertion.InsertionConfig, optional
 
     Raises
@@ -95,8 +96,11 @@ class Inserter:
         pos, wxyz = world.object_pose()
         self.T_world_object = rig.frames.matrix_from_pose(pos, rig.frames.wxyz_to_xyzw(wxyz))
         self._cells: dict[float, InsertionCell] = {}
+        # the desired pose's tool frame, read at q = 0; the hand goes back where it was
+        q_now = np.asarray(world.hand_q(), float)
         world.move_to(np.zeros(len(world.q_names)), teleport=True)
         T_world_tool0 = world.T_world_tool()
+        world.move_to(q_now, teleport=True)
         # the part hangs from the tool point: its tip (bottom centre) part_height below
         self.T_tool_tip = np.eye(4)
         self.T_tool_tip[2, 3] = -self.task0.part_height_m

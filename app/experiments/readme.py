@@ -577,6 +577,44 @@ def render_robustness_full(results: Path) -> str:
     return "\n".join([_caption(data), "", tables])
 
 
+# ------------------------------------------------------------------ insertion
+def render_insertion(results: Path) -> str:
+    """Insertion success against clearance: ``results/insertion.json`` (``bench insertion``)."""
+    from .insertion_bench import check_targets
+
+    data = _load(
+        results / "insertion.json",
+        "eigenservo bench insertion --json results/insertion.json",
+    )
+    cl = data["clearances_mm"]
+    head = ["scene (part)", "method", *[f"{c:g} mm" for c in cl], "positioning error mean / max"]
+    rows = []
+    for scene, s in data["scenes"].items():
+        for m, r in s["methods"].items():
+            cells = [
+                f"{_pct(v)} ({_pct(ci[0], 0)}-{_pct(ci[1], 0)})"
+                for v, ci in zip(r["success_rate"], r["success_ci95"], strict=True)
+            ]
+            pe = r["positioning_error_mm"]
+            rows.append([f"{scene} ({s['part']})", m.replace("_", "-"), *cells,
+                         f"{_num(pe['mean'])} / {_num(pe['max'])} mm"])  # fmt: skip
+        rows.append([f"{scene} ({s['part']})", "effective clearance (bisection, min)",
+                     *[f"{_num(min(e))} mm" for e in s["effective_clearance_mm"]], ""])  # fmt: skip
+    w = data.get("insert_wall_s") or {}
+    what = f"{data['trials']} trials per method, the same starts for every method"
+    tg = [f"- {t.text}: {_pct(v)} — {_verdict(ok)}" for t, v, ok in check_targets(data)]
+    from .insertion_bench import INSERT_WALL_TARGET_S
+
+    med = w.get("median")
+    ok = None if med is None else med <= INSERT_WALL_TARGET_S
+    tg.append(
+        f"- one insertion (positioning excluded) <= {INSERT_WALL_TARGET_S:g} s: median "
+        f"{_num(med)} s, max {_num(w.get('max'))} s over {w.get('insertions')} insertions — "
+        + _timing_verdict(ok, data)
+    )
+    return "\n".join([_caption(data, what=what), "", _table(head, rows), "", "Targets:", "", *tg])
+
+
 RENDERERS: dict[str, Callable[[Path], str]] = {
     "paper": render_paper,
     "tracking": render_tracking,
@@ -587,6 +625,7 @@ RENDERERS: dict[str, Callable[[Path], str]] = {
     "basin": render_basin,
     "robustness": render_robustness,
     "robustness-full": render_robustness_full,
+    "insertion": render_insertion,
 }
 
 #: The files whose marked tables are rendered (relative to the repository root).

@@ -33,6 +33,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rig.insertion import INSERTION_SCENES
+
 from .access import AccessPolicy, start_viser
 from .files import DEFAULT_FOLDER, FilesFolder
 from .framing import CameraDirector
@@ -255,6 +257,7 @@ class App(LearnFeatures, RunFeatures):
                 has_images=s.images is not None,
                 has_model=s.loaded is not None,
                 can_track=s.can_track,
+                can_insert=self.world is not None and self.world.config.scene in INSERTION_SCENES,
             )
 
     def availability(self) -> Availability:
@@ -380,6 +383,7 @@ class App(LearnFeatures, RunFeatures):
             "Save model": self.on_save,
             "Load model": self.on_load,
             "Position": self.on_position,
+            "Insert": self.on_insert,
             "Run trials": self.on_batch,
             "Start tracking": self.on_start_tracking,
             "Stop tracking": self.on_stop_tracking,

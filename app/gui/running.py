@@ -22,6 +22,7 @@ from .scene_view import ViewFrame
 from .status import (
     DOF_INDEX,
     batch_summary,
+    insert_status,
     position_status,
     short,
     track_done_status,
@@ -30,6 +31,8 @@ from .status import (
 from .widgets import DISP_LABELS, Controls, trials_label
 
 __all__ = ["RunFeatures"]
+
+GUI_CLEARANCE_M = 1e-4  # the "Insert" button's clearance: the paper's peg, 0.1 mm
 
 
 class _ObservedWorld:
@@ -125,6 +128,51 @@ class RunFeatures:
         rec = run_trial(observed, loaded.model, loaded.config, pcfg, index, **kwargs)
         self._publish_world(self.world, capture_rgb=True)
         self._status(position_status(rec, loaded.config.dofs))
+
+    # --------------------------------------------------------------------------- insertion
+    def on_insert(self) -> bool:
+        """ "Insert": from where the hand is, the taught approach and the insertion in physics."""
+        with self._lock:
+            loaded = self.state.loaded
+        if loaded is None:
+            self._notify("No model", "Train or load a model first.", error=True)
+            return False
+        return self._submit("Insert", lambda c: self._job_insert(c), phase="positioning")
+
+    def _job_insert(self, cancel: threading.Event) -> None:
+        from app.experiments.insertion import Inserter
+        from rig.frames import pose_from_matrix, xyzw_to_wxyz
+
+        world = self.world
+        ins = getattr(self, "_inserter", None)
+        if ins is None or ins.world is not world:
+            if ins is not None:
+                ins.close()
+            ins = self._inserter = Inserter(world)
+        T_tip = ins.tip_pose()
+        result = ins.insert(GUI_CLEARANCE_M)
+        task = ins.cell(GUI_CLEARANCE_M).task
+        # the part replayed along its simulated descent (its frame at its centre)
+        centre = T_tip[:3, 3] + T_tip[:3, :3] @ [0.0, 0.0, task.part_height_m / 2]
+        _, xyzw = pose_from_matrix(T_tip)
+        pose = {"position": tuple(centre), "wxyz": tuple(xyzw_to_wxyz(xyzw))}
+        colour = (214, 140, 48)
+        if task.shape == "cylinder":
+            node = self.server.scene.add_cylinder("/rig/insert/part", radius=task.part_m[0],
+                                                  height=task.part_height_m, color=colour,
+                                                  **pose)  # fmt: skip
+        else:
+            dims = (2 * task.part_m[0], 2 * task.part_m[1], task.part_height_m)
+            node = self.server.scene.add_box("/rig/insert/part", dimensions=dims, color=colour,
+                                             **pose)  # fmt: skip
+        t_prev = 0.0
+        for t, s in zip(result.times_s, result.descent_m, strict=True):
+            if cancel.is_set():
+                break
+            time.sleep(max(0.0, t - t_prev))  # at the simulated pace
+            t_prev = t
+            node.position = tuple(centre - np.array([0.0, 0.0, s]))
+        self._status(insert_status(result, task, GUI_CLEARANCE_M))
 
     def on_batch(self) -> bool:
         """ "Run N trials": the paper's positioning batch; then the histogram and summary."""

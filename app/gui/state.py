@@ -31,6 +31,7 @@ BUTTONS: tuple[str, ...] = (
     "Save model",
     "Load model",
     "Position",
+    "Insert",
     "Run trials",
     "Start tracking",
     "Stop tracking",
@@ -53,6 +54,8 @@ class Snapshot:
         A trained (or loaded) model matches the current scene.
     can_track : bool
         The current scene has a turntable to track.
+    can_insert : bool
+        The current scene has a hole or holder to insert into (hole-slot, pcb).
     """
 
     phase: Phase
@@ -60,6 +63,7 @@ class Snapshot:
     has_images: bool
     has_model: bool
     can_track: bool
+    can_insert: bool = False
 
 
 @dataclass(frozen=True)
@@ -84,6 +88,7 @@ def availability(s: Snapshot) -> Availability:
         "Save model": idle and s.has_model,
         "Load model": idle,
         "Position": idle and s.has_model,
+        "Insert": idle and s.has_model and s.can_insert,
         "Run trials": idle and s.has_model,
         "Start tracking": idle and s.has_model and s.can_track,
         "Stop tracking": s.phase == "tracking",

@@ -15,6 +15,7 @@ __all__ = [
     "batch_summary",
     "fmt_q",
     "fmt_value",
+    "insert_status",
     "pick",
     "position_status",
     "robust_note",
@@ -22,6 +23,7 @@ __all__ = [
     "track_done_status",
     "track_step_status",
 ]
+
 
 class StatusLine:
     """The page's status line, written by jobs directly and by the view thread from frames.
@@ -121,6 +123,22 @@ def position_status(rec: Any, dofs: tuple[str, ...]) -> str:
     if rec.rejected_fractions:
         lines.append(robust_note(rec.rejected_fractions[0]))
     return "  \n".join(lines)
+
+
+def insert_status(result: Any, task: Any, clearance_m: float) -> str:
+    """The status of one insertion (:class:`rig.insertion.InsertionResult` of ``task``)."""
+    words = {
+        "success": "**inserted**", "jam": "**jammed**", "miss": "**missed the hole** (on its rim)",
+        "top_face": "**landed on the top face**", "no_contact": "**touched nothing**",
+    }  # fmt: skip
+    off = math.hypot(*result.lateral_offset_m) * 1e3
+    return "  \n".join([
+        f"Insert the {task.name} at {clearance_m * 1e3:g} mm clearance: "
+        f"{words.get(result.outcome, result.outcome)}",
+        f"Offset from the axis {off:.3f} mm · depth {result.depth_m * 1e3:.2f} of "
+        f"{task.depth_m * 1e3:.1f} mm · peak force {result.peak_force_n:.1f} N · "
+        f"{result.wall_s:.2f} s",
+    ])  # fmt: skip
 
 
 def batch_summary(report: dict[str, Any]) -> str:

@@ -190,6 +190,11 @@ def build_controls(server: Any, options: Any) -> Controls:
                 visible=dof in d.dofs,
             )
         buttons["Position"] = gui.add_button("Position", disabled=True)
+        buttons["Insert"] = gui.add_button(
+            "Insert", disabled=True,
+            hint="from where the hand is: the taught approach, then the peg (hole-slot) or "
+            "the chip (pcb) inserted in physics at 0.1 mm clearance",
+        )  # fmt: skip
         trials_number = gui.add_number("Trials", options.trials, min=1, max=100000, step=1)
         buttons["Run trials"] = gui.add_button(trials_label(int(options.trials)), disabled=True)
 
