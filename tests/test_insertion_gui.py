@@ -15,6 +15,7 @@ def test_insert_after_positioning_shows_the_outcome(app: App) -> None:
     assert app.on_position()
     assert app.wait_idle(60)
     assert app.availability().enabled("Insert")  # pcb has a holder
+    assert not app.controls.buttons["Insert"].disabled
     q_before = app.world.hand_q()
     assert app.on_insert()
     assert app.wait_idle(60)
