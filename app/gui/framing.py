@@ -61,7 +61,14 @@ class CameraPose:
 
 
 def free_rect(canvas_w_px: int, canvas_h_px: int) -> tuple[float, float, float, float]:
-    """The part of the canvas no panel covers, with the margin: (u0, u1, v0, v1) [px]."""
+    """The part of the canvas no panel covers, with the margin: (u0, u1, v0, v1) [px].
+
+    A page reports its canvas in drawing-buffer pixels: CSS pixels times its pixel
+    ratio, which viser's adaptive DPR lowers to 0.75 x ``devicePixelRatio`` while the
+    page draws slowly. The panel is CSS pixels wide, so on a ratio-1 screen taking it
+    as that many buffer pixels overstates it (the framing errs on the safe side); on a
+    high-DPI screen (ratio 2) it understates it and the right edge can fall under it.
+    """
     return (
         float(MARGIN_PX),
         float(canvas_w_px - CONTROL_PANEL_PX - MARGIN_PX),

@@ -71,11 +71,16 @@ def _corners_on_page(app: App, client: Any, page: Any) -> list[tuple[float, floa
         "() => { const r = document.querySelector('canvas').getBoundingClientRect();"
         " return [r.left, r.top, r.width, r.height]; }"
     )
-    assert abs(rect[2] - cam.image_width) < 2 and abs(rect[3] - cam.image_height) < 2, (
+    # The camera message gives the canvas's drawing buffer, CSS pixels times the page's
+    # pixel ratio, which viser lowers to as little as 0.75 when the page draws slowly
+    # (its adaptive DPR): the same canvas, scaled alike in both directions.
+    sx, sy = cam.image_width / rect[2], cam.image_height / rect[3]
+    assert abs(sx - sy) < 0.02 * sx and 0.5 < sx < 4.0, (
         "the camera's reported canvas is not the page's canvas",
         rect,
+        (cam.image_width, cam.image_height),
     )
-    pts = [(rect[0] + u, rect[1] + v) for u, v in uv]
+    pts = [(rect[0] + u / sx, rect[1] + v / sy) for u, v in uv]
     # Notifications (here: the software-WebGL notice of this headless browser) float
     # over everything for a while and are not panels: look through them.
     tags = page.evaluate(
