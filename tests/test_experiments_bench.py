@@ -85,23 +85,3 @@ def test_paper_setups_match_the_paper():
     assert by["hole-slot-10d"].learn.window_px == 256
     assert by["hole-slot-10d-w128"].learn.window_px == 128
     assert bench.TRACK_LEARN.grid == (13, 13, 13) and bench.TRACK_LEARN.window_px == 96
-
-
-@pytest.mark.slow
-def test_bench_paper_quick_cli(tmp_path):
-    """The real setups, small: pcb-21 (441 images) and the socket tracking (2197 images)."""
-    from app.cli import main
-
-    out = tmp_path / "bench.json"
-    assert main(["bench", "paper", "--quick", "--only", "pcb-21,tracking", "--json", str(out),
-                 "--run-dir", str(tmp_path / "run"), "--quiet"]) == 0  # fmt: skip
-    data = json.loads(out.read_text())
-    assert [e["name"] for e in data["experiments"]] == ["pcb-21"]
-    pcb21 = data["experiments"][0]
-    assert pcb21["single_shot"]["trials"] == 100
-    # at least as good as the paper's own figures (0.151 mm mean for 21 x 21)
-    assert pcb21["single_shot"]["translation_error_mm"]["mean"] < 0.151
-    assert pcb21["closed_loop"]["translation_error_mm"]["mean"] < 0.151
-    t = data["tracking"]
-    assert t["lost_frames"] == 0
-    assert t["rms_distance_error_mm"] < 1.0

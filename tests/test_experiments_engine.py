@@ -281,21 +281,3 @@ def test_tracking_needs_a_turntable(pcb_model):
     _, loaded, _ = pcb_model
     with pytest.raises(ex.ModelMismatch, match="turntable"):
         ex.track(loaded, TrackConfig(duration_s=0.2))
-
-
-@pytest.mark.slow
-def test_thousand_trials_on_the_paper_pcb_16(tmp_path):
-    """The paper's Fig. 5(c) protocol: 16 x 16 over 2 cm x 2 cm, 15-D, 1000 seeded trials."""
-    cfg = ex.learn_config_for_scene("pcb", grid=(16, 16))
-    assert cfg.half_range == (0.01, 0.01) and cfg.dims == 15 and cfg.window_px == 128
-    # as `bench paper` runs it: with the 1 px Gaussian prefilter.  Without it the
-    # fit's spacing-based threshold flags about a quarter of 16 x 16 trials (known).
-    cfg = dataclasses.replace(cfg, prefilter="gaussian", prefilter_sigma_px=1.0)
-    res = ex.learn(cfg, out=tmp_path / "pcb16.npz")
-    pr = ex.position(ex.load_model(res.path), PositionConfig(trials=1000, seed=0))
-    js = pr.to_json()
-    assert js["trials"] == 1000 and len(js["errors"]) == 1000
-    assert js["out_of_range"] < 50
-    # at least as good as the paper's 0.676 mm mean (its std was 0.693 mm)
-    assert js["translation_error_mm"]["mean"] < 0.676
-    assert js["translation_error_mm"]["p95"] < 2.0

@@ -17,7 +17,8 @@ whole run (same duration and seed as committed), so its bound is 1.3 x the
 committed RMS with no sampling term.
 
 Budget: about 2-3 minutes on an idle 2-core machine (learning four models is
-most of it).
+most of it). It runs through ``eigenservo bench paper``, so it also guards the
+command that regenerates the committed file.
 """
 
 from __future__ import annotations
@@ -62,11 +63,15 @@ def test_bound_formula():
 
 @pytest.mark.slow
 def test_headline_figures_within_30_percent_of_committed(tmp_path):
-    from app.experiments.bench import BenchOptions, bench_paper
+    from app.cli import main
 
+    # Through the command line, as a user regenerates results/paper.json.
     names = tuple(dict.fromkeys(n for n, _, _ in HEADLINES))
-    opts = BenchOptions(trials=TRIALS, experiments=(*names, "tracking"))
-    got = bench_paper(options=opts, run_dir=tmp_path / "bench")
+    out = tmp_path / "bench.json"
+    argv = ["bench", "paper", "--trials", str(TRIALS), "--only", ",".join((*names, "tracking")),
+            "--json", str(out), "--run-dir", str(tmp_path / "bench"), "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    got = json.loads(out.read_text(encoding="utf-8"))
     paper = {e["name"]: e for e in _committed("paper.json")["experiments"]}
     tracking = _committed("tracking.json")["tracking"]
     rows = {e["name"]: e for e in got["experiments"]}
