@@ -587,7 +587,8 @@ def render_insertion(results: Path) -> str:
         "eigenservo bench insertion --json results/insertion.json",
     )
     cl = data["clearances_mm"]
-    head = ["scene (part)", "method", *[f"{c:g} mm" for c in cl], "positioning error mean / max"]
+    head = ["scene (part)", "method", *[f"{c:g} mm" for c in cl], "positioning error mean / max",
+            "refused (not inserted)"]  # fmt: skip
     rows = []
     for scene, s in data["scenes"].items():
         for m, r in s["methods"].items():
@@ -597,9 +598,9 @@ def render_insertion(results: Path) -> str:
             ]
             pe = r["positioning_error_mm"]
             rows.append([f"{scene} ({s['part']})", m.replace("_", "-"), *cells,
-                         f"{_num(pe['mean'])} / {_num(pe['max'])} mm"])  # fmt: skip
+                         f"{_num(pe['mean'])} / {_num(pe['max'])} mm", str(r["refused"])])  # fmt: skip
         rows.append([f"{scene} ({s['part']})", "effective clearance (bisection, min)",
-                     *[f"{_num(min(e))} mm" for e in s["effective_clearance_mm"]], ""])  # fmt: skip
+                     *[f"{_num(min(e))} mm" for e in s["effective_clearance_mm"]], "", ""])  # fmt: skip
     w = data.get("insert_wall_s") or {}
     what = f"{data['trials']} trials per method, the same starts for every method"
     tg = [f"- {t.text}: {_pct(v)} — {_verdict(ok)}" for t, v, ok in check_targets(data)]
