@@ -13,7 +13,8 @@ margin *outside* its surface, which makes a 0.1 mm clearance meaningless.
 The receptacles here are therefore built only from box primitives, whose
 margin Bullet keeps *inside* the box (the faces are exact, only edges and
 corners are rounded by the margin), and every margin is set to
-:data:`COLLISION_MARGIN_M` (10 um):
+:data:`COLLISION_MARGIN_M` (1 um; at 10 um the rounded edges of part and bore
+let a part overlapping the bore by up to ~10 um slide in):
 
 * the round hole: a ring of ``segments`` boxes whose inner faces form a
   regular polygon with inscribed radius = the hole's radius (the boxes are
