@@ -10,7 +10,8 @@ the taught approach move, and insert with the physics of
 The part is fixed on the hand at the tool point (the gripper tip, on the
 wrist-roll axis), hanging straight down: a part held by a simulated gripper
 would slip in its fingers by amounts that have nothing to do with the
-positioning under test.  The camera is 5 cm beside it and never sees it.
+positioning under test.  The part lives in the physics cell only, so the
+camera's images stay those the model was learned from.
 The approach is *taught* once at the desired pose (q = 0): the move, in the
 tool's frame, that brings the part's tip over the receptacle's axis
 ``start_gap_m`` above its top face.  After positioning the robot makes that
