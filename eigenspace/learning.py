@@ -210,13 +210,9 @@ def fit(
     axes_t = validate_axes(axes, int(order))
     grid_shape = tuple(a.size for a in axes_t)
     m_expected = math.prod(grid_shape)
-    arr = np.asarray(images)
+    arr = _image_array(images)
     if arr.ndim == 2 and image_shape is None and arr.shape[0] == m_expected:
         image_shape = (1, arr.shape[1])
-    if arr.ndim not in (2, 3):
-        raise ImageError(
-            f"images must have shape (M, H, W) or (M, N), got an array of shape {arr.shape}"
-        )
     if arr.shape[0] != m_expected:
         raise AxesError(
             f"got {arr.shape[0]} images but the axes {grid_shape} define a grid of {m_expected}; "
@@ -241,14 +237,9 @@ def fit(
         else None
     )
     return _assemble(
-        image_shape=(stack.shape[1], stack.shape[2]),
         axes=axes_t,
         order=int(order),
-        prefilter=pf,
-        mean=es.mean,
-        eigenvectors=es.eigenvectors,
-        eigenvalues=es.eigenvalues,
-        total_variance=es.total_variance,
+        **_eigenspace_fields(es, pf, (stack.shape[1], stack.shape[2])),
         grid_points=grid_points,
         density=dens,
         threshold=threshold,
@@ -276,11 +267,7 @@ def _fit_scattered(
 ) -> EigenspaceModel:
     """:func:`fit` with ``poses``: PCA, projections, then the networks."""
     q = validate_poses(poses, dims if isinstance(dims, int | np.integer) else None)
-    arr = np.asarray(images)
-    if arr.ndim not in (2, 3):
-        raise ImageError(
-            f"images must have shape (M, H, W) or (M, N), got an array of shape {arr.shape}"
-        )
+    arr = _image_array(images)
     if arr.shape[0] != q.shape[0]:
         raise PoseError(
             f"got {arr.shape[0]} images but {q.shape[0]} poses; give one pose per image"
@@ -306,13 +293,8 @@ def _fit_scattered(
     points = _project_rows(x, e64, es.mean)  # eq. (11)
     residual_rms = _residual_rms(x, es.mean, e64, points)
     return _assemble_scattered(
-        image_shape=hw,
         poses=q,
-        prefilter=pf,
-        mean=es.mean,
-        eigenvectors=es.eigenvectors,
-        eigenvalues=es.eigenvalues,
-        total_variance=es.total_variance,
+        **_eigenspace_fields(es, pf, hw),
         grid_points=points,
         threshold=threshold,
         threshold_factor=threshold_factor,
@@ -353,6 +335,28 @@ def _project_rows(
     for s in range(0, x.shape[0], chunk):
         out[s : s + chunk] = x[s : s + chunk].astype(np.float64) @ e64.T - mean_proj
     return out
+
+
+def _image_array(images: Any) -> np.ndarray:
+    """``images`` as an array of shape (M, H, W) or (M, N), else :class:`ImageError`."""
+    arr = np.asarray(images)
+    if arr.ndim not in (2, 3):
+        raise ImageError(
+            f"images must have shape (M, H, W) or (M, N), got an array of shape {arr.shape}"
+        )
+    return arr
+
+
+def _eigenspace_fields(es: Any, pf: Prefilter | None, hw: tuple[int, int]) -> dict[str, Any]:
+    """The model fields of the PCA result ``es``, the prefilter and the window (H, W)."""
+    return {
+        "image_shape": (int(hw[0]), int(hw[1])),
+        "prefilter": pf,
+        "mean": es.mean,
+        "eigenvectors": es.eigenvectors,
+        "eigenvalues": es.eigenvalues,
+        "total_variance": es.total_variance,
+    }
 
 
 def _check_threshold(
@@ -408,20 +412,15 @@ def _assemble(
     **fields: Any,
 ) -> EigenspaceModel:
     """The threshold (calibrated or given), the box tolerance, then the model."""
-    grid_shape = tuple(a.size for a in axes)
+    _check_threshold(threshold, threshold_factor, box_tolerance)
     if threshold is None:
-        if not (np.isfinite(threshold_factor) and threshold_factor > 0):
-            raise EigenspaceError(f"threshold_factor must be > 0, got {threshold_factor!r}")
+        grid_shape = tuple(a.size for a in axes)
         thr = calibrate_threshold(grid_points, grid_shape, threshold_factor)
         source = (
             f"calibrated: {threshold_factor:g} x min over axes of median adjacent-sample distance"
         )
     else:
-        if not (np.isfinite(threshold) and threshold > 0):
-            raise EigenspaceError(f"threshold must be a finite number > 0, got {threshold!r}")
         thr, source = float(threshold), "override"
-    if not (np.isfinite(box_tolerance) and box_tolerance >= 0):
-        raise EigenspaceError(f"box_tolerance must be >= 0, got {box_tolerance!r}")
     return EigenspaceModel(
         axes=axes,
         grid_points=grid_points,

@@ -167,6 +167,37 @@ def farthest_points(u: np.ndarray, count: int, start: int = 0) -> np.ndarray:
     return chosen
 
 
+def _box(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(lower, upper, offset, scale) of the poses' bounding box; u = (q - offset) / scale."""
+    lower, upper = poses.min(axis=0), poses.max(axis=0)
+    return lower, upper, 0.5 * (lower + upper), 0.5 * (upper - lower)
+
+
+def _ridge_lstsq(features: np.ndarray, poly: np.ndarray, rhs: np.ndarray, lam: float) -> np.ndarray:
+    """min ||G w + P a - Y||^2 + lam^2 ||w||^2 over (w; a): G (n, C), P (n, p), Y (n, k).
+
+    Solved as one stacked least-squares problem (no normal equations: G is
+    often ill-conditioned); returns the (C + p, k) solution, w first.
+    """
+    n, c = features.shape
+    a = np.zeros((n + c, c + poly.shape[1]))
+    a[:n, :c] = features
+    a[:n, c:] = poly
+    a[n:, :c] = lam * np.eye(c)
+    b = np.vstack([rhs, np.zeros((c, rhs.shape[1]))])
+    return linalg.lstsq(a, b, lapack_driver="gelsy", check_finite=False)[0]
+
+
+def _named(obj: object, names: Sequence[tuple[str, str]]) -> dict[str, np.ndarray]:
+    """A network's fields as model-file arrays: (attribute, key) pairs; floats as (1,)."""
+    return {key: np.atleast_1d(np.asarray(getattr(obj, attr))) for attr, key in names}
+
+
+def _unnamed(a: dict[str, np.ndarray], names: Sequence[tuple[str, str]]) -> dict[str, np.ndarray]:
+    """Inverse of :func:`_named`: attribute -> float64 array."""
+    return {attr: np.asarray(a[key], dtype=np.float64) for attr, key in names}
+
+
 def _cubic(u: np.ndarray, centers: np.ndarray) -> np.ndarray:
     """phi(||u_i - c_j||) = r^3 for every pair, (len(u), len(centers))."""
     d2 = (
@@ -234,9 +265,7 @@ class RbfManifold:
             Ridge on the kernel weights, relative to the kernel matrix's mean
             diagonal scale (interpolation: the f_j are reproduced to about this).
         """
-        lower, upper = poses.min(axis=0), poses.max(axis=0)
-        offset = 0.5 * (lower + upper)
-        scale = 0.5 * (upper - lower)
+        lower, upper, offset, scale = _box(poses)
         u = (poses - offset) / scale
         m_samples, m = u.shape
         k = points.shape[1]
@@ -257,12 +286,7 @@ class RbfManifold:
             sol = linalg.solve(a, rhs, assume_a="sym", check_finite=False)
         else:
             # regression: min ||Phi w + P a - F||^2 + lam^2 ||w||^2 (fewer centres than samples)
-            a = np.zeros((m_samples + c, c + m + 1))
-            a[:m_samples, :c] = phi
-            a[:m_samples, c:] = p
-            a[m_samples:, :c] = lam * np.eye(c)
-            rhs = np.vstack([points, np.zeros((c, k))])
-            sol = linalg.lstsq(a, rhs, lapack_driver="gelsy", check_finite=False)[0]
+            sol = _ridge_lstsq(phi, p, points, lam)
         return cls(
             offset=offset,
             scale=scale,
@@ -302,30 +326,18 @@ class RbfManifold:
         u = (np.atleast_2d(q) - self.offset) / self.scale
         return _cubic(u, self.centers) @ self.weights + self.poly[0] + u @ self.poly[1:]
 
+    _ARRAYS = tuple(
+        (f, "rbf_" + f) for f in ("offset", "scale", "centers", "weights", "poly", "lower", "upper")
+    )
+
     def arrays(self) -> dict[str, np.ndarray]:
         """The network as named arrays (for the model file)."""
-        return {
-            "rbf_offset": self.offset,
-            "rbf_scale": self.scale,
-            "rbf_centers": self.centers,
-            "rbf_weights": self.weights,
-            "rbf_poly": self.poly,
-            "rbf_lower": self.lower,
-            "rbf_upper": self.upper,
-        }
+        return _named(self, self._ARRAYS)
 
     @classmethod
     def from_arrays(cls, a: dict[str, np.ndarray]) -> RbfManifold:
         """Inverse of :meth:`arrays`."""
-        return cls(
-            offset=np.asarray(a["rbf_offset"], dtype=np.float64),
-            scale=np.asarray(a["rbf_scale"], dtype=np.float64),
-            centers=np.asarray(a["rbf_centers"], dtype=np.float64),
-            weights=np.asarray(a["rbf_weights"], dtype=np.float64),
-            poly=np.asarray(a["rbf_poly"], dtype=np.float64),
-            lower=np.asarray(a["rbf_lower"], dtype=np.float64),
-            upper=np.asarray(a["rbf_upper"], dtype=np.float64),
-        )
+        return cls(**_unnamed(a, cls._ARRAYS))
 
 
 @dataclass(frozen=True, eq=False)
@@ -355,8 +367,7 @@ class InverseNetwork:
         ridge: float = 1e-6,
     ) -> InverseNetwork:
         """Train on f_j = points[j] (M, K) -> q_j = poses[j] (M, m)."""
-        lower, upper = poses.min(axis=0), poses.max(axis=0)
-        offset, scale = 0.5 * (lower + upper), 0.5 * (upper - lower)
+        _, _, offset, scale = _box(poses)
         u = (poses - offset) / scale
         start = int(np.argmin(np.sum(poses * poses, axis=1)))
         idx = farthest_points(points, max_centers, start=start)
@@ -367,12 +378,7 @@ class InverseNetwork:
         g = cls._features(points, centers, width)
         lin = np.hstack([np.ones((len(points), 1)), points])
         c = centers.shape[0]
-        a = np.zeros((len(points) + c, c + lin.shape[1]))
-        a[: len(points), :c] = g
-        a[: len(points), c:] = lin
-        a[len(points) :, :c] = math.sqrt(ridge) * np.eye(c)
-        rhs = np.vstack([u, np.zeros((c, u.shape[1]))])
-        sol = linalg.lstsq(a, rhs, lapack_driver="gelsy", check_finite=False)[0]
+        sol = _ridge_lstsq(g, lin, u, math.sqrt(ridge))
         # contiguous, as a loaded model's arrays are: the same BLAS path, the same bits
         return cls(
             np.ascontiguousarray(centers),
@@ -399,28 +405,20 @@ class InverseNetwork:
         u = g @ self.weights + self.linear[0] + f @ self.linear[1:]
         return self.offset + self.scale * u
 
+    _ARRAYS = tuple(
+        (f, "inv_" + f) for f in ("centers", "width", "weights", "linear", "offset", "scale")
+    )
+
     def arrays(self) -> dict[str, np.ndarray]:
         """The network as named arrays (for the model file)."""
-        return {
-            "inv_centers": self.centers,
-            "inv_width": np.array([self.width]),
-            "inv_weights": self.weights,
-            "inv_linear": self.linear,
-            "inv_offset": self.offset,
-            "inv_scale": self.scale,
-        }
+        return _named(self, self._ARRAYS)
 
     @classmethod
     def from_arrays(cls, a: dict[str, np.ndarray]) -> InverseNetwork:
         """Inverse of :meth:`arrays`."""
-        return cls(
-            centers=np.asarray(a["inv_centers"], dtype=np.float64),
-            width=float(np.asarray(a["inv_width"]).reshape(-1)[0]),
-            weights=np.asarray(a["inv_weights"], dtype=np.float64),
-            linear=np.asarray(a["inv_linear"], dtype=np.float64),
-            offset=np.asarray(a["inv_offset"], dtype=np.float64),
-            scale=np.asarray(a["inv_scale"], dtype=np.float64),
-        )
+        f = _unnamed(a, cls._ARRAYS)
+        width = float(f["width"].reshape(-1)[0])
+        return cls(f["centers"], width, f["weights"], f["linear"], f["offset"], f["scale"])
 
 
 def scattered_threshold(poses: np.ndarray, points: np.ndarray, factor: float) -> float:
@@ -433,8 +431,8 @@ def scattered_threshold(poses: np.ndarray, points: np.ndarray, factor: float) ->
     """
     from scipy.spatial import cKDTree
 
-    lower, upper = poses.min(axis=0), poses.max(axis=0)
-    u = (poses - 0.5 * (lower + upper)) / (0.5 * (upper - lower))
+    _, _, offset, scale = _box(poses)
+    u = (poses - offset) / scale
     _, nn = cKDTree(u).query(u, k=2)
     d = np.linalg.norm(points - points[nn[:, 1]], axis=1)
     return float(factor * np.median(d))

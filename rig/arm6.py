@@ -17,14 +17,12 @@ points down, the gripper tip ``TOOL_DROP`` below it, the camera at
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .frames import angle_difference_rad
 from .robot import CAMERA_OFFSET, LIGHT_OFFSET, TOOL_DROP, Unreachable
-from .urdf import DARK, GREY, WHITE, Box, Cylinder, UrdfWriter, hand_visuals
+from .urdf import DARK, GREY, WHITE, Box, Cylinder, UrdfWriter, hand_visuals, write_urdf
 
 __all__ = [
     "JOINT_NAMES",
@@ -264,14 +262,5 @@ def urdf_text() -> str:
     return u.text()
 
 
-def write_urdf(path: Path | None = None) -> Path:
-    """Write :func:`urdf_text` to ``path`` (default: the source tree's ``rig/data/robot/arm6.urdf``)."""
-    if path is None:
-        path = Path(__file__).resolve().parent / "data" / URDF_ASSET
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(urdf_text())
-    return path
-
-
 if __name__ == "__main__":
-    print(write_urdf())
+    print(write_urdf(urdf_text(), URDF_ASSET))

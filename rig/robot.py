@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .data import asset_path
 from .frames import wrap_angle_rad
-from .urdf import DARK, GREY, WHITE, Box, Cylinder, UrdfWriter, hand_visuals
+from .urdf import DARK, GREY, WHITE, Box, Cylinder, UrdfWriter, hand_visuals, write_urdf
 
 __all__ = [
     "CAMERA_OFFSET",
@@ -247,14 +247,5 @@ def urdf_path() -> Path:
     return asset_path(URDF_ASSET)
 
 
-def write_urdf(path: Path | None = None) -> Path:
-    """Write :func:`urdf_text` to ``path`` (default: the source tree's ``rig/data/robot/scara.urdf``)."""
-    if path is None:
-        path = Path(__file__).resolve().parent / "data" / URDF_ASSET
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(urdf_text())
-    return path
-
-
 if __name__ == "__main__":
-    print(write_urdf())
+    print(write_urdf(urdf_text(), URDF_ASSET))

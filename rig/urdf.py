@@ -10,11 +10,12 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
-__all__ = ["Box", "Cylinder", "UrdfWriter", "hand_visuals"]
+__all__ = ["Box", "Cylinder", "UrdfWriter", "hand_visuals", "write_urdf"]
 
 Vec3 = tuple[float, float, float]
 
@@ -138,3 +139,23 @@ def hand_visuals(
         Box((0.012, 0.02, finger), (0.0, -0.008, -(tool_drop + wrist_len) / 2), BLACK),
         Cylinder(0.012, 0.03, (float(cam[0]), float(cam[1]), float(cam[2]) + 0.015), BLACK),
     ]
+
+
+def write_urdf(text: str, asset: str, path: Path | None = None) -> Path:
+    """Write a robot's URDF ``text`` to ``path`` and return it.
+
+    Parameters
+    ----------
+    text : str
+        The document (``rig.robot.urdf_text()``, ``rig.arm6.urdf_text()``).
+    asset : str
+        Its package asset name (e.g. ``"robot/arm6.urdf"``): the default path is
+        the source tree's ``rig/data/<asset>``, the file ``rig.asset_path`` ships.
+    path : Path, optional
+        Somewhere else to write it.
+    """
+    if path is None:
+        path = Path(__file__).resolve().parent / "data" / asset
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    return path
