@@ -210,3 +210,25 @@ def test_sobol_from_a_toml_script_key():
         source="toml",
     )  # fmt: skip
     assert c.scattered and c.n_images == 512 and len(L.learning_points(c)) == 512
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["--sampling", "sobol"], "needs the number of poses (--samples N)"),
+        (["--samples", "64"], "only with sampling = sobol"),
+        (["--sampling", "sobol", "--samples", "3"], "poses for 2 DOF"),
+        (["--sampling", "sobol", "--samples", "abc"], "samples"),
+        (["--sampling", "sobol", "--samples", "16", "--dims", "20"], "fewer than the 16"),
+        (["--sampling", "halton", "--samples", "64"], "sampling"),
+        (["--sampling", "sobol", "--samples", "64", "--dofs", "x,rz"], "scara has no DOF 'rz'"),
+    ],
+)
+def test_bad_scattered_learning_input_is_one_line_exit_2(args, match, capsys, tmp_path):
+    base = ["learn", "--scene", "pcb", "--dofs", "x,y", "--range", "2mm,2mm", "--window", "32",
+            "--run-dir", str(tmp_path / "run")]  # fmt: skip
+    if "--dofs" in args:
+        base = base[:3] + base[7:]
+    err = _one_line_error(capsys, main(base + args))
+    assert match in err
+    assert not (tmp_path / "run").exists()  # refused before any file is written
