@@ -29,10 +29,12 @@ __all__ = [
     "click_button",
     "find_chromium",
     "free_port",
+    "seen_texts",
     "wait_connected",
     "wait_rendered",
     "wait_text",
     "wait_until",
+    "watch_texts",
 ]
 
 
@@ -65,7 +67,7 @@ def button(page: Any, label: str) -> Any:
     return page.get_by_role("button", name=label, exact=True)
 
 
-def click_button(page: Any, label: str, *, timeout_s: float = 60.0) -> None:
+def click_button(page: Any, label: str, *, timeout_s: float = PAGE_TIMEOUT_MS / 1000) -> None:
     """Click the GUI button whose label is exactly ``label`` (waits until it is enabled
     and the page is drawing frames again).
 
@@ -81,6 +83,35 @@ def click_button(page: Any, label: str, *, timeout_s: float = 60.0) -> None:
     target.wait_for(timeout=timeout_s * 1000)
     wait_rendered(page)
     target.click(timeout=timeout_s * 1000, no_wait_after=True)
+
+
+def watch_texts(page: Any, pattern: str) -> None:
+    """Record, in the page, every text matching ``pattern`` (a JavaScript regex) that the
+    page ever shows (read back with :func:`seen_texts`).
+
+    A passing state (a status line while a short job runs) can come and go between two
+    polls of the page from here, under load easily; the page's own DOM observer sees
+    every change it renders.
+    """
+    page.evaluate(
+        """(pattern) => {
+            const rx = new RegExp(pattern);
+            window.__seen = window.__seen || [];
+            const look = () => {
+                const m = document.body.textContent.match(rx);  // no layout, unlike innerText
+                if (m && !window.__seen.includes(m[0])) window.__seen.push(m[0]);
+            };
+            new MutationObserver(look).observe(
+                document.body, {subtree: true, childList: true, characterData: true});
+            look();
+        }""",
+        pattern,
+    )
+
+
+def seen_texts(page: Any) -> list[str]:
+    """The texts :func:`watch_texts` recorded, in the order the page showed them."""
+    return list(page.evaluate("() => window.__seen || []"))
 
 
 def wait_until(predicate: Any, what: str, timeout_s: float = 60.0) -> None:

@@ -20,8 +20,10 @@ from browser_harness import (
     click_button,
     free_port,
     screenshot_variance,
+    seen_texts,
     wait_text,
     wait_until,
+    watch_texts,
 )
 from gui_harness import socket_script
 from playwright.sync_api import expect
@@ -149,11 +151,13 @@ def test_browser_watches_a_scripted_run_in_3d(
     page = open_page(app.server)
     wait_text(page, r"Scene pcb loaded")
     page.screenshot(path=str(tmp_path / "before.png"))
+    watch_texts(page, r"Script step 2 \(track\): t = \d+\.\d\d s")
     assert app.play_script(str(script))
     # The page shows the tracking frames of the script as they come (from the viewer's
     # mirror of the engine's steps), then the end.
-    wait_text(page, r"Script step 2 \(track\): t = \d+\.\d\d s", timeout_s=240)
     wait_text(page, r"Script .*watch\.toml finished", timeout_s=240)
+    shown = seen_texts(page)
+    assert len(shown) >= 2, f"the page showed {len(shown)} tracking steps of the script: {shown}"
     assert app.wait_idle(60) and not app.state.errors, app.state.errors
     assert app.script_mirror.n_shown >= 3
     page.screenshot(path=str(tmp_path / "after.png"))
