@@ -18,6 +18,9 @@ from .timing import median_time
 
 #: The 6-DOF box of issue 18 (x, y, z mm; rx, ry, rz deg).
 BOX_6DOF = (5.0, 5.0, 5.0, 3.0, 3.0, 5.0)
+#: Issue 18's speed targets for the scattered case: (figure, at most, unit).  The fit
+#: covers PCA and both networks (the acquisition is the rig's, measured by ``bench rig``).
+SCATTERED_TARGETS = (("fit_s", 300.0, "s"), ("locate_ms", 2.0, "ms"))
 
 
 def _render_u8(

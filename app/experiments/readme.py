@@ -616,6 +616,47 @@ def render_insertion(results: Path) -> str:
     return "\n".join([_caption(data, what=what), "", _table(head, rows), "", "Targets:", "", *tg])
 
 
+# ------------------------------------------------------------------ scattered (6 DOF)
+def render_scattered(results: Path) -> str:
+    """Scattered 6-DOF learning: ``results/scattered.json`` (``bench eigenspace --case scattered``)."""
+    from eigenspace.bench_6dof import SCATTERED_TARGETS
+
+    cmd = (
+        "python -m app.experiments.provenance --json results/scattered.json -- eigenservo bench "
+        "eigenspace --case scattered --samples 8192 --window 256 --json results/scattered.json"
+    )
+    data = _load(results / "scattered.json", cmd)
+    c = data["scattered"]
+    target = dict((k, v) for k, v, _ in SCATTERED_TARGETS)
+    rows = [
+        [f"render {c['samples']} windows of {c['window_px']} px (synthetic plane)",
+         f"{_num(c['render_s'])} s wall", ""],
+        [f"fit: PCA (K = {c['dims']}) + forward and inverse networks",
+         f"{_num(c['fit_s'])} s wall, {_num(c['fit_cpu_s'])} s CPU",
+         f"<= {target['fit_s']:g} s: {_timing_verdict(c['fit_s'] <= target['fit_s'], data)}"],
+    ]  # fmt: skip
+    for search in ("index", "inverse"):
+        r = c[search]
+        err = ", ".join(
+            f"{d} {_num(e)} {u}"
+            for d, e, u in zip(c["dofs"], r["mean_abs_error"], c["units"], strict=True)
+        )
+        ok = r["locate_ms"] <= target["locate_ms"]
+        rows.append(
+            [f"locate, {search} start", f"{_num(r['locate_ms'])} ms wall, "
+             f"{_num(r['locate_cpu_ms'])} ms CPU",
+             f"<= {target['locate_ms']:g} ms: {_timing_verdict(ok, data)}"]
+        )  # fmt: skip
+        rows.append([f"single-shot mean abs error, {search} start", err, ""])
+    box = ", ".join(
+        f"{d} +-{b:g} {u}" for d, b, u in zip(c["dofs"], c["box"], c["units"], strict=True)
+    )
+    what = f"{c['trials']} test images inside 80% of the box {box}"
+    return "\n".join(
+        [_caption(data, what=what), "", _table(["measurement", "measured", "target"], rows)]
+    )
+
+
 RENDERERS: dict[str, Callable[[Path], str]] = {
     "paper": render_paper,
     "tracking": render_tracking,
@@ -627,6 +668,7 @@ RENDERERS: dict[str, Callable[[Path], str]] = {
     "robustness": render_robustness,
     "robustness-full": render_robustness_full,
     "insertion": render_insertion,
+    "scattered": render_scattered,
 }
 
 #: The files whose marked tables are rendered (relative to the repository root).
