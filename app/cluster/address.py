@@ -30,6 +30,19 @@ __all__ = [
 ]
 
 ClusterKind = Literal["local", "tcp"]
+#: What a local cluster's worker processes need, imported once in the fork server they
+#: are forked from (the rig and its mesh loader, the render and PCA tasks' modules):
+#: spawned workers would each import them again (about 3 s of CPU per worker, seconds of
+#: wall on a busy machine) before their first task, and their shutdown is slower too.
+WORKER_PRELOAD = (
+    "distributed",
+    "numpy",
+    "dask.array",
+    "rig",
+    "trimesh",
+    "app.cluster.render",
+    "app.cluster.outofcore",
+)
 #: How long to try a scheduler before giving up (the promise is one line within 10 s).
 CONNECT_TIMEOUT_S = 5.0
 _TCP = re.compile(r"^tcp://(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>\d{1,5})$")
@@ -99,6 +112,19 @@ def parse_cluster(text: str) -> ClusterAddress:
     return ClusterAddress("tcp", address=s)
 
 
+def _preload_forkserver() -> None:
+    """Make the workers of the next local cluster fork from a preloaded fork server.
+
+    The fork server starts at the first worker's start, after the nanny has set
+    its ``pre-spawn-environ`` (``OMP_NUM_THREADS=1`` etc.), so the BLAS of every
+    worker is single-threaded as with spawned workers.  A fork server already
+    running (a second local cluster in this process) keeps its modules.
+    """
+    from distributed.utils import get_mp_context
+
+    get_mp_context().set_forkserver_preload(list(WORKER_PRELOAD))
+
+
 def _local_workers(addr: ClusterAddress) -> int:
     from rig.acquire import default_workers
 
@@ -126,25 +152,30 @@ def open_cluster(
     ClusterUnreachable
         No scheduler answers at the address within ``timeout_s``.
     """
+    import dask
     from distributed import Client, LocalCluster
 
     addr = parse_cluster(cluster) if isinstance(cluster, str) else cluster
     if addr.kind == "local":
         # one thread per worker: a pybullet client and its renders are not shared between
-        # threads, and BLAS inside each worker stays single-threaded (no oversubscription)
-        with (
-            LocalCluster(
-                n_workers=_local_workers(addr),
-                threads_per_worker=1,
-                processes=True,
-                # any free port: None still binds the HTTP server to 8787, and a second
-                # local cluster on this machine (another run, a test) would fail to start
-                dashboard_address=":0",
-                silence_logs=logging.ERROR,
-            ) as lc,
-            Client(lc) as client,
-        ):
-            yield client
+        # threads, and BLAS inside each worker stays single-threaded (no oversubscription).
+        # The method stays set while the cluster runs: a nanny restarting a lost worker forks
+        # it from the same server.
+        with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+            _preload_forkserver()
+            with (
+                LocalCluster(
+                    n_workers=_local_workers(addr),
+                    threads_per_worker=1,
+                    processes=True,
+                    # any free port: None still binds the HTTP server to 8787, and a second
+                    # local cluster on this machine (another run, a test) would fail to start
+                    dashboard_address=":0",
+                    silence_logs=logging.ERROR,
+                ) as lc,
+                Client(lc) as client,
+            ):
+                yield client
         return
     t0 = time.perf_counter()
     hint = f"start one with `dask scheduler` and `dask worker {addr.address}`"

@@ -3,16 +3,20 @@
 Measured here (one run; timings on a shared machine say its load average):
 
 * local-cluster start overhead: ``open_cluster("local:N")`` until the client
-  has its N workers, and the rig-world registration on them;
+  has its N workers (the first cluster of a process, which starts the fork
+  server, and a second one), the rig-world registration on them, and the stop;
 * per-image render cost (CPU seconds, one process) and per-chunk PCA costs
   (normalise one chunk; one streamed product with it);
 * equality: a model learned on ``local:N`` against ``eigenservo learn``'s
   local path on the same config (eigenvalues relative, eigenvectors up to
   sign, positioning errors of the same trials in mm);
 * full size (each side in its own process, so that its peak RSS is its own):
-  M images through ``--cluster local:N`` (driver peak RSS, wall) and the local
-  process pool's acquisition of the same images (the local fit of 20,000
-  windows of 256 px needs ~21 GB and is not run);
+  M images through ``--cluster local:N`` (driver and worker peak RSS, wall) and
+  the local process pool's acquisition of the same images (the local fit of
+  20,000 windows of 256 px needs ~16 GB and is not run);
+* the wall-time pair: ``ratio_images`` images learned completely (acquisition
+  and fit) on ``local:N`` and by the engine's local path (process pool and
+  in-memory fit), each in its own process;
 * a scaling model for 10^5 and 10^6 images on 8, 32 and 128 workers from the
   measured costs.
 
@@ -40,7 +44,10 @@ import numpy as np
 
 __all__ = ["ClusterBenchConfig", "add_arguments", "run", "scaling_model"]
 
-RESULTS_DIR = Path(__file__).resolve().parent / "results"
+RESULTS_DIR = Path(__file__).resolve().parents[2] / "results"
+#: The local side of the wall-time pair holds the normalised images in memory
+#: (``eigenspace.fit``: about 2.5 x 8 M N bytes); past this it is refused.
+LOCAL_FIT_MAX_BYTES = 6 << 30
 TARGETS = {
     "driver_peak_rss_gb": 2.0,
     "wall_ratio_vs_local_pool": 1.15,
@@ -71,8 +78,10 @@ class ClusterBenchConfig:
     trials : int
         Positioning trials compared between the two equality models.
     ratio_images : int or None
-        M of the wall-time pair (cluster and local pool, same window); None =
-        ``images``.  The driver's peak RSS is measured on ``images``.
+        M of the wall-time pair (the whole learning stage on the cluster and
+        on the local path, same window); None = ``images``.  It must fit the
+        local in-memory fit (:data:`LOCAL_FIT_MAX_BYTES`).  The driver's peak
+        RSS is measured on ``images``.
     full : bool
         Run the full-size pair (heavy).
     """
@@ -93,6 +102,13 @@ class ClusterBenchConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.trials < 1:
             raise ValueError(f"trials must be >= 1, got {self.trials}")
+        m2 = self.ratio_images or self.images
+        if self.full and 20 * m2 * self.window_px**2 > LOCAL_FIT_MAX_BYTES:
+            raise ValueError(
+                f"ratio_images={m2} at {self.window_px} px is too large for the local "
+                f"in-memory fit of the wall-time pair (choose --ratio-images <= "
+                f"{LOCAL_FIT_MAX_BYTES // (20 * self.window_px**2)})"
+            )
 
 
 def _grid_for(m: int) -> tuple[int, ...]:
@@ -135,18 +151,28 @@ def _learn_config(grid: tuple[int, ...], window_px: int, supersample: int | None
 
 
 def start_overhead(workers: int) -> dict[str, float]:
-    """Seconds to start ``local:N`` (client up, N workers) and to register the rig world."""
+    """Seconds to start ``local:N`` (client up, N workers), register the rig world, stop.
+
+    Twice: the first cluster of a process also starts the fork server its
+    workers fork from (and imports the workers' modules there); a second one
+    reuses it.
+    """
     import rig
 
     from .address import open_cluster
     from .render import RigWorldPlugin
 
-    t0 = time.perf_counter()
-    with open_cluster(f"local:{workers}") as client:
-        t1 = time.perf_counter()
-        client.register_plugin(RigWorldPlugin(rig.RigConfig(scene="pcb", window_px=64)))
-        t2 = time.perf_counter()
-    return {"start_s": t1 - t0, "world_setup_s": t2 - t1, "stop_s": time.perf_counter() - t2}
+    out: dict[str, float] = {}
+    for run in ("", "warm_"):
+        t0 = time.perf_counter()
+        with open_cluster(f"local:{workers}") as client:
+            t1 = time.perf_counter()
+            client.register_plugin(RigWorldPlugin(rig.RigConfig(scene="pcb", window_px=64)))
+            t2 = time.perf_counter()
+        out[f"{run}start_s"] = t1 - t0
+        out[f"{run}world_setup_s"] = t2 - t1
+        out[f"{run}stop_s"] = time.perf_counter() - t2
+    return out
 
 
 def unit_costs(window_px: int, supersample: int | None, block: int) -> dict[str, float]:
@@ -234,18 +260,38 @@ def equality(cfg: ClusterBenchConfig, folder: Path) -> dict[str, Any]:
     return out
 
 
+def _worker_peak_rss_gb(dask_worker: Any = None) -> float:
+    return _peak_rss_gb()
+
+
 def _child(side: str, cfg: ClusterBenchConfig, folder: Path, m: int) -> dict[str, Any]:
-    """One side of M images, in this (child) process: its wall, stages and peak RSS."""
+    """One side of M images, in this (child) process: its wall, stages and peak RSS.
+
+    ``side``: ``"cluster"`` (the whole learning stage on ``local:N``),
+    ``"local"`` (the engine's local path: process pool and in-memory fit) or
+    ``"local-acquire"`` (the process pool's acquisition only).
+    """
     grid = _grid_for(m)
     lcfg = _learn_config(grid, cfg.window_px, cfg.supersample, cfg.workers)
     t0 = time.perf_counter()
+    workers_gb: list[float] | None = None
     if side == "cluster":
+        from .address import open_cluster
         from .engine import learn_on_cluster
 
-        res = learn_on_cluster(
-            lcfg, f"local:{cfg.workers}", out=folder / "cluster-full.npz", work_dir=folder
-        )
+        with open_cluster(f"local:{cfg.workers}") as client:
+            t0 = time.perf_counter()  # the start overhead is measured on its own
+            res = learn_on_cluster(
+                lcfg, f"local:{cfg.workers}", out=folder / "cluster-full.npz", work_dir=folder,
+                client=client,
+            )  # fmt: skip
+            workers_gb = sorted(client.run(_worker_peak_rss_gb).values())
         stages: dict[str, float | None] = {"acquire_s": res.acquire_s, "fit_s": res.fit_s}
+    elif side == "local":
+        from app.experiments.learning import learn
+
+        res = learn(lcfg, out=folder / "local-full.npz")
+        stages = {"acquire_s": res.acquire_s, "fit_s": res.fit_s}
     else:
         import rig
         from app.experiments.learning import grid_points, rig_config, to_full_q
@@ -261,6 +307,7 @@ def _child(side: str, cfg: ClusterBenchConfig, folder: Path, m: int) -> dict[str
         "wall_s": time.perf_counter() - t0,
         **stages,
         "driver_peak_rss_gb": _peak_rss_gb(),
+        "worker_peak_rss_gb": workers_gb,
         "load_average_end": os.getloadavg()[0],
     }
 
@@ -326,12 +373,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--equality-grid", type=int, default=100,
                         help="n of the n x n equality run (n >= 100: the randomised solver)")  # fmt: skip
     parser.add_argument("--ratio-images", type=int, default=None,
-                        help="M of the wall-time pair (default: --images)")  # fmt: skip
+                        help="M of the wall-time pair, learned completely on both sides "
+                        "(default: --images; it must fit the local in-memory fit)")  # fmt: skip
     parser.add_argument("--json", metavar="PATH", help="where to write the results JSON "
-                        "(default app/cluster/results/bench_cluster[_quick].json)")  # fmt: skip
+                        "(default results/cluster.json; --quick: results/cluster_quick.json)")  # fmt: skip
     parser.add_argument("--table", metavar="JSON",
                         help="print the README's scaling table from a results JSON and exit")  # fmt: skip
-    parser.add_argument("--child", choices=("cluster", "local"), help=argparse.SUPPRESS)
+    parser.add_argument("--child", choices=("cluster", "local", "local-acquire"),
+                        help=argparse.SUPPRESS)  # fmt: skip
     parser.add_argument("--config", help=argparse.SUPPRESS)
     parser.add_argument("--folder", help=argparse.SUPPRESS)
 
@@ -363,14 +412,17 @@ def run(args: argparse.Namespace) -> int:
     print(f"cluster bench: local:{cfg.workers} vs the local pool; load average "
           f"{load0[0]:.1f} {load0[1]:.1f} {load0[2]:.1f} on {os.cpu_count()} cores "
           "(wall times grow with load)", flush=True)  # fmt: skip
+    from app.experiments.provenance import RunRecord, command_line
     from app.experiments.runs import write_json_atomic
+
+    record = RunRecord(command_line("bench cluster", __file__))
 
     from .render import block_size
 
     path = (
         Path(args.json)
         if args.json
-        else RESULTS_DIR / ("bench_cluster_quick.json" if args.quick else "bench_cluster.json")
+        else RESULTS_DIR / ("cluster_quick.json" if args.quick else "cluster.json")
     )
     partial = path.with_suffix(".partial.json")
     results: dict[str, Any] = {"config": asdict(cfg), "load_average_start": list(load0)}
@@ -387,15 +439,17 @@ def run(args: argparse.Namespace) -> int:
     _stage("costs", unit_costs(cfg.window_px, cfg.supersample, block))
     with tempfile.TemporaryDirectory(prefix="bench-cluster-") as tmp:
         if cfg.full:
-            # the heaviest first: on a loaded machine a stopped run keeps the driver's RSS
+            # the heaviest first: a run stopped on a loaded machine keeps the driver's RSS
             m2 = cfg.ratio_images or cfg.images
             _stage("cluster", _run_child("cluster", cfg, Path(tmp), cfg.images))
-            _stage("local_pool", _run_child("local", cfg, Path(tmp), m2))
             if m2 != cfg.images:
                 _stage("ratio_cluster", _run_child("cluster", cfg, Path(tmp), m2))
             else:
                 results["ratio_cluster"] = results["cluster"]
+            _stage("ratio_local", _run_child("local", cfg, Path(tmp), m2))
         _stage("equality", equality(cfg, Path(tmp)))
+        if cfg.full:
+            _stage("local_pool", _run_child("local-acquire", cfg, Path(tmp), cfg.images))
     results["load_average_end"] = list(os.getloadavg())
     results["scaling"] = scaling_model(
         results["costs"], window_px=cfg.window_px, start_s=results["start"]["start_s"]
@@ -403,9 +457,10 @@ def run(args: argparse.Namespace) -> int:
     eq = results["equality"]
     full = results.get("cluster")
     pool = results.get("local_pool")
-    pair = results.get("ratio_cluster")
-    acq_ratio = pair["acquire_s"] / pool["acquire_s"] if pair and pool else None
-    wall_ratio = pair["wall_s"] / pool["wall_s"] if pair and pool else None
+    pair, pair_local = results.get("ratio_cluster"), results.get("ratio_local")
+    # acquisition of the full size on both sides; the whole stage on the pair
+    acq_ratio = full["acquire_s"] / pool["acquire_s"] if full and pool else None
+    wall_ratio = pair["wall_s"] / pair_local["wall_s"] if pair and pair_local else None
     measured = {
         "driver_peak_rss_gb": full["driver_peak_rss_gb"] if full else None,
         "wall_ratio_vs_local_pool": wall_ratio,
@@ -419,6 +474,10 @@ def run(args: argparse.Namespace) -> int:
         k: {"measured": measured[k], "target": t, "status": _met(measured[k], t)}
         for k, t in TARGETS.items()
     }
+    results["provenance"] = record.finish(
+        quick=bool(args.quick), images=cfg.images, ratio_images=cfg.ratio_images or cfg.images,
+        trials=cfg.trials,
+    )  # fmt: skip
     print(format_table(results), flush=True)
     write_json_atomic(path, results)
     partial.unlink(missing_ok=True)
@@ -438,18 +497,26 @@ def format_table(results: dict[str, Any]) -> str:
                  f"solver, {eq['trials']} trials; learn local {eq['local_learn_s']:.1f} s, "
                  f"cluster {eq['cluster_learn_s']:.1f} s")  # fmt: skip
     if "cluster" in results:
-        c, r, p = results["cluster"], results["ratio_cluster"], results["local_pool"]
+        c = results["cluster"]
+        wk = c.get("worker_peak_rss_gb") or []
         lines.append(f"full size: {c['images']} images, cluster wall {c['wall_s']:.0f} s (acquire "
                      f"{c['acquire_s']:.0f} s, fit {c['fit_s']:.0f} s), driver peak RSS "
-                     f"{c['driver_peak_rss_gb']:.2f} GB")  # fmt: skip
-        lines.append(f"wall pair: {p['images']} images, cluster wall {r['wall_s']:.0f} s (acquire "
-                     f"{r['acquire_s']:.0f} s, fit {r['fit_s']:.0f} s); local pool acquisition "
-                     f"{p['acquire_s']:.0f} s (peak RSS {p['driver_peak_rss_gb']:.2f} GB; its "
-                     f"in-memory fit is not run); acquisition ratio "
+                     f"{c['driver_peak_rss_gb']:.2f} GB, workers' peak RSS "
+                     f"{', '.join(f'{v:.2f}' for v in wk) or '-'} GB")  # fmt: skip
+    if "ratio_local" in results:
+        r, q = results["ratio_cluster"], results["ratio_local"]
+        lines.append(f"wall pair: {r['images']} images learned, cluster {r['wall_s']:.0f} s "
+                     f"(acquire {r['acquire_s']:.0f} s, fit {r['fit_s']:.0f} s), local path "
+                     f"{q['wall_s']:.0f} s (acquire {q['acquire_s']:.0f} s, fit {q['fit_s']:.0f} s, "
+                     f"peak RSS {q['driver_peak_rss_gb']:.2f} GB)")  # fmt: skip
+    if "local_pool" in results and results.get("acquire_ratio_vs_local_pool") is not None:
+        p = results["local_pool"]
+        lines.append(f"full-size acquisition: local pool {p['acquire_s']:.0f} s, cluster "
+                     f"{results['cluster']['acquire_s']:.0f} s, ratio "
                      f"{results['acquire_ratio_vs_local_pool']:.2f}")  # fmt: skip
     s, co = results["start"], results["costs"]
-    lines.append(f"local cluster start {s['start_s']:.2f} s, rig worlds {s['world_setup_s']:.2f} s, "
-                 f"stop {s['stop_s']:.2f} s; render {co['render_cpu_s_per_image'] * 1e3:.1f} ms cpu/image; "
+    lines.append(f"local cluster start {s['start_s']:.2f} s (again {s.get('warm_start_s', math.nan):.2f} s), "
+                 f"rig worlds {s['world_setup_s']:.2f} s, stop {s['stop_s']:.2f} s; render {co['render_cpu_s_per_image'] * 1e3:.1f} ms cpu/image; "
                  f"chunk of {co['chunk_images']}: normalise {co['normalize_cpu_s_per_chunk']:.3f} s, "
                  f"product {co['product_cpu_s_per_chunk']:.3f} s cpu")  # fmt: skip
     lines.append("")

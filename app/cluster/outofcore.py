@@ -50,15 +50,19 @@ from eigenspace.errors import EigenspaceError
 from eigenspace.learning import block_projections
 from eigenspace.manifold import validate_axes
 from eigenspace.normalize import Prefilter, as_image_stack, as_prefilter, normalize
-from eigenspace.pca import RANDOMIZED_MIN_IMAGES
+from eigenspace.pca import (
+    POWER_ITERATIONS,
+    RANDOMIZED_MIN_IMAGES,
+    check_dims,
+    finish_eigenspace,
+    gram_eigenpairs,
+    gram_eigenvectors,
+    randomized_eigenpairs,
+)
 
 from ..experiments.events import Cancelled
 
 __all__ = ["POWER_ITERATIONS", "fit_chunked", "solver_for"]
-
-#: Power iterations of the randomised route (as ``eigenspace.pca``).
-POWER_ITERATIONS = 4
-_OVERSAMPLE = 10
 
 
 def solver_for(n_images: int) -> str:
@@ -70,36 +74,6 @@ def _normalize_block(block: np.ndarray, shape: tuple[int, int], pf: Prefilter | 
                      dtype: type) -> np.ndarray:  # fmt: skip
     x = normalize(as_image_stack(block.reshape(-1, *shape)), pf)
     return x.astype(dtype, copy=False)
-
-
-def _fix_signs(vectors: np.ndarray) -> np.ndarray:
-    # as eigenspace.pca: each row's largest-magnitude component positive
-    idx = np.argmax(np.abs(vectors), axis=1)
-    signs = np.sign(vectors[np.arange(vectors.shape[0]), idx])
-    signs[signs == 0] = 1.0
-    return vectors * signs[:, np.newaxis]
-
-
-def _check_dims(dims: int, m: int, n: int) -> int:
-    if isinstance(dims, bool) or not isinstance(dims, int | np.integer):
-        raise EigenspaceError(f"dims must be an integer, got {dims!r}")
-    if not 1 <= int(dims) < m:
-        raise EigenspaceError(
-            f"dims = {dims} must be >= 1 and smaller than the number of images M = {m}"
-        )
-    if dims > n:
-        raise EigenspaceError(f"dims = {dims} exceeds the number of pixels N = {n}")
-    return int(dims)
-
-
-def _check_spectrum(lam: np.ndarray) -> None:
-    tiny = lam <= max(float(lam[0]), 1e-300) * 1e-12
-    if np.any(tiny):
-        k = int(np.argmax(tiny))
-        raise EigenspaceError(
-            f"the image set has only {k} non-degenerate principal component(s); "
-            f"dims = {lam.size} is too large (use dims <= {k})"
-        )
 
 
 def _final_block(x: np.ndarray, e64: np.ndarray, mean64: np.ndarray, shape: tuple[int, int],
@@ -187,12 +161,14 @@ def fit_chunked(
     grid_shape = tuple(a.size for a in axes_t)
     if math.prod(grid_shape) != m:
         raise EigenspaceError(f"got {m} images but the axes {grid_shape} define another grid")
-    k = _check_dims(dims, m, n)
+    k = check_dims(dims, m, n)
     pf = as_prefilter(prefilter)
     meta = json.loads(json.dumps(dict(metadata or {}), allow_nan=False))
     nb = int(blocks) if blocks >= 2 and min(shape) >= blocks else 0
     solver = solver_for(m)
-    passes = 3 if solver == "gram" else 5 + 2 * POWER_ITERATIONS
+    # the normalising pass, then gram: the Gram matrix, the eigenvectors; randomised: the mean,
+    # P Omega, two products per power iteration, Y^T P; both end with the projections
+    passes = 4 if solver == "gram" else 5 + 2 * POWER_ITERATIONS
     step = 0
 
     def _tick() -> None:
@@ -211,45 +187,41 @@ def fit_chunked(
     try:
         xw = work.array
         _tick()
+        # the solvers' steps are eigenspace.pca's; only the products with P are chunk-wise here
         if solver == "gram":
             mean = xw.mean(axis=0).compute()  # eq. (4): c
             p = xw - mean
             gram = (p @ p.T).compute()  # eq. (9): P^T P, M x M
             _tick()
-            from scipy.linalg import eigh
-
-            lam, vt = eigh(gram, subset_by_index=[m - k, m - 1])
-            order_ = np.argsort(lam)[::-1]
-            lam, vt = lam[order_], vt[:, order_]
+            lam, vt = gram_eigenpairs(gram, k)
             total = float(np.trace(gram))
             del gram
             # eq. (10): e_k = lambda_k^-1/2 P e~_k
             vt_da = da.from_array(np.ascontiguousarray(vt.T), chunks=(k, rows))
-            vecs = (vt_da @ p).compute() / np.sqrt(np.maximum(lam, 1e-300))[:, np.newaxis]
-            vecs /= np.linalg.norm(vecs, axis=1, keepdims=True)
+            vecs = gram_eigenvectors((vt_da @ p).compute(), lam)
             _tick()
         else:
             mean = xw.mean(axis=0, dtype=np.float64).compute().astype(np.float32)
             _tick()
             p = xw - mean
-            ell = min(k + _OVERSAMPLE, m, n)
-            omega = np.random.default_rng(seed).standard_normal((n, ell)).astype(np.float32)
-            total_d, y0 = dask.compute(da.einsum("ij,ij->", p, p, dtype=np.float64), p @ omega)
-            total = float(total_d)
-            y, _ = np.linalg.qr(y0)
-            _tick()
-            for _ in range(POWER_ITERATIONS):
-                z, _ = np.linalg.qr((p.T @ da.from_array(y, chunks=(rows, ell))).compute())
-                _tick()
-                y, _ = np.linalg.qr((p @ z).compute())
-                _tick()
-            b = (da.from_array(np.ascontiguousarray(y.T), chunks=(ell, rows)) @ p).compute()
-            _, s, vt_b = np.linalg.svd(b.astype(np.float64), full_matrices=False)
-            lam = s[:k] ** 2
-            vecs = vt_b[:k].astype(np.float32)
-            _tick()
-        _check_spectrum(lam)
-        vecs = np.ascontiguousarray(_fix_signs(vecs))
+            totals: list[float] = []
+
+            def apply_p(a: np.ndarray) -> np.ndarray:
+                if not totals:  # the first product's pass also sums ||x_j - c||^2
+                    t, y0 = dask.compute(da.einsum("ij,ij->", p, p, dtype=np.float64), p @ a)
+                    totals.append(float(t))
+                    return np.asarray(y0)
+                return np.asarray((p @ a).compute())
+
+            def apply_pt(a: np.ndarray) -> np.ndarray:
+                return np.asarray((p.T @ da.from_array(a, chunks=(rows, a.shape[1]))).compute())
+
+            lam, vecs = randomized_eigenpairs(
+                apply_p, apply_pt, (m, n), k, seed, power_iters=POWER_ITERATIONS, step=_tick
+            )
+            total = totals[0]
+        es = finish_eigenspace(mean, vecs, lam, total)  # spectrum check, sign convention
+        mean, vecs, lam = es.mean, es.eigenvectors, es.eigenvalues
         e64 = vecs.astype(np.float64, copy=False)
         mean64 = np.asarray(mean).astype(np.float64)
         if solver == "gram":
@@ -272,8 +244,8 @@ def fit_chunked(
         image_shape=shape,
         mean=np.asarray(mean),
         eigenvectors=vecs,
-        eigenvalues=np.ascontiguousarray(lam, dtype=np.float64),
-        total_variance=total,
+        eigenvalues=lam,
+        total_variance=es.total_variance,
         projections=grid_points,
         prefilter=pf,
         order=int(order),
