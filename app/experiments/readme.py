@@ -317,6 +317,80 @@ def render_rig(results: Path) -> str:
     return "\n".join([_caption(data), "", _table(["measurement", "measured", "target"], rows)])
 
 
+# ------------------------------------------------------------------ cluster
+def render_cluster(results: Path) -> str:
+    """Learning on a local Dask cluster: ``results/cluster.json`` (``eigenservo bench cluster``)."""
+    from app.cluster.bench import TARGETS, format_scaling
+
+    data = _load(
+        results / "cluster.json",
+        "eigenservo bench cluster --supersample 1 --ratio-images 2000 --equality-grid 40",
+    )
+    cfg, full, eq = data["config"], data.get("cluster"), data["equality"]
+    st, pair, pair_local = data["start"], data.get("ratio_cluster"), data.get("ratio_local")
+    timing = {"wall_ratio_vs_local_pool", "start_overhead_s"}
+
+    def verdict(key: str, value: float | None) -> str:
+        ok = None if value is None else value <= TARGETS[key]
+        return _timing_verdict(ok, data) if key in timing else _verdict(ok)
+
+    rows = []
+    if full is not None:
+        v = full["driver_peak_rss_gb"]
+        workers = ", ".join(_num(w) for w in full.get("worker_peak_rss_gb") or []) or "—"
+        rows.append([
+            f"driver peak RSS, {full['images']:,} images of {cfg['window_px']} px on "
+            f"local:{cfg['workers']} (workers' peak RSS: {workers} GB)",
+            f"{_num(v)} GB", f"<= {TARGETS['driver_peak_rss_gb']:g} GB",
+            verdict("driver_peak_rss_gb", v),
+        ])  # fmt: skip
+        rows.append([
+            f"full-size learning stage, {full['images']:,} images",
+            f"{_num(full['wall_s'])} s (render {_num(full['acquire_s'])} s, PCA "
+            f"{_num(full['fit_s'])} s)", "", "",
+        ])  # fmt: skip
+    acq = data.get("acquire_ratio_vs_local_pool")
+    if acq is not None:
+        rows.append([
+            f"full-size acquisition, cluster / local pool ({data['local_pool']['images']:,} images)",
+            _num(acq), "", "",
+        ])  # fmt: skip
+    if pair is not None and pair_local is not None:
+        ratio = pair["wall_s"] / pair_local["wall_s"]
+        rows.append([
+            f"whole learning stage, cluster / local path ({pair['images']:,} images of "
+            f"{cfg['window_px']} px: {_num(pair['wall_s'])} s / {_num(pair_local['wall_s'])} s)",
+            _num(ratio), f"<= {TARGETS['wall_ratio_vs_local_pool']:g}",
+            verdict("wall_ratio_vs_local_pool", ratio),
+        ])  # fmt: skip
+    for key, what in (("eigenvalues_rel", "eigenvalues, relative"),
+                      ("eigenvectors_abs", "eigenvectors, up to sign"),
+                      ("positioning_mm", f"positioning, {eq['trials']} trials [mm]")):  # fmt: skip
+        rows.append([
+            f"cluster model vs local ({eq['images']:,} images of {eq['window_px']} px, "
+            f"{eq['solver']} solver): {what}",
+            f"{eq[key]:.2g}", f"<= {TARGETS[key]:g}", verdict(key, eq[key]),
+        ])  # fmt: skip
+    rows.append([
+        "local-cluster start (first of a process; again), rig worlds, stop",
+        f"{_num(st['start_s'])} s; {_num(st.get('warm_start_s'))} s, "
+        f"{_num(st['world_setup_s'])} s, {_num(st['stop_s'])} s",
+        f"<= {TARGETS['start_overhead_s']:g} s", verdict("start_overhead_s", st["start_s"]),
+    ])  # fmt: skip
+    co = data["costs"]
+    note = (
+        f"Scaling model (measured here: render {_num(co['render_cpu_s_per_image'] * 1e3)} ms "
+        f"CPU per image; per chunk of {co['chunk_images']} images, normalise "
+        f"{_num(co['normalize_cpu_s_per_chunk'])} s and one product "
+        f"{_num(co['product_cpu_s_per_chunk'])} s CPU; assumptions in "
+        "`app.cluster.bench.scaling_model`):"
+    )
+    return "\n".join([
+        _caption(data), "", _table(["measurement", "measured", "target", ""], rows), "", note,
+        "", format_scaling(data["scaling"]),
+    ])  # fmt: skip
+
+
 # ------------------------------------------------------------------ peers
 _PEER_NAMES = {
     "eigenspace": "**eigenspace**",
@@ -669,6 +743,7 @@ RENDERERS: dict[str, Callable[[Path], str]] = {
     "robustness-full": render_robustness_full,
     "insertion": render_insertion,
     "scattered": render_scattered,
+    "cluster": render_cluster,
 }
 
 #: The files whose marked tables are rendered (relative to the repository root).

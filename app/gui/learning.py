@@ -59,7 +59,8 @@ class LearnFeatures:
         """The :class:`app.experiments.LearnConfig` the controls describe now.
 
         The scene's defaults (``learn_config_for_scene``: its prefilter and the
-        held-out threshold) with the ranges, grid, window and dims of the controls.
+        held-out threshold) with the ranges, grid, window, dims and cluster of the
+        controls (an empty "Cluster" field: the local process pool).
         """
         from app.experiments.learning import learn_config_for_scene
 
@@ -79,6 +80,7 @@ class LearnFeatures:
             workers=self.options.workers,
             seed=self.options.seed,
             mesh_path=mesh,
+            cluster=str(self.controls.cluster_text.value).strip() or None,
         )
 
     @staticmethod
@@ -124,8 +126,50 @@ class LearnFeatures:
         except ValueError as exc:
             self._notify("Invalid settings", str(exc), error=True)
             return False
+        if cfg.cluster is not None:
+            return self._submit(
+                "Collect learning images", lambda c: self._job_learn_cluster(cfg, c),
+                phase="collecting",
+            )  # fmt: skip
         return self._submit(
             "Collect learning images", lambda c: self._job_collect(cfg, c), phase="collecting"
+        )
+
+    def _job_learn_cluster(self, cfg: Any, cancel: threading.Event) -> None:
+        """Acquisition and fit on the cluster of ``cfg.cluster`` (the engine's ``learn``).
+
+        The progress bar follows the cluster: rendered images, then the PCA's
+        passes over the chunks; the images come back for the grid view and a
+        later "Train" on this machine.
+        """
+        from app.experiments import learning as L
+
+        if self.world is None or self.world.config.scene != cfg.scene:
+            self._job_load_scene(cancel)
+        label = {"acquire": "Cluster: images rendered", "fit": "Cluster: PCA passes",
+                 "save": "Saving"}  # fmt: skip
+        bars = {stage: self._progress_fn(text) for stage, text in label.items()}
+
+        def progress(p: Any) -> None:
+            bar = bars.get(p.stage)
+            if bar is not None:
+                bar(p)
+
+        t0 = time.perf_counter()
+        result = L.learn(cfg, keep_images=True, progress=progress, cancel=cancel)
+        with self._lock:
+            self.state.images = result.images
+            self.state.images_config = cfg
+        self.set_model(L.LoadedModel(result.model, cfg, None))
+        world = self.world
+        rest = world.tool_pose() - world.hand_q()
+        qs = L.to_full_q(L.grid_points(cfg), cfg.dofs)
+        self.scene_view.set_grid_points(rest[:3] + qs[:, :3])
+        self._status(
+            f"Learned **{len(qs)}** images ({'×'.join(map(str, cfg.grid))}, {cfg.window_px} px "
+            f"window) and a **{result.model.dims}-D** eigenspace on the cluster `{cfg.cluster}` "
+            f"in {time.perf_counter() - t0:.1f} s (rendering {result.acquire_s:.1f} s, PCA "
+            f"{result.fit_s:.1f} s). Next: “Position”."
         )
 
     def _job_collect(self, cfg: Any, cancel: threading.Event) -> None:

@@ -55,6 +55,7 @@ class Controls:
     grid_number: Any
     window_number: Any
     dims_number: Any
+    cluster_text: Any
     model_path_text: Any
     random_check: Any
     robust_check: Any
@@ -155,6 +156,12 @@ def build_controls(server: Any, options: Any) -> Controls:
         )
         dims_number = gui.add_number(
             "Eigenspace dims", options.dims or d.dims, min=1, max=64, step=1
+        )
+        cluster_text = gui.add_text(
+            "Cluster",
+            "",
+            hint="empty: this machine's process pool; local[:N] or tcp://HOST:PORT: "
+            "acquisition and PCA on a Dask cluster (Collect then also trains)",
         )
 
     with gui.add_folder("Learn"):
@@ -290,6 +297,7 @@ def build_controls(server: Any, options: Any) -> Controls:
         grid_number,
         window_number,
         dims_number,
+        cluster_text,
         *range_sliders.values(),
     ]
     return Controls(
@@ -303,6 +311,7 @@ def build_controls(server: Any, options: Any) -> Controls:
         grid_number=grid_number,
         window_number=window_number,
         dims_number=dims_number,
+        cluster_text=cluster_text,
         model_path_text=model_path_text,
         random_check=random_check,
         robust_check=robust_check,
