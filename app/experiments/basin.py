@@ -52,6 +52,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 import rig
+from eigenspace.threads import blas_threads
 
 from .config import ANGLE_DOFS, LearnConfig, PositionConfig
 from .learning import LoadedModel, load_model, rig_config, to_full_q
@@ -300,7 +301,7 @@ def _eigen_trial(
         e_mm, e_deg = _errors(world, learn.dofs)
         return _Outcome(e_mm, e_deg, None, float("nan"))
     e_mm, e_deg = _errors(world, learn.dofs)
-    ms = 1e3 * float(np.mean(rec.locate_s)) if rec.locate_s else float("nan")
+    ms = 1e3 * float(np.median(rec.locate_s)) if rec.locate_s else float("nan")
     # step k's image was taken after k moves; the end pose follows the last move
     poses = [s.q_true for s in rec.steps]
     if rec.iterations == len(poses):
@@ -327,7 +328,9 @@ def basin(model: LoadedModel | str | Path, config: BasinConfig) -> dict[str, Any
     )  # fmt: skip
     skipped: dict[str, str] = {}
     methods: dict[str, Any] = {}
-    with rig.World(rig_config(learn, noise=config.noise)) as world:
+    # one BLAS thread, as the positioning workers: a multithreaded OpenBLAS on a
+    # busy machine turns a sub-millisecond locate into tens of milliseconds
+    with rig.World(rig_config(learn, noise=config.noise)) as world, blas_threads(1):
         peers: dict[str, Any] = {}
         if any(m != "eigenspace" for m in config.methods):
             inputs = _photometric_inputs(world, learn)
