@@ -128,5 +128,6 @@ def test_readme_table_is_rendered_from_the_results_file(tiny_model, tmp_path):
     assert data["provenance"]["trials"] == 2
     table = render_table("basin", out.parent)
     assert "basin-tiny.json" in table and "| photometric |" in table
+    assert "Model: 7x7 grid over x +-1 mm, y +-1 mm, 48 px, 6-D" in table
     s = data["methods"]["eigenspace"]["success"][0]
     assert f"| eigenspace | {100 * s:.0f}% |" in table

@@ -55,7 +55,7 @@ import rig
 from eigenspace.threads import blas_threads
 
 from .config import ANGLE_DOFS, LearnConfig, PositionConfig
-from .learning import LoadedModel, load_model, rig_config, to_full_q
+from .learning import LoadedModel, config_of, load_model, rig_config, to_full_q
 from .positioning import run_trial
 
 __all__ = [
@@ -310,6 +310,21 @@ def _eigen_trial(
     return _Outcome(e_mm, e_deg, first, ms)
 
 
+def learned_text(learn: LearnConfig) -> str:
+    """How a model was learned, in one phrase (for the report): poses, box, window, dims."""
+    box = ", ".join(
+        f"{d} +-{math.degrees(h):g} deg" if d in ANGLE_DOFS else f"{d} +-{h * 1e3:g} mm"
+        for d, h in zip(learn.dofs, learn.half_range, strict=True)
+    )
+    poses = (
+        f"{learn.samples} sobol poses"
+        if learn.sampling == "sobol"
+        else "x".join(str(g) for g in learn.grid) + " grid"
+    )
+    pre = f", prefilter {learn.prefilter}" if learn.prefilter else ""
+    return f"{poses} over {box}, {learn.window_px} px, {learn.dims}-D{pre}"
+
+
 def _median(values: list[float]) -> float | None:
     v = np.asarray(values, float)
     v = v[np.isfinite(v)]
@@ -405,6 +420,8 @@ def basin(model: LoadedModel | str | Path, config: BasinConfig) -> dict[str, Any
             "half_range_units": ["deg" if d in ANGLE_DOFS else "mm" for d in learn.dofs],
             "window_px": learn.window_px,
             "fine_model": loaded.fine is not None,
+            "learned": learned_text(learn),
+            "fine_learned": None if loaded.fine is None else learned_text(config_of(loaded.fine)),
         },
         "skipped": skipped,
     }

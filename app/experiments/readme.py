@@ -497,18 +497,27 @@ def render_basin(results: Path) -> str:
             for d, h, u in zip(c["dofs"], c["half_range"], c["half_range_units"], strict=True)
         )
         offs = data["offsets"]
-        head = ["method", *[f"{_num(s)}x" for s in offs], f"reach at {REACH_LEVEL:.0%}",
-                f"median moves at {_num(offs[0])}x", "ms per move"]  # fmt: skip
+        head = ["method", *[f"{s:g}x" for s in offs], f"reach at {REACH_LEVEL:.0%}",
+                f"median moves at {offs[0]:g}x", "ms per move"]  # fmt: skip
         rows = []
         for name, r in data["methods"].items():
             rch = reach(offs, r["success"])
             rows.append([name, *[_pct(v, 0) for v in r["success"]],
-                         f"< {_num(min(offs))}x" if rch is None else f"{_num(rch)}x",
+                         f"< {min(offs):g}x" if rch is None else f"{rch:g}x",
                          _num(r["moves"][0], 2), _num(r["ms_per_move"])])  # fmt: skip
         what = (f"`{f.name}`: {c['scene']} on the {c['robot']}, box {box}, {c['window_px']} px window, "
                 f"{c['trials']} starts per offset, success = error < {c['tolerance_mm']:g} mm and "
                 f"{c['tolerance_deg']:g} deg within {c['max_moves']} moves")  # fmt: skip
-        out += [_caption(data, what=what), "", _table(head, rows), ""]
+        model = f"Model: {c['learned']}" if c.get("learned") else ""
+        if c.get("fine_learned"):
+            model += f"; after the first move the fine model: {c['fine_learned']}"
+        out += [
+            _caption(data, what=what),
+            "",
+            *([model + ".", ""] if model else []),
+            _table(head, rows),
+            "",
+        ]
         verdicts = []
         for peer in data["methods"]:
             if peer == "eigenspace" or "eigenspace" not in data["methods"]:
