@@ -523,8 +523,11 @@ def render_basin(results: Path) -> str:
             if peer == "eigenspace" or "eigenspace" not in data["methods"]:
                 continue
             ratio, bound = reach_ratio(data, peer)
-            cell = "—" if ratio is None else f"{'> ' if bound else ''}{ratio:.1f}x"
-            ok = None if ratio is None else ratio >= REACH_RATIO_TARGET
+            if ratio is None:  # measured: the eigenspace falls short at every offset
+                cell, ok = f"eigenspace below {REACH_LEVEL:.0%} already at {min(offs):g}x", False
+            else:
+                cell = f"{'> ' if bound else ''}{ratio:.1f}x"
+                ok = ratio >= REACH_RATIO_TARGET
             verdicts.append(
                 f"eigenspace reach / {peer} reach: {cell} (target >= {REACH_RATIO_TARGET:g}x: {_verdict(ok)})"
             )
