@@ -28,6 +28,7 @@ up to sign, positioning identical to 1e-6 mm, start overhead <= 5 s.
 from __future__ import annotations
 
 import argparse
+import datetime as _dt
 import json
 import math
 import os
@@ -379,6 +380,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default results/cluster.json; --quick: results/cluster_quick.json)")  # fmt: skip
     parser.add_argument("--table", metavar="JSON",
                         help="print the README's scaling table from a results JSON and exit")  # fmt: skip
+    parser.add_argument("--finish", metavar="PARTIAL",
+                        help="write the results file of a stopped run from its partial file")  # fmt: skip
+    parser.add_argument("--command", default="eigenservo bench cluster",
+                        help="with --finish: the command the stopped run was started with")  # fmt: skip
     parser.add_argument("--child", choices=("cluster", "local", "local-acquire"),
                         help=argparse.SUPPRESS)  # fmt: skip
     parser.add_argument("--config", help=argparse.SUPPRESS)
@@ -391,7 +396,83 @@ def _met(value: float | None, target: float) -> str:
     return "met" if value <= target else "missed"
 
 
+_STAGES = ("start", "costs", "cluster", "ratio_cluster", "ratio_local", "equality", "local_pool")
+
+
+def _assemble(results: dict[str, Any], cfg: ClusterBenchConfig) -> None:
+    """The scaling model, the ratios and the targets from the measured stages (any may be absent)."""
+    results["scaling"] = scaling_model(
+        results["costs"], window_px=cfg.window_px, start_s=results["start"]["start_s"]
+    )
+    eq = results.get("equality") or {}
+    full = results.get("cluster")
+    pool = results.get("local_pool")
+    pair, pair_local = results.get("ratio_cluster"), results.get("ratio_local")
+    # acquisition of the full size on both sides; the whole stage on the pair
+    acq_ratio = full["acquire_s"] / pool["acquire_s"] if full and pool else None
+    wall_ratio = pair["wall_s"] / pair_local["wall_s"] if pair and pair_local else None
+    measured = {
+        "driver_peak_rss_gb": full["driver_peak_rss_gb"] if full else None,
+        "wall_ratio_vs_local_pool": wall_ratio,
+        "eigenvalues_rel": eq.get("eigenvalues_rel"),
+        "eigenvectors_abs": eq.get("eigenvectors_abs"),
+        "positioning_mm": eq.get("positioning_mm"),
+        "start_overhead_s": results["start"]["start_s"],
+    }
+    results["acquire_ratio_vs_local_pool"] = acq_ratio
+    results["targets"] = {
+        k: {"measured": measured[k], "target": t, "status": _met(measured[k], t)}
+        for k, t in TARGETS.items()
+    }
+
+
+def finish_partial(partial: Path, command: str, out: Path) -> dict[str, Any]:
+    """The results file of a run stopped after some stages, from its partial file.
+
+    Each stage's figures are as that stage wrote them; the stages it did not
+    reach are listed in ``provenance.stages_missing`` and their targets are
+    "n/a".  The load figures are the 1-minute load averages recorded after each
+    stage (the run's own sampler stopped with it).
+    """
+    from app.experiments.provenance import _git_commit
+    from app.experiments.runs import write_json_atomic
+
+    results = json.loads(partial.read_text())
+    cfg = ClusterBenchConfig(**results["config"])
+    if cfg.ratio_images in (None, cfg.images) and "cluster" in results:
+        results["ratio_cluster"] = results["cluster"]
+    _assemble(results, cfg)
+    loads = [results["load_average_start"][0]] + [
+        results[f"load_average_after_{st}"][0] for st in _STAGES
+        if f"load_average_after_{st}" in results
+    ]  # fmt: skip
+    results["provenance"] = {
+        "command": command,
+        "date_utc": _dt.datetime.fromtimestamp(partial.stat().st_mtime, _dt.UTC).isoformat(
+            timespec="seconds"
+        ),
+        "cpus": os.cpu_count(),
+        "git_commit": _git_commit(),
+        "loadavg_start": [round(v, 2) for v in results["load_average_start"]],
+        "loadavg_1min_mean": round(sum(loads) / len(loads), 2),
+        "loadavg_1min_max": round(max(loads), 2),
+        "stages_missing": [st for st in _STAGES if st not in results],
+        "quick": False,
+        "images": cfg.images,
+        "ratio_images": cfg.ratio_images or cfg.images,
+        "trials": cfg.trials,
+    }
+    write_json_atomic(out, results)
+    return results
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.finish:
+        res = finish_partial(
+            Path(args.finish), args.command, Path(args.json or RESULTS_DIR / "cluster.json")
+        )
+        print(format_table(res))
+        return 0
     if args.table:
         print(format_scaling(json.loads(Path(args.table).read_text())["scaling"]))
         return 0
@@ -451,29 +532,7 @@ def run(args: argparse.Namespace) -> int:
         if cfg.full:
             _stage("local_pool", _run_child("local-acquire", cfg, Path(tmp), cfg.images))
     results["load_average_end"] = list(os.getloadavg())
-    results["scaling"] = scaling_model(
-        results["costs"], window_px=cfg.window_px, start_s=results["start"]["start_s"]
-    )
-    eq = results["equality"]
-    full = results.get("cluster")
-    pool = results.get("local_pool")
-    pair, pair_local = results.get("ratio_cluster"), results.get("ratio_local")
-    # acquisition of the full size on both sides; the whole stage on the pair
-    acq_ratio = full["acquire_s"] / pool["acquire_s"] if full and pool else None
-    wall_ratio = pair["wall_s"] / pair_local["wall_s"] if pair and pair_local else None
-    measured = {
-        "driver_peak_rss_gb": full["driver_peak_rss_gb"] if full else None,
-        "wall_ratio_vs_local_pool": wall_ratio,
-        "eigenvalues_rel": eq["eigenvalues_rel"],
-        "eigenvectors_abs": eq["eigenvectors_abs"],
-        "positioning_mm": eq["positioning_mm"],
-        "start_overhead_s": results["start"]["start_s"],
-    }
-    results["acquire_ratio_vs_local_pool"] = acq_ratio
-    results["targets"] = {
-        k: {"measured": measured[k], "target": t, "status": _met(measured[k], t)}
-        for k, t in TARGETS.items()
-    }
+    _assemble(results, cfg)
     results["provenance"] = record.finish(
         quick=bool(args.quick), images=cfg.images, ratio_images=cfg.ratio_images or cfg.images,
         trials=cfg.trials,
@@ -492,10 +551,11 @@ def format_table(results: dict[str, Any]) -> str:
         v = t["measured"]
         lines.append(f"{k:<28} {'-' if v is None else f'{v:.3g}':>12} {t['target']:>10.3g}  "
                      f"{t['status']}")  # fmt: skip
-    eq = results["equality"]
-    lines.append(f"equality run: {eq['images']} images of {eq['window_px']} px, {eq['solver']} "
-                 f"solver, {eq['trials']} trials; learn local {eq['local_learn_s']:.1f} s, "
-                 f"cluster {eq['cluster_learn_s']:.1f} s")  # fmt: skip
+    eq = results.get("equality")
+    if eq:
+        lines.append(f"equality run: {eq['images']} images of {eq['window_px']} px, {eq['solver']} "
+                     f"solver, {eq['trials']} trials; learn local {eq['local_learn_s']:.1f} s, "
+                     f"cluster {eq['cluster_learn_s']:.1f} s")  # fmt: skip
     if "cluster" in results:
         c = results["cluster"]
         wk = c.get("worker_peak_rss_gb") or []

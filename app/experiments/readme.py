@@ -326,7 +326,7 @@ def render_cluster(results: Path) -> str:
         results / "cluster.json",
         "eigenservo bench cluster --supersample 1 --ratio-images 2000 --equality-grid 40",
     )
-    cfg, full, eq = data["config"], data.get("cluster"), data["equality"]
+    cfg, full, eq = data["config"], data.get("cluster"), data.get("equality")
     st, pair, pair_local = data["start"], data.get("ratio_cluster"), data.get("ratio_local")
     timing = {"wall_ratio_vs_local_pool", "start_overhead_s"}
 
@@ -365,10 +365,14 @@ def render_cluster(results: Path) -> str:
         ])  # fmt: skip
     for key, what in (("eigenvalues_rel", "eigenvalues, relative"),
                       ("eigenvectors_abs", "eigenvectors, up to sign"),
-                      ("positioning_mm", f"positioning, {eq['trials']} trials [mm]")):  # fmt: skip
+                      ("positioning_mm", "positioning [mm]")):  # fmt: skip
+        if eq is None:
+            rows.append([f"cluster model vs local: {what}", "—", f"<= {TARGETS[key]:g}",
+                         _verdict(None)])  # fmt: skip
+            continue
         rows.append([
             f"cluster model vs local ({eq['images']:,} images of {eq['window_px']} px, "
-            f"{eq['solver']} solver): {what}",
+            f"{eq['solver']} solver, {eq['trials']} trials): {what}",
             f"{eq[key]:.2g}", f"<= {TARGETS[key]:g}", verdict(key, eq[key]),
         ])  # fmt: skip
     rows.append([
@@ -385,8 +389,12 @@ def render_cluster(results: Path) -> str:
         f"{_num(co['product_cpu_s_per_chunk'])} s CPU; assumptions in "
         "`app.cluster.bench.scaling_model`):"
     )
+    missing = (data.get("provenance") or {}).get("stages_missing")
+    caption = _caption(data)
+    if missing:
+        caption += f" *The run was stopped before its stages {', '.join(missing)}.*"
     return "\n".join([
-        _caption(data), "", _table(["measurement", "measured", "target", ""], rows), "", note,
+        caption, "", _table(["measurement", "measured", "target", ""], rows), "", note,
         "", format_scaling(data["scaling"]),
     ])  # fmt: skip
 
