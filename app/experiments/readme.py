@@ -345,14 +345,14 @@ def render_cluster(results: Path) -> str:
             verdict("driver_peak_rss_gb", v),
         ])  # fmt: skip
         rows.append([
-            f"full-size learning stage, {full['images']:,} images",
+            f"learning stage on local:{cfg['workers']}, {full['images']:,} images",
             f"{_num(full['wall_s'])} s (render {_num(full['acquire_s'])} s, PCA "
             f"{_num(full['fit_s'])} s)", "", "",
         ])  # fmt: skip
     acq = data.get("acquire_ratio_vs_local_pool")
     if acq is not None:
         rows.append([
-            f"full-size acquisition, cluster / local pool ({data['local_pool']['images']:,} images)",
+            f"acquisition, cluster / local pool ({data['local_pool']['images']:,} images)",
             _num(acq), "", "",
         ])  # fmt: skip
     if pair is not None and pair_local is not None:
