@@ -119,6 +119,11 @@ def write_state(state: Mapping[str, Any], path: str | Path) -> Path:
             if state.get("robust_min_residual") is None
             else float(state["robust_min_residual"])
         ),
+        "covariance_scale": (
+            None
+            if state.get("covariance_scale") is None
+            else [float(v) for v in np.asarray(state["covariance_scale"]).reshape(-1)]
+        ),
         "checksum": _checksum(arrays),
     }
     header["header_checksum"] = _header_checksum(header)
@@ -301,6 +306,19 @@ def _optional_cut(path: Path, value: Any) -> float | None:
     return float(value)
 
 
+def _optional_scale(path: Path, value: Any) -> np.ndarray | None:
+    """The header's ``covariance_scale``: absent or null (not calibrated), or positive numbers."""
+    if value is None:
+        return None
+    if not isinstance(value, list) or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) and 0.0 < v < math.inf for v in value
+    ):
+        raise ModelFileError(
+            f"{path} is corrupt: covariance_scale {value!r} is not positive numbers"
+        )
+    return np.array(value, dtype=np.float64)
+
+
 def read_state(path: str | Path) -> dict[str, Any]:
     """Read the state dictionary of a model file written by :func:`write_state`.
 
@@ -377,6 +395,7 @@ def read_state(path: str | Path) -> dict[str, Any]:
             residual_rms=arrays.get("residual_rms") if "residual_rms" in expected else None,
             block_points=arrays.get("block_points") if "block_points" in expected else None,
             robust_min_residual=_optional_cut(path, header.get("robust_min_residual")),
+            covariance_scale=_optional_scale(path, header.get("covariance_scale")),
         )
     except ModelFileError:
         raise

@@ -28,7 +28,7 @@ from .normalize import Prefilter, as_image_stack, normalize
 from .robust import RobustLocation, locate_robust
 from .scattered import InverseNetwork, RbfManifold
 from .search import DenseIndex, refine
-from .uncertainty import gauss_newton_covariance
+from .uncertainty import checked_scale, gauss_newton_covariance
 
 SearchMethod = Literal["index", "exhaustive", "inverse"]
 Precision = Literal["float64", "float32"]
@@ -71,6 +71,10 @@ class EigenspaceModel:
         calibrated (the robust locate uses ``UNCALIBRATED_MIN_RESIDUAL``).
     metadata : dict
         Opaque JSON-serialisable data of the caller (e.g. the config that made the model).
+    covariance_scale : ndarray of shape (m,) or None
+        Per-DOF factor of the predicted std of :attr:`Location.covariance`,
+        measured on held-out images (:func:`eigenspace.uncertainty.calibrate_covariance`);
+        None: the uncalibrated Gauss-Newton covariance.
     """
 
     def __init__(
@@ -95,6 +99,7 @@ class EigenspaceModel:
         robust_min_residual: float | None = None,
         poses: np.ndarray | None = None,
         networks: Mapping[str, np.ndarray] | None = None,
+        covariance_scale: np.ndarray | None = None,
     ) -> None:
         self.image_shape = (int(image_shape[0]), int(image_shape[1]))
         self.poses = None if poses is None else readonly(np.asarray(poses, dtype=np.float64))
@@ -172,6 +177,7 @@ class EigenspaceModel:
         # sigma^2 of the covariance when K = m leaves no residual direction: the variance
         # per image of the least significant eigenvector, an upper bound of the noise
         self._floor_variance = float(self.eigenvalues[-1]) / max(self.grid_points.shape[0], 1)
+        self.covariance_scale = checked_scale(covariance_scale, self.m)
 
     def _init_scattered(self, networks: Mapping[str, np.ndarray] | None) -> None:
         """The regularization networks over scattered poses (:mod:`eigenspace.scattered`)."""
@@ -241,6 +247,7 @@ class EigenspaceModel:
             "block_points": self.block_points,
             "robust_min_residual": self.robust_min_residual,
             "poses": self.poses,
+            "covariance_scale": self.covariance_scale,
             "networks": None if self.poses is None else self._network_arrays(),
             **({} if self.poses is None else {"axes": None}),
         }
@@ -517,7 +524,9 @@ class EigenspaceModel:
             cov = (
                 self.covariance_at(q, d)
                 if res.jtj is None
-                else gauss_newton_covariance(res.jtj, d, self.dims, self._floor_variance)
+                else gauss_newton_covariance(
+                    res.jtj, d, self.dims, self._floor_variance, self.covariance_scale
+                )
             )
         in_range = (d <= self.threshold) and not res.outside
         return Location(q, d, bool(in_range), f, q0.copy(), d0, res.iterations, cov)
@@ -547,7 +556,9 @@ class EigenspaceModel:
         :mod:`eigenspace.uncertainty` for why the residual sets sigma.
         """
         j = self.manifold_jacobian(q)
-        return gauss_newton_covariance(j.T @ j, float(distance), self.dims, self._floor_variance)
+        return gauss_newton_covariance(
+            j.T @ j, float(distance), self.dims, self._floor_variance, self.covariance_scale
+        )
 
     def _clamped(self, q: Any) -> np.ndarray:
         qa = np.asarray(q, dtype=np.float64).reshape(-1)

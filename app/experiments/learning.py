@@ -21,6 +21,7 @@ import numpy as np
 import eigenspace
 import rig
 from eigenspace.learnability import Learnability, learnability
+from eigenspace.uncertainty import calibrate_covariance
 
 from .config import ANGLE_DOFS, LearnConfig, config_from_dict, config_to_dict
 from .errors import ConfigError, ExperimentError, LearnabilityError, ModelMismatch
@@ -415,13 +416,20 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray) -> Any:
     ----------
     model : eigenspace.EigenspaceModel
     held_out : ndarray of shape (threshold_images, H, W)
-        From :func:`acquire_held_out` (or the same displacements rendered elsewhere).
+        From :func:`acquire_held_out` (or the same displacements rendered elsewhere):
+        the model's metadata config gives their displacements (:func:`held_out_points`),
+        against which ``covariance_scale`` is calibrated.
     """
     cal = eigenspace.calibrate_threshold_from_images(model, held_out, margin=THRESHOLD_MARGIN)
     # the robust projection's residual cut from the same renders, with the same margin
     # (below the smallest in-range residual, as the threshold is above the largest d)
     cut = eigenspace.calibrate_min_residual_from_images(model, held_out, margin=THRESHOLD_MARGIN)
-    return model.replace(threshold=cal.threshold, robust_min_residual=cut.min_residual)
+    model = model.replace(threshold=cal.threshold, robust_min_residual=cut.min_residual)
+    # the level of Location.covariance from the same renders, whose true q is known: the
+    # manifold's interpolation error, nearly all of the error on the scenes, is mostly
+    # tangential and the residual alone under-predicts it (eigenspace.uncertainty)
+    cov = calibrate_covariance(model, held_out, held_out_points(config_of(model)))
+    return model.replace(covariance_scale=cov.scale)
 
 
 def fit_images(
