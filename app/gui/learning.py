@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from rig.turntable import turntable_circle, visuals_turned
 
 from .files import MODEL_SUFFIXES, FileRefused, FilesFolder
+from .learnability_view import report_picture
 from .manifold_view import EigenView, manifold_geometry
 from .plots import spectrum_series
 from .scene_view import EIGEN_ORIGIN, EIGEN_SIZE_M, SceneView, scene_parts
@@ -184,6 +185,8 @@ class LearnFeatures:
         with self._lock:
             self.state.images = images
             self.state.images_config = cfg
+        report = L.learnability_of(cfg, images)
+        self.controls.learnability_image.image = report_picture(report.to_dict(), cfg)
         # The learning grid's tool positions (world): rest pose + each displacement.
         world = self.world
         rest = world.tool_pose() - world.hand_q()
@@ -191,7 +194,8 @@ class LearnFeatures:
         self.scene_view.set_grid_points(rest[:3] + qs[:, :3])
         self._status(
             f"Collected **{len(images)}** learning images ({'×'.join(map(str, cfg.grid))}, "
-            f"{cfg.window_px} px window) in {elapsed:.1f} s. Next: “Train”."
+            f"{cfg.window_px} px window) in {elapsed:.1f} s. Learnability: "
+            f"{report.describe()}. Next: “Train”."
         )
 
     def on_train(self) -> bool:

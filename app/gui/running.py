@@ -16,6 +16,7 @@ from typing import Any, cast
 import numpy as np
 from numpy.typing import NDArray
 
+from .learnability_view import report_picture
 from .plots import TrackHistory, histogram_marked
 from .rates import RateMeter
 from .scene_view import ViewFrame
@@ -204,6 +205,9 @@ class RunFeatures:
         errs = result.translation_errors_mm
         if errs.size:
             self.controls.hist_plot.data = histogram_marked(errs, bins=30)
+        learned = loaded.model.metadata.get("learnability")
+        if learned:  # the bound beside the batch's predicted and measured std
+            self.controls.learnability_image.image = report_picture(learned, loaded.config, report)
         text = batch_summary(report)
         self.controls.summary_md.content = text
         self._status(text)

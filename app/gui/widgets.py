@@ -72,6 +72,7 @@ class Controls:
     summary_md: Any
     track_plot: Any
     settings: list[Any] = field(default_factory=list)
+    learnability_image: Any = None  # the learnability report (app.gui.learnability_view)
 
     def apply(self, a: Availability) -> None:
         """Enable exactly the controls that can act in ``a``."""
@@ -134,7 +135,8 @@ def build_controls(server: Any, options: Any) -> Controls:
         scene_dropdown = gui.add_dropdown("Scene", rig.SCENES, initial_value=options.scene)
         upload = gui.add_upload_button(
             "Upload mesh",
-            hint="An OBJ/STL/PLY/GLB part to learn instead (kept in the files folder)",
+            hint="An OBJ/STL/PLY/GLB part to learn instead, or a ZIP of an OBJ with its MTL "
+            "and texture images (kept in the files folder)",
         )
         range_sliders: dict[str, Any] = {}
         h0s = dict(zip(d.dofs, d.half_range, strict=True))
@@ -242,6 +244,11 @@ def build_controls(server: Any, options: Any) -> Controls:
             np.zeros((64, 64), np.uint8), label="Eigenspace reconstruction", format="png"
         )
     with cam_panel.add_tab("Plots"):
+        learnability_image = gui.add_image(
+            np.full((40, 320, 3), 255, np.uint8),
+            label="Learnability per DOF (after collecting; measured after a batch)",
+            format="png",
+        )
         spectrum_plot = gui.add_uplot(
             (np.arange(1.0, 3.0), np.zeros(2)),
             (uplot.Series(label="k"), uplot.Series(label="λk / Σλ", stroke="#3b5bdb", width=2)),
@@ -328,4 +335,5 @@ def build_controls(server: Any, options: Any) -> Controls:
         summary_md=summary_md,
         track_plot=track_plot,
         settings=settings,
+        learnability_image=learnability_image,
     )
