@@ -11,7 +11,8 @@ numeric arrays.  Version 2 (written) adds ``layout``: ``"grid"`` (axes
 networks' arrays ``net_*``, stored so that loading does not refit them);
 version 1 files are grid models and still load.  The header holds the format name and version, the image
 shape, axis lengths, order, dims, density, prefilter (by name and
-parameters), threshold, the caller's ``metadata`` and a SHA-256 checksum over
+parameters), threshold, the covariance calibration (``covariance_scale``, absent
+or null in older files), the caller's ``metadata`` and a SHA-256 checksum over
 the arrays (name, dtype, shape and bytes).  The dense manifold and the search
 index are not stored: they are rebuilt deterministically from the learning
 projections on load, so a loaded model locates bit-identically.

@@ -7,6 +7,7 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from app.experiments.user_bench import textured_board
 from app.gui.app import App
@@ -38,6 +39,7 @@ def test_the_picture_draws_a_bar_per_dof_and_series():
     assert _pixels(red, (224, 49, 49)) > 2000
 
 
+@pytest.mark.slow  # collects, trains and runs a batch in a real viewer
 def test_a_zip_bundle_upload_is_learned_with_its_texture_and_the_report_drawn(
     app: App, tmp_path: Path
 ) -> None:
