@@ -202,8 +202,14 @@ class App(LearnFeatures, RunFeatures):
         """Frames drawn, seconds spent drawing, CPU seconds of the view thread drawing them."""
         return self.view.stats
 
-    def stop(self) -> None:
-        """Stop the worker and view threads, close the world and the server."""
+    def stop(self, wait_s: float = 15.0) -> None:
+        """Stop the worker and view threads, close the world and the server.
+
+        A running job is cancelled and waited for up to ``wait_s``; one that does not
+        end by then (a scene still loading: one long call) is left to its daemon
+        thread, which dies with the process, and the world is not closed under it.
+        Ctrl-C on ``eigenservo serve`` passes a short wait: the user wants out.
+        """
         self.runner.cancel()
         done = threading.Event()
 
@@ -213,10 +219,11 @@ class App(LearnFeatures, RunFeatures):
                 self.world = None
             done.set()
 
-        self.runner.wait_idle(15.0)
-        if self.runner.submit(Job("Close", _close, cancellable=False)):
-            done.wait(10.0)
-        self.runner.stop()
+        if self.runner.wait_idle(wait_s) and self.runner.submit(
+            Job("Close", _close, cancellable=False)
+        ):
+            done.wait(wait_s)
+        self.runner.stop(timeout=min(wait_s, 10.0))
         self.view.stop()
         self.server.stop()
 

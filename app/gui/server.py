@@ -179,5 +179,5 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        app.stop()
+        app.stop(wait_s=3.0)
     return 0
