@@ -35,7 +35,8 @@ function never share a name): ``ex.learn(cfg)``, ``ex.learning.acquire_images(cf
     ``load_model(path) -> LoadedModel`` (``.model``, ``.config``, ``.path``);
     ``position(model_or_path, config, *, progress, on_step, cancel) -> PositionResult``
     (``.records``, ``.translation_errors_mm``, ``.to_json()``);
-    ``run_trial(world, model, learn_config, position_config, index, q_start=None) -> TrialRecord``;
+    ``run_trial(robot, model, learn_config, position_config, index, q_start=None, *, camera=None)``
+    (a ``app.devices.Robot``, also the ``Camera`` unless given) ``-> TrialRecord``;
     ``track(model_or_path, config, *, progress, on_step, cancel, world=None) -> TrackResult``
     (time series arrays, ``.to_json()``);
     ``snapshot(scene, q, out, *, window_px, ...)``;

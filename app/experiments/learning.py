@@ -20,6 +20,7 @@ import numpy as np
 
 import eigenspace
 import rig
+from app.devices import Camera, Robot, Unreachable
 from eigenspace.learnability import Learnability, learnability
 from eigenspace.uncertainty import calibrate_covariance
 
@@ -32,6 +33,7 @@ __all__ = [
     "LoadedModel",
     "acquire_held_out",
     "acquire_images",
+    "acquire_through",
     "calibrate_on_held_out",
     "fit_images",
     "grid_axes",
@@ -407,6 +409,48 @@ def acquire_images(
     return np.asarray(images)
 
 
+def acquire_through(
+    robot: Robot,
+    camera: Camera,
+    qs: np.ndarray,
+    *,
+    progress: ProgressFn | None = None,
+    cancel: threading.Event | None = None,
+) -> np.ndarray:
+    """Move ``robot`` to each displacement and take ``camera``'s window there.
+
+    The learning acquisition on any robot (the simulator's own is
+    ``rig.acquire``, a pool of worlds, which gives the same images).
+
+    Parameters
+    ----------
+    robot, camera : app.devices.Robot, app.devices.Camera
+    qs : ndarray of shape (M, 4) or (M, 7)
+        Displacements (m, rad), e.g. ``to_full_q(grid_points(config), config.dofs)``.
+
+    Returns
+    -------
+    ndarray of shape (M, H, W) uint8
+
+    Raises
+    ------
+    ExperimentError
+        A displacement the robot cannot reach (nothing is fitted).
+    Cancelled
+    """
+    images: list[np.ndarray] = []
+    emit(progress, "acquire", 0, len(qs))
+    for i, q in enumerate(np.asarray(qs, float)):
+        check_cancel(cancel)
+        try:
+            robot.move_to(q)
+        except Unreachable as exc:
+            raise ExperimentError(f"learning sample {i} cannot be reached: {exc}") from exc
+        images.append(np.asarray(camera.window()))
+        emit(progress, "acquire", i + 1, len(qs))
+    return np.stack(images)
+
+
 def calibrate_on_held_out(model: Any, held_out: np.ndarray) -> Any:
     """The model with its out-of-range threshold and robust residual cut set from held-out renders.
 
@@ -519,6 +563,8 @@ def learn(
     keep_images: bool = False,
     progress: ProgressFn | None = None,
     cancel: threading.Event | None = None,
+    robot: Robot | None = None,
+    camera: Camera | None = None,
 ) -> LearnResult:
     """Acquire the learning images over the grid and fit the model.
 
@@ -537,6 +583,10 @@ def learn(
         Receives :class:`Progress` events: ``"acquire"`` per image, then ``"fit"``, ``"save"``.
     cancel : threading.Event, optional
         Raises :class:`Cancelled` once set.
+    robot, camera : app.devices.Robot, app.devices.Camera, optional
+        Acquire on these (:func:`acquire_through`, one image after the other)
+        instead of the simulator; ``camera`` defaults to ``robot``.  The
+        config still says the grid, the window and the eigenspace options.
     """
     from .windows import with_windows
 
@@ -550,13 +600,24 @@ def learn(
             progress=progress, cancel=cancel,
         )  # fmt: skip
     t0 = time.perf_counter()
-    config = with_windows(config)
-    images = acquire_images(config, progress=progress, cancel=cancel)
+    held_out = None
+    if robot is not None:
+        cam: Camera = camera if camera is not None else robot  # type: ignore[assignment]
+        images = acquire_through(
+            robot, cam, to_full_q(grid_points(config), config.dofs), progress=progress,
+            cancel=cancel,
+        )  # fmt: skip
+        if config.threshold_images:
+            qs = to_full_q(held_out_points(config), config.dofs)
+            held_out = acquire_through(robot, cam, qs, progress=progress, cancel=cancel)
+    else:
+        config = with_windows(config)
+        images = acquire_images(config, progress=progress, cancel=cancel)
     acquire_s = time.perf_counter() - t0
     check_cancel(cancel)
     return fit_images(
         config, images, out=out, acquire_s=acquire_s, keep_images=keep_images, progress=progress,
-        cancel=cancel,
+        held_out=held_out, cancel=cancel,
     )  # fmt: skip
 
 

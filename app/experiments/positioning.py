@@ -32,6 +32,8 @@ from typing import Any
 import numpy as np
 
 import rig
+from app.devices import Camera, Robot
+from app.devices.simulated import SimulatedRig
 from eigenspace.threads import blas_threads, limit_process_blas_threads
 
 from .config import ANGLE_DOFS, LearnConfig, PositionConfig, config_to_dict
@@ -149,20 +151,25 @@ def trial_displacement(learn: LearnConfig, config: PositionConfig, index: int) -
 
 
 def run_trial(
-    world: Any,
+    robot: Robot,
     model: Any,
     learn: LearnConfig,
     config: PositionConfig,
     index: int,
     q_start: np.ndarray | None = None,
     fine_model: Any = None,
+    *,
+    camera: Camera | None = None,
 ) -> TrialRecord:
-    """Run trial ``index`` in ``world`` (see the module docstring).
+    """Run trial ``index`` with a robot and its camera (see the module docstring).
 
     Parameters
     ----------
-    world : rig.World
-        Of the model's scene, owned by the calling thread.
+    robot : app.devices.Robot
+        A robot (``SimulatedRig`` of the model's scene, owned by the calling
+        thread, or a real one); also the camera unless ``camera`` is given.
+        Errors are measured from its ``hand_q`` (true pose in the simulator,
+        the joint readings on a real robot).
     model : eigenspace model
     learn : LearnConfig
         The config the model was learned with (DOFs, box).
@@ -175,7 +182,10 @@ def run_trial(
     fine_model : eigenspace model, optional
         Used instead of ``model`` after the first move (closed loop, coarse to
         fine), unless it judges the image out of range (then ``model`` decides).
+    camera : app.devices.Camera, optional
+        The camera on the hand (default: ``robot``, which is then both).
     """
+    cam: Camera = camera if camera is not None else robot  # type: ignore[assignment]
     dofs = learn.dofs
     half = np.asarray(learn.half_range)
     q_start = (
@@ -183,7 +193,7 @@ def run_trial(
         if q_start is None
         else np.asarray(q_start, float).reshape(-1).copy()
     )
-    world.move_to(q_start, teleport=True)
+    robot.move_to(q_start)
     commanded = q_start.copy()  # the robot knows what it commanded, not where it truly is
     moves_allowed = 1 if config.mode == "single_shot" else config.max_iterations
     iterations, out_of_range = 0, False
@@ -195,7 +205,7 @@ def run_trial(
     rot_j = [j for j, d in enumerate(dofs) if d in ANGLE_DOFS]
     trans_j = [j for j, d in enumerate(dofs) if d not in ANGLE_DOFS]
     while True:
-        image = world.window()
+        image = cam.window()
         t0 = time.perf_counter()
         if iterations == 0 or fine_model is None:
             loc, frac = locate(model, image, config.robust)
@@ -213,7 +223,7 @@ def run_trial(
             predicted = tuple(float(v) for v in np.sqrt(np.clip(np.diag(cov), 0.0, None)))
         distances.append(float(loc.distance))
         # the learned DOFs say whether the arm's turn about the vertical reads as theta or rz
-        q_true = np.asarray(world.hand_q(dofs), float)
+        q_true = np.asarray(robot.hand_q(dofs), float)
         est = np.asarray(loc.q, float)
         ok = in_learned_range(loc, half)
         converged = False
@@ -224,9 +234,9 @@ def run_trial(
         act = ok and not converged and iterations < moves_allowed
         if act:
             commanded = commanded - to_full_q(est, dofs)
-            world.move_to(commanded, teleport=True)
+            robot.move_to(commanded)
             iterations += 1
-        q_after = np.asarray(world.hand_q(dofs), float)
+        q_after = np.asarray(robot.hand_q(dofs), float)
         steps.append(
             TrialStep(index, len(steps), q_true, est, float(loc.distance), ok, q_after, frac)
         )
@@ -236,7 +246,7 @@ def run_trial(
             break
         if iterations >= moves_allowed and config.mode == "single_shot":
             break
-    q_end = np.asarray(world.hand_q(dofs), float)
+    q_end = np.asarray(robot.hand_q(dofs), float)
     return TrialRecord(
         index=index,
         q_start=q_start,
@@ -413,7 +423,7 @@ def _worker_init(model_path: str, rig_cfg: Any, fine_path: str | None = None) ->
     limit_process_blas_threads(1)
     loaded = load_model(model_path)
     fine = load_model(fine_path).model if fine_path else None
-    world = rig.World(rig_cfg)
+    world = SimulatedRig(rig.World(rig_cfg))
     _WORKER.update(model=loaded.model, learn=loaded.config, world=world, fine=fine)
 
 
@@ -443,8 +453,13 @@ def position(
     progress: ProgressFn | None = None,
     on_step: Any = None,
     cancel: threading.Event | None = None,
+    robot: Robot | None = None,
+    camera: Camera | None = None,
 ) -> PositionResult:
     """Run ``config.trials`` positioning trials with a learned model.
+
+    In the model's simulated world by default (a pool of worlds); on ``robot``
+    and ``camera`` (one after the other) when given.
 
     Parameters
     ----------
@@ -457,6 +472,9 @@ def position(
         Called with every :class:`TrialStep` (in the caller's thread, as trials finish).
     cancel : threading.Event, optional
         Raises :class:`Cancelled` once set (pending trials are dropped).
+    robot, camera : app.devices.Robot, app.devices.Camera, optional
+        Run the trials on these instead of the simulator (``camera`` defaults
+        to ``robot``).
 
     Returns
     -------
@@ -480,11 +498,20 @@ def position(
 
     # coarse to fine: the fine model only matters after the first move (closed loop)
     fine = loaded.fine if config.mode == "closed_loop" else None
-    if workers == 1:
-        with rig.World(_rig_for(loaded, config)) as world, blas_threads(1):
+    if robot is not None:
+        with blas_threads(1):
             for i in range(n):
                 check_cancel(cancel)
-                _take([run_trial(world, loaded.model, loaded.config, config, i, fine_model=fine)])
+                rec = run_trial(
+                    robot, loaded.model, loaded.config, config, i, fine_model=fine, camera=camera
+                )
+                _take([rec])
+    elif workers == 1:
+        with rig.World(_rig_for(loaded, config)) as world, blas_threads(1):
+            sim = SimulatedRig(world)
+            for i in range(n):
+                check_cancel(cancel)
+                _take([run_trial(sim, loaded.model, loaded.config, config, i, fine_model=fine)])
     else:
         tmp_dir = None
         path = loaded.path

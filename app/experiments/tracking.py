@@ -6,8 +6,8 @@ moving desired pose — becomes available ``delay_frames`` frames later (the
 vision processing delay), is turned into a measurement of the desired pose
 with the robot's joint readings at capture time, and a control law
 (:mod:`app.experiments.control`) sets the reference of the finite-speed
-joint controller (``world.set_target``), which then follows during
-``world.step``.  A frame whose d exceeds the lost threshold (or that the
+joint controller (the robot's ``set_target``, :mod:`app.devices`), which
+then follows during ``world.step``.  A frame whose d exceeds the lost threshold (or that the
 model judges out of range, or whose estimate is clamped at the learned box's
 edge) is a lost frame: the law is not fed and the robot holds its last reference.
 With ``config.robust`` each frame is located by the occlusion-tolerant
@@ -27,6 +27,8 @@ from typing import Any
 import numpy as np
 
 import rig
+from app.devices import Unreachable
+from app.devices.simulated import SimulatedRig
 from eigenspace.threads import blas_threads
 from rig.frames import angle_difference_rad
 
@@ -277,14 +279,17 @@ def track(
     own = world is None
     if own:
         world = rig.World(cfg)
+    # the robot and its camera through the device seam; the turntable, the
+    # simulated clock and the true desired pose are the scene's (``world``)
+    dev = SimulatedRig(world)
     try:
         world.turntable_speed_rad_s = 0.0
         world.set_turntable_angle(0.0)
         radius = turntable_radius_m(world)
         omega = config.speed_m_s / radius if radius > 0 else 0.0
         zero = np.zeros(4)
-        world.move_to(zero, teleport=True)
-        world.set_target(zero)
+        dev.move_to(zero)
+        dev.set_target(zero)
         world.turntable_speed_rad_s = omega
         law.reset(np.zeros(3))
         ref = np.zeros(3)
@@ -299,11 +304,11 @@ def track(
                 check_cancel(cancel)
                 t = float(world.time) - t_start
                 c0 = time.perf_counter()
-                image = world.window()
+                image = dev.window()
                 c1 = time.perf_counter()
                 loc, frac = _locate(loaded.model, image, config.robust)
                 c2 = time.perf_counter()
-                hand = _xyt(world.hand_q())  # the robot's own joint readings at capture
+                hand = _xyt(dev.hand_q())  # the robot's own joint readings at capture
                 d = float(loc.distance)
                 lost = not in_learned_range(loc, learn.half_range, thr)
                 z = None if lost else desired_from_relative(hand, _xyt(to_full_q(loc.q, dofs)))
@@ -319,15 +324,15 @@ def track(
                         ref = law.update(t_cap, z_cap, h_cap, t + dt)
                         last_est = z_cap
                     try:
-                        world.set_target(np.array([ref[0], ref[1], 0.0, ref[2]]))
-                    except rig.Unreachable as exc:
+                        dev.set_target(np.array([ref[0], ref[1], 0.0, ref[2]]))
+                    except Unreachable as exc:
                         # the turntable carried the object out of the arm's reach: stop
                         # with what was recorded rather than lose the run
                         stop_reason = f"stopped at t = {t:.2f} s: {exc}"
                         break
                 c3 = time.perf_counter()
                 desired = _xyt(world.target_q())
-                actual = _xyt(world.hand_q())
+                actual = _xyt(dev.hand_q())
                 err = float(np.hypot(*(actual[:2] - desired[:2])))
                 for key, val in (
                     ("t", t),
