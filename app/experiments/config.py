@@ -42,6 +42,11 @@ __all__ = [
 DOF_NAMES = ("x", "y", "z", "theta", "rx", "ry", "rz")
 #: DOFs that are angles (radians); the others are lengths (metres)
 ANGLE_DOFS = ("theta", "rx", "ry", "rz")
+#: DOF -> (its name with the unit, factor from SI (m, rad) to that unit): the columns
+#: of a recorded set's poses.csv, the keys of ``locate`` JSON and of the TCP robot protocol
+DOF_COLUMNS: dict[str, tuple[str, float]] = {
+    d: (f"{d}_deg", 180.0 / math.pi) if d in ANGLE_DOFS else (f"{d}_mm", 1e3) for d in DOF_NAMES
+}
 #: what each robot can move (``rig.ROBOT_DOFS``)
 ROBOT_DOF_NAMES = {"scara": ("x", "y", "z", "theta"), "arm6": DOF_NAMES}
 Robot = Literal["scara", "arm6"]

@@ -37,7 +37,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .config import DOF_NAMES
+from .config import DOF_COLUMNS, DOF_NAMES
 from .errors import ConfigError
 
 __all__ = [
@@ -57,10 +57,7 @@ __all__ = [
 POSES_FILE = "poses.csv"
 RECORDED_KEY = "eigenservo_recorded"
 #: DOF -> (poses.csv column, factor from SI (m, rad) to the column's unit)
-COLUMNS: dict[str, tuple[str, float]] = {
-    d: (f"{d}_deg", 180.0 / math.pi) if d in ("theta", "rx", "ry", "rz") else (f"{d}_mm", 1e3)
-    for d in DOF_NAMES
-}
+COLUMNS = DOF_COLUMNS
 _BY_COLUMN = {col: dof for dof, (col, _) in COLUMNS.items()}
 
 
