@@ -25,6 +25,7 @@ from .units import parse_angle_rad, parse_dof_values, parse_int_list, parse_leng
 
 __all__ = [
     "DOF_NAMES",
+    "CameraConfig",
     "Controller",
     "InsertConfig",
     "InsertMethod",
@@ -784,6 +785,64 @@ class RecordedConfig:
         None, "learn from a folder of PNG images and poses.csv instead of the simulator",
         key="images", metavar="DIR",
     )  # fmt: skip
+
+
+def _read_one_centre(value: Any, context: Mapping[str, Any]) -> tuple[float, float]:
+    centres = _read_window_at(value, context)
+    if len(centres) != 1:
+        raise ConfigError(f"window_at={value!r} is invalid: one centre X,Y")
+    return centres[0]
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Where ``eigenservo track --camera`` gets its frames and which robot it commands.
+
+    The lost threshold and ``--robust`` are the :class:`TrackConfig` ones;
+    ``--duration`` bounds a live camera's run (a video file runs to its end).
+
+    Attributes
+    ----------
+    camera : str or None
+        A device index (``0``), a video file or a stream URL
+        (:class:`app.devices.opencv_camera.OpenCVCamera`); None: the simulator.
+    robot : str or None
+        ``tcp://HOST:PORT`` of a robot speaking the TCP robot protocol
+        (:mod:`app.devices.tcp_robot`); None: a dry run, nothing is commanded.
+    window_at_px : (x, y) or None
+        The window's centre in the camera frames [px]; None: the frame's centre.
+    max_frames : int or None
+        Stop after this many frames.
+    gain : float
+        Fraction of the estimate the robot corrects per frame, (0, 1].
+    """
+
+    camera: str | None = option(
+        None, "track from this camera instead of the simulator: a device index, a video file "
+        "or a stream URL", metavar="0|FILE|URL",
+    )  # fmt: skip
+    robot: str | None = option(
+        None, "with --camera: command this robot (the TCP robot protocol); without it a dry run",
+        metavar="tcp://HOST:PORT",
+    )  # fmt: skip
+    window_at_px: tuple[float, float] | None = option(
+        None, "with --camera: the window's centre in the frames (default: the frame's centre)",
+        key="window_at", read=_read_one_centre, metavar="X,Y",
+    )  # fmt: skip
+    max_frames: int | None = option(
+        None, "with --camera: stop after this many frames", key="frames"
+    )
+    gain: float = option(1.0, "with --robot: fraction of the estimate corrected per frame")
+
+    def __post_init__(self) -> None:
+        _check(
+            self.max_frames is None or self.max_frames >= 1, "max_frames", self.max_frames, ">= 1"
+        )
+        _check(0 < self.gain <= 1, "gain", self.gain, "(0, 1]")
+        _check(
+            self.robot is None or self.camera is not None, "robot", self.robot,
+            "only with --camera (the simulated track drives the simulated robot)",
+        )  # fmt: skip
 
 
 _CONFIGS: dict[str, type] = {

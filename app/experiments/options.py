@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 from .config import (
+    CameraConfig,
     InsertConfig,
     LearnConfig,
     PositionConfig,
@@ -381,6 +382,7 @@ DOC_CONFIGS: tuple[tuple[str, type], ...] = (
     ("eigenservo insert", InsertConfig),
     ("eigenservo snapshot", SnapshotConfig),
     ("eigenservo learn --images", RecordedConfig),
+    ("eigenservo track --camera", CameraConfig),
 )
 
 

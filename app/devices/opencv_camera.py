@@ -1,0 +1,152 @@
+"""A real or recorded camera through OpenCV: :class:`OpenCVCamera`.
+
+``cv2.VideoCapture`` on a device index (``0``), a video file or a stream URL
+(``rtsp://...``, ``http://...``); each frame becomes grey as the recorded
+learning sets' images do (OpenCV's ``BGR2GRAY``), and the fixed window is
+cut out of it, centred at ``window_at_px`` (default: the frame's centre).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from app.experiments.errors import ConfigError
+
+from .protocols import DeviceError, Frame
+
+__all__ = ["CameraEnded", "OpenCVCamera", "parse_source"]
+
+
+class CameraEnded(DeviceError):
+    """A video file has no more frames (the normal end of an offline run)."""
+
+
+def parse_source(source: str | int) -> int | str:
+    """A ``--camera`` value -> what ``cv2.VideoCapture`` opens.
+
+    Digits are a device index, a value with ``://`` a stream URL, anything
+    else a video file, which must exist (a ``ConfigError`` otherwise).
+    """
+    if isinstance(source, int):
+        return source
+    text = source.strip()
+    if text.isdigit():
+        return int(text)
+    if "://" in text:
+        return text
+    if not Path(text).is_file():
+        raise ConfigError(
+            f"camera {source!r}: no such video file (give a device index such as 0, a video "
+            "file or a stream URL)"
+        )
+    return text
+
+
+class OpenCVCamera:
+    """A :class:`~app.devices.Camera` over ``cv2.VideoCapture``.
+
+    Parameters
+    ----------
+    source : int or str
+        Device index, video file or stream URL (:func:`parse_source`).
+    window_px : int or (height, width)
+        The window's size (a model's ``image_shape``).
+    window_at_px : (x, y), optional
+        The window's centre in frame pixels (column, row); default the frame's centre.
+
+    Raises
+    ------
+    ConfigError
+        A source that does not exist or that OpenCV cannot open, or a window
+        that does not fit in the frames.
+
+    Notes
+    -----
+    ``Frame.time_s`` is ``frame index / fps`` for a video file (its own
+    clock, so an offline run is reproducible) and ``time.monotonic()`` for a
+    device or a stream.  A file that ends raises :class:`CameraEnded`; a
+    device or stream that stops giving frames, :class:`DeviceError`.
+    """
+
+    def __init__(
+        self,
+        source: int | str,
+        *,
+        window_px: int | tuple[int, int],
+        window_at_px: tuple[int, int] | None = None,
+    ) -> None:
+        self.source = parse_source(source)
+        self.is_file = isinstance(self.source, str) and "://" not in self.source
+        h, w = (window_px, window_px) if isinstance(window_px, int) else window_px
+        self.window_shape = (int(h), int(w))
+        self.window_at_px = window_at_px
+        self._cap = cv2.VideoCapture(self.source)
+        if not self._cap.isOpened():
+            raise ConfigError(f"camera {source!r}: OpenCV cannot open it")
+        fps = float(self._cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        #: frames per second the source reports (0 if it does not say)
+        self.fps = fps if np.isfinite(fps) and fps > 0 else 0.0
+        #: frames grabbed so far
+        self.frames = 0
+        self._box: tuple[int, int] | None = None
+        fw = int(self._cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 0)
+        fh = int(self._cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0)
+        if fw > 0 and fh > 0:  # a window that does not fit fails before the first frame
+            try:
+                self._cut(np.zeros((fh, fw), np.uint8))
+            except ConfigError:
+                self._cap.release()
+                raise
+
+    def _cut(self, grey: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        h, w = self.window_shape
+        if self._box is None:
+            fh, fw = grey.shape
+            x, y = self.window_at_px if self.window_at_px is not None else (fw // 2, fh // 2)
+            u0, v0 = x - w // 2, y - h // 2
+            if u0 < 0 or v0 < 0 or u0 + w > fw or v0 + h > fh:
+                raise ConfigError(
+                    f"a {w}x{h} px window centred at {x},{y} does not fit in the {fw}x{fh} px "
+                    "frames of the camera (give --window-at X,Y)"
+                )
+            self._box = (u0, v0)
+        u0, v0 = self._box
+        return np.ascontiguousarray(grey[v0 : v0 + h, u0 : u0 + w])
+
+    def grab(self) -> Frame:
+        """The next frame: window (H, W) uint8 grey, its time and the full frame (RGB)."""
+        ok, bgr = self._cap.read()
+        if not ok or bgr is None:
+            if self.is_file:
+                raise CameraEnded(f"the video {self.source!r} ended after {self.frames} frames")
+            raise DeviceError(f"camera {self.source!r} gave no frame after {self.frames}")
+        t = self.frames / self.fps if self.is_file and self.fps else time.monotonic()
+        self.frames += 1
+        if bgr.ndim == 3 and bgr.shape[2] == 3:
+            grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+            full = np.ascontiguousarray(bgr[:, :, ::-1])
+        else:
+            grey = bgr if bgr.ndim == 2 else bgr[:, :, 0]
+            full = grey
+        if grey.dtype != np.uint8:
+            raise DeviceError(f"camera {self.source!r} gives {grey.dtype} pixels, not 8-bit")
+        return Frame(self._cut(grey.astype(np.uint8, copy=False)), float(t),
+                     np.asarray(full, dtype=np.uint8))  # fmt: skip
+
+    def window(self) -> NDArray[np.uint8]:
+        """The window of the next frame."""
+        return self.grab().window
+
+    def close(self) -> None:
+        self._cap.release()
+
+    def __enter__(self) -> OpenCVCamera:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
