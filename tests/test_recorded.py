@@ -6,6 +6,7 @@ import csv
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -13,7 +14,7 @@ import pytest
 
 import eigenspace
 from app.cli import main
-from app.experiments.config import PositionConfig
+from app.experiments.config import LearnConfig, PositionConfig
 from app.experiments.learning import (
     LoadedModel,
     acquire_images,
@@ -43,7 +44,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 @pytest.fixture(scope="module")
-def sim_model() -> tuple[object, object]:
+def sim_model() -> tuple[Any, LearnConfig]:
     """The model ``eigenservo learn`` makes with the same options (learn = acquire + fit)."""
     config = learn_config_for_scene(
         "pcb", dofs=("x", "y"), half_range=(0.01, 0.01), grid=(5, 5), window_px=64, dims=8,
@@ -70,7 +71,7 @@ def test_folder_format(recorded: dict[str, Path]) -> None:
 
 
 def test_round_trip_equals_the_simulator_model(
-    recorded: dict[str, Path], sim_model: tuple[object, object]
+    recorded: dict[str, Path], sim_model: tuple[Any, LearnConfig]
 ) -> None:
     sim, config = sim_model
     rec = eigenspace.load(recorded["model"])
@@ -175,7 +176,7 @@ def _rewrite_poses(folder: Path, edit: object) -> None:
         ("duplicate", "on lines"),
         ("not_an_image", "is not an image"),
         ("mixed_sizes", "all images of one size"),
-        ("scattered", "scattered sets are not supported"),
+        ("one_value", "has one value in every row"),
         ("no_poses", "has no poses.csv"),
     ],
 )
@@ -196,14 +197,32 @@ def test_bad_folders(
         (folder / "img_00004.png").write_text("not a png\n")
     elif case == "mixed_sizes":
         cv2.imwrite(str(folder / "img_00009.png"), np.zeros((32, 32), np.uint8))
-    elif case == "scattered":
-        _rewrite_poses(folder, lambda ls: [*ls[:5], ls[5].replace("-10.0", "-9.5", 1), *ls[6:]])
+    elif case == "one_value":  # a scattered set (one pose moved) with a constant column
+        _rewrite_poses(
+            folder,
+            lambda ls: [ls[0] + ",z_mm", *(f"{r},0" for r in ls[1:5]),
+                        ls[5].replace("-10.0", "-9.5", 1) + ",0", *(f"{r},0" for r in ls[6:])],
+        )  # fmt: skip
     elif case == "no_poses":
         (folder / "poses.csv").unlink()
     err = _err(capsys, ["learn", "--images", str(folder), "--dims", "8", "--out",
                         str(tmp_path / "m.npz"), "--run-dir", str(tmp_path / "r")])  # fmt: skip
     assert expect in err, err
     assert not (tmp_path / "m.npz").exists()
+
+
+def test_a_moved_pose_makes_a_scattered_set_that_learns(
+    recorded: dict[str, Path], tmp_path: Path
+) -> None:
+    folder = _copy(recorded, tmp_path)
+    _rewrite_poses(folder, lambda ls: [*ls[:5], ls[5].replace("-10.0", "-9.5", 1), *ls[6:]])
+    model = tmp_path / "m.npz"
+    argv = ["learn", "--images", str(folder), "--dims", "8", "--out", str(model)]
+    assert main([*argv, "--run-dir", str(tmp_path / "r")]) == 0
+    m = eigenspace.load(model)
+    assert m.metadata["eigenservo_recorded"]["layout"] == "scattered"
+    assert m.poses is not None and m.poses.shape == (25, 2)  # type: ignore[attr-defined]
+    np.testing.assert_allclose(m.poses.min(axis=0), [-0.01, -0.01])  # type: ignore[attr-defined]
 
 
 def test_learn_images_refuses_simulator_options(
@@ -214,7 +233,7 @@ def test_learn_images_refuses_simulator_options(
 
 
 def test_locate_output(
-    recorded: dict[str, Path], sim_model: tuple[object, object], tmp_path: Path
+    recorded: dict[str, Path], sim_model: tuple[Any, LearnConfig], tmp_path: Path
 ) -> None:
     out = tmp_path / "loc.json"
     files = [str(recorded["set"] / f"img_{i:05d}.png") for i in (3, 12, 21)]

@@ -17,9 +17,9 @@ The format (documented in the README, "Learning sets on disk")::
   by ``>> 8`` (the high byte).
 - A set whose poses form a full tensor grid (every combination of the distinct
   values per DOF, each once) is a grid set and learns like ``eigenservo
-  learn``; the row order does not matter.  Any other set is scattered, which
-  ``eigenspace.fit`` does not learn from (it takes a grid): such a set is
-  refused with a message saying so.
+  learn`` (a B-spline manifold); the row order does not matter.  Any other
+  set is scattered and learns with ``eigenspace.fit(poses=...)`` (a
+  regularization network over the samples; its learned box is their bounding box).
 
 This module imports numpy, OpenCV and eigenspace only (never pybullet), so a
 user without the simulator can learn from and locate in recorded images.
@@ -307,7 +307,7 @@ def fit_recorded(
     density: int | None = None,
     seed: int = 0,
 ) -> Any:
-    """Fit an eigenspace model to a recorded grid set (as ``eigenservo learn`` does).
+    """Fit an eigenspace model to a recorded set (a grid as ``eigenservo learn`` does).
 
     Parameters
     ----------
@@ -327,23 +327,29 @@ def fit_recorded(
     Raises
     ------
     RecordedSetError
-        A scattered set, a window that does not fit, too few images for ``dims``.
+        A window that does not fit, too few images for ``dims``, a grid DOF
+        with fewer than 3 values, scattered poses ``eigenspace.fit`` refuses.
     """
     import eigenspace
 
     grid = grid_order(recorded.q)
-    if grid is None:
-        raise RecordedSetError(
-            f"the poses in {recorded.folder / POSES_FILE} do not form a full grid (every "
-            "combination of the values per DOF once): scattered sets are not supported yet, "
-            "eigenspace.fit learns from a grid"
-        )
-    axes, order = grid
-    for d, a in zip(recorded.dofs, axes, strict=True):
-        if a.size < 3:
-            raise RecordedSetError(
-                f"{COLUMNS[d][0]} has {a.size} distinct value(s): a quadratic manifold needs >= 3"
-            )
+    if grid is not None:
+        axes, order = grid
+        for d, a in zip(recorded.dofs, axes, strict=True):
+            if a.size < 3:
+                raise RecordedSetError(
+                    f"{COLUMNS[d][0]} has {a.size} distinct value(s): a quadratic manifold "
+                    "needs >= 3"
+                )
+    else:
+        order = np.arange(len(recorded.q))
+        # a scattered set: the rows as they are; fit checks the poses (duplicates, spread)
+        for d, col in zip(recorded.dofs, recorded.q.T, strict=True):
+            if np.ptp(col) == 0:
+                raise RecordedSetError(
+                    f"{COLUMNS[d][0]} has one value in every row of {recorded.folder / POSES_FILE}"
+                    ": drop the column or vary it"
+                )
     _, h, w = recorded.images.shape
     if window_px is None:
         window_px = min(h, w) if window_at_px is not None else w
@@ -357,9 +363,17 @@ def fit_recorded(
             "images": len(recorded.q),
             "window_px": window_px,
             "window_at_px": list(window_at_px) if window_at_px is not None else None,
+            "layout": "grid" if grid is not None else "scattered",
         },
     }
+    if grid is None:
+        try:
+            return eigenspace.fit(
+                images, poses=recorded.q, dims=dims, prefilter=prefilter, metadata=meta, seed=seed
+            )
+        except eigenspace.EigenspaceError as exc:
+            raise RecordedSetError(f"{recorded.folder / POSES_FILE}: {exc}") from None
     return eigenspace.fit(
-        images, axes, dims=dims, order=2, density=density, prefilter=prefilter, metadata=meta,
+        images, grid[0], dims=dims, order=2, density=density, prefilter=prefilter, metadata=meta,
         seed=seed,
     )  # fmt: skip
