@@ -426,7 +426,7 @@ def acquire_through(
     ----------
     robot, camera : app.devices.Robot, app.devices.Camera
     qs : ndarray of shape (M, 4) or (M, 7)
-        Displacements (m, rad), e.g. ``to_full_q(grid_points(config), config.dofs)``.
+        Displacements (m, rad), e.g. ``to_full_q(learning_points(config), config.dofs)``.
 
     Returns
     -------
@@ -604,7 +604,7 @@ def learn(
     if robot is not None:
         cam: Camera = camera if camera is not None else robot  # type: ignore[assignment]
         images = acquire_through(
-            robot, cam, to_full_q(grid_points(config), config.dofs), progress=progress,
+            robot, cam, to_full_q(learning_points(config), config.dofs), progress=progress,
             cancel=cancel,
         )  # fmt: skip
         if config.threshold_images:

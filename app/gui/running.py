@@ -125,8 +125,7 @@ class RunFeatures:
         pcfg = PositionConfig(trials=1, seed=self.options.seed, workers=1, robust=robust)
         self.last_position_config = pcfg
         observed = _ObservedWorld(self.world, self, animate_s=0.6)
-        kwargs = {"q_start": q_start} if q_start is not None else {}
-        rec = run_trial(observed, loaded.model, loaded.config, pcfg, index, **kwargs)
+        rec = run_trial(observed, loaded.model, loaded.config, pcfg, index, q_start=q_start)
         self._publish_world(self.world, capture_rgb=True)
         self._status(position_status(rec, loaded.config.dofs))
 
