@@ -25,7 +25,7 @@ CONFIG = learn_config_for_scene(
 )  # fmt: skip
 
 
-def test_protocols_import_without_pybullet() -> None:
+def test_protocols_and_real_devices_import_without_pybullet() -> None:
     code = textwrap.dedent(
         """
         import importlib.abc, sys
@@ -36,6 +36,7 @@ def test_protocols_import_without_pybullet() -> None:
         sys.meta_path.insert(0, Block())
         import app.devices
         from app.devices import Camera, Robot, Unreachable, DeviceError, Frame
+        import app.devices.tcp_robot, app.devices.fake_robot, app.devices.opencv_camera
         print("ok")
         """
     )
