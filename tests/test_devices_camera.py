@@ -154,6 +154,8 @@ def test_a_robot_that_disconnects_stops_the_run_and_keeps_it(
     ("extra", "expect"),
     [
         (["--camera", "/no/such/video.mp4"], "no such video file"),
+        (["--camera", "TEXT"], "OpenCV cannot open it"),
+        (["--camera", "99"], "OpenCV cannot open it"),
         (["--camera", "VIDEO", "--window-at", "10,10"], "does not fit"),
         (["--robot", "tcp://127.0.0.1:9"], "only with --camera"),
         (["--camera", "VIDEO", "--kp", "2"], "--kp"),
@@ -161,15 +163,18 @@ def test_a_robot_that_disconnects_stops_the_run_and_keeps_it(
         (["--camera", "VIDEO", "--gain", "2"], "gain"),
     ],
 )
+# capfd, not capsys: OpenCV and FFmpeg write their warnings to the stderr file descriptor
 def test_bad_camera_input(
     setup: dict[str, object], extra: list[str], expect: str, tmp_path: Path,
-    capsys: pytest.CaptureFixture[str],
+    capfd: pytest.CaptureFixture[str],
 ) -> None:  # fmt: skip
-    extra = [str(setup["lossless.avi"]) if a == "VIDEO" else a for a in extra]
-    capsys.readouterr()
+    (tmp_path / "text.mp4").write_text("not a video\n")
+    files = {"VIDEO": str(setup["lossless.avi"]), "TEXT": str(tmp_path / "text.mp4")}
+    extra = [files.get(a, a) for a in extra]
+    capfd.readouterr()
     run = tmp_path / "run"
     argv = ["track", "--model", str(setup["model"]), *extra, "--run-dir", str(run)]
     assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
+    err = capfd.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and expect in err and "Traceback" not in err, err
     assert not run.exists()

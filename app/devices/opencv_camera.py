@@ -8,7 +8,11 @@ cut out of it, centred at ``window_at_px`` (default: the frame's centre).
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -20,6 +24,20 @@ from app.experiments.errors import ConfigError
 from .protocols import DeviceError, Frame
 
 __all__ = ["CameraEnded", "OpenCVCamera", "parse_source"]
+
+
+@contextlib.contextmanager
+def _native_stderr_silenced() -> Iterator[None]:
+    """Point file descriptor 2 at /dev/null (what C libraries write there is dropped)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 class CameraEnded(DeviceError):
@@ -85,8 +103,12 @@ class OpenCVCamera:
         h, w = (window_px, window_px) if isinstance(window_px, int) else window_px
         self.window_shape = (int(h), int(w))
         self.window_at_px = window_at_px
-        self._cap = cv2.VideoCapture(self.source)
-        if not self._cap.isOpened():
+        # a source that cannot be opened is reported in one line: OpenCV's and FFmpeg's
+        # own warnings about it (several lines, written by C code) are dropped while opening
+        with _native_stderr_silenced():
+            self._cap = cv2.VideoCapture(self.source)
+            opened = self._cap.isOpened()
+        if not opened:
             raise ConfigError(f"camera {source!r}: OpenCV cannot open it")
         fps = float(self._cap.get(cv2.CAP_PROP_FPS) or 0.0)
         #: frames per second the source reports (0 if it does not say)
