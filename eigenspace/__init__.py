@@ -23,10 +23,12 @@ from .model import EigenspaceModel
 from .normalize import Prefilter
 from .robust import (
     ResidualCalibration,
+    ResidualRangeCalibration,
     RobustLocation,
     RobustOptions,
     ThresholdCalibration,
     calibrate_min_residual_from_images,
+    calibrate_residual_range_from_images,
     calibrate_threshold_from_images,
     locate_robust,
 )
@@ -43,10 +45,12 @@ __all__ = [
     "PoseError",
     "Prefilter",
     "ResidualCalibration",
+    "ResidualRangeCalibration",
     "RobustLocation",
     "RobustOptions",
     "ThresholdCalibration",
     "calibrate_min_residual_from_images",
+    "calibrate_residual_range_from_images",
     "calibrate_threshold",
     "calibrate_threshold_from_images",
     "default_density",

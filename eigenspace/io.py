@@ -125,6 +125,11 @@ def write_state(state: Mapping[str, Any], path: str | Path) -> Path:
             if state.get("covariance_scale") is None
             else [float(v) for v in np.asarray(state["covariance_scale"]).reshape(-1)]
         ),
+        "residual_range": (
+            None
+            if state.get("residual_range") is None
+            else [float(v) for v in state["residual_range"]]
+        ),
         "checksum": _checksum(arrays),
     }
     header["header_checksum"] = _header_checksum(header)
@@ -320,6 +325,26 @@ def _optional_scale(path: Path, value: Any) -> np.ndarray | None:
     return np.array(value, dtype=np.float64)
 
 
+def _optional_range(path: Path, value: Any) -> tuple[float, float] | None:
+    """The header's ``residual_range``: absent or null (files before it, or not
+    calibrated: no residual test), or [lower, upper] with 0 <= lower <= upper."""
+    if value is None:
+        return None
+    ok = (
+        isinstance(value, list)
+        and len(value) == 2
+        and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+        and all(math.isfinite(v) for v in value)
+        and 0.0 <= value[0] <= value[1]
+    )
+    if not ok:
+        raise ModelFileError(
+            f"{path} is corrupt: residual_range {value!r} is not [lower, upper] with "
+            "0 <= lower <= upper"
+        )
+    return (float(value[0]), float(value[1]))
+
+
 def read_state(path: str | Path) -> dict[str, Any]:
     """Read the state dictionary of a model file written by :func:`write_state`.
 
@@ -397,6 +422,7 @@ def read_state(path: str | Path) -> dict[str, Any]:
             block_points=arrays.get("block_points") if "block_points" in expected else None,
             robust_min_residual=_optional_cut(path, header.get("robust_min_residual")),
             covariance_scale=_optional_scale(path, header.get("covariance_scale")),
+            residual_range=_optional_range(path, header.get("residual_range")),
         )
     except ModelFileError:
         raise

@@ -23,8 +23,10 @@ class Location:
     distance : float
         d of eq. (15): ||f_c - f(q)|| in eigenspace units (unit-energy images).
     in_range : bool
-        ``distance <= threshold`` and the optimum is inside the learned box
-        (the box clamp is not active beyond ``box_tolerance`` learning steps).
+        ``distance <= threshold``, the optimum is inside the learned box
+        (the box clamp is not active beyond ``box_tolerance`` learning steps)
+        and, when the model has a ``residual_range``, ``feature_residual`` is
+        inside it.
     point : ndarray of shape (K,)
         f_c, the projection of the image (eq. 14).
     q_nearest : ndarray of shape (m,)
@@ -37,6 +39,11 @@ class Location:
         Covariance of ``q`` in the axes' units squared (see
         :meth:`eigenspace.EigenspaceModel.covariance_at`); None when not
         computed (``locate(..., refine=False)``).
+    feature_residual : float or None
+        The image's distance from feature space relative to the learning
+        images' (:meth:`eigenspace.EigenspaceModel.feature_residual`); with a
+        calibrated ``residual_range`` it is part of ``in_range``.  None for a
+        point located without its image (``locate_point``).
     """
 
     q: np.ndarray
@@ -47,6 +54,7 @@ class Location:
     distance_nearest: float
     iterations: int
     covariance: np.ndarray | None = None
+    feature_residual: float | None = None
 
     @property
     def std(self) -> np.ndarray | None:

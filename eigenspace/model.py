@@ -24,14 +24,14 @@ from . import io as _io
 from .errors import EigenspaceError, ImageError
 from .location import Location, readonly
 from .manifold import SplineManifold
-from .normalize import Prefilter, as_image_stack, normalize
+from .normalize import Prefilter, as_image_stack
+from .projection import Precision, Projector, residual_range_of
 from .robust import RobustLocation, locate_robust
 from .scattered import InverseNetwork, RbfManifold
 from .search import DenseIndex, refine
 from .uncertainty import checked_scale, gauss_newton_covariance
 
 SearchMethod = Literal["index", "exhaustive", "inverse"]
-Precision = Literal["float64", "float32"]
 
 
 class EigenspaceModel:
@@ -69,6 +69,12 @@ class EigenspaceModel:
         calibrated on held-out in-range images
         (:func:`eigenspace.calibrate_min_residual_from_images`); None: not
         calibrated (the robust locate uses ``UNCALIBRATED_MIN_RESIDUAL``).
+    residual_range : (float, float) or None
+        The ordinary locate's residual test: the accepted range of the distance
+        from feature space (:attr:`Location.feature_residual`), calibrated on
+        held-out in-range images
+        (:func:`eigenspace.calibrate_residual_range_from_images`); None: no test
+        (models saved before it existed, or not calibrated).
     metadata : dict
         Opaque JSON-serialisable data of the caller (e.g. the config that made the model).
     covariance_scale : ndarray of shape (m,) or None
@@ -100,6 +106,7 @@ class EigenspaceModel:
         poses: np.ndarray | None = None,
         networks: Mapping[str, np.ndarray] | None = None,
         covariance_scale: np.ndarray | None = None,
+        residual_range: Sequence[float] | None = None,
     ) -> None:
         self.image_shape = (int(image_shape[0]), int(image_shape[1]))
         self.poses = None if poses is None else readonly(np.asarray(poses, dtype=np.float64))
@@ -133,6 +140,7 @@ class EigenspaceModel:
             raise EigenspaceError(
                 f"robust_min_residual must be in [0, 1), got {self.robust_min_residual}"
             )
+        self.residual_range = residual_range_of(residual_range)
         self.block_points = (
             None if block_points is None else readonly(np.asarray(block_points, dtype=np.float32))
         )
@@ -155,6 +163,10 @@ class EigenspaceModel:
         self._mean_proj = readonly(
             self._eigenvectors.astype(np.float64) @ self.mean.astype(np.float64)
         )
+        self._projector = Projector(
+            self._eigenvectors, self.mean, self._mean_proj, self.image_shape, self.prefilter,
+            self.residual_rms,
+        )  # fmt: skip
         self.manifold: SplineManifold | RbfManifold
         self.inverse: InverseNetwork | None = None
         if self.poses is None:
@@ -246,6 +258,7 @@ class EigenspaceModel:
             "residual_rms": self.residual_rms,
             "block_points": self.block_points,
             "robust_min_residual": self.robust_min_residual,
+            "residual_range": self.residual_range,
             "poses": self.poses,
             "covariance_scale": self.covariance_scale,
             "networks": None if self.poses is None else self._network_arrays(),
@@ -317,10 +330,6 @@ class EigenspaceModel:
         """Dense resampling size per axis."""
         return self.density
 
-    def _normalized(self, image: Any, single: bool) -> np.ndarray:
-        stack = as_image_stack(image, self.image_shape, single=single)
-        return normalize(stack, self.prefilter)
-
     def project(self, image: Any) -> np.ndarray:
         """Project one image into the eigenspace (eq. 14).
 
@@ -339,62 +348,18 @@ class EigenspaceModel:
         A robust (occlusion-tolerant) projection can live in its own module and
         hand its point to :meth:`locate_point`.
         """
-        f = self._project_fast(image, "float64")
-        if f is not None:
-            return f
-        # General path: validation with specific errors, prefilter, flattened input.
-        xn = self._normalized(image, single=True)[0]
-        return self._eigenvectors @ xn - self._mean_proj
+        return self._projector.project(image, "float64")[0]
 
-    def _float32_projection(self) -> tuple[np.ndarray, np.ndarray]:
-        """Eigenvectors as float32 (K, N) and E c computed from them (cached)."""
-        cached = self.__dict__.get("_e32")
-        if cached is None:
-            e32 = readonly(self._eigenvectors.astype(np.float32))
-            cached = (e32, readonly(e32.astype(np.float64) @ self.mean.astype(np.float64)))
-            self.__dict__["_e32"] = cached  # idempotent: a race computes it twice
-        return cached
+    def feature_residual(self, f: np.ndarray, mean_product: float) -> float:
+        """The distance from feature space of a unit image, relative to the learning images'.
 
-    def _project_fast(self, image: Any, precision: Precision) -> np.ndarray | None:
-        """eq. (3) and (14) for one well-formed (H, W) image, or None for the general path.
-
-        No validation copies: one prefilter pass (if any), one dot product for the
-        energy and one matrix-vector product.  Anything unusual (wrong shape or
-        dtype, zero, huge, tiny or non-finite energy) returns None so that the
-        general path raises its specific error.
+        See :meth:`eigenspace.projection.Projector.feature_residual`.
         """
-        x = np.asarray(image)
-        if x.shape != self.image_shape or x.dtype.kind not in "uif":
-            return None
-        dt: type[np.floating[Any]] = np.float32 if precision == "float32" else np.float64
-        pf = self.prefilter
-        flat: np.ndarray
-        if pf is None:
-            flat = x.reshape(-1).astype(dt, copy=False)
-        else:
-            flat = pf.apply_one(x, dt).reshape(-1)
-        with np.errstate(over="ignore", under="ignore", invalid="ignore"):
-            energy = float(np.dot(flat, flat))
-            if pf is not None and not (pf.kind == "gaussian" and x.dtype.kind == "u"):
-                # zero energy relative to the input (e.g. a constant image under a
-                # high-pass): leave it to the general path's ImageError.  (A blurred
-                # unsigned image has zero energy only if it is all zero: the
-                # absolute test below catches that.)
-                peak = float(np.max(np.abs(x)))
-                if not energy > 1e-20 * flat.size * peak * peak:
-                    return None
-        lo, hi = (1e-30, 1e30) if dt is np.float32 else (1e-280, 1e280)
-        if not lo < energy < hi:  # also False for NaN
-            return None
-        if dt is np.float32:
-            e32, mean_proj32 = self._float32_projection()
-            return (e32 @ flat).astype(np.float64) / math.sqrt(energy) - mean_proj32
-        return (self._eigenvectors @ flat) / math.sqrt(energy) - self._mean_proj
+        return self._projector.feature_residual(f, mean_product)
 
     def project_many(self, images: Any) -> np.ndarray:
         """Project a stack of images, (M, H, W) or (M, N) -> (M, K)."""
-        x = self._normalized(images, single=False)
-        return x @ self._eigenvectors.T - self._mean_proj
+        return self._projector.project_many(images)[0]
 
     def reconstruct(self, image_or_point: Any) -> np.ndarray:
         """Reconstruct an image from its eigenspace coordinates.
@@ -469,10 +434,9 @@ class EigenspaceModel:
         """
         if precision not in ("float64", "float32"):
             raise EigenspaceError(f"precision must be 'float64' or 'float32', got {precision!r}")
-        f = self._project_fast(image, precision)
-        if f is None:
-            return self.locate_point(self.project(image), refine=refine, search=search)
-        return self._locate(f, refine, search)  # f is finite and bounded by construction
+        f, mean_product = self._projector.project(image, precision)
+        # f is finite and bounded by construction
+        return self._locate(f, refine, search, self.feature_residual(f, mean_product))
 
     def locate_point(
         self, f: np.ndarray, *, refine: bool = True, search: SearchMethod = "index"
@@ -491,8 +455,14 @@ class EigenspaceModel:
             )
         return self._locate(f, refine, search)
 
-    def _locate(self, f: np.ndarray, refine: bool, search: str) -> Location:
-        """:meth:`locate_point` without validation of f (float64, shape (K,), finite)."""
+    def _locate(
+        self, f: np.ndarray, refine: bool, search: str, residual: float | None = None
+    ) -> Location:
+        """:meth:`locate_point` without validation of f (float64, shape (K,), finite).
+
+        ``residual``: the image's :meth:`feature_residual` (None for a point without
+        an image: no residual test).
+        """
         if search == "index":
             i, d0 = self._index.nearest(f)
             q0 = self.manifold_q[i]
@@ -514,7 +484,8 @@ class EigenspaceModel:
         if not refine:
             # Without refinement only the distance test applies (no box test).
             cov = self.covariance_at(q0, d0)
-            return Location(q0.copy(), d0, bool(d0 <= self.threshold), f, q0.copy(), d0, 0, cov)
+            ok = d0 <= self.threshold and self._residual_ok(residual)
+            return Location(q0.copy(), d0, bool(ok), f, q0.copy(), d0, 0, cov, residual)
         res = _refine(self.manifold, f, q0, step=self._step, box_tolerance=self.box_tolerance)
         if res.distance > d0:  # cannot happen with a monotone LM, kept as a guard
             q, d = q0.copy(), d0
@@ -528,8 +499,13 @@ class EigenspaceModel:
                     res.jtj, d, self.dims, self._floor_variance, self.covariance_scale
                 )
             )
-        in_range = (d <= self.threshold) and not res.outside
-        return Location(q, d, bool(in_range), f, q0.copy(), d0, res.iterations, cov)
+        in_range = d <= self.threshold and not res.outside and self._residual_ok(residual)
+        return Location(q, d, bool(in_range), f, q0.copy(), d0, res.iterations, cov, residual)
+
+    def _residual_ok(self, residual: float | None) -> bool:
+        """The residual test: inside the calibrated range (or no test for this model or point)."""
+        rr = self.residual_range
+        return residual is None or rr is None or rr[0] <= residual <= rr[1]
 
     # -- the manifold as a function of q -----------------------------------------------
     def manifold_value(self, q: Any) -> np.ndarray:
@@ -574,9 +550,19 @@ class EigenspaceModel:
         """
         return locate_robust(self, image, **kwargs)
 
-    def locate_many(self, images: Any, **kwargs: Any) -> list[Location]:
+    def locate_many(
+        self, images: Any, *, refine: bool = True, search: SearchMethod = "index"
+    ) -> list[Location]:
         """:meth:`locate` for a stack (M, H, W); returns M locations."""
-        return [self.locate_point(f, **kwargs) for f in self.project_many(images)]
+        if search not in ("index", "exhaustive", "inverse"):
+            raise EigenspaceError(
+                f"search must be 'index', 'exhaustive' or 'inverse', got {search!r}"
+            )
+        fs, xc = self._projector.project_many(images)
+        return [
+            self._locate(f, refine, search, self.feature_residual(f, float(c)))
+            for f, c in zip(fs, xc, strict=True)
+        ]
 
     def save(self, path: str | Path) -> Path:
         """Write the model to one ``.npz`` file atomically; see :func:`eigenspace.save`."""

@@ -82,6 +82,54 @@ class Prefilter:
             return blurred
         return images - blurred
 
+    def apply_blocked(self, image: np.ndarray) -> np.ndarray:
+        """Filter one image in float32 into the blocked pixel order (the float32 locate).
+
+        The same filter as :meth:`apply_one` (float32), but the output is left in
+        the order the horizontal pass produces it, column blocks of 16 first:
+        ``out[b, i, j]`` is pixel (i, 16 b + j).  Eq. (3) and (14) do not care about
+        the order of the pixels as long as the eigenvectors are stored in the same
+        order (:func:`to_blocked`), so the transposes and reordering copies of
+        :meth:`apply_one` are not needed: each axis is one pad and one batched
+        matrix product on an overlapping view.
+
+        Parameters
+        ----------
+        image : ndarray of shape (H, W)
+            Any real dtype (uint8 camera images are converted while padding).
+
+        Returns
+        -------
+        ndarray of shape (ceil(W / 16), H, 16), float32, C-contiguous
+            Entries of the last block past column W are zero.
+        """
+        h, w = image.shape
+        t = _banded_kernel(self.sigma_px)  # (16 + 2r, 16)
+        tt = _banded_kernel_t(self.sigma_px)  # its transpose, contiguous
+        r = (t.shape[0] - _BLOCK) // 2
+        nbv, nbh = -(-h // _BLOCK), -(-w // _BLOCK)
+        f4 = np.float32
+        # vertical pass: rows edge-padded ("nearest"), blocks of 16 output rows as a view
+        p = np.empty((nbv * _BLOCK + 2 * r, w), dtype=f4)
+        p[r : r + h] = image
+        p[:r] = image[0]
+        p[r + h :] = image[h - 1]
+        s0, s1 = p.strides
+        v = np.ndarray((nbv, _BLOCK + 2 * r, w), f4, p, 0, (_BLOCK * s0, s0, s1))
+        y = (tt @ v).reshape(nbv * _BLOCK, w)
+        # horizontal pass: columns edge-padded, blocks of 16 output columns as a view
+        q = np.empty((h, nbh * _BLOCK + 2 * r), dtype=f4)
+        q[:, r : r + w] = y[:h]
+        q[:, :r] = y[:h, :1]
+        q[:, r + w :] = y[:h, w - 1 : w]
+        s0, s1 = q.strides
+        z = np.ndarray((nbh, h, _BLOCK + 2 * r), f4, q, 0, (_BLOCK * s1, s0, s1)) @ t
+        if w % _BLOCK:
+            z[-1, :, w - (nbh - 1) * _BLOCK :] = 0.0
+        if self.kind == "highpass":
+            np.subtract(to_blocked(image, f4), z, out=z)
+        return z
+
     def apply_one(self, image: np.ndarray, dtype: type = np.float64) -> np.ndarray:
         """Filter one image (the locate hot path): the same filter as :meth:`apply`.
 
@@ -137,6 +185,34 @@ def _banded_kernel(sigma_px: float) -> np.ndarray:
         t[j : j + 2 * r + 1, j] = w
     t.setflags(write=False)
     return t
+
+
+@functools.lru_cache(maxsize=16)
+def _banded_kernel_t(sigma_px: float) -> np.ndarray:
+    """The transpose of :func:`_banded_kernel`, C-contiguous (the vertical pass)."""
+    t = np.ascontiguousarray(_banded_kernel(sigma_px).T)
+    t.setflags(write=False)
+    return t
+
+
+def to_blocked(x: np.ndarray, dtype: type = np.float32) -> np.ndarray:
+    """Arrays over (..., H, W) reordered to the blocked pixel order of :meth:`Prefilter.apply_blocked`.
+
+    Parameters
+    ----------
+    x : ndarray of shape (..., H, W)
+
+    Returns
+    -------
+    ndarray of shape (..., ceil(W / 16), H, 16), ``dtype``, C-contiguous
+        Zero past column W.
+    """
+    w = x.shape[-1]
+    nbh = -(-w // _BLOCK)
+    pad = np.zeros((*x.shape[:-1], nbh * _BLOCK), dtype=dtype)
+    pad[..., :w] = x
+    blocked = pad.reshape(*x.shape[:-1], nbh, _BLOCK)
+    return np.ascontiguousarray(np.moveaxis(blocked, -2, -3))
 
 
 def _blur_rows(x: np.ndarray, t: np.ndarray) -> np.ndarray:

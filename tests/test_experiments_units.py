@@ -170,7 +170,7 @@ def test_scene_default_auto_exposure_reaches_the_rig():
     from app.experiments.learning import learn_config_for_scene, rig_config
     from app.experiments.options import parse_learn
 
-    assert not learn_config_for_scene("socket").auto_exposure  # opt-in (docs/robustness.md)
+    assert learn_config_for_scene("socket").auto_exposure  # the scene default (docs/robustness.md)
     on = parse_learn({"scene": "socket", "auto_exposure": True})
     assert on.auto_exposure and rig_config(on).auto_exposure
     off = parse_learn({"scene": "socket", "auto_exposure": False})

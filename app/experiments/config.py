@@ -186,9 +186,10 @@ class LearnConfig:
     auto_exposure : bool
         The rig's per-frame auto-exposure (``rig.RigConfig.auto_exposure``) while
         learning and in every world made for this model: a brighter or dimmer
-        light changes the exposure instead of clipping the 8-bit sensor.  Off by
-        default, in the scene defaults too (the paper's fixed exposure; see
-        ``learn.SCENE_AUTO_EXPOSURE``).
+        light changes the exposure instead of clipping the 8-bit sensor.  On in
+        the scene defaults (``learning.SCENE_AUTO_EXPOSURE``); off in a bare
+        ``LearnConfig()`` (the paper's fixed exposure, and what model files
+        written before the option meant).
     cluster : str or None
         Where acquisition and PCA run: None = this machine's process pool;
         ``"local"`` / ``"local:N"`` = a Dask LocalCluster of N single-threaded
@@ -277,6 +278,7 @@ class LearnConfig:
     auto_exposure: bool = option(
         False, "meter the camera's exposure every frame, so that a brighter or dimmer light "
         "does not clip the 8-bit sensor (off: the paper's fixed exposure)",
+        default_text="on (the scene's)",
     )  # fmt: skip
     cluster: str | None = option(
         None, "learn on a Dask cluster: local[:N] starts N single-threaded worker processes "

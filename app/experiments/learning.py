@@ -64,13 +64,15 @@ SCENE_PREFILTER: dict[str, Any] = {"prefilter": "gaussian", "prefilter_sigma_px"
 #: Held-out renders that set the out-of-range threshold in the scene defaults
 #: (``LearnConfig.threshold_images``).
 SCENE_THRESHOLD_IMAGES = 30
-#: The scene defaults keep the rig's fixed exposure.  Auto-exposure
-#: (``LearnConfig(auto_exposure=True)``, ``--auto-exposure``) keeps the error within
-#: 1% from illumination gain x0.25 to x4 instead of clipping the sensor, at the same
-#: accuracy under the nominal light (``docs/robustness.md``), but it lifts an empty
-#: table's dim, uniform window to a mid-grey that the socket model's out-of-range
-#: threshold does not tell apart (socket detection 99.1% -> 93.0%), so it is opt-in.
-SCENE_AUTO_EXPOSURE = False
+#: The scene defaults meter the exposure every frame (the rig's auto-exposure):
+#: it keeps the error within 1% from illumination gain x0.25 to x4 instead of
+#: clipping the 8-bit sensor, at the same accuracy under the nominal light
+#: (``docs/robustness.md``).  It lifts an empty table's dim, uniform window to
+#: mid-grey, which d of eq. (15) alone does not tell from the socket's faint face;
+#: the ordinary locate's residual test (``EigenspaceModel.residual_range``,
+#: calibrated on the held-out renders) flags it.  ``auto_exposure=False``
+#: (``--no-auto-exposure``) keeps the paper's fixed exposure.
+SCENE_AUTO_EXPOSURE = True
 THRESHOLD_MARGIN = 1.5  # threshold = margin x the largest held-out d
 _HELD_OUT_FRACTION = 0.9  # held-out displacements: within 90% of the box (off its edge)
 
@@ -452,7 +454,7 @@ def acquire_through(
 
 
 def calibrate_on_held_out(model: Any, held_out: np.ndarray) -> Any:
-    """The model with its out-of-range threshold and robust residual cut set from held-out renders.
+    """The model with its out-of-range threshold and residual tests set from held-out renders.
 
     Shared by the local fit and the cluster's (``app.cluster``), so both models agree.
 
@@ -468,7 +470,13 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray) -> Any:
     # the robust projection's residual cut from the same renders, with the same margin
     # (below the smallest in-range residual, as the threshold is above the largest d)
     cut = eigenspace.calibrate_min_residual_from_images(model, held_out, margin=THRESHOLD_MARGIN)
-    model = model.replace(threshold=cal.threshold, robust_min_residual=cut.min_residual)
+    # the ordinary locate's residual test (distance from feature space), the same way
+    rr = eigenspace.calibrate_residual_range_from_images(model, held_out, margin=THRESHOLD_MARGIN)
+    model = model.replace(
+        threshold=cal.threshold,
+        robust_min_residual=cut.min_residual,
+        residual_range=rr.residual_range,
+    )
     # the level of Location.covariance from the same renders, whose true q is known: the
     # manifold's interpolation error, nearly all of the error on the scenes, is mostly
     # tangential and the residual alone under-predicts it (eigenspace.uncertainty)

@@ -263,13 +263,16 @@ def _errors(
 
 
 def _flag_rates(model: Any, images: np.ndarray, robust: bool) -> tuple[int, np.ndarray, list]:
+    """Flagged count, d of every image and its residual (robust: the residual ratio of
+    the trusted blocks; ordinary: the distance from feature space)."""
     flagged, dists, residuals = 0, [], []
     for img in images:
         r = model.locate_robust(img) if robust else model.locate(img)
         flagged += not bool(r.in_range)
         dists.append(float(r.distance))
-        if robust:
-            residuals.append(float(r.residual))
+        res = r.residual if robust else r.feature_residual
+        if res is not None:
+            residuals.append(float(res))
     return flagged, np.asarray(dists), residuals
 
 
@@ -342,7 +345,8 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
     both = _render(rcfg, to_full_q(np.vstack([q_cal, q_in]), dofs), cfg.workers)
     img_cal, img_in = both[: cfg.n_calibrate], both[cfg.n_calibrate : n_first]
     cal = eigenspace.calibrate_threshold_from_images(model0, img_cal, margin=cfg.margin)
-    model = model0.replace(threshold=cal.threshold)
+    rr = eigenspace.calibrate_residual_range_from_images(model0, img_cal, margin=cfg.margin)
+    model = model0.replace(threshold=cal.threshold, residual_range=rr.residual_range)
     model_r, cal_r = _robust_calibrated(model0, img_cal, cfg.margin)
     out: dict[str, Any] = {
         "scene": scene,
@@ -362,7 +366,17 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
                 "median": float(np.median(cal.distances)),
                 "max": float(cal.distances.max()),
             },
+            "model_residual_range": (
+                None if model0.residual_range is None else list(model0.residual_range)
+            ),
+            "residual_range": list(rr.residual_range),
+            "held_out_residual": {
+                "min": float(rr.residuals.min()),
+                "median": float(np.median(rr.residuals)),
+                "max": float(rr.residuals.max()),
+            },
         },
+        "exposure_mode": "auto" if rcfg.auto_exposure else "fixed",
     }
     # foreign images: every other scene, same window size, random in-range displacement
     others: dict[str, np.ndarray] = {}
@@ -457,7 +471,8 @@ def _calibrated(model0: Any, img_cal: np.ndarray, margin: float, robust: bool) -
     if robust:
         return _robust_calibrated(model0, img_cal, margin)[0]
     cal = eigenspace.calibrate_threshold_from_images(model0, img_cal, margin=margin, robust=robust)
-    return model0.replace(threshold=cal.threshold)
+    rr = eigenspace.calibrate_residual_range_from_images(model0, img_cal, margin=margin)
+    return model0.replace(threshold=cal.threshold, residual_range=rr.residual_range)
 
 
 def _appearance(
@@ -561,23 +576,22 @@ def _appearance(
     for amb in AMBIENTS:
         lighting[f"ambient {amb:g} (default {default_ambient:g})"] = render(ambient=amb)
     lighting[f"light tilted {LIGHT_TILT_DEG:g} deg"] = render(light_tilt_deg=LIGHT_TILT_DEG)
-    for name, imgs in lighting.items():
-        cond[name] = ("main", imgs, "nominal")
-    # the same lighting changes with auto-exposure (much of their error is saturation)
+    # the lighting changes with either exposure (much of their error with the fixed
+    # one is saturation): bare names are the fixed exposure, ", auto exposure" the other
     auto_ref = "nominal" if main_mode == "auto" else other_ref
-    if main_mode != "auto":
-        for amb in AMBIENTS:
-            name = f"ambient {amb:g} (default {default_ambient:g})"
-            cond[f"{name}, auto exposure"] = (
-                "auto",
-                render(ambient=amb, auto_exposure=True),
-                auto_ref,
+    light_changes = {
+        **{f"ambient {amb:g} (default {default_ambient:g})": {"ambient": amb} for amb in AMBIENTS},
+        f"light tilted {LIGHT_TILT_DEG:g} deg": {"light_tilt_deg": LIGHT_TILT_DEG},
+    }
+    for mode in ("fixed", "auto"):
+        for name, change in light_changes.items():
+            imgs = (
+                lighting[name]
+                if mode == main_mode
+                else render(**change, auto_exposure=mode == "auto")
             )
-        cond[f"light tilted {LIGHT_TILT_DEG:g} deg, auto exposure"] = (
-            "auto",
-            render(light_tilt_deg=LIGHT_TILT_DEG, auto_exposure=True),
-            auto_ref,
-        )
+            row = name if mode == "fixed" else f"{name}, auto exposure"
+            cond[row] = (mode, imgs, fixed_ref if mode == "fixed" else auto_ref)
     for key in [f"highpass {sg:g} px" for sg in HIGHPASS_SIGMAS] + [MEAN_SUBTRACTED]:
         cond[f"{key}: nominal"] = (key, nominal, f"{key}: nominal")
         for name, imgs in lighting.items():

@@ -79,8 +79,10 @@ from __future__ import annotations
 
 from .calibration import (
     ResidualCalibration,
+    ResidualRangeCalibration,
     ThresholdCalibration,
     calibrate_min_residual_from_images,
+    calibrate_residual_range_from_images,
     calibrate_threshold_from_images,
 )
 from .common import expected_sigma
@@ -92,10 +94,12 @@ __all__ = [
     "UNCALIBRATED_MIN_RESIDUAL",
     "PixelProjection",
     "ResidualCalibration",
+    "ResidualRangeCalibration",
     "RobustLocation",
     "RobustOptions",
     "ThresholdCalibration",
     "calibrate_min_residual_from_images",
+    "calibrate_residual_range_from_images",
     "calibrate_threshold_from_images",
     "expected_sigma",
     "locate_robust",

@@ -17,7 +17,8 @@ if TYPE_CHECKING:
     from ..model import EigenspaceModel
 
 __all__ = [
-    "ResidualCalibration", "ThresholdCalibration", "calibrate_min_residual_from_images",
+    "ResidualCalibration", "ResidualRangeCalibration", "ThresholdCalibration",
+    "calibrate_min_residual_from_images", "calibrate_residual_range_from_images",
     "calibrate_threshold_from_images",
 ]  # fmt: skip
 
@@ -167,3 +168,69 @@ def calibrate_min_residual_from_images(
         raise EigenspaceError("no held-out image kept a trusted block; cannot calibrate a cut")
     cut = min(float(finite.min()) / margin, 0.99)  # RobustOptions.min_residual is < 1
     return ResidualCalibration(cut, values, float(margin))
+
+
+@dataclass(frozen=True, eq=False)
+class ResidualRangeCalibration:
+    """Result of :func:`calibrate_residual_range_from_images`.
+
+    Attributes
+    ----------
+    lower, upper : float
+        The accepted range of the ordinary locate's distance from feature space
+        (``Location.feature_residual``): the smallest held-out value divided by
+        ``margin``, the largest multiplied by it.
+    residuals : ndarray of shape (M,)
+        The held-out images' feature residuals.
+    margin : float
+    """
+
+    lower: float
+    upper: float
+    residuals: np.ndarray
+    margin: float
+
+    @property
+    def residual_range(self) -> tuple[float, float]:
+        """``(lower, upper)``, for ``model.replace(residual_range=...)``."""
+        return (self.lower, self.upper)
+
+
+def calibrate_residual_range_from_images(
+    model: EigenspaceModel, images: Any, *, margin: float = 1.5
+) -> ResidualRangeCalibration:
+    """Set the ordinary locate's residual test from held-out images known to be in range.
+
+    The distance from feature space (:meth:`EigenspaceModel.feature_residual`)
+    of a view of the object is about its learning images' own; a nearly uniform
+    window (an empty table lifted to mid-grey by auto-exposure) is reconstructed
+    too well, whatever its d of eq. (15), and a foreign or partial view too badly.
+    The range is placed around what in-range views give, like the threshold on d
+    above them: [smallest / ``margin``, largest x ``margin``].  Use the result
+    with ``model.replace(residual_range=cal.residual_range)``.
+
+    Parameters
+    ----------
+    model : EigenspaceModel
+    images : array_like of shape (M, H, W)
+        In-range images not used for learning, M >= 10.
+    margin : float
+        >= 1, safety factor on either side.
+
+    Returns
+    -------
+    ResidualRangeCalibration
+    """
+    if not (math.isfinite(margin) and margin >= 1.0):
+        raise EigenspaceError(f"margin must be a finite number >= 1, got {margin!r}")
+    stack = as_image_stack(images, model.image_shape)
+    if stack.shape[0] < 10:
+        raise EigenspaceError(
+            f"need at least 10 held-out images to calibrate a residual range, got {stack.shape[0]}"
+        )
+    off = model.replace(residual_range=None)
+    values = np.array([loc.feature_residual for loc in off.locate_many(stack)], dtype=np.float64)
+    lo, hi = float(values.min()) / margin, float(values.max()) * margin
+    if not (math.isfinite(hi) and hi > 0.0):
+        raise EigenspaceError("held-out feature residuals are all zero; cannot calibrate a range")
+    return ResidualRangeCalibration(lo, hi, values, float(margin))
