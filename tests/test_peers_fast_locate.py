@@ -45,6 +45,26 @@ def test_float32_prefilter_matches_gaussian_filter(shape, kind, sigma):
     np.testing.assert_allclose(pf.apply(img[None].astype(float))[0], ref, atol=1e-9)
 
 
+@pytest.mark.parametrize("shape", [(48, 48), (17, 33), (5, 3), (40, 64)])
+@pytest.mark.parametrize("kind", ["gaussian", "highpass"])
+@pytest.mark.parametrize("sigma", [0.6, 2.3])
+def test_blocked_prefilter_is_the_filter_in_another_pixel_order(shape, kind, sigma):
+    from eigenspace.normalize import to_blocked
+
+    img = np.random.default_rng(2).integers(0, 256, shape).astype(np.uint8)
+    ref = ndimage.gaussian_filter(img.astype(float), sigma, mode="nearest")
+    if kind == "highpass":
+        ref = img - ref
+    got = Prefilter(kind, sigma).apply_blocked(img)
+    nbh = -(-shape[1] // 16)
+    assert got.dtype == np.float32 and got.shape == (nbh, shape[0], 16)
+    np.testing.assert_allclose(got, to_blocked(ref, np.float64), atol=1e-4 * 255)
+    # pixel (i, 16 b + j) sits at [b, i, j]; the padding past column W is zero
+    i, c = shape[0] - 1, shape[1] - 1
+    assert got[c // 16, i, c % 16] == pytest.approx(ref[i, c], abs=1e-4 * 255)
+    assert not got[-1, :, shape[1] - 16 * (nbh - 1) :].any()
+
+
 def test_float32_locate_agrees_with_float64_and_truth(prefiltered):
     model, q, test = prefiltered
     for img, qt in zip(test, q, strict=True):
