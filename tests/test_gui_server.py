@@ -67,6 +67,9 @@ def test_serve_starts_a_page_and_stops_on_ctrl_c() -> None:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         env={**os.environ, "PYTHONWARNINGS": "ignore"},
+        # A shell's background job (`cmd &`, how CI scripts often run) ignores SIGINT,
+        # and the child would inherit that: Python then installs no Ctrl-C handler.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         deadline = time.monotonic() + 60
