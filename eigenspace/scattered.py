@@ -49,7 +49,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import linalg
-from scipy.stats import qmc
 
 from .errors import EigenspaceError
 
@@ -141,6 +140,8 @@ def sobol_poses(
         raise PoseError(f"half_range must be 1..6 positive numbers, got {list(half_range)}")
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 2:
         raise PoseError(f"n must be an integer >= 2, got {n!r}")
+    from scipy.stats import qmc  # here: scipy.stats takes 0.4 s to import, locate needs none of it
+
     sampler = qmc.Sobol(d=r.size, scramble=True, seed=seed)
     m_pow = math.ceil(math.log2(n))
     u = sampler.random_base2(m_pow)[:n]
