@@ -58,6 +58,25 @@ class TerminalProgress:
             self._bar = None
 
 
+def with_fine_model(loaded: Any, fine_path: str | None) -> Any:
+    """``loaded`` with the ``--fine-model`` file as its second (fine) stage, if given; the
+    two must be learned on the same scene over the same DOFs."""
+    if not fine_path:
+        return loaded
+    import dataclasses
+
+    from ..errors import ModelMismatch
+    from ..learning import load_model
+
+    fine = load_model(fine_path)
+    if (fine.config.scene, fine.config.dofs) != (loaded.config.scene, loaded.config.dofs):
+        raise ModelMismatch(
+            f"--fine-model was learned on {fine.config.scene} over {','.join(fine.config.dofs)}, "
+            f"the model on {loaded.config.scene} over {','.join(loaded.config.dofs)}"
+        )
+    return dataclasses.replace(loaded, fine=fine.model, fine_path=fine.path)
+
+
 def add_run_dir(parser: argparse.ArgumentParser) -> None:
     """``--run-dir`` and ``--quiet``, common to every experiment command."""
     parser.add_argument(

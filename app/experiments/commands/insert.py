@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 from ..config import InsertConfig, config_to_dict
-from ..errors import ModelMismatch
 from ..options import add_options, options_from_args, parse_insert
-from ._common import TerminalProgress, add_run_dir
+from ._common import TerminalProgress, add_run_dir, with_fine_model
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,14 +35,7 @@ def run(args: argparse.Namespace) -> int:
     config = parse_insert(options_from_args(args, InsertConfig), source="cli")
     loaded = load_model(args.model)
     insertion_task(loaded.config.scene, loaded.config.seed, config.clearance_m)  # a hole?
-    if args.fine_model:
-        fine = load_model(args.fine_model)
-        if (fine.config.scene, fine.config.dofs) != (loaded.config.scene, loaded.config.dofs):
-            raise ModelMismatch(
-                f"--fine-model was learned on {fine.config.scene} over {','.join(fine.config.dofs)}, "
-                f"the model on {loaded.config.scene} over {','.join(loaded.config.dofs)}"
-            )
-        loaded = dataclasses.replace(loaded, fine=fine.model, fine_path=fine.path)
+    loaded = with_fine_model(loaded, args.fine_model)
     folder = make_run_folder("insert", args.run_dir)
     folder.copy_model(loaded.path or args.model)
     folder.write_config(

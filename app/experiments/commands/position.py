@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 from ..config import PositionConfig, config_to_dict
-from ..errors import ModelMismatch
 from ..options import add_options, options_from_args, parse_position
-from ._common import TerminalProgress, add_run_dir
+from ._common import TerminalProgress, add_run_dir, with_fine_model
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,14 +33,7 @@ def run(args: argparse.Namespace) -> int:
     config = parse_position(options_from_args(args, PositionConfig), source="cli")
     loaded = load_model(args.model)
     check_scene(loaded, args.scene)
-    if args.fine_model:
-        fine = load_model(args.fine_model)
-        if (fine.config.scene, fine.config.dofs) != (loaded.config.scene, loaded.config.dofs):
-            raise ModelMismatch(
-                f"--fine-model was learned on {fine.config.scene} over {','.join(fine.config.dofs)}, "
-                f"the model on {loaded.config.scene} over {','.join(loaded.config.dofs)}"
-            )
-        loaded = dataclasses.replace(loaded, fine=fine.model, fine_path=fine.path)
+    loaded = with_fine_model(loaded, args.fine_model)
     folder = make_run_folder("position", args.run_dir)
     folder.copy_model(loaded.path or args.model)
     folder.write_config(
