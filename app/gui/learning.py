@@ -162,16 +162,24 @@ class LearnFeatures:
             self.state.images = result.images
             self.state.images_config = cfg
         self.set_model(L.LoadedModel(result.model, cfg, None))
-        world = self.world
-        rest = world.tool_pose() - world.hand_q()
-        qs = L.to_full_q(L.grid_points(cfg), cfg.dofs)
-        self.scene_view.set_grid_points(rest[:3] + qs[:, :3])
+        qs = self._show_grid_points(cfg)
         self._status(
             f"Learned **{len(qs)}** images ({'×'.join(map(str, cfg.grid))}, {cfg.window_px} px "
             f"window) and a **{result.model.dims}-D** eigenspace on the cluster `{cfg.cluster}` "
             f"in {time.perf_counter() - t0:.1f} s (rendering {result.acquire_s:.1f} s, PCA "
             f"{result.fit_s:.1f} s). Next: “Position”."
         )
+
+    def _show_grid_points(self, cfg: Any) -> Any:
+        """Draw the learning grid's tool positions (world: rest pose + each displacement);
+        return the displacements (N, 4)."""
+        from app.experiments import learning as L
+
+        world = self.world
+        rest = world.tool_pose() - world.hand_q()
+        qs = L.to_full_q(L.grid_points(cfg), cfg.dofs)
+        self.scene_view.set_grid_points(rest[:3] + qs[:, :3])
+        return qs
 
     def _job_collect(self, cfg: Any, cancel: threading.Event) -> None:
         from app.experiments import learning as L
@@ -187,11 +195,7 @@ class LearnFeatures:
             self.state.images_config = cfg
         report = L.learnability_of(cfg, images)
         self.controls.learnability_image.image = report_picture(report.to_dict(), cfg)
-        # The learning grid's tool positions (world): rest pose + each displacement.
-        world = self.world
-        rest = world.tool_pose() - world.hand_q()
-        qs = L.to_full_q(L.grid_points(cfg), cfg.dofs)
-        self.scene_view.set_grid_points(rest[:3] + qs[:, :3])
+        self._show_grid_points(cfg)
         self._status(
             f"Collected **{len(images)}** learning images ({'×'.join(map(str, cfg.grid))}, "
             f"{cfg.window_px} px window) in {elapsed:.1f} s. Learnability: "

@@ -48,6 +48,18 @@ class ThresholdCalibration:
     heuristic: float
 
 
+def _held_out_stack(model: Any, images: Any, margin: float, what: str) -> np.ndarray:
+    """The held-out images as a stack, after checking the margin and that there are >= 10."""
+    if not (math.isfinite(margin) and margin >= 1.0):
+        raise EigenspaceError(f"margin must be a finite number >= 1, got {margin!r}")
+    stack = as_image_stack(images, model.image_shape)
+    if stack.shape[0] < 10:
+        raise EigenspaceError(
+            f"need at least 10 held-out images to calibrate {what}, got {stack.shape[0]}"
+        )
+    return stack
+
+
 def calibrate_threshold_from_images(
     model: EigenspaceModel,
     images: Any,
@@ -150,13 +162,7 @@ def calibrate_min_residual_from_images(
     -------
     ResidualCalibration
     """
-    if not (math.isfinite(margin) and margin >= 1.0):
-        raise EigenspaceError(f"margin must be a finite number >= 1, got {margin!r}")
-    stack = as_image_stack(images, model.image_shape)
-    if stack.shape[0] < 10:
-        raise EigenspaceError(
-            f"need at least 10 held-out images to calibrate a residual cut, got {stack.shape[0]}"
-        )
+    stack = _held_out_stack(model, images, margin, "a residual cut")
     off = replace(options or RobustOptions(), min_residual=0.0)
     res = []
     for im in stack:
@@ -221,13 +227,7 @@ def calibrate_residual_range_from_images(
     -------
     ResidualRangeCalibration
     """
-    if not (math.isfinite(margin) and margin >= 1.0):
-        raise EigenspaceError(f"margin must be a finite number >= 1, got {margin!r}")
-    stack = as_image_stack(images, model.image_shape)
-    if stack.shape[0] < 10:
-        raise EigenspaceError(
-            f"need at least 10 held-out images to calibrate a residual range, got {stack.shape[0]}"
-        )
+    stack = _held_out_stack(model, images, margin, "a residual range")
     off = model.replace(residual_range=None)
     values = np.array([loc.feature_residual for loc in off.locate_many(stack)], dtype=np.float64)
     lo, hi = float(values.min()) / margin, float(values.max()) * margin
