@@ -18,7 +18,7 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
-from typing import NamedTuple, NoReturn
+from typing import Any, NamedTuple, NoReturn
 
 __all__ = ["COMMANDS", "build_parser", "main"]
 
@@ -26,6 +26,9 @@ __all__ = ["COMMANDS", "build_parser", "main"]
 class _Command(NamedTuple):
     module: str
     help: str
+    #: the command may import pybullet (its banner is silenced first); False for a command
+    #: that never does, which then starts without pybullet's import time
+    pybullet: bool = True
 
 
 COMMANDS: dict[str, _Command] = {
@@ -39,7 +42,8 @@ COMMANDS: dict[str, _Command] = {
     ),
     "locate": _Command(
         "app.experiments.commands.locate",
-        "the displacement in each of some images (PNG), from a learned model",
+        "the displacement in each of some images (PNG) or camera frames, from a learned model",
+        pybullet=False,
     ),
     "position": _Command(
         "app.experiments.commands.position",
@@ -131,8 +135,8 @@ def _quiet_pybullet_import() -> None:
         os.close(saved)
 
 
-def _load(module: str) -> object | None:
-    if not module.startswith("eigenspace"):
+def _load(module: str, pybullet: bool = True) -> object | None:
+    if pybullet and not module.startswith("eigenspace"):
         _quiet_pybullet_import()
     try:
         return importlib.import_module(module)
@@ -150,6 +154,19 @@ def _version() -> str:
         return metadata.version("eigenservo")
     except metadata.PackageNotFoundError:
         return "unknown (not installed: no package metadata; pip install -e .)"
+
+
+class _VersionAction(argparse.Action):
+    """``--version``: the version looked up only when asked (package metadata takes a while)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
+        kwargs.setdefault("nargs", 0)
+        kwargs.setdefault("default", argparse.SUPPRESS)
+        kwargs.setdefault("help", "show the version and exit")
+        super().__init__(option_strings, dest, **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: Any, **kwargs: Any) -> None:
+        parser.exit(0, f"eigenservo {_version()}\n")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -178,7 +195,7 @@ def build_parser(argv: Sequence[str] = ()) -> tuple[argparse.ArgumentParser, dic
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--version", action="version", version=f"eigenservo {_version()}")
+    parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     positional = [a for a in argv if not a.startswith("-")]
     chosen = positional[0] if positional else None
@@ -187,7 +204,7 @@ def build_parser(argv: Sequence[str] = ()) -> tuple[argparse.ArgumentParser, dic
     def _attach(p: argparse.ArgumentParser, name: str, cmd: _Command, selected: bool) -> None:
         if not selected:
             return
-        mod = _load(cmd.module)
+        mod = _load(cmd.module, cmd.pybullet)
         if mod is None:
             unavailable[name] = cmd.module
             p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)

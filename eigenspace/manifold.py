@@ -1,12 +1,14 @@
 """The parametric manifold f(q) (eq. 11-12): a tensor-product B-spline in eigenspace.
 
 The spline interpolates the learning projections f_j over the grid of
-displacements.  Coefficients come from scipy's interpolating splines applied
-axis by axis (the tensor-product interpolation problem is separable), so every
-grid projection is reproduced exactly.  Two evaluators share the coefficients:
+displacements.  Coefficients solve the interpolation problem axis by axis
+(the tensor-product problem is separable; scipy's ``make_interp_spline``
+knots, a dense numpy solve of the small collocation system: a model loads
+without importing scipy.interpolate), so every grid projection is reproduced
+exactly.  Two evaluators share the coefficients:
 
 * :meth:`SplineManifold.resample` — dense resampling on a regular grid with
-  scipy's sparse design matrices (the paper's 251 x 251 / 65^3 point sets);
+  per-axis design matrices (the paper's 251 x 251 / 65^3 point sets);
 * :meth:`SplineManifold.value_and_jacobian` — f(q) and df/dq at one q from
   the (order + 1)^m local coefficients and the Cox-de Boor basis, used by the
   continuous refinement of :mod:`eigenspace.search`.  It allocates nothing
@@ -20,7 +22,6 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.interpolate import BSpline, make_interp_spline
 
 from .errors import AxesError
 
@@ -119,6 +120,31 @@ def _basis(t: list[float], k: int, n: int, x: float) -> tuple[int, list[float], 
     return i, nb, d
 
 
+def _not_a_knot(x: np.ndarray, k: int) -> np.ndarray:
+    """The interpolating spline's knot vector over sites ``x`` (scipy's choice, de Boor XIII(12)).
+
+    Odd k: the sites, without k // 2 + 1 at each end; even k (the paper's quadratic):
+    the midpoints between sites, without k // 2 at each end; end knots k + 1 times.
+    """
+    if k % 2 == 1:
+        k2, inner = (k + 1) // 2, x.copy()
+    else:
+        k2, inner = k // 2, (x[1:] + x[:-1]) / 2
+    inner = inner[k2:-k2] if k2 else inner
+    return np.r_[(x[0],) * (k + 1), inner, (x[-1],) * (k + 1)]
+
+
+def _design_matrix(t: np.ndarray, k: int, x: Sequence[float] | np.ndarray) -> np.ndarray:
+    """(len(x), n) B-spline basis values at the points ``x`` (n = len(t) - k - 1)."""
+    n = len(t) - k - 1
+    tl = [float(v) for v in t]
+    out = np.zeros((len(x), n))
+    for r, xv in enumerate(np.asarray(x, dtype=np.float64)):
+        i, nb, _ = _basis(tl, k, n, float(xv))
+        out[r, i - k : i + 1] = nb
+    return out
+
+
 class SplineManifold:
     """A tensor-product B-spline f: R^m -> R^K over a box.
 
@@ -184,9 +210,14 @@ class SplineManifold:
         coef = np.asarray(values, dtype=np.float64)
         knots = []
         for a, x in enumerate(axes):
-            spl = make_interp_spline(x, coef, k=order, axis=a)
-            coef = np.moveaxis(np.asarray(spl.c), 0, a)  # BSpline keeps its axis first
-            knots.append(np.asarray(spl.t))
+            t = _not_a_knot(np.asarray(x, dtype=np.float64), order)
+            # the collocation matrix is small (n_a x n_a): a dense solve, in numpy
+            # (scipy.interpolate would be most of a locate command's start-up)
+            A = _design_matrix(t, order, x)
+            moved = np.moveaxis(coef, a, 0)
+            solved = np.linalg.solve(A, moved.reshape(len(x), -1)).reshape(moved.shape)
+            coef = np.moveaxis(solved, 0, a)
+            knots.append(t)
         return cls(axes, knots, coef, order)
 
     def resample(self, density: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -210,7 +241,7 @@ class SplineManifold:
         ]
         x = self.coefficients
         for a, (g, t) in enumerate(zip(grids, self.knots, strict=True)):
-            b = BSpline.design_matrix(g, t, self.order).toarray()  # (d_a, n_a)
+            b = _design_matrix(t, self.order, g)  # (d_a, n_a)
             x = np.moveaxis(np.tensordot(b, x, axes=([1], [a])), 0, a)
         points = np.ascontiguousarray(x.reshape(-1, self.dims))
         mesh = np.meshgrid(*grids, indexing="ij")
