@@ -113,7 +113,7 @@ def test_track_camera_commands_the_robot(setup: dict[str, object], tmp_path: Pat
     out = tmp_path / "track.json"
     with FakeRobotServer({"x_mm": 20.0, "y_mm": 20.0}) as server:
         argv = ["track", "--model", str(setup["model"]), "--camera", str(setup["lossless.avi"]),
-                "--window-at", f"{CENTRE[0]},{CENTRE[1]}", "--robot", server.address,
+                "--window-at", f"{CENTRE[0]},{CENTRE[1]}", "--robot-at", server.address,
                 "--gain", "0.5", "--frames", "12", "--json", str(out),
                 "--run-dir", str(tmp_path / "run")]  # fmt: skip
         assert main(argv) == 0
@@ -137,7 +137,7 @@ def test_a_robot_that_disconnects_stops_the_run_and_keeps_it(
     # request, frame 2's target, finds the connection closed
     with FakeRobotServer({"x_mm": 20.0, "y_mm": 20.0}, disconnect_after=7) as server:
         argv = ["track", "--model", str(setup["model"]), "--camera", str(setup["lossless.avi"]),
-                "--window-at", f"{CENTRE[0]},{CENTRE[1]}", "--robot", server.address,
+                "--window-at", f"{CENTRE[0]},{CENTRE[1]}", "--robot-at", server.address,
                 "--run-dir", str(run)]  # fmt: skip
         capsys.readouterr()
         assert main(argv) == 1
@@ -157,9 +157,9 @@ def test_a_robot_that_disconnects_stops_the_run_and_keeps_it(
         (["--camera", "TEXT"], "OpenCV cannot open it"),
         (["--camera", "99"], "OpenCV cannot open it"),
         (["--camera", "VIDEO", "--window-at", "10,10"], "does not fit"),
-        (["--robot", "tcp://127.0.0.1:9"], "only with --camera"),
+        (["--robot-at", "tcp://127.0.0.1:9"], "only with --camera"),
         (["--camera", "VIDEO", "--kp", "2"], "--kp"),
-        (["--camera", "VIDEO", "--robot", "127.0.0.1:9"], "tcp://HOST:PORT"),
+        (["--camera", "VIDEO", "--robot-at", "127.0.0.1:9"], "tcp://HOST:PORT"),
         (["--camera", "VIDEO", "--gain", "2"], "gain"),
     ],
 )

@@ -5,23 +5,34 @@
 ``target`` beyond the joint limits (a box of half-ranges per DOF) is refused
 as ``unreachable`` and nothing moves.  A ``target`` is reached at once (no
 dynamics).  ``disconnect_after`` closes the connection after that many
-requests, as a controller that crashes mid-run.  It is the server the tests
-use, and a template for a real robot's (``python -m app.devices.fake_robot
---port 5555`` runs one).
+requests, as a controller that crashes mid-run.  Given a ``camera`` (a
+function of where the robot is, e.g. :class:`RigView`: the simulator's
+window rendered there) it also answers ``frame``, so that learning and
+positioning over TCP are a real round trip: a move, then the image the hand
+sees there.  It is the server the tests use, and a template for a real
+robot's (``python -m app.devices.fake_robot --port 5555 [--scene pcb]`` runs one).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import queue
 import socketserver
 import threading
-from collections.abc import Mapping
+import time
+from collections.abc import Callable, Mapping
 from typing import Any
 
-from .tcp_robot import _BY_NAME, NAMES, PROTOCOL_VERSION
+import numpy as np
+from numpy.typing import NDArray
 
-__all__ = ["FakeRobotServer"]
+from .tcp_robot import _BY_NAME, NAMES, PROTOCOL_VERSION, to_si
+
+__all__ = ["FakeRobotServer", "RigView"]
+
+#: what the fake robot's camera sees: where the robot is (protocol names, mm / deg) -> a frame
+CameraFn = Callable[[Mapping[str, float]], NDArray[np.uint8]]
 
 #: default joint limits of the fake robot: half-ranges in the protocol units
 DEFAULT_LIMITS = {"x_mm": 50.0, "y_mm": 50.0, "z_mm": 30.0, "theta_deg": 45.0}
@@ -39,6 +50,9 @@ class FakeRobotServer:
         Where to listen; port 0 picks a free port (see :attr:`address`).
     disconnect_after : int, optional
         Close each connection after this many requests (counting ``hello``).
+    camera : callable, optional
+        ``camera(q) -> (H, W) uint8`` (or BGR) frame at the robot's ``q``;
+        with it the hello answer says ``"camera": true`` and ``frame`` is served.
 
     Attributes
     ----------
@@ -55,6 +69,7 @@ class FakeRobotServer:
         host: str = "127.0.0.1",
         port: int = 0,
         disconnect_after: int | None = None,
+        camera: CameraFn | None = None,
     ) -> None:
         self.limits = dict(DEFAULT_LIMITS if limits is None else limits)
         bad = [n for n in self.limits if n not in _BY_NAME]
@@ -64,6 +79,8 @@ class FakeRobotServer:
         self.q = {n: 0.0 for n in self.limits}
         self.requests: list[dict[str, Any]] = []
         self.disconnect_after = disconnect_after
+        self.camera = camera
+        self._t0 = time.monotonic()
         self._lock = threading.Lock()
         outer = self
 
@@ -101,7 +118,18 @@ class FakeRobotServer:
             self.requests.append(req)
             op = req.get("op")
             if op == "hello":
-                return {"ok": True, "protocol": PROTOCOL_VERSION, "dofs": list(self.limits)}
+                hello = {"ok": True, "protocol": PROTOCOL_VERSION, "dofs": list(self.limits)}
+                return {**hello, "camera": True} if self.camera is not None else hello
+            if op == "frame":
+                if self.camera is None:
+                    return {"ok": False, "error": "bad_request", "message": "no camera here"}
+                from .tcp_camera import encode_frame
+
+                try:
+                    png = encode_frame(self.camera(dict(self.q)))
+                except Exception as exc:  # the camera's failure is the client's DeviceError
+                    return {"ok": False, "error": "camera", "message": str(exc)}
+                return {"ok": True, "png": png, "time_s": time.monotonic() - self._t0}
             if op == "where":
                 return {"ok": True, "q": dict(self.q)}
             if op in ("move", "target"):
@@ -149,19 +177,98 @@ class FakeRobotServer:
         self.close()
 
 
+class RigView:
+    """The simulator's window where the fake robot is: a ``camera`` for :class:`FakeRobotServer`.
+
+    A ``rig.World`` of ``rig_config`` on a thread of its own (a pybullet
+    client is used by one thread; the server answers on several), moved
+    exactly (teleported) to the robot's ``q`` before each window.
+
+    Parameters
+    ----------
+    rig_config : rig.RigConfig
+        E.g. ``app.experiments.learning.rig_config(learn_config)``: the
+        scene, window and seed the images are rendered with.
+    width : int
+        4 (x, y, z, theta) or 7 (and rx, ry, rz: the arm).
+    """
+
+    def __init__(self, rig_config: Any, *, width: int = 4) -> None:
+        self.width = width
+        self._requests: queue.Queue[Any] = queue.Queue()
+        self._started: queue.Queue[BaseException | None] = queue.Queue()
+        self._thread = threading.Thread(target=self._serve, args=(rig_config,), daemon=True)
+        self._thread.start()
+        err = self._started.get()
+        if err is not None:
+            raise err
+
+    def _serve(self, rig_config: Any) -> None:
+        import rig
+
+        try:
+            world = rig.World(rig_config)
+        except BaseException as exc:  # reported to the constructor's thread
+            self._started.put(exc)
+            return
+        self._started.put(None)
+        with world:
+            while (item := self._requests.get()) is not None:
+                q, answer = item
+                try:
+                    world.move_to(q, teleport=True)
+                    answer.put(np.asarray(world.window()))
+                except Exception as exc:  # e.g. rig.Unreachable: the caller's error
+                    answer.put(exc)
+
+    def __call__(self, q: Mapping[str, float]) -> NDArray[np.uint8]:
+        answer: queue.Queue[Any] = queue.Queue()
+        self._requests.put((to_si(q, self.width), answer))
+        out = answer.get()
+        if isinstance(out, Exception):
+            raise out
+        return out  # type: ignore[no-any-return]
+
+    def close(self) -> None:
+        """Stop the render thread and close its world."""
+        if self._thread.is_alive():
+            self._requests.put(None)
+            self._thread.join()
+
+    def __enter__(self) -> RigView:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="a fake robot of the eigenservo TCP protocol")
     parser.add_argument("--host", default="127.0.0.1")
     parser.add_argument("--port", type=int, default=5555)
+    parser.add_argument(
+        "--scene", help="also serve the camera: the simulator's window of this scene "
+        "(rendered where the robot is)",
+    )  # fmt: skip
+    parser.add_argument("--window", type=int, default=None, help="with --scene: window side [px]")
     args = parser.parse_args(argv)
-    server = FakeRobotServer(host=args.host, port=args.port)
-    print(f"fake robot listening on {server.address} (Ctrl-C stops)", flush=True)
+    view = None
+    if args.scene:
+        from app.experiments.learning import learn_config_for_scene, rig_config
+
+        kw = {} if args.window is None else {"window_px": args.window}
+        view = RigView(rig_config(learn_config_for_scene(args.scene, **kw)))
+    server = FakeRobotServer(host=args.host, port=args.port, camera=view)
+    camera = f", camera: {args.scene}" if view is not None else ""
+    print(f"fake robot listening on {server.address}{camera} (Ctrl-C stops)", flush=True)
     try:
         server._server.serve_forever()
     except KeyboardInterrupt:
         pass
     finally:
         server._server.server_close()
+        if view is not None:
+            view.close()
     return 0
 
 

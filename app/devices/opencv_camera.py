@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from app.experiments.errors import ConfigError
 
 from .protocols import DeviceError, Frame
+from .window import WindowCut
 
 __all__ = ["CameraEnded", "OpenCVCamera", "parse_source"]
 
@@ -100,8 +101,8 @@ class OpenCVCamera:
     ) -> None:
         self.source = parse_source(source)
         self.is_file = isinstance(self.source, str) and "://" not in self.source
-        h, w = (window_px, window_px) if isinstance(window_px, int) else window_px
-        self.window_shape = (int(h), int(w))
+        self._cut = WindowCut(window_px, window_at_px)
+        self.window_shape = self._cut.window_shape
         self.window_at_px = window_at_px
         # a source that cannot be opened is reported in one line: OpenCV's and FFmpeg's
         # own warnings about it (several lines, written by C code) are dropped while opening
@@ -115,30 +116,14 @@ class OpenCVCamera:
         self.fps = fps if np.isfinite(fps) and fps > 0 else 0.0
         #: frames grabbed so far
         self.frames = 0
-        self._box: tuple[int, int] | None = None
         fw = int(self._cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 0)
         fh = int(self._cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0)
         if fw > 0 and fh > 0:  # a window that does not fit fails before the first frame
             try:
-                self._cut(np.zeros((fh, fw), np.uint8))
+                self._cut.check((fh, fw))
             except ConfigError:
                 self._cap.release()
                 raise
-
-    def _cut(self, grey: NDArray[np.uint8]) -> NDArray[np.uint8]:
-        h, w = self.window_shape
-        if self._box is None:
-            fh, fw = grey.shape
-            x, y = self.window_at_px if self.window_at_px is not None else (fw // 2, fh // 2)
-            u0, v0 = x - w // 2, y - h // 2
-            if u0 < 0 or v0 < 0 or u0 + w > fw or v0 + h > fh:
-                raise ConfigError(
-                    f"a {w}x{h} px window centred at {x},{y} does not fit in the {fw}x{fh} px "
-                    "frames of the camera (give --window-at X,Y)"
-                )
-            self._box = (u0, v0)
-        u0, v0 = self._box
-        return np.ascontiguousarray(grey[v0 : v0 + h, u0 : u0 + w])
 
     def grab(self) -> Frame:
         """The next frame: window (H, W) uint8 grey, its time and the full frame (RGB)."""

@@ -16,6 +16,7 @@ request                                       answer
 ``{"op": "move", "q": {"x_mm": 1.5, ...}}``   once there: ``{"ok": true, "q": {...}}`` (where it is)
 ``{"op": "target", "q": {...}}``              at once: ``{"ok": true}`` (the robot's controller drives)
 ``{"op": "where"}``                           ``{"ok": true, "q": {...}}``
+``{"op": "frame"}``                           ``{"ok": true, "png": "<base64>", "time_s": 1.25}``
 ============================================  ===================================================
 
 A refusal is ``{"ok": false, "error": "unreachable", "message": "..."}`` (a
@@ -23,7 +24,12 @@ joint limit or the workspace: nothing moved; raised as
 :class:`~app.devices.Unreachable`) or ``{"ok": false, "error": "bad_request",
 "message": "..."}``.  ``dofs`` in the hello answer lists what the robot moves;
 a request with a nonzero value on another DOF is refused here, before it is
-sent.  :mod:`app.devices.fake_robot` is a complete server on 127.0.0.1.
+sent.  ``frame`` is optional: a server that also has the hand camera says
+``"camera": true`` in its hello answer and gives the camera's current frame
+as a PNG (8- or 16-bit, grey or colour; read as the learning sets' images
+are), ``time_s`` when it was taken (:class:`app.devices.tcp_camera.TcpCamera`,
+``--camera tcp://HOST:PORT``).  :mod:`app.devices.fake_robot` is a complete
+server on 127.0.0.1.
 """
 
 from __future__ import annotations
@@ -42,7 +48,14 @@ from app.experiments.errors import ConfigError
 
 from .protocols import DeviceError, Unreachable
 
-__all__ = ["PROTOCOL_VERSION", "TcpRobot", "from_si", "parse_address", "to_si"]
+__all__ = [
+    "PROTOCOL_VERSION",
+    "ProtocolConnection",
+    "TcpRobot",
+    "from_si",
+    "parse_address",
+    "to_si",
+]
 
 PROTOCOL_VERSION = 1
 #: DOF -> (protocol name, factor from SI (m, rad) to its unit): the poses.csv columns
@@ -83,16 +96,9 @@ def to_si(q: Mapping[str, Any], width: int) -> NDArray[np.float64]:
     return out
 
 
-class TcpRobot:
-    """A :class:`~app.devices.Robot` that speaks the module's protocol to a server.
-
-    Parameters
-    ----------
-    address : str
-        ``tcp://HOST:PORT``.
-    timeout_s : float
-        Longest wait for one answer (a ``move`` answers once the robot has
-        arrived: allow for the slowest move).
+class ProtocolConnection:
+    """One connection to a server of the protocol, past its ``hello`` (shared by the robot
+    and the camera adapters).
 
     Raises
     ------
@@ -110,7 +116,7 @@ class TcpRobot:
             raise ConfigError(f"cannot connect to the robot at {address}: {exc}") from None
         self._file = self._sock.makefile("rwb")
         try:
-            hello = self._call({"op": "hello"})
+            hello = self.call({"op": "hello"})
         except DeviceError as exc:
             self.close()
             raise ConfigError(f"the robot at {address} did not answer hello: {exc}") from None
@@ -124,12 +130,15 @@ class TcpRobot:
         if unknown:
             self.close()
             raise ConfigError(f"the robot at {address} names unknown DOFs {unknown}")
-        #: the DOFs the robot moves, e.g. ("x", "y", "theta")
-        self.dofs: tuple[str, ...] = tuple(_BY_NAME[n] for n in hello["dofs"])
-        # the SCARA's width (x, y, z, theta) unless the robot turns about its own axes
-        self.width = 4 if all(DOF_NAMES.index(d) < 4 for d in self.dofs) else len(DOF_NAMES)
+        #: the hello answer
+        self.hello: dict[str, Any] = hello
 
-    def _call(self, request: dict[str, Any]) -> dict[str, Any]:
+    def call(self, request: dict[str, Any]) -> dict[str, Any]:
+        """Send one request, return its answer (``ok`` true).
+
+        Raises :class:`~app.devices.Unreachable` on an ``unreachable`` refusal,
+        :class:`~app.devices.DeviceError` on any other refusal or a closed connection.
+        """
         try:
             self._file.write(json.dumps(request).encode() + b"\n")
             self._file.flush()
@@ -152,6 +161,44 @@ class TcpRobot:
                 raise Unreachable(message)
             raise DeviceError(f"the robot at {self.address} refused {request['op']}: {message}")
         return answer
+
+    def close(self) -> None:
+        """Close the connection (the server keeps running)."""
+        for closer in (self._file.close, self._sock.close):
+            try:
+                closer()
+            except OSError:
+                pass
+
+
+class TcpRobot:
+    """A :class:`~app.devices.Robot` that speaks the module's protocol to a server.
+
+    Parameters
+    ----------
+    address : str
+        ``tcp://HOST:PORT``.
+    timeout_s : float
+        Longest wait for one answer (a ``move`` answers once the robot has
+        arrived: allow for the slowest move).
+
+    Raises
+    ------
+    ConfigError
+        A malformed address, nothing listening there, or a server that does
+        not speak protocol 1 (one line for the command line, exit status 2).
+    """
+
+    def __init__(self, address: str, *, timeout_s: float = 30.0) -> None:
+        self.address = address
+        self._conn = ProtocolConnection(address, timeout_s=timeout_s)
+        #: the DOFs the robot moves, e.g. ("x", "y", "theta")
+        self.dofs: tuple[str, ...] = tuple(_BY_NAME[n] for n in self._conn.hello["dofs"])
+        # the SCARA's width (x, y, z, theta) unless the robot turns about its own axes
+        self.width = 4 if all(DOF_NAMES.index(d) < 4 for d in self.dofs) else len(DOF_NAMES)
+
+    def _call(self, request: dict[str, Any]) -> dict[str, Any]:
+        return self._conn.call(request)
 
     def _request_q(self, q: ArrayLike) -> dict[str, float]:
         named = from_si(q)
@@ -178,11 +225,7 @@ class TcpRobot:
 
     def close(self) -> None:
         """Close the connection (the server keeps running)."""
-        for closer in (self._file.close, self._sock.close):
-            try:
-                closer()
-            except OSError:
-                pass
+        self._conn.close()
 
     def __enter__(self) -> TcpRobot:
         return self

@@ -798,43 +798,53 @@ def _read_one_centre(value: Any, context: Mapping[str, Any]) -> tuple[float, flo
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """Where ``eigenservo track --camera`` gets its frames and which robot it commands.
+    """A real or recorded camera and a robot: where the frames come from, what is commanded.
 
-    The lost threshold and ``--robust`` are the :class:`TrackConfig` ones;
-    ``--duration`` bounds a live camera's run (a video file runs to its end).
+    ``eigenservo track --camera`` uses all of it; ``locate --camera`` the
+    camera, its window and ``--frames``; ``learn`` and ``position`` with
+    ``--robot-at`` the camera and the robot (``learn`` takes the window's
+    centre from its own ``--window-at``).  The lost threshold and ``--robust``
+    are the :class:`TrackConfig` ones; ``--duration`` bounds a live camera's
+    track (a video file runs to its end).
 
     Attributes
     ----------
     camera : str or None
         A device index (``0``), a video file or a stream URL
-        (:class:`app.devices.opencv_camera.OpenCVCamera`); None: the simulator.
-    robot : str or None
+        (:class:`app.devices.opencv_camera.OpenCVCamera`), or ``tcp://HOST:PORT``,
+        the camera of a robot server (:class:`app.devices.tcp_camera.TcpCamera`);
+        None: the simulator.
+    robot_at : str or None
         ``tcp://HOST:PORT`` of a robot speaking the TCP robot protocol
-        (:mod:`app.devices.tcp_robot`); None: a dry run, nothing is commanded.
+        (:mod:`app.devices.tcp_robot`); None: the simulator (learn, position)
+        or a dry run (track).  Named apart from ``--robot scara|arm6``, the
+        simulated robot.
     window_at_px : (x, y) or None
-        The window's centre in the camera frames [px]; None: the frame's centre.
+        The window's centre in the camera frames [px]; None: the model's
+        (learned with ``--robot-at --window-at``), else the frame's centre.
     max_frames : int or None
-        Stop after this many frames.
+        Stop after this many frames (track; locate: how many to locate, default 1).
     gain : float
-        Fraction of the estimate the robot corrects per frame, (0, 1].
+        Fraction of the estimate the robot corrects per frame, (0, 1] (track).
     """
 
     camera: str | None = option(
-        None, "track from this camera instead of the simulator: a device index, a video file "
-        "or a stream URL", metavar="0|FILE|URL",
+        None, "frames from this camera instead of the simulator: a device index, a video file, "
+        "a stream URL, or tcp://HOST:PORT (a robot server's camera)",
+        metavar="0|FILE|URL|tcp://HOST:PORT",
     )  # fmt: skip
-    robot: str | None = option(
-        None, "with --camera: command this robot (the TCP robot protocol); without it a dry run",
-        metavar="tcp://HOST:PORT",
+    robot_at: str | None = option(
+        None, "with --camera: move this robot (the TCP robot protocol); track without it is a "
+        "dry run", metavar="tcp://HOST:PORT",
     )  # fmt: skip
     window_at_px: tuple[float, float] | None = option(
-        None, "with --camera: the window's centre in the frames (default: the frame's centre)",
-        key="window_at", read=_read_one_centre, metavar="X,Y",
+        None, "with --camera: the window's centre in the frames (default: the model's, else "
+        "the frame's centre)", key="window_at", read=_read_one_centre, metavar="X,Y",
     )  # fmt: skip
     max_frames: int | None = option(
-        None, "with --camera: stop after this many frames", key="frames"
+        None, "with --camera: stop after this many frames (locate: default 1)", key="frames"
     )
-    gain: float = option(1.0, "with --robot: fraction of the estimate corrected per frame")
+    gain: float = option(1.0, "track --robot-at: fraction of the estimate corrected per frame")
 
     def __post_init__(self) -> None:
         _check(
@@ -842,8 +852,8 @@ class CameraConfig:
         )
         _check(0 < self.gain <= 1, "gain", self.gain, "(0, 1]")
         _check(
-            self.robot is None or self.camera is not None, "robot", self.robot,
-            "only with --camera (the simulated track drives the simulated robot)",
+            self.robot_at is None or self.camera is not None, "robot_at", self.robot_at,
+            "only with --camera (the camera on the robot's hand)",
         )  # fmt: skip
 
 

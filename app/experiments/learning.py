@@ -10,8 +10,10 @@ and tracking can rebuild the same world.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -418,6 +420,7 @@ def acquire_through(
     *,
     progress: ProgressFn | None = None,
     cancel: threading.Event | None = None,
+    on_image: Callable[[int, np.ndarray], None] | None = None,
 ) -> np.ndarray:
     """Move ``robot`` to each displacement and take ``camera``'s window there.
 
@@ -429,6 +432,9 @@ def acquire_through(
     robot, camera : app.devices.Robot, app.devices.Camera
     qs : ndarray of shape (M, 4) or (M, 7)
         Displacements (m, rad), e.g. ``to_full_q(learning_points(config), config.dofs)``.
+    on_image : callable, optional
+        ``on_image(i, image)`` as each image arrives (e.g. to write it to disk,
+        so that a robot that stops answering loses none of them).
 
     Returns
     -------
@@ -449,6 +455,8 @@ def acquire_through(
         except Unreachable as exc:
             raise ExperimentError(f"learning sample {i} cannot be reached: {exc}") from exc
         images.append(np.asarray(camera.window()))
+        if on_image is not None:
+            on_image(i, images[-1])
         emit(progress, "acquire", i + 1, len(qs))
     return np.stack(images)
 
@@ -564,6 +572,15 @@ def fit_images(
     )
 
 
+def _writes_to(writer: Any, points: np.ndarray) -> Callable[[int, np.ndarray], None]:
+    """An ``on_image`` that writes image i, taken at ``points[i]``, with ``writer``."""
+
+    def sink(i: int, image: np.ndarray) -> None:
+        writer.add(image, points[i])
+
+    return sink
+
+
 def learn(
     config: LearnConfig,
     *,
@@ -573,6 +590,7 @@ def learn(
     cancel: threading.Event | None = None,
     robot: Robot | None = None,
     camera: Camera | None = None,
+    record_to: str | Path | None = None,
 ) -> LearnResult:
     """Acquire the learning images over the grid and fit the model.
 
@@ -595,6 +613,11 @@ def learn(
         Acquire on these (:func:`acquire_through`, one image after the other)
         instead of the simulator; ``camera`` defaults to ``robot``.  The
         config still says the grid, the window and the eigenspace options.
+    record_to : path, optional
+        With ``robot``: write each image as it arrives into this folder, a
+        learning set (:class:`app.experiments.recorded.SetWriter`; the
+        held-out images in its ``held_out/``), so that what a robot gave
+        before it stopped answering is kept (``learn --images`` reads it).
     """
     from .windows import with_windows
 
@@ -611,13 +634,27 @@ def learn(
     held_out = None
     if robot is not None:
         cam: Camera = camera if camera is not None else robot  # type: ignore[assignment]
-        images = acquire_through(
-            robot, cam, to_full_q(learning_points(config), config.dofs), progress=progress,
-            cancel=cancel,
-        )  # fmt: skip
-        if config.threshold_images:
-            qs = to_full_q(held_out_points(config), config.dofs)
-            held_out = acquire_through(robot, cam, qs, progress=progress, cancel=cancel)
+        with contextlib.ExitStack() as stack:
+            sinks: list[Callable[[int, np.ndarray], None] | None] = [None, None]
+            if record_to is not None:
+                from .recorded import SetWriter
+
+                for k, (sub, pts) in enumerate(
+                    ((Path(record_to), learning_points(config)),
+                     (Path(record_to) / "held_out", held_out_points(config)))
+                ):  # fmt: skip
+                    if k == 1 and not config.threshold_images:
+                        break
+                    sinks[k] = _writes_to(stack.enter_context(SetWriter(sub, config.dofs)), pts)
+            images = acquire_through(
+                robot, cam, to_full_q(learning_points(config), config.dofs), progress=progress,
+                cancel=cancel, on_image=sinks[0],
+            )  # fmt: skip
+            if config.threshold_images:
+                qs = to_full_q(held_out_points(config), config.dofs)
+                held_out = acquire_through(
+                    robot, cam, qs, progress=progress, cancel=cancel, on_image=sinks[1]
+                )
     else:
         config = with_windows(config)
         images = acquire_images(config, progress=progress, cancel=cancel)

@@ -258,9 +258,16 @@ def _help(spec: OptionSpec) -> str:
     return text.replace("%", "%%")
 
 
-def add_options(parser: argparse.ArgumentParser, cls: type) -> None:
-    """Add a flag per option of ``cls`` (dest = the TOML key, default None = not given)."""
+def add_options(
+    parser: argparse.ArgumentParser, cls: type, *, only: Sequence[str] | None = None
+) -> None:
+    """Add a flag per option of ``cls`` (dest = the TOML key, default None = not given).
+
+    ``only``: just these keys (the options of ``cls`` that apply to the command).
+    """
     for s in options_of(cls):
+        if only is not None and s.key not in only:
+            continue
         if s.is_bool:
             parser.add_argument(
                 s.flag, dest=s.key, action=argparse.BooleanOptionalAction, default=None,
@@ -275,10 +282,12 @@ def add_options(parser: argparse.ArgumentParser, cls: type) -> None:
             parser.add_argument(flag, dest=w.key, action="store_true", default=None, help=w.help)
 
 
-def options_from_args(args: argparse.Namespace, cls: type) -> dict[str, Any]:
-    """The options of ``cls`` given on the command line (key -> value)."""
-    keys = [s.key for s in options_of(cls)]
-    keys += [w.key for s in options_of(cls) for w in s.option.switches]
+def options_from_args(
+    args: argparse.Namespace, cls: type, *, only: Sequence[str] | None = None
+) -> dict[str, Any]:
+    """The options of ``cls`` given on the command line (key -> value), or of its ``only`` keys."""
+    specs = [s for s in options_of(cls) if only is None or s.key in only]
+    keys = [s.key for s in specs] + [w.key for s in specs for w in s.option.switches]
     return {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
 
 
@@ -382,7 +391,7 @@ DOC_CONFIGS: tuple[tuple[str, type], ...] = (
     ("eigenservo insert", InsertConfig),
     ("eigenservo snapshot", SnapshotConfig),
     ("eigenservo learn --images", RecordedConfig),
-    ("eigenservo track --camera", CameraConfig),
+    ("eigenservo track / locate / position / learn --camera", CameraConfig),
 )
 
 

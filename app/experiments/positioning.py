@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 import rig
-from app.devices import Camera, Robot
+from app.devices import Camera, DeviceError, Robot, Unreachable
 from app.devices.simulated import SimulatedRig
 from eigenspace.threads import blas_threads, limit_process_blas_threads
 
@@ -275,7 +275,8 @@ class PositionResult:
     ``axis_error`` (the same statistics of |error| per learned DOF, keyed by
     its name, mm or deg),
     ``out_of_range``, ``iterations``, ``locate_ms`` {``median``, ``mean``, ``p95``},
-    ``errors`` (per trial), ``elapsed_s``.
+    ``errors`` (per trial), ``elapsed_s``; ``stop_reason`` when a robot
+    refused or stopped answering before the last trial (the trials before it kept).
     """
 
     config: PositionConfig
@@ -285,6 +286,7 @@ class PositionResult:
     coarse_to_fine: bool = False
     learnability: dict[str, Any] | None = None  # the model's learnability report (JSON form)
     warning: str | None = None  # the model's --allow-weak warning
+    stop_reason: str | None = None  # why a run on a robot ended before its last trial
 
     @property
     def has_theta(self) -> bool:
@@ -397,6 +399,8 @@ class PositionResult:
             out["learnability"] = self.learnability
         if self.warning is not None:
             out["warning"] = self.warning
+        if self.stop_reason is not None:
+            out["stop_reason"] = self.stop_reason
         if self.config.robust:
             rf = self.rejected_fractions
             out["rejected_fraction"] = {
@@ -474,7 +478,9 @@ def position(
         Raises :class:`Cancelled` once set (pending trials are dropped).
     robot, camera : app.devices.Robot, app.devices.Camera, optional
         Run the trials on these instead of the simulator (``camera`` defaults
-        to ``robot``).
+        to ``robot``).  A robot that refuses a move (``Unreachable``) or a
+        device that stops answering (``DeviceError``) ends the run: the
+        result holds the trials before it and the reason in ``stop_reason``.
 
     Returns
     -------
@@ -498,13 +504,19 @@ def position(
 
     # coarse to fine: the fine model only matters after the first move (closed loop)
     fine = loaded.fine if config.mode == "closed_loop" else None
+    stop_reason = None
     if robot is not None:
         with blas_threads(1):
             for i in range(n):
                 check_cancel(cancel)
-                rec = run_trial(
-                    robot, loaded.model, loaded.config, config, i, fine_model=fine, camera=camera
-                )
+                try:
+                    rec = run_trial(
+                        robot, loaded.model, loaded.config, config, i, fine_model=fine,
+                        camera=camera,
+                    )  # fmt: skip
+                except (DeviceError, Unreachable) as exc:
+                    stop_reason = f"trial {i}: {exc}"
+                    break
                 _take([rec])
     elif workers == 1:
         with rig.World(_rig_for(loaded, config)) as world, blas_threads(1):
@@ -564,4 +576,5 @@ def position(
     return PositionResult(
         config, loaded.config, tuple(records), time.perf_counter() - t0, fine is not None,
         learnability=meta.get(LEARNABILITY_KEY), warning=weak_warning(loaded.model),
+        stop_reason=stop_reason,
     )  # fmt: skip

@@ -45,12 +45,14 @@ __all__ = [
     "POSES_FILE",
     "RecordedSet",
     "RecordedSetError",
+    "SetWriter",
     "column_values",
     "cut_window",
     "fit_recorded",
     "grid_order",
     "read_image",
     "read_set",
+    "to_grey",
     "write_set",
 ]
 
@@ -102,10 +104,18 @@ def read_image(path: str | Path) -> np.ndarray:
     img: np.ndarray | None = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise RecordedSetError(f"{str(p)!r} is not an image (OpenCV cannot read it)")
+    return to_grey(img, repr(str(p)))
+
+
+def to_grey(img: np.ndarray, what: str) -> np.ndarray:
+    """A decoded image (OpenCV's BGR/BGRA or grey, 8 or 16 bit) -> (H, W) uint8 grey.
+
+    The conversions of the module docstring; ``what`` names the image in errors.
+    """
     if img.dtype == np.uint16:
         img = np.right_shift(img, 8).astype(np.uint8)
     elif img.dtype != np.uint8:
-        raise RecordedSetError(f"{str(p)!r} has {img.dtype} pixels: use 8- or 16-bit images")
+        raise RecordedSetError(f"{what} has {img.dtype} pixels: use 8- or 16-bit images")
     if img.ndim == 3:
         if img.shape[2] == 4:
             img = img[:, :, :3]
@@ -114,7 +124,7 @@ def read_image(path: str | Path) -> np.ndarray:
         elif img.shape[2] == 1:
             img = img[:, :, 0]
         else:
-            raise RecordedSetError(f"{str(p)!r} has {img.shape[2]} channels: use grey or colour")
+            raise RecordedSetError(f"{what} has {img.shape[2]} channels: use grey or colour")
     return np.ascontiguousarray(img)
 
 
@@ -264,6 +274,57 @@ def cut_window(
     return np.ascontiguousarray(images[:, v0 : v0 + window_px, u0 : u0 + window_px])
 
 
+class SetWriter:
+    """Writes a learning set one image at a time: the PNG, then its ``poses.csv`` row, flushed.
+
+    At any moment (a robot that disconnects mid-acquisition, a crash) the
+    folder is a valid learning set of the images taken so far.
+
+    Parameters
+    ----------
+    folder : path
+        Created if needed; an existing ``poses.csv`` is replaced.
+    dofs : sequence of str
+        The DOFs of the poses (``DOF_NAMES`` order), one column each.
+    """
+
+    def __init__(self, folder: str | Path, dofs: Sequence[str]) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.dofs = tuple(dofs)
+        #: images written so far
+        self.count = 0
+        self._fh = open(self.folder / POSES_FILE, "w", newline="")
+        self._csv = csv.writer(self._fh)
+        self._csv.writerow(["file", *(COLUMNS[d][0] for d in self.dofs)])
+        self._fh.flush()
+
+    @property
+    def poses_path(self) -> Path:
+        return self.folder / POSES_FILE
+
+    def add(self, image: np.ndarray, q: np.ndarray, name: str | None = None) -> str:
+        """Write one (H, W) uint8 image taken at SI displacement ``q`` (m,); returns its name."""
+        name = name if name is not None else f"img_{self.count:05d}.png"
+        if not cv2.imwrite(str(self.folder / name), np.ascontiguousarray(image)):
+            raise OSError(f"could not write {str(self.folder / name)!r}")
+        # repr precision: reading the row back gives the same floats
+        values = column_values(np.asarray(q, dtype=float).reshape(-1), self.dofs)
+        self._csv.writerow([name, *(repr(float(v)) for v in values)])
+        self._fh.flush()
+        self.count += 1
+        return name
+
+    def close(self) -> None:
+        self._fh.close()
+
+    def __enter__(self) -> SetWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def write_set(
     folder: str | Path,
     images: np.ndarray,
@@ -277,24 +338,15 @@ def write_set(
     Returns the path of ``poses.csv``.  Values are written with ``repr``
     precision so that reading them back gives the same floats.
     """
-    root = Path(folder)
-    root.mkdir(parents=True, exist_ok=True)
     images = np.asarray(images)
     q = np.asarray(q, dtype=float)
     names = list(files) if files is not None else [f"img_{i:05d}.png" for i in range(len(q))]
     if not (len(images) == len(q) == len(names)):
         raise ValueError(f"{len(images)} images, {len(q)} poses and {len(names)} file names")
-    for name, img in zip(names, images, strict=True):
-        if not cv2.imwrite(str(root / name), np.ascontiguousarray(img)):
-            raise OSError(f"could not write {str(root / name)!r}")
-    values = column_values(q, dofs)
-    path = root / POSES_FILE
-    with open(path, "w", newline="") as fh:
-        out = csv.writer(fh)
-        out.writerow(["file", *(COLUMNS[d][0] for d in dofs)])
-        for name, row in zip(names, values, strict=True):
-            out.writerow([name, *(repr(float(v)) for v in row)])
-    return path
+    with SetWriter(folder, dofs) as writer:
+        for name, img, row in zip(names, images, q, strict=True):
+            writer.add(img, row, name)
+    return writer.poses_path
 
 
 def fit_recorded(

@@ -7,10 +7,14 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from ..config import LearnConfig, RecordedConfig, config_to_dict
+from ..config import CameraConfig, LearnConfig, RecordedConfig, config_to_dict
 from ..errors import ConfigError
 from ..options import add_options, options_from_args, parse_learn, read_options
 from ._common import TerminalProgress, add_run_dir
+from ._devices import refuse_other_options
+
+#: the CameraConfig options of learn (its window's centre is LearnConfig's --window-at)
+_DEVICE_KEYS = ("camera", "robot_at")
 
 
 def add_learn_options(parser: argparse.ArgumentParser) -> None:
@@ -26,6 +30,7 @@ def learn_options(args: argparse.Namespace) -> dict[str, object]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_learn_options(parser)
     add_options(parser, RecordedConfig)
+    add_options(parser, CameraConfig, only=_DEVICE_KEYS)
     parser.add_argument("--out", metavar="MODEL.npz", help="where to save the model")
     parser.add_argument(
         "--json", metavar="LEARN.json", help="write the learn summary (and learnability) here"
@@ -93,7 +98,100 @@ def _run_images(args: argparse.Namespace) -> int:
     return 0
 
 
+#: the LearnConfig options that apply on a robot over TCP (the rest describe the simulator)
+_ROBOT_KEYS = (
+    "robot", "dofs", "range", "grid", "sampling", "samples", "window", "window_at", "dims",
+    "seed", "prefilter", "density", "allow_weak", "threshold_images",
+)  # fmt: skip
+
+
+def _run_robot(args: argparse.Namespace, cam: CameraConfig) -> int:
+    """``learn --robot-at tcp://HOST:PORT --camera ...``: acquire on a real robot, then fit."""
+    import contextlib
+    import sys
+
+    from app.devices import DeviceError
+    from app.devices.cameras import open_camera
+    from app.devices.tcp_robot import TcpRobot
+
+    from ..learning import learn
+    from ..runs import make_run_folder, write_json_atomic
+
+    if cam.robot_at is None:
+        raise ConfigError(
+            "learn --camera needs --robot-at tcp://HOST:PORT, the robot that moves the camera "
+            "(images already on disk: --images DIR)"
+        )
+    if args.images is not None:
+        raise ConfigError("--images learns from a folder: not with --camera/--robot-at")
+    given = learn_options(args)
+    refuse_other_options(given, _ROBOT_KEYS, "a robot over TCP (--robot-at)")
+    config = parse_learn(given, source="cli")
+    centres = config.window_centers_px
+    if centres is not None and len(centres) != 1:
+        raise ConfigError("--window-at with --robot-at takes one centre X,Y (one window)")
+    centre = None if centres is None else (round(centres[0][0]), round(centres[0][1]))
+    with contextlib.ExitStack() as stack:
+        camera = stack.enter_context(
+            open_camera(str(cam.camera), window_px=config.window_px, window_at_px=centre)
+        )
+        robot = stack.enter_context(TcpRobot(cam.robot_at))
+        folder = make_run_folder("learn", args.run_dir)
+        folder.write_config(
+            {"command": "learn", "learn": config_to_dict(config), "camera": cam.camera,
+             "robot_at": cam.robot_at}
+        )  # fmt: skip
+        images_dir = folder.path / "images"
+        try:
+            result = learn(
+                config, out=folder.model_path, robot=robot, camera=camera, record_to=images_dir,
+                progress=TerminalProgress(not args.quiet),
+            )  # fmt: skip
+        except DeviceError as exc:
+            taken = len(list(images_dir.glob("*.png")))
+            held = len(list((images_dir / "held_out").glob("*.png")))
+            folder.write_results(
+                {"stop_reason": str(exc), "images_taken": taken, "held_out_taken": held,
+                 "images": str(images_dir)}
+            )  # fmt: skip
+            print(f"run folder: {folder.path}")
+            print(
+                f"eigenservo learn: the run ended early, {exc}; the {taken} of "
+                f"{config.n_images} learning images taken are in {images_dir}",
+                file=sys.stderr,
+            )
+            return 1
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(folder.model_path, args.out)
+    summary = result.summary()
+    summary.update(
+        model=str(Path(args.out) if args.out else folder.model_path), camera=cam.camera,
+        robot_at=cam.robot_at, images_dir=str(images_dir),
+    )  # fmt: skip
+    folder.write_results(summary)
+    if args.json:
+        write_json_atomic(Path(args.json), summary)
+    ev = summary["explained_variance"]
+    print(
+        f"learned {config.n_images} images ({config.describe_sampling()} over "
+        f"{','.join(config.dofs)}) from {cam.camera} on the robot at {cam.robot_at} into a "
+        f"{config.dims}-D eigenspace ({100 * sum(ev):.1f}% of the variance) in "
+        f"{result.learn_s:.1f} s"
+    )
+    print(f"images: {images_dir}")
+    print(f"model: {summary['model']}")
+    print(f"run folder: {folder.path}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    cam = CameraConfig(
+        **read_options(CameraConfig, options_from_args(args, CameraConfig, only=_DEVICE_KEYS),
+                       source="cli")
+    )  # fmt: skip
+    if cam.camera is not None or cam.robot_at is not None:
+        return _run_robot(args, cam)
     if getattr(args, "images", None) is not None:
         return _run_images(args)
     from ..learning import learn, user_object_appearance, weak_warning

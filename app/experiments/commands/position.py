@@ -3,11 +3,23 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import sys
 from pathlib import Path
 
-from ..config import PositionConfig, config_to_dict
-from ..options import add_options, options_from_args, parse_position
+from ..config import CameraConfig, PositionConfig, config_to_dict
+from ..errors import ConfigError
+from ..options import add_options, options_from_args, parse_position, read_options
 from ._common import TerminalProgress, add_run_dir, with_fine_model
+from ._devices import refuse_other_options, window_centre
+
+#: the CameraConfig options of position
+_DEVICE_KEYS = ("camera", "robot_at", "window_at")
+#: the PositionConfig options that apply on a robot over TCP (the rest describe the simulator)
+_ROBOT_KEYS = (
+    "trials", "seed", "mode", "closed_loop", "max_iterations", "tolerance", "tolerance_angle",
+    "range_fraction", "robust",
+)  # fmt: skip
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -19,6 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "used after the first move (coarse to fine)",
     )
     add_options(parser, PositionConfig)
+    add_options(parser, CameraConfig, only=_DEVICE_KEYS)
     parser.add_argument("--scene", help="check that the model was learned on this scene")
     parser.add_argument("--json", metavar="OUT.json", help="also write the results JSON here")
     add_run_dir(parser)
@@ -30,21 +43,49 @@ def run(args: argparse.Namespace) -> int:
     from ..positioning import position
     from ..runs import make_run_folder, write_json_atomic
 
-    config = parse_position(options_from_args(args, PositionConfig), source="cli")
+    cam = CameraConfig(
+        **read_options(CameraConfig, options_from_args(args, CameraConfig, only=_DEVICE_KEYS),
+                       source="cli")
+    )  # fmt: skip
+    given = options_from_args(args, PositionConfig)
+    if cam.camera is not None:
+        if cam.robot_at is None:
+            raise ConfigError(
+                "position --camera needs --robot-at tcp://HOST:PORT, the robot that moves it"
+            )
+        refuse_other_options(given, _ROBOT_KEYS, "a robot over TCP (--robot-at)")
+        if args.scene:
+            raise ConfigError("--scene checks a simulated model's scene: not with --robot-at")
+    config = parse_position(given, source="cli")
     loaded = load_model(args.model)
     check_scene(loaded, args.scene)
     loaded = with_fine_model(loaded, args.fine_model)
-    folder = make_run_folder("position", args.run_dir)
-    folder.copy_model(loaded.path or args.model)
-    folder.write_config(
-        {
+    with contextlib.ExitStack() as stack:
+        robot = camera = None
+        if cam.camera is not None:
+            from app.devices.cameras import open_camera
+            from app.devices.tcp_robot import TcpRobot
+
+            h, w = (int(v) for v in loaded.model.image_shape)
+            centre = window_centre(loaded.model, cam.window_at_px)
+            camera = stack.enter_context(
+                open_camera(str(cam.camera), window_px=(h, w), window_at_px=centre)
+            )
+            robot = stack.enter_context(TcpRobot(str(cam.robot_at)))
+        folder = make_run_folder("position", args.run_dir)
+        folder.copy_model(loaded.path or args.model)
+        record: dict[str, object] = {
             "command": "position",
             "model": str(args.model),
             "learn": config_to_dict(loaded.config),
             "position": config_to_dict(config),
         }
-    )
-    result = position(loaded, config, progress=TerminalProgress(not args.quiet))
+        if robot is not None:
+            record.update(camera=cam.camera, robot_at=cam.robot_at)
+        folder.write_config(record)
+        result = position(
+            loaded, config, progress=TerminalProgress(not args.quiet), robot=robot, camera=camera
+        )
     data = result.to_json()
     folder.write_results(data)
     plot_position_histogram(result, folder.figure("errors"))
@@ -68,4 +109,11 @@ def run(args: argparse.Namespace) -> int:
     if result.warning:
         print(result.warning)
     print(f"run folder: {folder.path}")
+    if result.stop_reason:
+        print(
+            f"eigenservo position: the run ended early, {result.stop_reason} (the "
+            f"{data['trials']} trials before it are in {folder.path})",
+            file=sys.stderr,
+        )
+        return 1
     return 0

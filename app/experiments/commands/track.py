@@ -1,8 +1,9 @@
 """``eigenservo track``: track the socket on the turntable with a learned model.
 
-With ``--camera 0|FILE|URL`` the frames come from a real or recorded camera
-instead (:func:`app.experiments.live.track_camera`): a dry run, or with
-``--robot tcp://HOST:PORT`` a robot commanded over the TCP robot protocol.
+With ``--camera 0|FILE|URL|tcp://HOST:PORT`` the frames come from a real or
+recorded camera instead (:func:`app.experiments.live.track_camera`): a dry
+run, or with ``--robot-at tcp://HOST:PORT`` a robot commanded over the TCP
+robot protocol.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ def _run_camera(args: argparse.Namespace, cam: CameraConfig) -> int:
     import sys
 
     import eigenspace
-    from app.devices.opencv_camera import OpenCVCamera
+    from app.devices.cameras import open_camera
 
     from ..live import model_dofs, track_camera
     from ..runs import make_run_folder, write_json_atomic
@@ -56,11 +57,11 @@ def _run_camera(args: argparse.Namespace, cam: CameraConfig) -> int:
         centre = (round(cam.window_at_px[0]), round(cam.window_at_px[1]))
     robot = None
     h, w = (int(v) for v in model.image_shape)
-    with OpenCVCamera(str(cam.camera), window_px=(h, w), window_at_px=centre) as camera:
-        if cam.robot is not None:
+    with open_camera(str(cam.camera), window_px=(h, w), window_at_px=centre) as camera:
+        if cam.robot_at is not None:
             from app.devices.tcp_robot import TcpRobot
 
-            robot = TcpRobot(cam.robot)
+            robot = TcpRobot(cam.robot_at)
         folder = make_run_folder("track", args.run_dir)
         folder.copy_model(args.model)
         folder.write_config(
@@ -70,9 +71,9 @@ def _run_camera(args: argparse.Namespace, cam: CameraConfig) -> int:
         try:
             result = track_camera(
                 model, camera, robot=robot, gain=cam.gain, max_frames=cam.max_frames,
-                duration_s=None if camera.is_file else config.duration_s,
+                duration_s=None if getattr(camera, "is_file", False) else config.duration_s,
                 lost_distance=config.lost_distance, robust=config.robust,
-                source=str(cam.camera), robot_name=cam.robot,
+                source=str(cam.camera), robot_name=cam.robot_at,
             )  # fmt: skip
         finally:
             if robot is not None:
@@ -84,7 +85,7 @@ def _run_camera(args: argparse.Namespace, cam: CameraConfig) -> int:
     c = data["cycle_ms"]["median"]
     print(
         f"located {data['frames']} frames from {cam.camera}"
-        f"{f', commanding {cam.robot}' if cam.robot else ' (dry run)'}: lost frames "
+        f"{f', commanding {cam.robot_at}' if cam.robot_at else ' (dry run)'}: lost frames "
         f"{data['lost_frames']}, cycle median {c if c is None else f'{c:.2f}'} ms"
         + (f" (the source gives {data['source_fps']:g} fps)" if data["source_fps"] else "")
     )
