@@ -91,6 +91,10 @@ BENCH_COMMANDS: dict[str, _Command] = {
     "cluster": _Command(
         "app.cluster.bench", "learning on a Dask cluster vs the local pool (memory, time, equality)"
     ),
+    "recorded": _Command(
+        "app.experiments.recorded_bench",
+        "learning sets from other software, locate's start-up, track of a 30 fps video",
+    ),
     "basin": _Command(
         "app.experiments.basin",
         "convergence basin: eigenspace closed loop vs photometric servoing (in-house, ViSP)",

@@ -182,3 +182,21 @@ def test_a_server_without_a_camera_is_refused(capsys: pytest.CaptureFixture[str]
         capsys.readouterr()
         assert main(["learn", "--robot-at", a, "--camera", a, *GRID, "--quiet"]) == 2
     assert "has no camera" in _one_line(capsys)
+
+
+def test_a_model_learned_from_the_robots_images_positions_it(
+    learned: dict[str, Path], view: RigView, tmp_path: Path
+) -> None:
+    """learn --images on the images/ a robot run wrote, then position that robot with it."""
+    model = tmp_path / "rec.npz"
+    images = learned["root"] / "run_tcp" / "images"
+    assert main(["learn", "--images", str(images), "--dims", "8", "--out", str(model),
+                 "--run-dir", str(tmp_path / "learn")]) == 0  # fmt: skip
+    with FakeRobotServer(LIMITS, camera=view) as server:
+        a = server.address
+        assert main(["position", "--model", str(model), "--robot-at", a, "--camera", a,
+                     "--trials", "3", "--run-dir", str(tmp_path / "pos"), "--quiet"]) == 0  # fmt: skip
+    res = json.loads((tmp_path / "pos" / "results.json").read_text())
+    assert res["trials"] == 3 and res["acted"] >= 1
+    # the 3 mm steps of the 5 x 5 grid, a 64 px window: well under a step
+    assert res["translation_error_mm"]["max"] < 1.0

@@ -677,6 +677,30 @@ def config_of(model: Any) -> LearnConfig:
     return config_from_dict(meta[METADATA_KEY], LearnConfig)
 
 
+def config_for_recorded(model: Any) -> LearnConfig:
+    """A :class:`LearnConfig` standing for a model learned from a folder (``learn --images``).
+
+    Its DOFs (``metadata["dofs"]``), a symmetric box over the model's learned
+    axes (the larger end per DOF) and their sample counts: what positioning
+    on a real robot needs (where trials start, the learned box).
+
+    Raises
+    ------
+    ModelMismatch
+        The model names no DOFs.
+    """
+    dofs = tuple((getattr(model, "metadata", {}) or {}).get("dofs") or ())
+    axes = [np.asarray(a, dtype=float) for a in model.axes]
+    if len(dofs) != len(axes) or any(d not in DOF_INDEX for d in dofs):
+        raise ModelMismatch("the model names no DOFs (metadata 'dofs'): learn it with eigenservo")
+    half = tuple(float(max(abs(a.min()), abs(a.max()))) for a in axes)
+    grid = tuple(max(3, len(a)) for a in axes)
+    return learn_config_for_scene(
+        "pcb", dofs=dofs, half_range=half, grid=grid, window_px=int(model.image_shape[1]),
+        threshold_images=0,
+    )  # fmt: skip
+
+
 def load_model(path: str | Path) -> LoadedModel:
     """Load a model file made by :func:`learn` together with its :class:`LearnConfig`."""
     p = Path(path)

@@ -751,6 +751,37 @@ def render_scattered(results: Path) -> str:
     )
 
 
+# ------------------------------------------------------------------ recorded
+def render_recorded(results: Path) -> str:
+    """Sets from other software, locate's start-up, a 30 fps video: ``results/recorded.json``."""
+    from .recorded_bench import targets
+
+    data = _load(results / "recorded.json",
+                 "eigenservo bench recorded --json results/recorded.json")  # fmt: skip
+    rows = [[desc, measured, _timing_verdict(ok, data) if timing else _verdict(ok)]
+            for desc, ok, measured, timing in targets(data)]  # fmt: skip
+    out = [_caption(data), "", _table(["target", "measured", ""], rows)]
+    acc = data.get("accuracy")
+    if acc:
+        g = "x".join(str(n) for n in acc["grid"])
+        out += ["", _table(
+            ["learned from", "mean error", "p95", "max"],
+            [[name, f"{_num(acc[key]['error_mm']['mean'])} mm",
+              f"{_num(acc[key]['error_mm']['p95'])} mm", f"{_num(acc[key]['error_mm']['max'])} mm"]
+             for key, name in (("simulator", "the simulator (`learn`)"),
+                               ("record", "`record`'s folder (`learn --images`)"),
+                               ("foreign", "a folder written by other code"))],
+        ), "", f"*pcb, x, y over +-{acc['half_range_mm'][0]:g} mm, {g} grid, "
+            f"{acc['window_px']} px window, 15-D; {acc['trials']} noisy test windows at random "
+            "displacements in 90% of the box.*"]  # fmt: skip
+    st = data.get("startup")
+    if st:
+        imports = ", ".join(f"{k} {v:.0f}" for k, v in st["imports_ms"].items())
+        out += ["", f"*Start-up of `{st['command']}` (python -X importtime, ms, each package "
+                f"where first imported, cumulative): {imports}.*"]  # fmt: skip
+    return "\n".join(out)
+
+
 RENDERERS: dict[str, Callable[[Path], str]] = {
     "paper": render_paper,
     "tracking": render_tracking,
@@ -764,6 +795,7 @@ RENDERERS: dict[str, Callable[[Path], str]] = {
     "insertion": render_insertion,
     "scattered": render_scattered,
     "cluster": render_cluster,
+    "recorded": render_recorded,
 }
 
 #: The files whose marked tables are rendered (relative to the repository root).

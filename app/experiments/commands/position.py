@@ -57,7 +57,21 @@ def run(args: argparse.Namespace) -> int:
         if args.scene:
             raise ConfigError("--scene checks a simulated model's scene: not with --robot-at")
     config = parse_position(given, source="cli")
-    loaded = load_model(args.model)
+    if cam.camera is not None:
+        import eigenspace
+
+        from ..learning import LoadedModel, config_for_recorded, config_of
+
+        if not Path(args.model).is_file():
+            raise FileNotFoundError(f"model file {args.model!r} does not exist")
+        model = eigenspace.load(args.model)
+        # a model learned from a folder (learn --images) has no simulator config: its box
+        meta = getattr(model, "metadata", {}) or {}
+        recorded = "eigenservo_learn_config" not in meta
+        conf = config_for_recorded(model) if recorded else config_of(model)
+        loaded = LoadedModel(model, conf, Path(args.model))
+    else:
+        loaded = load_model(args.model)
     check_scene(loaded, args.scene)
     loaded = with_fine_model(loaded, args.fine_model)
     with contextlib.ExitStack() as stack:
