@@ -40,7 +40,7 @@ def turntable_circle(world: Any) -> TurntableCircle | None:
     further, p1 = c + R(90 deg)(p0 - c) gives the centre c; the radius is |p0 - c|.
     """
     a0 = float(world.turntable_angle)
-    rest = np.asarray(world.tool_pose(), float) - np.asarray(world.hand_q(), float)
+    rest = np.asarray(world.rest_pose(), float)
     try:
         world.set_turntable_angle(a0 + math.pi / 2)
         q1 = np.asarray(world.target_q(), float)

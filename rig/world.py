@@ -361,6 +361,11 @@ class World:
         """(4,) true tool pose (x, y, z [m], yaw [rad] of the tool's x axis about world +z)."""
         return self._kin.tool_pose(self._ctrl.position)
 
+    def rest_pose(self) -> NDArray[np.float64]:
+        """(4,) the desired tool pose at rest (x, y, z [m], yaw [rad]) in the world: where
+        the tool is at q = 0 with the turntable at rest, for every robot."""
+        return self._pose_des.copy()
+
     def T_world_tool(self) -> NDArray[np.float64]:
         """(4, 4) true tool frame in the world (z up at the desired pose), from the joints."""
         return self._kin.T_world_tool(self._ctrl.position)

@@ -292,3 +292,65 @@ def test_plots_and_labels_a_person_can_read(app: App) -> None:
     # The histogram says its unit and draws its mean and 95th percentile.
     assert "(mm)" in c.hist_plot.title
     assert [s["label"] for s in c.hist_plot.series][2:] == ["mean", "p95"]
+
+
+def test_the_six_axis_arm_learns_six_dofs_and_its_manifold_is_a_coloured_cloud(app: App) -> None:
+    """Robot picker: the arm drawn from its URDF; 6 DOFs from scattered samples; the
+    manifold of m > 3 as the learning projections on e1..e3, coloured by a chosen DOF."""
+    from app.gui.widgets import COLOUR_ALL
+
+    scara_joints = app.scene_view.robot.get_actuated_joint_names()
+    app.controls.robot_dropdown.value = "arm6"  # as if chosen in the page
+    app._on_robot_change()
+    assert app.wait_idle(60)
+    assert app.world.config.robot == "arm6"
+    arm_joints = app.scene_view.robot.get_actuated_joint_names()
+    assert len(arm_joints) == 6 and len(scara_joints) == 4
+    assert "arm6" in app.controls.status_md.content
+
+    app.controls.dofs_text.value = "x, y, z, rx, ry, rz"
+    app._on_dofs_change()
+    assert (
+        app.controls.range_sliders["rx"].visible and not app.controls.range_sliders["theta"].visible
+    )
+    for d in ("x", "y", "z"):
+        app.controls.range_sliders[d].value = 2.0  # mm
+    for d in ("rx", "ry", "rz"):
+        app.controls.range_sliders[d].value = 1.0  # deg
+    app.controls.sampling_dropdown.value = "sobol"
+    app._on_sampling_change()
+    assert app.controls.samples_number.visible and not app.controls.grid_number.visible
+    app.controls.samples_number.value = 64
+    collect_and_train(app)
+    cfg = app.state.loaded.config
+    assert cfg.robot == "arm6" and cfg.dofs == ("x", "y", "z", "rx", "ry", "rz")
+    assert cfg.scattered and app.state.images.shape == (64, 32, 32)
+    assert app.scene_view.grid_points is not None  # the 64 learning poses in the rig
+
+    eigen = app.scene_view.eigen
+    (cloud,) = eigen._nodes  # m > 3: no surface, one point cloud of the learning projections
+    assert len(cloud.points) == len(app.state.loaded.model.manifold_points)
+    assert tuple(app.controls.colour_dropdown.options) == (COLOUR_ALL, *cfg.dofs)
+    by_size = np.array(cloud.colors)
+    app.controls.colour_dropdown.value = "rz"
+    app._on_colour_change()
+    (cloud2,) = eigen._nodes
+    q_rz = app.state.loaded.model.manifold_q[:, 5]
+    c = np.asarray(cloud2.colors, dtype=float)
+    assert not np.array_equal(c, by_size)
+    # blue (-rz) to red (+rz): red minus blue rises with rz
+    assert np.corrcoef(c[:, 0] - c[:, 2], q_rz)[0, 1] > 0.9
+    assert eigen.marker is not None  # the current point and its trail stay
+
+    assert app.on_position()
+    assert app.wait_idle(60)
+    assert not app.state.errors, app.state.errors
+    text = app.controls.status_md.content
+    assert "rx = " in text and "Error after" in text and " deg" in text, text
+
+
+def test_dofs_the_robot_lacks_are_refused_at_collect(app: App) -> None:
+    app.controls.dofs_text.value = "x, rx"  # the SCARA has no rx
+    app._on_dofs_change()
+    assert not app.on_collect()
+    assert app.state.images is None

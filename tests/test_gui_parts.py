@@ -229,6 +229,43 @@ def test_manifold_geometry_two_and_three_parameters() -> None:
     assert g3.points.shape[0] > 0 and g3.point_colors.shape == (g3.points.shape[0], 3)
 
 
+def test_six_parameters_are_points_coloured_by_one_chosen_dof() -> None:
+    from app.gui.manifold_view import displacement_colors
+
+    rng = np.random.default_rng(5)
+    half = np.array([2e-3, 2e-3, 2e-3, 0.02, 0.02, 0.03])
+    q = rng.uniform(-1, 1, (200, 6)) * half
+    f = rng.normal(size=(200, 12))
+    view = EigenView.fit(f, origin=(0.0, 0.0, 0.0), size_m=1.0)
+    g = manifold_geometry(f, q, view, half_range=half)
+    assert g.surface_faces.shape[0] == 0 and g.points.shape == (200, 3)
+    np.testing.assert_allclose(g.points, view.to_world(f))  # the projections on e1..e3
+    by_rz = manifold_geometry(f, q, view, half_range=half, colour_dof=5)
+    c = by_rz.point_colors.astype(float)
+    # diverging: red minus blue has rz's sign (away from white at 0) ...
+    clear = np.abs(q[:, 5]) > 0.1 * half[5]
+    assert np.all(np.sign(c[clear, 0] - c[clear, 2]) == np.sign(q[clear, 5]))
+    # ... and the other DOFs do not change it
+    q_rz = np.zeros_like(q)
+    q_rz[:, 5] = q[:, 5]
+    np.testing.assert_array_equal(displacement_colors(q_rz, half, dof=5), by_rz.point_colors)
+    with pytest.raises(ValueError, match="parameter 6"):
+        displacement_colors(q, dof=6)
+
+
+def test_dofs_typed_in_the_page_are_checked_against_the_robot() -> None:
+    from app.gui.widgets import parse_dofs
+
+    assert parse_dofs(" x, y ,theta", "scara") == ("x", "y", "theta")
+    assert parse_dofs("x;rx", "arm6") == ("x", "rx")
+    with pytest.raises(ValueError, match="the scara has no DOF 'rx'"):
+        parse_dofs("x, rx", "scara")
+    with pytest.raises(ValueError, match="twice"):
+        parse_dofs("x, x", "arm6")
+    with pytest.raises(ValueError, match="at least one"):
+        parse_dofs(" , ", "scara")
+
+
 def _xy(n: int) -> np.ndarray:
     a = np.linspace(-1, 1, n)
     X, Y = np.meshgrid(a, a, indexing="ij")

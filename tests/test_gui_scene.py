@@ -150,7 +150,8 @@ def test_socket_scene_draws_the_rig_bodies_and_they_turn_with_the_turntable(
             np.testing.assert_allclose(d, t, atol=1e-6)
 
 
-def test_joint_poser_matches_viser_urdf_update() -> None:
+@pytest.mark.parametrize("robot", ["scara", "arm6"])
+def test_joint_poser_matches_viser_urdf_update(robot: str) -> None:
     import viser
 
     import rig
@@ -158,20 +159,51 @@ def test_joint_poser_matches_viser_urdf_update() -> None:
 
     server = viser.ViserServer(port=free_port(), verbose=False)
     try:
-        view = SceneView(server, rig.urdf_path())
-        assert view._poser is not None, "viser's URDF internals changed: the fast path is off"
+        view = SceneView(server, rig.urdf_path(robot))
+        drawn = view._robot
+        assert drawn is not None and drawn.poser is not None, (
+            "viser's URDF internals changed: the fast path is off"
+        )
+        poser = drawn.poser
+        lo, hi = (np.array(v, dtype=np.float64) for v in zip(
+            *view.robot.get_actuated_joint_limits().values(), strict=True))  # fmt: skip
+        lo, hi = np.where(np.isfinite(lo), lo, -3.0), np.where(np.isfinite(hi), hi, 3.0)
         rng = np.random.default_rng(0)
         frames = view.robot._joint_frames
         for i in range(6):
-            cfg = np.array([*rng.uniform(-1.5, 1.5, 2), rng.uniform(0, 0.2), rng.uniform(-3, 3)])
+            cfg = rng.uniform(lo, hi)
             if i == 3:
-                cfg[1] = view._poser._last[1]  # an unchanged joint sends nothing and stays right
-            view._poser.update(cfg)
+                cfg[1] = poser._last[1]  # an unchanged joint sends nothing and stays right
+            poser.update(cfg)
             ours = [(np.array(f.position), np.array(f.wxyz)) for f in frames]
             view.robot.update_cfg(cfg)
             theirs = [(np.array(f.position), np.array(f.wxyz)) for f in frames]
             for (p, q), (p2, q2) in zip(ours, theirs, strict=True):
                 np.testing.assert_allclose(p, p2, atol=1e-9)
                 assert min(np.abs(q - q2).max(), np.abs(q + q2).max()) < 1e-9
+    finally:
+        server.stop()
+
+
+def test_the_drawn_robot_is_replaced_by_another_urdf() -> None:
+    import viser
+
+    import rig
+    from app.gui.browser import free_port
+
+    server = viser.ViserServer(port=free_port(), verbose=False)
+    try:
+        view = SceneView(server, rig.urdf_path("scara"))
+        scara = view.robot
+        view.set_robot(rig.urdf_path("scara"))
+        assert view.robot is scara  # the same URDF is not reloaded
+        view.set_robot(rig.urdf_path("arm6"))
+        assert view.robot is not scara
+        assert len(view.robot.get_actuated_joint_names()) == 6
+        assert len(scara.get_actuated_joint_names()) == 4
+        # a frame of the arm's joints poses the arm's links (names unknown to it are ignored)
+        names = view.robot.get_actuated_joint_names()
+        view.update(ViewFrame(joints={n: 0.3 for n in names}))
+        assert np.allclose(view._robot.poser._last, 0.3)
     finally:
         server.stop()

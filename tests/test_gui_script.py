@@ -97,7 +97,9 @@ def test_a_watched_script_moves_the_robot_turntable_and_marker(
             np.testing.assert_allclose(hand, step.q_after, atol=2e-4)
         # ... and the 3-D scene drew it: the object turned, the robot moved, the marker moved.
         script_frames = [f for f in seen["frames"] if f.object_pose is not None]
-        angles = {round(float(f.target_q[3]), 4) for f in script_frames if f.target_q is not None}
+        angles = {
+            round(float(f.desired_pose[3]), 4) for f in script_frames if f.desired_pose is not None
+        }
         assert len(angles) >= 3, f"the turntable did not turn in the viewer: {angles}"
         joints = {tuple(round(v, 5) for v in f.joints.values()) for f in script_frames}
         assert len(joints) >= 3, "the robot did not move in the viewer"

@@ -62,6 +62,8 @@ class GuiOptions:
     ----------
     scene : str
         One of ``rig.SCENES``; loaded at start so the robot is seen at once.
+    robot : str
+        One of ``rig.ROBOTS``: the arm carrying the camera at start.
     grid : int or None
         Samples per DOF of the learning grid (None: the scene's paper default).
     window_px, dims : int or None
@@ -93,6 +95,7 @@ class GuiOptions:
     """
 
     scene: str = "pcb"
+    robot: str = "scara"
     grid: int | None = None
     window_px: int | None = None
     dims: int | None = None
@@ -163,6 +166,10 @@ class App(LearnFeatures, RunFeatures):
             raise ValueError(
                 f"unknown scene {self.options.scene!r} (choose one of {', '.join(rig.SCENES)})"
             )
+        if self.options.robot not in rig.ROBOTS:
+            raise ValueError(
+                f"unknown robot {self.options.robot!r} (choose one of {', '.join(rig.ROBOTS)})"
+            )
         self._lock = threading.RLock()
         self.state = _State(scene=self.options.scene)
         self.world: Any = None  # touched on the worker thread only
@@ -171,7 +178,9 @@ class App(LearnFeatures, RunFeatures):
         self.access = access if access is not None else AccessPolicy.for_host(host)
         self.server = start_viser(host, port, self.access, verbose=verbose)
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
-        self.scene_view = SceneView(self.server, rig.urdf_path(), shadows=self.options.shadows)
+        self.scene_view = SceneView(
+            self.server, rig.urdf_path(self.options.robot), shadows=self.options.shadows
+        )
         self.controls = build_controls(self.server, self.options)
         self.status_line = StatusLine(self.controls.status_md)
         self._bind_callbacks()
@@ -399,6 +408,10 @@ class App(LearnFeatures, RunFeatures):
         for label, fn in handlers.items():
             c.buttons[label].on_click(lambda _ev, fn=fn: self._guarded(fn))
         c.scene_dropdown.on_update(lambda _ev: self._guarded(self._on_scene_change))
+        c.robot_dropdown.on_update(lambda _ev: self._guarded(self._on_robot_change))
+        c.dofs_text.on_update(lambda _ev: self._guarded(self._on_dofs_change))
+        c.sampling_dropdown.on_update(lambda _ev: self._guarded(self._on_sampling_change))
+        c.colour_dropdown.on_update(lambda _ev: self._guarded(self._on_colour_change))
         c.upload.on_upload(lambda _ev: self._guarded(self._on_upload))
         c.random_check.on_update(lambda _ev: self._refresh_controls())
         c.trials_number.on_update(lambda _ev: self._on_trials_change())

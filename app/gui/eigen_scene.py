@@ -84,6 +84,28 @@ class EigenScene:
         )
         if geometry is None or view is None:
             return
+        self._draw_geometry(geometry)
+        scene = self.server.scene
+        r = MARKER_FRACTION * self.size_m
+        self.marker = scene.add_icosphere(
+            "/eigen/current", radius=r, color=(230, 30, 30), position=view.origin
+        )
+        self.nearest = scene.add_icosphere(
+            "/eigen/nearest", radius=0.6 * r, color=(250, 250, 250), position=view.origin
+        )
+
+    def recolour(self, geometry: ManifoldGeometry) -> None:
+        """Redraw the manifold's surface and points as ``geometry`` (new colours, the same
+        view); the markers and the trail stay, so any thread may call it while frames
+        are drawn."""
+        if self.view is None:
+            return
+        old, self._nodes = self._nodes, []
+        for node in old:
+            node.remove()
+        self._draw_geometry(geometry)
+
+    def _draw_geometry(self, geometry: ManifoldGeometry) -> None:
         scene = self.server.scene
         if len(geometry.surface_faces):
             import trimesh
@@ -107,13 +129,6 @@ class EigenScene:
                     point_shape="circle",
                 )
             )
-        r = MARKER_FRACTION * self.size_m
-        self.marker = scene.add_icosphere(
-            "/eigen/current", radius=r, color=(230, 30, 30), position=view.origin
-        )
-        self.nearest = scene.add_icosphere(
-            "/eigen/nearest", radius=0.6 * r, color=(250, 250, 250), position=view.origin
-        )
 
     def set_projection(self, f: NDArray[np.float64]) -> None:
         """Move the current-projection marker to eigen-coordinates ``f`` (K,), with a short

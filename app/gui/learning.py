@@ -27,7 +27,7 @@ from .manifold_view import EigenView, manifold_geometry
 from .plots import spectrum_series
 from .scene_view import EIGEN_ORIGIN, EIGEN_SIZE_M, SceneView, scene_parts
 from .uploads import check_uploaded_mesh
-from .widgets import DOF_LABELS, Controls
+from .widgets import DOF_LABELS, Controls, parse_dofs
 
 __all__ = ["LearnFeatures"]
 
@@ -60,22 +60,28 @@ class LearnFeatures:
         """The :class:`app.experiments.LearnConfig` the controls describe now.
 
         The scene's defaults (``learn_config_for_scene``: its prefilter and the
-        held-out threshold) with the ranges, grid, window, dims and cluster of the
-        controls (an empty "Cluster" field: the local process pool).
+        held-out threshold) with the robot, DOFs, ranges, sampling, window, dims
+        and cluster of the controls (an empty "Cluster" field: the local process
+        pool). ValueError when a control is invalid (an unknown DOF, say).
         """
         from app.experiments.learning import learn_config_for_scene
 
         with self._lock:
             scene = self.state.scene
             mesh = self.state.mesh_path
-        dofs = self._dofs_for(scene)
+        robot = str(self.controls.robot_dropdown.value)
+        dofs = parse_dofs(self.controls.dofs_text.value, robot)
         half = tuple(float(self.controls.range_sliders[d].value) * DOF_LABELS[d][1] for d in dofs)
         n = int(self.controls.grid_number.value)
+        sampling = str(self.controls.sampling_dropdown.value)
         return learn_config_for_scene(
             scene,
+            robot=robot,
             dofs=dofs,
             half_range=half,
             grid=(n,) * len(dofs),
+            sampling=sampling,
+            samples=int(self.controls.samples_number.value) if sampling != "grid" else None,
             window_px=int(self.controls.window_number.value),
             dims=int(self.controls.dims_number.value),
             workers=self.options.workers,
@@ -84,22 +90,22 @@ class LearnFeatures:
             cluster=str(self.controls.cluster_text.value).strip() or None,
         )
 
-    @staticmethod
-    def _dofs_for(scene: str) -> tuple[str, ...]:
-        import rig
-
-        return tuple(rig.scene_defaults(scene).dofs)
+    def _world_fits(self, config: Any) -> bool:
+        """Whether the world loaded now is the scene and robot of ``config``."""
+        w = self.world
+        return w is not None and w.config.scene == config.scene and w.config.robot == config.robot
 
     def _job_load_scene(self, cancel: threading.Event) -> None:
         import rig
         from app.experiments.learning import rig_config
 
-        cfg = self.learn_config()
+        cfg = self._scene_config()
         if self.world is not None:
             self.world.close()
             self.world = None
         world = rig.World(rig_config(cfg))
         self.world = world
+        self.scene_view.set_robot(rig.urdf_path(cfg.robot))
         try:
             self.scene_view.set_scene_parts(_scene_parts(world), world.object_pose())
         except Exception:  # a mesh or texture viser cannot take: show what the camera sees
@@ -111,13 +117,27 @@ class LearnFeatures:
         with self._lock:
             self.state.can_track = turntable_circle(world) is not None
         self.scene_view.set_grid_points(None)
-        rest = world.tool_pose() - world.hand_q()  # the desired pose at rest (world)
+        rest = world.rest_pose()  # the desired pose at rest (world)
         self._add_gizmo(rest)
         self._publish_world(world, capture_rgb=True)
         self._status(
-            f"Scene **{cfg.scene}** loaded: DOFs {', '.join(cfg.dofs)}. "
+            f"Scene **{cfg.scene}** loaded on the **{cfg.robot}**: DOFs {', '.join(cfg.dofs)}. "
             "Next: “Collect learning images”."
         )
+
+    def _scene_config(self) -> Any:
+        """The controls' config for loading a scene: with DOFs the robot lacks, or another
+        invalid setting, the scene's defaults on the chosen robot (the world only needs
+        the scene and the robot; Collect says what is wrong)."""
+        try:
+            return self.learn_config()
+        except ValueError:
+            from app.experiments.learning import learn_config_for_scene
+
+            with self._lock:
+                scene, mesh = self.state.scene, self.state.mesh_path
+            robot = str(self.controls.robot_dropdown.value)
+            return learn_config_for_scene(scene, robot=robot, mesh_path=mesh)
 
     # --------------------------------------------------------------------------- learning
     def on_collect(self) -> bool:
@@ -145,7 +165,7 @@ class LearnFeatures:
         """
         from app.experiments import learning as L
 
-        if self.world is None or self.world.config.scene != cfg.scene:
+        if not self._world_fits(cfg):
             self._job_load_scene(cancel)
         label = {"acquire": "Cluster: images rendered", "fit": "Cluster: PCA passes",
                  "save": "Saving"}  # fmt: skip
@@ -171,20 +191,20 @@ class LearnFeatures:
         )
 
     def _show_grid_points(self, cfg: Any) -> Any:
-        """Draw the learning grid's tool positions (world: rest pose + each displacement);
-        return the displacements (N, 4)."""
+        """Draw the learning poses' tool positions (world: rest pose + each displacement);
+        return the displacements (N, 4) (or (N, 7) with the arm's rotations)."""
         from app.experiments import learning as L
 
         world = self.world
-        rest = world.tool_pose() - world.hand_q()
-        qs = L.to_full_q(L.grid_points(cfg), cfg.dofs)
+        rest = world.rest_pose()
+        qs = L.to_full_q(L.learning_points(cfg), cfg.dofs)
         self.scene_view.set_grid_points(rest[:3] + qs[:, :3])
         return qs
 
     def _job_collect(self, cfg: Any, cancel: threading.Event) -> None:
         from app.experiments import learning as L
 
-        if self.world is None or self.world.config.scene != cfg.scene:
+        if not self._world_fits(cfg):
             self._job_load_scene(cancel)
         progress = self._progress_fn("Learning images")
         t0 = time.perf_counter()
@@ -193,13 +213,18 @@ class LearnFeatures:
         with self._lock:
             self.state.images = images
             self.state.images_config = cfg
-        report = L.learnability_of(cfg, images)
-        self.controls.learnability_image.image = report_picture(report.to_dict(), cfg)
         self._show_grid_points(cfg)
+        if cfg.scattered:  # the Cramer-Rao report differences neighbouring grid images
+            learn_text = "no learnability report for scattered poses"
+            layout = f"{cfg.samples} Sobol poses"
+        else:
+            report = L.learnability_of(cfg, images)
+            self.controls.learnability_image.image = report_picture(report.to_dict(), cfg)
+            learn_text = f"Learnability: {report.describe()}"
+            layout = "×".join(map(str, cfg.grid))
         self._status(
-            f"Collected **{len(images)}** learning images ({'×'.join(map(str, cfg.grid))}, "
-            f"{cfg.window_px} px window) in {elapsed:.1f} s. Learnability: "
-            f"{report.describe()}. Next: “Train”."
+            f"Collected **{len(images)}** learning images ({layout}, "
+            f"{cfg.window_px} px window) in {elapsed:.1f} s. {learn_text}. Next: “Train”."
         )
 
     def on_train(self) -> bool:
@@ -241,18 +266,33 @@ class LearnFeatures:
         with self._lock:
             self.state.loaded = loaded
         view = EigenView.fit(model.manifold_points, origin=EIGEN_ORIGIN, size_m=EIGEN_SIZE_M)
-        geom = manifold_geometry(
-            model.manifold_points,
-            model.manifold_q,
-            view,
-            half_range=np.asarray(loaded.config.half_range),
-        )
-        self.scene_view.set_manifold(geom, view, model)
+        self.controls.show_colour_choices(tuple(loaded.config.dofs))
+        self.scene_view.set_manifold(self._manifold_geometry(loaded, view), view, model)
         self.frame_view(animate=True)
         k, frac = spectrum_series(model.eigenvalues)
         self.controls.spectrum_plot.data = (k, frac)
         if self.world is not None:
             self._publish_world(self.world, capture_rgb=True)
+
+    def _manifold_geometry(self, loaded: Any, view: EigenView) -> Any:
+        """``loaded``'s manifold in ``view``, coloured as "Colour by" says."""
+        dofs = tuple(loaded.config.dofs)
+        choice = str(self.controls.colour_dropdown.value)
+        return manifold_geometry(
+            loaded.model.manifold_points,
+            loaded.model.manifold_q,
+            view,
+            half_range=np.asarray(loaded.config.half_range),
+            colour_dof=dofs.index(choice) if choice in dofs else None,
+        )
+
+    def _on_colour_change(self) -> None:
+        """ "Colour by" changed: recolour the manifold drawn (no job: the markers stay)."""
+        with self._lock:
+            loaded = self.state.loaded
+        view = self.scene_view.eigen.view
+        if loaded is not None and view is not None:
+            self.scene_view.eigen.recolour(self._manifold_geometry(loaded, view))
 
     def on_save(self) -> bool:
         """ "Save model": write the model file (``.npz``, with its LearnConfig) in the files folder.
@@ -315,15 +355,17 @@ class LearnFeatures:
             self.state.scene = cfg.scene
             self.state.mesh_path = cfg.mesh_path
         self._apply_config_to_controls(cfg)
-        if self.world is None or self.world.config.scene != cfg.scene:
+        if not self._world_fits(cfg):
             self._job_load_scene(cancel)
         self.set_model(loaded)
 
     def _apply_config_to_controls(self, cfg: Any) -> None:
         self.controls.scene_dropdown.value = cfg.scene
+        self.controls.robot_dropdown.value = cfg.robot
         self.controls.set_learning(
-            tuple(cfg.dofs), tuple(cfg.half_range), int(cfg.grid[0]), cfg.window_px, cfg.dims
-        )
+            tuple(cfg.dofs), tuple(cfg.half_range), int(cfg.grid[0]), cfg.window_px, cfg.dims,
+            sampling=cfg.sampling, samples=cfg.samples,
+        )  # fmt: skip
 
     def _on_scene_change(self) -> None:
         scene = str(self.controls.scene_dropdown.value)
@@ -336,13 +378,57 @@ class LearnFeatures:
             self.state.mesh_path = None
             self.state.images = None
             self.state.images_config = None
-            keep = self.state.loaded is not None and self.state.loaded.config.scene == scene
+            loaded = self.state.loaded
+            keep = (
+                loaded is not None
+                and loaded.config.scene == scene
+                and loaded.config.robot == str(self.controls.robot_dropdown.value)
+            )
             if not keep:
                 self.state.loaded = None
         if not keep:
             self.scene_view.set_manifold(None, None)
         self._apply_scene_defaults(scene)
         self._submit("Load scene", self._job_load_scene, phase="loading")
+
+    def _on_robot_change(self) -> None:
+        """ "Robot" changed: the scene on the other arm, with the scene's default DOFs."""
+        robot = str(self.controls.robot_dropdown.value)
+        with self._lock:
+            loaded = self.state.loaded
+            if self.world is not None and self.world.config.robot == robot:
+                return
+            self.state.images = None
+            self.state.images_config = None
+            keep = loaded is not None and loaded.config.robot == robot
+            if not keep:
+                self.state.loaded = None
+        if not keep:
+            self.scene_view.set_manifold(None, None)
+        try:
+            parse_dofs(self.controls.dofs_text.value, robot)
+        except ValueError:  # DOFs of the other arm (rx on the SCARA): the scene's defaults
+            with self._lock:
+                scene = self.state.scene
+            self._apply_scene_defaults(scene)
+        self._submit("Load scene", self._job_load_scene, phase="loading")
+
+    def _on_dofs_change(self) -> None:
+        """ "DOFs" typed: show the range sliders of the DOFs named (a bad list is said at
+        "Collect")."""
+        try:
+            dofs = parse_dofs(
+                self.controls.dofs_text.value, str(self.controls.robot_dropdown.value)
+            )
+        except ValueError:
+            return
+        self.controls.show_dofs(dofs)
+
+    def _on_sampling_change(self) -> None:
+        """ "Sampling": the grid's size or the number of scattered samples, whichever applies."""
+        grid = str(self.controls.sampling_dropdown.value) == "grid"
+        self.controls.grid_number.visible = grid
+        self.controls.samples_number.visible = not grid
 
     def _apply_scene_defaults(self, scene: str) -> None:
         """Set the learning controls to the paper's defaults for ``scene`` (``rig.scene_defaults``)."""

@@ -4,7 +4,9 @@ As in the paper's Figures 5(b), 6(b) and 7(b), the K-dimensional parametric
 manifold is shown by its first three coordinates (the projections on the
 three most prominent eigenvectors; PCA orders coordinates by eigenvalue). Two
 parameters give a surface; three give the theta = 0 slice as a surface plus
-the rest of the manifold as points. Everything is coloured by displacement.
+the rest of the manifold as points; more than three (the six-axis arm's, or
+any scattered set) give the learning projections as a point cloud. Everything
+is coloured by displacement: its size, or one chosen DOF.
 Pure numpy: no viser here, so it is tested without a server.
 """
 
@@ -91,12 +93,18 @@ def grid_shape(q: NDArray[np.floating]) -> tuple[tuple[int, ...], NDArray[np.int
 
 
 def displacement_colors(
-    q: NDArray[np.floating], half_range: NDArray[np.floating] | None = None
+    q: NDArray[np.floating],
+    half_range: NDArray[np.floating] | None = None,
+    *,
+    dof: int | None = None,
 ) -> NDArray[np.uint8]:
-    """RGB colours (N, 3) uint8 for displacements (N, m): viridis of the normalised |q|.
+    """RGB colours (N, 3) uint8 for displacements (N, m).
 
     Each parameter is divided by its half range (or its largest magnitude), so
-    x, y and theta count alike; the centre (q = 0) is dark, the box edge bright.
+    x, y and theta count alike. With ``dof`` None: viridis of the normalised
+    |q|, the centre (q = 0) dark, the box edge bright. With ``dof`` = j: a
+    diverging map of parameter j alone, blue at -half range, white at 0, red at
+    +half range, so that in a cloud of many DOFs one of them can be followed.
     """
     from matplotlib import colormaps
 
@@ -107,8 +115,14 @@ def displacement_colors(
         else np.asarray(half_range, dtype=np.float64)
     )
     h = np.where(h > 0, h, 1.0)
-    r = np.linalg.norm(q / h, axis=1) / np.sqrt(q.shape[1])
-    rgba = colormaps["viridis"](np.clip(r, 0.0, 1.0))
+    if dof is not None:
+        if not 0 <= dof < q.shape[1]:
+            raise ValueError(f"colour by parameter {dof}: the manifold has {q.shape[1]}")
+        s = np.clip(q[:, dof] / h[dof], -1.0, 1.0)
+        rgba = colormaps["coolwarm"]((s + 1.0) / 2.0)
+    else:
+        r = np.linalg.norm(q / h, axis=1) / np.sqrt(q.shape[1])
+        rgba = colormaps["viridis"](np.clip(r, 0.0, 1.0))
     return (rgba[:, :3] * 255).astype(np.uint8)
 
 
@@ -152,6 +166,7 @@ def manifold_geometry(
     view: EigenView,
     *,
     half_range: NDArray[np.floating] | None = None,
+    colour_dof: int | None = None,
     max_side: int = 64,
     max_points: int = 3000,
 ) -> ManifoldGeometry:
@@ -160,13 +175,21 @@ def manifold_geometry(
     Parameters
     ----------
     points : ndarray of shape (N, K)
-        Densely resampled manifold points (eigen-coordinates).
+        Manifold points (eigen-coordinates): a dense resampling of a grid, or
+        the learning projections of a scattered set.
     q : ndarray of shape (N, m)
-        Their displacements (m = 1, 2 or 3 parameters; the third is theta).
+        Their displacements. A full grid of m = 2 gives a surface, of m = 3 the
+        slice nearest 0 of the third parameter as a surface and the other
+        slices as points; anything else (m = 1, m > 3, scattered samples) is
+        drawn as points, the manifold's samples on the three leading
+        eigenvectors.
     view : EigenView
         Placement in the scene.
     half_range : ndarray of shape (m,), optional
         Learned half range per parameter, for the colours.
+    colour_dof : int, optional
+        Colour by this parameter's signed value (:func:`displacement_colors`);
+        None: by |q|.
     max_side, max_points : int
         Subsampling limits that keep the mesh light for the browser.
     """
@@ -177,7 +200,7 @@ def manifold_geometry(
     empty_v = np.zeros((0, 3))
     empty_f = np.zeros((0, 3), dtype=np.int32)
     empty_c = np.zeros((0, 3), dtype=np.uint8)
-    colors = displacement_colors(q, half_range)
+    colors = displacement_colors(q, half_range, dof=colour_dof)
     world = view.to_world(points)
     grid = grid_shape(q)
     m = q.shape[1]

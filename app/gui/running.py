@@ -84,6 +84,7 @@ class RunFeatures:
     _progress_fn: Any
     _publish_world: Any
     _job_load_scene: Any
+    _world_fits: Any
     show: Any
 
     # --------------------------------------------------------------------------- positioning
@@ -98,7 +99,8 @@ class RunFeatures:
             return False
         q_start = None
         if not self.controls.random_check.value:
-            q_start = np.zeros(4)
+            # the engine's full pose: (x, y, z, theta), or all seven DOFs on the arm
+            q_start = np.zeros(4 if all(DOF_INDEX[d] < 4 for d in loaded.config.dofs) else 7)
             for d, h in self.controls.disp_sliders.items():
                 if d in loaded.config.dofs:
                     q_start[DOF_INDEX[d]] = float(h.value) * DISP_LABELS[d][1]
@@ -120,7 +122,7 @@ class RunFeatures:
         from app.experiments.config import PositionConfig
         from app.experiments.positioning import run_trial
 
-        if self.world is None or self.world.config.scene != loaded.config.scene:
+        if not self._world_fits(loaded.config):
             self._job_load_scene(cancel)
         pcfg = PositionConfig(trials=1, seed=self.options.seed, workers=1, robust=robust)
         self.last_position_config = pcfg
@@ -238,7 +240,7 @@ class RunFeatures:
         from app.experiments.events import Cancelled
         from app.experiments.tracking import track, turntable_radius_m
 
-        if self.world is None or self.world.config.scene != loaded.config.scene:
+        if not self._world_fits(loaded.config):
             self._job_load_scene(cancel)
         world = self.world
         # As in the paper: the turntable turns the object through 90 deg (then it would

@@ -177,8 +177,8 @@ class ViewFrame:
     """One state of the rig to draw. Fields left None are left as they are.
 
     joints : dict name -> position (rad or m), for the URDF
-    tool_pose : (4,) tool (x, y, z [m], yaw [rad]) in the world
-    hand_q, target_q : (4,) hand and desired-pose displacements from the rest pose
+    desired_pose : (4,) the desired pose now (x, y, z [m], yaw [rad]) in the world: its
+        rest pose moved by the turntable
     camera : rig CameraState (T_world_camera, OpenCV frame; intrinsics of the full sensor)
     rgb : (Hf, Wf, 3) uint8 full camera image; window_box : (u0, v0, w, h) [px] of the window in it
     window : (H, W) uint8, the fixed window the model sees
@@ -186,9 +186,7 @@ class ViewFrame:
     """
 
     joints: dict[str, float] | None = None
-    tool_pose: NDArray[np.float64] | None = None
-    hand_q: NDArray[np.float64] | None = None
-    target_q: NDArray[np.float64] | None = None
+    desired_pose: NDArray[np.float64] | None = None
     camera: Any = None
     rgb: NDArray[np.uint8] | None = None
     window_box: tuple[int, int, int, int] | None = None
@@ -207,9 +205,8 @@ class ViewFrame:
         """The frame that draws ``world`` (a ``rig.World``) as it is now, with ``window``."""
         return cls(
             joints=world.joint_positions(),
-            tool_pose=world.tool_pose(),
-            hand_q=world.hand_q(),
-            target_q=world.target_q(),
+            # the target's x, y, z and turn (an arm's rx, ry, rz of it are 0)
+            desired_pose=world.rest_pose() + np.asarray(world.target_q())[:4],
             camera=world.camera(),
             rgb=rgb,
             window_box=window_box,
@@ -285,13 +282,37 @@ def yaw_wxyz(theta: float) -> tuple[float, float, float, float]:
     return (float(np.cos(theta / 2)), 0.0, 0.0, float(np.sin(theta / 2)))
 
 
+@dataclass(frozen=True)
+class _DrawnRobot:
+    """A robot drawn from its URDF: viser's ``ViserUrdf``, its joint names and poser."""
+
+    urdf_path: Any
+    root: Any  # its own frame under /rig/robot, named by the URDF file
+    urdf: Any  # viser.extras.ViserUrdf under ``root``
+    joint_names: tuple[str, ...]
+    poser: _JointPoser | None
+
+    @classmethod
+    def load(cls, server: Any, urdf_path: Any) -> _DrawnRobot:
+        import yourdfpy
+        from viser.extras import ViserUrdf
+
+        model = yourdfpy.URDF.load(str(urdf_path))
+        root = server.scene.add_frame(f"/rig/robot/{Path(str(urdf_path)).stem}", show_axes=False)
+        urdf = ViserUrdf(server, model, root_node_name=root.name)
+        names = tuple(urdf.get_actuated_joint_names())
+        return cls(urdf_path, root, urdf, names, _JointPoser.of(urdf, model))
+
+    def remove(self) -> None:
+        # The root alone: removing it removes every link under it (``ViserUrdf.remove``
+        # removes each link after its parent, which viser warns about).
+        self.root.remove()
+
+
 class SceneView:
     """Owns the scene nodes; every method may be called from any single thread at a time."""
 
     def __init__(self, server: Any, urdf_path: Any, *, shadows: bool = False) -> None:
-        import yourdfpy
-        from viser.extras import ViserUrdf
-
         self.server = server
         scene = server.scene
         scene.set_up_direction("+z")
@@ -312,10 +333,8 @@ class SceneView:
         # The table, the object and the turntable come from the rig (set_scene_parts).
         self._static_nodes: list[Any] = []
         scene.add_frame("/rig/robot", show_axes=False)
-        self._urdf_model = yourdfpy.URDF.load(str(urdf_path))
-        self.robot = ViserUrdf(server, self._urdf_model, root_node_name="/rig/robot")
-        self._joint_names = tuple(self.robot.get_actuated_joint_names())
-        self._poser = _JointPoser.of(self.robot, self._urdf_model)
+        self._robot: _DrawnRobot | None = None
+        self.set_robot(urdf_path)
         self.object_frame = scene.add_frame("/rig/object", show_axes=False)
         self._object_nodes: list[Any] = []
         self.turntable: Any = None
@@ -329,6 +348,26 @@ class SceneView:
         self.eigen = EigenScene(server, origin=EIGEN_ORIGIN, size_m=EIGEN_SIZE_M)
 
     # ---- rig ---------------------------------------------------------------------------
+    def set_robot(self, urdf_path: Any) -> None:
+        """Draw the robot of ``urdf_path`` (replacing the one drawn, if another)."""
+        old = self._robot
+        if old is not None and str(urdf_path) == str(old.urdf_path):
+            return
+        if old is not None:
+            old.remove()
+        # One assignment: the view thread's update sees the old robot or the new one whole.
+        self._robot = _DrawnRobot.load(self.server, urdf_path)
+
+    @property
+    def urdf_path(self) -> Any:
+        """The URDF of the robot drawn."""
+        return None if self._robot is None else self._robot.urdf_path
+
+    @property
+    def robot(self) -> Any:
+        """The robot drawn (a ``viser.extras.ViserUrdf``), or None."""
+        return None if self._robot is None else self._robot.urdf
+
     def set_scene_parts(
         self,
         parts: list[ScenePart],
@@ -473,15 +512,15 @@ class SceneView:
 
     def update(self, frame: ViewFrame, *, live_image: NDArray[np.uint8] | None = None) -> None:
         """Draw a rig state (see :class:`ViewFrame`)."""
-        if frame.joints is not None:
-            cfg = np.array([frame.joints.get(n, 0.0) for n in self._joint_names], dtype=np.float64)
-            if self._poser is not None:
-                self._poser.update(cfg)
+        robot = self._robot
+        if frame.joints is not None and robot is not None:
+            cfg = np.array([frame.joints.get(n, 0.0) for n in robot.joint_names], dtype=np.float64)
+            if robot.poser is not None:
+                robot.poser.update(cfg)
             else:
-                self.robot.update_cfg(cfg)
-        if frame.tool_pose is not None and frame.hand_q is not None and frame.target_q is not None:
-            # desired pose (world) = tool pose - hand displacement + desired-pose displacement
-            d = np.asarray(frame.tool_pose) - np.asarray(frame.hand_q) + np.asarray(frame.target_q)
+                robot.urdf.update_cfg(cfg)
+        if frame.desired_pose is not None:
+            d = np.asarray(frame.desired_pose)
             self.desired.position = d[:3]
             self.desired.wxyz = yaw_wxyz(float(d[3]))
         if frame.object_pose is not None:

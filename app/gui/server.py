@@ -40,6 +40,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="scene loaded at start: pcb, hole-slot or socket (default pcb)",
     )
     parser.add_argument(
+        "--robot",
+        default="scara",
+        help="the arm carrying the camera at start: scara or arm6 (default scara)",
+    )
+    parser.add_argument(
         "--grid",
         type=int,
         default=None,
@@ -111,6 +116,8 @@ def _validate(args: argparse.Namespace) -> None:
 
     if args.scene not in rig.SCENES:
         raise ValueError(f"unknown scene {args.scene!r} (choose one of {', '.join(rig.SCENES)})")
+    if args.robot not in rig.ROBOTS:
+        raise ValueError(f"unknown robot {args.robot!r} (choose one of {', '.join(rig.ROBOTS)})")
     if not 0 < args.port < 65536:
         raise ValueError(f"--port {args.port} is not a TCP port (1..65535)")
     if args.host not in ("localhost",):
@@ -153,6 +160,7 @@ def run(args: argparse.Namespace) -> int:
 
     options = GuiOptions(
         scene=args.scene,
+        robot=args.robot,
         grid=args.grid,
         window_px=args.window,
         dims=args.dims,

@@ -64,25 +64,28 @@ class StatusLine:
             return True
 
 
-#: Index of each DOF in the engine's full pose q = (x, y, z, theta).
-DOF_INDEX = {"x": 0, "y": 1, "z": 2, "theta": 3}
+#: Index of each DOF in the engine's full pose q = (x, y, z, theta[, rx, ry, rz]).
+DOF_INDEX = {"x": 0, "y": 1, "z": 2, "theta": 3, "rx": 4, "ry": 5, "rz": 6}
+#: The DOFs that are angles (rad in the engine, deg on the page).
+ANGLES = ("theta", "rx", "ry", "rz")
 
 
-def pick(q4: NDArray[np.float64], dofs: tuple[str, ...]) -> NDArray[np.float64]:
-    """The entries of a full pose (4,) for ``dofs``."""
-    return np.array([q4[DOF_INDEX[d]] for d in dofs])
+def pick(q_full: NDArray[np.float64], dofs: tuple[str, ...]) -> NDArray[np.float64]:
+    """The entries of a full pose (4,) or (7,) for ``dofs``."""
+    return np.array([q_full[DOF_INDEX[d]] for d in dofs])
 
 
 def fmt_q(q: NDArray[np.floating], dofs: tuple[str, ...]) -> list[str]:
     """``["x = +1.234 mm", "θ = -0.500 deg"]`` for a pose in metres and radians."""
     out = []
     for d, v in zip(dofs, np.asarray(q, dtype=np.float64), strict=False):
+        name = "θ" if d == "theta" else d
         if not np.isfinite(v):
-            out.append(f"{d} = –")
-        elif d == "theta":
-            out.append(f"θ = {math.degrees(v):+.3f} deg")
+            out.append(f"{name} = –")
+        elif d in ANGLES:
+            out.append(f"{name} = {math.degrees(v):+.3f} deg")
         else:
-            out.append(f"{d} = {v * 1e3:+.3f} mm")
+            out.append(f"{name} = {v * 1e3:+.3f} mm")
     return out
 
 
@@ -117,7 +120,7 @@ def position_status(rec: Any, dofs: tuple[str, ...]) -> str:
             f"{'in range' if first.in_range else '**out of learned range** (not acted on)'}"
         )
     err = f"Error after {rec.iterations} move(s): **{rec.translation_error_m * 1e3:.3f} mm**"
-    if "theta" in dofs:
+    if any(d in ANGLES for d in dofs):
         err += f", {math.degrees(rec.rotation_error_rad):.3f} deg"
     lines.append(err)
     if rec.rejected_fractions:

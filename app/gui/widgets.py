@@ -18,7 +18,17 @@ import numpy as np
 from .plots import TRACK_SERIES
 from .state import BUTTONS, Availability
 
-__all__ = ["DISP_LABELS", "DOF_LABELS", "VIEWS", "Controls", "build_controls", "trials_label"]
+__all__ = [
+    "COLOUR_ALL",
+    "DISP_LABELS",
+    "DOF_LABELS",
+    "SAMPLINGS",
+    "VIEWS",
+    "Controls",
+    "build_controls",
+    "parse_dofs",
+    "trials_label",
+]
 
 #: Range slider label and its unit in SI per slider unit, per DOF.
 DOF_LABELS = {
@@ -26,6 +36,9 @@ DOF_LABELS = {
     "y": ("y range (± mm)", 1e-3),
     "z": ("z range (± mm)", 1e-3),
     "theta": ("theta range (± deg)", math.pi / 180),
+    "rx": ("rx range (± deg)", math.pi / 180),
+    "ry": ("ry range (± deg)", math.pi / 180),
+    "rz": ("rz range (± deg)", math.pi / 180),
 }
 DISP_LABELS = {
     "x": ("Displacement x (mm)", 1e-3),
@@ -34,6 +47,26 @@ DISP_LABELS = {
 }
 #: Choices of the "View" control: what the 3-D camera frames.
 VIEWS = ("both", "rig", "manifold")
+#: Choices of "Sampling": the paper's tensor grid, or scrambled Sobol points (any number of DOFs).
+SAMPLINGS = ("grid", "sobol")
+#: "Colour by" of the eigenspace view: |q| over every DOF, or one DOF's signed value.
+COLOUR_ALL = "|q| (all DOFs)"
+
+
+def parse_dofs(text: str, robot: str) -> tuple[str, ...]:
+    """The DOFs typed in the "DOFs" field ("x, y, theta") for ``robot``; ValueError if bad."""
+    import rig
+
+    dofs = tuple(d.strip() for d in str(text).replace(";", ",").split(",") if d.strip())
+    have = rig.ROBOT_DOFS.get(robot, ())
+    if not dofs:
+        raise ValueError(f"DOFs: name at least one of {', '.join(have)}")
+    bad = [d for d in dofs if d not in have]
+    if bad:
+        raise ValueError(f"DOFs: the {robot} has no DOF {bad[0]!r} (its DOFs: {', '.join(have)})")
+    if len(set(dofs)) != len(dofs):
+        raise ValueError(f"DOFs: {', '.join(dofs)} names a DOF twice")
+    return dofs
 
 
 def trials_label(n: int) -> str:
@@ -50,9 +83,13 @@ class Controls:
     progress_md: Any
     buttons: dict[str, Any]
     scene_dropdown: Any
+    robot_dropdown: Any
+    dofs_text: Any
     upload: Any
     range_sliders: dict[str, Any]
     grid_number: Any
+    sampling_dropdown: Any
+    samples_number: Any
     window_number: Any
     dims_number: Any
     cluster_text: Any
@@ -64,6 +101,7 @@ class Controls:
     speed_slider: Any
     realtime_check: Any
     view_dropdown: Any
+    colour_dropdown: Any
     camera_image: Any
     window_image: Any
     recon_image: Any
@@ -102,14 +140,29 @@ class Controls:
         grid: int,
         window_px: int,
         dims: int,
+        *,
+        sampling: str = "grid",
+        samples: int | None = None,
     ) -> None:
         """Set the learning controls (ranges in SI units: m, rad)."""
         self.show_dofs(dofs)
+        self.dofs_text.value = ", ".join(dofs)
         for dof, hr in zip(dofs, half_range, strict=True):
             self.range_sliders[dof].value = round(hr / DOF_LABELS[dof][1], 3)
         self.grid_number.value = int(grid)
+        self.sampling_dropdown.value = sampling
+        if samples is not None:
+            self.samples_number.value = int(samples)
         self.window_number.value = int(window_px)
         self.dims_number.value = int(dims)
+        self.show_colour_choices(dofs)
+
+    def show_colour_choices(self, dofs: tuple[str, ...]) -> None:
+        """The eigenspace view's "Colour by" choices for a model over ``dofs``."""
+        choices = (COLOUR_ALL, *dofs)
+        if tuple(self.colour_dropdown.options) != choices:
+            self.colour_dropdown.options = choices
+            self.colour_dropdown.value = COLOUR_ALL
 
 
 def build_controls(server: Any, options: Any) -> Controls:
@@ -133,6 +186,19 @@ def build_controls(server: Any, options: Any) -> Controls:
 
     with gui.add_folder("Scene and learning set-up"):
         scene_dropdown = gui.add_dropdown("Scene", rig.SCENES, initial_value=options.scene)
+        robot_dropdown = gui.add_dropdown(
+            "Robot",
+            rig.ROBOTS,
+            initial_value=options.robot,
+            hint="the arm carrying the camera: scara (x, y, z, theta) or arm6, a six-axis "
+            "arm (also rx, ry, rz about the camera's axes)",
+        )
+        dofs_text = gui.add_text(
+            "DOFs",
+            ", ".join(d.dofs),
+            hint="the displacements to learn, comma-separated: x, y, z, theta and, on the "
+            "arm6, rx, ry, rz",
+        )
         upload = gui.add_upload_button(
             "Upload mesh",
             hint="An OBJ/STL/PLY/GLB part to learn instead, or a ZIP of an OBJ with its MTL "
@@ -152,6 +218,22 @@ def build_controls(server: Any, options: Any) -> Controls:
             )
         grid_number = gui.add_number(
             "Grid size", options.grid or d.grid, min=3, max=129, step=1, hint="samples per DOF"
+        )
+        sampling_dropdown = gui.add_dropdown(
+            "Sampling",
+            SAMPLINGS,
+            initial_value="grid",
+            hint="grid: Grid size samples per DOF (the paper); sobol: Samples scattered "
+            "points over the box, for 4 to 6 DOFs",
+        )
+        samples_number = gui.add_number(
+            "Samples",
+            1024,
+            min=16,
+            max=70000,
+            step=1,
+            hint="learning images of a sobol set",
+            visible=False,
         )
         window_number = gui.add_number(
             "Window size", options.window_px or d.window_px, min=16, max=512, step=8, hint="pixels"
@@ -225,6 +307,14 @@ def build_controls(server: Any, options: Any) -> Controls:
             VIEWS,
             initial_value="both",
             hint="what the 3-D camera frames: the robot and object, the manifold, or both",
+        )
+        colour_dropdown = gui.add_dropdown(
+            "Colour by",
+            (COLOUR_ALL, *d.dofs),
+            initial_value=COLOUR_ALL,
+            hint="the manifold's colour: the displacement's size over all DOFs, or one "
+            "DOF's signed value (blue - to red +); with more than three DOFs the manifold "
+            "is the learning projections as points on the three leading eigenvectors",
         )
 
     # Camera window panel.
@@ -300,8 +390,12 @@ def build_controls(server: Any, options: Any) -> Controls:
     cam_panel.set_width(340)
     settings = [
         scene_dropdown,
+        robot_dropdown,
+        dofs_text,
         upload,
         grid_number,
+        sampling_dropdown,
+        samples_number,
         window_number,
         dims_number,
         cluster_text,
@@ -313,9 +407,13 @@ def build_controls(server: Any, options: Any) -> Controls:
         progress_md=progress_md,
         buttons=buttons,
         scene_dropdown=scene_dropdown,
+        robot_dropdown=robot_dropdown,
+        dofs_text=dofs_text,
         upload=upload,
         range_sliders=range_sliders,
         grid_number=grid_number,
+        sampling_dropdown=sampling_dropdown,
+        samples_number=samples_number,
         window_number=window_number,
         dims_number=dims_number,
         cluster_text=cluster_text,
@@ -327,6 +425,7 @@ def build_controls(server: Any, options: Any) -> Controls:
         speed_slider=speed_slider,
         realtime_check=realtime_check,
         view_dropdown=view_dropdown,
+        colour_dropdown=colour_dropdown,
         camera_image=camera_image,
         window_image=window_image,
         recon_image=recon_image,

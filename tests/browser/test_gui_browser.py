@@ -75,6 +75,18 @@ def test_collect_train_position_in_the_browser(
     assert viewport.var() > 20.0, "the 3-D viewport looks blank"
 
 
+def test_the_robot_picker_loads_the_six_axis_arm(make_app: Any, open_page: Any) -> None:
+    app = make_app()
+    page = open_page(app.server)
+    wait_text(page, r"Scene pcb loaded on the scara")
+    page.get_by_label("Robot", exact=True).click()
+    page.get_by_role("option", name="arm6", exact=True).click()
+    wait_text(page, r"Scene pcb loaded on the arm6")
+    assert app.world.config.robot == "arm6"
+    assert len(app.scene_view.robot.get_actuated_joint_names()) == 6
+    assert not app.state.errors, app.state.errors
+
+
 def test_server_survives_a_client_leaving_mid_job(make_app: Any, open_page: Any) -> None:
     # 16 x 16 images: the collection outlasts the click's round trip under load.
     app = make_app(GuiOptions(scene="pcb", grid=16, window_px=32, dims=6, workers=1))
