@@ -178,9 +178,9 @@ def insertion_task(scene: str, seed: int, clearance_m: float) -> InsertionTask:
             f"clearance must be positive and at most 2 mm, got {clearance_m * 1e3:g} mm"
         )
     if scene == "hole-slot":
-        from .scenes import BLOCK, _hole_slot_features
+        from .scenes import BLOCK, hole_slot_features
 
-        f = _hole_slot_features(seed)  # the rendered mesh's own numbers
+        f = hole_slot_features(seed)  # the rendered mesh's own numbers
         r = float(f["hole_r"])
         return InsertionTask(
             name="peg",

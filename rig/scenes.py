@@ -34,7 +34,7 @@ if TYPE_CHECKING:
 from .assets import atomic_write, cache_dir, cached_obj, cached_png, obj_text, planar_uv
 from .user_mesh import load_user_object
 
-__all__ = ["SceneBuild", "build_scene"]
+__all__ = ["SceneBuild", "build_scene", "hole_slot_features"]
 
 
 @dataclass
@@ -376,7 +376,7 @@ def _metal_texture(seed: int, size_m: tuple[float, float], base: float) -> NDArr
     return np.asarray(cv2.GaussianBlur(img, (0, 0), 1.0), dtype=np.uint8)
 
 
-def _hole_slot_features(seed: int) -> dict[str, float]:
+def hole_slot_features(seed: int) -> dict[str, float]:
     """Seeded geometry of the hole and the slot [m, rad], object frame."""
     rng = np.random.default_rng([seed, 2003])
     return {
@@ -397,7 +397,7 @@ def _hole_slot_features(seed: int) -> dict[str, float]:
 def _hole_slot_mesh(seed: int) -> trimesh.Trimesh:
     import trimesh
 
-    f = _hole_slot_features(seed)
+    f = hole_slot_features(seed)
     bz = BLOCK[2]
     block = _gridded_box(BLOCK)
     block.apply_translation((0, 0, bz / 2))
@@ -422,7 +422,7 @@ def _darken_cavities(img: NDArray[np.uint8], seed: int, tpm: float) -> NDArray[n
     Planar UVs put a cavity's floor and walls on its footprint; deep narrow cavities
     receive little light (TinyRenderer has no occlusion), so darken the footprints.
     """
-    f = _hole_slot_features(seed)
+    f = hole_slot_features(seed)
     H, W = img.shape[:2]
     bx, by = BLOCK[0], BLOCK[1]
 

@@ -84,9 +84,9 @@ def test_effective_clearance_is_the_nominal_one():
 
 
 def test_the_task_follows_the_rendered_hole():
-    from rig.scenes import BLOCK, _hole_slot_features
+    from rig.scenes import BLOCK, hole_slot_features
 
-    f = _hole_slot_features(3)
+    f = hole_slot_features(3)
     task = insertion_task("hole-slot", 3, 5e-5)
     assert task.centre_xy_m == pytest.approx((f["hole_x"], f["hole_y"]))
     assert task.opening_m[0] - task.part_m[0] == pytest.approx(5e-5)
