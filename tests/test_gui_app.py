@@ -347,6 +347,18 @@ def test_the_six_axis_arm_learns_six_dofs_and_its_manifold_is_a_coloured_cloud(a
     assert not app.state.errors, app.state.errors
     text = app.controls.status_md.content
     assert "rx = " in text and "Error after" in text and " deg" in text, text
+    # a displacement set with the sliders, rotations about the camera's axes included
+    app.controls.random_check.value = False
+    assert (
+        app.controls.disp_sliders["rx"].visible and not app.controls.disp_sliders["theta"].visible
+    )
+    app.controls.disp_sliders["z"].value = 1.0  # mm
+    app.controls.disp_sliders["rx"].value = 0.5  # deg
+    assert app.on_position()
+    assert app.wait_idle(60)
+    assert not app.state.errors, app.state.errors
+    start = app.controls.status_md.content.split("  \n")[0]
+    assert "z = +1.000 mm" in start and "rx = +0.500 deg" in start, start
 
 
 def test_dofs_the_robot_lacks_are_refused_at_collect(app: App) -> None:

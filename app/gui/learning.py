@@ -479,8 +479,9 @@ class LearnFeatures:
             yaw_world = float(tf.SO3(np.asarray(gizmo.wxyz)).as_rpy_radians().yaw)
             yaw = float(angle_difference_rad(yaw_world, rest[3]))
             values = {"x": d[0] * 1e3, "y": d[1] * 1e3, "theta": math.degrees(yaw)}
-            for dof, handle in self.controls.disp_sliders.items():
-                handle.value = float(np.clip(round(values[dof], 1), handle.min, handle.max))
+            for dof, value in values.items():  # the gizmo moves in the table's plane
+                handle = self.controls.disp_sliders[dof]
+                handle.value = float(np.clip(round(value, 1), handle.min, handle.max))
             self.controls.random_check.value = False
             self._refresh_controls()
 

@@ -43,7 +43,11 @@ DOF_LABELS = {
 DISP_LABELS = {
     "x": ("Displacement x (mm)", 1e-3),
     "y": ("Displacement y (mm)", 1e-3),
+    "z": ("Displacement z (mm)", 1e-3),
     "theta": ("Displacement theta (deg)", math.pi / 180),
+    "rx": ("Displacement rx (deg)", math.pi / 180),
+    "ry": ("Displacement ry (deg)", math.pi / 180),
+    "rz": ("Displacement rz (deg)", math.pi / 180),
 }
 #: Choices of the "View" control: what the 3-D camera frames.
 VIEWS = ("both", "rig", "manifold")
