@@ -170,7 +170,8 @@ class _VersionAction(argparse.Action):
         super().__init__(option_strings, dest, **kwargs)
 
     def __call__(self, parser: argparse.ArgumentParser, *args: Any, **kwargs: Any) -> None:
-        parser.exit(0, f"eigenservo {_version()}\n")
+        print(f"eigenservo {_version()}")  # on stdout, as argparse's own version action
+        parser.exit(0)
 
 
 class _Parser(argparse.ArgumentParser):
