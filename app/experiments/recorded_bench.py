@@ -178,16 +178,25 @@ def bench_accuracy(grid: int, trials: int, seed: int, work: Path) -> dict[str, A
 
 def _wall(cmd: list[str], reps: int) -> dict[str, Any]:
     """Median wall time of ``reps`` runs of ``cmd`` (after one warm-up run), with the load."""
+    import resource
+
+    def cpu() -> float:
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime
+
     subprocess.run(cmd, check=True, capture_output=True)
-    times, loads = [], []
+    times, cpus, loads = [], [], []
     for _ in range(reps):
         loads.append(os.getloadavg()[0])
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu()
         subprocess.run(cmd, check=True, capture_output=True)
         times.append(time.perf_counter() - t0)
+        cpus.append(cpu() - c0)
+    # CPU time (user + system) is what the command costs on an idle machine; on a loaded
+    # one its wall time is mostly waiting for a core
     return {"median_s": float(np.median(times)), "min_s": float(min(times)),
-            "max_s": float(max(times)), "runs": len(times),
-            "loadavg_1min": [round(v, 2) for v in loads]}  # fmt: skip
+            "max_s": float(max(times)), "cpu_median_s": float(np.median(cpus)),
+            "runs": len(times), "loadavg_1min": [round(v, 2) for v in loads]}  # fmt: skip
 
 
 def _import_costs(cmd: list[str]) -> dict[str, float]:
@@ -266,6 +275,11 @@ def bench_video(grid: int, frames: int, work: Path, model: Path) -> dict[str, An
             "error_mm_mean": float(err.mean()), "error_mm_max": float(err.max())}  # fmt: skip
 
 
+def _cpu(row: dict[str, Any]) -> str:
+    v = row.get("cpu_median_s")
+    return "not measured" if v is None else f"{v:.2f} s"
+
+
 def targets(data: dict[str, Any]) -> list[tuple[str, bool | None, str, bool]]:
     """``(target, met or None, measured, is_timing)`` per target (rendered in the README)."""
     out: list[tuple[str, bool | None, str, bool]] = []
@@ -285,8 +299,9 @@ def targets(data: dict[str, Any]) -> list[tuple[str, bool | None, str, bool]]:
         out.append((
             f"`locate` of one {_WINDOW_PX} px image: whole command <= {TARGETS['locate_wall_s']:g} s",
             m <= TARGETS["locate_wall_s"],
-            f"median {m:.2f} s of {st['locate']['runs']} (empty interpreter "
-            f"{st['python']['median_s']:.2f} s)", True,
+            f"median {m:.2f} s of {st['locate']['runs']}, CPU (user + system) "
+            f"{_cpu(st['locate'])} (empty interpreter {st['python']['median_s']:.2f} s, CPU "
+            f"{_cpu(st['python'])})", True,
         ))  # fmt: skip
     v = data.get("video")
     if v is not None:
