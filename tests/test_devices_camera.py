@@ -178,3 +178,41 @@ def test_bad_camera_input(
     err = capfd.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and expect in err and "Traceback" not in err, err
     assert not run.exists()
+
+
+class _CountingCapture:
+    """A stand-in for ``cv2.VideoCapture`` of a live source: frame k is filled with k."""
+
+    def __init__(self, source: object) -> None:
+        self.k = 0
+
+    def isOpened(self) -> bool:  # OpenCV's name
+        return True
+
+    def get(self, prop: int) -> float:
+        return {cv2.CAP_PROP_FRAME_WIDTH: 40.0, cv2.CAP_PROP_FRAME_HEIGHT: 30.0}.get(prop, 0.0)
+
+    def grab(self) -> bool:
+        self.k += 1
+        return True
+
+    def read(self) -> tuple[bool, np.ndarray]:
+        self.k += 1
+        return True, np.full((30, 40, 3), self.k - 1, np.uint8)
+
+    def release(self) -> None:
+        pass
+
+
+def test_window_of_a_live_camera_drops_the_buffered_frames(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """After a robot's move the window must be a frame taken after it, not one buffered before."""
+    monkeypatch.setattr(cv2, "VideoCapture", _CountingCapture)
+    with OpenCVCamera("rtsp://camera.local/stream", window_px=8) as cam:
+        assert cam.flush_frames == 4
+        assert int(cam.window()[0, 0]) == 4  # frames 0-3 dropped
+        assert int(cam.grab().window[0, 0]) == 5  # a stream of frames: the next one
+        assert int(cam.window()[0, 0]) == 10
+    with OpenCVCamera("rtsp://camera.local/stream", window_px=8, flush_frames=0) as cam:
+        assert int(cam.window()[0, 0]) == 0

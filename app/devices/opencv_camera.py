@@ -77,6 +77,11 @@ class OpenCVCamera:
         The window's size (a model's ``image_shape``).
     window_at_px : (x, y), optional
         The window's centre in frame pixels (column, row); default the frame's centre.
+    flush_frames : int, optional
+        Frames :meth:`window` drops before it takes one (default 4 for a
+        device or a stream, 0 for a file): a live capture buffers frames, and
+        the window taken after a robot's move must show where it stopped.
+        :meth:`grab` (tracking, a stream of frames) drops none.
 
     Raises
     ------
@@ -98,9 +103,14 @@ class OpenCVCamera:
         *,
         window_px: int | tuple[int, int],
         window_at_px: tuple[int, int] | None = None,
+        flush_frames: int | None = None,
     ) -> None:
         self.source = parse_source(source)
         self.is_file = isinstance(self.source, str) and "://" not in self.source
+        if flush_frames is not None and flush_frames < 0:
+            raise ValueError(f"flush_frames must be >= 0, got {flush_frames}")
+        #: frames :meth:`window` drops first (OpenCV's V4L2 capture keeps 4 by default)
+        self.flush_frames = (0 if self.is_file else 4) if flush_frames is None else flush_frames
         self._cut = WindowCut(window_px, window_at_px)
         self.window_shape = self._cut.window_shape
         self.window_at_px = window_at_px
@@ -146,7 +156,10 @@ class OpenCVCamera:
                      np.asarray(full, dtype=np.uint8))  # fmt: skip
 
     def window(self) -> NDArray[np.uint8]:
-        """The window of the next frame."""
+        """The window now: of the first frame after the ``flush_frames`` buffered ones."""
+        for _ in range(self.flush_frames):
+            if not self._cap.grab():
+                break  # the read below reports the stopped source
         return self.grab().window
 
     def close(self) -> None:
