@@ -200,3 +200,38 @@ def test_a_model_learned_from_the_robots_images_positions_it(
     assert res["trials"] == 3 and res["acted"] >= 1
     # the 3 mm steps of the 5 x 5 grid, a 64 px window: well under a step
     assert res["translation_error_mm"]["max"] < 1.0
+
+
+def test_the_window_is_cut_where_learn_cut_it_in_large_frames(
+    learned: dict[str, Path], view: RigView, tmp_path: Path
+) -> None:
+    """A camera's full frames (1000 x 800 px, larger than the simulated sensor): the window at
+    --window-at when learning, at the model's centre when positioning (no --window-at)."""
+
+    def full_frame(q: dict[str, float]) -> np.ndarray:
+        frame = np.full((800, 1000), 30, np.uint8)
+        frame[668:732, 868:932] = view(q)  # the 64 px window centred at (900, 700)
+        return frame
+
+    model = tmp_path / "big.npz"
+    with FakeRobotServer(LIMITS, camera=full_frame) as server:
+        a = server.address
+        assert main(["learn", "--robot-at", a, "--camera", a, *GRID, "--window-at", "900,700",
+                     "--out", str(model), "--run-dir", str(tmp_path / "learn"), "--quiet"]) == 0  # fmt: skip
+        assert main(["position", "--model", str(model), "--robot-at", a, "--camera", a,
+                     "--trials", "4", "--seed", "3", "--run-dir", str(tmp_path / "pos"),
+                     "--quiet"]) == 0  # fmt: skip
+    big = eigenspace.load(model)
+    assert big.metadata["eigenservo_devices"]["window_at_px"] == [900, 700]
+    np.testing.assert_allclose(big.eigenvalues, eigenspace.load(learned["tcp"]).eigenvalues,  # type: ignore[attr-defined]
+                               rtol=1e-9)  # fmt: skip
+    with FakeRobotServer(LIMITS, camera=view) as server:  # the window alone, as before
+        a = server.address
+        assert main(["position", "--model", str(learned["tcp"]), "--robot-at", a, "--camera", a,
+                     "--trials", "4", "--seed", "3", "--run-dir", str(tmp_path / "ref"),
+                     "--quiet"]) == 0  # fmt: skip
+    res = json.loads((tmp_path / "pos" / "results.json").read_text())
+    ref = json.loads((tmp_path / "ref" / "results.json").read_text())
+    assert res["acted"] == ref["acted"] >= 1
+    np.testing.assert_allclose([e["translation_mm"] for e in res["errors"]],
+                               [e["translation_mm"] for e in ref["errors"]], rtol=0, atol=1e-6)  # fmt: skip

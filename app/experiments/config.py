@@ -802,8 +802,8 @@ class CameraConfig:
 
     ``eigenservo track --camera`` uses all of it; ``locate --camera`` the
     camera, its window and ``--frames``; ``learn`` and ``position`` with
-    ``--robot-at`` the camera and the robot (``learn`` takes the window's
-    centre from its own ``--window-at``).  The lost threshold and ``--robust``
+    ``--robot-at`` the camera and the robot (``learn``'s own ``--window-at`` is
+    then a centre in the camera's frames, recorded in the model).  The lost threshold and ``--robust``
     are the :class:`TrackConfig` ones; ``--duration`` bounds a live camera's
     track (a video file runs to its end).
 

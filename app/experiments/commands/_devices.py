@@ -7,7 +7,10 @@ from typing import Any
 
 from ..errors import ConfigError
 
-__all__ = ["refuse_other_options", "window_centre"]
+__all__ = ["DEVICES_KEY", "refuse_other_options", "window_centre"]
+
+#: model metadata of ``learn --robot-at``: the camera, the robot and the window's centre
+DEVICES_KEY = "eigenservo_devices"
 
 
 def refuse_other_options(given: Iterable[str], allowed: Iterable[str], why: str) -> None:
@@ -32,6 +35,9 @@ def window_centre(model: Any, given: tuple[float, float] | None) -> tuple[int, i
     if given is not None:
         return round(given[0]), round(given[1])
     meta: Mapping[str, Any] = getattr(model, "metadata", {}) or {}
+    devices = (meta.get(DEVICES_KEY) or {}).get("window_at_px")
+    if devices is not None:
+        return round(devices[0]), round(devices[1])
     learned = (meta.get("eigenservo_learn_config") or {}).get("window_centers_px")
     recorded = (meta.get("eigenservo_recorded") or {}).get("window_at_px")
     if learned is not None and len(learned) == 1:

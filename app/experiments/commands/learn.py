@@ -11,7 +11,7 @@ from ..config import CameraConfig, LearnConfig, RecordedConfig, config_to_dict
 from ..errors import ConfigError
 from ..options import add_options, options_from_args, parse_learn, read_options
 from ._common import TerminalProgress, add_run_dir
-from ._devices import refuse_other_options
+from ._devices import DEVICES_KEY, refuse_other_options
 
 #: the CameraConfig options of learn (its window's centre is LearnConfig's --window-at)
 _DEVICE_KEYS = ("camera", "robot_at")
@@ -108,6 +108,7 @@ _ROBOT_KEYS = (
 def _run_robot(args: argparse.Namespace, cam: CameraConfig) -> int:
     """``learn --robot-at tcp://HOST:PORT --camera ...``: acquire on a real robot, then fit."""
     import contextlib
+    import dataclasses
     import sys
 
     from app.devices import DeviceError
@@ -126,11 +127,12 @@ def _run_robot(args: argparse.Namespace, cam: CameraConfig) -> int:
         raise ConfigError("--images learns from a folder: not with --camera/--robot-at")
     given = learn_options(args)
     refuse_other_options(given, _ROBOT_KEYS, "a robot over TCP (--robot-at)")
+    # the centre is in the real camera's frames, not in the simulated sensor LearnConfig checks
+    centre = None
+    if "window_at" in given:
+        read = read_options(CameraConfig, {"window_at": given.pop("window_at")}, source="cli")
+        centre = (round(read["window_at_px"][0]), round(read["window_at_px"][1]))
     config = parse_learn(given, source="cli")
-    centres = config.window_centers_px
-    if centres is not None and len(centres) != 1:
-        raise ConfigError("--window-at with --robot-at takes one centre X,Y (one window)")
-    centre = None if centres is None else (round(centres[0][0]), round(centres[0][1]))
     with contextlib.ExitStack() as stack:
         camera = stack.enter_context(
             open_camera(str(cam.camera), window_px=config.window_px, window_at_px=centre)
@@ -139,12 +141,12 @@ def _run_robot(args: argparse.Namespace, cam: CameraConfig) -> int:
         folder = make_run_folder("learn", args.run_dir)
         folder.write_config(
             {"command": "learn", "learn": config_to_dict(config), "camera": cam.camera,
-             "robot_at": cam.robot_at}
+             "robot_at": cam.robot_at, "window_at_px": centre}
         )  # fmt: skip
         images_dir = folder.path / "images"
         try:
             result = learn(
-                config, out=folder.model_path, robot=robot, camera=camera, record_to=images_dir,
+                config, robot=robot, camera=camera, record_to=images_dir,
                 progress=TerminalProgress(not args.quiet),
             )  # fmt: skip
         except DeviceError as exc:
@@ -161,6 +163,13 @@ def _run_robot(args: argparse.Namespace, cam: CameraConfig) -> int:
                 file=sys.stderr,
             )
             return 1
+    # where the window was cut, for position / track / locate --camera to cut it there again
+    meta = {**result.model.metadata, DEVICES_KEY: {
+        "camera": cam.camera, "robot_at": cam.robot_at,
+        "window_at_px": None if centre is None else list(centre)}}  # fmt: skip
+    model = result.model.replace(metadata=meta)
+    model.save(folder.model_path)
+    result = dataclasses.replace(result, model=model, path=folder.model_path)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(folder.model_path, args.out)
