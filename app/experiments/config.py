@@ -98,6 +98,14 @@ def _read_prefilter(value: Any, context: Mapping[str, Any]) -> Fields:
     return out
 
 
+def _read_paths(value: Any, context: Mapping[str, Any]) -> tuple[str, ...]:
+    parts = value.split(",") if isinstance(value, str) else list(value)
+    paths = tuple(str(p).strip() for p in parts if str(p).strip())
+    if not paths:
+        raise ConfigError(f"fine_model={value!r} is invalid: one or more model files")
+    return paths
+
+
 def _read_window_at(value: Any, context: Mapping[str, Any]) -> tuple[tuple[float, float], ...]:
     text = value if isinstance(value, str) else ";".join(",".join(map(str, c)) for c in value)
     try:
@@ -456,6 +464,10 @@ class PositionConfig:
     robust : bool
         Locate with the occlusion-tolerant ``model.locate_robust`` (slower);
         an untrusted result counts as out of range and is never acted on.
+    fine_model : tuple of str
+        Closed-loop cascade: model files over smaller boxes of the same scene and
+        DOFs, coarse to fine, used after the first move (the finest whose box holds
+        the image; ``app.experiments.positioning.locate_cascade``).
     """
 
     trials: int = option(1000, "random displacements")
@@ -484,8 +496,15 @@ class PositionConfig:
         "(occluders, highlights) before projecting; an untrusted image counts as out of range "
         "and is never acted on; slower than the plain locate",
     )  # fmt: skip
+    fine_model: tuple[str, ...] = option(
+        (), "closed loop, coarse to fine: models of the same scene and DOFs over smaller boxes "
+        "(each its own eigenspace), coarse to fine; after the first move the finest whose box "
+        "holds the image locates it (a cascade)", read=_read_paths, metavar="FINE.npz[,...]",
+        default_text="none", value_text="model files (or, in a script, learn step names)",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "fine_model", tuple(str(p) for p in self.fine_model))
         _check(isinstance(self.robust, bool), "robust", self.robust, "true or false")
         _check(1 <= self.trials <= 1_000_000, "trials", self.trials, "1..1000000")
         _check(self.mode in get_args(PositionMode), "mode", self.mode, "single_shot or closed_loop")

@@ -352,16 +352,17 @@ class LearnResult:
 class LoadedModel:
     """A model file and the :class:`LearnConfig` stored in it.
 
-    ``fine`` / ``fine_path`` optionally hold a second model learned from the same
-    images without the prefilter: closed-loop positioning uses it after the first
-    move (coarse to fine; see :func:`app.experiments.positioning.position`).
+    ``fine`` / ``fine_path`` optionally hold a second model (e.g. learned from the
+    same images without the prefilter), or a tuple of models over smaller boxes
+    (a cascade, coarse to fine) and their paths: closed-loop positioning uses them
+    after the first move (see :func:`app.experiments.positioning.locate_cascade`).
     """
 
     model: Any
     config: LearnConfig
     path: Path | None
     fine: Any = None
-    fine_path: Path | None = None
+    fine_path: Path | tuple[Path | None, ...] | None = None
 
 
 def acquire_images(

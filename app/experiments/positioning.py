@@ -124,6 +124,38 @@ def in_learned_range(location: Any, half_range: Any, threshold: float | None = N
     return not _on_edge(np.asarray(location.q, float), np.asarray(half_range, float))
 
 
+def cascade_stages(fine_model: Any) -> tuple[Any, ...]:
+    """The fine stages of a cascade, coarse to fine: () for None, one model, or a sequence."""
+    if fine_model is None:
+        return ()
+    if isinstance(fine_model, tuple | list):
+        return tuple(fine_model)
+    return (fine_model,)
+
+
+def model_half_range(model: Any) -> np.ndarray:
+    """Half-width of a model's own learned box per DOF (its manifold's bounds, about q = 0)."""
+    man = model.manifold
+    return np.minimum(-np.asarray(man.lower, float), np.asarray(man.upper, float))
+
+
+def locate_cascade(
+    model: Any, stages: tuple[Any, ...], image: np.ndarray, robust: bool = False
+) -> tuple[Any, float | None]:
+    """Locate with the finest stage whose box holds the image, else ``model`` (coarse to fine).
+
+    The stages (coarse to fine; smaller boxes, each with its own eigenspace) are
+    tried finest first; the first whose estimate passes :func:`in_learned_range`
+    against its own box decides.  A stage's box and distance tests reject an image
+    beyond its box, so a coarser stage (at last ``model``) then decides.
+    """
+    for stage in reversed(stages):
+        loc, frac = locate(stage, image, robust)
+        if in_learned_range(loc, model_half_range(stage)):
+            return loc, frac
+    return locate(model, image, robust)
+
+
 def locate(model: Any, image: np.ndarray, robust: bool = False) -> tuple[Any, float | None]:
     """``model.locate(image)``, or ``model.locate_robust(image)`` when ``robust``.
 
@@ -179,13 +211,16 @@ def run_trial(
     q_start : ndarray of shape (4,) or (7,), optional
         Use this start displacement (m, rad; the full q of :func:`to_full_q`) instead of
         the seeded random one.
-    fine_model : eigenspace model, optional
+    fine_model : eigenspace model or sequence of them, optional
         Used instead of ``model`` after the first move (closed loop, coarse to
-        fine), unless it judges the image out of range (then ``model`` decides).
+        fine): a sequence is a cascade of smaller boxes, coarse to fine, and the
+        finest stage whose box holds the image decides (:func:`locate_cascade`);
+        when every stage judges the image out of range, ``model`` decides.
     camera : app.devices.Camera, optional
         The camera on the hand (default: ``robot``, which is then both).
     """
     cam: Camera = camera if camera is not None else robot  # type: ignore[assignment]
+    stages = cascade_stages(fine_model)
     dofs = learn.dofs
     half = np.asarray(learn.half_range)
     q_start = (
@@ -207,14 +242,10 @@ def run_trial(
     while True:
         image = cam.window()
         t0 = time.perf_counter()
-        if iterations == 0 or fine_model is None:
+        if iterations == 0 or not stages:
             loc, frac = locate(model, image, config.robust)
         else:
-            # coarse to fine; the fine model's box test is stricter between its
-            # samples, so fall back to the coarse model when it says out of range
-            loc, frac = locate(fine_model, image, config.robust)
-            if not in_learned_range(loc, half):
-                loc, frac = locate(model, image, config.robust)
+            loc, frac = locate_cascade(model, stages, image, config.robust)
         if frac is not None:
             rejected.append(frac)
         locate_s.append(time.perf_counter() - t0)
@@ -421,12 +452,12 @@ def _dof_error(record: TrialRecord, dof: str) -> float:
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(model_path: str, rig_cfg: Any, fine_path: str | None = None) -> None:
+def _worker_init(model_path: str, rig_cfg: Any, fine_paths: tuple[str, ...] = ()) -> None:
     # the worker only runs trials: one BLAS thread for its whole life (multithreaded
     # OpenBLAS under CPU contention turns a 0.2 ms locate into 15-25 ms)
     limit_process_blas_threads(1)
     loaded = load_model(model_path)
-    fine = load_model(fine_path).model if fine_path else None
+    fine = tuple(load_model(p).model for p in fine_paths) or None
     world = SimulatedRig(rig.World(rig_cfg))
     _WORKER.update(model=loaded.model, learn=loaded.config, world=world, fine=fine)
 
@@ -530,11 +561,16 @@ def position(
         if path is None:
             tmp_dir = tempfile.TemporaryDirectory(prefix="eigenservo-")
             path = Path(loaded.model.save(Path(tmp_dir.name) / "model.npz"))
-        fine_path = loaded.fine_path
-        if fine is not None and fine_path is None:
+        stages = cascade_stages(fine)
+        known = cascade_stages(loaded.fine_path)
+        fine_paths: list[str] = []
+        for k, stage in enumerate(stages):
+            if len(known) == len(stages) and known[k] is not None:
+                fine_paths.append(str(known[k]))
+                continue
             if tmp_dir is None:
                 tmp_dir = tempfile.TemporaryDirectory(prefix="eigenservo-")
-            fine_path = Path(fine.save(Path(tmp_dir.name) / "fine.npz"))
+            fine_paths.append(str(stage.save(Path(tmp_dir.name) / f"fine{k}.npz")))
         try:
             # spawn, not fork: the caller may be a GUI process with threads and a pybullet client
             ctx = mp.get_context("spawn")
@@ -546,7 +582,7 @@ def position(
                 initargs=(
                     str(path),
                     _rig_for(loaded, config),
-                    str(fine_path) if fine is not None else None,
+                    tuple(fine_paths),
                 ),
             ) as pool:
                 try:

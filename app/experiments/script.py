@@ -31,6 +31,7 @@ run folder's ``results.json`` lists every step's summary.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import tomllib
 from collections.abc import Mapping
@@ -169,6 +170,16 @@ def run_script(
             summary.update(res.summary())
         elif kind == "position":
             pcfg = parse_position(opts)
+            if pcfg.fine_model:  # a cascade: learn step names or model files, coarse to fine
+                stages = [
+                    models[str(r)] if str(r) in models
+                    else load_model(Path(r) if Path(r).is_absolute() else base / r)
+                    for r in pcfg.fine_model
+                ]  # fmt: skip
+                loaded = dataclasses.replace(
+                    loaded, fine=tuple(f.model for f in stages),
+                    fine_path=tuple(f.path for f in stages),
+                )  # fmt: skip
             sub.write_config(
                 {"learn": config_to_dict(loaded.config), "position": config_to_dict(pcfg)}
             )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from typing import Any
 
 from tqdm import tqdm
@@ -58,9 +59,12 @@ class TerminalProgress:
             self._bar = None
 
 
-def with_fine_model(loaded: Any, fine_path: str | None) -> Any:
-    """``loaded`` with the ``--fine-model`` file as its second (fine) stage, if given; the
-    two must be learned on the same scene over the same DOFs."""
+def with_fine_model(loaded: Any, fine_path: str | Sequence[str] | None) -> Any:
+    """``loaded`` with the ``--fine-model`` file(s) as its fine stage(s), if given.
+
+    One file (or a comma-separated list, coarse to fine: a cascade); each must be
+    learned on the same scene over the same DOFs.
+    """
     if not fine_path:
         return loaded
     import dataclasses
@@ -68,13 +72,22 @@ def with_fine_model(loaded: Any, fine_path: str | None) -> Any:
     from ..errors import ModelMismatch
     from ..learning import load_model
 
-    fine = load_model(fine_path)
-    if (fine.config.scene, fine.config.dofs) != (loaded.config.scene, loaded.config.dofs):
-        raise ModelMismatch(
-            f"--fine-model was learned on {fine.config.scene} over {','.join(fine.config.dofs)}, "
-            f"the model on {loaded.config.scene} over {','.join(loaded.config.dofs)}"
-        )
-    return dataclasses.replace(loaded, fine=fine.model, fine_path=fine.path)
+    paths = fine_path.split(",") if isinstance(fine_path, str) else list(fine_path)
+    stages = [load_model(p.strip()) for p in paths if p.strip()]
+    for fine in stages:
+        if (fine.config.scene, fine.config.dofs) != (loaded.config.scene, loaded.config.dofs):
+            raise ModelMismatch(
+                f"--fine-model {fine.path} was learned on {fine.config.scene} over "
+                f"{','.join(fine.config.dofs)}, the model on {loaded.config.scene} over "
+                f"{','.join(loaded.config.dofs)}"
+            )
+    if len(stages) == 1:
+        return dataclasses.replace(loaded, fine=stages[0].model, fine_path=stages[0].path)
+    return dataclasses.replace(
+        loaded,
+        fine=tuple(f.model for f in stages),
+        fine_path=tuple(f.path for f in stages),
+    )
 
 
 def add_run_dir(parser: argparse.ArgumentParser) -> None:

@@ -24,12 +24,6 @@ _ROBOT_KEYS = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", required=True, metavar="MODEL.npz", help="a learned model")
-    parser.add_argument(
-        "--fine-model",
-        metavar="FINE.npz",
-        help="closed loop: a second model of the same scene (e.g. learned without prefilter) "
-        "used after the first move (coarse to fine)",
-    )
     add_options(parser, PositionConfig)
     add_options(parser, CameraConfig, only=_DEVICE_KEYS)
     parser.add_argument("--scene", help="check that the model was learned on this scene")
@@ -73,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         loaded = load_model(args.model)
     check_scene(loaded, args.scene)
-    loaded = with_fine_model(loaded, args.fine_model)
+    loaded = with_fine_model(loaded, config.fine_model)
     with contextlib.ExitStack() as stack:
         robot = camera = None
         if cam.camera is not None:

@@ -1,0 +1,77 @@
+"""The closed-loop cascade of smaller boxes (positioning.locate_cascade, --fine-model A,B)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from app.experiments.config import PositionConfig
+from app.experiments.options import parse_position
+from app.experiments.positioning import cascade_stages, locate_cascade, model_half_range
+
+
+@dataclass
+class _Loc:
+    q: np.ndarray
+    distance: float
+    in_range: bool
+
+
+@dataclass
+class _Manifold:
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+@dataclass
+class _Stage:
+    """A model over the box [-half, half] that knows the true q of the 'image' it gets."""
+
+    half: float
+    calls: list[str] = field(default_factory=list)
+    name: str = ""
+
+    @property
+    def manifold(self) -> _Manifold:
+        return _Manifold(np.array([-self.half, -self.half]), np.array([self.half, self.half]))
+
+    def locate(self, image: np.ndarray) -> _Loc:
+        self.calls.append(self.name)
+        q = np.clip(image, -self.half, self.half)  # the estimate is clamped to its box
+        return _Loc(q, 0.0, bool(np.all(np.abs(image) <= self.half)))
+
+
+def test_the_finest_stage_whose_box_holds_the_image_decides() -> None:
+    log: list[str] = []
+    coarse, mid, fine = (
+        _Stage(h, log, n) for h, n in ((5.0, "coarse"), (1.0, "mid"), (0.2, "fine"))
+    )
+    loc, frac = locate_cascade(coarse, (mid, fine), np.array([0.1, -0.05]))
+    assert log == ["fine"] and frac is None
+    np.testing.assert_allclose(loc.q, [0.1, -0.05])
+    log.clear()
+    loc, _ = locate_cascade(coarse, (mid, fine), np.array([0.5, 0.0]))
+    assert log == ["fine", "mid"]
+    np.testing.assert_allclose(loc.q, [0.5, 0.0])
+    log.clear()
+    loc, _ = locate_cascade(coarse, (mid, fine), np.array([3.0, 0.0]))
+    assert log == ["fine", "mid", "coarse"]
+    np.testing.assert_allclose(loc.q, [3.0, 0.0])
+
+
+def test_stages_and_their_boxes() -> None:
+    a, b = _Stage(1.0), _Stage(0.2)
+    assert cascade_stages(None) == () and cascade_stages(a) == (a,)
+    assert cascade_stages([a, b]) == (a, b)
+    np.testing.assert_allclose(model_half_range(b), [0.2, 0.2])
+
+
+def test_fine_model_option_reads_a_list() -> None:
+    cfg = parse_position({"fine_model": "a.npz, b.npz", "mode": "closed_loop"})
+    assert cfg.fine_model == ("a.npz", "b.npz")
+    assert parse_position({"fine_model": ["x.npz"]}).fine_model == ("x.npz",)
+    assert PositionConfig().fine_model == ()
+    with pytest.raises(ValueError, match="fine_model"):
+        parse_position({"fine_model": ""})
