@@ -99,6 +99,10 @@ BENCH_COMMANDS: dict[str, _Command] = {
         "app.experiments.basin",
         "convergence basin: eigenspace closed loop vs photometric servoing (in-house, ViSP)",
     ),
+    "dof": _Command(
+        "app.experiments.dof_bench",
+        "positioning in 4 and 6 DOF (SCARA, arm): single shot, cascade closed loop, Cramer-Rao",
+    ),
 }
 
 _EPILOG = """\

@@ -782,6 +782,42 @@ def render_recorded(results: Path) -> str:
     return "\n".join(out)
 
 
+# ------------------------------------------------------------------ dof (4 and 6 DOF)
+def render_dof(results: Path) -> str:
+    """Positioning in 4 and 6 DOF: ``results/dof.json`` (``bench dof``)."""
+    cmd = "eigenservo bench dof --json results/dof.json"
+    data = _load(results / "dof.json", cmd)
+    head = ["case", "stages (box, samples, K)", "mode", "mean", "p99", "moves",
+            "Cramer-Rao std at q = 0"]  # fmt: skip
+    rows: list[list[str]] = []
+    tg: list[str] = []
+    for name, c in data["cases"].items():
+        stages = "; ".join(
+            f"{_num(st['box_fraction'])}x, {st['samples']}, {st['dims']}" for st in c["stages"]
+        )
+        crb = c["cramer_rao"]
+        bound = f"{_num(crb['translation_mm'])} mm, {_num(crb['rotation_deg'])} deg"
+        for mode, label in (("single_shot", "single shot"), ("closed_loop", "closed loop")):
+            f = c[mode]
+            rows.append([
+                f"{name} ({c['robot']}, {','.join(c['dofs'])}, {c['window_px']} px)"
+                if mode == "single_shot" else "",
+                stages if mode == "closed_loop" else f"{stages.split(';')[0]} (coarse)",
+                label, f"{_num(f['mean_mm'])} mm, {_num(f['mean_deg'])} deg",
+                f"{_num(f['p99_mm'])} mm, {_num(f['p99_deg'])} deg",
+                f"{_num(f['moves_mean'])} mean, {f['moves_max']} max",
+                bound if mode == "closed_loop" else "",
+            ])  # fmt: skip
+        for t in c["targets"]:
+            lim = f"<= {t['at_most']:g}" if "at_most" in t else f">= {_pct(t['at_least'])}"
+            val = _pct(t["measured"]) if t["unit"] == "of starts" else f"{_num(t['measured'])}"
+            unit = "" if t["unit"] == "of starts" else f" {t['unit']}"
+            tg.append(f"- {name}, {t['figure']}: {val}{unit} ({lim}{unit}) — {_verdict(t['met'])}")
+    trials = {c["single_shot"]["trials"] for c in data["cases"].values()}
+    what = f"{'/'.join(str(t) for t in sorted(trials))} seeded starts uniform in each box"
+    return "\n".join([_caption(data, what=what), "", _table(head, rows), "", "Targets:", "", *tg])
+
+
 RENDERERS: dict[str, Callable[[Path], str]] = {
     "paper": render_paper,
     "tracking": render_tracking,
@@ -794,6 +830,7 @@ RENDERERS: dict[str, Callable[[Path], str]] = {
     "robustness-full": render_robustness_full,
     "insertion": render_insertion,
     "scattered": render_scattered,
+    "dof": render_dof,
     "cluster": render_cluster,
     "recorded": render_recorded,
 }

@@ -1,0 +1,380 @@
+"""``bench dof``: positioning beyond three DOF, against issue 18's targets.
+
+Cases (names are stable; the JSON layout is below):
+
+* ``scara4`` -- the SCARA over x, y +-10 mm, z +-5 mm, theta +-10 deg on the pcb:
+  single shot mean <= 0.05 mm and <= 0.05 deg; closed loop mean <= 0.01 mm.
+* ``arm6`` -- the six-axis arm over x, y, z +-5 mm, rx, ry +-3 deg, rz +-5 deg on the
+  pcb, 256 px window, sensor noise on: closed loop final error <= 0.007 mm and
+  <= 0.004 deg in 99 % of the starts within 5 moves; single shot mean <= 0.2 mm and
+  <= 0.1 deg.
+
+Each case learns a coarse model over the whole box and, for the closed loop, a
+cascade of models over smaller boxes (each with its own eigenspace; ``position
+--fine-model A,B``, :func:`app.experiments.positioning.locate_cascade`), runs the
+same seeded starts (uniform in the box) single shot and closed loop, and prints the
+Cramer-Rao bound of the window at q = 0 (:mod:`app.experiments.cramer_rao`) beside
+the closed-loop figures: the floor no estimator from one image goes below.
+
+JSON: ``{"cases": {NAME: {"learn": {...}, "stages": [...], "cramer_rao": {...},
+"single_shot": {...}, "closed_loop": {...}, "targets": [{"figure", "measured",
+"at_most" or "at_least", "unit", "met"}]}}, "provenance": {...}}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import LearnConfig, PositionConfig, config_to_dict
+
+__all__ = ["CASES", "DofCase", "Stage", "bench_case", "main_cases"]
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One model of a cascade: a box (a fraction of the case's) and how it is learned.
+
+    Attributes
+    ----------
+    box_fraction : float
+        Half-range of this stage over the case's half-range (1 for the coarse model).
+    samples : int or None
+        Sobol poses (None: the case's grid).
+    dims : int
+        Eigenspace dimension K.
+    prefilter_sigma_px : float or None
+        Gaussian prefilter [px] (None: none).
+    """
+
+    box_fraction: float
+    samples: int | None
+    dims: int
+    prefilter_sigma_px: float | None = 1.0
+
+
+@dataclass(frozen=True)
+class DofCase:
+    """A positioning case of issue 18 and its targets.
+
+    Attributes
+    ----------
+    robot : {"scara", "arm6"}
+    dofs : tuple of str
+    half_range : tuple of float
+        Half-width of the box per DOF [m, rad].
+    window_px : int
+    stages : tuple of Stage
+        The coarse model first, then the cascade's finer boxes.
+    grid : tuple of int or None
+        A tensor grid for a stage with ``samples=None``.
+    single_mm, single_deg : float
+        Single-shot targets on the mean error [mm, deg].
+    closed_mm, closed_deg : float
+        Closed-loop targets [mm, deg] (``closed_deg`` inf: none).
+    closed_fraction : float or None
+        The closed-loop targets hold for this fraction of the starts (within
+        ``max_moves``); None: on the mean.
+    max_moves : int
+    """
+
+    robot: str
+    dofs: tuple[str, ...]
+    half_range: tuple[float, ...]
+    window_px: int
+    stages: tuple[Stage, ...]
+    grid: tuple[int, ...] | None
+    single_mm: float
+    single_deg: float
+    closed_mm: float
+    closed_deg: float
+    closed_fraction: float | None
+    max_moves: int = 5
+
+
+_DEG = math.pi / 180.0
+
+CASES: dict[str, DofCase] = {
+    "scara4": DofCase(
+        robot="scara",
+        dofs=("x", "y", "z", "theta"),
+        half_range=(0.010, 0.010, 0.005, 10 * _DEG),
+        window_px=128,
+        stages=(Stage(1.0, 4096, 40), Stage(0.1, 1024, 40, None)),
+        grid=None,
+        single_mm=0.05,
+        single_deg=0.05,
+        closed_mm=0.01,
+        closed_deg=math.inf,
+        closed_fraction=None,
+    ),
+    "arm6": DofCase(
+        robot="arm6",
+        dofs=("x", "y", "z", "rx", "ry", "rz"),
+        half_range=(0.005, 0.005, 0.005, 3 * _DEG, 3 * _DEG, 5 * _DEG),
+        window_px=256,
+        stages=(
+            Stage(1.0, 8192, 40),
+            Stage(0.2, 2048, 40),
+            Stage(0.04, 1024, 40),
+            Stage(0.008, 1024, 40, None),
+        ),
+        grid=None,
+        single_mm=0.2,
+        single_deg=0.1,
+        closed_mm=0.007,
+        closed_deg=0.004,
+        closed_fraction=0.99,
+    ),
+}
+
+
+def stage_config(case: DofCase, stage: Stage, seed: int = 0) -> LearnConfig:
+    """The learn config of one stage (the pcb, sensor noise on, the scene's defaults)."""
+    from .learning import learn_config_for_scene
+
+    half = tuple(h * stage.box_fraction for h in case.half_range)
+    kw: dict[str, Any] = {
+        "robot": case.robot,
+        "dofs": case.dofs,
+        "half_range": half,
+        "window_px": case.window_px,
+        "dims": stage.dims,
+        "seed": seed,
+        "prefilter": "none" if stage.prefilter_sigma_px is None else "gaussian",
+    }
+    if stage.prefilter_sigma_px is not None:
+        kw["prefilter_sigma_px"] = stage.prefilter_sigma_px
+    if stage.samples is None:
+        assert case.grid is not None
+        kw.update(grid=case.grid)
+    else:
+        kw.update(sampling="sobol", samples=stage.samples, grid=(3,) * len(case.dofs))
+    return learn_config_for_scene("pcb", **kw)
+
+
+def _figures(result: Any, case: DofCase) -> dict[str, Any]:
+    """Mean, p99 and success figures of a PositionResult (acted trials) [mm, deg]."""
+    t = result.translation_errors_mm
+    r = result.rotation_errors_deg if result.has_theta else np.zeros_like(t)
+    its = np.array([rec.iterations for rec in result.records])
+    ok = (t <= case.closed_mm) & (r <= case.closed_deg)
+    acted_its = np.array([rec.iterations for rec in result.acted])
+    js = result.to_json()
+    return {
+        "trials": len(result.records),
+        "acted": len(result.acted),
+        "out_of_range": int(result.out_of_range),
+        "mean_mm": float(t.mean()) if t.size else None,
+        "mean_deg": float(r.mean()) if r.size else None,
+        "p99_mm": float(np.percentile(t, 99)) if t.size else None,
+        "p99_deg": float(np.percentile(r, 99)) if r.size else None,
+        "max_mm": float(t.max()) if t.size else None,
+        "max_deg": float(r.max()) if r.size else None,
+        # success: acted on, within the closed-loop targets, in at most max_moves moves
+        "success_fraction": float(np.sum(ok & (acted_its <= case.max_moves)) / len(result.records))
+        if len(result.records)
+        else None,
+        "moves_mean": float(its.mean()) if its.size else None,
+        "moves_max": int(its.max()) if its.size else None,
+        "axis_error": js["axis_error"],
+        "locate_ms_median": js["locate_ms"]["median"],
+        "elapsed_s": result.elapsed_s,
+    }
+
+
+def _targets(case: DofCase, single: dict[str, Any], closed: dict[str, Any]) -> list[dict[str, Any]]:
+    rows: list[dict[str, Any]] = []
+
+    def at_most(figure: str, value: float | None, limit: float, unit: str) -> None:
+        rows.append({"figure": figure, "measured": value, "at_most": limit, "unit": unit,
+                     "met": value is not None and value <= limit})  # fmt: skip
+
+    at_most("single-shot mean", single["mean_mm"], case.single_mm, "mm")
+    at_most("single-shot mean", single["mean_deg"], case.single_deg, "deg")
+    if case.closed_fraction is None:
+        at_most("closed-loop mean", closed["mean_mm"], case.closed_mm, "mm")
+        if math.isfinite(case.closed_deg):
+            at_most("closed-loop mean", closed["mean_deg"], case.closed_deg, "deg")
+    else:
+        frac = closed["success_fraction"]
+        rows.append({
+            "figure": f"closed loop <= {case.closed_mm:g} mm and <= {case.closed_deg:g} deg "
+                      f"within {case.max_moves} moves",
+            "measured": frac, "at_least": case.closed_fraction, "unit": "of starts",
+            "met": frac is not None and frac >= case.closed_fraction,
+        })  # fmt: skip
+    return rows
+
+
+def bench_case(
+    name: str,
+    *,
+    trials: int,
+    workers: int | None,
+    seed: int,
+    models_dir: Path,
+    samples_scale: float = 1.0,
+    reuse: bool = False,
+) -> dict[str, Any]:
+    """Learn the case's cascade, run single-shot and closed-loop trials, compute the bound.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`CASES`.
+    trials : int
+        Seeded starts (the same for both modes).
+    workers : int or None
+        Acquisition and trial processes.
+    seed : int
+        Seed of the starts.
+    models_dir : Path
+        Where the models are written (``NAME-stageK.npz``).
+    samples_scale : float
+        Factor on every stage's Sobol sample count (development runs; 1 = the case).
+    reuse : bool
+        Load a stage's model file from ``models_dir`` when it exists and was learned
+        with the same config, instead of learning it again.
+    """
+    from .cramer_rao import cramer_rao_at_zero
+    from .learning import LoadedModel, learn, load_model
+    from .positioning import position
+
+    case = CASES[name]
+    models_dir.mkdir(parents=True, exist_ok=True)
+    loaded: list[LoadedModel] = []
+    stages_out: list[dict[str, Any]] = []
+    for k, st in enumerate(case.stages):
+        if st.samples is not None and samples_scale != 1.0:
+            st = replace(st, samples=max(64, round(st.samples * samples_scale)))
+        cfg = replace(stage_config(case, st), workers=workers)
+        path = models_dir / f"{name}-stage{k}.npz"
+        t0 = time.perf_counter()
+        hit = None
+        if reuse and path.exists():
+            cand = load_model(path)
+            if config_to_dict(replace(cand.config, workers=workers)) == config_to_dict(cfg):
+                hit = cand
+        reused = hit is not None
+        if hit is None:
+            res = learn(cfg, out=path)
+            hit = LoadedModel(res.model, res.config, res.path)
+        loaded.append(hit)
+        stages_out.append({
+            "box_fraction": st.box_fraction, "samples": st.samples, "dims": st.dims,
+            "prefilter_sigma_px": st.prefilter_sigma_px, "learn_s": time.perf_counter() - t0,
+            "reused": reused,
+        })  # fmt: skip
+    coarse = loaded[0]
+    crb = cramer_rao_at_zero(coarse.config)
+    base = PositionConfig(trials=trials, seed=seed, workers=workers, max_iterations=case.max_moves)
+    single = position(coarse, replace(base, mode="single_shot"))
+    cascade = replace(
+        coarse,
+        fine=tuple(s.model for s in loaded[1:]) or None,
+        fine_path=tuple(s.path for s in loaded[1:]) or None,
+    )
+    closed = position(cascade, replace(base, mode="closed_loop"))
+    s_fig, c_fig = _figures(single, case), _figures(closed, case)
+    return {
+        "robot": case.robot,
+        "dofs": list(case.dofs),
+        "half_range_mm_deg": [
+            math.degrees(h) if d in ("theta", "rx", "ry", "rz") else h * 1e3
+            for d, h in zip(case.dofs, case.half_range, strict=True)
+        ],
+        "window_px": case.window_px,
+        "learn": config_to_dict(coarse.config),
+        "stages": stages_out,
+        "cramer_rao": crb.to_dict(),
+        "single_shot": s_fig,
+        "closed_loop": c_fig,
+        "targets": _targets(case, s_fig, c_fig),
+    }
+
+
+def _fmt(v: float | None, unit: str) -> str:
+    return "n/a" if v is None else f"{v:.4g} {unit}"
+
+
+def print_case(name: str, d: dict[str, Any]) -> None:
+    """The case as a few terminal lines."""
+    s, c, b = d["single_shot"], d["closed_loop"], d["cramer_rao"]
+    print(f"{name}: {d['robot']} over {','.join(d['dofs'])}, {d['window_px']} px, "
+          f"{len(d['stages'])} stage(s)")  # fmt: skip
+    print(f"  single shot: mean {_fmt(s['mean_mm'], 'mm')}, {_fmt(s['mean_deg'], 'deg')}; "
+          f"p99 {_fmt(s['p99_mm'], 'mm')}, {_fmt(s['p99_deg'], 'deg')}")  # fmt: skip
+    print(f"  closed loop: mean {_fmt(c['mean_mm'], 'mm')}, {_fmt(c['mean_deg'], 'deg')}; "
+          f"p99 {_fmt(c['p99_mm'], 'mm')}, {_fmt(c['p99_deg'], 'deg')}; moves mean "
+          f"{c['moves_mean']:.2f}, max {c['moves_max']}")  # fmt: skip
+    print(
+        f"  Cramer-Rao at q = 0: translation {_fmt(b['translation_mm'], 'mm')}, rotation "
+        f"{_fmt(b['rotation_deg'], 'deg')} (per DOF: "
+        + ", ".join(f"{k} {_fmt(v, b['units'][k])}" for k, v in b["std"].items())
+        + ")"
+    )
+    for t in d["targets"]:
+        bound = f"<= {t['at_most']:g}" if "at_most" in t else f">= {t['at_least']:g}"
+        print(f"  {t['figure']}: {_fmt(t['measured'], t['unit'])} (target {bound}: "
+              f"{'met' if t['met'] else 'MISSED'})")  # fmt: skip
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", metavar="OUT.json", help="also write the bench JSON here")
+    parser.add_argument("--only", help=f"comma-separated subset of {','.join(CASES)}")
+    parser.add_argument("--trials", type=int, default=1000, help="starts per case (1000)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the starts")
+    parser.add_argument("--workers", type=int, help="processes (default: all cores)")
+    parser.add_argument(
+        "--samples-scale", type=float, default=1.0,
+        help="factor on every stage's Sobol sample count (development runs)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--models-dir", metavar="DIR", default="runs/bench-dof-models",
+        help="where the stages' models are written (and, with --reuse, read)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--reuse", action="store_true",
+        help="load a stage's model from --models-dir when it was learned with the same config",
+    )  # fmt: skip
+
+
+def main_cases(args: argparse.Namespace) -> dict[str, Any]:
+    """Run the selected cases; returns the JSON document."""
+    from .provenance import RunRecord, command_line
+
+    cases = tuple(CASES) if not args.only else tuple(c.strip() for c in args.only.split(","))
+    bad = [c for c in cases if c not in CASES]
+    if bad:
+        raise ValueError(f"unknown case(s) {', '.join(bad)} (choose from {', '.join(CASES)})")
+    if args.trials < 2:
+        raise ValueError(f"--trials must be >= 2, got {args.trials}")
+    if not 0 < args.samples_scale <= 1.0:
+        raise ValueError(f"--samples-scale must be in (0, 1], got {args.samples_scale}")
+    record = RunRecord(command_line("bench dof", __file__))
+    data: dict[str, Any] = {"cases": {}, "load_average_start": list(os.getloadavg())}
+    for name in cases:
+        data["cases"][name] = bench_case(
+            name, trials=args.trials, workers=args.workers, seed=args.seed,
+            models_dir=Path(args.models_dir), samples_scale=args.samples_scale, reuse=args.reuse,
+        )  # fmt: skip
+        print_case(name, data["cases"][name])
+    data["provenance"] = record.finish(trials=args.trials, samples_scale=args.samples_scale)
+    return data
+
+
+def run(args: argparse.Namespace) -> int:
+    from .runs import write_json_atomic
+
+    data = main_cases(args)
+    if args.json:
+        write_json_atomic(Path(args.json), data)
+    return 0

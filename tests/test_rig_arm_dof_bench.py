@@ -1,0 +1,66 @@
+"""``bench dof``: the cases' learn configs, bad input, and the README table from a results file."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from app.cli import main
+from app.experiments.dof_bench import CASES, stage_config
+from app.experiments.readme import render_table
+
+
+def test_stage_configs_shrink_the_box_and_keep_the_scene() -> None:
+    case = CASES["arm6"]
+    coarse = stage_config(case, case.stages[0])
+    finest = stage_config(case, case.stages[-1])
+    assert coarse.robot == "arm6" and coarse.dofs == ("x", "y", "z", "rx", "ry", "rz")
+    assert coarse.scattered and coarse.samples == 8192 and coarse.window_px == 256
+    assert finest.half_range == pytest.approx(
+        [h * case.stages[-1].box_fraction for h in case.half_range]
+    )
+    assert finest.prefilter is None and coarse.prefilter == "gaussian"
+    assert coarse.half_range[3] == pytest.approx(math.radians(3))
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--only", "puma"], "unknown case(s) puma"),
+        (["--trials", "1"], "--trials must be >= 2"),
+        (["--samples-scale", "2"], "--samples-scale must be in (0, 1]"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(capsys, extra, message) -> None:
+    assert main(["bench", "dof", *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+
+
+def _case(mean_mm: float, frac: float) -> dict:
+    fig = {"trials": 10, "mean_mm": mean_mm, "mean_deg": 0.01, "p99_mm": 2 * mean_mm,
+           "p99_deg": 0.02, "moves_mean": 3.0, "moves_max": 5}  # fmt: skip
+    return {
+        "robot": "arm6", "dofs": ["x", "y"], "window_px": 256,
+        "stages": [{"box_fraction": 1.0, "samples": 64, "dims": 8}],
+        "cramer_rao": {"translation_mm": 0.0003, "rotation_deg": 0.0001},
+        "single_shot": fig, "closed_loop": fig,
+        "targets": [
+            {"figure": "single-shot mean", "measured": mean_mm, "at_most": 0.2, "unit": "mm",
+             "met": mean_mm <= 0.2},
+            {"figure": "closed loop", "measured": frac, "at_least": 0.99, "unit": "of starts",
+             "met": frac >= 0.99},
+        ],
+    }  # fmt: skip
+
+
+def test_the_readme_table_says_met_and_missed_from_the_file(tmp_path: Path) -> None:
+    data = {"cases": {"arm6": _case(0.5, 0.995)}}
+    (tmp_path / "dof.json").write_text(json.dumps(data))
+    text = render_table("dof", tmp_path)
+    assert "0.500 mm" in text and "0.000300 mm, 0.000100 deg" in text
+    assert "single-shot mean: 0.500 mm (<= 0.2 mm) — **missed**" in text
+    assert "closed loop: 99.5% (>= 99.0%) — met" in text
