@@ -44,7 +44,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -56,7 +56,7 @@ from eigenspace.threads import blas_threads
 
 from .config import ANGLE_DOFS, LearnConfig, PositionConfig
 from .learning import LoadedModel, config_of, load_model, rig_config, to_full_q
-from .positioning import run_trial
+from .positioning import cascade_stages, run_trial
 
 __all__ = [
     "BASIN_METHODS",
@@ -421,7 +421,9 @@ def basin(model: LoadedModel | str | Path, config: BasinConfig) -> dict[str, Any
             "window_px": learn.window_px,
             "fine_model": loaded.fine is not None,
             "learned": learned_text(learn),
-            "fine_learned": None if loaded.fine is None else learned_text(config_of(loaded.fine)),
+            "fine_learned": None
+            if loaded.fine is None
+            else "; ".join(learned_text(config_of(f)) for f in cascade_stages(loaded.fine)),
         },
         "skipped": skipped,
     }
@@ -522,8 +524,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     d = BasinConfig()
     parser.add_argument("--model", required=True, metavar="MODEL.npz", help="a learned model")
     parser.add_argument(
-        "--fine-model", metavar="FINE.npz",
-        help="eigenspace: a second model of the same scene used after the first move (a cascade)",
+        "--fine-model", metavar="FINE.npz[,...]",
+        help="eigenspace: models of the same scene over smaller boxes, coarse to fine, used after "
+        "the first move (a cascade; see position --fine-model)",
     )  # fmt: skip
     parser.add_argument("--json", metavar="OUT.json", help="also write the results JSON here")
     parser.add_argument(
@@ -562,7 +565,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from .errors import ModelMismatch
+    from .commands._common import with_fine_model
     from .provenance import RunRecord, command_line
     from .runs import make_run_folder, write_json_atomic
 
@@ -573,12 +576,7 @@ def run(args: argparse.Namespace) -> int:
         stop_mm=args.stop[0], stop_deg=args.stop[1],
         log=(lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True)),
     )  # fmt: skip
-    loaded = load_model(args.model)
-    if args.fine_model:
-        fine = load_model(args.fine_model)
-        if (fine.config.scene, fine.config.dofs) != (loaded.config.scene, loaded.config.dofs):
-            raise ModelMismatch("--fine-model must be learned on the model's scene and DOFs")
-        loaded = replace(loaded, fine=fine.model, fine_path=fine.path)
+    loaded = with_fine_model(load_model(args.model), args.fine_model)
     folder = make_run_folder("bench-basin", args.run_dir)
     record = RunRecord(command_line("bench basin", __file__))
     data = basin(loaded, config)
