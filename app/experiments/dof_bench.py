@@ -18,14 +18,14 @@ the closed-loop figures: the floor no estimator from one image goes below.
 
 JSON: ``{"cases": {NAME: {"learn": {...}, "stages": [...], "cramer_rao": {...},
 "single_shot": {...}, "closed_loop": {...}, "targets": [{"figure", "measured",
-"at_most" or "at_least", "unit", "met"}]}}, "provenance": {...}}``.
+"at_most" or "at_least", "unit", "met"}], "provenance": {...}}}}``; a run with
+``--only`` keeps the other cases of an existing ``--json`` file.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import os
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -101,13 +101,23 @@ class DofCase:
 
 _DEG = math.pi / 180.0
 
+# The stages: a coarse model over the whole box, strongly blurred (a smoother manifold
+# between the few samples per axis that 4-6 DOF afford: on the scara4 box at 2048 poses,
+# single-shot mean |error| y 0.79 mm, z 2.3 mm, theta 0.95 deg with a 4 px Gaussian
+# against 1.09 mm, 2.7 mm, 1.3 deg with 1 px), then boxes that hold the previous stage's
+# estimate, each shrinking the error by about its own relative accuracy.
 CASES: dict[str, DofCase] = {
     "scara4": DofCase(
         robot="scara",
         dofs=("x", "y", "z", "theta"),
         half_range=(0.010, 0.010, 0.005, 10 * _DEG),
         window_px=128,
-        stages=(Stage(1.0, 4096, 40), Stage(0.1, 1024, 40, None)),
+        stages=(
+            Stage(1.0, 4096, 40, 4.0),
+            Stage(0.4, 2048, 40, 2.0),
+            Stage(0.15, 2048, 40),
+            Stage(0.05, 2048, 40),
+        ),
         grid=None,
         single_mm=0.05,
         single_deg=0.05,
@@ -121,10 +131,11 @@ CASES: dict[str, DofCase] = {
         half_range=(0.005, 0.005, 0.005, 3 * _DEG, 3 * _DEG, 5 * _DEG),
         window_px=256,
         stages=(
-            Stage(1.0, 8192, 40),
-            Stage(0.2, 2048, 40),
-            Stage(0.04, 1024, 40),
-            Stage(0.008, 1024, 40, None),
+            Stage(1.0, 8192, 40, 4.0),
+            Stage(0.4, 4096, 40, 2.0),
+            Stage(0.15, 2048, 40),
+            Stage(0.05, 2048, 40),
+            Stage(0.015, 2048, 40, None),
         ),
         grid=None,
         single_mm=0.2,
@@ -328,7 +339,10 @@ def print_case(name: str, d: dict[str, Any]) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", metavar="OUT.json", help="also write the bench JSON here")
+    parser.add_argument(
+        "--json", metavar="OUT.json",
+        help="also write the bench JSON here (the file's other cases are kept)",
+    )  # fmt: skip
     parser.add_argument("--only", help=f"comma-separated subset of {','.join(CASES)}")
     parser.add_argument("--trials", type=int, default=1000, help="starts per case (1000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the starts")
@@ -359,15 +373,22 @@ def main_cases(args: argparse.Namespace) -> dict[str, Any]:
         raise ValueError(f"--trials must be >= 2, got {args.trials}")
     if not 0 < args.samples_scale <= 1.0:
         raise ValueError(f"--samples-scale must be in (0, 1], got {args.samples_scale}")
-    record = RunRecord(command_line("bench dof", __file__))
-    data: dict[str, Any] = {"cases": {}, "load_average_start": list(os.getloadavg())}
+    data: dict[str, Any] = {"cases": {}}
+    if args.json and Path(args.json).is_file():
+        # another run's cases stay (a case is measured with its own provenance)
+        import json
+
+        with Path(args.json).open(encoding="utf-8") as fh:
+            data["cases"] = dict(json.load(fh).get("cases", {}))
     for name in cases:
-        data["cases"][name] = bench_case(
+        record = RunRecord(command_line("bench dof", __file__))
+        case = bench_case(
             name, trials=args.trials, workers=args.workers, seed=args.seed,
             models_dir=Path(args.models_dir), samples_scale=args.samples_scale, reuse=args.reuse,
         )  # fmt: skip
-        print_case(name, data["cases"][name])
-    data["provenance"] = record.finish(trials=args.trials, samples_scale=args.samples_scale)
+        case["provenance"] = record.finish(trials=args.trials, samples_scale=args.samples_scale)
+        data["cases"][name] = case
+        print_case(name, case)
     return data
 
 

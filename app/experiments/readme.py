@@ -813,9 +813,11 @@ def render_dof(results: Path) -> str:
             val = _pct(t["measured"]) if t["unit"] == "of starts" else f"{_num(t['measured'])}"
             unit = "" if t["unit"] == "of starts" else f" {t['unit']}"
             tg.append(f"- {name}, {t['figure']}: {val}{unit} ({lim}{unit}) — {_verdict(t['met'])}")
-    trials = {c["single_shot"]["trials"] for c in data["cases"].values()}
-    what = f"{'/'.join(str(t) for t in sorted(trials))} seeded starts uniform in each box"
-    return "\n".join([_caption(data, what=what), "", _table(head, rows), "", "Targets:", "", *tg])
+    captions = [
+        _caption(c, what=f"{name}: {c['single_shot']['trials']} seeded starts uniform in the box")
+        for name, c in data["cases"].items()
+    ]
+    return "\n".join([*captions, "", _table(head, rows), "", "Targets:", "", *tg])
 
 
 RENDERERS: dict[str, Callable[[Path], str]] = {
