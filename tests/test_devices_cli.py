@@ -235,3 +235,15 @@ def test_the_window_is_cut_where_learn_cut_it_in_large_frames(
     assert res["acted"] == ref["acted"] >= 1
     np.testing.assert_allclose([e["translation_mm"] for e in res["errors"]],
                                [e["translation_mm"] for e in ref["errors"]], rtol=0, atol=1e-6)  # fmt: skip
+
+
+def test_closed_loop_coarse_to_fine_over_tcp(
+    learned: dict[str, Path], view: RigView, tmp_path: Path
+) -> None:
+    with FakeRobotServer(LIMITS, camera=view) as server:
+        a = server.address
+        assert main(["position", "--model", str(learned["tcp"]), "--robot-at", a, "--camera", a,
+                     "--closed-loop", "--fine-model", str(learned["tcp"]), "--trials", "2",
+                     "--run-dir", str(tmp_path / "pos"), "--quiet"]) == 0  # fmt: skip
+    res = json.loads((tmp_path / "pos" / "results.json").read_text())
+    assert res["mode"] == "closed_loop" and res["coarse_to_fine"] and res["trials"] == 2

@@ -18,7 +18,7 @@ _DEVICE_KEYS = ("camera", "robot_at", "window_at")
 #: the PositionConfig options that apply on a robot over TCP (the rest describe the simulator)
 _ROBOT_KEYS = (
     "trials", "seed", "mode", "closed_loop", "max_iterations", "tolerance", "tolerance_angle",
-    "range_fraction", "robust",
+    "range_fraction", "robust", "fine_model",
 )  # fmt: skip
 
 
