@@ -7,9 +7,39 @@ importing each other.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+
+#: What :class:`Location` accepts as its covariance: the (m, m) array, None, or a
+#: function of no arguments that computes it (called once, on first access).
+CovarianceSource = np.ndarray | Callable[[], np.ndarray] | None
+
+
+class _Lazy:
+    """A data descriptor for a dataclass field computed on first access.
+
+    The constructor stores what it is given; a callable is called on the first
+    read and replaced by its value (idempotent: two threads racing compute the
+    same value).  The value lives in the instance's ``__dict__`` under ``_name``.
+    """
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self._key = "_" + name
+
+    def __get__(self, obj: Any, objtype: type | None = None) -> np.ndarray | None:
+        if obj is None:
+            return None  # the dataclass field's default
+        c = obj.__dict__[self._key]
+        if callable(c):
+            c = c()
+            obj.__dict__[self._key] = c
+        return c
+
+    def __set__(self, obj: Any, value: CovarianceSource) -> None:
+        obj.__dict__[self._key] = value
 
 
 @dataclass(frozen=True, eq=False)
@@ -37,8 +67,10 @@ class Location:
         Refinement iterations (0 without refinement).
     covariance : ndarray of shape (m, m) or None
         Covariance of ``q`` in the axes' units squared (see
-        :meth:`eigenspace.EigenspaceModel.covariance_at`); None when not
-        computed (``locate(..., refine=False)``).
+        :meth:`eigenspace.EigenspaceModel.covariance_at`); None when the
+        model gives none.  Computed on first access (the constructor also
+        takes a function of no arguments that returns it): a servo loop that
+        acts on ``q`` alone does not pay for the matrix inverse.
     feature_residual : float or None
         The image's distance from feature space relative to the learning
         images' (:meth:`eigenspace.EigenspaceModel.feature_residual`); with a
@@ -53,8 +85,14 @@ class Location:
     q_nearest: np.ndarray
     distance_nearest: float
     iterations: int
-    covariance: np.ndarray | None = None
+    covariance: _Lazy = _Lazy()
     feature_residual: float | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        # a pickle carries the computed matrix, not the function that computes it
+        state = dict(self.__dict__)
+        state["_covariance"] = self.covariance
+        return state
 
     @property
     def std(self) -> np.ndarray | None:

@@ -12,6 +12,7 @@ call :func:`eigenspace.load` on the model file themselves.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -481,22 +482,29 @@ class EigenspaceModel:
             raise EigenspaceError(
                 f"search must be 'index', 'exhaustive' or 'inverse', got {search!r}"
             )
+        # the covariance is computed when asked for (Location.covariance): partial()
+        # costs a fraction of a microsecond, the inverse and its checks ~15 us
         if not refine:
             # Without refinement only the distance test applies (no box test).
-            cov = self.covariance_at(q0, d0)
             ok = d0 <= self.threshold and self._residual_ok(residual)
+            cov = functools.partial(self.covariance_at, q0.copy(), d0)
             return Location(q0.copy(), d0, bool(ok), f, q0.copy(), d0, 0, cov, residual)
         res = _refine(self.manifold, f, q0, step=self._step, box_tolerance=self.box_tolerance)
         if res.distance > d0:  # cannot happen with a monotone LM, kept as a guard
             q, d = q0.copy(), d0
-            cov = self.covariance_at(q, d)
+            cov = functools.partial(self.covariance_at, q, d)
         else:
             q, d = res.q, res.distance
             cov = (
-                self.covariance_at(q, d)
+                functools.partial(self.covariance_at, q, d)
                 if res.jtj is None
-                else gauss_newton_covariance(
-                    res.jtj, d, self.dims, self._floor_variance, self.covariance_scale
+                else functools.partial(
+                    gauss_newton_covariance,
+                    res.jtj,
+                    d,
+                    self.dims,
+                    self._floor_variance,
+                    self.covariance_scale,
                 )
             )
         in_range = d <= self.threshold and not res.outside and self._residual_ok(residual)

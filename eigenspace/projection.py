@@ -137,8 +137,10 @@ class Projector:
             return None
         inv = 1.0 / math.sqrt(energy)
         if f32:
-            g = (self._stacked(precision, blocked=pf is not None) @ flat).astype(np.float64)
-            return g[: self.dims] * inv - self._float32_mean_projection(), float(g[-1]) * inv
+            g = self._stacked(precision, blocked=pf is not None) @ flat
+            f = np.multiply(g[: self.dims], inv, dtype=np.float64)
+            f -= self._float32_mean_projection()
+            return f, float(g[self.dims]) * inv
         g = self._stacked(precision) @ flat
         return g[: self.dims] * inv - self.mean_proj, float(g[-1]) * inv
 

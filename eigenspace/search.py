@@ -199,13 +199,17 @@ def refine(
     tol : float
         Stop when an accepted update is below ``tol`` learning steps on every axis.
     one_step : float
-        Fast path: when the first Gauss-Newton step from q0 is shorter than
+        Fast path: when a Gauss-Newton step (undamped) is shorter than
         ``one_step`` learning steps on every axis and lowers the cost, accept it
-        and stop (1 iteration, one extra spline evaluation).  On the 2-DOF bench
-        (dense spacing 0.08 learning steps) nearly every locate takes it and lands
-        within 3e-4 px of the converged optimum, mean error unchanged; at 0.1 or
-        0.25 the 3-DOF bench's mean error rose by 3% (0.0120 -> 0.0124 px), hence
-        0.05.  0 always iterates to ``tol``.
+        and stop (one evaluation of f(q), no jet): the step after it would be
+        shorter by about its square.  From q0 (the nearest dense sample): on the
+        2-DOF bench (dense spacing 0.08 learning steps) nearly every locate takes
+        it and lands within 3e-4 px of the converged optimum, mean error
+        unchanged; at 0.1 or 0.25 the 3-DOF bench's mean error rose by 3%
+        (0.0120 -> 0.0124 px), hence 0.05.  After longer first steps (hole-slot,
+        dense spacing 0.16 learning steps: first steps of 0.1-0.2) it halves the
+        iterations (4.9 -> 2.4 mean over 200 renders) at the same mean error
+        (0.143 -> 0.141 mm).  0 always iterates to ``tol``.
     """
     m = manifold.m
     lo = manifold.lower.tolist()
@@ -227,31 +231,9 @@ def refine(
         return jet, jtj, g, max(gram[0][0] - 2.0 * h[0] + ff, 0.0)
 
     jet, jtj, g, cost = normal_equations(q)
-    if one_step > 0.0:
-        delta = _solve_spd(jtj, [-v for v in g])
-        if delta is not None and all(abs(delta[a]) <= one_step * stp[a] for a in range(m)):
-            q1 = [min(max(q[a] + delta[a], lo[a]), hi[a]) for a in range(m)]
-            r1 = manifold.value(q1) - f
-            cost1 = float(r1 @ r1)
-            if cost1 <= cost:
-                # Clamp active beyond the tolerance?  Same test as below, with the
-                # unconstrained step from q0 (the one just taken).
-                out1 = False
-                for a in range(m):
-                    lim = box_tolerance * stp[a]
-                    over = q[a] + delta[a] - q1[a]
-                    if (q1[a] <= lo[a] and over < -lim) or (q1[a] >= hi[a] and over > lim):
-                        out1 = True
-                return Refinement(
-                    q=np.array(q1),
-                    distance=math.sqrt(cost1),
-                    iterations=1,
-                    outside=out1,
-                    jtj=np.array(jtj),
-                )
     mu = 0.0  # plain Gauss-Newton while it decreases the cost; Marquardt damping otherwise
     it = 0
-    for it in range(1, max_iter + 1):  # noqa: B007 - it is reported
+    for it in range(1, max_iter + 1):
         if mu > 0.0:
             damped = [row[:] for row in jtj]
             for a in range(m):
@@ -267,6 +249,31 @@ def refine(
         q_new = [min(max(q[a] + delta[a], lo[a]), hi[a]) for a in range(m)]
         if all(abs(q_new[a] - q[a]) <= tol * stp[a] for a in range(m)):
             break  # converged: the next step would change q by less than tol
+        if (
+            mu == 0.0
+            and one_step > 0.0
+            and all(abs(delta[a]) <= one_step * stp[a] for a in range(m))
+        ):
+            # a short Gauss-Newton step: take it if it lowers the cost, and stop (the
+            # one after it is shorter by about its square); f(q) alone, no jet
+            r1 = manifold.value(q_new) - f
+            cost1 = float(r1 @ r1)
+            if cost1 <= cost:
+                # Clamp active beyond the tolerance?  Same test as below, with the
+                # unconstrained step just taken.
+                out1 = False
+                for a in range(m):
+                    lim = box_tolerance * stp[a]
+                    over = q[a] + delta[a] - q_new[a]
+                    if (q_new[a] <= lo[a] and over < -lim) or (q_new[a] >= hi[a] and over > lim):
+                        out1 = True
+                return Refinement(
+                    q=np.array(q_new),
+                    distance=math.sqrt(cost1),
+                    iterations=it,
+                    outside=out1,
+                    jtj=np.array(jtj),
+                )
         jet_new, jtj_new, g_new, cost_new = normal_equations(q_new)
         if cost_new <= cost:
             q, jet, jtj, g, cost = q_new, jet_new, jtj_new, g_new, cost_new

@@ -108,3 +108,44 @@ def test_blas_limited_to_one_thread_inside_and_restored():
     with pytest.raises(ValueError, match="thread count"):
         with blas_threads(0):
             pass
+
+
+def test_short_steps_after_the_first_stop_the_refinement_at_the_optimum(prefiltered):
+    # started half a learning step away (a learning sample, not the nearest dense one),
+    # the first Gauss-Newton steps are long; the short one that follows is taken and ends
+    # the iteration, within 1e-3 learning steps of the fully converged optimum
+    model, q, test = prefiltered
+    ax = model.axes
+    short = 0
+    for img, qt in zip(test, q, strict=True):
+        f = model.project(img)
+        start = np.array([a[np.argmin(np.abs(a - v))] for a, v in zip(ax, qt, strict=True)])
+        got = refine(model.manifold, f, start, step=model._step)
+        full = refine(model.manifold, f, start, step=model._step, one_step=0.0)
+        np.testing.assert_allclose(got.q, full.q, atol=1e-3 * 0.8)
+        assert got.distance <= full.distance * (1 + 1e-6) + 1e-12
+        assert got.iterations <= full.iterations
+        short += got.iterations < full.iterations
+    assert short > len(test) // 2
+
+
+def test_covariance_is_computed_on_first_access_and_pickled_as_the_matrix(prefiltered):
+    import pickle
+
+    model, _, test = prefiltered
+    loc = model.locate(test[0])
+    assert callable(loc.__dict__["_covariance"])  # not computed by locate
+    expected = model.covariance_at(loc.q, loc.distance)
+    np.testing.assert_allclose(loc.covariance, expected, rtol=0.05)
+    assert loc.covariance is loc.covariance  # computed once
+    back = pickle.loads(pickle.dumps(model.locate(test[1])))
+    assert isinstance(back.__dict__["_covariance"], np.ndarray)
+    assert back.std is not None and np.all(np.isfinite(back.std))
+    flat = model.locate(test[2], refine=False)
+    np.testing.assert_allclose(
+        flat.covariance, model.covariance_at(flat.q, flat.distance), rtol=1e-12
+    )
+    assert eigenspace.Location(
+        q=np.zeros(2), distance=0.0, in_range=True, point=np.zeros(3),
+        q_nearest=np.zeros(2), distance_nearest=0.0, iterations=0,
+    ).covariance is None  # fmt: skip
