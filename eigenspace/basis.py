@@ -10,6 +10,7 @@ import numpy as np
 
 from .errors import AxesError, EigenspaceError
 from .learning import _as_density, _as_metadata, _assemble, _assemble_scattered
+from .location import BOX_TOLERANCE_STEPS
 from .manifold import validate_axes
 from .model import EigenspaceModel
 from .normalize import Prefilter, as_prefilter
@@ -44,7 +45,7 @@ def from_basis(
     density: int | Sequence[int] | None = None,
     threshold: float | None = None,
     threshold_factor: float = 0.5,
-    box_tolerance: float = 0.25,
+    box_tolerance: float = BOX_TOLERANCE_STEPS,
     residual_rms: Any = None,
     block_points: Any = None,
     metadata: Mapping[str, Any] | None = None,

@@ -130,6 +130,9 @@ def write_state(state: Mapping[str, Any], path: str | Path) -> Path:
             if state.get("residual_range") is None
             else [float(v) for v in state["residual_range"]]
         ),
+        "edge_threshold": (
+            None if state.get("edge_threshold") is None else float(state["edge_threshold"])
+        ),
         "checksum": _checksum(arrays),
     }
     header["header_checksum"] = _header_checksum(header)
@@ -325,6 +328,15 @@ def _optional_scale(path: Path, value: Any) -> np.ndarray | None:
     return np.array(value, dtype=np.float64)
 
 
+def _optional_positive(path: Path, name: str, value: Any) -> float | None:
+    """An optional header number: absent or null (files before it, or not calibrated), or > 0."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 < value < math.inf:
+        raise ModelFileError(f"{path} is corrupt: {name} {value!r} is not a number > 0")
+    return float(value)
+
+
 def _optional_range(path: Path, value: Any) -> tuple[float, float] | None:
     """The header's ``residual_range``: absent or null (files before it, or not
     calibrated: no residual test), or [lower, upper] with 0 <= lower <= upper."""
@@ -423,6 +435,7 @@ def read_state(path: str | Path) -> dict[str, Any]:
             robust_min_residual=_optional_cut(path, header.get("robust_min_residual")),
             covariance_scale=_optional_scale(path, header.get("covariance_scale")),
             residual_range=_optional_range(path, header.get("residual_range")),
+            edge_threshold=_optional_positive(path, "edge_threshold", header.get("edge_threshold")),
         )
     except ModelFileError:
         raise

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from .errors import AxesError, EigenspaceError, ImageError
-from .location import block_index
+from .location import BOX_TOLERANCE_STEPS, block_index
 from .manifold import validate_axes
 from .model import EigenspaceModel
 from .normalize import Prefilter, as_image_stack, as_prefilter, normalize
@@ -120,7 +120,7 @@ def fit(
     pca_method: PcaMethod = "auto",
     threshold: float | None = None,
     threshold_factor: float = 0.5,
-    box_tolerance: float = 0.25,
+    box_tolerance: float = BOX_TOLERANCE_STEPS,
     metadata: Mapping[str, Any] | None = None,
     seed: int = 0,
     blocks: int = 8,
@@ -166,7 +166,8 @@ def fit(
     threshold_factor : float
         Factor of the calibration (half a learning step by default).
     box_tolerance : float
-        How far beyond the box (in learning steps) the optimum may lie and still be in range.
+        How far beyond the box (in learning steps) the optimum may lie and still be
+        in range (see :data:`eigenspace.location.BOX_TOLERANCE_STEPS`).
     metadata : dict, optional
         JSON-serialisable data stored verbatim in the model file.
     seed : int

@@ -13,6 +13,13 @@ from typing import Any
 
 import numpy as np
 
+#: Default ``box_tolerance`` [learning steps] of :func:`eigenspace.fit`: how far the
+#: unconstrained optimum of eq. (15) may lie outside the learned box before a view is
+#: out of range.  In-range views whose estimate hits the box clamp leave at most 0.06
+#: steps (socket, 200 held-out renders); views 1.2-2.4 steps outside that fit the
+#: edge with an in-range d leave 0.12-0.24 (with 0.25, 4 of 150 passed; with 0.1, 0).
+BOX_TOLERANCE_STEPS = 0.1
+
 #: What :class:`Location` accepts as its covariance: the (m, m) array, None, or a
 #: function of no arguments that computes it (called once, on first access).
 CovarianceSource = np.ndarray | Callable[[], np.ndarray] | None

@@ -34,6 +34,12 @@ from .uncertainty import checked_scale, gauss_newton_covariance
 
 SearchMethod = Literal["index", "exhaustive", "inverse"]
 
+#: Width [learning steps] of the band inside the box's boundary where the edge test
+#: applies (``EigenspaceModel.edge_threshold``).  The estimates of views just outside
+#: the box that pass the other tests lie within 0.2 steps of the boundary (socket);
+#: 0.5 covers them with room, and keeps the test off most of the box.
+EDGE_BAND_STEPS = 0.5
+
 
 class EigenspaceModel:
     """A learned parametric eigenspace.  Build with :func:`fit` or :func:`eigenspace.load`.
@@ -76,6 +82,15 @@ class EigenspaceModel:
         held-out in-range images
         (:func:`eigenspace.calibrate_residual_range_from_images`); None: no test
         (models saved before it existed, or not calibrated).
+    edge_threshold : float or None
+        The edge test: the threshold on d for an estimate within
+        :data:`EDGE_BAND_STEPS` learning steps of the learned box's boundary, calibrated on held-out
+        in-range images (:func:`eigenspace.calibrate_edge_threshold_from_images`:
+        their largest d, without the margin of ``threshold``).  A view just
+        outside the box fits the box's edge with a d only a little above what
+        in-range views give, anywhere in the box, and below ``threshold``'s
+        margin; None: no edge test (models saved before it existed, or not
+        calibrated).
     metadata : dict
         Opaque JSON-serialisable data of the caller (e.g. the config that made the model).
     covariance_scale : ndarray of shape (m,) or None
@@ -108,6 +123,7 @@ class EigenspaceModel:
         networks: Mapping[str, np.ndarray] | None = None,
         covariance_scale: np.ndarray | None = None,
         residual_range: Sequence[float] | None = None,
+        edge_threshold: float | None = None,
     ) -> None:
         self.image_shape = (int(image_shape[0]), int(image_shape[1]))
         self.poses = None if poses is None else readonly(np.asarray(poses, dtype=np.float64))
@@ -142,6 +158,13 @@ class EigenspaceModel:
                 f"robust_min_residual must be in [0, 1), got {self.robust_min_residual}"
             )
         self.residual_range = residual_range_of(residual_range)
+        self.edge_threshold = None if edge_threshold is None else float(edge_threshold)
+        if self.edge_threshold is not None and not (
+            math.isfinite(self.edge_threshold) and self.edge_threshold > 0.0
+        ):
+            raise EigenspaceError(
+                f"edge_threshold must be None or a finite number > 0, got {edge_threshold!r}"
+            )
         self.block_points = (
             None if block_points is None else readonly(np.asarray(block_points, dtype=np.float32))
         )
@@ -191,6 +214,10 @@ class EigenspaceModel:
         # per image of the least significant eigenvector, an upper bound of the noise
         self._floor_variance = float(self.eigenvalues[-1]) / max(self.grid_points.shape[0], 1)
         self.covariance_scale = checked_scale(covariance_scale, self.m)
+        # the band of the edge test, as plain floats: [lower + band, upper - band] per axis
+        band = EDGE_BAND_STEPS * self._step
+        self._inner_lower = (np.asarray(self.manifold.lower) + band).tolist()
+        self._inner_upper = (np.asarray(self.manifold.upper) - band).tolist()
 
     def _init_scattered(self, networks: Mapping[str, np.ndarray] | None) -> None:
         """The regularization networks over scattered poses (:mod:`eigenspace.scattered`)."""
@@ -260,6 +287,7 @@ class EigenspaceModel:
             "block_points": self.block_points,
             "robust_min_residual": self.robust_min_residual,
             "residual_range": self.residual_range,
+            "edge_threshold": self.edge_threshold,
             "poses": self.poses,
             "covariance_scale": self.covariance_scale,
             "networks": None if self.poses is None else self._network_arrays(),
@@ -485,7 +513,7 @@ class EigenspaceModel:
         # the covariance is computed when asked for (Location.covariance): partial()
         # costs a fraction of a microsecond, the inverse and its checks ~15 us
         if not refine:
-            # Without refinement only the distance test applies (no box test).
+            # Without refinement only the distance test applies (no box or edge test).
             ok = d0 <= self.threshold and self._residual_ok(residual)
             cov = functools.partial(self.covariance_at, q0.copy(), d0)
             return Location(q0.copy(), d0, bool(ok), f, q0.copy(), d0, 0, cov, residual)
@@ -507,8 +535,24 @@ class EigenspaceModel:
                     self.covariance_scale,
                 )
             )
-        in_range = d <= self.threshold and not res.outside and self._residual_ok(residual)
+        in_range = (
+            d <= self.threshold
+            and not res.outside
+            and self.edge_ok(q, d)
+            and self._residual_ok(residual)
+        )
         return Location(q, d, bool(in_range), f, q0.copy(), d0, res.iterations, cov, residual)
+
+    def near_edge(self, q: np.ndarray) -> bool:
+        """Whether q (m,) lies within :data:`EDGE_BAND_STEPS` learning steps of the box's boundary."""
+        lo, hi = self._inner_lower, self._inner_upper
+        return any(not lo[a] < v < hi[a] for a, v in enumerate(q.tolist()))
+
+    def edge_ok(self, q: np.ndarray, d: float) -> bool:
+        """The edge test (see ``edge_threshold``): False when q (m,) is near the box's
+        boundary (:meth:`near_edge`) and d exceeds ``edge_threshold``."""
+        et = self.edge_threshold
+        return et is None or d <= et or not self.near_edge(q)
 
     def _residual_ok(self, residual: float | None) -> bool:
         """The residual test: inside the calibrated range (or no test for this model or point)."""

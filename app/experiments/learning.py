@@ -485,6 +485,8 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray) -> Any:
         threshold=cal.threshold,
         robust_min_residual=cut.min_residual,
         residual_range=rr.residual_range,
+        # the edge test: near the box's boundary d may not exceed the largest held-out d
+        edge_threshold=float(cal.distances.max()),
     )
     # the level of Location.covariance from the same renders, whose true q is known: the
     # manifold's interpolation error, nearly all of the error on the scenes, is mostly

@@ -7,7 +7,9 @@ and then measured on fresh renders at random displacements:
 Detection (out of learned range / wrong object / empty table; every scene)
     The out-of-range threshold on d is calibrated from ``n_calibrate``
     held-out in-range images (:func:`eigenspace.calibrate_threshold_from_images`:
-    ``margin`` x the largest held-out d).  On *other* images we then count
+    ``margin`` x the largest held-out d), and with it the edge test's threshold
+    (the largest held-out d, for estimates near the box's boundary,
+    ``EigenspaceModel.edge_threshold``).  On *other* images we then count
 
     * false alarms: in-range images (uniform in the learned box) flagged;
     * detections: images displaced 1.2x-3x the half range (a random direction,
@@ -315,7 +317,9 @@ def calibrate_min_residual(model: Any, images: np.ndarray, margin: float) -> dic
 
 
 def _robust_calibrated(model0: Any, img_cal: np.ndarray, margin: float) -> tuple[Any, dict]:
-    """``model0`` for the robust projection: the residual cut, then d, both from ``img_cal``."""
+    """``model0`` for the robust projection: the residual cut, then d, both from ``img_cal``,
+    and the edge test's threshold as the engine places it (the ordinary locate's largest
+    held-out d: the robust block method applies it to the completed point)."""
     import eigenspace
 
     rc = calibrate_min_residual(model0, img_cal, margin)
@@ -323,7 +327,9 @@ def _robust_calibrated(model0: Any, img_cal: np.ndarray, margin: float) -> tuple
     cal = eigenspace.calibrate_threshold_from_images(
         model0, img_cal, margin=margin, robust=True, options=opts
     )
-    return RobustModel(model0.replace(threshold=cal.threshold), opts), {**rc, "d": cal.threshold}
+    edge = eigenspace.calibrate_edge_threshold_from_images(model0, img_cal).threshold
+    calibrated = model0.replace(threshold=cal.threshold, edge_threshold=edge)
+    return RobustModel(calibrated, opts), {**rc, "d": cal.threshold, "edge": edge}
 
 
 # --------------------------------------------------------------------------- one scene
@@ -346,7 +352,10 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
     img_cal, img_in = both[: cfg.n_calibrate], both[cfg.n_calibrate : n_first]
     cal = eigenspace.calibrate_threshold_from_images(model0, img_cal, margin=cfg.margin)
     rr = eigenspace.calibrate_residual_range_from_images(model0, img_cal, margin=cfg.margin)
-    model = model0.replace(threshold=cal.threshold, residual_range=rr.residual_range)
+    edge = float(cal.distances.max())  # calibrate_edge_threshold_from_images, margin 1
+    model = model0.replace(
+        threshold=cal.threshold, residual_range=rr.residual_range, edge_threshold=edge
+    )
     model_r, cal_r = _robust_calibrated(model0, img_cal, cfg.margin)
     out: dict[str, Any] = {
         "scene": scene,
@@ -360,6 +369,9 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
             "model": model0.threshold,
             "calibrated": cal.threshold,
             "calibrated_robust": cal_r["d"],
+            "model_edge": model0.edge_threshold,
+            "calibrated_edge": edge,
+            "box_tolerance_steps": model0.box_tolerance,
             "robust_min_residual": cal_r["min_residual"],
             "robust_held_out_residual": cal_r["held_out_residual"],
             "held_out_d": {
@@ -472,7 +484,11 @@ def _calibrated(model0: Any, img_cal: np.ndarray, margin: float, robust: bool) -
         return _robust_calibrated(model0, img_cal, margin)[0]
     cal = eigenspace.calibrate_threshold_from_images(model0, img_cal, margin=margin, robust=robust)
     rr = eigenspace.calibrate_residual_range_from_images(model0, img_cal, margin=margin)
-    return model0.replace(threshold=cal.threshold, residual_range=rr.residual_range)
+    return model0.replace(
+        threshold=cal.threshold,
+        residual_range=rr.residual_range,
+        edge_threshold=float(cal.distances.max()),
+    )
 
 
 def _appearance(

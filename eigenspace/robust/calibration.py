@@ -18,7 +18,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "ResidualCalibration", "ResidualRangeCalibration", "ThresholdCalibration",
-    "calibrate_min_residual_from_images", "calibrate_residual_range_from_images",
+    "calibrate_edge_threshold_from_images", "calibrate_min_residual_from_images", "calibrate_residual_range_from_images",
     "calibrate_threshold_from_images",
 ]  # fmt: skip
 
@@ -111,6 +111,48 @@ def calibrate_threshold_from_images(
     if not thr > 0.0:
         raise EigenspaceError("held-out distances are all zero; cannot calibrate a threshold")
     return ThresholdCalibration(thr, d, float(quantile), float(margin), model.threshold)
+
+
+def calibrate_edge_threshold_from_images(
+    model: EigenspaceModel,
+    images: Any,
+    *,
+    margin: float = 1.0,
+    robust: bool = False,
+    options: RobustOptions | None = None,
+) -> ThresholdCalibration:
+    """Set the edge test's threshold on d from held-out images known to be in range.
+
+    A view just outside the learned box fits the box's edge, with a d a little
+    above what in-range views give (a strip of the view is new) but often
+    below ``threshold``, which is ``margin`` (1.5) times the largest held-out
+    d.  In-range views near the edge give the same d as anywhere in the box
+    (socket, 200 renders: largest d 0.0040 both within 0.5 learning steps of
+    the boundary and over the box), so near the edge the threshold is the
+    largest held-out d itself (``margin`` 1): an in-range view there exceeds
+    it with probability about 1 / (M + 1), and only the estimates within
+    ``eigenspace.model.EDGE_BAND_STEPS`` learning steps of the boundary are tested.  Use the result with
+    ``model.replace(edge_threshold=cal.threshold)``.
+
+    Parameters
+    ----------
+    model : EigenspaceModel
+    images : array_like of shape (M, H, W)
+        In-range images not used for learning, M >= 10.
+    margin : float
+        >= 1, factor on the largest held-out d.
+    robust : bool
+        Measure d after the robust projection (the threshold of
+        :func:`locate_robust`'s edge test).
+    options : RobustOptions, optional
+
+    Returns
+    -------
+    ThresholdCalibration
+    """
+    return calibrate_threshold_from_images(
+        model, images, quantile=1.0, margin=margin, robust=robust, options=options
+    )
 
 
 @dataclass(frozen=True)
