@@ -20,6 +20,39 @@ import numpy as np
 #: edge with an in-range d leave 0.12-0.24 (with 0.25, 4 of 150 passed; with 0.1, 0).
 BOX_TOLERANCE_STEPS = 0.1
 
+#: Width [learning steps] of the band inside the box's boundary where the edge test
+#: applies (``EigenspaceModel.edge_threshold``).  The estimates of views just outside
+#: the box that pass the other tests lie within 0.2 steps of the boundary (socket);
+#: 0.5 covers them with room, and keeps the test off most of the box.
+EDGE_BAND_STEPS = 0.5
+
+
+class EdgeBand:
+    """The band of the edge test: within ``width_steps`` learning steps inside the box.
+
+    Parameters
+    ----------
+    lower, upper : ndarray of shape (m,)
+        The learned box.
+    step : ndarray of shape (m,)
+        A learning step per axis.
+    width_steps : float
+    """
+
+    def __init__(
+        self, lower: Any, upper: Any, step: Any, width_steps: float = EDGE_BAND_STEPS
+    ) -> None:
+        band = width_steps * np.asarray(step, dtype=np.float64)
+        # plain floats: the test runs on every locate
+        self._lo = (np.asarray(lower, dtype=np.float64) + band).tolist()
+        self._hi = (np.asarray(upper, dtype=np.float64) - band).tolist()
+
+    def contains(self, q: np.ndarray) -> bool:
+        """Whether q (m,) lies in the band (on any axis)."""
+        lo, hi = self._lo, self._hi
+        return any(not lo[a] < v < hi[a] for a, v in enumerate(q.tolist()))
+
+
 #: What :class:`Location` accepts as its covariance: the (m, m) array, None, or a
 #: function of no arguments that computes it (called once, on first access).
 CovarianceSource = np.ndarray | Callable[[], np.ndarray] | None

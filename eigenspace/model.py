@@ -22,23 +22,17 @@ from typing import Any, Literal
 import numpy as np
 
 from . import io as _io
-from .errors import EigenspaceError, ImageError
-from .location import Location, readonly
+from .errors import EigenspaceError
+from .location import EdgeBand, Location, readonly
 from .manifold import SplineManifold
-from .normalize import Prefilter, as_image_stack
-from .projection import Precision, Projector, residual_range_of
+from .normalize import Prefilter
+from .projection import Precision, Projector, edge_threshold_of, residual_range_of
 from .robust import RobustLocation, locate_robust
 from .scattered import InverseNetwork, RbfManifold
 from .search import DenseIndex, refine
 from .uncertainty import checked_scale, gauss_newton_covariance
 
 SearchMethod = Literal["index", "exhaustive", "inverse"]
-
-#: Width [learning steps] of the band inside the box's boundary where the edge test
-#: applies (``EigenspaceModel.edge_threshold``).  The estimates of views just outside
-#: the box that pass the other tests lie within 0.2 steps of the boundary (socket);
-#: 0.5 covers them with room, and keeps the test off most of the box.
-EDGE_BAND_STEPS = 0.5
 
 
 class EigenspaceModel:
@@ -84,7 +78,7 @@ class EigenspaceModel:
         (models saved before it existed, or not calibrated).
     edge_threshold : float or None
         The edge test: the threshold on d for an estimate within
-        :data:`EDGE_BAND_STEPS` learning steps of the learned box's boundary, calibrated on held-out
+        :data:`eigenspace.location.EDGE_BAND_STEPS` learning steps of the box's boundary, calibrated on held-out
         in-range images (:func:`eigenspace.calibrate_edge_threshold_from_images`:
         their largest d, without the margin of ``threshold``).  A view just
         outside the box fits the box's edge with a d only a little above what
@@ -158,13 +152,7 @@ class EigenspaceModel:
                 f"robust_min_residual must be in [0, 1), got {self.robust_min_residual}"
             )
         self.residual_range = residual_range_of(residual_range)
-        self.edge_threshold = None if edge_threshold is None else float(edge_threshold)
-        if self.edge_threshold is not None and not (
-            math.isfinite(self.edge_threshold) and self.edge_threshold > 0.0
-        ):
-            raise EigenspaceError(
-                f"edge_threshold must be None or a finite number > 0, got {edge_threshold!r}"
-            )
+        self.edge_threshold = edge_threshold_of(edge_threshold)
         self.block_points = (
             None if block_points is None else readonly(np.asarray(block_points, dtype=np.float32))
         )
@@ -214,10 +202,7 @@ class EigenspaceModel:
         # per image of the least significant eigenvector, an upper bound of the noise
         self._floor_variance = float(self.eigenvalues[-1]) / max(self.grid_points.shape[0], 1)
         self.covariance_scale = checked_scale(covariance_scale, self.m)
-        # the band of the edge test, as plain floats: [lower + band, upper - band] per axis
-        band = EDGE_BAND_STEPS * self._step
-        self._inner_lower = (np.asarray(self.manifold.lower) + band).tolist()
-        self._inner_upper = (np.asarray(self.manifold.upper) - band).tolist()
+        self._edge_band = EdgeBand(self.manifold.lower, self.manifold.upper, self._step)
 
     def _init_scattered(self, networks: Mapping[str, np.ndarray] | None) -> None:
         """The regularization networks over scattered poses (:mod:`eigenspace.scattered`)."""
@@ -405,27 +390,7 @@ class EigenspaceModel:
             multiplied by the (prefiltered) image's norm, so it is on the image's
             own brightness scale and can be compared pixel by pixel.
         """
-        arr = np.asarray(image_or_point)
-        scale = 1.0
-        if arr.ndim == 1 and arr.shape[0] == self.dims and self.dims != self.mean.size:
-            f = arr.astype(np.float64)
-            if not np.all(np.isfinite(f)):
-                raise ImageError("eigenspace point contains NaN or inf")
-        else:
-            stack = as_image_stack(arr, self.image_shape, single=True)
-            filt = self.prefilter.apply(stack) if self.prefilter is not None else stack
-            peak = float(np.max(np.abs(filt)))
-            scale = peak * float(np.linalg.norm(filt / peak)) if peak > 0 else 0.0
-            f = self.project(stack[0])
-        recon = self.mean + self._eigenvectors.T @ f
-        with np.errstate(over="ignore"):
-            out = (scale * recon).reshape(self.image_shape)
-        if not np.all(np.isfinite(out)):
-            raise ImageError(
-                "the reconstruction on this image's brightness scale overflows float64 "
-                "(pixel values near 1e308); rescale the image"
-            )
-        return out
+        return self._projector.reconstruct(image_or_point)
 
     # -- locate ----------------------------------------------------------------------------
     def locate(
@@ -544,9 +509,8 @@ class EigenspaceModel:
         return Location(q, d, bool(in_range), f, q0.copy(), d0, res.iterations, cov, residual)
 
     def near_edge(self, q: np.ndarray) -> bool:
-        """Whether q (m,) lies within :data:`EDGE_BAND_STEPS` learning steps of the box's boundary."""
-        lo, hi = self._inner_lower, self._inner_upper
-        return any(not lo[a] < v < hi[a] for a, v in enumerate(q.tolist()))
+        """Whether q (m,) lies in the edge test's band (:class:`eigenspace.location.EdgeBand`)."""
+        return self._edge_band.contains(q)
 
     def edge_ok(self, q: np.ndarray, d: float) -> bool:
         """The edge test (see ``edge_threshold``): False when q (m,) is near the box's

@@ -18,11 +18,11 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .errors import EigenspaceError
+from .errors import EigenspaceError, ImageError
 from .location import readonly
 from .normalize import Prefilter, as_image_stack, normalize, to_blocked
 
-__all__ = ["Precision", "Projector", "residual_range_of"]
+__all__ = ["Precision", "Projector", "edge_threshold_of", "residual_range_of"]
 
 Precision = Literal["float64", "float32"]
 
@@ -144,6 +144,30 @@ class Projector:
         g = self._stacked(precision) @ flat
         return g[: self.dims] * inv - self.mean_proj, float(g[-1]) * inv
 
+    def reconstruct(self, image_or_point: Any) -> np.ndarray:
+        """c + E^T f of a point (K,) or an image (H, W) / (N,); see ``EigenspaceModel.reconstruct``."""
+        arr = np.asarray(image_or_point)
+        scale = 1.0
+        if arr.ndim == 1 and arr.shape[0] == self.dims and self.dims != self.mean.size:
+            f = arr.astype(np.float64)
+            if not np.all(np.isfinite(f)):
+                raise ImageError("eigenspace point contains NaN or inf")
+        else:
+            stack = as_image_stack(arr, self.image_shape, single=True)
+            filt = self.prefilter.apply(stack) if self.prefilter is not None else stack
+            peak = float(np.max(np.abs(filt)))
+            scale = peak * float(np.linalg.norm(filt / peak)) if peak > 0 else 0.0
+            f = self.project(stack[0], "float64")[0]
+        recon = self.mean + self.eigenvectors.T @ f
+        with np.errstate(over="ignore"):
+            out = (scale * recon).reshape(self.image_shape)
+        if not np.all(np.isfinite(out)):
+            raise ImageError(
+                "the reconstruction on this image's brightness scale overflows float64 "
+                "(pixel values near 1e308); rescale the image"
+            )
+        return out
+
     def feature_residual(self, f: np.ndarray, mean_product: float) -> float:
         """The distance from feature space of a unit image, relative to the learning images'.
 
@@ -208,3 +232,13 @@ def residual_range_of(value: Sequence[float] | None) -> tuple[float, float] | No
             f"residual_range must satisfy 0 <= lower <= upper < inf, got {value!r}"
         )
     return (lo, hi)
+
+
+def edge_threshold_of(value: Any) -> float | None:
+    """Validate an edge threshold: None, or a finite number > 0."""
+    if value is None:
+        return None
+    out = float(value)
+    if not (math.isfinite(out) and out > 0.0):
+        raise EigenspaceError(f"edge_threshold must be None or a finite number > 0, got {value!r}")
+    return out

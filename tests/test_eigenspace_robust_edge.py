@@ -12,8 +12,7 @@ import pytest
 import eigenspace
 from eigenspace import synthetic as syn
 from eigenspace.io import _header_checksum
-from eigenspace.location import BOX_TOLERANCE_STEPS
-from eigenspace.model import EDGE_BAND_STEPS
+from eigenspace.location import BOX_TOLERANCE_STEPS, EDGE_BAND_STEPS
 
 STEP = 0.8  # learning step of the fixture [px]
 
