@@ -581,6 +581,26 @@ def targets(result: dict[str, Any]) -> list[tuple[str, bool | None, str]]:
                     f"{_f(ratio)}x",
                 )
             )
+    # issue 14: the median estimate right after a render (cold caches), one thread
+    for scene, limit_ms in (("pcb", 0.15), ("hole-slot", 0.3)):
+        if scene not in scenes:
+            continue
+        te, tb = med_ms(scene, "eigenspace"), med_ms(scene, "ecc")
+        out.append(
+            (
+                f"{scene}: eigenspace median estimate time after a render <= {limit_ms} ms",
+                None if te is None else te <= limit_ms,
+                f"{_f(te)} ms",
+            )
+        )
+        ratio = None if not te or tb is None else tb / te
+        out.append(
+            (
+                f"{scene}: eigenspace >= 8x faster than ecc",
+                None if ratio is None else ratio >= 8,
+                f"{_f(ratio)}x",
+            )
+        )
     rows = [r for r in result["scaling"] if r["method"] == "eigenspace"]
     if rows:
         by = {r["points"]: r["locate_ms"] for r in rows}
