@@ -81,6 +81,18 @@ def test_positioning_over_tcp_equals_the_simulator(
     assert json.loads((tmp_path / "tcp" / "config.json").read_text())["robot_at"] == a
 
 
+@pytest.mark.parametrize("command", ["position", "track", "insert"])
+def test_a_model_learned_on_a_robot_is_not_simulated(
+    learned: dict[str, Path], tmp_path: Path, command: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # its LearnConfig holds the simulator's pcb defaults, not the robot's object
+    run = tmp_path / "run"
+    assert main([command, "--model", str(learned["tcp"]), "--run-dir", str(run)]) == 2
+    err = _one_line(capsys)
+    assert "learned on a real robot" in err and "--robot-at" in err, err
+    assert not run.exists()
+
+
 def test_a_server_that_disconnects_mid_learn_keeps_the_images(
     view: RigView, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

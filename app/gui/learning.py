@@ -332,9 +332,11 @@ class LearnFeatures:
             return False
 
         def job(cancel: threading.Event) -> None:
+            from app.experiments.commands._devices import refuse_simulating
             from app.experiments.learning import load_model
 
             loaded = load_model(path)
+            refuse_simulating(loaded.model, path.name, "`eigenservo position`")
             cfg = loaded.config
             with self._lock:
                 self.state.scene = cfg.scene

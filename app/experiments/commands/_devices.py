@@ -7,7 +7,7 @@ from typing import Any
 
 from ..errors import ConfigError
 
-__all__ = ["DEVICES_KEY", "refuse_other_options", "window_centre"]
+__all__ = ["DEVICES_KEY", "refuse_other_options", "refuse_simulating", "window_centre"]
 
 #: model metadata of ``learn --robot-at``: the camera, the robot and the window's centre
 DEVICES_KEY = "eigenservo_devices"
@@ -24,6 +24,21 @@ def refuse_other_options(given: Iterable[str], allowed: Iterable[str], why: str)
         flags = ", ".join("--" + k.replace("_", "-") for k in other)
         usable = ", ".join("--" + k.replace("_", "-") for k in sorted(ok))
         raise ConfigError(f"{flags} cannot be used with {why} (use {usable})")
+
+
+def refuse_simulating(model: Any, path: object, command: str) -> None:
+    """A :class:`ConfigError` if ``model`` was learned on a real robot (``learn --robot-at``).
+
+    Its stored LearnConfig holds the simulator's defaults, not the user's object:
+    simulating it would run on the pcb board and report nothing true.
+    """
+    meta: Mapping[str, Any] = getattr(model, "metadata", {}) or {}
+    devices = meta.get(DEVICES_KEY)
+    if devices:
+        raise ConfigError(
+            f"{path} was learned on a real robot ({devices.get('robot_at')}): run {command} "
+            "there with --robot-at tcp://HOST:PORT --camera ..., not in the simulator"
+        )
 
 
 def window_centre(model: Any, given: tuple[float, float] | None) -> tuple[int, int] | None:

@@ -8,6 +8,7 @@ from pathlib import Path
 from ..config import InsertConfig, config_to_dict
 from ..options import add_options, options_from_args, parse_insert
 from ._common import TerminalProgress, add_run_dir, with_fine_model
+from ._devices import refuse_simulating
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
 
     config = parse_insert(options_from_args(args, InsertConfig), source="cli")
     loaded = load_model(args.model)
+    refuse_simulating(loaded.model, args.model, "insert")
     insertion_task(loaded.config.scene, loaded.config.seed, config.clearance_m)  # a hole?
     loaded = with_fine_model(loaded, args.fine_model)
     folder = make_run_folder("insert", args.run_dir)

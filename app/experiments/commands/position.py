@@ -11,7 +11,7 @@ from ..config import CameraConfig, PositionConfig, config_to_dict
 from ..errors import ConfigError
 from ..options import add_options, options_from_args, parse_position, read_options
 from ._common import TerminalProgress, add_run_dir, with_fine_model
-from ._devices import refuse_other_options, window_centre
+from ._devices import refuse_other_options, refuse_simulating, window_centre
 
 #: the CameraConfig options of position
 _DEVICE_KEYS = ("camera", "robot_at", "window_at")
@@ -66,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         loaded = LoadedModel(model, conf, Path(args.model))
     else:
         loaded = load_model(args.model)
+        refuse_simulating(loaded.model, args.model, "position")
     check_scene(loaded, args.scene)
     loaded = with_fine_model(loaded, config.fine_model)
     with contextlib.ExitStack() as stack:

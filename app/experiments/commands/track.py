@@ -14,6 +14,7 @@ from pathlib import Path
 from ..config import CameraConfig, TrackConfig, config_to_dict
 from ..options import add_options, options_from_args, parse_track, read_options
 from ._common import TerminalProgress, add_run_dir
+from ._devices import refuse_simulating
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -107,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
 
     config = parse_track(options_from_args(args, TrackConfig), source="cli")
     loaded = load_model(args.model)
+    refuse_simulating(loaded.model, args.model, "track")
     check_scene(loaded, args.scene)
     folder = make_run_folder("track", args.run_dir)
     folder.copy_model(loaded.path or args.model)
