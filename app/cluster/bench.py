@@ -316,10 +316,26 @@ def _child(side: str, cfg: ClusterBenchConfig, folder: Path, m: int) -> dict[str
 def _run_child(side: str, cfg: ClusterBenchConfig, folder: Path, m: int) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "app.cluster.bench", "--child", side, "--images", str(m),
            "--config", json.dumps(asdict(cfg)), "--folder", str(folder)]  # fmt: skip
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    # the 1-minute load average every 5 s while the child runs: a wall time on a shared
+    # machine is read beside the load it met
+    loads = [os.getloadavg()[0]]
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True)
+        while True:
+            try:
+                proc.wait(timeout=5.0)
+                break
+            except subprocess.TimeoutExpired:
+                loads.append(os.getloadavg()[0])
+        out.seek(0)
+        err.seek(0)
+        stdout, stderr = out.read(), err.read()
     if proc.returncode != 0:
-        raise RuntimeError(f"bench child {side} failed:\n{proc.stderr[-3000:]}")
-    return dict(json.loads(proc.stdout.strip().splitlines()[-1]))
+        raise RuntimeError(f"bench child {side} failed:\n{stderr[-3000:]}")
+    res = dict(json.loads(stdout.strip().splitlines()[-1]))
+    res["load_average_mean"] = sum(loads) / len(loads)
+    res["load_average_max"] = max(loads)
+    return res
 
 
 def scaling_model(
@@ -396,7 +412,7 @@ def _met(value: float | None, target: float) -> str:
     return "met" if value <= target else "missed"
 
 
-_STAGES = ("start", "costs", "cluster", "ratio_cluster", "ratio_local", "equality", "local_pool")
+_STAGES = ("start", "costs", "cluster", "local_pool", "ratio_cluster", "ratio_local", "equality")
 
 
 def _assemble(results: dict[str, Any], cfg: ClusterBenchConfig) -> None:
@@ -520,17 +536,18 @@ def run(args: argparse.Namespace) -> int:
     _stage("costs", unit_costs(cfg.window_px, cfg.supersample, block))
     with tempfile.TemporaryDirectory(prefix="bench-cluster-") as tmp:
         if cfg.full:
-            # the heaviest first: a run stopped on a loaded machine keeps the driver's RSS
+            # the heaviest first: a run stopped on a loaded machine keeps the driver's RSS;
+            # the local pool's acquisition of the same images right after it, so that both
+            # halves of the full-size comparison see about the same load
             m2 = cfg.ratio_images or cfg.images
             _stage("cluster", _run_child("cluster", cfg, Path(tmp), cfg.images))
+            _stage("local_pool", _run_child("local-acquire", cfg, Path(tmp), cfg.images))
             if m2 != cfg.images:
                 _stage("ratio_cluster", _run_child("cluster", cfg, Path(tmp), m2))
             else:
                 results["ratio_cluster"] = results["cluster"]
             _stage("ratio_local", _run_child("local", cfg, Path(tmp), m2))
         _stage("equality", equality(cfg, Path(tmp)))
-        if cfg.full:
-            _stage("local_pool", _run_child("local-acquire", cfg, Path(tmp), cfg.images))
     results["load_average_end"] = list(os.getloadavg())
     _assemble(results, cfg)
     results["provenance"] = record.finish(
