@@ -185,3 +185,27 @@ def test_toml_learn_step_takes_the_cluster_key():
         parse_learn({"scene": "pcb", "cluster": "tcp://nowhere"})
     with pytest.raises(ConfigError):
         parse_learn({"scene": "pcb", "cluster": 2})
+
+
+@pytest.mark.parametrize("method", ["gram", "randomized"])
+def test_fit_through_shards_equals_local_fit_and_leaves_no_shards(client, tmp_path, method):
+    # rows kept as .npy shards between passes (the path of large local sets), both solvers,
+    # uneven chunks spread over several groups and Gram panels
+    import dask.array as da
+
+    from eigenspace import synthetic as syn
+
+    axes = [np.linspace(-2.0, 2.0, 9), np.linspace(-2.0, 2.0, 7)]
+    imgs = syn.to_sensor(syn.shifted_windows(syn.texture_spectrum(32), syn.grid(*axes), 12), seed=2)
+    pf = {"kind": "gaussian", "sigma_px": 1.0}
+    ref = eigenspace.fit(imgs, axes, dims=5, prefilter=pf, density=30, seed=4, pca_method=method)
+    got = fit_chunked(
+        client, da.from_array(imgs, chunks=(5, 12, 12)), axes, dims=5, prefilter=pf,
+        density=30, seed=4, pca_method=method, work_dir=tmp_path,
+    )  # fmt: skip
+    rtol, atol = (1e-10, 1e-10) if method == "gram" else (1e-5, 1e-4)
+    np.testing.assert_allclose(got.eigenvalues, ref.eigenvalues, rtol=rtol)
+    np.testing.assert_allclose(got.eigenvectors, ref.eigenvectors, rtol=0, atol=atol)
+    np.testing.assert_allclose(got.grid_points, ref.grid_points, rtol=0, atol=atol)
+    np.testing.assert_allclose(got.block_points, ref.block_points, rtol=0, atol=atol)
+    assert not list(tmp_path.rglob("*.npy"))

@@ -31,13 +31,15 @@ __all__ = [
 
 ClusterKind = Literal["local", "tcp"]
 #: What a local cluster's worker processes need, imported once in the fork server they
-#: are forked from (the rig and its mesh loader, the render and PCA tasks' modules):
-#: spawned workers would each import them again (about 3 s of CPU per worker, seconds of
-#: wall on a busy machine) before their first task, and their shutdown is slower too.
+#: are forked from (the rig and its mesh loader, which a pcb world imports; the render and
+#: PCA tasks' modules): spawned workers would each import them again (about 3 s of CPU per
+#: worker, seconds of wall on a busy machine) before their first task, and their shutdown
+#: is slower too.  Not ``dask.array`` (0.25-0.3 s of the preload's 1.2 s of CPU): the
+#: workers' tasks are this package's functions on numpy arrays, and a task that needs it
+#: imports it on the worker.
 WORKER_PRELOAD = (
     "distributed",
     "numpy",
-    "dask.array",
     "rig",
     "trimesh",
     "app.cluster.render",

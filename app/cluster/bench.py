@@ -51,6 +51,7 @@ RESULTS_DIR = Path(__file__).resolve().parents[2] / "results"
 LOCAL_FIT_MAX_BYTES = 6 << 30
 TARGETS = {
     "driver_peak_rss_gb": 2.0,
+    "full_acquire_ratio_vs_local_pool": 1.15,
     "wall_ratio_vs_local_pool": 1.15,
     "eigenvalues_rel": 1e-5,
     "eigenvectors_abs": 1e-4,
@@ -398,6 +399,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="print the README's scaling table from a results JSON and exit")  # fmt: skip
     parser.add_argument("--finish", metavar="PARTIAL",
                         help="write the results file of a stopped run from its partial file")  # fmt: skip
+    parser.add_argument("--resume", metavar="PARTIAL",
+                        help="continue a stopped run from its partial file: its config, the "
+                        "stages it has; the others are run")  # fmt: skip
+    parser.add_argument("--skip-pair", action="store_true",
+                        help="do not run the wall-time pair (--ratio-images) stages")  # fmt: skip
     parser.add_argument("--command", default="eigenservo bench cluster",
                         help="with --finish: the command the stopped run was started with")  # fmt: skip
     parser.add_argument("--child", choices=("cluster", "local", "local-acquire"),
@@ -429,6 +435,9 @@ def _assemble(results: dict[str, Any], cfg: ClusterBenchConfig) -> None:
     wall_ratio = pair["wall_s"] / pair_local["wall_s"] if pair and pair_local else None
     measured = {
         "driver_peak_rss_gb": full["driver_peak_rss_gb"] if full else None,
+        # at full size only the acquisition has a local counterpart on this machine: the
+        # local in-memory fit of 20,000 windows of 256 px needs ~16 GB
+        "full_acquire_ratio_vs_local_pool": acq_ratio,
         "wall_ratio_vs_local_pool": wall_ratio,
         "eigenvalues_rel": eq.get("eigenvalues_rel"),
         "eigenvectors_abs": eq.get("eigenvectors_abs"),
@@ -496,7 +505,11 @@ def run(args: argparse.Namespace) -> int:
         cfg = ClusterBenchConfig(**json.loads(args.config))
         print(json.dumps(_child(args.child, cfg, Path(args.folder), args.images)))
         return 0
-    if args.quick:
+    resumed: dict[str, Any] = {}
+    if args.resume:
+        resumed = json.loads(Path(args.resume).read_text())
+        cfg = ClusterBenchConfig(**resumed["config"])
+    elif args.quick:
         cfg = ClusterBenchConfig(images=400, window_px=64, supersample=args.supersample,
                                  workers=args.workers, equality_grid=15, equality_window_px=32,
                                  trials=min(args.trials, 10))  # fmt: skip
@@ -523,37 +536,66 @@ def run(args: argparse.Namespace) -> int:
     )
     partial = path.with_suffix(".partial.json")
     results: dict[str, Any] = {"config": asdict(cfg), "load_average_start": list(load0)}
+    results.update(resumed)
+    kept = [st for st in _STAGES if st in resumed]
 
-    def _stage(name: str, value: Any) -> None:
+    def _stage(name: str, run_it: Any) -> None:
+        if name in results:  # measured by the run this one resumes
+            return
+        if args.skip_pair and name in ("ratio_cluster", "ratio_local"):
+            return
+        value = run_it()
         # each stage as it finishes, so that a long run that is stopped keeps what it measured
         results[name] = value
         results[f"load_average_after_{name}"] = list(os.getloadavg())
         write_json_atomic(partial, results)
         print(f"  {name}: done (load average {os.getloadavg()[0]:.1f})", flush=True)
 
-    _stage("start", start_overhead(cfg.workers))
+    _stage("start", lambda: start_overhead(cfg.workers))
     block = block_size(cfg.images, cfg.window_px**2, cfg.workers)
-    _stage("costs", unit_costs(cfg.window_px, cfg.supersample, block))
+    _stage("costs", lambda: unit_costs(cfg.window_px, cfg.supersample, block))
     with tempfile.TemporaryDirectory(prefix="bench-cluster-") as tmp:
+        folder = Path(tmp)
         if cfg.full:
             # the heaviest first: a run stopped on a loaded machine keeps the driver's RSS;
             # the local pool's acquisition of the same images right after it, so that both
             # halves of the full-size comparison see about the same load
             m2 = cfg.ratio_images or cfg.images
-            _stage("cluster", _run_child("cluster", cfg, Path(tmp), cfg.images))
-            _stage("local_pool", _run_child("local-acquire", cfg, Path(tmp), cfg.images))
+            _stage("cluster", lambda: _run_child("cluster", cfg, folder, cfg.images))
+            _stage("local_pool", lambda: _run_child("local-acquire", cfg, folder, cfg.images))
             if m2 != cfg.images:
-                _stage("ratio_cluster", _run_child("cluster", cfg, Path(tmp), m2))
-            else:
+                _stage("ratio_cluster", lambda: _run_child("cluster", cfg, folder, m2))
+            elif "cluster" in results:
                 results["ratio_cluster"] = results["cluster"]
-            _stage("ratio_local", _run_child("local", cfg, Path(tmp), m2))
-        _stage("equality", equality(cfg, Path(tmp)))
+            _stage("ratio_local", lambda: _run_child("local", cfg, folder, m2))
+        _stage("equality", lambda: equality(cfg, folder))
     results["load_average_end"] = list(os.getloadavg())
     _assemble(results, cfg)
     results["provenance"] = record.finish(
         quick=bool(args.quick), images=cfg.images, ratio_images=cfg.ratio_images or cfg.images,
         trials=cfg.trials,
     )  # fmt: skip
+    if kept:
+        # the load over the whole measurement: the stopped run's loads after each of its
+        # stages and through its children, with this run's samples
+        prov = results["provenance"]
+        loads = [resumed["load_average_start"][0], prov["loadavg_1min_mean"]] + [
+            resumed[f"load_average_after_{st}"][0] for st in kept
+            if f"load_average_after_{st}" in resumed
+        ] + [resumed[st]["load_average_mean"] for st in kept
+             if isinstance(resumed[st], dict) and "load_average_mean" in resumed[st]]  # fmt: skip
+        prov["resumed_from"] = {"partial": str(args.resume), "stages": kept}
+        prov["loadavg_start"] = [round(v, 2) for v in resumed["load_average_start"]]
+        prov["loadavg_1min_mean"] = round(sum(loads) / len(loads), 2)
+        prov["loadavg_1min_max"] = round(max(prov["loadavg_1min_max"], *loads), 2)
+    skipped = [
+        st for st in ("ratio_cluster", "ratio_local") if args.skip_pair and st not in results
+    ]
+    missing = [st for st in _STAGES if st not in results and st not in skipped]
+    if skipped:
+        results["provenance"]["stages_skipped"] = skipped
+    if missing:
+        results["provenance"]["stages_missing"] = missing
     print(format_table(results), flush=True)
     write_json_atomic(path, results)
     partial.unlink(missing_ok=True)

@@ -170,14 +170,14 @@ def _learn(
             progress=lambda d, n: emit(progress, "fit", d, n + 1),
             cancel=cancel,
         )
-        images = np.asarray(blocks.array.compute()) if keep_images else None
+        images = blocks.gather(client) if keep_images else None
         if config.threshold_images:
             hq = to_full_q(held_out_points(config), config.dofs)
             try:
                 held = render_on_cluster(client, rcfg, hq, storage="memory", cancel=cancel)
             except rig.Cancelled as exc:
                 raise Cancelled("learning cancelled during the held-out renders") from exc
-            held_out = np.asarray(held.array.compute())
+            held_out = held.gather(client)
             held.release()
             model = calibrate_on_held_out(model, held_out)
         fit_s = time.perf_counter() - t1

@@ -158,6 +158,16 @@ class ImageBlocks:
     shards: tuple[Path, ...]
     futures: list[Any]
 
+    def gather(self, client: Any) -> np.ndarray:
+        """All the images in the driver, (M, H, W) uint8 (only for small sets).
+
+        The blocks themselves (or their shards), not ``array.compute()``: no dask.array
+        task runs on a worker.
+        """
+        if self.storage == "shards":
+            return np.concatenate([np.load(p) for p in self.shards])
+        return np.concatenate(client.gather(self.futures))
+
     def release(self, *, remove_shards: bool = True) -> None:
         """Drop the blocks from the workers (and delete the shards)."""
         for f in self.futures:

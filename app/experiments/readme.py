@@ -328,7 +328,7 @@ def render_cluster(results: Path) -> str:
     )
     cfg, full, eq = data["config"], data.get("cluster"), data.get("equality")
     st, pair, pair_local = data["start"], data.get("ratio_cluster"), data.get("ratio_local")
-    timing = {"wall_ratio_vs_local_pool", "start_overhead_s"}
+    timing = {"wall_ratio_vs_local_pool", "full_acquire_ratio_vs_local_pool", "start_overhead_s"}
 
     def verdict(key: str, value: float | None) -> str:
         ok = None if value is None else value <= TARGETS[key]
@@ -350,10 +350,17 @@ def render_cluster(results: Path) -> str:
             f"{_num(full['fit_s'])} s)", "", "",
         ])  # fmt: skip
     acq = data.get("acquire_ratio_vs_local_pool")
-    if acq is not None:
+    if acq is not None and full is not None:
+        pool = data["local_pool"]
+        loads = ""
+        if "load_average_mean" in pool and "load_average_mean" in full:
+            loads = (f", load average {full['load_average_mean']:.0f} / "
+                     f"{pool['load_average_mean']:.0f}")  # fmt: skip
+        key = "full_acquire_ratio_vs_local_pool"
         rows.append([
-            f"acquisition, cluster / local pool ({data['local_pool']['images']:,} images)",
-            _num(acq), "", "",
+            f"acquisition, cluster / local pool ({pool['images']:,} images: "
+            f"{_num(full['acquire_s'])} s / {_num(pool['acquire_s'])} s{loads})",
+            _num(acq), f"<= {TARGETS.get(key, 1.15):g}", verdict(key, acq),
         ])  # fmt: skip
     if pair is not None and pair_local is not None:
         ratio = pair["wall_s"] / pair_local["wall_s"]
@@ -393,6 +400,9 @@ def render_cluster(results: Path) -> str:
     caption = _caption(data)
     if missing:
         caption += f" *The run was stopped before its stages {', '.join(missing)}.*"
+    skipped = (data.get("provenance") or {}).get("stages_skipped")
+    if skipped:
+        caption += f" *Not run (`--skip-pair`): {', '.join(skipped)}.*"
     return "\n".join([
         caption, "", _table(["measurement", "measured", "target", ""], rows), "", note,
         "", format_scaling(data["scaling"]),
