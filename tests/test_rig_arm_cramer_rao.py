@@ -18,6 +18,7 @@ def _config(window_px: int, **kw: object):
     )  # fmt: skip
 
 
+@pytest.mark.slow  # 26 renders in the simulator (~10 s under load)
 def test_bound_is_finite_and_falls_with_the_window_area() -> None:
     small = cramer_rao_at_zero(_config(48))
     big = cramer_rao_at_zero(_config(96))
