@@ -44,8 +44,9 @@ class Stage:
 
     Attributes
     ----------
-    box_fraction : float
-        Half-range of this stage over the case's half-range (1 for the coarse model).
+    box_fraction : float or tuple of float
+        Half-range of this stage over the case's half-range (1 for the coarse model),
+        one for all DOFs or one per DOF.
     samples : int or None
         Sobol poses (None: the case's grid).
     dims : int
@@ -54,7 +55,7 @@ class Stage:
         Gaussian prefilter [px] (None: none).
     """
 
-    box_fraction: float
+    box_fraction: float | tuple[float, ...]
     samples: int | None
     dims: int
     prefilter_sigma_px: float | None = 1.0
@@ -112,11 +113,14 @@ CASES: dict[str, DofCase] = {
         dofs=("x", "y", "z", "theta"),
         half_range=(0.010, 0.010, 0.005, 10 * _DEG),
         window_px=128,
+        # z (the quill) scales the view by only +-4 % (+-2.6 px at the window's edge)
+        # against +-40 px for x and y: the coarse model's PCA spends little on it and
+        # its z error stays about half the box, so the finer boxes keep a wider z
         stages=(
             Stage(1.0, 4096, 40, 4.0),
-            Stage(0.4, 2048, 40, 2.0),
-            Stage(0.15, 2048, 40),
-            Stage(0.05, 2048, 40),
+            Stage((0.25, 0.25, 1.0, 0.25), 2048, 40, 2.0),
+            Stage((0.06, 0.06, 0.3, 0.06), 2048, 40),
+            Stage((0.015, 0.015, 0.08, 0.015), 2048, 40),
         ),
         grid=None,
         single_mm=0.05,
@@ -151,7 +155,11 @@ def stage_config(case: DofCase, stage: Stage, seed: int = 0) -> LearnConfig:
     """The learn config of one stage (the pcb, sensor noise on, the scene's defaults)."""
     from .learning import learn_config_for_scene
 
-    half = tuple(h * stage.box_fraction for h in case.half_range)
+    frac = stage.box_fraction
+    fracs = (frac,) * len(case.dofs) if isinstance(frac, int | float) else tuple(frac)
+    if len(fracs) != len(case.dofs):
+        raise ValueError(f"box_fraction {frac!r}: one value or {len(case.dofs)} (one per DOF)")
+    half = tuple(h * f for h, f in zip(case.half_range, fracs, strict=True))
     kw: dict[str, Any] = {
         "robot": case.robot,
         "dofs": case.dofs,
@@ -280,7 +288,8 @@ def bench_case(
             hit = LoadedModel(res.model, res.config, res.path)
         loaded.append(hit)
         stages_out.append({
-            "box_fraction": st.box_fraction, "samples": st.samples, "dims": st.dims,
+            "box_fraction": st.box_fraction if isinstance(st.box_fraction, int | float)
+            else list(st.box_fraction), "samples": st.samples, "dims": st.dims,
             "prefilter_sigma_px": st.prefilter_sigma_px, "learn_s": time.perf_counter() - t0,
             "reused": reused,
         })  # fmt: skip

@@ -793,6 +793,13 @@ def render_recorded(results: Path) -> str:
 
 
 # ------------------------------------------------------------------ dof (4 and 6 DOF)
+def _box(frac: float | list[float]) -> str:
+    """A stage's box as a fraction of the case's: one for all DOFs or one per DOF."""
+    if isinstance(frac, list):
+        return "(" + ", ".join(_num(f) for f in frac) + ")x"
+    return f"{_num(frac)}x"
+
+
 def render_dof(results: Path) -> str:
     """Positioning in 4 and 6 DOF: ``results/dof.json`` (``bench dof``)."""
     cmd = "eigenservo bench dof --json results/dof.json"
@@ -803,7 +810,7 @@ def render_dof(results: Path) -> str:
     tg: list[str] = []
     for name, c in data["cases"].items():
         stages = "; ".join(
-            f"{_num(st['box_fraction'])}x, {st['samples']}, {st['dims']}" for st in c["stages"]
+            f"{_box(st['box_fraction'])}, {st['samples']}, {st['dims']}" for st in c["stages"]
         )
         crb = c["cramer_rao"]
         bound = f"{_num(crb['translation_mm'])} mm, {_num(crb['rotation_deg'])} deg"
