@@ -18,7 +18,8 @@ the closed-loop figures: the floor no estimator from one image goes below.
 
 JSON: ``{"cases": {NAME: {"learn": {...}, "stages": [...], "cramer_rao": {...},
 "single_shot": {...}, "closed_loop": {...}, "targets": [{"figure", "measured",
-"at_most" or "at_least", "unit", "met"}], "provenance": {...}}}}``; a run with
+"at_most" or "at_least", "unit", "met"}], "provenance": {...}}}, "provenance": {...}}``
+(the last invocation's; each case keeps its own run's); a run with
 ``--only`` keeps the other cases of an existing ``--json`` file.
 """
 
@@ -383,6 +384,7 @@ def main_cases(args: argparse.Namespace) -> dict[str, Any]:
         raise ValueError(f"--trials must be >= 2, got {args.trials}")
     if not 0 < args.samples_scale <= 1.0:
         raise ValueError(f"--samples-scale must be in (0, 1], got {args.samples_scale}")
+    whole = RunRecord(command_line("bench dof", __file__))
     data: dict[str, Any] = {"cases": {}}
     if args.json and Path(args.json).is_file():
         # another run's cases stay (a case is measured with its own provenance)
@@ -399,6 +401,8 @@ def main_cases(args: argparse.Namespace) -> dict[str, Any]:
         case["provenance"] = record.finish(trials=args.trials, samples_scale=args.samples_scale)
         data["cases"][name] = case
         print_case(name, case)
+    # the invocation that wrote the file (each case also keeps its own)
+    data["provenance"] = whole.finish(trials=args.trials, samples_scale=args.samples_scale)
     return data
 
 

@@ -805,7 +805,7 @@ def render_dof(results: Path) -> str:
     cmd = "eigenservo bench dof --json results/dof.json"
     data = _load(results / "dof.json", cmd)
     head = ["case", "stages (box, samples, K)", "mode", "mean", "p99", "moves",
-            "Cramer-Rao std at q = 0"]  # fmt: skip
+            "within the closed-loop target", "Cramer-Rao std at q = 0"]  # fmt: skip
     rows: list[list[str]] = []
     tg: list[str] = []
     for name, c in data["cases"].items():
@@ -823,17 +823,23 @@ def render_dof(results: Path) -> str:
                 label, f"{_num(f['mean_mm'])} mm, {_num(f['mean_deg'])} deg",
                 f"{_num(f['p99_mm'])} mm, {_num(f['p99_deg'])} deg",
                 f"{_num(f['moves_mean'])} mean, {f['moves_max']} max",
-                bound if mode == "closed_loop" else "",
+                _pct(f.get("success_fraction")), bound if mode == "closed_loop" else "",
             ])  # fmt: skip
         for t in c["targets"]:
             lim = f"<= {t['at_most']:g}" if "at_most" in t else f">= {_pct(t['at_least'])}"
             val = _pct(t["measured"]) if t["unit"] == "of starts" else f"{_num(t['measured'])}"
             unit = "" if t["unit"] == "of starts" else f" {t['unit']}"
             tg.append(f"- {name}, {t['figure']}: {val}{unit} ({lim}{unit}) — {_verdict(t['met'])}")
-    captions = [
-        _caption(c, what=f"{name}: {c['single_shot']['trials']} seeded starts uniform in the box")
-        for name, c in data["cases"].items()
-    ]
+    captions = []
+    for name, c in data["cases"].items():
+        what = f"{name}: {c['single_shot']['trials']} seeded starts uniform in the box"
+        reused = [str(k) for k, st in enumerate(c["stages"]) if st.get("reused")]
+        if reused:
+            what += (
+                f"; stage(s) {', '.join(reused)} loaded from an earlier run (--reuse): "
+                "the time excludes their learning"
+            )
+        captions.append(_caption(c, what=what))
     return "\n".join([*captions, "", _table(head, rows), "", "Targets:", "", *tg])
 
 
