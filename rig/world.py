@@ -525,6 +525,32 @@ class World:
                 self._corner_rays = rays
         return out
 
+    @_locked
+    def top_face_mask(self) -> NDArray[np.bool_]:
+        """Per window pixel, ``config.window_shape``: whether its ray meets the object's flat
+        top face now (1 mm inside its edges; a cavity in the face counts as face).
+
+        All False when the scene does not say where its top face is (a user mesh).
+        """
+        self._check_thread()
+        half = self._scene.top_half_extents
+        out = np.zeros(self.config.window_shape, dtype=bool)
+        if half is None or self.config.empty:
+            return out
+        T_oc = np.linalg.inv(self._T_turn() @ self._scene.T_world_object) @ self._T_world_camera()
+        z_top = self._scene.look_point[2]
+        if T_oc[2, 3] <= z_top:
+            return out
+        w = self.config.window_px
+        for i, g in enumerate(self._wins):
+            rays = np.stack([g.ray_u, g.ray_v, np.ones_like(g.ray_u)], -1) @ T_oc[:3, :3].T
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = (z_top - T_oc[2, 3]) / rays[..., 2]
+            xy = T_oc[:2, 3] + t[..., None] * rays[..., :2]
+            inside = np.all(np.abs(xy) < np.array(half) - 1e-3, axis=-1) & (t > 0)
+            out[i * w : (i + 1) * w] = inside
+        return out
+
     def _render(
         self, width: int, height: int, proj: list[float], *, window: bool
     ) -> NDArray[np.uint8]:

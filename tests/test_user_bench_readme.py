@@ -48,3 +48,41 @@ def test_user_table_names_a_reduced_run_and_its_command_when_missing(tmp_path):
     assert "**reduced run**" in readme.render_table("user", tmp_path)
     with pytest.raises(readme.ResultsMissing, match="eigenservo bench user"):
         readme.render_table("user", tmp_path / "nowhere")
+
+
+def test_a_merged_file_keeps_the_other_cases_and_captions_each_run(tmp_path):
+    from app.experiments.user_bench import merge_results
+
+    old = _data(0.02, 1.2)
+    new = {
+        "provenance": {
+            "command": "eigenservo bench user --only two-windows --merge",
+            "date_utc": "2026-12-16T10:00:00",
+            "cpus": 2,
+            "loadavg_1min_mean": 9.0,
+            "loadavg_1min_max": 9.5,
+            "elapsed_s": 120.0,
+            "trials": {"two-windows": 300},
+            "cases": ["two-windows"],
+        },
+        "two-windows": {
+            "trials": 300,
+            "translation_error_mm": {"mean": 0.07},
+            "rotation_error_deg": {"mean": 0.04},
+            "window_centers_px": [[1, 2]],
+        },
+    }
+    merged = merge_results(old, new, ("two-windows",))
+    assert merged["board"] == old["board"] and merged["covariance"] == old["covariance"]
+    assert [r["cases"] for r in merged["merged_runs"]] == [["board", "covariance"]]
+    again = merge_results(
+        merged,
+        {**new, "provenance": {**new["provenance"], "cases": ["board"], "trials": {"board": 100}}},
+        ("board",),
+    )
+    assert [r["cases"] for r in again["merged_runs"]] == [["covariance"], ["two-windows"]]
+    (tmp_path / "user.json").write_text(json.dumps(merged))
+    table = readme.render_table("user", tmp_path)
+    assert "--only two-windows --merge" in table and "`eigenservo bench user`" in table
+    assert "**reduced run**: trials two-windows 300" in table  # 1000 is the protocol
+    assert "**missed**" in _line(table, "| hole-slot, two")  # 0.07 mm > 0.05 mm

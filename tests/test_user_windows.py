@@ -1,5 +1,7 @@
 """Several windows (the paper's footnote 1): concatenated windows against one of the same pixels."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy import ndimage
@@ -108,23 +110,44 @@ def test_window_at_option_and_a_two_window_model_positions(tmp_path):
     assert js["acted"] >= 3 and js["translation_error_mm"]["mean"] < 0.1
 
 
+def test_window_sums_and_the_pairs_that_fit_apart():
+    from app.experiments.windows import _box_sums, _fit_apart, candidate_centres
+
+    assert len(candidate_centres(128)) == 12  # 4 x 3 tiles of the 512 x 384 sensor
+    assert candidate_centres(96)[0] == (16.0 + 48.0, 48.0)  # 5 x 4 tiles, centred
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(40, 50, 2))
+    corners = np.array([[0, 0], [3, 7], [50 - 9, 40 - 9]])
+    got = _box_sums(a, corners, 9)
+    want = [a[v : v + 9, u : u + 9].sum((0, 1)) for u, v in corners]
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    # a middle window overlapping both others must not hide the pair that fits apart
+    assert _fit_apart([(200.0, 100.0), (140.0, 100.0), (270.0, 100.0)], 128, 2)
+    assert not _fit_apart([(200.0, 100.0), (140.0, 100.0), (260.0, 100.0)], 128, 2)
+
+
 @pytest.mark.slow
-def test_windows_n_are_chosen_where_the_information_is():
+def test_windows_n_stay_on_the_top_face_over_the_box():
+    import itertools
+
+    import rig
     from app.experiments.config import LearnConfig
-    from app.experiments.windows import candidate_centres, choose_windows, window_information
+    from app.experiments.learning import rig_config, to_full_q
+    from app.experiments.windows import candidate_centres, choose_windows
 
     cfg = LearnConfig(scene="hole-slot", dofs=("x", "y", "theta"),
-                      half_range=(0.002, 0.002, np.radians(2.0)), grid=(5, 5, 5), window_px=128,
+                      half_range=(0.01, 0.01, np.radians(10.0)), grid=(5, 5, 5), window_px=128,
                       dims=6, windows=2)  # fmt: skip
-    cands = candidate_centres(128)
-    assert len(cands) == 12  # 4 x 3 tiles of the 512 x 384 sensor
-    info, on_object = window_information(cfg, cands)
-    picked = choose_windows(cfg, 2)
-    # only the two middle tiles of the middle row see the block alone (the others its edge)
-    assert [c for c, ok in zip(cands, on_object, strict=True) if ok] == [(192.0, 192.0),
-                                                                         (320.0, 192.0)]  # fmt: skip
-    score = [np.linalg.eigvalsh(f)[0] if ok else -np.inf for f, ok in zip(info, on_object,
-                                                                          strict=True)]  # fmt: skip
-    assert picked[0] == cands[int(np.argmax(score))] and len(set(picked)) == 2
+    tiles = candidate_centres(128)
+    rc = dataclasses.replace(rig_config(cfg, noise=False), window_centers_px=tuple(tiles))
+    on_face = np.ones(len(tiles), bool)
+    with rig.World(rc) as world:
+        for signs in [(0, 0, 0), *itertools.product((-1, 1), repeat=3)]:
+            world.move_to(to_full_q(np.array(signs) * np.array(cfg.half_range), cfg.dofs))
+            on_face &= world.windows_on_object()
+    # only the two middle tiles see the block's top face alone over the whole box
+    assert [t for t, ok in zip(tiles, on_face, strict=True) if ok] == [(192.0, 192.0),
+                                                                       (320.0, 192.0)]  # fmt: skip
+    assert set(choose_windows(cfg, 2)) == {(192.0, 192.0), (320.0, 192.0)}
     with pytest.raises(ValueError, match="windows=3"):
-        choose_windows(cfg, 3)
+        choose_windows(cfg, 3)  # and at q = 0 no third tile sees the face alone either

@@ -470,14 +470,18 @@ def render_user(results: Path) -> str:
     from .user_bench import CALIBRATION_BAND, DEFAULT_TRIALS, targets
 
     data = _load(results / "user.json", "eigenservo bench user --json results/user.json")
-    trials = (data.get("provenance") or {}).get("trials") or {}
-    reduced = {c: n for c, n in trials.items() if n < DEFAULT_TRIALS.get(c, 0)}
-    what = "trials " + ", ".join(f"{c} {n}" for c, n in trials.items()) if trials else ""
-    if reduced:
-        what = f"**reduced run**: {what} (full: " + ", ".join(
-            f"{c} {DEFAULT_TRIALS[c]}" for c in reduced) + ")"  # fmt: skip
+    captions = []
+    # a file merged from several runs (bench user --merge): one caption per run
+    for p in [*(data.get("merged_runs") or []), data.get("provenance")]:
+        trials = (p or {}).get("trials") or {}
+        reduced = {c: n for c, n in trials.items() if n < DEFAULT_TRIALS.get(c, 0)}
+        what = "trials " + ", ".join(f"{c} {n}" for c, n in trials.items()) if trials else ""
+        if reduced:
+            what = f"**reduced run**: {what} (full: " + ", ".join(
+                f"{c} {DEFAULT_TRIALS[c]}" for c in reduced) + ")"  # fmt: skip
+        captions.append(_caption({"provenance": p}, what=what))
     rows = [[desc, detail, _verdict(ok)] for desc, ok, detail in targets(data)]
-    out = [_caption(data, what=what), "", _table(["target", "measured", ""], rows)]
+    out = ["\n\n".join(captions), "", _table(["target", "measured", ""], rows)]
     cov = data.get("covariance")
     if cov:
         lo, hi = CALIBRATION_BAND

@@ -17,6 +17,7 @@ Cases (``--only``):
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import tempfile
 import time
@@ -25,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["TARGETS", "add_arguments", "run", "targets", "textured_board"]
+__all__ = ["TARGETS", "add_arguments", "merge_results", "run", "targets", "textured_board"]
 
 CASES = ("board", "untextured", "two-windows", "covariance")
 #: measured / predicted std per DOF for a calibrated ``Location.covariance`` (issue 12)
@@ -216,6 +217,39 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the trials")
     parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     parser.add_argument("--only", help=f"comma-separated subset of {','.join(CASES)}")
+    parser.add_argument(
+        "--merge", action="store_true",
+        help="keep the cases of an existing --json file that this run does not measure "
+        "(their provenance is kept beside this run's, under merged_runs)",
+    )  # fmt: skip
+
+
+def merge_results(
+    old: dict[str, Any], new: dict[str, Any], cases: tuple[str, ...]
+) -> dict[str, Any]:
+    """``new`` plus the cases of ``old`` it did not run, with ``old``'s provenance kept.
+
+    ``merged_runs`` lists the provenance of every earlier run still represented,
+    each with the ``cases`` it measured (older files without ``cases``: the
+    cases they hold); a run none of whose cases is left is dropped.
+    """
+    out = dict(new)
+    kept = [c for c in CASES if c in old and c not in cases]
+    for c in kept:
+        out[c] = old[c]
+    runs = [dict(r) for r in old.get("merged_runs") or []]
+    p = old.get("provenance")
+    if p:
+        runs.append({**p, "cases": p.get("cases") or [c for c in CASES if c in old]})
+    left = []
+    for r in runs:
+        r["cases"] = [c for c in r["cases"] if c in kept]
+        r["trials"] = {c: n for c, n in (r.get("trials") or {}).items() if c in r["cases"]}
+        if r["cases"]:
+            left.append(r)
+    if left:
+        out["merged_runs"] = left
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -228,6 +262,14 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"unknown case(s) {', '.join(bad)} (choose from {', '.join(CASES)})")
     if args.trials is not None and args.trials < 2:
         raise ValueError(f"--trials must be >= 2, got {args.trials}")
+    if args.merge and not args.json:
+        raise ValueError("--merge needs --json (the file whose other cases are kept)")
+    old: dict[str, Any] = {}
+    if args.merge and Path(args.json).exists():
+        try:
+            old = json.loads(Path(args.json).read_text())
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"--merge: cannot read {args.json}: {exc}") from None
     record = RunRecord(command_line("bench user", __file__))
     data: dict[str, Any] = {"load_average_start": list(os.getloadavg())}
     t0 = time.perf_counter()
@@ -262,8 +304,12 @@ def run(args: argparse.Namespace) -> int:
     data["load_average_end"] = list(os.getloadavg())
     trials = {c: args.trials or DEFAULT_TRIALS[c] for c in cases if c != "untextured"}
     data["provenance"] = record.finish(
-        trials=trials, reduced=any(n < DEFAULT_TRIALS[c] for c, n in trials.items())
+        trials=trials,
+        reduced=any(n < DEFAULT_TRIALS[c] for c, n in trials.items()),
+        cases=list(cases),
     )
+    if old:
+        data = merge_results(old, data, cases)
     if args.json:
         write_json_atomic(Path(args.json), data)
     return 0
