@@ -402,10 +402,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", metavar="PARTIAL",
                         help="continue a stopped run from its partial file: its config, the "
                         "stages it has; the others are run")  # fmt: skip
+    parser.add_argument("--rerun", metavar="STAGES", default="",
+                        help="with --resume: stages to measure again (comma-separated, e.g. "
+                        "start after a change to the cluster's start)")  # fmt: skip
     parser.add_argument("--skip-pair", action="store_true",
                         help="do not run the wall-time pair (--ratio-images) stages")  # fmt: skip
     parser.add_argument("--command", default="eigenservo bench cluster",
-                        help="with --finish: the command the stopped run was started with")  # fmt: skip
+                        help="with --finish or --resume: the command the stopped run was "
+                        "started with")  # fmt: skip
     parser.add_argument("--child", choices=("cluster", "local", "local-acquire"),
                         help=argparse.SUPPRESS)  # fmt: skip
     parser.add_argument("--config", help=argparse.SUPPRESS)
@@ -509,6 +513,15 @@ def run(args: argparse.Namespace) -> int:
     if args.resume:
         resumed = json.loads(Path(args.resume).read_text())
         cfg = ClusterBenchConfig(**resumed["config"])
+        rerun = [st.strip() for st in args.rerun.split(",") if st.strip()]
+        unknown = sorted(set(rerun) - set(_STAGES))
+        if unknown:
+            raise ValueError(f"--rerun: unknown stage(s) {', '.join(unknown)} "
+                             f"(stages: {', '.join(_STAGES)})")  # fmt: skip
+        for st in rerun:
+            resumed.pop(st, None)
+            resumed.pop(f"load_average_after_{st}", None)
+        resumed.pop("provenance", None)
     elif args.quick:
         cfg = ClusterBenchConfig(images=400, window_px=64, supersample=args.supersample,
                                  workers=args.workers, equality_grid=15, equality_window_px=32,
@@ -584,7 +597,7 @@ def run(args: argparse.Namespace) -> int:
             if f"load_average_after_{st}" in resumed
         ] + [resumed[st]["load_average_mean"] for st in kept
              if isinstance(resumed[st], dict) and "load_average_mean" in resumed[st]]  # fmt: skip
-        prov["resumed_from"] = {"partial": str(args.resume), "stages": kept}
+        prov["resumed_from"] = {"command": args.command, "stages": kept}
         prov["loadavg_start"] = [round(v, 2) for v in resumed["load_average_start"]]
         prov["loadavg_1min_mean"] = round(sum(loads) / len(loads), 2)
         prov["loadavg_1min_max"] = round(max(prov["loadavg_1min_max"], *loads), 2)

@@ -400,6 +400,10 @@ def render_cluster(results: Path) -> str:
     caption = _caption(data)
     if missing:
         caption += f" *The run was stopped before its stages {', '.join(missing)}.*"
+    resumed = (data.get("provenance") or {}).get("resumed_from")
+    if resumed:
+        caption += (f" *Resumed run: {', '.join(resumed['stages'])} measured by "
+                    f"`{resumed['command']}`, stopped after them.*")  # fmt: skip
     skipped = (data.get("provenance") or {}).get("stages_skipped")
     if skipped:
         caption += f" *Not run (`--skip-pair`): {', '.join(skipped)}.*"
