@@ -116,7 +116,7 @@ def _run_robot(args: argparse.Namespace, cam: CameraConfig) -> int:
     from app.devices.tcp_robot import TcpRobot
 
     from ..learning import learn
-    from ..runs import make_run_folder, write_json_atomic
+    from ..runs import make_run_folder
 
     if cam.robot_at is None:
         raise ConfigError(
@@ -170,28 +170,39 @@ def _run_robot(args: argparse.Namespace, cam: CameraConfig) -> int:
     model = result.model.replace(metadata=meta)
     model.save(folder.model_path)
     result = dataclasses.replace(result, model=model, path=folder.model_path)
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(folder.model_path, args.out)
-    summary = result.summary()
-    summary.update(
-        model=str(Path(args.out) if args.out else folder.model_path), camera=cam.camera,
-        robot_at=cam.robot_at, images_dir=str(images_dir),
+    summary = _publish(
+        args, folder, result, {"camera": cam.camera, "robot_at": cam.robot_at,
+                               "images_dir": str(images_dir)},
+        f" from {cam.camera} on the robot at {cam.robot_at}",
     )  # fmt: skip
-    folder.write_results(summary)
-    if args.json:
-        write_json_atomic(Path(args.json), summary)
-    ev = summary["explained_variance"]
-    print(
-        f"learned {config.n_images} images ({config.describe_sampling()} over "
-        f"{','.join(config.dofs)}) from {cam.camera} on the robot at {cam.robot_at} into a "
-        f"{config.dims}-D eigenspace ({100 * sum(ev):.1f}% of the variance) in "
-        f"{result.learn_s:.1f} s"
-    )
     print(f"images: {images_dir}")
     print(f"model: {summary['model']}")
     print(f"run folder: {folder.path}")
     return 0
+
+
+def _publish(
+    args: argparse.Namespace, folder: Any, result: Any, extra: dict[str, Any], source: str = ""
+) -> dict[str, Any]:
+    """Copy the model to ``--out``, write the summary (with ``extra``) to the run folder and
+    ``--json``, print the learned line; the summary."""
+    from ..runs import write_json_atomic
+
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(folder.model_path, args.out)
+    summary = {**result.summary(), **extra}
+    summary["model"] = str(Path(args.out) if args.out else folder.model_path)
+    folder.write_results(summary)
+    if args.json:
+        write_json_atomic(Path(args.json), summary)
+    config, ev = result.config, summary["explained_variance"]
+    print(
+        f"learned {config.n_images} images ({config.describe_sampling()} over "
+        f"{','.join(config.dofs)}){source} into a {config.dims}-D eigenspace "
+        f"({100 * sum(ev):.1f}% of the variance) in {result.learn_s:.1f} s"
+    )
+    return summary
 
 
 def run(args: argparse.Namespace) -> int:
@@ -204,7 +215,7 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "images", None) is not None:
         return _run_images(args)
     from ..learning import learn, user_object_appearance, weak_warning
-    from ..runs import make_run_folder, write_json_atomic
+    from ..runs import make_run_folder
 
     config = parse_learn(learn_options(args), source="cli")
     if args.mesh and not Path(args.mesh).is_file():
@@ -217,21 +228,8 @@ def run(args: argparse.Namespace) -> int:
     folder = make_run_folder("learn", args.run_dir)
     folder.write_config({"command": "learn", "learn": config_to_dict(config)})
     result = learn(config, out=folder.model_path, progress=TerminalProgress(not args.quiet))
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(folder.model_path, args.out)
-    summary = result.summary()
-    if appearance is not None:
-        summary["appearance"] = appearance
-    summary["model"] = str(Path(args.out) if args.out else folder.model_path)
-    folder.write_results(summary)
-    if args.json:
-        write_json_atomic(Path(args.json), summary)
-    ev = summary["explained_variance"]
-    print(
-        f"learned {config.n_images} images ({config.describe_sampling()} over "
-        f"{','.join(config.dofs)}) into a {config.dims}-D eigenspace "
-        f"({100 * sum(ev):.1f}% of the variance) in {result.learn_s:.1f} s"
+    summary = _publish(
+        args, folder, result, {} if appearance is None else {"appearance": appearance}
     )
     if result.config.window_centers_px is not None:
         centres = ";".join(f"{u:g},{v:g}" for u, v in result.config.window_centers_px)
