@@ -49,17 +49,21 @@ class Stage:
         Half-range of this stage over the case's half-range (1 for the coarse model),
         one for all DOFs or one per DOF.
     samples : int or None
-        Sobol poses (None: the case's grid).
+        Sobol poses (None: a tensor grid, this stage's ``grid`` or else the case's).
     dims : int
         Eigenspace dimension K.
     prefilter_sigma_px : float or None
         Gaussian prefilter [px] (None: none).
+    grid : tuple of int or None
+        Samples per DOF of this stage's tensor grid (B-spline manifold), with
+        ``samples=None``; None: the case's ``grid``.
     """
 
     box_fraction: float | tuple[float, ...]
     samples: int | None
     dims: int
     prefilter_sigma_px: float | None = 1.0
+    grid: tuple[int, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -174,8 +178,10 @@ def stage_config(case: DofCase, stage: Stage, seed: int = 0) -> LearnConfig:
     if stage.prefilter_sigma_px is not None:
         kw["prefilter_sigma_px"] = stage.prefilter_sigma_px
     if stage.samples is None:
-        assert case.grid is not None
-        kw.update(grid=case.grid)
+        grid = stage.grid if stage.grid is not None else case.grid
+        if grid is None:
+            raise ValueError("a stage without samples needs a grid (the stage's or the case's)")
+        kw.update(grid=grid)
     else:
         kw.update(sampling="sobol", samples=stage.samples, grid=(3,) * len(case.dofs))
     return learn_config_for_scene("pcb", **kw)
@@ -291,7 +297,8 @@ def bench_case(
         loaded.append(hit)
         stages_out.append({
             "box_fraction": st.box_fraction if isinstance(st.box_fraction, int | float)
-            else list(st.box_fraction), "samples": st.samples, "dims": st.dims,
+            else list(st.box_fraction), "samples": st.samples,
+            "grid": None if st.samples is not None else list(cfg.grid), "dims": st.dims,
             "prefilter_sigma_px": st.prefilter_sigma_px, "learn_s": time.perf_counter() - t0,
             "reused": reused,
         })  # fmt: skip

@@ -817,8 +817,12 @@ def render_dof(results: Path) -> str:
     rows: list[list[str]] = []
     tg: list[str] = []
     for name, c in data["cases"].items():
+        # a stage's learning set: its Sobol sample count, or its tensor grid (21x21x...)
         stages = "; ".join(
-            f"{_box(st['box_fraction'])}, {st['samples']}, {st['dims']}" for st in c["stages"]
+            f"{_box(st['box_fraction'])}, "
+            f"{st['samples'] if st.get('samples') is not None else 'x'.join(map(str, st['grid']))}, "
+            f"{st['dims']}"
+            for st in c["stages"]
         )
         crb = c["cramer_rao"]
         bound = f"{_num(crb['translation_mm'])} mm, {_num(crb['rotation_deg'])} deg"
