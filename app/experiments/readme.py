@@ -95,16 +95,20 @@ def _verdict(ok: bool | None) -> str:
     return "not measured" if ok is None else ("met" if ok else "**missed**")
 
 
-def _timing_verdict(ok: bool | None, data: dict[str, Any]) -> str:
+def _timing_verdict(ok: bool | None, data: dict[str, Any], own: int = 1) -> str:
     """:func:`_verdict` for a wall-clock target; not judged on an overloaded machine.
 
-    With more runnable jobs than cores (mean 1-minute load average above the
-    core count) wall-clock times, and ratios of times taken at different
-    moments, say more about the other jobs than about the code.
+    ``own`` is how many processes the measurement itself keeps busy (1 for a
+    single-threaded bench, N for one that runs N workers). The load other jobs
+    add, the mean 1-minute load average less ``own``, may be at most one core
+    short of the machine (cores - 1); past it wall-clock times, and ratios of
+    times taken at different moments, say more about the other jobs than about
+    the code. For a single-threaded bench this is a mean load of at most the
+    core count.
     """
     p = data.get("provenance") or {}
     mean, cpus = p.get("loadavg_1min_mean"), p.get("cpus")
-    if mean is not None and cpus is not None and mean > cpus:
+    if mean is not None and cpus is not None and mean - own > cpus - 1:
         return f"not judged (measured at load {mean:.0f} on {cpus} cores)"
     return _verdict(ok)
 
@@ -332,7 +336,9 @@ def render_cluster(results: Path) -> str:
 
     def verdict(key: str, value: float | None) -> str:
         ok = None if value is None else value <= TARGETS[key]
-        return _timing_verdict(ok, data) if key in timing else _verdict(ok)
+        # both sides of each pair keep cfg["workers"] processes busy
+        own = int(cfg.get("workers", 1))
+        return _timing_verdict(ok, data, own) if key in timing else _verdict(ok)
 
     rows = []
     if full is not None:
