@@ -163,7 +163,21 @@ def open_cluster(
         # threads, and BLAS inside each worker stays single-threaded (no oversubscription).
         # The method stays set while the cluster runs: a nanny restarting a lost worker forks
         # it from the same server.
-        with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+        # Dask starts workers with MALLOC_TRIM_THRESHOLD_ set, which turns off glibc's
+        # dynamic mmap threshold: every render's large image buffers are then mapped and
+        # unmapped per image, about 10 % more CPU per 256 px render (80 against 91 ms
+        # measured in a worker); the workers keep Dask's other variables
+        environ = {
+            k: v
+            for k, v in (dask.config.get("distributed.nanny.pre-spawn-environ") or {}).items()
+            if k != "MALLOC_TRIM_THRESHOLD_"
+        }
+        with dask.config.set(
+            {
+                "distributed.worker.multiprocessing-method": "forkserver",
+                "distributed.nanny.pre-spawn-environ": environ,
+            }
+        ):
             _preload_forkserver()
             with (
                 LocalCluster(
