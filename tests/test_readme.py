@@ -91,3 +91,27 @@ def test_check_fails_on_a_hand_edited_figure(tmp_path):
 def test_a_missing_results_file_names_its_command(tmp_path):
     with pytest.raises(readme.ResultsMissing, match="eigenservo bench peers"):
         readme.render_table("peers", tmp_path)
+
+
+def test_timing_is_judged_on_the_load_other_jobs_add():
+    def data(mean: float) -> dict:
+        return {"provenance": {"loadavg_1min_mean": mean, "cpus": 2}}
+
+    # a single-threaded bench: judged up to a mean load of the core count
+    assert readme._timing_verdict(True, data(2.0)) == "met"
+    assert readme._timing_verdict(False, data(2.0)) == "**missed**"
+    assert readme._timing_verdict(True, data(2.1)).startswith("not judged")
+    # a bench that keeps two workers busy adds its own load of two
+    assert readme._timing_verdict(True, data(2.9), own=2) == "met"
+    assert readme._timing_verdict(True, data(3.1), own=2).startswith("not judged")
+
+
+def test_the_cluster_table_says_why_the_full_size_has_no_local_fit(tmp_path):
+    data = json.loads((ROOT / "results" / "cluster.json").read_text(encoding="utf-8"))
+    data["local_fit_full"] = {"images": 20000, "bytes_needed": 26e9, "machine_bytes": 24e9}
+    (tmp_path / "cluster.json").write_text(json.dumps(data))
+    table = readme.render_table("cluster", tmp_path)
+    assert "not run: its in-memory fit needs 26 GB, the machine has 24 GB" in table
+    data["local_fit_full"]["machine_bytes"] = 64e9
+    (tmp_path / "cluster.json").write_text(json.dumps(data))
+    assert "not run" not in readme.render_table("cluster", tmp_path)

@@ -13,7 +13,7 @@ Measured here (one run; timings on a shared machine say its load average):
 * full size (each side in its own process, so that its peak RSS is its own):
   M images through ``--cluster local:N`` (driver and worker peak RSS, wall) and
   the local process pool's acquisition of the same images (the local fit of
-  20,000 windows of 256 px needs ~16 GB and is not run);
+  20,000 windows of 256 px needs ~26 GB, ``local_fit_full``, and is not run);
 * the wall-time pair: ``ratio_images`` images learned completely (acquisition
   and fit) on ``local:N`` and by the engine's local path (process pool and
   in-memory fit), each in its own process;
@@ -49,6 +49,8 @@ RESULTS_DIR = Path(__file__).resolve().parents[2] / "results"
 #: The local side of the wall-time pair holds the normalised images in memory
 #: (``eigenspace.fit``: about 2.5 x 8 M N bytes); past this it is refused.
 LOCAL_FIT_MAX_BYTES = 6 << 30
+#: Bytes per pixel of the local in-memory fit (``eigenspace.fit``, 2.5 float64 copies).
+LOCAL_FIT_FACTOR = 20
 TARGETS = {
     "driver_peak_rss_gb": 2.0,
     "full_acquire_ratio_vs_local_pool": 1.15,
@@ -105,11 +107,11 @@ class ClusterBenchConfig:
         if self.trials < 1:
             raise ValueError(f"trials must be >= 1, got {self.trials}")
         m2 = self.ratio_images or self.images
-        if self.full and 20 * m2 * self.window_px**2 > LOCAL_FIT_MAX_BYTES:
+        if self.full and LOCAL_FIT_FACTOR * m2 * self.window_px**2 > LOCAL_FIT_MAX_BYTES:
             raise ValueError(
                 f"ratio_images={m2} at {self.window_px} px is too large for the local "
                 f"in-memory fit of the wall-time pair (choose --ratio-images <= "
-                f"{LOCAL_FIT_MAX_BYTES // (20 * self.window_px**2)})"
+                f"{LOCAL_FIT_MAX_BYTES // (LOCAL_FIT_FACTOR * self.window_px**2)})"
             )
 
 
@@ -440,7 +442,7 @@ def _assemble(results: dict[str, Any], cfg: ClusterBenchConfig) -> None:
     measured = {
         "driver_peak_rss_gb": full["driver_peak_rss_gb"] if full else None,
         # at full size only the acquisition has a local counterpart on this machine: the
-        # local in-memory fit of 20,000 windows of 256 px needs ~16 GB
+        # local in-memory fit of 20,000 windows of 256 px needs ~26 GB (local_fit_full)
         "full_acquire_ratio_vs_local_pool": acq_ratio,
         "wall_ratio_vs_local_pool": wall_ratio,
         "eigenvalues_rel": eq.get("eigenvalues_rel"),
@@ -449,6 +451,13 @@ def _assemble(results: dict[str, Any], cfg: ClusterBenchConfig) -> None:
         "start_overhead_s": results["start"]["start_s"],
     }
     results["acquire_ratio_vs_local_pool"] = acq_ratio
+    # why the whole stage is compared on the pair only: the local path's in-memory
+    # fit of the full size against this machine's memory
+    results["local_fit_full"] = {
+        "images": cfg.images,
+        "bytes_needed": LOCAL_FIT_FACTOR * cfg.images * cfg.window_px**2,
+        "machine_bytes": os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"),
+    }
     results["targets"] = {
         k: {"measured": measured[k], "target": t, "status": _met(measured[k], t)}
         for k, t in TARGETS.items()

@@ -376,6 +376,13 @@ def render_cluster(results: Path) -> str:
             _num(ratio), f"<= {TARGETS['wall_ratio_vs_local_pool']:g}",
             verdict("wall_ratio_vs_local_pool", ratio),
         ])  # fmt: skip
+    lf = data.get("local_fit_full")
+    if lf is not None and lf["bytes_needed"] > lf["machine_bytes"]:
+        rows.append([
+            f"whole learning stage, local path, {lf['images']:,} images",
+            f"not run: its in-memory fit needs {lf['bytes_needed'] / 1e9:.0f} GB, the "
+            f"machine has {lf['machine_bytes'] / 1e9:.0f} GB", "", "",
+        ])  # fmt: skip
     for key, what in (("eigenvalues_rel", "eigenvalues, relative"),
                       ("eigenvectors_abs", "eigenvectors, up to sign"),
                       ("positioning_mm", "positioning [mm]")):  # fmt: skip
