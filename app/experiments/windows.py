@@ -35,6 +35,18 @@ the pair with the largest weakest-direction information, (184, 152) and
 (312, 184), has 7 % more of it than the middle tiles and measured 0.084 mm /
 0.098 deg on the same 300 trials; a cubic B-spline manifold on the middle
 tiles gave 0.075 mm / 0.086 deg (median 0.041 mm against 0.046 mm).
+
+What does not lower it (the middle tiles, the first 300 trials of ``bench user``,
+single shot): a wider Gaussian prefilter makes it worse (sigma 1 / 3 / 6 px:
+0.078 / 0.082 / 0.117 mm, 0.094 / 0.097 / 0.135 deg): the ten eigenvectors are
+already smooth in q, and the blur lowers the weak direction's derivative more
+than the interpolation error.  Iterating the refinement to convergence changes
+nothing (0.0718 against 0.0717 mm on noiseless renders).  Noiseless renders give
+0.072 mm, renders within 0.02 learning steps of a grid point 0.016 mm and mid-cell
+renders 0.083 mm: the error is the manifold's between the samples, and twice as
+large in the grid's outer cells (tangential part of the residual 1.2e-3 against
+5.7e-4 inside, worst along theta) as inside.  The top-face constraint leaves
+centres u 176-336, v 152-232 px: at most 160 px apart, against 128.
 """
 
 from __future__ import annotations
