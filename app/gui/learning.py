@@ -332,7 +332,7 @@ class LearnFeatures:
             return False
 
         def job(cancel: threading.Event) -> None:
-            from app.experiments.commands._devices import refuse_simulating
+            from app.experiments.device_models import refuse_simulating
             from app.experiments.learning import load_model
 
             loaded = load_model(path)

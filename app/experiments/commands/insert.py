@@ -6,9 +6,9 @@ import argparse
 from pathlib import Path
 
 from ..config import InsertConfig, config_to_dict
+from ..device_models import refuse_simulating
 from ..options import add_options, options_from_args, parse_insert
 from ._common import TerminalProgress, add_run_dir, with_fine_model
-from ._devices import refuse_simulating
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

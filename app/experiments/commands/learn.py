@@ -8,10 +8,10 @@ from pathlib import Path
 from typing import Any
 
 from ..config import CameraConfig, LearnConfig, RecordedConfig, config_to_dict
+from ..device_models import DEVICES_KEY, refuse_other_options
 from ..errors import ConfigError
 from ..options import add_options, options_from_args, parse_learn, read_options
 from ._common import TerminalProgress, add_run_dir
-from ._devices import DEVICES_KEY, refuse_other_options
 
 #: the CameraConfig options of learn (its window's centre is LearnConfig's --window-at)
 _DEVICE_KEYS = ("camera", "robot_at")

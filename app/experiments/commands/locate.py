@@ -97,7 +97,7 @@ def locate_camera(
     from app.devices.cameras import open_camera
     from app.devices.opencv_camera import CameraEnded
 
-    from ._devices import window_centre
+    from ..device_models import window_centre
 
     names, factor = _columns(model)
     h, w = (int(v) for v in model.image_shape)

@@ -8,10 +8,10 @@ import sys
 from pathlib import Path
 
 from ..config import CameraConfig, PositionConfig, config_to_dict
+from ..device_models import refuse_other_options, refuse_simulating, window_centre
 from ..errors import ConfigError
 from ..options import add_options, options_from_args, parse_position, read_options
 from ._common import TerminalProgress, add_run_dir, with_fine_model
-from ._devices import refuse_other_options, refuse_simulating, window_centre
 
 #: the CameraConfig options of position
 _DEVICE_KEYS = ("camera", "robot_at", "window_at")

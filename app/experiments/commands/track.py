@@ -12,9 +12,9 @@ import argparse
 from pathlib import Path
 
 from ..config import CameraConfig, TrackConfig, config_to_dict
+from ..device_models import refuse_simulating
 from ..options import add_options, options_from_args, parse_track, read_options
 from ._common import TerminalProgress, add_run_dir
-from ._devices import refuse_simulating
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,11 +1,11 @@
-"""What the commands share for a real camera and robot (``--camera``, ``--robot-at``)."""
+"""What a model learned on a real camera and robot records, and what commands refuse for it."""
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from ..errors import ConfigError
+from .errors import ConfigError
 
 __all__ = ["DEVICES_KEY", "refuse_other_options", "refuse_simulating", "window_centre"]
 
