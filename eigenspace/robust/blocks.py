@@ -401,12 +401,15 @@ def locate_blocks(
         and information >= opt.min_information
         and residual >= residual_cut(opt, model.robust_min_residual)
     )
+    in_range, loc = trust.robust_verdict(
+        model, inp.image, bool(trusted and loc.in_range), loc, rej_b
+    )
     return RobustLocation(
         location=loc,
         rejected=rejected,
         rejected_fraction=frac,
         trusted=trusted,
-        in_range=bool(trusted and loc.in_range),
+        in_range=in_range,
         sigma=math.nan,
         scale=s,
         sigma_ratio=med,

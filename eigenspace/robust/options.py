@@ -230,7 +230,12 @@ class RobustLocation:
         ``information >= min_information`` and ``residual >= min_residual``
         (pixels: ``sigma_ratio >= min_residual``).
     in_range : bool
-        ``trusted and location.in_range``: act on the estimate only if True.
+        Act on the estimate only if True.  "pixels": ``trusted and
+        location.in_range``.  "blocks": the same, except that (models with a
+        ``residual_range``) an image the ordinary locate accepts is in range (``location`` is then the ordinary
+        one if the robust tests failed) and one of which no block was rejected
+        is judged by the ordinary locate alone
+        (:func:`eigenspace.robust.trust.robust_verdict`).
     sigma : float
         Robust residual scale, grey levels of the (prefiltered) input image.
     scale : float

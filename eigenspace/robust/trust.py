@@ -22,6 +22,13 @@ features are rejected as if occluded).  Four tests tell it apart:
     eigenimages do not represent, so an image of the object leaves about that
     much (~0.2-1.1 on the rig's scenes); a view without the object's detail
     (an empty table) is reconstructed *too well*, below ``min_residual``.
+
+The verdict (:func:`robust_verdict`) also asks the ordinary locate: an image
+it accepts is in range (its tests are the in-range criterion of an
+unoccluded image, and the trust tests above flag clean in-range views whose
+few rejected blocks carried most of the pose information); an image of
+which the block fit rejected nothing is judged by the ordinary locate alone
+(there is nothing for the robust projection to tolerate).
 """
 
 from __future__ import annotations
@@ -185,3 +192,37 @@ def residual_ratio(
     r = (x / s - recon) * inv
     per_block = np.bincount(c.idx, weights=r * r, minlength=c.nblocks) / c.counts
     return math.sqrt(median_exact(per_block[keep]))
+
+
+def robust_verdict(
+    model: EigenspaceModel,
+    image: np.ndarray,
+    robust_in_range: bool,
+    loc: Location,
+    rejected_blocks: np.ndarray,
+) -> tuple[bool, Location]:
+    """The block method's in-range verdict and the location it reports.
+
+    ``robust_in_range``: the trust tests and the completed point's tests passed.
+    For a model calibrated on held-out renders (with ``residual_range``, the
+    ordinary locate's residual test), the ordinary locate of ``image`` (H, W)
+    decides when it accepts the image
+    (then its location is reported if the robust tests failed) or when no block
+    was rejected (``rejected_blocks`` (B,) all False); otherwise the robust
+    tests do.  Measured on the socket (``runs`` of ``eigenservo bench
+    robustness``): the information test (iii) flagged 4 of 200 clean in-range
+    renders whose rejected blocks held the features, which the ordinary locate
+    accepts; views just outside the box of which nothing was rejected passed
+    the grouped distance (ii), whose threshold is calibrated on the robust
+    locate's wider in-range d, and failed the ordinary edge test.
+    """
+    if model.residual_range is None:
+        # without its residual test the ordinary locate accepts a view without the
+        # object's detail, which test (iv) flags: the robust tests alone decide
+        return robust_in_range, loc
+    plain = model.locate(image)
+    if plain.in_range:
+        return True, loc if robust_in_range else plain
+    if not rejected_blocks.any():
+        return False, loc
+    return robust_in_range, loc
