@@ -22,15 +22,18 @@ from .location import Location
 from .model import EigenspaceModel
 from .normalize import Prefilter
 from .robust import (
+    FaceCalibration,
     ResidualCalibration,
     ResidualRangeCalibration,
     RobustLocation,
     RobustOptions,
     ThresholdCalibration,
     calibrate_edge_threshold_from_images,
+    calibrate_face_threshold_from_images,
     calibrate_min_residual_from_images,
     calibrate_residual_range_from_images,
     calibrate_threshold_from_images,
+    face_displacements,
     locate_robust,
 )
 from .scattered import PoseError, sobol_poses
@@ -40,6 +43,7 @@ __all__ = [
     "AxesError",
     "EigenspaceError",
     "EigenspaceModel",
+    "FaceCalibration",
     "ImageError",
     "Location",
     "ModelFileError",
@@ -51,11 +55,13 @@ __all__ = [
     "RobustOptions",
     "ThresholdCalibration",
     "calibrate_edge_threshold_from_images",
+    "calibrate_face_threshold_from_images",
     "calibrate_min_residual_from_images",
     "calibrate_residual_range_from_images",
     "calibrate_threshold",
     "calibrate_threshold_from_images",
     "default_density",
+    "face_displacements",
     "fit",
     "from_basis",
     "load",

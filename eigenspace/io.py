@@ -133,6 +133,9 @@ def write_state(state: Mapping[str, Any], path: str | Path) -> Path:
         "edge_threshold": (
             None if state.get("edge_threshold") is None else float(state["edge_threshold"])
         ),
+        "face_threshold": (
+            None if state.get("face_threshold") is None else float(state["face_threshold"])
+        ),
         "checksum": _checksum(arrays),
     }
     header["header_checksum"] = _header_checksum(header)
@@ -436,6 +439,7 @@ def read_state(path: str | Path) -> dict[str, Any]:
             covariance_scale=_optional_scale(path, header.get("covariance_scale")),
             residual_range=_optional_range(path, header.get("residual_range")),
             edge_threshold=_optional_positive(path, "edge_threshold", header.get("edge_threshold")),
+            face_threshold=_optional_positive(path, "face_threshold", header.get("face_threshold")),
         )
     except ModelFileError:
         raise

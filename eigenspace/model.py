@@ -28,6 +28,7 @@ from .manifold import SplineManifold
 from .normalize import Prefilter
 from .projection import Precision, Projector, edge_threshold_of, residual_range_of
 from .robust import RobustLocation, locate_robust
+from .robust.faces import face_ok, face_threshold_of
 from .scattered import InverseNetwork, RbfManifold
 from .search import DenseIndex, refine
 from .uncertainty import checked_scale, gauss_newton_covariance
@@ -85,6 +86,9 @@ class EigenspaceModel:
         in-range views give, anywhere in the box, and below ``threshold``'s
         margin; None: no edge test (models saved before it existed, or not
         calibrated).
+    face_threshold : float or None
+        The face test's threshold on d for an estimate the box clamps
+        (:mod:`eigenspace.robust.faces`); None: no face test.
     metadata : dict
         Opaque JSON-serialisable data of the caller (e.g. the config that made the model).
     covariance_scale : ndarray of shape (m,) or None
@@ -118,6 +122,7 @@ class EigenspaceModel:
         covariance_scale: np.ndarray | None = None,
         residual_range: Sequence[float] | None = None,
         edge_threshold: float | None = None,
+        face_threshold: float | None = None,
     ) -> None:
         self.image_shape = (int(image_shape[0]), int(image_shape[1]))
         self.poses = None if poses is None else readonly(np.asarray(poses, dtype=np.float64))
@@ -153,6 +158,7 @@ class EigenspaceModel:
             )
         self.residual_range = residual_range_of(residual_range)
         self.edge_threshold = edge_threshold_of(edge_threshold)
+        self.face_threshold = face_threshold_of(face_threshold)
         self.block_points = (
             None if block_points is None else readonly(np.asarray(block_points, dtype=np.float32))
         )
@@ -273,6 +279,7 @@ class EigenspaceModel:
             "robust_min_residual": self.robust_min_residual,
             "residual_range": self.residual_range,
             "edge_threshold": self.edge_threshold,
+            "face_threshold": self.face_threshold,
             "poses": self.poses,
             "covariance_scale": self.covariance_scale,
             "networks": None if self.poses is None else self._network_arrays(),
@@ -514,9 +521,9 @@ class EigenspaceModel:
 
     def edge_ok(self, q: np.ndarray, d: float) -> bool:
         """The edge test (see ``edge_threshold``): False when q (m,) is near the box's
-        boundary (:meth:`near_edge`) and d exceeds ``edge_threshold``."""
+        boundary (:meth:`near_edge`) and d exceeds ``edge_threshold``, or fails the face test."""
         et = self.edge_threshold
-        return et is None or d <= et or not self.near_edge(q)
+        return (et is None or d <= et or not self.near_edge(q)) and face_ok(self, q, d)
 
     def _residual_ok(self, residual: float | None) -> bool:
         """The residual test: inside the calibrated range (or no test for this model or point)."""

@@ -227,6 +227,28 @@ def held_out_points(config: LearnConfig) -> np.ndarray:
     return rng.uniform(-1.0, 1.0, (config.threshold_images, len(config.dofs))) * half
 
 
+def face_points(config: LearnConfig) -> np.ndarray:
+    """Displacements of the held-out renders on the box's faces, shape (threshold_images, m).
+
+    For the face test (``EigenspaceModel.face_threshold``,
+    :func:`eigenspace.face_displacements`); seeded by the learning seed, a stream
+    distinct from :func:`held_out_points`'.
+    """
+    rng = np.random.default_rng([config.seed, 1, 0xFACE])
+    return eigenspace.face_displacements(config.half_range, config.threshold_images, rng)
+
+
+def acquire_faces(config: LearnConfig, *, cancel: threading.Event | None = None) -> np.ndarray:
+    """Render the held-out images of :func:`face_points`, (threshold_images, H, W) uint8."""
+    qs = to_full_q(face_points(config), config.dofs)
+    check_cancel(cancel)
+    try:
+        images = rig.acquire(rig_config(config), qs, workers=config.workers, cancel=cancel)
+    except rig.Cancelled as exc:
+        raise Cancelled("learning cancelled during the held-out renders") from exc
+    return np.asarray(images)
+
+
 def acquire_held_out(
     config: LearnConfig,
     *,
@@ -462,7 +484,7 @@ def acquire_through(
     return np.stack(images)
 
 
-def calibrate_on_held_out(model: Any, held_out: np.ndarray) -> Any:
+def calibrate_on_held_out(model: Any, held_out: np.ndarray, faces: np.ndarray | None = None) -> Any:
     """The model with its out-of-range threshold and residual tests set from held-out renders.
 
     Shared by the local fit and the cluster's (``app.cluster``), so both models agree.
@@ -474,6 +496,8 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray) -> Any:
         From :func:`acquire_held_out` (or the same displacements rendered elsewhere):
         the model's metadata config gives their displacements (:func:`held_out_points`),
         against which ``covariance_scale`` is calibrated.
+    faces : ndarray of shape (threshold_images, H, W), optional
+        From :func:`acquire_faces`: the face test's threshold (none without them).
     """
     cal = eigenspace.calibrate_threshold_from_images(model, held_out, margin=THRESHOLD_MARGIN)
     # the robust projection's residual cut from the same renders, with the same margin
@@ -492,7 +516,13 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray) -> Any:
     # manifold's interpolation error, nearly all of the error on the scenes, is mostly
     # tangential and the residual alone under-predicts it (eigenspace.uncertainty)
     cov = calibrate_covariance(model, held_out, held_out_points(config_of(model)))
-    return model.replace(covariance_scale=cov.scale)
+    model = model.replace(covariance_scale=cov.scale)
+    if faces is not None:
+        # the face test: an estimate the box clamps may not have a d above what
+        # renders on the faces give (a view just outside fits a face; eigenspace.robust.faces)
+        face = eigenspace.calibrate_face_threshold_from_images(model, faces)
+        model = model.replace(face_threshold=face.threshold)
+    return model
 
 
 def fit_images(
@@ -560,9 +590,11 @@ def fit_images(
     if config.threshold_images:
         # the out-of-range threshold from renders between the learning samples:
         # their d is the interpolation + truncation + noise residual of eq. (15)
+        faces = None
         if held_out is None:
             held_out = acquire_held_out(config, progress=progress, cancel=cancel)
-        model = calibrate_on_held_out(model, held_out)
+            faces = acquire_faces(config, cancel=cancel)
+        model = calibrate_on_held_out(model, held_out, faces)
     fit_s = time.perf_counter() - t1
     emit(progress, "fit", 1, 1)
     path = None

@@ -9,7 +9,10 @@ Detection (out of learned range / wrong object / empty table; every scene)
     held-out in-range images (:func:`eigenspace.calibrate_threshold_from_images`:
     ``margin`` x the largest held-out d), and with it the edge test's threshold
     (the largest held-out d, for estimates near the box's boundary,
-    ``EigenspaceModel.edge_threshold``).  On *other* images we then count
+    ``EigenspaceModel.edge_threshold``); the face test's threshold from
+    ``n_calibrate`` renders on the box's faces (its own random stream;
+    :func:`eigenspace.calibrate_face_threshold_from_images`, for estimates the
+    box clamps, ``EigenspaceModel.face_threshold``).  On *other* images we then count
 
     * false alarms: in-range images (uniform in the learned box) flagged;
     * detections: images displaced 1.2x-3x the half range (a random direction,
@@ -316,12 +319,21 @@ def calibrate_min_residual(model: Any, images: np.ndarray, margin: float) -> dic
     }
 
 
-def _robust_calibrated(model0: Any, img_cal: np.ndarray, margin: float) -> tuple[Any, dict]:
+def _robust_calibrated(
+    model0: Any, img_cal: np.ndarray, margin: float, img_face: np.ndarray | None = None
+) -> tuple[Any, dict]:
     """``model0`` for the robust projection: the residual cut, then d, both from ``img_cal``,
-    and the edge test's threshold as the engine places it (the ordinary locate's largest
-    held-out d: the robust block method applies it to the completed point)."""
+    and the edge and face tests' thresholds as the engine places them (the ordinary
+    locate's largest held-out d, and that of the renders on the box's faces
+    ``img_face``: the robust block method applies them to the completed point), and
+    the ordinary locate's residual range (the block method asks the ordinary locate)."""
     import eigenspace
 
+    if img_face is not None:
+        face = eigenspace.calibrate_face_threshold_from_images(model0, img_face).threshold
+        model0 = model0.replace(face_threshold=face)
+    rr = eigenspace.calibrate_residual_range_from_images(model0, img_cal, margin=margin)
+    model0 = model0.replace(residual_range=rr.residual_range)
     rc = calibrate_min_residual(model0, img_cal, margin)
     opts = eigenspace.RobustOptions(min_residual=rc["min_residual"])
     cal = eigenspace.calibrate_threshold_from_images(
@@ -353,10 +365,19 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
     cal = eigenspace.calibrate_threshold_from_images(model0, img_cal, margin=cfg.margin)
     rr = eigenspace.calibrate_residual_range_from_images(model0, img_cal, margin=cfg.margin)
     edge = float(cal.distances.max())  # calibrate_edge_threshold_from_images, margin 1
+    # the face test's renders on the box's faces: a stream of their own, so that the
+    # test images are those of the bench before the test existed
+    frng = np.random.default_rng([cfg.seed, sum(map(ord, scene)), 2])
+    q_face = eigenspace.face_displacements(half, cfg.n_calibrate, frng)
+    img_face = _render(rcfg, to_full_q(q_face, dofs), cfg.workers)
+    face = eigenspace.calibrate_face_threshold_from_images(model0, img_face)
     model = model0.replace(
-        threshold=cal.threshold, residual_range=rr.residual_range, edge_threshold=edge
+        threshold=cal.threshold,
+        residual_range=rr.residual_range,
+        edge_threshold=edge,
+        face_threshold=face.threshold,
     )
-    model_r, cal_r = _robust_calibrated(model0, img_cal, cfg.margin)
+    model_r, cal_r = _robust_calibrated(model0, img_cal, cfg.margin, img_face)
     out: dict[str, Any] = {
         "scene": scene,
         "dofs": list(dofs),
@@ -372,6 +393,9 @@ def bench_scene(scene: str, cfg: RobustnessBenchConfig, log: Any = print) -> dic
             "model_edge": model0.edge_threshold,
             "calibrated_edge": edge,
             "box_tolerance_steps": model0.box_tolerance,
+            "model_face": model0.face_threshold,
+            "calibrated_face": face.threshold,
+            "face_renders": {"n": len(img_face), "clamped": int(face.clamped.sum())},
             "robust_min_residual": cal_r["min_residual"],
             "robust_held_out_residual": cal_r["held_out_residual"],
             "held_out_d": {
@@ -675,6 +699,10 @@ def run_bench(cfg: RobustnessBenchConfig, log: Any = print) -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------- tables
+def _fmt(v: float | None) -> str:
+    return "-" if v is None else f"{v:.4f}"
+
+
 def format_tables(result: dict[str, Any]) -> str:
     """Markdown tables of :func:`run_bench`'s result."""
     lines: list[str] = []
@@ -683,7 +711,14 @@ def format_tables(result: dict[str, Any]) -> str:
         lines.append(
             f"\n### {scene}  (threshold on d: model {thr['model']:.4f}, calibrated "
             f"{thr['calibrated']:.4f}, robust {thr['calibrated_robust']:.4f}; held-out d median "
-            f"{thr['held_out_d']['median']:.4f}, max {thr['held_out_d']['max']:.4f})"
+            f"{thr['held_out_d']['median']:.4f}, max {thr['held_out_d']['max']:.4f}"
+            + (
+                f"; face test: model {_fmt(thr.get('model_face'))}, calibrated "
+                f"{_fmt(thr['calibrated_face'])}"
+                if "calibrated_face" in thr
+                else ""
+            )
+            + ")"
         )
         if "detection" in sec:
             det = sec["detection"]

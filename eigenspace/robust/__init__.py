@@ -87,12 +87,14 @@ from .calibration import (
     calibrate_threshold_from_images,
 )
 from .common import expected_sigma
+from .faces import FaceCalibration, calibrate_face_threshold_from_images, face_displacements
 from .locate import locate_robust
 from .options import UNCALIBRATED_MIN_RESIDUAL, RobustLocation, RobustOptions
 from .pixels import PixelProjection, robust_project
 
 __all__ = [
     "UNCALIBRATED_MIN_RESIDUAL",
+    "FaceCalibration",
     "PixelProjection",
     "ResidualCalibration",
     "ResidualRangeCalibration",
@@ -100,10 +102,12 @@ __all__ = [
     "RobustOptions",
     "ThresholdCalibration",
     "calibrate_edge_threshold_from_images",
+    "calibrate_face_threshold_from_images",
     "calibrate_min_residual_from_images",
     "calibrate_residual_range_from_images",
     "calibrate_threshold_from_images",
     "expected_sigma",
+    "face_displacements",
     "locate_robust",
     "robust_project",
 ]
