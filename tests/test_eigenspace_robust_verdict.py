@@ -11,6 +11,7 @@ import pytest
 import eigenspace
 from eigenspace import synthetic as syn
 from eigenspace.robust import RobustOptions
+from eigenspace.robust.faces import clamped
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +29,8 @@ def scene():
         residual_range=rr.residual_range,
         edge_threshold=float(thr.distances.max()),
     )
-    # clean views: one near the x = +4 edge, two inside
-    q_test = np.array([[3.85, 0.3], [0.2, -0.1], [-1.3, 2.2]])
+    # clean views: one on the x = +4 face (its estimate clamps), two inside
+    q_test = np.array([[4.0, 0.3], [0.2, -0.1], [-1.3, 2.2]])
     test = syn.to_sensor(syn.shifted_windows(spec, q_test, 40), seed=25)
     return model, calibrated, test
 
@@ -70,4 +71,27 @@ def test_a_view_with_nothing_rejected_takes_the_ordinary_verdict(scene):
     assert not tight.locate(view).in_range
     rt = tight.locate_robust(view)
     assert rt.rejected_fraction == 0.0 and rt.trusted
+    assert not rt.in_range
+
+
+def test_a_view_flagged_only_for_its_position_stays_out_of_range(scene):
+    """The ordinary locate explains the view whole (d and residual in range) and flags
+    it by the face test: the robust locate, which rejected blocks and completed them,
+    does not overrule it."""
+    _, model, test = scene
+    view = test[0]  # on the x = +4 face
+    # a cut that rejects about half the blocks of a clean view, and tests that keep it
+    rejecting = RobustOptions(
+        block_cutoff=1.01, block_floor=0.0, max_rejected=0.99, min_information=0.0
+    )
+    plain = model.locate(view)
+    assert plain.in_range
+    loose = model.replace(threshold=10 * model.threshold)
+    r = loose.locate_robust(view, options=rejecting)
+    assert r.rejected_fraction > 0.1 and r.trusted and r.in_range
+    assert clamped(model, plain.q)
+    tight = loose.replace(face_threshold=0.99 * plain.distance)
+    assert not tight.locate(view).in_range
+    rt = tight.locate_robust(view, options=rejecting)
+    assert rt.trusted and rt.rejected_fraction > 0.1
     assert not rt.in_range

@@ -207,14 +207,20 @@ def robust_verdict(
     For a model calibrated on held-out renders (with ``residual_range``, the
     ordinary locate's residual test), the ordinary locate of ``image`` (H, W)
     decides when it accepts the image
-    (then its location is reported if the robust tests failed) or when no block
-    was rejected (``rejected_blocks`` (B,) all False); otherwise the robust
-    tests do.  Measured on the socket (``runs`` of ``eigenservo bench
-    robustness``): the information test (iii) flagged 4 of 200 clean in-range
-    renders whose rejected blocks held the features, which the ordinary locate
-    accepts; views just outside the box of which nothing was rejected passed
+    (then its location is reported if the robust tests failed), when no block
+    was rejected (``rejected_blocks`` (B,) all False), or when it flagged the
+    image only for where its estimate lies (d within the threshold and the
+    feature residual within its range, so nothing looks occluded, but the box,
+    edge or face test failed); otherwise the robust tests do.
+
+    Measured on the socket's seed-1 renders of ``eigenservo bench robustness``:
+    the information test (iii) flagged 4 of 200 clean in-range renders whose
+    rejected blocks held the features, which the ordinary locate accepts; views just outside the box of which nothing was rejected passed
     the grouped distance (ii), whose threshold is calibrated on the robust
-    locate's wider in-range d, and failed the ordinary edge test.
+    locate's wider in-range d, and failed the ordinary edge test; views 1.2-2
+    half ranges outside of which the block fit rejected the strip that entered
+    the window (as if occluded) passed every robust test, while the ordinary
+    locate explained them whole and flagged them by the face or box test.
     """
     if model.residual_range is None:
         # without its residual test the ordinary locate accepts a view without the
@@ -224,5 +230,11 @@ def robust_verdict(
     if plain.in_range:
         return True, loc if robust_in_range else plain
     if not rejected_blocks.any():
+        return False, loc
+    rr, fr = model.residual_range, plain.feature_residual
+    if plain.distance <= model.threshold and fr is not None and rr[0] <= fr <= rr[1]:
+        # the ordinary locate explains the whole image as well as an in-range view and
+        # flagged only where its estimate lies (the box, edge or face test): there is no
+        # occluder to tolerate, and its verdict stands
         return False, loc
     return robust_in_range, loc
