@@ -106,6 +106,7 @@ def test_learn_on_cluster_equals_local_model(client, tmp_path):
     np.testing.assert_allclose(b.block_points, a.block_points, rtol=0, atol=1e-6)
     assert b.threshold == pytest.approx(a.threshold, rel=1e-9)
     assert b.robust_min_residual == pytest.approx(a.robust_min_residual, rel=1e-9)
+    assert b.face_threshold == pytest.approx(a.face_threshold, rel=1e-9)
     # the learnability report (an in-memory pass over all images) is not made on a cluster
     assert {k: v for k, v in a.metadata.items() if k != learn_mod.LEARNABILITY_KEY} == b.metadata
     # the same located displacement for a fresh image

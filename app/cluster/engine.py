@@ -25,6 +25,7 @@ from ..experiments.learning import (
     METADATA_KEY,
     LearnResult,
     calibrate_on_held_out,
+    face_points,
     grid_axes,
     grid_points,
     held_out_points,
@@ -172,14 +173,16 @@ def _learn(
         )
         images = blocks.gather(client) if keep_images else None
         if config.threshold_images:
-            hq = to_full_q(held_out_points(config), config.dofs)
-            try:
-                held = render_on_cluster(client, rcfg, hq, storage="memory", cancel=cancel)
-            except rig.Cancelled as exc:
-                raise Cancelled("learning cancelled during the held-out renders") from exc
-            held_out = held.gather(client)
-            held.release()
-            model = calibrate_on_held_out(model, held_out)
+            sets = []
+            for pts in (held_out_points(config), face_points(config)):
+                hq = to_full_q(pts, config.dofs)
+                try:
+                    held = render_on_cluster(client, rcfg, hq, storage="memory", cancel=cancel)
+                except rig.Cancelled as exc:
+                    raise Cancelled("learning cancelled during the held-out renders") from exc
+                sets.append(held.gather(client))
+                held.release()
+            model = calibrate_on_held_out(model, sets[0], sets[1])
         fit_s = time.perf_counter() - t1
         emit(progress, "fit", 1, 1)
         check_cancel(cancel)
