@@ -181,6 +181,10 @@ class LearnConfig:
         Several windows of ``window_px`` concatenated into one vector (the paper's
         footnote 1): with no ``window_centers_px`` they are placed where the
         learnability is best (``app.experiments.windows.choose_windows``, at learn time).
+    inbetween : int
+        Fit the manifold through a grid this many times finer per axis, its new
+        samples synthesised from the learning images (``app.experiments.inbetween``;
+        x, y, theta grids only); 1 = the learning grid alone.
     window_centers_px : tuple of (u, v) or None
         The windows' centres [px] in the full 512 x 384 sensor image (sets ``windows``).
     workers : int or None
@@ -272,6 +276,11 @@ class LearnConfig:
         1, "several windows of --window px, concatenated (the paper's footnote 1), placed "
         "where the learnability is best", metavar="N",
     )  # fmt: skip
+    inbetween: int = option(
+        1, "fit the manifold through a grid N times finer, its new samples synthesised "
+        "from the learning images (the view's rigid motion, estimated from them; x, y, "
+        "theta grids; 1: the learning grid alone)", metavar="N",
+    )  # fmt: skip
     window_centers_px: tuple[tuple[float, float], ...] | None = option(
         None, "place the windows: their centres in the full 512 x 384 image [px] (sets "
         "--windows)", key="window_at", read=_read_window_at, metavar="X,Y[;X,Y...]",
@@ -358,6 +367,12 @@ class LearnConfig:
         _check(16 <= self.window_px <= 512, "window_px", self.window_px, "16..512 pixels")
         _check(1 <= self.dims <= 64, "dims", self.dims, "1..64")
         _check(1 <= self.windows <= 16, "windows", self.windows, "1..16 windows")
+        _check(1 <= self.inbetween <= 4, "inbetween", self.inbetween, "1..4")
+        if self.inbetween > 1 and (tuple(self.dofs) != ("x", "y", "theta") or self.scattered):
+            raise ConfigError(
+                f"inbetween={self.inbetween} is invalid: the synthesised samples need a grid "
+                f"over x, y, theta (the SCARA's rigid view motion), got dofs {','.join(self.dofs)}"
+            )
         _check(
             not self.turntable or self.mesh_path is not None,
             "turntable",

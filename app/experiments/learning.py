@@ -587,6 +587,10 @@ def fit_images(
             metadata=metadata,
             seed=config.seed,
         )
+    if config.inbetween > 1:
+        from .inbetween import refine_model
+
+        model = refine_model(model, config, images, factor=config.inbetween)
     if config.threshold_images:
         # the out-of-range threshold from renders between the learning samples:
         # their d is the interpolation + truncation + noise residual of eq. (15)

@@ -8,7 +8,9 @@ Cases (``--only``):
 * ``untextured`` — the same board without its material: ``learn`` must refuse
   it with the learnability message.
 * ``two-windows`` — the hole-slot, 11^3 over +-1 cm / +-10 deg, 10-D, two
-  128 px windows placed by the learnability (``--windows 2``); single shot.
+  128 px windows placed by the learnability (``--windows 2``), the manifold
+  through a grid twice as fine synthesised from the learning images
+  (``--inbetween 2``); single shot.
 * ``covariance`` — on pcb, hole-slot and socket (the scene defaults): the
   measured single-shot error std per DOF against the mean predicted std of
   ``Location.covariance``; calibrated when the ratio lies in 0.5-2.
@@ -129,8 +131,10 @@ def bench_untextured(workers: int | None) -> dict[str, Any]:
 def bench_two_windows(trials: int, workers: int | None, seed: int) -> dict[str, Any]:
     from .learning import learn_config_for_scene
 
+    # the manifold through a grid twice as fine, its new samples synthesised from the
+    # learning images (app.experiments.inbetween): the learning set stays 11^3 renders
     cfg = learn_config_for_scene("hole-slot", grid=(11, 11, 11), window_px=128, dims=10,
-                                 windows=2, workers=workers)  # fmt: skip
+                                 windows=2, inbetween=2, workers=workers)  # fmt: skip
     out = _position(cfg, trials, workers, seed)
     t, r = out["translation_error_mm"]["mean"], out["rotation_error_deg"]["mean"]
     tm, td = TARGETS["two_windows_mm"], TARGETS["two_windows_deg"]

@@ -1,0 +1,306 @@
+"""Learning images between the grid samples, synthesised from the learning set itself.
+
+The spline manifold (eq. 12) is linear in the images: between two samples it is
+a cross-fade of the learning images, not the shifted view, and where a learning
+step moves the view by several pixels the cross-fade's projection strays from
+the true one.  On the hole-slot (11^3 over +-1 cm / +-10 deg, a 2 mm step is 8 px)
+that interpolation error, amplified along the weak y/theta direction, is nearly
+all of the two-window error (``app/experiments/windows.py``).
+
+For the SCARA's x, y and theta over a flat top face seen straight down, the view
+moves rigidly in the sensor plane: the sensor pixel p sees the object point
+
+    w(q) = R(k theta) (p - a) + a + M (x, y),
+
+with a the roll axis's image, k = +-1 the sense of the roll in the image and M
+(2 x 2, px per m) the image of a translation.  These seven numbers are
+estimated from the learning images alone (ECC registration of a few neighbouring
+samples per window, then least squares; no calibration, no extra renders).  An
+image between the samples is then each surrounding sample warped to it, blended
+with the grid's multilinear weights, per pixel over the samples whose warped
+pixel lies inside their window (a window moved by half a step shows at its
+border what only the sample on the other side saw).  The model's eigenspace is
+the one of the rendered images; the synthesised images only add projections, on
+a grid ``factor`` times finer, through which the spline is fitted.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+import rig
+
+from .config import LearnConfig
+from .errors import ConfigError
+
+__all__ = ["RigidMotion", "estimate_motion", "refine_model", "synthesise"]
+
+_RIGID_DOFS = ("x", "y", "theta")
+#: learning images synthesised and projected at once (bounds the memory)
+_CHUNK = 256
+#: pixels of a warped window closer than this to its border count as unseen (the
+#: bicubic kernel reaches 2 px)
+_MARGIN_PX = 2.0
+
+
+@dataclass(frozen=True)
+class RigidMotion:
+    """The view's rigid motion in the sensor plane as a function of q = (x, y, theta).
+
+    Attributes
+    ----------
+    axis_px : (float, float)
+        a, the roll axis's image (u, v) [px], full-sensor coordinates.
+    roll_sense : float
+        k, the image's rotation per rad of theta (about +-1).
+    translation_px_m : ndarray of shape (2, 2)
+        M, image motion (u, v) per m of (x, y).
+    """
+
+    axis_px: tuple[float, float]
+    roll_sense: float
+    translation_px_m: np.ndarray
+
+    def world(self, q: np.ndarray) -> np.ndarray:
+        """G(q): homogeneous (3, 3) map from sensor pixels to object-plane pixels at q (3,)."""
+        x, y, th = (float(v) for v in q)
+        c, s = np.cos(self.roll_sense * th), np.sin(self.roll_sense * th)
+        a = np.asarray(self.axis_px, float)
+        t = a + self.translation_px_m @ np.array([x, y])
+        rot = np.array([[c, -s], [s, c]])
+        out = np.eye(3)
+        out[:2, :2] = rot
+        out[:2, 2] = t - rot @ a
+        return out
+
+    def source_map(
+        self, q_from: np.ndarray, q_to: np.ndarray, offset_px: tuple[float, float]
+    ) -> np.ndarray:
+        """(2, 3): window pixel p of the view at ``q_to`` -> the pixel of the view at ``q_from``
+        that sees the same object point, for a window whose corner is at ``offset_px``."""
+        o = np.eye(3)
+        o[:2, 2] = offset_px
+        h = np.linalg.inv(o) @ np.linalg.inv(self.world(q_from)) @ self.world(q_to) @ o
+        return h[:2]
+
+
+def _window_offsets(config: LearnConfig) -> list[tuple[float, float]]:
+    centres = config.window_centers_px or (None,)
+    return [rig.camera.window_geometry(c, config.window_px, 1).box_sensor[:2] for c in centres]
+
+
+def _split(image: np.ndarray, n: int) -> list[np.ndarray]:
+    h = image.shape[0] // n
+    return [image[k * h : (k + 1) * h] for k in range(n)]
+
+
+def _ecc(template: np.ndarray, moved: np.ndarray) -> np.ndarray | None:
+    """Euclidean (2, 3) W with moved(W p) ~ template(p), or None when ECC does not converge."""
+    import cv2
+
+    a = cv2.GaussianBlur(template.astype(np.float32), (0, 0), 1.0)
+    b = cv2.GaussianBlur(moved.astype(np.float32), (0, 0), 1.0)
+    w = np.eye(2, 3, dtype=np.float32)
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 200, 1e-6)
+    try:
+        _, w = cv2.findTransformECC(a, b, w, cv2.MOTION_EUCLIDEAN, crit, None, 5)  # type: ignore[call-overload]
+    except cv2.error:
+        return None
+    return np.asarray(w, float)
+
+
+def _check_rigid(config: LearnConfig) -> None:
+    if tuple(config.dofs) != _RIGID_DOFS or config.scattered:
+        raise ConfigError(
+            f"inbetween needs a grid over x, y, theta (the SCARA's rigid view motion), "
+            f"got dofs {','.join(config.dofs)}"
+        )
+
+
+def estimate_motion(
+    config: LearnConfig, images: np.ndarray, axes: tuple[np.ndarray, ...]
+) -> RigidMotion:
+    """Estimate :class:`RigidMotion` from the learning images (grid in C order over x, y, theta).
+
+    Registers the centre sample and two corner samples with their neighbours along
+    each DOF, per window, and fits a, k and M to the registrations by least squares.
+    """
+    from scipy.optimize import least_squares
+
+    _check_rigid(config)
+    shape = tuple(len(a) for a in axes)
+    grid = images.reshape(*shape, *images.shape[1:])
+    offsets = _window_offsets(config)
+    n_win = len(offsets)
+    mid = tuple(n // 2 for n in shape)
+    last = tuple(n - 1 for n in shape)
+    pairs = []
+    for base, sign in ((mid, 1), (mid, -1), ((0, 0, 0), 1), (last, -1)):
+        for d in range(3):
+            other = list(base)
+            other[d] += sign
+            pairs.append((base, tuple(other)))
+    obs = []
+    for ref, nb in pairs:
+        q_ref = np.array([axes[d][ref[d]] for d in range(3)])
+        q_nb = np.array([axes[d][nb[d]] for d in range(3)])
+        for k, (wa, wb) in enumerate(
+            zip(_split(grid[ref], n_win), _split(grid[nb], n_win), strict=True)
+        ):
+            w = _ecc(wa, wb)
+            if w is not None:
+                obs.append((q_ref, q_nb, offsets[k], w))
+    if len(obs) < 6:
+        raise ConfigError(
+            "inbetween: the learning images could not be registered (too little texture)"
+        )
+    # start: the window centres' motion per step from the central registrations
+    m0 = np.zeros((2, 2))
+    for q_ref, q_nb, _, w in obs[: 3 * n_win * 2]:
+        dq = q_nb - q_ref
+        for d in range(2):
+            if abs(dq[d]) > 0:
+                m0[:, d] += -w[:, 2] / dq[d] / (2 * n_win)
+    sense0 = 1.0
+    centre = np.array([rig.camera.SENSOR_W / 2, rig.camera.SENSOR_H / 2])
+
+    def residuals(p: np.ndarray) -> np.ndarray:
+        mot = RigidMotion((p[0], p[1]), p[2], p[3:7].reshape(2, 2))
+        out = []
+        for q_ref, q_nb, off, w in obs:
+            # moved(W p) ~ template(p): W maps the view at q_ref to the view at q_nb
+            pred = mot.source_map(q_nb, q_ref, off)
+            out.append((pred - w).ravel() * np.array([30, 30, 1, 30, 30, 1]))
+        return np.concatenate(out)
+
+    best = None
+    for s in (sense0, -sense0):
+        # a roll of one step moves the window centres by ~ step x lever: start the axis far off
+        p0 = np.r_[centre, s, m0.ravel()]
+        r = least_squares(residuals, p0, x_scale=np.r_[100, 100, 1, np.abs(m0).ravel() + 1e3])
+        if best is None or r.cost < best.cost:
+            best = r
+    assert best is not None
+    p = best.x
+    return RigidMotion((float(p[0]), float(p[1])), float(p[2]), p[3:7].reshape(2, 2))
+
+
+def synthesise(
+    motion: RigidMotion,
+    corners: list[tuple[np.ndarray, np.ndarray, float]],
+    q: np.ndarray,
+    offsets: list[tuple[float, float]],
+) -> np.ndarray:
+    """The view at ``q`` from samples (image (n*w, w), q_j (3,), weight) around it.
+
+    Each sample is warped to q (bicubic); per pixel the weights of the samples that
+    saw it (inside their window, ``_MARGIN_PX`` from its border) are renormalised.
+    Returns float32 (n*w, w).
+    """
+    import cv2
+
+    n_win = len(offsets)
+    h, w = corners[0][0].shape
+    hw = h // n_win
+    # "seen": the window's pixels at least _MARGIN_PX inside its border, warped alike
+    inside = np.zeros((hw, w), np.float32)
+    r = int(np.ceil(_MARGIN_PX))
+    inside[r : hw - r, r : w - r] = 1.0
+    num = np.zeros((h, w), np.float32)
+    den = np.zeros((h, w), np.float32)
+    plain = np.zeros((h, w), np.float32)
+    flags = cv2.WARP_INVERSE_MAP
+    for img, qj, wt in corners:
+        for k, off in enumerate(offsets):
+            m = motion.source_map(qj, q, off)
+            rows = slice(k * hw, (k + 1) * hw)
+            src = np.asarray(img[rows], np.float32)
+            warped = cv2.warpAffine(src, m, (w, hw), flags=cv2.INTER_CUBIC | flags,
+                                    borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
+            seen = cv2.warpAffine(inside, m, (w, hw), flags=cv2.INTER_NEAREST | flags,
+                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)  # fmt: skip
+            num[rows] += (wt * seen) * warped
+            den[rows] += wt * seen
+            plain[rows] += wt * warped
+    ok = den > 1e-6
+    out = plain
+    out[ok] = num[ok] / den[ok]
+    return out
+
+
+def refined_axes(axes: tuple[np.ndarray, ...], factor: int) -> tuple[np.ndarray, ...]:
+    """Each axis with ``factor - 1`` equally spaced points inserted in every interval."""
+    return tuple(np.linspace(a[0], a[-1], (len(a) - 1) * factor + 1) for a in axes)
+
+
+def refine_model(model: Any, config: LearnConfig, images: np.ndarray, *, factor: int = 2) -> Any:
+    """``model`` with its manifold fitted through a ``factor`` times finer grid (see the module doc).
+
+    Parameters
+    ----------
+    model : eigenspace.EigenspaceModel
+        Fitted to ``images`` over ``grid_axes(config)``.
+    config : LearnConfig
+        x, y, theta on a grid.
+    images : ndarray of shape (M, n*w, w)
+        The learning images, C order over the grid.
+    factor : int
+        Grid refinement per axis (2: a sample in the middle of every interval).
+
+    Returns
+    -------
+    eigenspace.EigenspaceModel
+        The same eigenspace; ``axes`` and ``grid_points`` on the finer grid, no
+        block projections (the robust block method needs the learning images).
+    """
+    from .learning import grid_axes
+
+    _check_rigid(config)
+    if factor < 1:
+        raise ConfigError(f"inbetween factor must be >= 1, got {factor}")
+    axes = grid_axes(config)
+    if factor == 1:
+        return model
+    motion = estimate_motion(config, images, axes)
+    offsets = _window_offsets(config)
+    shape = tuple(len(a) for a in axes)
+    grid = images.reshape(*shape, *images.shape[1:])
+    fine = refined_axes(axes, factor)
+    fshape = tuple(len(a) for a in fine)
+    points = np.empty((int(np.prod(fshape)), model.dims))
+    todo: list[tuple[int, np.ndarray]] = []
+    originals: list[tuple[int, tuple[int, ...]]] = []
+    for flat, idx in enumerate(itertools.product(*(range(n) for n in fshape))):
+        if all(i % factor == 0 for i in idx):
+            originals.append((flat, tuple(i // factor for i in idx)))
+        else:
+            todo.append((flat, np.array(idx)))
+    orig_idx = [np.ravel_multi_index(o, shape) for _, o in originals]
+    points[[f for f, _ in originals]] = np.asarray(model.grid_points)[orig_idx]
+
+    def one(idx: np.ndarray) -> np.ndarray:
+        q = np.array([fine[d][idx[d]] for d in range(3)])
+        lo = idx // factor
+        t = (idx - lo * factor) / factor
+        corners = []
+        for bits in itertools.product((0, 1), repeat=3):
+            b = np.array(bits)
+            if np.any((b == 1) & (t == 0)):
+                continue
+            wt = float(np.prod(np.where(b == 1, t, 1 - t)))
+            j = tuple(int(v) for v in lo + b)
+            qj = np.array([axes[d][j[d]] for d in range(3)])
+            corners.append((grid[j], qj, wt))
+        return synthesise(motion, corners, q, offsets)
+
+    for s in range(0, len(todo), _CHUNK):
+        chunk = todo[s : s + _CHUNK]
+        synth = np.stack([one(idx) for _, idx in chunk])
+        points[[f for f, _ in chunk]] = model.project_many(synth)
+    state = model.state()
+    state.update(axes=fine, grid_points=points, block_points=None)
+    return type(model).from_state(state)
