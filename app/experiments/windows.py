@@ -47,6 +47,15 @@ renders 0.083 mm: the error is the manifold's between the samples, and twice as
 large in the grid's outer cells (tangential part of the residual 1.2e-3 against
 5.7e-4 inside, worst along theta) as inside.  The top-face constraint leaves
 centres u 176-336, v 152-232 px: at most 160 px apart, against 128.
+
+What lowers it: samples between the grid's, synthesised from the learning images
+by the view's rigid motion (``--inbetween``, ``app/experiments/inbetween.py``).  On
+the same 300 trials, twice as fine: 0.059 mm / 0.068 deg (25 flagged, against 23);
+inside half the box 0.034 mm, in its outer tenth 0.072 mm (from 0.115).  Three
+times as fine is no better (0.068 mm / 0.077 deg with 14 flagged; 0.034 / 0.071 mm
+inside / outer): what is left is not the spline's step; presumably the synthesis
+(the hole's and slot's walls and floors do not move rigidly with the top face;
+not measured) and the grid's outer cells.
 """
 
 from __future__ import annotations
