@@ -6,11 +6,17 @@ million for 11 per axis in 6 DOF.  Here the displacements q_j (M, m) are
 anywhere in the box (e.g. :func:`sobol_poses`) and f(q) is a radial-basis
 network in the sense of Poggio and Girosi (1990), the paper's own suggestion:
 
-    f(q) = sum_c w_c phi(||u - u_c||) + a_0 + A u,   u = (q - offset) / scale,
+    f(q) = sum_c w_c phi(||u - u_c||) + a_0 + A u,   u = ((q - offset) @ axes) / scale,
 
 with the polyharmonic kernel phi(r) = r^3 (valid in every dimension,
 scale-free, C^2, so its gradient is analytic and continuous) on coordinates
-scaled to the box [-1, 1]^m, and a linear polynomial.  Centres u_c:
+scaled to the box [-1, 1]^m, and a linear polynomial.  ``axes`` is the identity
+for a box whose sides are the DOFs; for a pose cloud whose DOFs are correlated
+(a box along other directions, e.g. a cascade stage shaped by the previous
+stage's error, which lies along x - ry and y - rx on the six-axis arm) it
+whitens the cloud (:func:`pose_frame`), so that the kernel sees a box of the
+same extent in every direction instead of a thin slab along a diagonal.
+Centres u_c:
 
 * M <= ``max_centers``: every sample, the network interpolates the f_j (a
   small smoothing ``smoothing`` on the diagonal keeps the system regular);
@@ -57,6 +63,7 @@ __all__ = [
     "PoseError",
     "RbfManifold",
     "farthest_points",
+    "pose_frame",
     "sobol_poses",
     "validate_poses",
 ]
@@ -168,6 +175,52 @@ def farthest_points(u: np.ndarray, count: int, start: int = 0) -> np.ndarray:
     return chosen
 
 
+#: A pose cloud is whitened (:func:`pose_frame`) when the determinant of its DOFs'
+#: correlation matrix is below this: a Sobol box along the DOFs has |corr| ~ 1 / M
+#: (det ~ 1), a box along x - ry and y - rx of aspect 5 about 0.1 per pair.
+WHITEN_BELOW_DET = 0.5
+
+
+def pose_frame(
+    poses: np.ndarray, whiten: bool | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(offset, axes, scale) of the network's coordinates u = ((q - offset) @ axes) / scale.
+
+    For poses whose DOFs are uncorrelated (a box along the DOFs, a grid): axes
+    is the identity and offset, scale the bounding box's centre and half-width,
+    so u spans [-1, 1] per DOF.  Otherwise the cloud is whitened: axes =
+    V diag(lambda^-1/2) from the eigen-decomposition of its covariance, offset
+    its mean and one common scale (the largest |coordinate|), so that the cloud
+    is isotropic in u (a box along any directions becomes a rotated cube, which
+    the radial kernel and the linear term treat as the axis-aligned one).
+
+    Parameters
+    ----------
+    poses : ndarray of shape (M, m)
+    whiten : bool or None
+        Force the choice; None: whiten when the determinant of the DOFs'
+        correlation matrix is below :data:`WHITEN_BELOW_DET`.
+
+    Returns
+    -------
+    offset : ndarray of shape (m,)
+    axes : ndarray of shape (m, m)
+    scale : ndarray of shape (m,)
+    """
+    _, _, offset, scale = _box(poses)
+    m = poses.shape[1]
+    if whiten is None and m > 1 and poses.shape[0] > m:
+        corr = np.corrcoef(poses, rowvar=False)
+        whiten = bool(np.all(np.isfinite(corr)) and float(np.linalg.det(corr)) < WHITEN_BELOW_DET)
+    if whiten:
+        mean = poses.mean(axis=0)
+        lam, vec = np.linalg.eigh(np.cov(poses, rowvar=False))
+        axes = vec / np.sqrt(np.maximum(lam, 1e-300 * max(float(lam.max()), 1e-300)))
+        p = (poses - mean) @ axes
+        return mean, axes, np.full(m, float(np.max(np.abs(p))))
+    return offset, np.eye(m), scale
+
+
 def _box(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(lower, upper, offset, scale) of the poses' bounding box; u = (q - offset) / scale."""
     lower, upper = poses.min(axis=0), poses.max(axis=0)
@@ -217,14 +270,16 @@ class RbfManifold:
     Attributes
     ----------
     offset, scale : ndarray of shape (m,)
-        u = (q - offset) / scale maps the box to [-1, 1]^m.
+        u = ((q - offset) @ axes) / scale maps the poses into [-1, 1]^m.
     centers : ndarray of shape (C, m)
         Centres in u.
     weights : ndarray of shape (C, K)
     poly : ndarray of shape (m + 1, K)
         Constant row, then one row per u_a.
     lower, upper : ndarray of shape (m,)
-        The learned box (q units).
+        The learned poses' bounding box (q units).
+    axes : ndarray of shape (m, m)
+        The identity, or the whitening of a correlated pose cloud (:func:`pose_frame`).
     """
 
     offset: np.ndarray
@@ -234,6 +289,11 @@ class RbfManifold:
     poly: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
+    axes: np.ndarray
+
+    def to_u(self, q: Sequence[float] | np.ndarray) -> np.ndarray:
+        """The network's coordinates of q (..., m): ((q - offset) @ axes) / scale."""
+        return ((np.asarray(q, dtype=np.float64) - self.offset) @ self.axes) / self.scale
 
     @property
     def m(self) -> int:
@@ -253,6 +313,7 @@ class RbfManifold:
         *,
         max_centers: int = MAX_CENTERS,
         smoothing: float = 1e-10,
+        whiten: bool | None = None,
     ) -> RbfManifold:
         """Fit the network to samples f_j = points[j] at q_j = poses[j].
 
@@ -265,9 +326,12 @@ class RbfManifold:
         smoothing : float
             Ridge on the kernel weights, relative to the kernel matrix's mean
             diagonal scale (interpolation: the f_j are reproduced to about this).
+        whiten : bool or None
+            The coordinates' frame (:func:`pose_frame`); None: chosen from the poses.
         """
-        lower, upper, offset, scale = _box(poses)
-        u = (poses - offset) / scale
+        lower, upper, _, _ = _box(poses)
+        offset, axes, scale = pose_frame(poses, whiten)
+        u = ((poses - offset) @ axes) / scale
         m_samples, m = u.shape
         k = points.shape[1]
         p = np.hstack([np.ones((m_samples, 1)), u])  # (M, m + 1)
@@ -296,11 +360,12 @@ class RbfManifold:
             poly=np.ascontiguousarray(sol[c:]),
             lower=lower,
             upper=upper,
+            axes=axes,
         )
 
     def value(self, q: Sequence[float] | np.ndarray) -> np.ndarray:
         """f(q) at one point, shape (K,)."""
-        u = (np.asarray(q, dtype=np.float64) - self.offset) / self.scale
+        u = self.to_u(q)
         diff = u - self.centers
         r = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         return (r * r * r) @ self.weights + self.poly[0] + u @ self.poly[1:]
@@ -308,9 +373,10 @@ class RbfManifold:
     def jet(self, q: Sequence[float] | np.ndarray) -> np.ndarray:
         """f(q) and df/dq_a at one point, stacked: shape (m + 1, K).
 
-        d r^3 / du = 3 r (u - c), so the gradient costs one more (m, C) x (C, K) product.
+        d r^3 / du = 3 r (u - c), so the gradient costs one more (m, C) x (C, K) product;
+        df/dq = (axes / scale) df/du.
         """
-        u = (np.asarray(q, dtype=np.float64) - self.offset) / self.scale
+        u = self.to_u(q)
         diff = u - self.centers
         r = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         lhs = np.empty((self.m + 1, r.size))
@@ -319,16 +385,17 @@ class RbfManifold:
         out = lhs @ self.weights
         out[0] += self.poly[0] + u @ self.poly[1:]
         out[1:] += self.poly[1:]
-        out[1:] /= self.scale[:, None]
+        out[1:] = (self.axes / self.scale[None, :]) @ out[1:]
         return out
 
     def evaluate(self, q: np.ndarray) -> np.ndarray:
         """f(q) at points q of shape (P, m), shape (P, K)."""
-        u = (np.atleast_2d(q) - self.offset) / self.scale
+        u = self.to_u(np.atleast_2d(q))
         return _cubic(u, self.centers) @ self.weights + self.poly[0] + u @ self.poly[1:]
 
     _ARRAYS = tuple(
-        (f, "rbf_" + f) for f in ("offset", "scale", "centers", "weights", "poly", "lower", "upper")
+        (f, "rbf_" + f)
+        for f in ("offset", "scale", "centers", "weights", "poly", "lower", "upper", "axes")
     )
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -337,7 +404,9 @@ class RbfManifold:
 
     @classmethod
     def from_arrays(cls, a: dict[str, np.ndarray]) -> RbfManifold:
-        """Inverse of :meth:`arrays`."""
+        """Inverse of :meth:`arrays` (files without ``rbf_axes``: the identity)."""
+        if "rbf_axes" not in a:
+            a = {**a, "rbf_axes": np.eye(np.asarray(a["rbf_offset"]).size)}
         return cls(**_unnamed(a, cls._ARRAYS))
 
 

@@ -13,7 +13,7 @@ import pytest
 
 import eigenspace
 from eigenspace import synthetic as syn
-from eigenspace.scattered import PoseError, RbfManifold, sobol_poses
+from eigenspace.scattered import PoseError, RbfManifold, pose_frame, sobol_poses
 
 
 def _render(tex, q, window, dofs, seed, cam):
@@ -68,6 +68,55 @@ def test_rbf_manifold_interpolates_and_its_jet_is_the_derivative():
     fd = np.array([(net.value(q0 + h * e) - net.value(q0 - h * e)) / (2 * h) for e in np.eye(4)])
     np.testing.assert_allclose(jet[0], net.value(q0), atol=1e-12)
     np.testing.assert_allclose(jet[1:], fd, atol=1e-6)
+
+
+def _rotated_box(n=256, seed=0):
+    """Sobol poses in a thin box along (1, -1) and (1, 1) of (x, y), aspect 8, and a 3rd DOF."""
+    b = np.array([[1.0, 0.125, 0.0], [-1.0, 0.125, 0.0], [0.0, 0.0, 0.5]])
+    return sobol_poses(n, [1.0, 1.0, 1.0], seed=seed) @ b.T, b
+
+
+def test_pose_frame_is_the_box_for_dof_aligned_poses_and_whitens_a_diagonal_box():
+    q = sobol_poses(256, [2.0, 1.0, 5.0], seed=3)
+    offset, axes, scale = pose_frame(q)
+    assert np.array_equal(axes, np.eye(3))
+    np.testing.assert_allclose(scale, 0.5 * (q.max(axis=0) - q.min(axis=0)))
+    qr, _ = _rotated_box()
+    offset, axes, scale = pose_frame(qr)
+    u = ((qr - offset) @ axes) / scale
+    assert np.abs(u).max() == pytest.approx(1.0)
+    # whitened: the diagonal box's thin side is as wide in u as its long one
+    cov = np.cov(u, rowvar=False)
+    np.testing.assert_allclose(cov, cov[0, 0] * np.eye(3), atol=1e-9)
+
+
+def test_rbf_on_a_diagonal_box_interpolates_better_than_on_its_bounding_box_and_jet_is_exact():
+    qr, b = _rotated_box(256)
+
+    # varies fast across the thin side (1, 1) and slowly along the long one (1, -1)
+    def fn(q):
+        s, t = q[:, 0] + q[:, 1], q[:, 0] - q[:, 1]
+        return np.column_stack([np.sin(12 * s + 0.5 * t), np.cos(8 * s) * t, q[:, 2] ** 2])
+
+    net = RbfManifold.fit(qr, fn(qr), max_centers=128)
+    box = RbfManifold.fit(qr, fn(qr), max_centers=128, whiten=False)
+    assert not np.allclose(net.axes, np.eye(3)) and np.array_equal(box.axes, np.eye(3))
+    test = np.random.default_rng(5).uniform(-0.9, 0.9, (300, 3)) @ b.T
+    err_white = np.abs(net.evaluate(test) - fn(test)).mean()
+    err_box = np.abs(box.evaluate(test) - fn(test)).mean()
+    assert err_white < 0.5 * err_box
+    q0 = test[7]
+    jet = net.jet(q0)
+    h = 1e-6
+    fd = np.array([(net.value(q0 + h * e) - net.value(q0 - h * e)) / (2 * h) for e in np.eye(3)])
+    np.testing.assert_allclose(jet[0], net.value(q0), atol=1e-12)
+    np.testing.assert_allclose(jet[1:], fd, rtol=1e-5, atol=1e-5)
+    # the model-file arrays carry the frame; files without it load as the identity
+    back = RbfManifold.from_arrays(net.arrays())
+    np.testing.assert_array_equal(back.evaluate(test), net.evaluate(test))
+    old = {k: v for k, v in RbfManifold.fit(sobol_poses(64, [1, 1], seed=1), np.ones((64, 1)))
+           .arrays().items() if k != "rbf_axes"}  # fmt: skip
+    assert np.array_equal(RbfManifold.from_arrays(old).axes, np.eye(2))
 
 
 @pytest.fixture(scope="module")

@@ -148,6 +148,13 @@ class LearnConfig:
     samples : int or None
         M for ``sampling="sobol"`` (a power of two keeps Sobol's balance); None
         with the grid.
+    box_axes : tuple of float or None
+        With ``sampling="sobol"``: the learned box along other directions than
+        the DOFs, a row-major (m, m) matrix B [m, rad] whose box is {B u : u in
+        [-1, 1]^m} (the learning and held-out poses are B u); ``half_range``
+        must hold it (at least the row sums of |B|).  None: the box
+        ``half_range`` along the DOFs.  Set by ``bench dof``'s shaped cascade
+        stages (:mod:`app.experiments.dof_bench`), not a command-line option.
     window_px : int
         Side of the square fixed window [px].
     dims : int
@@ -240,6 +247,7 @@ class LearnConfig:
         None, "scattered learning poses with --sampling sobol (e.g. 8192)", metavar="N",
         default_text="none (the grid)",
     )  # fmt: skip
+    box_axes: tuple[float, ...] | None = None
     window_px: int = option(
         128, "window side [px]", key="window", metavar="PX", default_text="the scene's"
     )
@@ -364,6 +372,18 @@ class LearnConfig:
                 not isinstance(self.samples, bool) and n + 2 <= self.samples <= 70_000,
                 "samples", self.samples, f"{n + 2}..70000 poses for {n} DOF",
             )  # fmt: skip
+        if self.box_axes is not None:
+            object.__setattr__(self, "box_axes", tuple(float(v) for v in self.box_axes))
+            _check(self.scattered, "box_axes", "...", "only with sampling = sobol")
+            _check(
+                len(self.box_axes) == n * n and all(map(math.isfinite, self.box_axes)),
+                "box_axes", self.box_axes, f"{n * n} finite numbers (an {n} x {n} matrix)",
+            )  # fmt: skip
+            rows = [self.box_axes[i * n : (i + 1) * n] for i in range(n)]
+            _check(
+                all(sum(map(abs, r)) <= h * (1 + 1e-9) for r, h in zip(rows, self.half_range, strict=True)),
+                "box_axes", self.box_axes, "a box inside half_range (row sums of |B| <= it)",
+            )  # fmt: skip
         _check(16 <= self.window_px <= 512, "window_px", self.window_px, "16..512 pixels")
         _check(1 <= self.dims <= 64, "dims", self.dims, "1..64")
         _check(1 <= self.windows <= 16, "windows", self.windows, "1..16 windows")
@@ -445,7 +465,8 @@ class LearnConfig:
     def describe_sampling(self) -> str:
         """``"21x21"`` for a grid, ``"8192 sobol poses"`` when scattered."""
         if self.scattered:
-            return f"{self.n_images} {self.sampling} poses"
+            along = "" if self.box_axes is None else " in a box along other axes"
+            return f"{self.n_images} {self.sampling} poses{along}"
         return "x".join(map(str, self.grid))
 
 

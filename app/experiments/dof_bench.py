@@ -16,6 +16,15 @@ same seeded starts (uniform in the box) single shot and closed loop, and prints 
 Cramer-Rao bound of the window at q = 0 (:mod:`app.experiments.cramer_rao`) beside
 the closed-loop figures: the floor no estimator from one image goes below.
 
+A stage may be *shaped* (``Stage.shaped_margin``): its box lies along the
+principal axes of the previous stage's error, measured at learn time on
+``DofCase.error_renders`` held-out renders uniform in that stage's box (seeded
+apart from the trials' starts), instead of along the DOFs.  On the six-axis
+arm a tilt of 1 deg moves the view about as a 2 mm translation does, so the
+coarse model's error lies along x - ry and y - rx (only the keystone tells
+them apart) while x + ry and y + rx are found well: a box along the DOFs
+either cuts the weak diagonal off or wastes its range on the strong one.
+
 JSON: ``{"cases": {NAME: {"learn": {...}, "stages": [...], "cramer_rao": {...},
 "single_shot": {...}, "closed_loop": {...}, "targets": [{"figure", "measured",
 "at_most" or "at_least", "unit", "met"}], "provenance": {...}}}, "provenance": {...}}``
@@ -36,7 +45,7 @@ import numpy as np
 
 from .config import LearnConfig, PositionConfig, config_to_dict
 
-__all__ = ["CASES", "DofCase", "Stage", "bench_case", "main_cases"]
+__all__ = ["CASES", "DofCase", "Stage", "bench_case", "main_cases", "shaped_box", "stage_errors"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +66,11 @@ class Stage:
     grid : tuple of int or None
         Samples per DOF of this stage's tensor grid (B-spline manifold), with
         ``samples=None``; None: the case's ``grid``.
+    shaped_margin : float or None
+        None: the box is ``box_fraction`` of the case's, along the DOFs.  A
+        number: the box lies along the principal axes of the previous stage's
+        held-out error (:func:`shaped_box`), this factor times the largest
+        |error| along each axis wide (``box_fraction`` is then unused).
     """
 
     box_fraction: float | tuple[float, ...]
@@ -64,6 +78,7 @@ class Stage:
     dims: int
     prefilter_sigma_px: float | None = 1.0
     grid: tuple[int, ...] | None = None
+    shaped_margin: float | None = None
 
 
 @dataclass(frozen=True)
@@ -89,6 +104,10 @@ class DofCase:
         The closed-loop targets hold for this fraction of the starts (within
         ``max_moves``); None: on the mean.
     max_moves : int
+    error_renders : int
+        Held-out renders per stage, uniform in its box, on which its error is
+        measured at learn time (reported per stage; a shaped stage's box is
+        built from the previous stage's); 0: none (no stage may be shaped).
     """
 
     robot: str
@@ -103,6 +122,7 @@ class DofCase:
     closed_deg: float
     closed_fraction: float | None
     max_moves: int = 5
+    error_renders: int = 0
 
 
 _DEG = math.pi / 180.0
@@ -140,12 +160,16 @@ CASES: dict[str, DofCase] = {
         dofs=("x", "y", "z", "rx", "ry", "rz"),
         half_range=(0.005, 0.005, 0.005, 3 * _DEG, 3 * _DEG, 5 * _DEG),
         window_px=256,
+        # after the coarse model the error lies along x - ry and y - rx (the keystone
+        # alone tells them apart): each finer box lies along the previous stage's
+        # measured error axes (shaped), wide along the weak diagonals, tight along the
+        # strong ones; box_fraction only says the stage's nominal size when unshaped
         stages=(
             Stage(1.0, 8192, 40, 4.0),
-            Stage(0.4, 4096, 40, 2.0),
-            Stage(0.15, 2048, 40),
-            Stage(0.05, 2048, 40),
-            Stage(0.015, 2048, 40, None),
+            Stage(0.4, 2048, 40, 2.0, shaped_margin=1.25),
+            Stage(0.15, 2048, 40, 1.0, shaped_margin=1.25),
+            Stage(0.05, 2048, 40, 1.0, shaped_margin=1.25),
+            Stage(0.015, 2048, 40, None, shaped_margin=1.25),
         ),
         grid=None,
         single_mm=0.2,
@@ -153,20 +177,33 @@ CASES: dict[str, DofCase] = {
         closed_mm=0.007,
         closed_deg=0.004,
         closed_fraction=0.99,
+        error_renders=96,
     ),
 }
 
 
-def stage_config(case: DofCase, stage: Stage, seed: int = 0) -> LearnConfig:
-    """The learn config of one stage (the pcb, sensor noise on, the scene's defaults)."""
+def stage_config(
+    case: DofCase, stage: Stage, seed: int = 0, box: np.ndarray | None = None
+) -> LearnConfig:
+    """The learn config of one stage (the pcb, sensor noise on, the scene's defaults).
+
+    ``box``: the (m, m) matrix B of a shaped stage's box {B u : u in [-1, 1]^m}
+    [m, rad] (:func:`shaped_box`); its half-range is then B's bounding box.
+    """
     from .learning import learn_config_for_scene
 
-    frac = stage.box_fraction
-    fracs = (frac,) * len(case.dofs) if isinstance(frac, int | float) else tuple(frac)
-    if len(fracs) != len(case.dofs):
-        raise ValueError(f"box_fraction {frac!r}: one value or {len(case.dofs)} (one per DOF)")
-    half = tuple(h * f for h, f in zip(case.half_range, fracs, strict=True))
-    kw: dict[str, Any] = {
+    kw: dict[str, Any] = {}
+    if box is not None:
+        b = np.asarray(box, dtype=float)
+        half = tuple(float(v) for v in np.abs(b).sum(axis=1))
+        kw["box_axes"] = tuple(float(v) for v in b.ravel())
+    else:
+        frac = stage.box_fraction
+        fracs = (frac,) * len(case.dofs) if isinstance(frac, int | float) else tuple(frac)
+        if len(fracs) != len(case.dofs):
+            raise ValueError(f"box_fraction {frac!r}: one value or {len(case.dofs)} (one per DOF)")
+        half = tuple(h * f for h, f in zip(case.half_range, fracs, strict=True))
+    kw |= {
         "robot": case.robot,
         "dofs": case.dofs,
         "half_range": half,
@@ -185,6 +222,86 @@ def stage_config(case: DofCase, stage: Stage, seed: int = 0) -> LearnConfig:
     else:
         kw.update(sampling="sobol", samples=stage.samples, grid=(3,) * len(case.dofs))
     return learn_config_for_scene("pcb", **kw)
+
+
+#: A shaped box's narrowest axis is at least this fraction of its widest (an axis whose
+#: held-out error happened to be tiny still gets a range the PCA can see).
+SHAPED_FLOOR = 0.02
+
+
+def shaped_box(errors: np.ndarray, half_range: Any, margin: float) -> np.ndarray:
+    """The box along the principal axes of measured errors: B (m, m) [m, rad].
+
+    Parameters
+    ----------
+    errors : ndarray of shape (n, m)
+        Estimate minus truth of the previous stage on held-out renders [m, rad].
+    half_range : sequence of m floats
+        The case's half-range: the errors are compared in its units (x / 5 mm
+        against ry / 3 deg), where their second-moment matrix about 0 gives the axes.
+    margin : float
+        Half-width along each axis: this factor times the largest |error| along it.
+
+    Returns
+    -------
+    ndarray of shape (m, m)
+        diag(half_range) V diag(w): the box is {B u : u in [-1, 1]^m}, centred on
+        q = 0 (the next stage sees the pose after the move, minus the error).
+    """
+    e = np.asarray(errors, dtype=float)
+    h = np.asarray(half_range, dtype=float)
+    if e.ndim != 2 or e.shape[1] != h.size or e.shape[0] < h.size + 1:
+        raise ValueError(f"errors must be (n > {h.size}, {h.size}), got {e.shape}")
+    if not margin > 0:
+        raise ValueError(f"margin must be > 0, got {margin}")
+    en = e / h
+    _, vec = np.linalg.eigh(en.T @ en / len(en))
+    w = margin * np.max(np.abs(en @ vec), axis=0)
+    w = np.maximum(w, SHAPED_FLOOR * float(w.max()))
+    return (h[:, None] * vec) * w[None, :]
+
+
+def stage_errors(
+    model: Any, config: LearnConfig, count: int, *, seed: int, workers: int | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """A stage's error on ``count`` held-out renders uniform in its own box.
+
+    The poses are B u with u uniform in [-1, 1]^m (``learning.box_matrix``),
+    seeded by ``seed`` (apart from the trials' and the threshold renders'), the
+    sensor noise seeded apart from the learning images'.
+
+    Returns
+    -------
+    errors : ndarray of shape (count, m)
+        Estimate minus truth [m, rad].
+    in_range : ndarray of shape (count,), bool
+    """
+    import rig
+
+    from .learning import box_matrix, rig_config, to_full_q
+
+    rng = np.random.default_rng([seed, 0xE77])
+    q = rng.uniform(-1.0, 1.0, (count, len(config.dofs))) @ box_matrix(config).T
+    rc = rig_config(config, noise_seed=config.seed + 0xE77)
+    images = np.asarray(rig.acquire(rc, to_full_q(q, config.dofs), workers=workers))
+    locs = [model.locate(im) for im in images]
+    est = np.array([loc.q for loc in locs], dtype=float)
+    return est - q, np.array([bool(loc.in_range) for loc in locs])
+
+
+def _error_summary(case: DofCase, errors: np.ndarray, ok: np.ndarray) -> dict[str, Any]:
+    """Per-DOF RMS and max |error| of the in-range held-out estimates [mm, deg]."""
+    conv = np.array([math.degrees(1.0) if d in ("theta", "rx", "ry", "rz") else 1e3
+                     for d in case.dofs])  # fmt: skip
+    e = errors[ok] * conv if np.any(ok) else np.zeros((0, len(case.dofs)))
+    return {
+        "renders": len(errors),
+        "in_range": float(np.mean(ok)) if len(ok) else None,
+        "rms": dict(zip(case.dofs, np.sqrt(np.mean(e**2, axis=0)).tolist(), strict=True))
+        if len(e) else None,
+        "max": dict(zip(case.dofs, np.max(np.abs(e), axis=0).tolist(), strict=True))
+        if len(e) else None,
+    }  # fmt: skip
 
 
 def _figures(result: Any, case: DofCase) -> dict[str, Any]:
@@ -279,10 +396,20 @@ def bench_case(
     models_dir.mkdir(parents=True, exist_ok=True)
     loaded: list[LoadedModel] = []
     stages_out: list[dict[str, Any]] = []
+    previous: tuple[np.ndarray, np.ndarray] | None = None  # the last stage's held-out error
     for k, st in enumerate(case.stages):
         if st.samples is not None and samples_scale != 1.0:
             st = replace(st, samples=max(64, round(st.samples * samples_scale)))
-        cfg = replace(stage_config(case, st), workers=workers)
+        box = None
+        if st.shaped_margin is not None:
+            if previous is None or not np.any(previous[1]):
+                raise ValueError(
+                    f"{name} stage {k} is shaped by the previous stage's error: it needs "
+                    "error_renders > 0 and in-range estimates there"
+                )
+            err, ok = previous
+            box = shaped_box(err[ok], case.half_range, st.shaped_margin)
+        cfg = replace(stage_config(case, st, box=box), workers=workers)
         path = models_dir / f"{name}-stage{k}.npz"
         t0 = time.perf_counter()
         hit = None
@@ -295,13 +422,23 @@ def bench_case(
             res = learn(cfg, out=path)
             hit = LoadedModel(res.model, res.config, res.path)
         loaded.append(hit)
-        stages_out.append({
+        learn_s = time.perf_counter() - t0
+        row: dict[str, Any] = {
             "box_fraction": st.box_fraction if isinstance(st.box_fraction, int | float)
             else list(st.box_fraction), "samples": st.samples,
             "grid": None if st.samples is not None else list(cfg.grid), "dims": st.dims,
-            "prefilter_sigma_px": st.prefilter_sigma_px, "learn_s": time.perf_counter() - t0,
-            "reused": reused,
-        })  # fmt: skip
+            "prefilter_sigma_px": st.prefilter_sigma_px, "shaped_margin": st.shaped_margin,
+            "half_range_mm_deg": _report_units(case, cfg.half_range),
+            "learn_s": learn_s, "reused": reused,
+        }  # fmt: skip
+        if box is not None:
+            row["box_axes"] = box.tolist()
+        if case.error_renders:
+            previous = stage_errors(
+                hit.model, cfg, case.error_renders, seed=1000 + k, workers=workers
+            )
+            row["held_out_error"] = _error_summary(case, *previous)
+        stages_out.append(row)
     coarse = loaded[0]
     crb = cramer_rao_at_zero(coarse.config)
     base = PositionConfig(trials=trials, seed=seed, workers=workers, max_iterations=case.max_moves)
@@ -316,10 +453,7 @@ def bench_case(
     return {
         "robot": case.robot,
         "dofs": list(case.dofs),
-        "half_range_mm_deg": [
-            math.degrees(h) if d in ("theta", "rx", "ry", "rz") else h * 1e3
-            for d, h in zip(case.dofs, case.half_range, strict=True)
-        ],
+        "half_range_mm_deg": _report_units(case, case.half_range),
         "window_px": case.window_px,
         "learn": config_to_dict(coarse.config),
         "stages": stages_out,
@@ -328,6 +462,14 @@ def bench_case(
         "closed_loop": c_fig,
         "targets": _targets(case, s_fig, c_fig),
     }
+
+
+def _report_units(case: DofCase, values: Any) -> list[float]:
+    """Per-DOF values from m / rad to mm / deg."""
+    return [
+        math.degrees(v) if d in ("theta", "rx", "ry", "rz") else v * 1e3
+        for d, v in zip(case.dofs, values, strict=True)
+    ]
 
 
 def _fmt(v: float | None, unit: str) -> str:
@@ -350,6 +492,11 @@ def print_case(name: str, d: dict[str, Any]) -> None:
         + ", ".join(f"{k} {_fmt(v, b['units'][k])}" for k, v in b["std"].items())
         + ")"
     )
+    for k, st in enumerate(d["stages"]):
+        he = st.get("held_out_error")
+        if he and he["rms"]:
+            print(f"  stage {k} held-out error ({he['renders']} renders, {he['in_range']:.0%} in "
+                  "range) rms " + ", ".join(f"{a} {v:.3g}" for a, v in he["rms"].items()))  # fmt: skip
     for t in d["targets"]:
         bound = f"<= {t['at_most']:g}" if "at_most" in t else f">= {t['at_least']:g}"
         print(f"  {t['figure']}: {_fmt(t['measured'], t['unit'])} (target {bound}: "

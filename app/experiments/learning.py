@@ -200,8 +200,19 @@ def learning_points(config: LearnConfig) -> np.ndarray:
     """
     if config.scattered:
         assert config.samples is not None
+        if config.box_axes is not None:
+            u = eigenspace.sobol_poses(config.samples, [1.0] * len(config.dofs), seed=config.seed)
+            return u @ box_matrix(config).T
         return eigenspace.sobol_poses(config.samples, config.half_range, seed=config.seed)
     return grid_points(config)
+
+
+def box_matrix(config: LearnConfig) -> np.ndarray:
+    """B (m, m) of the learned box {B u : u in [-1, 1]^m}: ``box_axes``, or diag(half_range)."""
+    m = len(config.dofs)
+    if config.box_axes is None:
+        return np.diag(np.asarray(config.half_range, dtype=float))
+    return np.asarray(config.box_axes, dtype=float).reshape(m, m)
 
 
 def to_full_q(q: np.ndarray, dofs: tuple[str, ...]) -> np.ndarray:
@@ -223,6 +234,9 @@ def held_out_points(config: LearnConfig) -> np.ndarray:
     box edge is out of range by the box test anyway).
     """
     rng = np.random.default_rng([config.seed, 1, 0x7E57])
+    if config.box_axes is not None:
+        u = rng.uniform(-1.0, 1.0, (config.threshold_images, len(config.dofs)))
+        return (u * _HELD_OUT_FRACTION) @ box_matrix(config).T
     half = np.asarray(config.half_range) * _HELD_OUT_FRACTION
     return rng.uniform(-1.0, 1.0, (config.threshold_images, len(config.dofs))) * half
 

@@ -24,6 +24,7 @@ import os
 import tempfile
 import threading
 import time
+import weakref
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,11 +38,14 @@ from app.devices.simulated import SimulatedRig
 from eigenspace.threads import blas_threads, limit_process_blas_threads
 
 from .config import ANGLE_DOFS, LearnConfig, PositionConfig, config_to_dict
+from .errors import ConfigError, ModelMismatch
 from .events import ProgressFn, TrialStep, check_cancel, emit
 from .learning import (
     DOF_INDEX,
     LEARNABILITY_KEY,
     LoadedModel,
+    box_matrix,
+    config_of,
     load_model,
     rig_config,
     to_full_q,
@@ -139,6 +143,38 @@ def model_half_range(model: Any) -> np.ndarray:
     return np.minimum(-np.asarray(man.lower, float), np.asarray(man.upper, float))
 
 
+#: How far [in box half-widths] an estimate may lie beyond a shaped stage's box.
+SHAPED_BOX_TOLERANCE = 0.05
+_BOX_INVERSE: weakref.WeakKeyDictionary[Any, np.ndarray | None] = weakref.WeakKeyDictionary()
+
+
+def in_shaped_box(model: Any, q: Any) -> bool:
+    """Whether q (m,) lies in the model's box when that box is along other axes than the DOFs.
+
+    A shaped cascade stage (``LearnConfig.box_axes``, :mod:`app.experiments.dof_bench`)
+    learned the box {B u : |u| <= 1}; the corners of its bounding box (which the
+    refinement and :func:`in_learned_range` use) are extrapolation.  True for any
+    other model.
+    """
+    try:
+        inv = _BOX_INVERSE[model]
+    except (KeyError, TypeError):
+        inv = None
+        try:
+            cfg = config_of(model)
+        except (ModelMismatch, ConfigError):  # no learn config in its metadata: no shaped box
+            cfg = None
+        if cfg is not None and cfg.box_axes is not None:
+            inv = np.linalg.inv(box_matrix(cfg))
+        try:
+            _BOX_INVERSE[model] = inv
+        except TypeError:
+            pass
+    if inv is None:
+        return True
+    return bool(np.max(np.abs(inv @ np.asarray(q, float))) <= 1.0 + SHAPED_BOX_TOLERANCE)
+
+
 def locate_cascade(
     model: Any, stages: tuple[Any, ...], image: np.ndarray, robust: bool = False
 ) -> tuple[Any, float | None]:
@@ -151,7 +187,7 @@ def locate_cascade(
     """
     for stage in reversed(stages):
         loc, frac = locate(stage, image, robust)
-        if in_learned_range(loc, model_half_range(stage)):
+        if in_learned_range(loc, model_half_range(stage)) and in_shaped_box(stage, loc.q):
             return loc, frac
     return locate(model, image, robust)
 

@@ -832,7 +832,8 @@ def render_dof(results: Path) -> str:
     for name, c in data["cases"].items():
         # a stage's learning set: its Sobol sample count, or its tensor grid (21x21x...)
         stages = "; ".join(
-            f"{_box(st['box_fraction'])}, "
+            # a shaped stage's box lies along the previous stage's error axes (bench dof)
+            f"{'shaped' if st.get('shaped_margin') else _box(st['box_fraction'])}, "
             f"{st['samples'] if st.get('samples') is not None else 'x'.join(map(str, st['grid']))}, "
             f"{st['dims']}"
             for st in c["stages"]
