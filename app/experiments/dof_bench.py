@@ -289,6 +289,30 @@ def stage_errors(
     return est - q, np.array([bool(loc.in_range) for loc in locs])
 
 
+def _cached_errors(
+    path: Path,
+    model: Any,
+    config: LearnConfig,
+    count: int,
+    *,
+    seed: int,
+    workers: int | None,
+    reuse: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`stage_errors`, kept in ``path`` beside the stage's model and read back when
+    the model was reused and the file was measured with the same config, count and seed."""
+    import json
+
+    key = json.dumps([config_to_dict(replace(config, workers=None)), count, seed], sort_keys=True)
+    if reuse and path.is_file():
+        with np.load(path) as z:
+            if str(z["key"]) == key:
+                return np.asarray(z["errors"]), np.asarray(z["in_range"])
+    errors, ok = stage_errors(model, config, count, seed=seed, workers=workers)
+    np.savez(path, errors=errors, in_range=ok, key=np.array(key))
+    return errors, ok
+
+
 def _error_summary(case: DofCase, errors: np.ndarray, ok: np.ndarray) -> dict[str, Any]:
     """Per-DOF RMS and max |error| of the in-range held-out estimates [mm, deg]."""
     conv = np.array([math.degrees(1.0) if d in ("theta", "rx", "ry", "rz") else 1e3
@@ -434,9 +458,10 @@ def bench_case(
         if box is not None:
             row["box_axes"] = box.tolist()
         if case.error_renders:
-            previous = stage_errors(
-                hit.model, cfg, case.error_renders, seed=1000 + k, workers=workers
-            )
+            previous = _cached_errors(
+                models_dir / f"{name}-stage{k}-errors.npz", hit.model, cfg, case.error_renders,
+                seed=1000 + k, workers=workers, reuse=reused,
+            )  # fmt: skip
             row["held_out_error"] = _error_summary(case, *previous)
         stages_out.append(row)
     coarse = loaded[0]
