@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -100,3 +101,34 @@ def test_in_shaped_box_rejects_the_bounding_box_corners() -> None:
     plain = LearnConfig(dofs=("x", "y"), half_range=(0.006, 0.006))
     assert in_shaped_box(_Model(plain), [0.004, 0.004])
     assert math.isfinite(float(np.linalg.det(box_matrix(cfg))))
+
+
+def test_move_gain_drops_the_unresolved_axis_and_the_residuals_keep_its_offset() -> None:
+    from app.experiments.dof_bench import move_gain, residuals_after_move
+    from app.experiments.positioning import MOVE_GAIN_KEY, move_of
+
+    h = np.array([0.005, 0.05])
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-1, 1, (300, 2)) * h
+    # x + 0.1 y (normalised) is found to 1 %, the other diagonal not at all
+    a = np.array([1.0, 1.0]) / np.sqrt(2)
+    b = np.array([1.0, -1.0]) / np.sqrt(2)
+    e = (rng.normal(0, 0.01, (300, 1)) * a + rng.uniform(-1, 1, (300, 1)) * b) * h
+    g = move_gain(e, q, h)
+    assert g is not None
+    # the gain passes the resolved diagonal and stops the other (in half-range units)
+    np.testing.assert_allclose((g @ (a * h)) / h, a, atol=0.05)
+    np.testing.assert_allclose((g @ (b * h)) / h, 0.0, atol=0.05)
+    r = residuals_after_move(e, q, g, np.diag(h), count=2000)
+    assert r.shape == (2300, 2)
+    # along the dropped diagonal the residual is the pose's own offset: up to the box's
+    # support there (sqrt(2) in half-range units), not the error's
+    along_b = np.abs((r / h) @ b)
+    assert 1.3 < along_b.max() <= np.sqrt(2) + 0.05
+    assert np.abs((r / h) @ a).max() < 0.1
+    # every axis resolved: no gain; a model moves by G q with one in its metadata
+    assert move_gain(e * 0.001, q, h) is None
+
+    with_gain = SimpleNamespace(metadata={MOVE_GAIN_KEY: g.tolist()})
+    np.testing.assert_allclose(move_of(with_gain, q[0]), g @ q[0])
+    np.testing.assert_array_equal(move_of(_Model(None), q[0]), q[0])

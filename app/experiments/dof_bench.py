@@ -45,7 +45,17 @@ import numpy as np
 
 from .config import LearnConfig, PositionConfig, config_to_dict
 
-__all__ = ["CASES", "DofCase", "Stage", "bench_case", "main_cases", "shaped_box", "stage_errors"]
+__all__ = [
+    "CASES",
+    "DofCase",
+    "Stage",
+    "bench_case",
+    "main_cases",
+    "move_gain",
+    "residuals_after_move",
+    "shaped_box",
+    "stage_errors",
+]
 
 
 @dataclass(frozen=True)
@@ -166,7 +176,10 @@ CASES: dict[str, DofCase] = {
         # strong ones; box_fraction only says the stage's nominal size when unshaped
         stages=(
             Stage(1.0, 8192, 40, 4.0),
-            Stage(0.4, 2048, 40, 2.0, shaped_margin=1.25),
+            # the coarse model moves only along the axes it resolves (bench's move gain);
+            # the others keep the start's own offset, whose extremes the residuals after
+            # the move already include (residuals_after_move), hence the small margin
+            Stage(0.4, 2048, 40, 2.0, shaped_margin=1.1),
             Stage(0.15, 2048, 40, 1.0, shaped_margin=1.25),
             Stage(0.05, 2048, 40, 1.0, shaped_margin=1.25),
             Stage(0.015, 2048, 40, None, shaped_margin=1.25),
@@ -263,7 +276,7 @@ def shaped_box(errors: np.ndarray, half_range: Any, margin: float) -> np.ndarray
 
 def stage_errors(
     model: Any, config: LearnConfig, count: int, *, seed: int, workers: int | None
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A stage's error on ``count`` held-out renders uniform in its own box.
 
     The poses are B u with u uniform in [-1, 1]^m (``learning.box_matrix``),
@@ -275,6 +288,8 @@ def stage_errors(
     errors : ndarray of shape (count, m)
         Estimate minus truth [m, rad].
     in_range : ndarray of shape (count,), bool
+    truths : ndarray of shape (count, m)
+        The held-out poses [m, rad].
     """
     import rig
 
@@ -286,7 +301,7 @@ def stage_errors(
     images = np.asarray(rig.acquire(rc, to_full_q(q, config.dofs), workers=workers))
     locs = [model.locate(im) for im in images]
     est = np.array([loc.q for loc in locs], dtype=float)
-    return est - q, np.array([bool(loc.in_range) for loc in locs])
+    return est - q, np.array([bool(loc.in_range) for loc in locs]), q
 
 
 def _cached_errors(
@@ -298,7 +313,7 @@ def _cached_errors(
     seed: int,
     workers: int | None,
     reuse: bool,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`stage_errors`, kept in ``path`` beside the stage's model and read back when
     the model was reused and the file was measured with the same config, count and seed."""
     import json
@@ -306,11 +321,95 @@ def _cached_errors(
     key = json.dumps([config_to_dict(replace(config, workers=None)), count, seed], sort_keys=True)
     if reuse and path.is_file():
         with np.load(path) as z:
-            if str(z["key"]) == key:
-                return np.asarray(z["errors"]), np.asarray(z["in_range"])
-    errors, ok = stage_errors(model, config, count, seed=seed, workers=workers)
-    np.savez(path, errors=errors, in_range=ok, key=np.array(key))
-    return errors, ok
+            if str(z["key"]) == key and "truths" in z:
+                return np.asarray(z["errors"]), np.asarray(z["in_range"]), np.asarray(z["truths"])
+    errors, ok, q = stage_errors(model, config, count, seed=seed, workers=workers)
+    np.savez(path, errors=errors, in_range=ok, truths=q, key=np.array(key))
+    return errors, ok, q
+
+
+#: A stage moves along a principal axis of its held-out error only where the error's RMS
+#: along it is below this fraction of the held-out poses' own RMS there (otherwise the
+#: move adds more error than it removes: on the arm the coarse model's x - ry, y - rx and
+#: z errors are as large as the box).
+RESOLVED_RATIO = 0.5
+
+
+def move_gain(errors: np.ndarray, truths: np.ndarray, half_range: Any) -> np.ndarray | None:
+    """The move gain G (m, m) of a stage: the projection onto its resolved error axes.
+
+    In units of ``half_range``, V are the principal axes of the errors' second
+    moment; an axis is resolved when the errors' RMS along it is below
+    :data:`RESOLVED_RATIO` times the truths' RMS along it.  G = D V_r V_r^T D^-1
+    (D = diag(half_range)), or None when every axis is resolved (move by the estimate).
+
+    Parameters
+    ----------
+    errors, truths : ndarray of shape (n, m)
+        Estimate minus truth, and truth, on held-out renders [m, rad].
+    half_range : sequence of m floats
+    """
+    h = np.asarray(half_range, dtype=float)
+    en, qn = np.asarray(errors) / h, np.asarray(truths) / h
+    _, vec = np.linalg.eigh(en.T @ en / len(en))
+    err_rms = np.sqrt(np.mean((en @ vec) ** 2, axis=0))
+    spread = np.sqrt(np.mean((qn @ vec) ** 2, axis=0))
+    keep = err_rms < RESOLVED_RATIO * spread
+    if np.all(keep):
+        return None
+    vr = vec[:, keep]
+    return (h[:, None] * (vr @ vr.T)) / h[None, :]
+
+
+def residuals_after_move(
+    errors: np.ndarray,
+    truths: np.ndarray,
+    gain: np.ndarray | None,
+    box: np.ndarray,
+    *,
+    seed: int = 0,
+    count: int = 4096,
+) -> np.ndarray:
+    """Pose errors after a stage's move, G q_hat - q, measured and completed from the box.
+
+    The measured ones, and ``count`` more pairing a measured error e_i with a pose
+    q_j drawn uniform in the stage's box {B u} (corners included): G e_i + (G - I)
+    q_j, since along the axes G drops the pose keeps its own offset, whose extremes
+    the held-out renders sample thinly.
+
+    Returns
+    -------
+    ndarray of shape (n + count, m)  [m, rad]
+    """
+    e, q = np.asarray(errors, dtype=float), np.asarray(truths, dtype=float)
+    m = e.shape[1]
+    g = np.eye(m) if gain is None else np.asarray(gain, dtype=float)
+    measured = (g @ (q + e).T).T - q
+    if gain is None:
+        return measured
+    rng = np.random.default_rng([seed, 0xB0C5])
+    u = rng.uniform(-1.0, 1.0, (count, m))
+    u[: count // 8] = np.sign(u[: count // 8])  # corners of the box
+    qj = u @ np.asarray(box, dtype=float).T
+    ei = e[rng.integers(0, len(e), count)]
+    return np.vstack([measured, (g @ ei.T).T + ((g - np.eye(m)) @ qj.T).T])
+
+
+def _with_move_gain(loaded: Any, gain: np.ndarray | None) -> Any:
+    """The stage's model with ``gain`` in its metadata (positioning.move_of), saved to its
+    file (the trial workers load the file)."""
+    from .learning import LoadedModel
+    from .positioning import MOVE_GAIN_KEY
+
+    meta = {k: v for k, v in loaded.model.metadata.items() if k != MOVE_GAIN_KEY}
+    if gain is not None:
+        meta[MOVE_GAIN_KEY] = np.asarray(gain).tolist()
+    if meta == loaded.model.metadata:
+        return loaded
+    model = loaded.model.replace(metadata=meta)
+    if loaded.path is not None:
+        model.save(loaded.path)
+    return LoadedModel(model, loaded.config, loaded.path)
 
 
 def _error_summary(case: DofCase, errors: np.ndarray, ok: np.ndarray) -> dict[str, Any]:
@@ -413,26 +512,25 @@ def bench_case(
         with the same config, instead of learning it again.
     """
     from .cramer_rao import cramer_rao_at_zero
-    from .learning import LoadedModel, learn, load_model
+    from .learning import LoadedModel, box_matrix, learn, load_model
     from .positioning import position
 
     case = CASES[name]
     models_dir.mkdir(parents=True, exist_ok=True)
     loaded: list[LoadedModel] = []
     stages_out: list[dict[str, Any]] = []
-    previous: tuple[np.ndarray, np.ndarray] | None = None  # the last stage's held-out error
+    previous: np.ndarray | None = None  # the pose errors after the last stage's move
     for k, st in enumerate(case.stages):
         if st.samples is not None and samples_scale != 1.0:
             st = replace(st, samples=max(64, round(st.samples * samples_scale)))
         box = None
         if st.shaped_margin is not None:
-            if previous is None or not np.any(previous[1]):
+            if previous is None or len(previous) <= len(case.dofs):
                 raise ValueError(
                     f"{name} stage {k} is shaped by the previous stage's error: it needs "
                     "error_renders > 0 and in-range estimates there"
                 )
-            err, ok = previous
-            box = shaped_box(err[ok], case.half_range, st.shaped_margin)
+            box = shaped_box(previous, case.half_range, st.shaped_margin)
         cfg = replace(stage_config(case, st, box=box), workers=workers)
         path = models_dir / f"{name}-stage{k}.npz"
         t0 = time.perf_counter()
@@ -458,11 +556,18 @@ def bench_case(
         if box is not None:
             row["box_axes"] = box.tolist()
         if case.error_renders:
-            previous = _cached_errors(
+            err, ok, truth = _cached_errors(
                 models_dir / f"{name}-stage{k}-errors.npz", hit.model, cfg, case.error_renders,
                 seed=1000 + k, workers=workers, reuse=reused,
             )  # fmt: skip
-            row["held_out_error"] = _error_summary(case, *previous)
+            row["held_out_error"] = _error_summary(case, err, ok)
+            gain = move_gain(err[ok], truth[ok], case.half_range)
+            hit = _with_move_gain(hit, gain)
+            loaded[-1] = hit
+            row["move_gain"] = None if gain is None else gain.tolist()
+            previous = residuals_after_move(
+                err[ok], truth[ok], gain, box_matrix(cfg), seed=1000 + k
+            )
         stages_out.append(row)
     coarse = loaded[0]
     crb = cramer_rao_at_zero(coarse.config)

@@ -185,11 +185,39 @@ def locate_cascade(
     against its own box decides.  A stage's box and distance tests reject an image
     beyond its box, so a coarser stage (at last ``model``) then decides.
     """
+    loc, frac, _ = locate_cascade_stage(model, stages, image, robust)
+    return loc, frac
+
+
+def locate_cascade_stage(
+    model: Any, stages: tuple[Any, ...], image: np.ndarray, robust: bool = False
+) -> tuple[Any, float | None, Any]:
+    """:func:`locate_cascade`, and the model (stage or ``model``) that decided."""
     for stage in reversed(stages):
         loc, frac = locate(stage, image, robust)
         if in_learned_range(loc, model_half_range(stage)) and in_shaped_box(stage, loc.q):
-            return loc, frac
-    return locate(model, image, robust)
+            return loc, frac, stage
+    loc, frac = locate(model, image, robust)
+    return loc, frac, model
+
+
+#: Model metadata key of the move gain G (m, m): a move is -G q_hat instead of -q_hat.
+MOVE_GAIN_KEY = "move_gain"
+
+
+def move_of(model: Any, q: np.ndarray) -> np.ndarray:
+    """The displacement to undo for an estimate q (m,) of ``model``: G q with the model's
+    move gain (``metadata[MOVE_GAIN_KEY]``), or q itself.
+
+    A gain projects out the directions along which the model's held-out error is
+    not below the spread of its inputs (``bench dof``: the six-axis arm's coarse
+    model cannot tell x - ry or y - rx apart, and moving along them would throw the
+    pose out of the next stage's box); the next stage of a cascade resolves them.
+    """
+    gain = (getattr(model, "metadata", None) or {}).get(MOVE_GAIN_KEY)
+    if gain is None:
+        return q
+    return np.asarray(gain, dtype=float) @ q
 
 
 def locate(model: Any, image: np.ndarray, robust: bool = False) -> tuple[Any, float | None]:
@@ -280,8 +308,9 @@ def run_trial(
         t0 = time.perf_counter()
         if iterations == 0 or not stages:
             loc, frac = locate(model, image, config.robust)
+            used = model
         else:
-            loc, frac = locate_cascade(model, stages, image, config.robust)
+            loc, frac, used = locate_cascade_stage(model, stages, image, config.robust)
         if frac is not None:
             rejected.append(frac)
         locate_s.append(time.perf_counter() - t0)
@@ -300,7 +329,7 @@ def run_trial(
             converged = small_t and small_r
         act = ok and not converged and iterations < moves_allowed
         if act:
-            commanded = commanded - to_full_q(est, dofs)
+            commanded = commanded - to_full_q(move_of(used, est), dofs)
             robot.move_to(commanded)
             iterations += 1
         q_after = np.asarray(robot.hand_q(dofs), float)
