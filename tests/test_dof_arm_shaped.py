@@ -124,7 +124,7 @@ def test_move_gain_drops_the_unresolved_axis_and_the_residuals_keep_its_offset()
     # along the dropped diagonal the residual is the pose's own offset: up to the box's
     # support there (sqrt(2) in half-range units), not the error's
     along_b = np.abs((r / h) @ b)
-    assert 1.3 < along_b.max() <= np.sqrt(2) + 0.05
+    assert 1.2 < along_b.max() <= np.sqrt(2) + 0.05
     assert np.abs((r / h) @ a).max() < 0.1
     # every axis resolved: no gain; a model moves by G q with one in its metadata
     assert move_gain(e * 0.001, q, h) is None

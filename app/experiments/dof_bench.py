@@ -373,7 +373,7 @@ def residuals_after_move(
     """Pose errors after a stage's move, G q_hat - q, measured and completed from the box.
 
     The measured ones, and ``count`` more pairing a measured error e_i with a pose
-    q_j drawn uniform in the stage's box {B u} (corners included): G e_i + (G - I)
+    q_j drawn uniform in the stage's box {B u}, as the starts are: G e_i + (G - I)
     q_j, since along the axes G drops the pose keeps its own offset, whose extremes
     the held-out renders sample thinly.
 
@@ -388,9 +388,7 @@ def residuals_after_move(
     if gain is None:
         return measured
     rng = np.random.default_rng([seed, 0xB0C5])
-    u = rng.uniform(-1.0, 1.0, (count, m))
-    u[: count // 8] = np.sign(u[: count // 8])  # corners of the box
-    qj = u @ np.asarray(box, dtype=float).T
+    qj = rng.uniform(-1.0, 1.0, (count, m)) @ np.asarray(box, dtype=float).T
     ei = e[rng.integers(0, len(e), count)]
     return np.vstack([measured, (g @ ei.T).T + ((g - np.eye(m)) @ qj.T).T])
 
