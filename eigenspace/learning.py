@@ -20,7 +20,13 @@ from .manifold import validate_axes
 from .model import EigenspaceModel
 from .normalize import Prefilter, as_image_stack, as_prefilter, normalize
 from .pca import PcaMethod, pca
-from .scattered import PoseError, scattered_threshold, validate_poses
+from .scattered import (
+    InverseNetwork,
+    PoseError,
+    RbfManifold,
+    scattered_threshold,
+    validate_poses,
+)
 
 __all__ = ["block_projections", "calibrate_threshold", "default_density", "fit"]
 
@@ -124,6 +130,7 @@ def fit(
     metadata: Mapping[str, Any] | None = None,
     seed: int = 0,
     blocks: int = 8,
+    smoothing: float | None = None,
 ) -> EigenspaceModel:
     """Learn a parametric eigenspace from images taken over a grid or at scattered poses.
 
@@ -176,6 +183,13 @@ def fit(
         Also store the projections of b x b image blocks of every learning
         image (``block_points``, M x b^2 x K) for the occlusion-tolerant
         :func:`eigenspace.locate_robust`; 0 (or an image smaller than b) = none.
+    smoothing : float, optional
+        Scattered only: the forward network's ridge (:meth:`RbfManifold.fit`; None:
+        its default, which nearly interpolates).  Over a small box the learning
+        images' sensor noise is a fair part of their differences, and an
+        interpolating network reproduces it: on the six-axis arm's fourth cascade
+        stage (512 poses, +-0.4 mm, +-0.2 deg along x - ry) a ridge of 1 halves
+        the held-out error.
 
     Returns
     -------
@@ -204,7 +218,10 @@ def fit(
             box_tolerance=box_tolerance,
             metadata=metadata,
             seed=seed,
+            smoothing=smoothing,
         )
+    if smoothing is not None:
+        raise EigenspaceError("smoothing applies to scattered poses (poses=...), not a grid")
     assert axes is not None
     if isinstance(order, bool) or not isinstance(order, int | np.integer) or not 1 <= order <= 5:
         raise EigenspaceError(f"order must be an integer between 1 and 5, got {order!r}")
@@ -265,6 +282,7 @@ def _fit_scattered(
     box_tolerance: float,
     metadata: Mapping[str, Any] | None,
     seed: int,
+    smoothing: float | None = None,
 ) -> EigenspaceModel:
     """:func:`fit` with ``poses``: PCA, projections, then the networks."""
     q = validate_poses(poses, dims if isinstance(dims, int | np.integer) else None)
@@ -293,7 +311,14 @@ def _fit_scattered(
     e64 = es.eigenvectors.astype(np.float64, copy=False)
     points = _project_rows(x, e64, es.mean)  # eq. (11)
     residual_rms = _residual_rms(x, es.mean, e64, points)
+    networks = None
+    if smoothing is not None:
+        if not (math.isfinite(smoothing) and smoothing > 0):
+            raise EigenspaceError(f"smoothing must be a positive number, got {smoothing!r}")
+        manifold = RbfManifold.fit(q, points, smoothing=float(smoothing))
+        networks = {**manifold.arrays(), **InverseNetwork.fit(points, q).arrays()}
     return _assemble_scattered(
+        networks=networks,
         poses=q,
         **_eigenspace_fields(es, pf, hw),
         grid_points=points,

@@ -260,3 +260,21 @@ def test_exactly_one_of_axes_and_poses():
         eigenspace.fit(imgs, [ax, ax], poses=syn.grid(ax, ax), dims=3)
     with pytest.raises(eigenspace.EigenspaceError, match="exactly one"):
         eigenspace.fit(imgs, dims=3)
+
+
+def test_smoothing_averages_the_learning_noise_over_a_small_box(tex):
+    """A box of +-0.2 px: the sensor noise is a fair part of the learning images' differences."""
+    cam = syn.PlaneCamera(mm_per_px=0.5)
+    q = sobol_poses(256, [0.1, 0.1], seed=1)
+    imgs = _render(tex, q, 32, ("x", "y"), 1, cam)
+    qt = np.random.default_rng(4).uniform(-0.08, 0.08, (60, 2))
+    test = _render(tex, qt, 32, ("x", "y"), 3, cam)
+    errs = {}
+    for sm in (None, 1.0):
+        model = eigenspace.fit(imgs, poses=q, dims=8, smoothing=sm)
+        errs[sm] = np.abs(np.array([model.locate(im).q for im in test]) - qt).mean()
+    assert errs[1.0] < 0.8 * errs[None], errs
+    with pytest.raises(eigenspace.EigenspaceError, match="smoothing must be a positive"):
+        eigenspace.fit(imgs, poses=q, dims=8, smoothing=-1.0)
+    with pytest.raises(eigenspace.EigenspaceError, match="scattered poses"):
+        eigenspace.fit(imgs[:9], [np.arange(3.0), np.arange(3.0)], dims=4, smoothing=1.0)

@@ -155,6 +155,11 @@ class LearnConfig:
         must hold it (at least the row sums of |B|).  None: the box
         ``half_range`` along the DOFs.  Set by ``bench dof``'s shaped cascade
         stages (:mod:`app.experiments.dof_bench`), not a command-line option.
+    rbf_smoothing : float or None
+        With ``sampling="sobol"``: the forward network's ridge (``eigenspace.fit``'s
+        ``smoothing``; None: its default, nearly interpolating).  Set by ``bench
+        dof``'s small cascade boxes, where the sensor noise of the learning
+        images is a fair part of their differences; not a command-line option.
     window_px : int
         Side of the square fixed window [px].
     dims : int
@@ -248,6 +253,7 @@ class LearnConfig:
         default_text="none (the grid)",
     )  # fmt: skip
     box_axes: tuple[float, ...] | None = None
+    rbf_smoothing: float | None = None
     window_px: int = option(
         128, "window side [px]", key="window", metavar="PX", default_text="the scene's"
     )
@@ -371,6 +377,14 @@ class LearnConfig:
             _check(
                 not isinstance(self.samples, bool) and n + 2 <= self.samples <= 70_000,
                 "samples", self.samples, f"{n + 2}..70000 poses for {n} DOF",
+            )  # fmt: skip
+        if self.rbf_smoothing is not None:
+            _check(
+                self.scattered, "rbf_smoothing", self.rbf_smoothing, "only with sampling = sobol"
+            )
+            _check(
+                math.isfinite(self.rbf_smoothing) and self.rbf_smoothing > 0,
+                "rbf_smoothing", self.rbf_smoothing, "a positive number",
             )  # fmt: skip
         if self.box_axes is not None:
             object.__setattr__(self, "box_axes", tuple(float(v) for v in self.box_axes))

@@ -81,6 +81,9 @@ class Stage:
         number: the box lies along the principal axes of the previous stage's
         held-out error (:func:`shaped_box`), this factor times the largest
         |error| along each axis wide (``box_fraction`` is then unused).
+    smoothing : float or None
+        The forward network's ridge (``LearnConfig.rbf_smoothing``; None: the
+        default, nearly interpolating).
     """
 
     box_fraction: float | tuple[float, ...]
@@ -89,6 +92,7 @@ class Stage:
     prefilter_sigma_px: float | None = 1.0
     grid: tuple[int, ...] | None = None
     shaped_margin: float | None = None
+    smoothing: float | None = None
 
 
 @dataclass(frozen=True)
@@ -227,6 +231,8 @@ def stage_config(
     }
     if stage.prefilter_sigma_px is not None:
         kw["prefilter_sigma_px"] = stage.prefilter_sigma_px
+    if stage.smoothing is not None:
+        kw["rbf_smoothing"] = stage.smoothing
     if stage.samples is None:
         grid = stage.grid if stage.grid is not None else case.grid
         if grid is None:
@@ -548,6 +554,7 @@ def bench_case(
             else list(st.box_fraction), "samples": st.samples,
             "grid": None if st.samples is not None else list(cfg.grid), "dims": st.dims,
             "prefilter_sigma_px": st.prefilter_sigma_px, "shaped_margin": st.shaped_margin,
+            "smoothing": st.smoothing,
             "half_range_mm_deg": _report_units(case, cfg.half_range),
             "learn_s": learn_s, "reused": reused,
         }  # fmt: skip

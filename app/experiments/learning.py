@@ -589,6 +589,7 @@ def fit_images(
             prefilter=prefilter,
             metadata=metadata,
             seed=config.seed,
+            smoothing=config.rbf_smoothing,
         )
     else:
         model = eigenspace.fit(
