@@ -183,10 +183,14 @@ CASES: dict[str, DofCase] = {
             # the coarse model moves only along the axes it resolves (bench's move gain);
             # the others keep the start's own offset, whose extremes the residuals after
             # the move already include (residuals_after_move), hence the small margin
-            Stage(0.4, 2048, 40, 2.0, shaped_margin=1.1),
+            # (its held-out error RMS along x - ry was 0.45 of the spread with 512 poses,
+            # the weakest link, hence twice the poses of the others)
+            Stage(0.4, 4096, 40, 2.0, shaped_margin=1.1),
             Stage(0.15, 2048, 40, 1.0, shaped_margin=1.25),
-            Stage(0.05, 2048, 40, 1.0, shaped_margin=1.25),
-            Stage(0.015, 2048, 40, None, shaped_margin=1.25),
+            # small boxes: a ridge on the network averages the learning images' noise
+            # (stage 3's held-out x error 0.144 -> 0.071 mm RMS; on stage 2 it doubles it)
+            Stage(0.05, 2048, 40, 1.0, shaped_margin=1.25, smoothing=1.0),
+            Stage(0.015, 2048, 40, None, shaped_margin=1.25, smoothing=1.0),
         ),
         grid=None,
         single_mm=0.2,

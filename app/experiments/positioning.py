@@ -321,7 +321,9 @@ def run_trial(
         # the learned DOFs say whether the arm's turn about the vertical reads as theta or rz
         q_true = np.asarray(robot.hand_q(dofs), float)
         est = np.asarray(loc.q, float)
-        ok = in_learned_range(loc, half)
+        # judged against the box of the model that decided: a shaped cascade stage's box
+        # may reach beyond the coarse one's along the axes the coarse model leaves alone
+        ok = in_learned_range(loc, half if used is model else model_half_range(used))
         converged = False
         if ok and iterations > 0:
             small_t = float(np.linalg.norm(est[trans_j])) <= config.tolerance_m
