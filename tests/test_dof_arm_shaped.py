@@ -11,7 +11,7 @@ import pytest
 from app.experiments.config import LearnConfig
 from app.experiments.dof_bench import CASES, SHAPED_FLOOR, Stage, shaped_box, stage_config
 from app.experiments.errors import ConfigError
-from app.experiments.learning import box_matrix, held_out_points, learning_points
+from app.experiments.learning import box_matrix, face_points, held_out_points, learning_points
 from app.experiments.positioning import in_shaped_box
 
 
@@ -61,6 +61,9 @@ def test_a_shaped_stage_config_learns_and_holds_out_in_its_box() -> None:
     assert np.abs(u).max() <= 1 + 1e-9 and np.abs(u).max() > 0.95
     ho = held_out_points(cfg)
     assert np.abs(np.linalg.solve(b, ho.T)).max() <= 0.9 + 1e-9
+    # the face test's renders lie on the shaped box's faces, not its bounding box's
+    uf = np.abs(np.linalg.solve(b, face_points(cfg).T))
+    np.testing.assert_allclose(uf.max(axis=0), 1.0)
     # the model's learn config round-trips with its box
     from app.experiments.config import config_from_dict, config_to_dict
 

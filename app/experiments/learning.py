@@ -249,6 +249,11 @@ def face_points(config: LearnConfig) -> np.ndarray:
     distinct from :func:`held_out_points`'.
     """
     rng = np.random.default_rng([config.seed, 1, 0xFACE])
+    if config.box_axes is not None:
+        # a box along other axes (a shaped cascade stage): the faces of {B u : |u| <= 1}
+        m = len(config.dofs)
+        u = eigenspace.face_displacements([1.0] * m, config.threshold_images, rng)
+        return u @ box_matrix(config).T
     return eigenspace.face_displacements(config.half_range, config.threshold_images, rng)
 
 
