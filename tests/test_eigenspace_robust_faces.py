@@ -49,8 +49,13 @@ def test_threshold_is_the_largest_d_of_the_clamped_face_renders(scene):
     on = np.array([clamped(model, loc.q) for loc in locs])
     np.testing.assert_array_equal(cal.clamped, on)
     np.testing.assert_allclose(cal.distances, d)
-    assert on.sum() >= MIN_CLAMPED  # renders on a face clamp about half the time
+    # enough of them clamped (renders on a face clamp about half the time): those alone
+    assert on.sum() >= MIN_CLAMPED
     assert cal.threshold == pytest.approx(d[on].max(), rel=1e-12)
+    # too few (12 renders): the largest d of all of them
+    few = eigenspace.calibrate_face_threshold_from_images(model, faces[:12])
+    assert 0 < few.clamped.sum() < MIN_CLAMPED
+    assert few.threshold == pytest.approx(d[:12].max(), rel=1e-12)
     with pytest.raises(eigenspace.EigenspaceError, match="at least 10"):
         eigenspace.calibrate_face_threshold_from_images(model, faces[:5])
 

@@ -39,8 +39,12 @@ __all__ = [
 ]
 
 #: Fewest held-out face renders whose estimate must clamp for the threshold to be
-#: placed on them alone; with fewer, the largest d of all of them is used.
-MIN_CLAMPED = 5
+#: placed on them alone; with fewer, the largest d of all of them is used (a larger
+#: sample of views at the face).  An in-range view that clamps exceeds the largest d
+#: of n clamped renders with probability about 1 / (n + 1): with the engine's 30
+#: face renders about 10 clamp, and on the socket (``eigenservo bench robustness
+#: --seed 1``) the largest d of those flagged 3 of 200 in-range test renders.
+MIN_CLAMPED = 15
 
 
 def face_threshold_of(value: Any) -> float | None:
