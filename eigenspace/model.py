@@ -23,6 +23,7 @@ import numpy as np
 
 from . import io as _io
 from .errors import EigenspaceError
+from .fastlocate import MAX_WINDOW_POINTS, FastRefiner, GridSearch
 from .location import EdgeBand, Location, readonly
 from .manifold import SplineManifold
 from .normalize import Prefilter
@@ -30,10 +31,11 @@ from .projection import Precision, Projector, edge_threshold_of, residual_range_
 from .robust import RobustLocation, locate_robust
 from .robust.faces import face_ok, face_threshold_of
 from .scattered import InverseNetwork, RbfManifold
-from .search import DenseIndex, refine
+from .search import DenseIndex, Refinement, refine
 from .uncertainty import checked_scale, gauss_newton_covariance
 
-SearchMethod = Literal["index", "exhaustive", "inverse"]
+SearchMethod = Literal["auto", "grid", "index", "exhaustive", "inverse"]
+_SEARCHES = ("auto", "grid", "index", "exhaustive", "inverse")
 
 
 class EigenspaceModel:
@@ -204,6 +206,22 @@ class EigenspaceModel:
         self.manifold_points = readonly(points)
         self.manifold_q = readonly(q)
         self._index = DenseIndex(self.manifold_points)
+        # search="grid": the KD-tree's answer from two brute-force products, and the
+        # refinement's common case written out (eigenspace.fastlocate)
+        self._grid_search: GridSearch | None = None
+        self._fast_refiner: FastRefiner | None = None
+        if isinstance(self.manifold, SplineManifold):
+            self._grid_search = GridSearch(
+                self.axes, self.grid_points, self.manifold_points, self.density
+            )
+            if FastRefiner.suits(self.manifold):
+                self._fast_refiner = FastRefiner(self.manifold, self._step, self.box_tolerance)
+        self._auto_search: str = (
+            "grid"
+            if self._grid_search is not None
+            and self._grid_search.window_points <= MAX_WINDOW_POINTS
+            else "index"
+        )
         # sigma^2 of the covariance when K = m leaves no residual direction: the variance
         # per image of the least significant eigenvector, an upper bound of the noise
         self._floor_variance = float(self.eigenvalues[-1]) / max(self.grid_points.shape[0], 1)
@@ -405,7 +423,7 @@ class EigenspaceModel:
         image: Any,
         *,
         refine: bool = True,
-        search: SearchMethod = "index",
+        search: SearchMethod = "auto",
         precision: Precision = "float64",
     ) -> Location:
         """Find the displacement of an image (eq. 14-15).
@@ -417,11 +435,16 @@ class EigenspaceModel:
         refine : bool
             Refine q continuously on the spline (default) or return the nearest
             dense manifold sample.
-        search : {"index", "exhaustive", "inverse"}
+        search : {"auto", "grid", "index", "exhaustive", "inverse"}
             Start of the refinement: the nearest dense manifold point (grid) or
-            learning projection (scattered) by a KD-tree (default) or by the
+            learning projection (scattered) by ``"grid"`` (grid models: the
+            nearest learning projection, then the nearest dense point within a
+            learning step of it, two brute-force products; see
+            :mod:`eigenspace.fastlocate`), by a KD-tree (``"index"``) or by the
             exhaustive reference search; or (scattered models) the inverse
             regularization network q(f), one evaluation and no index.
+            ``"auto"`` (default): ``"grid"`` for grid models (unless the dense
+            window exceeds ``fastlocate.MAX_WINDOW_POINTS``), ``"index"`` otherwise.
         precision : {"float64", "float32"}
             Arithmetic of the prefilter and projection (eq. 14).  ``"float32"``
             halves the memory the projection streams (the eigenvectors), which
@@ -440,7 +463,7 @@ class EigenspaceModel:
         return self._locate(f, refine, search, self.feature_residual(f, mean_product))
 
     def locate_point(
-        self, f: np.ndarray, *, refine: bool = True, search: SearchMethod = "index"
+        self, f: np.ndarray, *, refine: bool = True, search: SearchMethod = "auto"
     ) -> Location:
         """Locate an eigenspace point f (K,) on the manifold; see :meth:`locate`."""
         f = np.asarray(f, dtype=np.float64)
@@ -464,7 +487,25 @@ class EigenspaceModel:
         ``residual``: the image's :meth:`feature_residual` (None for a point without
         an image: no residual test).
         """
-        if search == "index":
+        if search == "auto":
+            search = self._auto_search
+        fr = self._fast_refiner
+        if search == "grid":
+            if self._grid_search is None:
+                raise EigenspaceError(
+                    "search='grid' needs a grid model; scattered models use 'index' or 'inverse'"
+                )
+            i, d0, r0 = self._grid_search.nearest_residual(f)
+            q0 = self.manifold_q[i]
+            table = None if fr is None or not refine else fr.step_table(self.density)
+            if table is not None:
+                assert fr is not None
+                pinv = table[i]
+                res = fr.refine_from_sample(f, q0, r0, d0, pinv)
+                if res is not None:
+                    cov = functools.partial(self._covariance_from_pinv, pinv, res.distance)
+                    return self._location(res, f, q0, d0, cov, residual)
+        elif search == "index":
             i, d0 = self._index.nearest(f)
             q0 = self.manifold_q[i]
         elif search == "exhaustive":
@@ -480,7 +521,7 @@ class EigenspaceModel:
             d0 = float(np.sqrt(r0 @ r0))
         else:
             raise EigenspaceError(
-                f"search must be 'index', 'exhaustive' or 'inverse', got {search!r}"
+                f"search must be one of {', '.join(map(repr, _SEARCHES))}, got {search!r}"
             )
         # the covariance is computed when asked for (Location.covariance): partial()
         # costs a fraction of a microsecond, the inverse and its checks ~15 us
@@ -489,24 +530,38 @@ class EigenspaceModel:
             ok = d0 <= self.threshold and self._residual_ok(residual)
             cov = functools.partial(self.covariance_at, q0.copy(), d0)
             return Location(q0.copy(), d0, bool(ok), f, q0.copy(), d0, 0, cov, residual)
-        res = _refine(self.manifold, f, q0, step=self._step, box_tolerance=self.box_tolerance)
+        res = (
+            _refine(self.manifold, f, q0, step=self._step, box_tolerance=self.box_tolerance)
+            if fr is None
+            else fr.refine(f, q0)
+        )
         if res.distance > d0:  # cannot happen with a monotone LM, kept as a guard
-            q, d = q0.copy(), d0
-            cov = functools.partial(self.covariance_at, q, d)
-        else:
-            q, d = res.q, res.distance
-            cov = (
-                functools.partial(self.covariance_at, q, d)
-                if res.jtj is None
-                else functools.partial(
-                    gauss_newton_covariance,
-                    res.jtj,
-                    d,
-                    self.dims,
-                    self._floor_variance,
-                    self.covariance_scale,
-                )
+            res = Refinement(q0.copy(), d0, res.iterations, res.outside)
+        cov = (
+            functools.partial(self.covariance_at, res.q, res.distance)
+            if res.jtj is None
+            else functools.partial(
+                gauss_newton_covariance,
+                res.jtj,
+                res.distance,
+                self.dims,
+                self._floor_variance,
+                self.covariance_scale,
             )
+        )
+        return self._location(res, f, q0, d0, cov, residual)
+
+    def _location(
+        self,
+        res: Refinement,
+        f: np.ndarray,
+        q0: np.ndarray,
+        d0: float,
+        cov: Any,
+        residual: float | None,
+    ) -> Location:
+        """The Location of a refinement from q0 (distance d0), with the in-range tests."""
+        q, d = res.q, res.distance
         in_range = (
             d <= self.threshold
             and not res.outside
@@ -514,6 +569,14 @@ class EigenspaceModel:
             and self._residual_ok(residual)
         )
         return Location(q, d, bool(in_range), f, q0.copy(), d0, res.iterations, cov, residual)
+
+    def _covariance_from_pinv(self, pinv: np.ndarray, distance: float) -> np.ndarray:
+        """:meth:`covariance_at` from (J^T J)^-1 J^T (m, K): J^T J = (pinv pinv^T)^-1."""
+        p64 = pinv.astype(np.float64)
+        jtj = np.linalg.inv(p64 @ p64.T)
+        return gauss_newton_covariance(
+            jtj, float(distance), self.dims, self._floor_variance, self.covariance_scale
+        )
 
     def near_edge(self, q: np.ndarray) -> bool:
         """Whether q (m,) lies in the edge test's band (:class:`eigenspace.location.EdgeBand`)."""
@@ -574,12 +637,12 @@ class EigenspaceModel:
         return locate_robust(self, image, **kwargs)
 
     def locate_many(
-        self, images: Any, *, refine: bool = True, search: SearchMethod = "index"
+        self, images: Any, *, refine: bool = True, search: SearchMethod = "auto"
     ) -> list[Location]:
         """:meth:`locate` for a stack (M, H, W); returns M locations."""
-        if search not in ("index", "exhaustive", "inverse"):
+        if search not in _SEARCHES:
             raise EigenspaceError(
-                f"search must be 'index', 'exhaustive' or 'inverse', got {search!r}"
+                f"search must be one of {', '.join(map(repr, _SEARCHES))}, got {search!r}"
             )
         fs, xc = self._projector.project_many(images)
         return [
