@@ -21,6 +21,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -129,6 +130,33 @@ class GridSearch:
             flat += (starts[a] + w % n) * self._strides[a]
             w //= n
         return flat
+
+    def agrees(self, tree: Any, manifold: SplineManifold, noise: float, n: int = 256) -> bool:
+        """Whether :meth:`nearest` finds the KD-tree's point for n views near the manifold.
+
+        The views are f(q) at uniform random q in the box plus isotropic noise of
+        norm ``noise`` (e.g. the out-of-range threshold: the largest d of an in-range
+        view); seeded, so a model decides the same way every time it is built.  Where
+        the nearest learning projection can lie learning steps from the view (a
+        coupled translation and rotation, e.g. hole-slot: 83 of 200 renders), the
+        window misses the nearest dense point and the KD-tree stays the default.
+
+        Parameters
+        ----------
+        tree : eigenspace.search.DenseIndex
+        manifold : SplineManifold
+        noise : float
+        n : int
+        """
+        rng = np.random.default_rng(0)
+        lo, hi = manifold.lower, manifold.upper
+        k = self._flat_dense.shape[1]
+        for q in rng.uniform(lo, hi, (n, self.m)):
+            e = rng.normal(size=k)
+            f = manifold.value(q) + noise * e / np.linalg.norm(e)
+            if tree.nearest(f)[0] != self._nearest_flat(f):
+                return False
+        return True
 
     def nearest_residual(self, f: np.ndarray) -> tuple[int, float, np.ndarray]:
         """:meth:`nearest` and the residual f(q_i) - f, shape (K,)."""
@@ -425,24 +453,32 @@ def dense_pseudo_inverses(manifold: SplineManifold, density: Sequence[int]) -> n
             db[r, c : c + 3] = w[3:]
         values.append(b)
         derivs.append(db)
-    cols = []
+    # J_a, the derivative along axis a at every dense sample, (P, K): the coefficients
+    # contracted with one design matrix per axis (the derivative one on axis a), each
+    # contraction one matmul on a contiguous (before, n, after) view
+    jac = []
     for a in range(m):
         x = manifold.coefficients
+        before = 1
         for ax in range(m):
             mat = derivs[ax] if ax == a else values[ax]
-            x = np.moveaxis(np.tensordot(mat, x, axes=([1], [ax])), 0, ax)
-        cols.append(x.reshape(-1, manifold.dims))
-    jac = np.stack(cols, axis=1)  # (P, m, K): row a is df/dq_a
-    jtj = jac @ np.swapaxes(jac, 1, 2)
+            n = mat.shape[1]
+            x = np.matmul(mat, x.reshape(before, n, -1))
+            before *= mat.shape[0]
+        jac.append(x.reshape(before, manifold.dims))
+    jtj = np.empty((jac[0].shape[0], m, m))
+    for a in range(m):
+        for c in range(a + 1):
+            jtj[:, a, c] = jtj[:, c, a] = np.einsum("pk,pk->p", jac[a], jac[c])
     ev = np.linalg.eigvalsh(jtj)
     bad = ~(ev[:, 0] > 1e-12 * ev[:, -1])
     jtj[bad] = np.eye(m)
     inv = np.linalg.inv(jtj)
-    # sum over k of inv[:, :, k] x jac[:, k]: a batched (m, m) @ (m, K) product (numpy's
-    # batched matmul of so small matrices is ten times slower)
-    acc = inv[:, :, 0, np.newaxis] * jac[:, np.newaxis, 0, :]
-    for k in range(1, m):
-        acc += inv[:, :, k, np.newaxis] * jac[:, np.newaxis, k, :]
-    out = acc.astype(np.float32)
+    out = np.empty((jac[0].shape[0], m, manifold.dims), dtype=np.float32)
+    for a in range(m):
+        row = inv[:, a, 0, np.newaxis] * jac[0]
+        for c in range(1, m):
+            row += inv[:, a, c, np.newaxis] * jac[c]
+        out[:, a, :] = row
     out[bad] = np.nan
     return out

@@ -216,12 +216,6 @@ class EigenspaceModel:
             )
             if FastRefiner.suits(self.manifold):
                 self._fast_refiner = FastRefiner(self.manifold, self._step, self.box_tolerance)
-        self._auto_search: str = (
-            "grid"
-            if self._grid_search is not None
-            and self._grid_search.window_points <= MAX_WINDOW_POINTS
-            else "index"
-        )
         # sigma^2 of the covariance when K = m leaves no residual direction: the variance
         # per image of the least significant eigenvector, an upper bound of the noise
         self._floor_variance = float(self.eigenvalues[-1]) / max(self.grid_points.shape[0], 1)
@@ -487,30 +481,39 @@ class EigenspaceModel:
         ``residual``: the image's :meth:`feature_residual` (None for a point without
         an image: no residual test).
         """
+        # The search decision and the step table cost ~0.1-0.5 s once (eigenspace.fastlocate):
+        # the first locate of a model (a one-shot locate command) takes the KD-tree and the
+        # refinement without the table, which give the same answer; later ones build them.
+        warm = self.__dict__.get("_warm", False)
+        if not warm:
+            self.__dict__["_warm"] = True
         if search == "auto":
-            search = self._auto_search
-        fr = self._fast_refiner
-        if search == "grid":
-            if self._grid_search is None:
-                raise EigenspaceError(
-                    "search='grid' needs a grid model; scattered models use 'index' or 'inverse'"
+            search = (self.__dict__.get("_auto") or self._auto_search()) if warm else "index"
+        fr = self._fast_refiner if warm else None
+        if search in ("grid", "index", "exhaustive"):
+            # the nearest dense sample i, then (grid models) its step-table entry
+            if search == "grid":
+                if self._grid_search is None:
+                    raise EigenspaceError(
+                        "search='grid' needs a grid model; scattered models use 'index' or "
+                        "'inverse'"
+                    )
+                i, d0, r0 = self._grid_search.nearest_residual(f)
+            else:
+                i, d0 = (
+                    self._index.nearest(f)
+                    if search == "index"
+                    else self._index.nearest_exhaustive(f)
                 )
-            i, d0, r0 = self._grid_search.nearest_residual(f)
+                r0 = self.manifold_points[i] - f
             q0 = self.manifold_q[i]
             table = None if fr is None or not refine else fr.step_table(self.density)
-            if table is not None:
-                assert fr is not None
+            if fr is not None and table is not None:
                 pinv = table[i]
                 res = fr.refine_from_sample(f, q0, r0, d0, pinv)
                 if res is not None:
                     cov = functools.partial(self._covariance_from_pinv, pinv, res.distance)
                     return self._location(res, f, q0, d0, cov, residual)
-        elif search == "index":
-            i, d0 = self._index.nearest(f)
-            q0 = self.manifold_q[i]
-        elif search == "exhaustive":
-            i, d0 = self._index.nearest_exhaustive(f)
-            q0 = self.manifold_q[i]
         elif search == "inverse":
             if self.inverse is None:
                 raise EigenspaceError(
@@ -530,6 +533,7 @@ class EigenspaceModel:
             ok = d0 <= self.threshold and self._residual_ok(residual)
             cov = functools.partial(self.covariance_at, q0.copy(), d0)
             return Location(q0.copy(), d0, bool(ok), f, q0.copy(), d0, 0, cov, residual)
+        fr = self._fast_refiner
         res = (
             _refine(self.manifold, f, q0, step=self._step, box_tolerance=self.box_tolerance)
             if fr is None
@@ -550,6 +554,25 @@ class EigenspaceModel:
             )
         )
         return self._location(res, f, q0, d0, cov, residual)
+
+    def _auto_search(self) -> str:
+        """What ``search="auto"`` means for this model (decided on first use, then cached).
+
+        ``"grid"`` for a grid model whose dense window is small
+        (``fastlocate.MAX_WINDOW_POINTS``) and on which the window search finds the
+        KD-tree's nearest point for views near the manifold
+        (:meth:`eigenspace.fastlocate.GridSearch.agrees`); ``"index"`` otherwise.
+        """
+        gs = self._grid_search
+        grid = (
+            gs is not None
+            and isinstance(self.manifold, SplineManifold)
+            and gs.window_points <= MAX_WINDOW_POINTS
+            and gs.agrees(self._index, self.manifold, self.threshold)
+        )
+        out = "grid" if grid else "index"
+        self.__dict__["_auto"] = out  # idempotent: a race decides twice, the same way
+        return out
 
     def _location(
         self,

@@ -97,27 +97,51 @@ def test_quadratic_jet_one_dof():
         np.testing.assert_allclose(jet.jet([q]), model.manifold.jet([q]), atol=1e-12)
 
 
+def _reference(model, f, residual):
+    """eq. (15) the reference way: exhaustive nearest dense point, then search.refine."""
+    i, d0 = nearest_exhaustive(model.manifold_points, f)
+    res = refine(model.manifold, f, model.manifold_q[i], step=model.learning_step,
+                 box_tolerance=model.box_tolerance)  # fmt: skip
+    in_range = (
+        res.distance <= model.threshold
+        and not res.outside
+        and model.edge_ok(res.q, res.distance)
+        and model._residual_ok(residual)
+    )
+    return i, res, in_range
+
+
 @pytest.mark.parametrize("which", ["model_2d", "model_3d"])
 @pytest.mark.parametrize("precision", ["float64", "float32"])
-def test_default_locate_is_the_kdtree_locate(which, precision, request):
+def test_default_locate_is_the_reference_locate(which, precision, request):
     model, q, test = request.getfixturevalue(which)
+    fresh = eigenspace.EigenspaceModel(**model.state())
+    searches = set()
     inside = 0
-    for img, qt in zip(test, q, strict=True):
-        a = model.locate(img, search="index", precision=precision)
-        b = model.locate(img, precision=precision)
+    for n, (img, qt) in enumerate(zip(test, q, strict=True)):
+        b = fresh.locate(img, precision=precision)  # the first one without the table
+        i, ref, in_range = _reference(model, b.point, b.feature_residual)
         # the step table is float32: its Gauss-Newton step (< 0.05 learning steps) is
         # the reference's to ~1e-7 relative
-        np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-7 * model.learning_step.min())
-        np.testing.assert_array_equal(b.q_nearest, a.q_nearest)
-        assert b.distance == pytest.approx(a.distance, rel=1e-6, abs=1e-12)
-        assert (b.in_range, b.iterations) == (a.in_range, a.iterations)
-        assert b.feature_residual == a.feature_residual
-        cov_a = a.covariance
+        np.testing.assert_allclose(b.q, ref.q, rtol=0, atol=1e-7 * model.learning_step.min())
+        np.testing.assert_array_equal(b.q_nearest, model.manifold_q[i])
+        assert b.distance == pytest.approx(ref.distance, rel=1e-6, abs=1e-12)
+        assert (b.in_range, b.iterations) == (in_range, ref.iterations)
+        cov_a = model.covariance_at(ref.q, ref.distance) if ref.jtj is None else None
+        if cov_a is None:
+            from eigenspace.uncertainty import gauss_newton_covariance
+
+            cov_a = gauss_newton_covariance(
+                ref.jtj, ref.distance, model.dims, model._floor_variance, model.covariance_scale
+            )
         np.testing.assert_allclose(b.covariance, cov_a, rtol=1e-5, atol=1e-5 * cov_a.max())
+        if n > 0:
+            searches.add(fresh.__dict__["_auto"])
         if np.all(np.abs(qt) <= model.manifold.upper):
             inside += 1
             assert b.in_range and np.linalg.norm(b.q - qt) < 0.1 * model.learning_step.min()
     assert inside >= 10
+    assert searches == {"grid"}  # the window search agrees on these models
 
 
 def test_version_1_model_file_locates_as_with_the_kdtree():
@@ -159,3 +183,13 @@ def test_step_table_is_the_pseudo_inverse_of_the_jacobian(which, request):
     for i in np.random.default_rng(4).integers(0, table.shape[0], 25):
         j = model.manifold_jacobian(model.manifold_q[i])  # (K, m)
         np.testing.assert_allclose(table[i], np.linalg.pinv(j), rtol=1e-5, atol=1e-6)
+
+
+def test_window_search_is_refused_where_it_misses(model_2d):
+    model = model_2d[0]
+    gs = model._grid_search
+    assert gs.agrees(model._index, model.manifold, model.threshold)
+    # views far from the manifold (ten times its extent): their nearest dense point
+    # is anywhere, and the window of the nearest learning projection misses some
+    extent = float(np.ptp(model.manifold_points, axis=0).max())
+    assert not gs.agrees(model._index, model.manifold, 10.0 * extent)
