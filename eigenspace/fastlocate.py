@@ -466,19 +466,59 @@ def dense_pseudo_inverses(manifold: SplineManifold, density: Sequence[int]) -> n
             x = np.matmul(mat, x.reshape(before, n, -1))
             before *= mat.shape[0]
         jac.append(x.reshape(before, manifold.dims))
-    jtj = np.empty((jac[0].shape[0], m, m))
-    for a in range(m):
-        for c in range(a + 1):
-            jtj[:, a, c] = jtj[:, c, a] = np.einsum("pk,pk->p", jac[a], jac[c])
-    ev = np.linalg.eigvalsh(jtj)
-    bad = ~(ev[:, 0] > 1e-12 * ev[:, -1])
-    jtj[bad] = np.eye(m)
-    inv = np.linalg.inv(jtj)
+    a_ = [[np.einsum("pk,pk->p", jac[a], jac[c]) for c in range(m)] for a in range(m)]
+    inv, bad = _spd_inverses(a_)
     out = np.empty((jac[0].shape[0], m, manifold.dims), dtype=np.float32)
     for a in range(m):
-        row = inv[:, a, 0, np.newaxis] * jac[0]
+        row = inv[a][0][:, np.newaxis] * jac[0]
         for c in range(1, m):
-            row += inv[:, a, c, np.newaxis] * jac[c]
+            row += inv[a][c][:, np.newaxis] * jac[c]
         out[:, a, :] = row
     out[bad] = np.nan
     return out
+
+
+def _spd_inverses(a: list[list[np.ndarray]]) -> tuple[list[list[np.ndarray]], np.ndarray]:
+    """Inverses of many small symmetric matrices, entry by entry: ``a[i][j]`` of shape (P,).
+
+    Closed forms for m <= 3 (numpy's batched ``inv`` calls LAPACK once per matrix);
+    ``bad`` (P,) marks matrices that are not safely positive definite (a Cholesky
+    pivot below 1e-12 of its diagonal entry), whose inverse is left at the identity.
+    """
+    m = len(a)
+    if m == 1:
+        bad = ~(a[0][0] > 0.0)
+        return [[1.0 / np.where(bad, 1.0, a[0][0])]], bad
+    if m == 2:
+        a00, a01, a11 = a[0][0], a[0][1], a[1][1]
+        det = a00 * a11 - a01 * a01
+        bad = ~((a00 > 0.0) & (det > 1e-12 * a00 * a11))
+        det = np.where(bad, 1.0, det)
+        i00, i11, i01 = a11 / det, a00 / det, -a01 / det
+        i00[bad], i11[bad], i01[bad] = 1.0, 1.0, 0.0
+        return [[i00, i01], [i01, i11]], bad
+    if m == 3:
+        a00, a01, a02, a11, a12, a22 = a[0][0], a[0][1], a[0][2], a[1][1], a[1][2], a[2][2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s11 = a11 - a01 * a01 / a00
+            s22 = a22 - a02 * a02 / a00 - (a12 - a02 * a01 / a00) ** 2 / s11
+        bad = ~((a00 > 0.0) & (s11 > 1e-12 * a11) & (s22 > 1e-12 * a22))
+        c00 = a11 * a22 - a12 * a12
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        c11 = a00 * a22 - a02 * a02
+        c12 = a01 * a02 - a00 * a12
+        c22 = a00 * a11 - a01 * a01
+        det = np.where(bad, 1.0, a00 * c00 + a01 * c01 + a02 * c02)
+        cof = {(0, 0): c00, (0, 1): c01, (0, 2): c02, (1, 1): c11, (1, 2): c12, (2, 2): c22}
+        inv = [[cof[min(i, j), max(i, j)] / det for j in range(3)] for i in range(3)]
+        for i in range(3):
+            for j in range(3):
+                inv[i][j][bad] = float(i == j)
+        return inv, bad
+    stacked = np.stack([np.stack(row, axis=-1) for row in a], axis=-2)  # (P, m, m)
+    pivots = np.linalg.eigvalsh(stacked)
+    bad = ~(pivots[:, 0] > 1e-12 * pivots[:, -1])
+    stacked[bad] = np.eye(m)
+    full = np.linalg.inv(stacked)
+    return [[full[:, i, j] for j in range(m)] for i in range(m)], bad

@@ -481,15 +481,9 @@ class EigenspaceModel:
         ``residual``: the image's :meth:`feature_residual` (None for a point without
         an image: no residual test).
         """
-        # The search decision and the step table cost ~0.1-0.5 s once (eigenspace.fastlocate):
-        # the first locate of a model (a one-shot locate command) takes the KD-tree and the
-        # refinement without the table, which give the same answer; later ones build them.
-        warm = self.__dict__.get("_warm", False)
-        if not warm:
-            self.__dict__["_warm"] = True
         if search == "auto":
-            search = (self.__dict__.get("_auto") or self._auto_search()) if warm else "index"
-        fr = self._fast_refiner if warm else None
+            search = self.__dict__.get("_auto") or self._auto_search()
+        fr = self._fast_refiner
         if search in ("grid", "index", "exhaustive"):
             # the nearest dense sample i, then (grid models) its step-table entry
             if search == "grid":
@@ -533,7 +527,6 @@ class EigenspaceModel:
             ok = d0 <= self.threshold and self._residual_ok(residual)
             cov = functools.partial(self.covariance_at, q0.copy(), d0)
             return Location(q0.copy(), d0, bool(ok), f, q0.copy(), d0, 0, cov, residual)
-        fr = self._fast_refiner
         res = (
             _refine(self.manifold, f, q0, step=self._step, box_tolerance=self.box_tolerance)
             if fr is None
@@ -554,6 +547,18 @@ class EigenspaceModel:
             )
         )
         return self._location(res, f, q0, d0, cov, residual)
+
+    def warm_up(self) -> EigenspaceModel:
+        """Build now what the first locate would build; returns self.
+
+        The choice of ``search="auto"`` and the step table of the refinement
+        (:mod:`eigenspace.fastlocate`; ~0.05 s for 251^2 dense samples, ~0.2 s for
+        65^3): a servo loop calls this before its first timed frame.
+        """
+        self.__dict__.get("_auto") or self._auto_search()
+        if self._fast_refiner is not None:
+            self._fast_refiner.step_table(self.density)
+        return self
 
     def _auto_search(self) -> str:
         """What ``search="auto"`` means for this model (decided on first use, then cached).
@@ -591,7 +596,8 @@ class EigenspaceModel:
             and self.edge_ok(q, d)
             and self._residual_ok(residual)
         )
-        return Location(q, d, bool(in_range), f, q0.copy(), d0, res.iterations, cov, residual)
+        # q0 is a row of the read-only dense samples: shared, not copied
+        return Location(q, d, bool(in_range), f, q0, d0, res.iterations, cov, residual)
 
     def _covariance_from_pinv(self, pinv: np.ndarray, distance: float) -> np.ndarray:
         """:meth:`covariance_at` from (J^T J)^-1 J^T (m, K): J^T J = (pinv pinv^T)^-1."""

@@ -149,13 +149,16 @@ def test_exhaustive_reference_agrees_with_index(model_2d, tests_2d):
     model, _ = model_2d
     rng = np.random.default_rng(3)
     for img in tests_2d[1][:20]:
-        a = model.locate(img, refine=False)
-        b = model.locate(img, refine=False, search="exhaustive")
-        assert np.array_equal(a.q, b.q) and a.distance == pytest.approx(b.distance, abs=1e-12)
-    # Also for points off the manifold.
+        for search in ("index", "auto"):
+            a = model.locate(img, refine=False, search=search)
+            b = model.locate(img, refine=False, search="exhaustive")
+            assert np.array_equal(a.q, b.q)
+            assert a.distance == pytest.approx(b.distance, abs=1e-12)
+    # Also for points off the manifold (the KD-tree; the default window search looks
+    # near the nearest learning projection only, see eigenspace.fastlocate).
     for _ in range(50):
         f = rng.normal(0, 0.05, model.dims)
-        a = model.locate_point(f, refine=False)
+        a = model.locate_point(f, refine=False, search="index")
         b = model.locate_point(f, refine=False, search="exhaustive")
         assert a.distance == pytest.approx(b.distance, rel=1e-9, abs=1e-12)
 

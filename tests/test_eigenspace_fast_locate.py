@@ -119,7 +119,7 @@ def test_default_locate_is_the_reference_locate(which, precision, request):
     searches = set()
     inside = 0
     for n, (img, qt) in enumerate(zip(test, q, strict=True)):
-        b = fresh.locate(img, precision=precision)  # the first one without the table
+        b = fresh.locate(img, precision=precision)
         i, ref, in_range = _reference(model, b.point, b.feature_residual)
         # the step table is float32: its Gauss-Newton step (< 0.05 learning steps) is
         # the reference's to ~1e-7 relative
