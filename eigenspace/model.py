@@ -23,7 +23,7 @@ import numpy as np
 
 from . import io as _io
 from .errors import EigenspaceError
-from .fastlocate import MAX_WINDOW_POINTS, FastRefiner, GridSearch
+from .fastlocate import HotPath, covariance_from_pinv
 from .location import EdgeBand, Location, readonly
 from .manifold import SplineManifold
 from .normalize import Prefilter
@@ -206,16 +206,10 @@ class EigenspaceModel:
         self.manifold_points = readonly(points)
         self.manifold_q = readonly(q)
         self._index = DenseIndex(self.manifold_points)
-        # search="grid": the KD-tree's answer from two brute-force products, and the
-        # refinement's common case written out (eigenspace.fastlocate)
-        self._grid_search: GridSearch | None = None
-        self._fast_refiner: FastRefiner | None = None
-        if isinstance(self.manifold, SplineManifold):
-            self._grid_search = GridSearch(
-                self.axes, self.grid_points, self.manifold_points, self.density
-            )
-            if FastRefiner.suits(self.manifold):
-                self._fast_refiner = FastRefiner(self.manifold, self._step, self.box_tolerance)
+        # the window search and the step table of grid models (eigenspace.fastlocate)
+        self._hot = None if not isinstance(self.manifold, SplineManifold) else HotPath(
+            self.manifold, self.axes, self.grid_points, points, self.density, self._step,
+            self.box_tolerance, self._index, self.threshold)  # fmt: skip
         # sigma^2 of the covariance when K = m leaves no residual direction: the variance
         # per image of the least significant eigenvector, an upper bound of the noise
         self._floor_variance = float(self.eigenvalues[-1]) / max(self.grid_points.shape[0], 1)
@@ -430,21 +424,14 @@ class EigenspaceModel:
             Refine q continuously on the spline (default) or return the nearest
             dense manifold sample.
         search : {"auto", "grid", "index", "exhaustive", "inverse"}
-            Start of the refinement: the nearest dense manifold point (grid) or
-            learning projection (scattered) by ``"grid"`` (grid models: the
-            nearest learning projection, then the nearest dense point within a
-            learning step of it, two brute-force products; see
-            :mod:`eigenspace.fastlocate`), by a KD-tree (``"index"``) or by the
-            exhaustive reference search; or (scattered models) the inverse
-            regularization network q(f), one evaluation and no index.
-            ``"auto"`` (default): ``"grid"`` for grid models (unless the dense
-            window exceeds ``fastlocate.MAX_WINDOW_POINTS``), ``"index"`` otherwise.
+            Start of the refinement: the nearest dense point (grid) or learning projection
+            (scattered) by a window search (``"grid"``, :mod:`eigenspace.fastlocate`), a
+            KD-tree (``"index"``) or the exhaustive reference; or the inverse network q(f)
+            (scattered).  ``"auto"``: ``"grid"`` where it agrees with the KD-tree.
         precision : {"float64", "float32"}
-            Arithmetic of the prefilter and projection (eq. 14).  ``"float32"``
-            halves the memory the projection streams (the eigenvectors), which
-            matters in servo loops where caches are cold after every render; f
-            then differs by ~1e-6 relative (uint8 images; q by < 1e-3 px in
-            ``python -m eigenspace.bench``).  The manifold search is float64 either way.
+            Arithmetic of the prefilter and projection (eq. 14).  ``"float32"`` halves the
+            memory the projection streams (the eigenvectors; caches are cold after every
+            render); f differs by ~1e-6 relative (q by < 1e-3 px, ``eigenspace.bench``).
 
         Returns
         -------
@@ -452,8 +439,7 @@ class EigenspaceModel:
         """
         if precision not in ("float64", "float32"):
             raise EigenspaceError(f"precision must be 'float64' or 'float32', got {precision!r}")
-        f, mean_product = self._projector.project(image, precision)
-        # f is finite and bounded by construction
+        f, mean_product = self._projector.project(image, precision)  # finite, bounded
         return self._locate(f, refine, search, self.feature_residual(f, mean_product))
 
     def locate_point(
@@ -476,50 +462,33 @@ class EigenspaceModel:
     def _locate(
         self, f: np.ndarray, refine: bool, search: str, residual: float | None = None
     ) -> Location:
-        """:meth:`locate_point` without validation of f (float64, shape (K,), finite).
-
-        ``residual``: the image's :meth:`feature_residual` (None for a point without
-        an image: no residual test).
-        """
-        if search == "auto":
-            search = self.__dict__.get("_auto") or self._auto_search()
-        fr = self._fast_refiner
+        """:meth:`locate_point` without validation of f (float64, shape (K,), finite);
+        ``residual``: the image's :meth:`feature_residual` (None: no residual test)."""
+        hot = self._hot
+        search = ("index" if hot is None else hot.auto()) if search == "auto" else search
         if search in ("grid", "index", "exhaustive"):
-            # the nearest dense sample i, then (grid models) its step-table entry
-            if search == "grid":
-                if self._grid_search is None:
-                    raise EigenspaceError(
-                        "search='grid' needs a grid model; scattered models use 'index' or "
-                        "'inverse'"
-                    )
-                i, d0, r0 = self._grid_search.nearest_residual(f)
+            if hot is not None:
+                i, d0, r0 = hot.nearest(f, search)
+            elif search == "grid":
+                raise EigenspaceError("search='grid' needs a grid model; use 'index'")
             else:
-                i, d0 = (
-                    self._index.nearest(f)
-                    if search == "index"
-                    else self._index.nearest_exhaustive(f)
-                )
-                r0 = self.manifold_points[i] - f
+                i, d0 = (self._index.nearest if search == "index"
+                         else self._index.nearest_exhaustive)(f)  # fmt: skip
             q0 = self.manifold_q[i]
-            table = None if fr is None or not refine else fr.step_table(self.density)
-            if fr is not None and table is not None:
-                pinv = table[i]
-                res = fr.refine_from_sample(f, q0, r0, d0, pinv)
-                if res is not None:
-                    cov = functools.partial(self._covariance_from_pinv, pinv, res.distance)
-                    return self._location(res, f, q0, d0, cov, residual)
+            fast = None if hot is None or not refine else hot.step(f, i, q0, r0, d0)
+            if fast is not None:  # the common case: one Gauss-Newton step from the table
+                res, pinv = fast
+                cov = functools.partial(covariance_from_pinv, pinv, res.distance, self.dims,
+                                        self._floor_variance, self.covariance_scale)  # fmt: skip
+                return self._location(res, f, q0, d0, cov, residual)
         elif search == "inverse":
             if self.inverse is None:
-                raise EigenspaceError(
-                    "search='inverse' needs a scattered model (fit(images, poses=...))"
-                )
+                raise EigenspaceError("search='inverse' needs a scattered model (fit(poses=...))")
             q0 = np.clip(self.inverse(f), self.manifold.lower, self.manifold.upper)
             r0 = self.manifold.value(q0) - f
             d0 = float(np.sqrt(r0 @ r0))
         else:
-            raise EigenspaceError(
-                f"search must be one of {', '.join(map(repr, _SEARCHES))}, got {search!r}"
-            )
+            raise EigenspaceError(f"search must be one of {_SEARCHES}, got {search!r}")
         # the covariance is computed when asked for (Location.covariance): partial()
         # costs a fraction of a microsecond, the inverse and its checks ~15 us
         if not refine:
@@ -527,6 +496,7 @@ class EigenspaceModel:
             ok = d0 <= self.threshold and self._residual_ok(residual)
             cov = functools.partial(self.covariance_at, q0.copy(), d0)
             return Location(q0.copy(), d0, bool(ok), f, q0.copy(), d0, 0, cov, residual)
+        fr = None if hot is None else hot.refiner
         res = (
             _refine(self.manifold, f, q0, step=self._step, box_tolerance=self.box_tolerance)
             if fr is None
@@ -534,78 +504,25 @@ class EigenspaceModel:
         )
         if res.distance > d0:  # cannot happen with a monotone LM, kept as a guard
             res = Refinement(q0.copy(), d0, res.iterations, res.outside)
-        cov = (
-            functools.partial(self.covariance_at, res.q, res.distance)
-            if res.jtj is None
-            else functools.partial(
-                gauss_newton_covariance,
-                res.jtj,
-                res.distance,
-                self.dims,
-                self._floor_variance,
-                self.covariance_scale,
-            )
-        )
+        cov = (functools.partial(self.covariance_at, res.q, res.distance) if res.jtj is None
+               else functools.partial(gauss_newton_covariance, res.jtj, res.distance, self.dims,
+                                      self._floor_variance, self.covariance_scale))  # fmt: skip
         return self._location(res, f, q0, d0, cov, residual)
 
     def warm_up(self) -> EigenspaceModel:
-        """Build now what the first locate would build; returns self.
-
-        The choice of ``search="auto"`` and the step table of the refinement
-        (:mod:`eigenspace.fastlocate`; ~0.05 s for 251^2 dense samples, ~0.2 s for
-        65^3): a servo loop calls this before its first timed frame.
-        """
-        self.__dict__.get("_auto") or self._auto_search()
-        if self._fast_refiner is not None:
-            self._fast_refiner.step_table(self.density)
+        """Build now what the first locate builds (``search="auto"``'s choice, the step table:
+        ~0.05 s for 251^2 dense samples), e.g. before a servo loop's first frame; -> self."""
+        if self._hot is not None:
+            self._hot.warm_up()
         return self
 
-    def _auto_search(self) -> str:
-        """What ``search="auto"`` means for this model (decided on first use, then cached).
-
-        ``"grid"`` for a grid model whose dense window is small
-        (``fastlocate.MAX_WINDOW_POINTS``) and on which the window search finds the
-        KD-tree's nearest point for views near the manifold
-        (:meth:`eigenspace.fastlocate.GridSearch.agrees`); ``"index"`` otherwise.
-        """
-        gs = self._grid_search
-        grid = (
-            gs is not None
-            and isinstance(self.manifold, SplineManifold)
-            and gs.window_points <= MAX_WINDOW_POINTS
-            and gs.agrees(self._index, self.manifold, self.threshold)
-        )
-        out = "grid" if grid else "index"
-        self.__dict__["_auto"] = out  # idempotent: a race decides twice, the same way
-        return out
-
-    def _location(
-        self,
-        res: Refinement,
-        f: np.ndarray,
-        q0: np.ndarray,
-        d0: float,
-        cov: Any,
-        residual: float | None,
-    ) -> Location:
+    def _location(self, res: Refinement, f: np.ndarray, q0: np.ndarray, d0: float, cov: Any,
+                  residual: float | None) -> Location:  # fmt: skip
         """The Location of a refinement from q0 (distance d0), with the in-range tests."""
         q, d = res.q, res.distance
-        in_range = (
-            d <= self.threshold
-            and not res.outside
-            and self.edge_ok(q, d)
-            and self._residual_ok(residual)
-        )
-        # q0 is a row of the read-only dense samples: shared, not copied
-        return Location(q, d, bool(in_range), f, q0, d0, res.iterations, cov, residual)
-
-    def _covariance_from_pinv(self, pinv: np.ndarray, distance: float) -> np.ndarray:
-        """:meth:`covariance_at` from (J^T J)^-1 J^T (m, K): J^T J = (pinv pinv^T)^-1."""
-        p64 = pinv.astype(np.float64)
-        jtj = np.linalg.inv(p64 @ p64.T)
-        return gauss_newton_covariance(
-            jtj, float(distance), self.dims, self._floor_variance, self.covariance_scale
-        )
+        ok = d <= self.threshold and not res.outside and self.edge_ok(q, d)
+        ok = ok and self._residual_ok(residual)
+        return Location(q, d, bool(ok), f, q0, d0, res.iterations, cov, residual)  # q0 read-only
 
     def near_edge(self, q: np.ndarray) -> bool:
         """Whether q (m,) lies in the edge test's band (:class:`eigenspace.location.EdgeBand`)."""
@@ -670,9 +587,7 @@ class EigenspaceModel:
     ) -> list[Location]:
         """:meth:`locate` for a stack (M, H, W); returns M locations."""
         if search not in _SEARCHES:
-            raise EigenspaceError(
-                f"search must be one of {', '.join(map(repr, _SEARCHES))}, got {search!r}"
-            )
+            raise EigenspaceError(f"search must be one of {_SEARCHES}, got {search!r}")
         fs, xc = self._projector.project_many(images)
         return [
             self._locate(f, refine, search, self.feature_residual(f, float(c)))

@@ -10,7 +10,7 @@ import pytest
 
 import eigenspace
 from eigenspace import synthetic as syn
-from eigenspace.fastlocate import FastRefiner, QuadraticJet
+from eigenspace.fastrefine import FastRefiner, QuadraticJet
 from eigenspace.search import nearest_exhaustive, refine
 
 V1_MODEL = Path(__file__).with_name("test_eigenspace_v1_model.npz")
@@ -48,7 +48,7 @@ def test_grid_search_finds_the_exhaustive_nearest_dense_point(which, request):
     for img in test:
         f = model.project(img)
         i_ref, d_ref = nearest_exhaustive(model.manifold_points, f)
-        i, d = model._grid_search.nearest(f)
+        i, d = model._hot.grid.nearest(f)
         assert i == i_ref
         assert d == pytest.approx(d_ref, rel=1e-12, abs=1e-15)
 
@@ -99,7 +99,7 @@ def test_quadratic_jet_one_dof():
 
 def _reference(model, f, residual):
     """eq. (15) the reference way: exhaustive nearest dense point, then search.refine."""
-    i, d0 = nearest_exhaustive(model.manifold_points, f)
+    i, _ = nearest_exhaustive(model.manifold_points, f)
     res = refine(model.manifold, f, model.manifold_q[i], step=model.learning_step,
                  box_tolerance=model.box_tolerance)  # fmt: skip
     in_range = (
@@ -136,7 +136,7 @@ def test_default_locate_is_the_reference_locate(which, precision, request):
             )
         np.testing.assert_allclose(b.covariance, cov_a, rtol=1e-5, atol=1e-5 * cov_a.max())
         if n > 0:
-            searches.add(fresh.__dict__["_auto"])
+            searches.add(fresh._hot.auto())
         if np.all(np.abs(qt) <= model.manifold.upper):
             inside += 1
             assert b.in_range and np.linalg.norm(b.q - qt) < 0.1 * model.learning_step.min()
@@ -175,7 +175,7 @@ def test_grid_search_refuses_scattered_models():
 
 @pytest.mark.parametrize("which", ["model_2d", "model_3d"])
 def test_step_table_is_the_pseudo_inverse_of_the_jacobian(which, request):
-    from eigenspace.fastlocate import dense_pseudo_inverses
+    from eigenspace.fastrefine import dense_pseudo_inverses
 
     model = request.getfixturevalue(which)[0]
     table = dense_pseudo_inverses(model.manifold, model.density)
@@ -187,7 +187,7 @@ def test_step_table_is_the_pseudo_inverse_of_the_jacobian(which, request):
 
 def test_window_search_is_refused_where_it_misses(model_2d):
     model = model_2d[0]
-    gs = model._grid_search
+    gs = model._hot.grid
     assert gs.agrees(model._index, model.manifold, model.threshold)
     # views far from the manifold (ten times its extent): their nearest dense point
     # is anywhere, and the window of the nearest learning projection misses some
