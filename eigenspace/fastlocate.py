@@ -20,8 +20,9 @@ Read-only after construction but for idempotent caches, hence thread-safe.
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -37,6 +38,7 @@ __all__ = [
     "GridSearch",
     "HotPath",
     "covariance_from_pinv",
+    "covariance_of",
 ]
 
 #: Above this window size [dense points] ``search="auto"`` uses the KD-tree: the window's
@@ -261,6 +263,18 @@ class HotPath:
         pinv = table[i]
         res = fr.refine_from_sample(f, q0, r0, d0, pinv)
         return None if res is None else (res, pinv)
+
+
+def covariance_of(
+    res: Refinement, pinv: np.ndarray, dims: int, floor_variance: float, scale: np.ndarray | None
+) -> Callable[[], np.ndarray]:
+    """The covariance of a :meth:`HotPath.step` result, as a function (Location's lazy field):
+    from its J^T J when the refinement iterated, else from the table row ``pinv``."""
+    if res.jtj is None:
+        return functools.partial(covariance_from_pinv, pinv, res.distance, dims, floor_variance,
+                                 scale)  # fmt: skip
+    return functools.partial(gauss_newton_covariance, res.jtj, res.distance, dims,
+                             floor_variance, scale)  # fmt: skip
 
 
 def covariance_from_pinv(

@@ -32,6 +32,7 @@ __all__ = [
 
 #: :func:`eigenspace.search.refine`'s defaults, which :class:`FastRefiner` reproduces.
 REFINE_TOL = 1e-4
+MAX_ITER = 20
 ONE_STEP = 0.05
 
 
@@ -175,8 +176,13 @@ class FastRefiner:
         cells = math.prod(len(t) - 5 for t in manifold.knots)
         return manifold.order == 2 and cells * 3**manifold.m * manifold.dims * 8 <= 64 << 20
 
-    def refine(self, f: np.ndarray, q0: np.ndarray) -> Refinement:
-        """Minimise ||f(q) - f|| from q0 (m,) in the box; see :func:`eigenspace.search.refine`."""
+    def refine(self, f: np.ndarray, q0: np.ndarray, max_iter: int = MAX_ITER) -> Refinement:
+        """Minimise ||f(q) - f|| from q0 (m,) in the box; see :func:`eigenspace.search.refine`.
+
+        Undamped Gauss-Newton iterations that lower the cost are taken here (one jet
+        and one value each); the first that does not, or a singular J^T J, hands the
+        rest to ``refine`` from where the iteration stands (it damps).
+        """
         m, lo, hi, stp = self.m, self._lo, self._hi, self._stp
         q = [min(max(v, lo[a]), hi[a]) for a, v in enumerate(q0.tolist())]
         jet = self._jet.jet(q)
@@ -191,10 +197,10 @@ class FastRefiner:
             if all(abs(q_new[a] - q[a]) <= REFINE_TOL * stp[a] for a in range(m)):
                 # converged at the start: refine's answer after its first iteration
                 return self._answer(q, jet[0] - f, delta, jtj)
-            if all(abs(delta[a]) <= ONE_STEP * stp[a] for a in range(m)):
-                r1 = self._jet.value(q_new) - f
-                cost1 = float(r1 @ r1)
-                if cost1 <= cost:
+            r1 = self._jet.value(q_new) - f
+            cost1 = float(r1 @ r1)
+            if cost1 <= cost:
+                if all(abs(delta[a]) <= ONE_STEP * stp[a] for a in range(m)):
                     out1 = False
                     for a in range(m):
                         lim = self.box_tolerance * stp[a]
@@ -204,7 +210,15 @@ class FastRefiner:
                         ):
                             out1 = True
                     return Refinement(np.array(q_new), math.sqrt(cost1), 1, out1, np.array(jtj))
-        return refine(self.manifold, f, q0, step=self._step, box_tolerance=self.box_tolerance)
+                if max_iter > 1:  # a long step, accepted: iterate on from where it landed
+                    return self._after_step(f, q_new, max_iter)
+        return refine(self.manifold, f, np.array(q), step=self._step,
+                      box_tolerance=self.box_tolerance, max_iter=max_iter)  # fmt: skip
+
+    def _after_step(self, f: np.ndarray, q_new: list[float], max_iter: int) -> Refinement:
+        """The iterations after an accepted first step (refine's, one fewer allowed)."""
+        res = self.refine(f, np.array(q_new), max_iter - 1)
+        return Refinement(res.q, res.distance, res.iterations + 1, res.outside, res.jtj)
 
     def step_table(self, density: Sequence[int]) -> np.ndarray | None:
         """:func:`dense_pseudo_inverses` of the manifold (built on first use, then cached),
@@ -224,7 +238,7 @@ class FastRefiner:
     def refine_from_sample(
         self, f: np.ndarray, q0: np.ndarray, r0: np.ndarray, d0: float, pinv: np.ndarray
     ) -> Refinement | None:
-        """:meth:`refine`'s short-step case from a dense sample with its step table row.
+        """:meth:`refine` from a dense sample whose first Gauss-Newton step is in the table.
 
         Parameters
         ----------
@@ -241,15 +255,17 @@ class FastRefiner:
         Returns
         -------
         Refinement or None
-            ``refine``'s answer when its first Gauss-Newton step from q0 is below
-            ``tol`` or ``one_step`` learning steps and lowers the cost (``jtj`` is
-            None: it is (pinv pinv^T)^-1); None otherwise (then call :meth:`refine`).
+            ``refine``'s answer: its first iteration (the Gauss-Newton step from q0)
+            from the table, then, when that step is below ``one_step`` learning steps,
+            nothing more (``jtj`` None: it is (pinv pinv^T)^-1), else ``refine``'s
+            iterations from where the step lands.  None when the step does not lower
+            the cost or has no table entry (then call :meth:`refine`: it damps).
         """
         m, lo, hi, stp = self.m, self._lo, self._hi, self._stp
         delta = (pinv @ r0).tolist()  # the negated Gauss-Newton step
+        if delta[0] != delta[0]:
+            return None  # NaN: no table entry (a flat manifold)
         q = q0.tolist()
-        if not all(abs(delta[a]) <= ONE_STEP * stp[a] for a in range(m)):
-            return None  # a long step, or NaN (no step table entry): iterate
         q_new = [min(max(q[a] - delta[a], lo[a]), hi[a]) for a in range(m)]
         if all(abs(q_new[a] - q[a]) <= REFINE_TOL * stp[a] for a in range(m)):
             return self._answer(q, None, [-v for v in delta], None, d0)
@@ -257,6 +273,8 @@ class FastRefiner:
         cost1 = float(r1 @ r1)
         if cost1 > d0 * d0:
             return None
+        if not all(abs(delta[a]) <= ONE_STEP * stp[a] for a in range(m)):
+            return self._after_step(f, q_new, MAX_ITER)  # a long step, accepted
         out1 = False
         for a in range(m):
             lim = self.box_tolerance * stp[a]

@@ -17,13 +17,13 @@ import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 
 from . import io as _io
 from .errors import EigenspaceError
-from .fastlocate import HotPath, covariance_from_pinv
+from .fastlocate import HotPath, covariance_of
 from .location import EdgeBand, Location, readonly
 from .manifold import SplineManifold
 from .normalize import Prefilter
@@ -35,7 +35,6 @@ from .search import DenseIndex, Refinement, refine
 from .uncertainty import checked_scale, gauss_newton_covariance
 
 SearchMethod = Literal["auto", "grid", "index", "exhaustive", "inverse"]
-_SEARCHES = ("auto", "grid", "index", "exhaustive", "inverse")
 
 
 class EigenspaceModel:
@@ -477,10 +476,8 @@ class EigenspaceModel:
             q0 = self.manifold_q[i]
             fast = None if hot is None or not refine else hot.step(f, i, q0, r0, d0)
             if fast is not None:  # the common case: one Gauss-Newton step from the table
-                res, pinv = fast
-                cov = functools.partial(covariance_from_pinv, pinv, res.distance, self.dims,
-                                        self._floor_variance, self.covariance_scale)  # fmt: skip
-                return self._location(res, f, q0, d0, cov, residual)
+                cov = covariance_of(*fast, self.dims, self._floor_variance, self.covariance_scale)
+                return self._location(fast[0], f, q0, d0, cov, residual)
         elif search == "inverse":
             if self.inverse is None:
                 raise EigenspaceError("search='inverse' needs a scattered model (fit(poses=...))")
@@ -488,20 +485,17 @@ class EigenspaceModel:
             r0 = self.manifold.value(q0) - f
             d0 = float(np.sqrt(r0 @ r0))
         else:
-            raise EigenspaceError(f"search must be one of {_SEARCHES}, got {search!r}")
-        # the covariance is computed when asked for (Location.covariance): partial()
-        # costs a fraction of a microsecond, the inverse and its checks ~15 us
+            raise EigenspaceError(f"search must be one of {get_args(SearchMethod)}, got {search!r}")
+        # the covariance is computed when asked for (Location.covariance): partial() costs
+        # a fraction of a microsecond, the inverse and its checks ~15 us
         if not refine:
             # Without refinement only the distance test applies (no box or edge test).
             ok = d0 <= self.threshold and self._residual_ok(residual)
             cov = functools.partial(self.covariance_at, q0.copy(), d0)
             return Location(q0.copy(), d0, bool(ok), f, q0.copy(), d0, 0, cov, residual)
         fr = None if hot is None else hot.refiner
-        res = (
-            _refine(self.manifold, f, q0, step=self._step, box_tolerance=self.box_tolerance)
-            if fr is None
-            else fr.refine(f, q0)
-        )
+        res = (_refine(self.manifold, f, q0, step=self._step, box_tolerance=self.box_tolerance)
+               if fr is None else fr.refine(f, q0))  # fmt: skip
         if res.distance > d0:  # cannot happen with a monotone LM, kept as a guard
             res = Refinement(q0.copy(), d0, res.iterations, res.outside)
         cov = (functools.partial(self.covariance_at, res.q, res.distance) if res.jtj is None
@@ -519,10 +513,10 @@ class EigenspaceModel:
     def _location(self, res: Refinement, f: np.ndarray, q0: np.ndarray, d0: float, cov: Any,
                   residual: float | None) -> Location:  # fmt: skip
         """The Location of a refinement from q0 (distance d0), with the in-range tests."""
-        q, d = res.q, res.distance
+        q, d = res.q, res.distance  # q0: a row of the read-only dense samples, shared
         ok = d <= self.threshold and not res.outside and self.edge_ok(q, d)
-        ok = ok and self._residual_ok(residual)
-        return Location(q, d, bool(ok), f, q0, d0, res.iterations, cov, residual)  # q0 read-only
+        return Location(q, d, bool(ok and self._residual_ok(residual)), f, q0, d0, res.iterations,
+                        cov, residual)  # fmt: skip
 
     def near_edge(self, q: np.ndarray) -> bool:
         """Whether q (m,) lies in the edge test's band (:class:`eigenspace.location.EdgeBand`)."""
@@ -586,8 +580,8 @@ class EigenspaceModel:
         self, images: Any, *, refine: bool = True, search: SearchMethod = "auto"
     ) -> list[Location]:
         """:meth:`locate` for a stack (M, H, W); returns M locations."""
-        if search not in _SEARCHES:
-            raise EigenspaceError(f"search must be one of {_SEARCHES}, got {search!r}")
+        if search not in get_args(SearchMethod):
+            raise EigenspaceError(f"search must be one of {get_args(SearchMethod)}, got {search!r}")
         fs, xc = self._projector.project_many(images)
         return [
             self._locate(f, refine, search, self.feature_residual(f, float(c)))
