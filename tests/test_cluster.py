@@ -177,6 +177,24 @@ def test_cli_bad_cluster_address_exits_2_with_one_line(tmp_path, capsys, address
     assert not list(tmp_path.rglob("model.npz"))
 
 
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--dofs", "x,y,theta", "--grid", "3,3,3", "--inbetween", "2"], "--inbetween runs on"),
+        (["--grid", "3,3", "--windows", "2"], "several windows runs on"),
+    ],
+)
+def test_cli_local_only_options_are_refused_with_a_cluster(tmp_path, capsys, extra, message):
+    from app.cli import main
+
+    argv = ["learn", "--window", "32", "--dims", "2", "--cluster", "local:1", *extra,
+            "--run-dir", str(tmp_path), "--quiet"]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not list(tmp_path.rglob("model.npz"))
+
+
 def test_toml_learn_step_takes_the_cluster_key():
     from app.experiments.options import parse_learn
 

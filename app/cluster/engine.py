@@ -98,6 +98,11 @@ def learn_on_cluster(
             "cluster: learning with several windows runs on the local pool only "
             "(drop --cluster or use one window)"
         )
+    if config.inbetween > 1:
+        # the synthesised samples are made from every learning image at once, in memory
+        raise ConfigError(
+            "cluster: --inbetween runs on the local pool only (drop --cluster or --inbetween)"
+        )
     addr = parse_cluster(cluster) if isinstance(cluster, str) else cluster
     check_cancel(cancel)
     args = (addr, config, out, work_dir, storage, keep_images, progress, cancel)
