@@ -9,7 +9,7 @@ optical axis (the SCARA's theta), learned on a 5 x 5 x 3 x 5 grid.
 
 from __future__ import annotations
 
-import math
+import itertools
 
 import numpy as np
 import pytest
@@ -69,11 +69,14 @@ def test_a_4dof_grid_on_the_grid_is_exact_and_round_trips(grid_model, tmp_path):
     assert back.grid_shape == _GRID
 
 
-def test_the_scara4_case_learns_grid_stages():
+def test_the_scara4_case_learns_grid_stages_through_two_windows():
     case = CASES["scara4"]
-    for st in case.stages:
-        cfg = stage_config(case, st)
+    configs = [stage_config(case, st) for st in case.stages]
+    for st, cfg in zip(case.stages, configs, strict=True):
         assert cfg.robot == "scara" and cfg.dofs == ("x", "y", "z", "theta")
-        if st.samples is None:
-            assert not cfg.scattered and cfg.grid == st.grid
-            assert math.prod(cfg.grid) <= 20_000
+        assert not cfg.scattered and st.grid is not None and cfg.grid == st.grid
+        assert cfg.windows == 2 and cfg.window_centers_px == case.window_centers_px
+    # each finer box lies inside the one before it, on every DOF
+    for a, b in itertools.pairwise(configs):
+        assert all(hb < ha for ha, hb in zip(a.half_range, b.half_range, strict=True))
+    assert configs[0].half_range == pytest.approx(case.half_range)

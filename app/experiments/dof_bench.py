@@ -122,6 +122,8 @@ class DofCase:
         Held-out renders per stage, uniform in its box, on which its error is
         measured at learn time (reported per stage; a shaped stage's box is
         built from the previous stage's); 0: none (no stage may be shaped).
+    window_centers_px : tuple of (u, v) or None
+        Where the window sits in the 512 x 384 sensor image [px] (None: its centre).
     """
 
     robot: str
@@ -137,30 +139,40 @@ class DofCase:
     closed_fraction: float | None
     max_moves: int = 5
     error_renders: int = 0
+    window_centers_px: tuple[tuple[float, float], ...] | None = None
 
 
 _DEG = math.pi / 180.0
 
-# The stages: a coarse model over the whole box, strongly blurred (a smoother manifold
-# between the few samples per axis that 4-6 DOF afford: on the scara4 box at 2048 poses,
+# The stages: a coarse model over the whole box, blurred (a smoother manifold between
+# the few samples per axis that 4-6 DOF afford: on the scara4 box at 2048 Sobol poses,
 # single-shot mean |error| y 0.79 mm, z 2.3 mm, theta 0.95 deg with a 4 px Gaussian
 # against 1.09 mm, 2.7 mm, 1.3 deg with 1 px), then boxes that hold the previous stage's
-# estimate, each shrinking the error by about its own relative accuracy.
+# estimate, each shrinking the error by about its own relative accuracy.  The SCARA's
+# stages are tensor grids (B-spline manifold): at 4 DOF they fit in a bench's learning
+# time, and beat the scattered network there (centred window, single-shot mean: 9 x 9 x
+# 5 x 9 with a 4 px Gaussian 1.0 mm, 2048 Sobol poses 2.8 mm).
 CASES: dict[str, DofCase] = {
     "scara4": DofCase(
         robot="scara",
         dofs=("x", "y", "z", "theta"),
         half_range=(0.010, 0.010, 0.005, 10 * _DEG),
         window_px=128,
-        # z (the quill) scales the view by only +-4 % (+-2.6 px at the window's edge)
-        # against +-40 px for x and y: the coarse model's PCA spends little on it and
-        # its z error stays about half the box, so the finer boxes keep a wider z
+        # theta turns the camera about the tool point, 5 cm beside the optical axis: seen
+        # through a centred window a 2.5 deg step of theta shifts the view by ~9 px, and
+        # interpolating between such steps leaves errors along y against theta (scattered
+        # or gridded alike: a 17 x 17 x 5 x 9 grid, centred window, left y 0.59 mm, theta
+        # 0.67 deg single shot).  A window over the tool point's image (8 px from it)
+        # sees theta as a turn about its own centre, but z then shifts its view by
+        # 1.5 px/mm and the error moves to x against z (9 x 9 x 5 x 9: x 0.59 mm, z 1.4
+        # mm, y 0.14 mm, theta 0.26 deg).  Both windows, one vector: each resolves the
+        # other's weak direction.
+        window_centers_px=((256.0, 192.0), (64.0, 192.0)),
         stages=(
-            Stage(1.0, 4096, 40, 4.0),
-            Stage((0.25, 0.25, 1.0, 0.25), 2048, 40, 2.0),
-            Stage((0.06, 0.06, 0.3, 0.06), 2048, 40),
-            Stage((0.015, 0.015, 0.08, 0.015), 2048, 40),
-            Stage((0.004, 0.004, 0.02, 0.004), 2048, 40, None),
+            Stage(1.0, None, 40, 3.0, grid=(9, 9, 5, 9)),
+            Stage((0.2, 0.2, 0.4, 0.2), None, 40, 1.5, grid=(7, 7, 5, 7)),
+            Stage((0.04, 0.04, 0.08, 0.04), None, 30, 1.0, grid=(5, 5, 5, 5)),
+            Stage((0.008, 0.008, 0.016, 0.008), None, 30, None, grid=(5, 5, 5, 5)),
         ),
         grid=None,
         single_mm=0.05,
@@ -232,6 +244,7 @@ def stage_config(
         "dims": stage.dims,
         "seed": seed,
         "prefilter": "none" if stage.prefilter_sigma_px is None else "gaussian",
+        "window_centers_px": case.window_centers_px,
     }
     if stage.prefilter_sigma_px is not None:
         kw["prefilter_sigma_px"] = stage.prefilter_sigma_px

@@ -825,7 +825,7 @@ def render_dof(results: Path) -> str:
     """Positioning in 4 and 6 DOF: ``results/dof.json`` (``bench dof``)."""
     cmd = "eigenservo bench dof --json results/dof.json"
     data = _load(results / "dof.json", cmd)
-    head = ["case", "stages (box, samples, K)", "mode", "mean", "p99", "moves",
+    head = ["case", "stages (box, samples or grid, K)", "mode", "mean", "p99", "moves",
             "within the closed-loop target", "Cramer-Rao std at q = 0"]  # fmt: skip
     rows: list[list[str]] = []
     tg: list[str] = []
