@@ -103,6 +103,10 @@ BENCH_COMMANDS: dict[str, _Command] = {
         "app.experiments.dof_bench",
         "positioning in 4 and 6 DOF (SCARA, arm): single shot, cascade closed loop, Cramer-Rao",
     ),
+    "dof-timing": _Command(
+        "app.experiments.dof_timing",
+        "the six-axis arm's speed: learning 8192 poses at 256 px end to end, locate after a render",
+    ),
 }
 
 _EPILOG = """\

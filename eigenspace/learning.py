@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -131,6 +132,7 @@ def fit(
     seed: int = 0,
     blocks: int = 8,
     smoothing: float | None = None,
+    timings: dict[str, float] | None = None,
 ) -> EigenspaceModel:
     """Learn a parametric eigenspace from images taken over a grid or at scattered poses.
 
@@ -190,6 +192,10 @@ def fit(
         interpolating network reproduces it: on the six-axis arm's fourth cascade
         stage (512 poses, +-0.4 mm, +-0.2 deg along x - ry) a ridge of 1 halves
         the held-out error.
+    timings : dict, optional
+        Scattered only: filled with the wall time [s] of each step, ``"normalize"``
+        (eq. 3 with the prefilter), ``"pca"``, ``"project"`` (eq. 11 and the residual)
+        and ``"manifold"`` (the forward and inverse networks).
 
     Returns
     -------
@@ -219,6 +225,7 @@ def fit(
             metadata=metadata,
             seed=seed,
             smoothing=smoothing,
+            timings=timings,
         )
     if smoothing is not None:
         raise EigenspaceError("smoothing applies to scattered poses (poses=...), not a grid")
@@ -283,8 +290,10 @@ def _fit_scattered(
     metadata: Mapping[str, Any] | None,
     seed: int,
     smoothing: float | None = None,
+    timings: dict[str, float] | None = None,
 ) -> EigenspaceModel:
     """:func:`fit` with ``poses``: PCA, projections, then the networks."""
+    clock = _Clock(timings)
     q = validate_poses(poses, dims if isinstance(dims, int | np.integer) else None)
     arr = _image_array(images)
     if arr.shape[0] != q.shape[0]:
@@ -307,16 +316,21 @@ def _fit_scattered(
         x, hw = _normalized_float32(arr, image_shape, pf)
         if pca_method == "auto":
             pca_method = "randomized"
+    if smoothing is not None and not (math.isfinite(smoothing) and smoothing > 0):
+        raise EigenspaceError(f"smoothing must be a positive number, got {smoothing!r}")
+    clock.lap("normalize")
     es = pca(x, dims, method=pca_method, seed=seed)
+    clock.lap("pca")
     e64 = es.eigenvectors.astype(np.float64, copy=False)
     points = _project_rows(x, e64, es.mean)  # eq. (11)
     residual_rms = _residual_rms(x, es.mean, e64, points)
-    networks = None
-    if smoothing is not None:
-        if not (math.isfinite(smoothing) and smoothing > 0):
-            raise EigenspaceError(f"smoothing must be a positive number, got {smoothing!r}")
-        manifold = RbfManifold.fit(q, points, smoothing=float(smoothing))
-        networks = {**manifold.arrays(), **InverseNetwork.fit(points, q).arrays()}
+    del x
+    clock.lap("project")
+    # the networks here rather than in the model's constructor: the same arrays, timed apart
+    manifold = (RbfManifold.fit(q, points) if smoothing is None
+                else RbfManifold.fit(q, points, smoothing=float(smoothing)))  # fmt: skip
+    networks = {**manifold.arrays(), **InverseNetwork.fit(points, q).arrays()}
+    clock.lap("manifold")
     return _assemble_scattered(
         networks=networks,
         poses=q,
@@ -328,6 +342,20 @@ def _fit_scattered(
         metadata=meta,
         residual_rms=residual_rms,
     )
+
+
+class _Clock:
+    """Wall time of consecutive steps into ``timings`` (nothing when it is None)."""
+
+    def __init__(self, timings: dict[str, float] | None) -> None:
+        self.timings = timings
+        self.t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        if self.timings is not None:
+            now = time.perf_counter()
+            self.timings[name] = self.timings.get(name, 0.0) + now - self.t
+            self.t = now
 
 
 #: Above this size of the normalised set in float64 [bytes], scattered learning works

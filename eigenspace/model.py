@@ -31,6 +31,7 @@ from .projection import Precision, Projector, edge_threshold_of, residual_range_
 from .robust import RobustLocation, locate_robust
 from .robust.faces import face_ok, face_threshold_of
 from .scattered import InverseNetwork, RbfManifold
+from .scattered_locate import ScatteredRefiner
 from .search import DenseIndex, Refinement, refine
 from .uncertainty import checked_scale, gauss_newton_covariance
 
@@ -236,12 +237,10 @@ class EigenspaceModel:
         self.axes = tuple(readonly(np.array([lo, hi])) for lo, hi in zip(lower, upper, strict=True))
         # a typical learning step per axis: the box over the samples per axis, M^(1/m)
         self._step = (upper - lower) / max(poses.shape[0] ** (1.0 / self.m) - 1.0, 1.0)
-        if networks:
-            self.manifold = RbfManifold.from_arrays(dict(networks))
-            self.inverse = InverseNetwork.from_arrays(dict(networks))
-        else:
-            self.manifold = RbfManifold.fit(poses, self.grid_points)
-            self.inverse = InverseNetwork.fit(self.grid_points, poses)
+        nets, pts = dict(networks or {}), self.grid_points
+        self.manifold = RbfManifold.from_arrays(nets) if nets else RbfManifold.fit(poses, pts)
+        self.inverse = InverseNetwork.from_arrays(nets) if nets else InverseNetwork.fit(pts, poses)
+        self.refiner = ScatteredRefiner(self.manifold, self._step, self.box_tolerance)
 
     @property
     def layout(self) -> Literal["grid", "scattered"]:
@@ -493,7 +492,7 @@ class EigenspaceModel:
             ok = d0 <= self.threshold and self._residual_ok(residual)
             cov = functools.partial(self.covariance_at, q0.copy(), d0)
             return Location(q0.copy(), d0, bool(ok), f, q0.copy(), d0, 0, cov, residual)
-        fr = None if hot is None else hot.refiner
+        fr = self.refiner if hot is None else hot.refiner  # scattered: eigenspace.scattered_locate
         res = (_refine(self.manifold, f, q0, step=self._step, box_tolerance=self.box_tolerance)
                if fr is None else fr.refine(f, q0))  # fmt: skip
         if res.distance > d0:  # cannot happen with a monotone LM, kept as a guard

@@ -170,6 +170,12 @@ class LearnConfig:
         Sensor noise on (the paper's conditions).
     supersample : int or None
         Render supersampling factor; None = the rig's default.
+    learn_supersample : int or None
+        The supersampling of the learning renders alone (None: ``supersample``'s);
+        the held-out renders and every later image (positioning, tracking) keep
+        the camera's.  The renderer's cost is per rendered pixel, so 1 instead of
+        the rig's 2 renders the learning set about 3x faster (``bench dof-timing``
+        measures what it costs in held-out accuracy).
     prefilter : {"gaussian", "highpass"} or None
         Image prefilter passed to ``eigenspace.fit`` (None = none).
     prefilter_sigma_px : float
@@ -261,6 +267,10 @@ class LearnConfig:
     seed: int = option(0, "sensor-noise seed of the acquisition")
     noise: bool = option(True, "sensor noise (the paper's conditions)")
     supersample: int | None = option(None, "render supersampling factor", default_text="the rig's")
+    learn_supersample: int | None = option(
+        None, "supersampling of the learning renders alone (the held-out renders and later "
+        "images keep --supersample)", metavar="N", default_text="--supersample's",
+    )  # fmt: skip
     prefilter: Literal["gaussian", "highpass"] | None = option(
         None, "image prefilter before normalising (sets prefilter_sigma_px too)",
         read=_read_prefilter, metavar="KIND[:SIGMA_PX]", default_text="gaussian:1 (the scene's)",
@@ -449,6 +459,14 @@ class LearnConfig:
             self.supersample,
             "1..8",
         )
+        _check(
+            self.learn_supersample is None or 1 <= self.learn_supersample <= 8,
+            "learn_supersample", self.learn_supersample, "1..8",
+        )  # fmt: skip
+        _check(
+            self.learn_supersample is None or self.cluster is None,
+            "learn_supersample", self.learn_supersample, "on this machine's pool (not --cluster)",
+        )  # fmt: skip
         _check(self.density is None or self.density >= 2, "density", self.density, ">= 2")
         _check(
             self.prefilter in (None, "gaussian", "highpass"),

@@ -14,7 +14,7 @@ import contextlib
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -354,6 +354,11 @@ class LearnResult:
         The learning images (kept only if asked for).
     learnability : Learnability or None
         The Cramer-Rao report of the learning images (also in the model's metadata).
+    stage_s : dict of str to float
+        Wall time [s] per stage, in order: ``"render"`` (the learning images), the
+        fit's steps (scattered: ``"normalize"``, ``"pca"``, ``"project"``,
+        ``"manifold"``; grid: ``"eigenspace"``), ``"calibrate"`` (the held-out
+        renders and the thresholds set on them), ``"write"`` (the model file).
     """
 
     model: Any
@@ -363,6 +368,7 @@ class LearnResult:
     fit_s: float
     images: np.ndarray | None = None
     learnability: Learnability | None = None
+    stage_s: dict[str, float] = field(default_factory=dict)
 
     @property
     def learn_s(self) -> float:
@@ -378,6 +384,7 @@ class LearnResult:
             "learn_s": self.learn_s,
             "acquire_s": self.acquire_s,
             "fit_s": self.fit_s,
+            "stage_s": dict(self.stage_s),
             "dims": int(self.model.dims),
             "threshold": float(self.model.threshold),
             "explained_variance": np.asarray(self.model.explained_variance).tolist(),
@@ -440,10 +447,11 @@ def acquire_images(
     def _acq_progress(done: Any, *rest: Any) -> None:
         emit(progress, "acquire", int(getattr(done, "done", done)), total)
 
+    rc = rig_config(config)
+    if config.learn_supersample is not None:
+        rc = replace(rc, supersample=config.learn_supersample)
     try:
-        images = rig.acquire(
-            rig_config(config), qs, workers=config.workers, progress=_acq_progress, cancel=cancel
-        )
+        images = rig.acquire(rc, qs, workers=config.workers, progress=_acq_progress, cancel=cancel)
     except rig.Cancelled as exc:
         raise Cancelled("learning cancelled during acquisition") from exc
     except rig.Unreachable as exc:
@@ -586,6 +594,7 @@ def fit_images(
     metadata: dict[str, Any] = {METADATA_KEY: config_to_dict(config), "dofs": list(config.dofs)}
     if report is not None:
         metadata[LEARNABILITY_KEY] = report.to_dict()
+    stage_s: dict[str, float] = {"render": acquire_s}
     if config.scattered:
         model = eigenspace.fit(
             images,
@@ -595,6 +604,7 @@ def fit_images(
             metadata=metadata,
             seed=config.seed,
             smoothing=config.rbf_smoothing,
+            timings=stage_s,
         )
     else:
         model = eigenspace.fit(
@@ -611,6 +621,9 @@ def fit_images(
         from .inbetween import refine_model
 
         model = refine_model(model, config, images, factor=config.inbetween)
+    if not config.scattered:
+        stage_s["eigenspace"] = time.perf_counter() - t1
+    t_cal = time.perf_counter()
     if config.threshold_images:
         # the out-of-range threshold from renders between the learning samples:
         # their d is the interpolation + truncation + noise residual of eq. (15)
@@ -620,14 +633,17 @@ def fit_images(
             faces = acquire_faces(config, cancel=cancel)
         model = calibrate_on_held_out(model, held_out, faces)
     fit_s = time.perf_counter() - t1
+    stage_s["calibrate"] = time.perf_counter() - t_cal
     emit(progress, "fit", 1, 1)
     path = None
     if out is not None:
         emit(progress, "save", 0, 1)
+        t_write = time.perf_counter()
         path = Path(model.save(out))
+        stage_s["write"] = time.perf_counter() - t_write
         emit(progress, "save", 1, 1)
     return LearnResult(
-        model, config, path, acquire_s, fit_s, images if keep_images else None, report
+        model, config, path, acquire_s, fit_s, images if keep_images else None, report, stage_s
     )
 
 

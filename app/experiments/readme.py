@@ -869,6 +869,34 @@ def render_dof(results: Path) -> str:
     return "\n".join([*captions, "", _table(head, rows), "", "Targets:", "", *tg])
 
 
+def render_dof_timing(results: Path) -> str:
+    """The six-axis arm's speed targets: ``results/dof_timing.json`` (``bench dof-timing``)."""
+    cmd = "eigenservo bench dof-timing --json results/dof_timing.json"
+    data = _load(results / "dof_timing.json", cmd)
+    tg = {t["figure"]: t for t in data["targets"]}
+    rows: list[list[str]] = []
+    learn = data.get("learn")
+    if learn is not None:
+        t = tg["learn_s"]
+        # the learn command keeps both cores busy (two render workers, then BLAS)
+        verdict = f"<= {t['at_most']:g} s: {_timing_verdict(t['met'], data, own=2)}"
+        rows.append([f"`{learn['command']}`", f"{_num(learn['wall_s'])} s wall, "
+                     f"{_num(learn['cpu_s'])} s CPU (all processes)", verdict])  # fmt: skip
+        rows += [[f"&nbsp;&nbsp;{k}", f"{_num(v)} s wall", ""] for k, v in learn["stage_s"].items()]
+    loc, t = data["locate"], tg["locate_ms"]
+    rows.append([f"locate after a render ({loc['precision']}, one thread), median",
+                 f"{_num(loc['locate_ms'])} ms (p90 {_num(loc['locate_p90_ms'])} ms)",
+                 f"<= {t['at_most']:g} ms: {_timing_verdict(t['met'], data)}"])  # fmt: skip
+    rows += [[f"&nbsp;&nbsp;{k}", f"{_num(v)} ms", ""] for k, v in loc["parts_ms"].items()]
+    rows.append(["&nbsp;&nbsp;refinement iterations", f"{_num(loc['iterations_mean'])} mean, "
+                 f"{loc['at_iteration_cap']} of {loc['renders']} at the cap", ""])  # fmt: skip
+    h = data["held_out"]
+    err = ", ".join(f"{d} {_num(v)} {h['units'][d]}" for d, v in h["mean_abs"].items())
+    rows.append([f"single-shot mean abs error, {h['renders']} test renders "
+                 f"({_pct(h['in_range'])} in range)", err, ""])  # fmt: skip
+    return "\n".join([_caption(data), "", _table(["measurement", "measured", "target"], rows)])
+
+
 RENDERERS: dict[str, Callable[[Path], str]] = {
     "paper": render_paper,
     "tracking": render_tracking,
@@ -882,6 +910,7 @@ RENDERERS: dict[str, Callable[[Path], str]] = {
     "insertion": render_insertion,
     "scattered": render_scattered,
     "dof": render_dof,
+    "dof-timing": render_dof_timing,
     "cluster": render_cluster,
     "recorded": render_recorded,
 }

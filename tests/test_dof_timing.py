@@ -1,0 +1,119 @@
+"""``bench dof-timing``'s parts: the learn stages, locate's parts, the README table, bad input."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import eigenspace
+from app.cli import main
+from app.experiments import readme
+from app.experiments.dof_timing import held_out_summary, learn_command, targets
+from app.experiments.errors import ConfigError
+from app.experiments.learning import acquire_images, learn_config_for_scene, rig_config
+from eigenspace import synthetic as syn
+from eigenspace.scattered import sobol_poses
+from eigenspace.scattered_locate import locate_parts
+
+
+@pytest.fixture(scope="module")
+def scattered():
+    """A 2-DOF scattered model of a synthetic plane (32 px, 0.5 mm pixels) and test views."""
+    tex = syn.texture(256, seed=2, blur_px=3.0)
+    cam = syn.PlaneCamera(mm_per_px=0.5)
+
+    def render(q, seed):
+        views = syn.plane_windows(tex, q, 32, dofs=("x", "y"), camera=cam, supersample=2)
+        return syn.to_sensor(views, noise_sigma=2.0, seed=seed)
+
+    q = sobol_poses(96, [2.0, 2.0], seed=1)
+    timings: dict[str, float] = {}
+    model = eigenspace.fit(render(q, 1), poses=q, dims=8, timings=timings)
+    qt = np.random.default_rng(3).uniform(-1.5, 1.5, (6, 2))
+    return model, timings, qt, render(qt, 2)
+
+
+def test_fit_reports_its_steps_and_the_refiner_is_the_locate_path(scattered):
+    model, timings, qt, test = scattered
+    assert list(timings) == ["normalize", "pca", "project", "manifold"]
+    assert all(v >= 0 for v in timings.values())
+    for im, q in zip(test, qt, strict=True):
+        loc = model.locate(im)
+        f = model.project(im)
+        i, _ = model._index.nearest(f)
+        res = model.refiner.refine(f, model.manifold_q[i])
+        # the parts locate_parts times are the ones locate runs
+        np.testing.assert_array_equal(res.q, loc.q)
+        assert np.abs(loc.q - q).max() < 0.05
+    parts = locate_parts(model, test[0], precision="float64")
+    assert set(parts) == {"project", "start", "refine"} and all(v > 0 for v in parts.values())
+
+
+def test_locate_parts_refuses_a_grid_model():
+    ax = np.linspace(-1.0, 1.0, 5)
+    rng = np.random.default_rng(0)
+    grid = eigenspace.fit(rng.uniform(0, 255, (25, 8, 8)), [ax, ax], dims=3)
+    with pytest.raises(ValueError, match="scattered"):
+        locate_parts(grid, np.ones((8, 8)))
+
+
+def test_learn_supersample_renders_the_learning_images_alone_cheaper():
+    cfg = learn_config_for_scene(
+        "pcb", grid=(3, 3), window_px=24, dims=4, threshold_images=0, learn_supersample=1, workers=1
+    )
+    cheap = acquire_images(cfg)
+    camera = acquire_images(
+        learn_config_for_scene("pcb", grid=(3, 3), window_px=24, dims=4, workers=1)
+    )
+    assert cheap.shape == camera.shape and not np.array_equal(cheap, camera)
+    # the camera (what positioning and the held-out renders see) keeps the rig's factor
+    assert rig_config(cfg) == rig_config(replace(cfg, learn_supersample=None))
+    with pytest.raises(ConfigError, match="learn_supersample"):
+        learn_config_for_scene("pcb", learn_supersample=9)
+
+
+def _data(load: float, learn_s: float, locate_ms: float) -> dict:
+    d = {
+        "learn": {"command": "eigenservo " + " ".join(learn_command(8192, 1)) + " --out M.npz",
+                  "wall_s": learn_s, "cpu_s": 2 * learn_s, "peak_rss_mb": 1.0, "samples": 8192,
+                  "stage_s": {"render": learn_s / 2, "pca": 1.0}},
+        "locate": {"precision": "float32", "blas_threads": "1", "renders": 10,
+                   "locate_ms": locate_ms, "locate_p90_ms": locate_ms, "iterations_mean": 3.0,
+                   "at_iteration_cap": 0, "parts_ms": {"project": 0.5, "refine": 0.4}},
+        "held_out": held_out_summary(("x", "rz"), np.array([[1e-3, 0.01]]), np.array([True])),
+        "provenance": {"command": "eigenservo bench dof-timing", "date_utc": "2026-12-16",
+                       "loadavg_1min_mean": load, "loadavg_1min_max": load, "cpus": 2},
+    }  # fmt: skip
+    d["targets"] = targets(d)
+    return d
+
+
+def test_the_readme_table_judges_the_targets_only_on_a_quiet_machine(tmp_path):
+    (tmp_path / "dof_timing.json").write_text(json.dumps(_data(1.2, 250.0, 2.5)))
+    text = readme.render_dof_timing(tmp_path)
+    assert "<= 300 s: met" in text and "<= 2 ms: **missed**" in text
+    assert "x 1.00 mm, rz 0.573 deg" in text
+    (tmp_path / "dof_timing.json").write_text(json.dumps(_data(6.0, 250.0, 1.5)))
+    text = readme.render_dof_timing(tmp_path)
+    assert text.count("not judged (measured at load 6 on 2 cores)") == 2
+    # a development run (fewer poses) does not stand for the learning target
+    small = _data(1.0, 10.0, 1.0)
+    small["learn"]["samples"] = 1024
+    assert [t["met"] for t in targets(small)] == [None, True]
+
+
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["--samples", "10"], "--samples"),
+        (["--renders", "2"], "--renders"),
+        (["--model", "/nonexistent/M.npz"], "does not exist"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(argv, match, capsys):
+    assert main(["bench", "dof-timing", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and match in err[0]
