@@ -3,7 +3,7 @@
 The spline interpolates the learning projections f_j over the grid of
 displacements.  Coefficients solve the interpolation problem axis by axis
 (the tensor-product problem is separable; scipy's ``make_interp_spline``
-knots, a dense numpy solve of the small collocation system: a model loads
+knots, a banded solve of each axis's collocation system: a model loads
 without importing scipy.interpolate), so every grid projection is reproduced
 exactly.  Two evaluators share the coefficients:
 
@@ -145,6 +145,33 @@ def _design_matrix(t: np.ndarray, k: int, x: Sequence[float] | np.ndarray) -> np
     return out
 
 
+def _solve_collocation(
+    t: np.ndarray, k: int, x: Sequence[float] | np.ndarray, rhs: np.ndarray
+) -> np.ndarray:
+    """Spline coefficients (n, ...) interpolating ``rhs`` (n, ...) at the sites ``x``.
+
+    The collocation matrix has k + 1 non-zeros per row around the diagonal, so
+    it is solved in banded form: linear in the number of sites, where a dense
+    solve of a 10^4-sample axis takes the better part of a minute and 800 MB.
+    scipy.linalg, not scipy.interpolate, whose import would be most of a
+    locate command's start-up.
+    """
+    from scipy.linalg import solve_banded
+
+    n = len(t) - k - 1
+    tl = [float(v) for v in t]
+    rows = [_basis(tl, k, n, float(xv))[:2] for xv in np.asarray(x, dtype=np.float64)]
+    lower = max(r - (i - k) for r, (i, _) in enumerate(rows))
+    upper = max(i - r for r, (i, _) in enumerate(rows))
+    lower, upper = max(lower, 0), max(upper, 0)
+    ab = np.zeros((lower + upper + 1, n))
+    for r, (i, nb) in enumerate(rows):
+        for j in range(k + 1):
+            c = i - k + j
+            ab[upper + r - c, c] = nb[j]
+    return solve_banded((lower, upper), ab, rhs)
+
+
 class SplineManifold:
     """A tensor-product B-spline f: R^m -> R^K over a box.
 
@@ -211,11 +238,8 @@ class SplineManifold:
         knots = []
         for a, x in enumerate(axes):
             t = _not_a_knot(np.asarray(x, dtype=np.float64), order)
-            # the collocation matrix is small (n_a x n_a): a dense solve, in numpy
-            # (scipy.interpolate would be most of a locate command's start-up)
-            A = _design_matrix(t, order, x)
             moved = np.moveaxis(coef, a, 0)
-            solved = np.linalg.solve(A, moved.reshape(len(x), -1)).reshape(moved.shape)
+            solved = _solve_collocation(t, order, x, moved.reshape(len(x), -1)).reshape(moved.shape)
             coef = np.moveaxis(solved, 0, a)
             knots.append(t)
         return cls(axes, knots, coef, order)
