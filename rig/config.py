@@ -93,6 +93,12 @@ class RigConfig:
         their contents stacked top to bottom, (n * window_px, window_px).  None: one
         window at the principal point.
     supersample : render factor per axis; pixels are area-averaged down.
+    texture_scale : the pcb's board texture resampled (cubic) by this factor before it is
+        loaded: the same picture at another texel pitch.  TinyRenderer samples textures
+        nearest-texel, and at 1 the render samples fall 3.2 texels apart at q = 0 (1.6 at
+        supersample 4), so their rounding errors take only 5 phases and add up to a
+        staircase in the pose (period 0.2 texel, 8 um); a pitch incommensurate with the
+        samples (1.37: 125 phases) spreads them.  1 for the other scenes.
     noise : add shot + read noise (seeded by ``noise_seed``, or ``seed``, and the pose).
     temporal_noise : also seed the noise by a frame counter, so a still hand sees fresh
         noise every frame (still reproducible for the same sequence of calls); default
@@ -132,6 +138,7 @@ class RigConfig:
     window_px: int = 128
     window_centers_px: tuple[tuple[float, float], ...] | None = None
     supersample: int = DEFAULT_SUPERSAMPLE
+    texture_scale: float = 1.0
     noise: bool = True
     temporal_noise: bool = False
     gain: float = 1.0
@@ -186,6 +193,10 @@ class RigConfig:
             object.__setattr__(self, "window_centers_px", centres)
         if not isinstance(self.supersample, int | np.integer) or not 1 <= self.supersample <= 8:
             raise ValueError(f"supersample must be an integer in 1..8, got {self.supersample!r}")
+        if not (np.isfinite(self.texture_scale) and 0.5 <= self.texture_scale <= 2.0):
+            raise ValueError(f"texture_scale must be in [0.5, 2], got {self.texture_scale!r}")
+        if self.texture_scale != 1.0 and self.scene != "pcb":
+            raise ValueError(f"texture_scale applies to the pcb only, not {self.scene!r}")
         if not (np.isfinite(self.gain) and self.gain > 0):
             raise ValueError(f"gain must be positive, got {self.gain!r}")
         if self.ambient is not None and not 0.0 <= self.ambient <= 1.0:

@@ -237,7 +237,24 @@ def _pcb_texture(seed: int) -> tuple[NDArray[np.uint8], list[tuple[float, ...]]]
     return np.asarray(cv2.GaussianBlur(img, (0, 0), 1.2), dtype=np.uint8), chips
 
 
-def build_pcb(cid: int, seed: int) -> SceneBuild:
+def _resampled_png(path: Path, scale: float) -> Path:
+    """``path`` resampled by ``scale`` (cubic up, area down), cached beside it."""
+    if scale == 1.0:
+        return path
+
+    def make() -> NDArray[np.uint8]:
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise OSError(f"could not read texture {path}")
+        interp = cv2.INTER_CUBIC if scale > 1.0 else cv2.INTER_AREA
+        out = cv2.resize(img, None, fx=scale, fy=scale, interpolation=interp)
+        return np.asarray(out[:, :, ::-1], dtype=np.uint8)
+
+    return cached_png(f"{path.stem}-x{scale:g}.png", make)
+
+
+def build_pcb(cid: int, seed: int, texture_scale: float = 1.0) -> SceneBuild:
+    """The pcb; ``texture_scale`` resamples the board texture (``RigConfig.texture_scale``)."""
     import trimesh
 
     tex_holder: dict[str, list[tuple[float, ...]]] = {}
@@ -265,7 +282,7 @@ def build_pcb(cid: int, seed: int) -> SceneBuild:
 
     board_obj = cached_obj("pcb-board.obj", make_board)
     T = _pose_T(OBJECT_XY)
-    board = _mesh_body(cid, board_obj, (1, 1, 1, 1), tex)
+    board = _mesh_body(cid, board_obj, (1, 1, 1, 1), _resampled_png(tex, texture_scale))
     p.resetBasePositionAndOrientation(board, T[:3, 3].tolist(), [0, 0, 0, 1], physicsClientId=cid)
     # all chip packages in one mesh (one body is cheaper to render); each chip's grey
     # comes from its own column of a tiny palette texture
@@ -719,21 +736,33 @@ def build_scene(
     texture_path=None,
     mesh_scale: float = 1.0,
     on_turntable: bool = False,
+    *,
+    texture_scale: float = 1.0,
 ) -> SceneBuild:
-    """Build the table and scene ``scene`` in client ``cid`` (``on_turntable``: a user mesh)."""
+    """Build the table and scene ``scene`` in client ``cid`` (``on_turntable``: a user mesh;
+    ``texture_scale``: the pcb's texel pitch, see ``RigConfig.texture_scale``)."""
     for k in [k for k in _TEXTURES if k[0] == cid]:
         del _TEXTURES[k]
-    out = _build_scene(cid, scene, seed, mesh_path, texture_path, mesh_scale, on_turntable)
+    out = _build_scene(
+        cid, scene, seed, mesh_path, texture_path, mesh_scale, on_turntable, texture_scale
+    )
     out.textures = {b: t for (c, b), t in _TEXTURES.items() if c == cid}
     return out
 
 
 def _build_scene(
-    cid: int, scene: str, seed: int, mesh_path, texture_path, mesh_scale: float, on_turntable: bool
+    cid: int,
+    scene: str,
+    seed: int,
+    mesh_path,
+    texture_path,
+    mesh_scale: float,
+    on_turntable: bool,
+    texture_scale: float = 1.0,
 ) -> SceneBuild:
     table = build_table(cid)
     if scene == "pcb":
-        out = build_pcb(cid, seed)
+        out = build_pcb(cid, seed, texture_scale)
     elif scene == "hole-slot":
         out = build_hole_slot(cid, seed)
     elif scene == "socket":

@@ -111,8 +111,9 @@ class World:
         c = self.config
         cid = self._cid
         self._scene: SceneBuild = build_scene(
-            cid, c.scene, c.seed, c.mesh_path, c.texture_path, c.mesh_scale, c.on_turntable
-        )
+            cid, c.scene, c.seed, c.mesh_path, c.texture_path, c.mesh_scale, c.on_turntable,
+            texture_scale=c.texture_scale,
+        )  # fmt: skip
         self.urdf_path = robots.urdf_path(c.robot)
         self._robot = p.loadURDF(str(self.urdf_path), useFixedBase=True, physicsClientId=cid)
         names = {

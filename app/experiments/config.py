@@ -176,6 +176,9 @@ class LearnConfig:
         the camera's.  The renderer's cost is per rendered pixel, so 1 instead of
         the rig's 2 renders the learning set about 3x faster (``bench dof-timing``
         measures what it costs in held-out accuracy).
+    texture_scale : float
+        The pcb's board texture resampled by this factor (``rig.RigConfig.texture_scale``:
+        a texel pitch incommensurate with the render samples).
     prefilter : {"gaussian", "highpass"} or None
         Image prefilter passed to ``eigenspace.fit`` (None = none).
     prefilter_sigma_px : float
@@ -271,6 +274,9 @@ class LearnConfig:
         None, "supersampling of the learning renders alone (the held-out renders and later "
         "images keep --supersample)", metavar="N", default_text="--supersample's",
     )  # fmt: skip
+    texture_scale: float = option(
+        1.0, "pcb texture resampled by this factor (texel pitch vs render samples)"
+    )
     prefilter: Literal["gaussian", "highpass"] | None = option(
         None, "image prefilter before normalising (sets prefilter_sigma_px too)",
         read=_read_prefilter, metavar="KIND[:SIGMA_PX]", default_text="gaussian:1 (the scene's)",
@@ -467,6 +473,12 @@ class LearnConfig:
             self.learn_supersample is None or self.cluster is None,
             "learn_supersample", self.learn_supersample, "on this machine's pool (not --cluster)",
         )  # fmt: skip
+        _check(
+            math.isfinite(self.texture_scale) and 0.5 <= self.texture_scale <= 2.0,
+            "texture_scale",
+            self.texture_scale,
+            "0.5..2",
+        )
         _check(self.density is None or self.density >= 2, "density", self.density, ">= 2")
         _check(
             self.prefilter in (None, "gaussian", "highpass"),

@@ -124,6 +124,11 @@ class DofCase:
         built from the previous stage's); 0: none (no stage may be shaped).
     window_centers_px : tuple of (u, v) or None
         Where the window sits in the 512 x 384 sensor image [px] (None: its centre).
+    supersample : int or None
+        The rig's render supersampling (None: its default); a property of the world,
+        so every stage's, since all stages locate from the same image.
+    texture_scale : float
+        The pcb texture's resampling (``rig.RigConfig.texture_scale``), every stage's.
     """
 
     robot: str
@@ -140,6 +145,8 @@ class DofCase:
     max_moves: int = 5
     error_renders: int = 0
     window_centers_px: tuple[tuple[float, float], ...] | None = None
+    supersample: int | None = None
+    texture_scale: float = 1.0
 
 
 _DEG = math.pi / 180.0
@@ -245,6 +252,8 @@ def stage_config(
         "seed": seed,
         "prefilter": "none" if stage.prefilter_sigma_px is None else "gaussian",
         "window_centers_px": case.window_centers_px,
+        "supersample": case.supersample,
+        "texture_scale": case.texture_scale,
     }
     if stage.prefilter_sigma_px is not None:
         kw["prefilter_sigma_px"] = stage.prefilter_sigma_px

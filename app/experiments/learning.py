@@ -145,6 +145,8 @@ def rig_config(
     }
     if config.supersample is not None:
         kwargs["supersample"] = config.supersample
+    if config.texture_scale != 1.0:
+        kwargs["texture_scale"] = config.texture_scale
     return rig.RigConfig(**kwargs)
 
 

@@ -1,0 +1,219 @@
+"""Is the rendered window a smooth function of the pose?  ``python -m app.experiments.render_smoothness``
+
+A cascade's fine stage learns a box of a pixel or less; its model can only be as
+good as the images are smooth in q there.  Two measures on noise-free renders of a
+learn config's world, both in pose units (what the departure from smoothness is
+worth to an estimator that assumes it):
+
+* :func:`line_roughness` -- along one DOF at a time (q = t e_j, t in [-h, h]),
+  each pixel fitted by a cubic in t; the residual images projected on the fitted
+  slope.  A staircase here is the renderer's: TinyRenderer samples textures
+  nearest-texel, and when the render samples' pitch is commensurate with the
+  texel pitch (the pcb at supersample 2 or 4: 3.2 or 1.6 texels at q = 0, 5
+  phases) their rounding errors add up coherently.
+* :func:`polynomial_departure` -- uniform in a box of all DOFs, each pixel fitted
+  by a polynomial of degree ``order`` in q; the residual images mapped to q by
+  least squares on the fitted linear term.  In 6 DOF this is dominated by the
+  weak directions (x - ry, y - rx on the arm): a small departure along them is a
+  large pose error.
+
+JSON (``--json``): ``{"variants": [{"supersample", "texture_scale", "line": {DOF:
+{"half", "rms", "max"}}, "boxes": [{"fraction", "order", "rms": {DOF: ...}}]}],
+"units": {DOF: unit}, "provenance": {...}}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import replace
+from itertools import combinations_with_replacement
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import ANGLE_DOFS, LearnConfig
+
+__all__ = ["line_roughness", "main", "polynomial_basis", "polynomial_departure"]
+
+
+def line_roughness(t: np.ndarray, images: np.ndarray) -> tuple[float, float]:
+    """RMS and max pose-equivalent departure of images along a line from a cubic in t.
+
+    Parameters
+    ----------
+    t : ndarray of shape (n,)
+        Positions along the line (n >= 6) [any unit].
+    images : ndarray of shape (n, ...)
+        The images at ``t``.
+
+    Returns
+    -------
+    rms, max : float
+        Of r_i . s / |s|^2 over the renders, with s the fitted slope at t = 0 and r_i
+        the residual image [t's unit].
+    """
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(images, dtype=float).reshape(len(t), -1)
+    if t.ndim != 1 or len(t) < 6:
+        raise ValueError(f"t must be (n >= 6,), got {t.shape}")
+    c = float(np.max(np.abs(t - t.mean()))) or 1.0
+    v = np.vander((t - t.mean()) / c, 4)
+    coef = np.linalg.lstsq(v, x, rcond=None)[0]
+    slope = coef[2] / c
+    d = (x - v @ coef) @ slope / float(slope @ slope)
+    return float(np.sqrt(np.mean(d**2))), float(np.max(np.abs(d)))
+
+
+def polynomial_basis(u: np.ndarray, order: int) -> np.ndarray:
+    """All monomials of (n, m) ``u`` up to ``order``: (n, C(m + order, order)), constant and
+    the m linear terms first."""
+    u = np.asarray(u, dtype=float)
+    cols = [np.ones(len(u))]
+    for o in range(1, order + 1):
+        cols += [
+            np.prod(u[:, list(c)], axis=1)
+            for c in combinations_with_replacement(range(u.shape[1]), o)
+        ]
+    return np.stack(cols, axis=1)
+
+
+def polynomial_departure(
+    u: np.ndarray, images: np.ndarray, box: np.ndarray, order: int = 2
+) -> np.ndarray:
+    """Per-DOF RMS pose-equivalent residual of images from a polynomial in the pose.
+
+    Parameters
+    ----------
+    u : ndarray of shape (n, m)
+        Box coordinates of the renders, q = B u (n well above the basis size).
+    images : ndarray of shape (n, ...)
+    box : ndarray of shape (m, m)
+        B [m, rad].
+    order : int
+        Degree of the fitted polynomial (2: quadratic).
+
+    Returns
+    -------
+    ndarray of shape (m,)
+        RMS over the renders of B d_i, d_i the least-squares solution of J d = r_i
+        (J the fitted linear term, r_i the residual image) [m, rad].
+    """
+    u = np.asarray(u, dtype=float)
+    x = np.asarray(images, dtype=float).reshape(len(u), -1)
+    a = polynomial_basis(u, order)
+    if len(u) <= a.shape[1]:
+        raise ValueError(f"{len(u)} renders for {a.shape[1]} polynomial terms: need more")
+    coef = np.linalg.lstsq(a, x, rcond=None)[0]
+    jac = coef[1 : 1 + u.shape[1]].T
+    d = np.linalg.lstsq(jac, (x - a @ coef).T, rcond=None)[0]
+    dq = (np.asarray(box, dtype=float) @ d).T
+    return np.sqrt(np.mean(dq**2, axis=0))
+
+
+def _units(dofs: tuple[str, ...]) -> np.ndarray:
+    return np.array([math.degrees(1.0) if d in ANGLE_DOFS else 1e3 for d in dofs])
+
+
+def measure(
+    config: LearnConfig,
+    *,
+    line_half_m: float,
+    fractions: tuple[float, ...],
+    renders: int,
+    orders: tuple[int, ...] = (2,),
+    steps: int = 41,
+    workers: int | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Both measures for one world (``config``'s rig, noise off) [mm, deg].
+
+    ``line_half_m``: the line's half-length for the length DOFs [m]; an angle DOF's
+    moves the view as much (line_half_m / working distance).  ``fractions``: boxes of
+    the config's half-range times each, ``renders`` uniform poses in each.
+    """
+    import rig
+
+    from .learning import rig_config, to_full_q
+
+    rc = rig_config(config, noise=False)
+    dofs = config.dofs
+    m = len(dofs)
+    conv = _units(dofs)
+    line: dict[str, Any] = {}
+    half = [line_half_m / rig.camera.WORKING_DISTANCE if d in ANGLE_DOFS else line_half_m
+            for d in dofs]  # fmt: skip
+    qs = []
+    t = np.linspace(-1.0, 1.0, steps)
+    for j in range(m):
+        q = np.zeros((steps, m))
+        q[:, j] = t * half[j]
+        qs.append(q)
+    ims = np.asarray(rig.acquire(rc, to_full_q(np.vstack(qs), dofs), workers=workers))
+    for j, d in enumerate(dofs):
+        rms, mx = line_roughness(t * half[j], ims[j * steps : (j + 1) * steps])
+        line[d] = {"half": half[j] * conv[j], "rms": rms * conv[j], "max": mx * conv[j]}
+    boxes = []
+    rng = np.random.default_rng([seed, 0x5300])
+    for f in fractions:
+        b = np.diag(np.asarray(config.half_range, dtype=float) * f)
+        u = rng.uniform(-1.0, 1.0, (renders, m))
+        ims = np.asarray(rig.acquire(rc, to_full_q(u @ b.T, dofs), workers=workers))
+        for order in orders:
+            rms = polynomial_departure(u, ims, b, order) * conv
+            boxes.append({"fraction": f, "order": order, "renders": renders,
+                          "rms": dict(zip(dofs, rms.tolist(), strict=True))})  # fmt: skip
+    return {"line": line, "boxes": boxes}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .dof_bench import CASES, Stage, stage_config
+    from .provenance import RunRecord, command_line
+    from .runs import write_json_atomic
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--case", default="arm6", help="a bench dof case (default arm6)")
+    ap.add_argument(
+        "--variants", default="2:1,4:1,3:1,2:1.37",
+        help="SUPERSAMPLE:TEXTURE_SCALE,... (default %(default)s)",
+    )  # fmt: skip
+    ap.add_argument("--fractions", default="0.044,0.011", help="boxes, of the case's half-range")
+    ap.add_argument("--renders", type=int, default=120, help="renders per box")
+    ap.add_argument("--line-mm", type=float, default=0.056, help="line half-length [mm]")
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--json", metavar="OUT.json")
+    args = ap.parse_args(argv)
+    if args.case not in CASES:
+        raise SystemExit(f"unknown case {args.case!r} (choose from {', '.join(CASES)})")
+    case = CASES[args.case]
+    base = replace(stage_config(case, Stage(1.0, 64, 8, None)), workers=args.workers)
+    record = RunRecord(command_line("python -m app.experiments.render_smoothness", __file__))
+    out: dict[str, Any] = {"case": args.case, "variants": []}
+    for spec in args.variants.split(","):
+        ss, ts = spec.split(":")
+        cfg = replace(base, supersample=int(ss), texture_scale=float(ts))
+        res = measure(
+            cfg, line_half_m=args.line_mm * 1e-3,
+            fractions=tuple(float(f) for f in args.fractions.split(",")),
+            renders=args.renders, orders=(2, 3) if args.renders > 200 else (2,),
+            workers=args.workers,
+        )  # fmt: skip
+        row = {"supersample": int(ss), "texture_scale": float(ts), **res}
+        out["variants"].append(row)
+        print(
+            f"supersample {ss}, texture x{ts}: line "
+            + ", ".join(f"{d} {v['rms']:.2g}/{v['max']:.2g}" for d, v in res["line"].items())
+        )
+        for b in res["boxes"]:
+            print(f"  box {b['fraction']:g} order {b['order']}: "
+                  + ", ".join(f"{d} {v:.3g}" for d, v in b["rms"].items()))  # fmt: skip
+    out["units"] = {d: ("deg" if d in ANGLE_DOFS else "mm") for d in case.dofs}
+    out["provenance"] = record.finish()
+    if args.json:
+        write_json_atomic(Path(args.json), out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
