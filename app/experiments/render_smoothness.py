@@ -126,12 +126,14 @@ def measure(
     steps: int = 41,
     workers: int | None = None,
     seed: int = 0,
+    line_dofs: tuple[str, ...] | None = None,
 ) -> dict[str, Any]:
     """Both measures for one world (``config``'s rig, noise off) [mm, deg].
 
     ``line_half_m``: the line's half-length for the length DOFs [m]; an angle DOF's
     moves the view as much (line_half_m / working distance).  ``fractions``: boxes of
     the config's half-range times each, ``renders`` uniform poses in each.
+    ``line_dofs``: the DOFs swept (None: all).
     """
     import rig
 
@@ -144,15 +146,15 @@ def measure(
     line: dict[str, Any] = {}
     half = [line_half_m / rig.camera.WORKING_DISTANCE if d in ANGLE_DOFS else line_half_m
             for d in dofs]  # fmt: skip
-    qs = []
+    swept = [j for j, d in enumerate(dofs) if line_dofs is None or d in line_dofs]
     t = np.linspace(-1.0, 1.0, steps)
-    for j in range(m):
-        q = np.zeros((steps, m))
-        q[:, j] = t * half[j]
-        qs.append(q)
-    ims = np.asarray(rig.acquire(rc, to_full_q(np.vstack(qs), dofs), workers=workers))
-    for j, d in enumerate(dofs):
-        rms, mx = line_roughness(t * half[j], ims[j * steps : (j + 1) * steps])
+    qs = np.zeros((len(swept) * steps, m))
+    for i, j in enumerate(swept):
+        qs[i * steps : (i + 1) * steps, j] = t * half[j]
+    ims = np.asarray(rig.acquire(rc, to_full_q(qs, dofs), workers=workers))
+    for i, j in enumerate(swept):
+        d = dofs[j]
+        rms, mx = line_roughness(t * half[j], ims[i * steps : (i + 1) * steps])
         line[d] = {"half": half[j] * conv[j], "rms": rms * conv[j], "max": mx * conv[j]}
     boxes = []
     rng = np.random.default_rng([seed, 0x5300])
@@ -178,7 +180,11 @@ def main(argv: list[str] | None = None) -> int:
         "--variants", default="2:1,4:1,3:1,2:1.37",
         help="SUPERSAMPLE:TEXTURE_SCALE,... (default %(default)s)",
     )  # fmt: skip
-    ap.add_argument("--fractions", default="0.044,0.011", help="boxes, of the case's half-range")
+    ap.add_argument(
+        "--fractions", default="0.044,0.011",
+        help="boxes, of the case's half-range ('' for none)",
+    )  # fmt: skip
+    ap.add_argument("--line-dofs", help="comma-separated DOFs to sweep (default all)")
     ap.add_argument("--renders", type=int, default=120, help="renders per box")
     ap.add_argument("--line-mm", type=float, default=0.056, help="line half-length [mm]")
     ap.add_argument("--workers", type=int, default=None)
@@ -195,9 +201,10 @@ def main(argv: list[str] | None = None) -> int:
         cfg = replace(base, supersample=int(ss), texture_scale=float(ts))
         res = measure(
             cfg, line_half_m=args.line_mm * 1e-3,
-            fractions=tuple(float(f) for f in args.fractions.split(",")),
+            fractions=tuple(float(f) for f in args.fractions.split(",") if f.strip()),
             renders=args.renders, orders=(2, 3) if args.renders > 200 else (2,),
             workers=args.workers,
+            line_dofs=None if not args.line_dofs else tuple(args.line_dofs.split(",")),
         )  # fmt: skip
         row = {"supersample": int(ss), "texture_scale": float(ts), **res}
         out["variants"].append(row)
