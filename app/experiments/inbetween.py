@@ -22,6 +22,30 @@ pixel lies inside their window (a window moved by half a step shows at its
 border what only the sample on the other side saw).  The model's eigenspace is
 the one of the rendered images; the synthesised images only add projections, on
 a grid ``factor`` times finer, through which the spline is fitted.
+
+Two things in the views do not move with the object, and are taken out of the
+samples before they are warped and blended:
+
+* the hand light's fall-off, a shading fixed to the sensor (0.77-1.24 over the
+  hole-slot's two windows): a warp would carry it along with the object.  It is
+  estimated from the learning images too (:func:`estimate_shading`; within 0.1 %
+  rms of the renderer's own fall-off on the hole-slot), divided out of every
+  sample and multiplied back into every synthesised view;
+* the exposure, metered per frame in steps of a third of a stop: neighbouring
+  samples can differ by a gain of 26 %, and a blend of raw images weights the
+  brighter one more.  Every sample is scaled to the same rms first (the
+  eigenspace normalises each image to unit energy anyway).
+
+Measured against noiseless renders at 400 poses between the hole-slot's samples
+(11^3 over +-1 cm / +-10 deg, two 128 px windows), as the mean |q| that the
+difference of the projections means along the manifold (the noisy learning
+images): the synthesis alone 0.072 mm / 0.085 deg (inside half the box
+0.035 mm, in its outer fifth 0.088 mm); with the samples at one rms 0.045 mm /
+0.053 deg; with the shading too 0.030 mm / 0.035 deg (0.024 mm inside,
+0.034 mm in the outer fifth).  The hole's and slot's walls and floors (14 % of
+the pixels, which do not move rigidly with the face) are not what limited it:
+with their synthesised pixels replaced by the true ones the synthesis alone
+gives 0.081 mm / 0.094 deg, no better.
 """
 
 from __future__ import annotations
@@ -37,7 +61,7 @@ import rig
 from .config import LearnConfig
 from .errors import ConfigError
 
-__all__ = ["RigidMotion", "estimate_motion", "refine_model", "synthesise"]
+__all__ = ["RigidMotion", "estimate_motion", "estimate_shading", "refine_model", "synthesise"]
 
 _RIGID_DOFS = ("x", "y", "theta")
 #: learning images synthesised and projected at once (bounds the memory)
@@ -45,6 +69,10 @@ _CHUNK = 256
 #: pixels of a warped window closer than this to its border count as unseen (the
 #: bicubic kernel reaches 2 px)
 _MARGIN_PX = 2.0
+#: degree of the polynomial of log shading over the sensor (:func:`estimate_shading`)
+_SHADING_DEGREE = 3
+#: grey level below which a pixel says nothing about the shading (shadowed walls)
+_SHADING_DARK = 24.0
 
 
 @dataclass(frozen=True)
@@ -189,6 +217,114 @@ def estimate_motion(
     return RigidMotion((float(p[0]), float(p[1])), float(p[2]), p[3:7].reshape(2, 2))
 
 
+def _sensor_terms(u: np.ndarray, v: np.ndarray, degree: int) -> np.ndarray:
+    """(..., T) monomials u^a v^b, 1 <= a + b <= degree, of sensor coordinates scaled to ~[-1, 1]."""
+    x = (u - rig.camera.SENSOR_W / 2) / (rig.camera.SENSOR_W / 2)
+    y = (v - rig.camera.SENSOR_H / 2) / (rig.camera.SENSOR_W / 2)
+    return np.stack(
+        [x**a * y**b for n in range(1, degree + 1) for a in range(n, -1, -1) for b in (n - a,)],
+        axis=-1,
+    )
+
+
+def _grid_terms(offset_px: tuple[float, float], h: int, w: int, degree: int) -> np.ndarray:
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    return _sensor_terms(uu + offset_px[0], vv + offset_px[1], degree)
+
+
+def estimate_shading(
+    config: LearnConfig,
+    images: np.ndarray,
+    axes: tuple[np.ndarray, ...],
+    motion: RigidMotion,
+    *,
+    degree: int = _SHADING_DEGREE,
+) -> np.ndarray:
+    """The sensor-fixed shading S(p) of the windows, estimated from the learning images.
+
+    The hand light moves with the camera: its fall-off multiplies every view by the
+    same pattern over the sensor, which a warp of the view would carry along with the
+    object.  Where neighbouring samples j, k see one object point at sensor pixels
+    p (in k) and s = s(p) (in j, by ``motion``), log I_k(p) - log I_j(s) =
+    log S(p) - log S(s) + g_jk (g: the exposure and the light's direction, one per
+    pair); log S is a polynomial of ``degree`` over the sensor, fitted by least
+    squares over the pairs of an evenly spread subset of the grid, twice, the second
+    time without the pixels whose residual is beyond 3 robust sigmas (the hole's and
+    slot's walls and floors, which do not move with the face).
+
+    Returns
+    -------
+    ndarray of shape (n*w, w), float32
+        S over the stacked windows, geometric mean 1.
+    """
+    import cv2
+
+    shape = tuple(len(a) for a in axes)
+    grid = images.reshape(*shape, *images.shape[1:])
+    offsets = _window_offsets(config)
+    n_win = len(offsets)
+    hw, w = images.shape[1] // n_win, images.shape[2]
+    terms = [_grid_terms(off, hw, w, degree) for off in offsets]
+    r = int(np.ceil(_MARGIN_PX))
+    inside = np.zeros((hw, w), np.float32)
+    inside[r : hw - r, r : w - r] = 1.0
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    picks = [np.unique(np.linspace(0, n - 2, 3).round().astype(int)) for n in shape]
+    rows_a: list[np.ndarray] = []
+    rows_b: list[np.ndarray] = []
+    pair_of: list[np.ndarray] = []
+    n_pairs = 0
+    for base in itertools.product(*picks):
+        for d in range(3):
+            nb = list(base)
+            nb[d] += 1
+            q_j = np.array([axes[e][base[e]] for e in range(3)])
+            q_k = np.array([axes[e][nb[e]] for e in range(3)])
+            for j_idx, k_idx, qa, qb in ((tuple(base), tuple(nb), q_j, q_k),
+                                         (tuple(nb), tuple(base), q_k, q_j)):  # fmt: skip
+                src_all = np.asarray(grid[j_idx], np.float32)
+                dst_all = np.asarray(grid[k_idx], np.float32)
+                for win, off in enumerate(offsets):
+                    rows = slice(win * hw, (win + 1) * hw)
+                    m = motion.source_map(qa, qb, off)
+                    src = cv2.GaussianBlur(src_all[rows], (0, 0), 1.0)
+                    dst = cv2.GaussianBlur(dst_all[rows], (0, 0), 1.0)
+                    warped = cv2.warpAffine(src, m, (w, hw), flags=flags,
+                                            borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
+                    seen = cv2.warpAffine(inside, m, (w, hw), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                          borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)  # fmt: skip
+                    ok = (seen > 0) & (warped > _SHADING_DARK) & (dst > _SHADING_DARK)
+                    ok[::2] = False  # every other row: neighbouring pixels are alike
+                    vv, uu = np.nonzero(ok)
+                    su = m[0, 0] * uu + m[0, 1] * vv + m[0, 2] + off[0]
+                    sv = m[1, 0] * uu + m[1, 1] * vv + m[1, 2] + off[1]
+                    rows_a.append(terms[win][vv, uu] - _sensor_terms(su, sv, degree))
+                    rows_b.append(np.log(dst[vv, uu]) - np.log(warped[vv, uu]))
+                    pair_of.append(np.full(len(vv), n_pairs))
+                n_pairs += 1
+    a = np.concatenate(rows_a)
+    b = np.concatenate(rows_b)
+    pair = np.concatenate(pair_of)
+    keep = np.ones(len(b), bool)
+    coef = np.zeros(a.shape[1])
+    for _ in range(2):
+        # the per-pair constants g_jk are eliminated by centring each pair's rows
+        aa, bb, pp = a[keep], b[keep], pair[keep]
+        cnt = np.bincount(pp, minlength=n_pairs)[:, None].clip(1)
+        am = np.zeros((n_pairs, a.shape[1]))
+        np.add.at(am, pp, aa)
+        bm = np.bincount(pp, weights=bb, minlength=n_pairs) / cnt[:, 0]
+        ac, bc = aa - (am / cnt)[pp], bb - bm[pp]
+        coef = np.linalg.lstsq(ac, bc, rcond=None)[0]
+        res = b - a @ coef
+        gm = np.bincount(pair[keep], weights=res[keep], minlength=n_pairs) / cnt[:, 0]
+        res = res - gm[pair]
+        sigma = 1.4826 * float(np.median(np.abs(res[keep])))
+        keep = np.abs(res) <= 3.0 * sigma
+    log_s = np.concatenate([t @ coef for t in terms])
+    return np.exp(log_s - log_s.mean()).astype(np.float32)
+
+
 def synthesise(
     motion: RigidMotion,
     corners: list[tuple[np.ndarray, np.ndarray, float]],
@@ -232,6 +368,20 @@ def synthesise(
     return out
 
 
+def _flat_fielded(images: np.ndarray, shading: np.ndarray) -> np.ndarray:
+    """The images without the sensor-fixed ``shading``, each scaled to the same rms.
+
+    The exposure is metered per frame and steps by a third of a stop where the
+    window's bright percentile crosses a step: neighbouring samples may differ by a
+    gain.  The eigenspace normalises every image to unit energy, so the blend of
+    the samples around a new pose is formed among images of one energy, as the
+    projection sees them (a blend of raw images weights a brighter sample more).
+    """
+    flat = images.astype(np.float32) / shading
+    rms = np.sqrt(np.mean(np.square(flat, dtype=np.float64), axis=(1, 2)))
+    return flat * (float(np.median(rms)) / rms)[:, None, None].astype(np.float32)
+
+
 def refined_axes(axes: tuple[np.ndarray, ...], factor: int) -> tuple[np.ndarray, ...]:
     """Each axis with ``factor - 1`` equally spaced points inserted in every interval."""
     return tuple(np.linspace(a[0], a[-1], (len(a) - 1) * factor + 1) for a in axes)
@@ -268,7 +418,8 @@ def refine_model(model: Any, config: LearnConfig, images: np.ndarray, *, factor:
     motion = estimate_motion(config, images, axes)
     offsets = _window_offsets(config)
     shape = tuple(len(a) for a in axes)
-    grid = images.reshape(*shape, *images.shape[1:])
+    grid = _flat_fielded(images, shading := estimate_shading(config, images, axes, motion))
+    grid = grid.reshape(*shape, *images.shape[1:])
     fine = refined_axes(axes, factor)
     fshape = tuple(len(a) for a in fine)
     points = np.empty((int(np.prod(fshape)), model.dims))
@@ -295,7 +446,7 @@ def refine_model(model: Any, config: LearnConfig, images: np.ndarray, *, factor:
             j = tuple(int(v) for v in lo + b)
             qj = np.array([axes[d][j[d]] for d in range(3)])
             corners.append((grid[j], qj, wt))
-        return synthesise(motion, corners, q, offsets)
+        return synthesise(motion, corners, q, offsets) * shading
 
     for s in range(0, len(todo), _CHUNK):
         chunk = todo[s : s + _CHUNK]
