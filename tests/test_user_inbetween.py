@@ -1,5 +1,7 @@
 """Samples between the learning grid's, synthesised from the learning images (--inbetween)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy import ndimage
@@ -7,7 +9,7 @@ from scipy import ndimage
 import eigenspace
 from app.experiments.config import LearnConfig
 from app.experiments.errors import ConfigError
-from app.experiments.inbetween import RigidMotion, estimate_motion, refine_model
+from app.experiments.inbetween import RigidMotion, estimate_motion, estimate_shading, refine_model
 from app.experiments.learning import grid_axes, learn_config_for_scene
 from eigenspace import synthetic as syn
 
@@ -27,6 +29,12 @@ def texture():
     return ndimage.spline_filter(tex, order=3, mode="grid-wrap"), 40.0 / tex.std()
 
 
+@pytest.fixture(scope="module")
+def grid_views(texture):
+    """The views at the learning grid's samples, C order."""
+    return _views(texture, syn.grid(*grid_axes(CONFIG)))
+
+
 def _views(texture, qs):
     """Two W px windows of a plane seen under q (x, y [m], theta [rad]) with ``TRUE``'s motion."""
     coeffs, scale = texture
@@ -44,9 +52,9 @@ def _views(texture, qs):
     return out
 
 
-def test_the_views_rigid_motion_is_recovered_from_the_learning_images(texture):
+def test_the_views_rigid_motion_is_recovered_from_the_learning_images(grid_views):
     axes = grid_axes(CONFIG)
-    images = _views(texture, syn.grid(*axes))
+    images = grid_views
     mot = estimate_motion(CONFIG, images, axes)
     assert mot.roll_sense == pytest.approx(-1.0, abs=0.05)
     np.testing.assert_allclose(mot.translation_px_m, TRUE.translation_px_m, atol=60.0)
@@ -64,9 +72,9 @@ def test_the_views_rigid_motion_is_recovered_from_the_learning_images(texture):
 
 
 @pytest.mark.slow
-def test_a_finer_synthesised_grid_locates_views_between_the_samples_better(texture):
+def test_a_finer_synthesised_grid_locates_views_between_the_samples_better(texture, grid_views):
     axes = grid_axes(CONFIG)
-    images = _views(texture, syn.grid(*axes))
+    images = grid_views
     model = eigenspace.fit(images, axes, dims=CONFIG.dims, order=2)
     fine = refine_model(model, CONFIG, images, factor=2)
     assert fine.grid_shape == (9, 9, 9)
@@ -92,3 +100,31 @@ def test_inbetween_needs_an_x_y_theta_grid():
         learn_config_for_scene("pcb", inbetween=2)
     with pytest.raises(ConfigError, match="inbetween"):
         learn_config_for_scene("hole-slot", inbetween=9)
+
+
+def _shading(offsets, w):
+    """A hand light's fall-off fixed to the sensor (0.75-0.93 over the windows)."""
+    out = []
+    for ou, ov in offsets:
+        vv, uu = np.mgrid[0:w, 0:w].astype(float)
+        out.append(1.0 / (1.0 + ((uu + ou - 100.0) ** 2 + (vv + ov - 150.0) ** 2) / 400.0**2))
+    return np.concatenate(out, axis=0)
+
+
+def test_the_sensor_fixed_shading_is_recovered_from_the_learning_images(texture):
+    # learning steps of 8 px and 2 deg, as the hole-slot's (with 4 px steps the pairs
+    # tell the shading's gradient apart from the texture's too weakly)
+    config = dataclasses.replace(CONFIG, half_range=(0.004, 0.004, np.radians(4.0)))
+    axes = grid_axes(config)
+    qs = syn.grid(*axes)
+    shade = _shading(OFFSETS, W)
+    # exposure steps of a third of a stop between samples, as the rig's metering gives
+    gain = 2.0 ** (np.random.default_rng(1).integers(-1, 2, len(qs)) / 3.0)
+    views = _views(texture, qs) * gain[:, None, None]
+    got = estimate_shading(config, views * shade, axes, TRUE)
+    want = shade / np.exp(np.log(shade).mean())
+    # within 0.5 % of a shading that varies by 21 % over the windows
+    assert np.abs(got / want - 1.0).max() < 0.005, np.abs(got / want - 1.0).max()
+    # without a shading, hardly any is made up
+    flat = estimate_shading(config, views, axes, TRUE)
+    assert np.abs(flat - 1.0).max() < 0.005, np.abs(flat - 1.0).max()

@@ -73,6 +73,10 @@ _MARGIN_PX = 2.0
 _SHADING_DEGREE = 3
 #: grey level below which a pixel says nothing about the shading (shadowed walls)
 _SHADING_DARK = 24.0
+#: blur of both sides of a comparison after the warp: a blur before it would leave the
+#: warped side smoother by the interpolation (its sub-pixel phase varies over a rotated
+#: window and reads as a shading: 4 % on the test's 48 px views, 0.7 % with the blur after)
+_SHADING_BLUR_PX = 1.0
 
 
 @dataclass(frozen=True)
@@ -247,10 +251,11 @@ def estimate_shading(
     object.  Where neighbouring samples j, k see one object point at sensor pixels
     p (in k) and s = s(p) (in j, by ``motion``), log I_k(p) - log I_j(s) =
     log S(p) - log S(s) + g_jk (g: the exposure and the light's direction, one per
-    pair); log S is a polynomial of ``degree`` over the sensor, fitted by least
-    squares over the pairs of an evenly spread subset of the grid, twice, the second
-    time without the pixels whose residual is beyond 3 robust sigmas (the hole's and
-    slot's walls and floors, which do not move with the face).
+    pair; I_j warped bicubic, then both sides blurred alike); log S is a polynomial
+    of ``degree`` over the sensor, fitted by least squares over the pairs of an
+    evenly spread subset of the grid, twice, the second time without the pixels
+    whose residual is beyond 3 robust sigmas (the hole's and slot's walls and
+    floors, which do not move with the face).
 
     Returns
     -------
@@ -268,7 +273,7 @@ def estimate_shading(
     r = int(np.ceil(_MARGIN_PX))
     inside = np.zeros((hw, w), np.float32)
     inside[r : hw - r, r : w - r] = 1.0
-    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    flags = cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP
     picks = [np.unique(np.linspace(0, n - 2, 3).round().astype(int)) for n in shape]
     rows_a: list[np.ndarray] = []
     rows_b: list[np.ndarray] = []
@@ -287,14 +292,16 @@ def estimate_shading(
                 for win, off in enumerate(offsets):
                     rows = slice(win * hw, (win + 1) * hw)
                     m = motion.source_map(qa, qb, off)
-                    src = cv2.GaussianBlur(src_all[rows], (0, 0), 1.0)
-                    dst = cv2.GaussianBlur(dst_all[rows], (0, 0), 1.0)
-                    warped = cv2.warpAffine(src, m, (w, hw), flags=flags,
+                    warped = cv2.warpAffine(src_all[rows], m, (w, hw), flags=flags,
                                             borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
+                    warped = cv2.GaussianBlur(warped, (0, 0), _SHADING_BLUR_PX)
+                    dst = cv2.GaussianBlur(dst_all[rows], (0, 0), _SHADING_BLUR_PX)
                     seen = cv2.warpAffine(inside, m, (w, hw), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                                           borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)  # fmt: skip
                     ok = (seen > 0) & (warped > _SHADING_DARK) & (dst > _SHADING_DARK)
-                    ok[::2] = False  # every other row: neighbouring pixels are alike
+                    # every other row and column: neighbouring pixels are alike
+                    ok[::2] = False
+                    ok[:, ::2] = False
                     vv, uu = np.nonzero(ok)
                     su = m[0, 0] * uu + m[0, 1] * vv + m[0, 2] + off[0]
                     sv = m[1, 0] * uu + m[1, 1] * vv + m[1, 2] + off[1]
@@ -311,8 +318,9 @@ def estimate_shading(
         # the per-pair constants g_jk are eliminated by centring each pair's rows
         aa, bb, pp = a[keep], b[keep], pair[keep]
         cnt = np.bincount(pp, minlength=n_pairs)[:, None].clip(1)
-        am = np.zeros((n_pairs, a.shape[1]))
-        np.add.at(am, pp, aa)
+        am = np.stack(
+            [np.bincount(pp, weights=col, minlength=n_pairs) for col in aa.T], axis=1
+        )
         bm = np.bincount(pp, weights=bb, minlength=n_pairs) / cnt[:, 0]
         ac, bc = aa - (am / cnt)[pp], bb - bm[pp]
         coef = np.linalg.lstsq(ac, bc, rcond=None)[0]
