@@ -318,9 +318,7 @@ def estimate_shading(
         # the per-pair constants g_jk are eliminated by centring each pair's rows
         aa, bb, pp = a[keep], b[keep], pair[keep]
         cnt = np.bincount(pp, minlength=n_pairs)[:, None].clip(1)
-        am = np.stack(
-            [np.bincount(pp, weights=col, minlength=n_pairs) for col in aa.T], axis=1
-        )
+        am = np.stack([np.bincount(pp, weights=col, minlength=n_pairs) for col in aa.T], axis=1)
         bm = np.bincount(pp, weights=bb, minlength=n_pairs) / cnt[:, 0]
         ac, bc = aa - (am / cnt)[pp], bb - bm[pp]
         coef = np.linalg.lstsq(ac, bc, rcond=None)[0]

@@ -53,9 +53,17 @@ by the view's rigid motion (``--inbetween``, ``app/experiments/inbetween.py``). 
 the same 300 trials, twice as fine: 0.059 mm / 0.068 deg (25 flagged, against 23);
 inside half the box 0.034 mm, in its outer tenth 0.072 mm (from 0.115).  Three
 times as fine is no better (0.068 mm / 0.077 deg with 14 flagged; 0.034 / 0.071 mm
-inside / outer): what is left is not the spline's step; presumably the synthesis
-(the hole's and slot's walls and floors do not move rigidly with the top face;
-not measured) and the grid's outer cells.
+inside / outer): what was left was not the spline's step but the synthesis, and
+not the hole's and slot's walls and floors (which do not move rigidly with the top
+face: replacing their synthesised pixels by true renders leaves the synthesis'
+error as it was).  It was two things fixed to the camera, not to the object: the
+hand light's fall-off over the sensor, which a warp carried along, and the
+exposure's steps of a third of a stop, which a blend of raw samples mixed
+unevenly, most in the outer cells.  With both taken out of the samples (the
+fall-off estimated from the learning images; ``inbetween.py``) twice as fine
+gave 0.0367 mm / 0.0421 deg on the first 300 trials (3 flagged; 0.027 mm inside
+half the box, 0.043 mm in its outer fifth) and 0.0336 mm / 0.0377 deg over the
+1000 trials of ``bench user`` (10 flagged; results/user.json).
 """
 
 from __future__ import annotations
