@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from . import stack_filter
 from .errors import AxesError, EigenspaceError, ImageError
 from .location import BOX_TOLERANCE_STEPS, block_index
 from .manifold import validate_axes
@@ -367,6 +368,12 @@ def _normalized_float32(
     arr: np.ndarray, image_shape: tuple[int, int] | None, pf: Prefilter | None, chunk: int = 256
 ) -> tuple[np.ndarray, tuple[int, int]]:
     """eq. (3) chunk by chunk into an (M, N) float32 matrix; the window (H, W)."""
+    if stack_filter.supported(arr, pf) and image_shape in (None, arr.shape[1:]):
+        # camera images: the batched float32 blur, a quarter of the cost
+        out = np.empty((arr.shape[0], arr.shape[1] * arr.shape[2]), dtype=np.float32)
+        for s in range(0, arr.shape[0], chunk):
+            out[s : s + chunk] = stack_filter.normalize_uint8_stack(arr[s : s + chunk], pf)
+        return out, (arr.shape[1], arr.shape[2])
     x: np.ndarray | None = None
     hw = (0, 0)
     for s in range(0, arr.shape[0], chunk):

@@ -31,7 +31,7 @@ from .projection import Precision, Projector, edge_threshold_of, residual_range_
 from .robust import RobustLocation, locate_robust
 from .robust.faces import face_ok, face_threshold_of
 from .scattered import InverseNetwork, RbfManifold
-from .scattered_locate import ScatteredRefiner
+from .scattered_locate import ScatteredRefiner, scattered_projector
 from .search import DenseIndex, Refinement, refine
 from .uncertainty import checked_scale, gauss_newton_covariance
 
@@ -241,6 +241,7 @@ class EigenspaceModel:
         self.manifold = RbfManifold.from_arrays(nets) if nets else RbfManifold.fit(poses, pts)
         self.inverse = InverseNetwork.from_arrays(nets) if nets else InverseNetwork.fit(pts, poses)
         self.refiner = ScatteredRefiner(self.manifold, self._step, self.box_tolerance)
+        self._projector = scattered_projector(self._projector)  # float32: half resolution
 
     @property
     def layout(self) -> Literal["grid", "scattered"]:

@@ -11,19 +11,28 @@ dof-timing``).
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
 import numpy as np
 
+from .projection import Precision, Projector
 from .scattered import RbfManifold
-from .search import Refinement, refine
+from .search import Refinement
 
-__all__ = ["ScatteredRefiner", "locate_parts"]
+__all__ = ["HalfResolutionProjector", "ScatteredRefiner", "locate_parts", "scattered_projector"]
 
 
 class ScatteredRefiner:
     """Refinement of q on a scattered model's forward network, from a start q0.
+
+    The Levenberg-Marquardt of :func:`eigenspace.search.refine` (Marquardt's
+    scaling, steps clamped to the box, the short Gauss-Newton step taken without
+    a jet, the same outside test), with numpy's LAPACK for the m x m systems (the
+    pure-Python Cholesky of ``search`` is made for m <= 3) and the network's jet
+    from centres stored DOF-major, so that its element-wise work is on
+    contiguous rows.
 
     Parameters
     ----------
@@ -32,16 +41,110 @@ class ScatteredRefiner:
         A typical learning step per DOF (the model's); tolerances are in these units.
     box_tolerance : float
         See :func:`eigenspace.search.refine`.
+    max_iter, tol, one_step : int, float, float
+        As :func:`eigenspace.search.refine`'s.
     """
 
-    def __init__(self, manifold: RbfManifold, step: np.ndarray, box_tolerance: float) -> None:
+    def __init__(
+        self,
+        manifold: RbfManifold,
+        step: np.ndarray,
+        box_tolerance: float,
+        *,
+        max_iter: int = 20,
+        tol: float = 1e-4,
+        one_step: float = 0.05,
+    ) -> None:
         self.manifold = manifold
         self.step = np.asarray(step, dtype=np.float64)
         self.box_tolerance = float(box_tolerance)
+        self.max_iter, self.tol, self.one_step = int(max_iter), float(tol), float(one_step)
+        self._centers_t = np.ascontiguousarray(manifold.centers.T)  # (m, C)
+        # df/dq = (axes / scale) df/du: the chain rule as one (m, m) matrix
+        self._dq = np.ascontiguousarray(manifold.axes / manifold.scale[None, :])
+
+    def jet(self, q: np.ndarray) -> np.ndarray:
+        """f(q) and df/dq_a, stacked (m + 1, K): :meth:`RbfManifold.jet` to round-off."""
+        man = self.manifold
+        u = man.to_u(q)
+        diff = u[:, None] - self._centers_t  # (m, C)
+        r = np.sqrt(np.einsum("ij,ij->j", diff, diff))
+        lhs = np.empty((diff.shape[0] + 1, r.size))
+        np.multiply(r * r, r, out=lhs[0])
+        np.multiply(diff, 3.0 * r, out=lhs[1:])
+        out = lhs @ man.weights
+        out[0] += man.poly[0] + u @ man.poly[1:]
+        out[1:] = self._dq @ (out[1:] + man.poly[1:])
+        return out
 
     def refine(self, f: np.ndarray, q0: np.ndarray) -> Refinement:
         """The refined q for the projection f (K,) from q0 (m,)."""
-        return refine(self.manifold, f, q0, step=self.step, box_tolerance=self.box_tolerance)
+        lo, hi, stp = self.manifold.lower, self.manifold.upper, self.step
+        ff = float(f @ f)
+
+        def normal_equations(qq: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+            # one Gram matrix of the jet rows gives J^T J, J^T (f(q) - f_c) and the cost
+            jet = self.jet(qq)
+            gram = jet @ jet.T
+            h = jet @ f
+            return jet, gram[1:, 1:], gram[0, 1:] - h[1:], max(gram[0, 0] - 2.0 * h[0] + ff, 0.0)
+
+        q = np.clip(np.asarray(q0, dtype=np.float64), lo, hi)
+        jet, jtj, g, cost = normal_equations(q)
+        mu = 0.0  # plain Gauss-Newton while it decreases the cost; Marquardt damping otherwise
+        it = 0
+        for it in range(1, self.max_iter + 1):
+            a = jtj + np.diag(mu * np.maximum(np.diag(jtj), 1e-300)) if mu > 0.0 else jtj
+            delta = _solve_spd(a, -g)
+            if delta is None:
+                if mu == 0.0:
+                    mu = 1e-3
+                    continue
+                break
+            q_new = np.clip(q + delta, lo, hi)
+            if np.all(np.abs(q_new - q) <= self.tol * stp):
+                break  # converged: the next step would change q by less than tol
+            if mu == 0.0 and self.one_step > 0.0 and np.all(np.abs(delta) <= self.one_step * stp):
+                # a short Gauss-Newton step: taken if it lowers the cost, then stop
+                r1 = self.manifold.value(q_new) - f
+                cost1 = float(r1 @ r1)
+                if cost1 <= cost:
+                    out1 = _clamped_beyond(q_new, q + delta - q_new, lo, hi, self._lim())
+                    return Refinement(q_new, math.sqrt(cost1), it, out1, jtj.copy())
+            jet_new, jtj_new, g_new, cost_new = normal_equations(q_new)
+            if cost_new <= cost:
+                q, jet, jtj, g, cost = q_new, jet_new, jtj_new, g_new, cost_new
+                mu = 0.0 if mu <= 1e-3 else mu * 0.1
+            else:
+                mu = 1e-3 if mu == 0.0 else mu * 10.0
+                if mu > 1e8:
+                    break
+        # is the clamp active?  One unconstrained Gauss-Newton step from q tells
+        outside = False
+        if np.any((q <= lo) | (q >= hi)):
+            d = _solve_spd(jtj, -g)
+            outside = _clamped_beyond(q, np.zeros_like(q) if d is None else d, lo, hi, self._lim())
+        r = jet[0] - f  # exact distance at the answer (no cancellation)
+        return Refinement(q, float(np.sqrt(r @ r)), it, outside, jtj.copy())
+
+    def _lim(self) -> np.ndarray:
+        return self.box_tolerance * self.step
+
+
+def _solve_spd(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """a x = b for a symmetric positive-definite a (m, m); None when it is not."""
+    try:
+        low = np.linalg.cholesky(a)
+    except np.linalg.LinAlgError:
+        return None
+    return np.linalg.solve(low.T, np.linalg.solve(low, b))
+
+
+def _clamped_beyond(
+    q: np.ndarray, over: np.ndarray, lo: np.ndarray, hi: np.ndarray, lim: np.ndarray
+) -> bool:
+    """Whether a clamped coordinate of q would go beyond the box by more than ``lim``."""
+    return bool(np.any(((q <= lo) & (over < -lim)) | ((q >= hi) & (over > lim))))
 
 
 def locate_parts(model: Any, image: Any, *, precision: str = "float32") -> dict[str, float]:
@@ -66,3 +169,127 @@ def locate_parts(model: Any, image: Any, *, precision: str = "float32") -> dict[
     model.refiner.refine(f, model.manifold_q[i])
     t3 = time.perf_counter()
     return {"project": (t1 - t0) * 1e3, "start": (t2 - t1) * 1e3, "refine": (t3 - t2) * 1e3}
+
+
+#: The decimated projection (:class:`HalfResolutionProjector`) for Gaussian prefilters of
+#: at least this sigma [px]: at 4 px its f is that of the full-resolution projection to
+#: 1.4e-4 relative (the arm's 256 px coarse model, 30 renders: |df| 3e-5 against an
+#: eq. (15) residual d of 2e-2); a stride of 3 or 4 misses by 2e-2 and 3e-3.
+HALF_RESOLUTION_MIN_SIGMA_PX = 4.0
+_B = 16  # outputs per block of the decimated blur's products
+_CUBIC_MID = (-1 / 16, 9 / 16, 9 / 16, -1 / 16)  # Keys cubic at the midpoint of pixels 1, 2
+
+
+def _midpoints(n: int) -> np.ndarray:
+    """(n / 2, n): values at 2i + 1/2 from pixel values, cubic (Keys a = -1/2), edges clamped."""
+    t = np.zeros((n // 2, n))
+    for i in range(n // 2):
+        for k, wk in zip(range(2 * i - 1, 2 * i + 3), _CUBIC_MID, strict=True):
+            t[i, min(max(k, 0), n - 1)] += wk
+    return t
+
+
+def _shifted_gaussian(sigma_px: float) -> tuple[np.ndarray, int]:
+    """The blur's outputs at 2i + 1/2: a block (16, 32 + 2r) of weights and r.
+
+    Output i of a block of 16 takes inputs 2i - r .. 2i + 1 + r of the edge-padded
+    row (the Gaussian at offsets +-1/2 .. +-(r + 1/2), normalised to sum 1).
+    """
+    r = int(4.0 * sigma_px + 0.5)
+    off = np.arange(-r, r + 2) - 0.5
+    g = np.exp(-0.5 * (off / sigma_px) ** 2)
+    g /= g.sum()
+    blk = np.zeros((_B, 2 * _B + 2 * r), dtype=np.float32)
+    for i in range(_B):
+        blk[i, 2 * i : 2 * i + g.size] = g
+    return blk, r
+
+
+class HalfResolutionProjector(Projector):
+    """eq. (3) and (14) at half resolution for a strongly blurred model (float32 locate).
+
+    A Gaussian prefilter of sigma >= 4 px leaves nothing above a quarter of the
+    sampling rate, so the blurred image is held by its values on a grid of half
+    the resolution placed at the centres of 2 x 2 pixel blocks (2i + 1/2): the blur
+    is computed there only (its kernel sampled half a pixel off), the eigenvectors
+    and the mean are interpolated there (cubic), and each sum over pixels of eq.
+    (3) and (14) becomes 4 x the sum over the blocks (the midpoint rule, exact for
+    such band-limited products up to the window's edges).  A quarter of the
+    pixels to filter and project: the eigenvectors streamed after each render
+    shrink from 4 N to N bytes.  The float64 locate keeps the exact path.
+    """
+
+    def __init__(self, base: Projector) -> None:
+        super().__init__(
+            base.eigenvectors, base.mean, base.mean_proj, base.image_shape, base.prefilter,
+            None,
+        )  # fmt: skip
+        self._residual_scale = base._residual_scale
+        assert base.prefilter is not None
+        self._blk, self._r = _shifted_gaussian(float(base.prefilter.sigma_px))
+
+    @staticmethod
+    def applies(base: Projector) -> bool:
+        """A Gaussian prefilter of sigma >= HALF_RESOLUTION_MIN_SIGMA_PX, an even window
+        side of at least 32 px in multiples of 32 (whole blocks)."""
+        pf, (h, w) = base.prefilter, base.image_shape
+        return (
+            pf is not None and pf.kind == "gaussian"
+            and pf.sigma_px >= HALF_RESOLUTION_MIN_SIGMA_PX
+            and h % (2 * _B) == 0 and w % (2 * _B) == 0
+        )  # fmt: skip
+
+    def _weights(self) -> np.ndarray:
+        """[2 E~; 2 c~] (K + 1, H/2 * W/2) float32 in the blur's output order (cached):
+        the eigenvectors and the mean at the block centres, times 2 (see ``_project_fast``)."""
+        cached = self.__dict__.get("_half_weights")
+        if cached is None:
+            h, w = self.image_shape
+            rows = np.vstack([self.eigenvectors, self.mean[np.newaxis]]).astype(np.float64)
+            mid = _midpoints(h) @ rows.reshape(-1, h, w) @ _midpoints(w).T  # (K + 1, h/2, w/2)
+            # the horizontal pass leaves column blocks of 16 first: (K + 1, w/32, h/2, 16)
+            blocked = mid.reshape(-1, h // 2, w // (2 * _B), _B).transpose(0, 2, 1, 3)
+            cached = np.ascontiguousarray(2.0 * blocked.reshape(rows.shape[0], -1), np.float32)
+            cached.setflags(write=False)
+            self.__dict__["_half_weights"] = cached
+        return cached
+
+    def _blur_half(self, image: np.ndarray) -> np.ndarray:
+        """The prefiltered image at the block centres, blocked (w/32, h/2, 16), float32."""
+        h, w = image.shape
+        blk, r = self._blk, self._r
+        span = blk.shape[1]
+        p = np.empty((h + 2 * r + 2, w), dtype=np.float32)  # rows edge-padded ("nearest")
+        p[r : r + h] = image
+        p[:r] = image[0]
+        p[r + h :] = image[h - 1]
+        s0, s1 = p.strides
+        v = np.ndarray((h // (2 * _B), span, w), np.float32, p, 0, (2 * _B * s0, s0, s1))
+        y = (blk @ v).reshape(h // 2, w)  # (h/2, w): rows at the block centres
+        q = np.empty((h // 2, w + 2 * r + 2), dtype=np.float32)  # columns edge-padded
+        q[:, r : r + w] = y
+        q[:, :r] = y[:, :1]
+        q[:, r + w :] = y[:, w - 1 : w]
+        s0, s1 = q.strides
+        u = np.ndarray((w // (2 * _B), h // 2, span), np.float32, q, 0, (2 * _B * s1, s0, s1))
+        return u @ blk.T  # (w/32, h/2, 16)
+
+    def _project_fast(self, image: Any, precision: Precision) -> tuple[np.ndarray, float] | None:
+        x = np.asarray(image)
+        if precision != "float32" or x.shape != self.image_shape or x.dtype != np.uint8:
+            return super()._project_fast(image, precision)
+        z = self._blur_half(x).reshape(-1)
+        energy = float(np.dot(z, z))  # a quarter of the sum over the pixels (midpoint rule)
+        if not 1e-30 < energy < 1e30:
+            return None
+        g = self._weights() @ z
+        # (4 sum e z) / sqrt(4 energy) = (2 sum e z) / sqrt(energy): the 2 is in the weights
+        inv = 1.0 / math.sqrt(energy)
+        f = np.multiply(g[: self.dims], inv, dtype=np.float64)
+        f -= self.mean_proj
+        return f, float(g[self.dims]) * inv
+
+
+def scattered_projector(base: Projector) -> Projector:
+    """A scattered model's projector: :class:`HalfResolutionProjector` where it applies."""
+    return HalfResolutionProjector(base) if HalfResolutionProjector.applies(base) else base

@@ -117,3 +117,47 @@ def test_bad_input_is_one_line_and_exit_2(argv, match, capsys):
     assert main(["bench", "dof-timing", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and match in err[0]
+
+
+def test_half_resolution_projection_is_the_full_one_for_a_4px_blur():
+    """The float32 locate of a 4 px-blurred scattered model projects at half resolution."""
+    from eigenspace.scattered_locate import HalfResolutionProjector
+
+    tex = syn.texture(512, seed=5, blur_px=3.0)
+    cam = syn.PlaneCamera(mm_per_px=0.25)
+    q = sobol_poses(48, [2.0, 2.0], seed=2)
+
+    def render(qq, seed):
+        views = syn.plane_windows(tex, qq, 64, dofs=("x", "y"), camera=cam, supersample=1)
+        return syn.to_sensor(views, noise_sigma=2.0, seed=seed)
+
+    pf = {"kind": "gaussian", "sigma_px": 4.0}
+    model = eigenspace.fit(render(q, 1), poses=q, dims=6, prefilter=pf)
+    assert isinstance(model._projector, HalfResolutionProjector)
+    for im in render(np.random.default_rng(0).uniform(-1.5, 1.5, (4, 2)), 3):
+        f64, c64 = model._projector.project(im, "float64")  # the exact path
+        f32, c32 = model._projector.project(im, "float32")
+        # f is in units of the unit-energy image: 64 px has 4x the 256 px window's edge share
+        assert np.linalg.norm(f32 - f64) < 5e-4
+        assert abs(c32 - c64) < 1e-4
+        np.testing.assert_allclose(
+            model.locate(im, precision="float32").q, model.locate(im).q, atol=0.01
+        )
+    # a 1 px prefilter keeps the full-resolution projection
+    sharp = eigenspace.fit(render(q, 1), poses=q, dims=6, prefilter={"kind": "gaussian"})
+    assert not isinstance(sharp._projector, HalfResolutionProjector)
+
+
+def test_the_float32_stack_normalisation_is_the_float64_one():
+    from eigenspace.normalize import Prefilter, as_image_stack, normalize
+    from eigenspace.stack_filter import normalize_uint8_stack
+
+    rng = np.random.default_rng(7)
+    imgs = rng.integers(0, 256, (5, 64, 96), dtype=np.uint8)
+    for pf in (None, Prefilter("gaussian", 4.0), Prefilter("gaussian", 1.0)):
+        ref = normalize(as_image_stack(imgs, None), pf)
+        got = normalize_uint8_stack(imgs, pf)
+        assert got.dtype == np.float32 and got.shape == ref.shape
+        np.testing.assert_allclose(got, ref, atol=1e-6 * np.abs(ref).max())
+    with pytest.raises(eigenspace.ImageError, match="zero energy"):
+        normalize_uint8_stack(np.zeros((2, 8, 8), np.uint8), Prefilter("gaussian", 1.0))

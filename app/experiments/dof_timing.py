@@ -105,9 +105,10 @@ def time_locate(
 ) -> dict[str, Any]:
     """Locate after each render, one thread: medians of the whole and of its parts.
 
-    Each pose is rendered twice (the camera's images are a function of the pose,
-    so both renders are the same image): after the first the parts are timed in
-    turn (projection, start, refinement), after the second the whole locate.
+    Each pose is rendered three times (the camera's images are a function of the pose,
+    so the renders are the same image): after the first it is located in float64 too
+    (the reference), after the second the parts are timed in turn (projection,
+    start, refinement), after the third the whole locate.
 
     Returns
     -------
@@ -127,7 +128,9 @@ def time_locate(
     whole = np.empty(n)
     pieces: dict[str, list[float]] = {"project": [], "start": [], "refine": []}
     est = np.empty((n, len(config.dofs)))
+    est64 = np.empty_like(est)
     ok = np.zeros(n, dtype=bool)
+    ok64 = np.zeros(n, dtype=bool)
     its = np.zeros(n, dtype=int)
     capped = 0
     with rig.World(rc) as world, blas_threads(1) as threads:
@@ -135,6 +138,8 @@ def time_locate(
             world.move_to(q)
             image = world.window()
             model.locate(image, precision=precision)  # warm-up: builds any cache once
+            exact = model.locate(image, precision="float64")  # the reference arithmetic
+            est64[i], ok64[i] = exact.q, exact.in_range
             world.move_to(q)
             image = world.window()
             for name, ms in locate_parts(model, image, precision=precision).items():
@@ -157,6 +162,8 @@ def time_locate(
         "at_iteration_cap": capped,
         "estimates": est,
         "in_range": ok,
+        "estimates_float64": est64,
+        "in_range_float64": ok64,
     }
 
 
@@ -200,6 +207,7 @@ def bench_dof_timing(
         poses = held_out_poses(config, renders, seed)
         loc = time_locate(loaded.model, config, poses, precision=precision)
     est, ok = loc.pop("estimates"), loc.pop("in_range")
+    est64, ok64 = loc.pop("estimates_float64"), loc.pop("in_range_float64")
     out["model"] = {
         "path": None if model_path is None else str(model_path),
         "samples": config.samples, "dims": config.dims, "window_px": config.window_px,
@@ -208,6 +216,8 @@ def bench_dof_timing(
     }  # fmt: skip
     out["locate"] = loc
     out["held_out"] = held_out_summary(tuple(config.dofs), est - poses, ok)
+    # the same renders located in float64 (the exact projection): what the fast path costs
+    out["held_out_float64"] = held_out_summary(tuple(config.dofs), est64 - poses, ok64)
     out["targets"] = targets(out)
     return out
 
@@ -243,11 +253,12 @@ def format_table(data: dict[str, Any]) -> str:
                  f"{loc['renders']} renders; {loc['iterations_mean']:.1f} iterations mean, "
                  f"{loc['at_iteration_cap']} at the cap")  # fmt: skip
     lines += [f"  {k:>10}: {v:7.3f} ms" for k, v in loc["parts_ms"].items()]
-    h = data["held_out"]
-    lines.append(
-        f"held-out ({h['renders']} renders, {h['in_range']:.0%} in range): mean |error| "
-        + ", ".join(f"{d} {v:.3g} {h['units'][d]}" for d, v in h["mean_abs"].items())
-    )
+    for key, what in (("held_out", loc["precision"]), ("held_out_float64", "float64")):
+        h = data[key]
+        lines.append(
+            f"held-out, {what} ({h['renders']} renders, {h['in_range']:.0%} in range): mean "
+            "|error| " + ", ".join(f"{d} {v:.3g} {h['units'][d]}" for d, v in h["mean_abs"].items())
+        )
     for t in data["targets"]:
         verdict = "not measured" if t["met"] is None else ("met" if t["met"] else "MISSED")
         val = "n/a" if t["measured"] is None else f"{t['measured']:.3g}"

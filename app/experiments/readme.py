@@ -890,10 +890,14 @@ def render_dof_timing(results: Path) -> str:
     rows += [[f"&nbsp;&nbsp;{k}", f"{_num(v)} ms", ""] for k, v in loc["parts_ms"].items()]
     rows.append(["&nbsp;&nbsp;refinement iterations", f"{_num(loc['iterations_mean'])} mean, "
                  f"{loc['at_iteration_cap']} of {loc['renders']} at the cap", ""])  # fmt: skip
-    h = data["held_out"]
-    err = ", ".join(f"{d} {_num(v)} {h['units'][d]}" for d, v in h["mean_abs"].items())
-    rows.append([f"single-shot mean abs error, {h['renders']} test renders "
-                 f"({_pct(h['in_range'])} in range)", err, ""])  # fmt: skip
+    # the same test renders located by the timed (float32) path and by the exact one
+    for key, what in (("held_out", loc["precision"]), ("held_out_float64", "float64")):
+        h = data.get(key)
+        if h is None:
+            continue
+        err = ", ".join(f"{d} {_num(v)} {h['units'][d]}" for d, v in h["mean_abs"].items())
+        rows.append([f"single-shot mean abs error, {what} locate, {h['renders']} test renders "
+                     f"({_pct(h['in_range'])} in range)", err, ""])  # fmt: skip
     return "\n".join([_caption(data), "", _table(["measurement", "measured", "target"], rows)])
 
 
