@@ -322,9 +322,12 @@ def _fit_scattered(
     clock.lap("normalize")
     es = pca(x, dims, method=pca_method, seed=seed)
     clock.lap("pca")
-    e64 = es.eigenvectors.astype(np.float64, copy=False)
-    points = _project_rows(x, e64, es.mean)  # eq. (11)
-    residual_rms = _residual_rms(x, es.mean, e64, points)
+    if x.dtype == np.float32:  # a large set: eq. (11) and the residual in one float32 pass
+        points, residual_rms = stack_filter.project_and_residual(x, es.eigenvectors, es.mean)
+    else:
+        e64 = es.eigenvectors.astype(np.float64, copy=False)
+        points = _project_rows(x, e64, es.mean)  # eq. (11)
+        residual_rms = _residual_rms(x, es.mean, e64, points)
     del x
     clock.lap("project")
     # the networks here rather than in the model's constructor: the same arrays, timed apart

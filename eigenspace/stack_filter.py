@@ -7,7 +7,8 @@ matrix product over the whole chunk (blocks of 64 outputs from their 64 + 2r
 inputs, a banded kernel matrix), where ``ndimage.correlate1d`` filters image
 by image in float64 and the normalisation makes several float64 passes more.
 The rows agree with the float64 path to float32 rounding (~4e-7 of the
-largest value).
+largest value).  :func:`project_and_residual` then gives the learning
+projections (eq. 11) and the per-pixel residual in one float32 pass over them.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 from .errors import ImageError
 from .normalize import Prefilter, gaussian_weights
 
-__all__ = ["normalize_uint8_stack", "supported"]
+__all__ = ["normalize_uint8_stack", "project_and_residual", "supported"]
 
 #: Outputs per block of the banded products (64: ~0.9 ms of CPU per 256 x 256 image,
 #: against 1.4 ms with 16; larger blocks gain nothing).
@@ -98,3 +99,30 @@ def supported(images: np.ndarray, prefilter: Prefilter | None) -> bool:
         and images.dtype == np.uint8
         and (prefilter is None or prefilter.kind == "gaussian")
     )
+
+
+def project_and_residual(
+    x: np.ndarray, eigenvectors: np.ndarray, mean: np.ndarray, chunk: int = 512
+) -> tuple[np.ndarray, np.ndarray]:
+    """f_j = E (x_j - c) (eq. 11) and the per-pixel rms of x_j - c - E^T f_j, in float32.
+
+    One pass over the (M, N) float32 rows in chunks (the float64 path makes two,
+    each converting the chunk to float64); products in float32, f returned in
+    float64 (~1e-6 relative of float32 rounding, far below the images' noise).
+
+    Returns
+    -------
+    points : ndarray of shape (M, K), float64
+    residual_rms : ndarray of shape (N,), float64
+    """
+    e32 = np.ascontiguousarray(eigenvectors, dtype=np.float32)
+    c32 = np.asarray(mean, dtype=np.float32)
+    points = np.empty((x.shape[0], e32.shape[0]))
+    acc = np.zeros(x.shape[1])
+    for s in range(0, x.shape[0], chunk):
+        xc = x[s : s + chunk] - c32
+        f = xc @ e32.T
+        points[s : s + chunk] = f
+        xc -= f @ e32
+        acc += np.einsum("ij,ij->j", xc, xc)
+    return points, np.sqrt(acc / x.shape[0])

@@ -161,3 +161,17 @@ def test_the_float32_stack_normalisation_is_the_float64_one():
         np.testing.assert_allclose(got, ref, atol=1e-6 * np.abs(ref).max())
     with pytest.raises(eigenspace.ImageError, match="zero energy"):
         normalize_uint8_stack(np.zeros((2, 8, 8), np.uint8), Prefilter("gaussian", 1.0))
+
+
+def test_the_float32_projection_pass_is_the_float64_one():
+    from eigenspace.learning import _project_rows, _residual_rms
+    from eigenspace.stack_filter import project_and_residual
+
+    rng = np.random.default_rng(8)
+    x = rng.normal(size=(700, 300)).astype(np.float32)
+    e, _ = np.linalg.qr(rng.normal(size=(300, 12)))
+    mean = x.mean(axis=0)
+    f64 = _project_rows(x, e.T, mean)
+    got_f, got_r = project_and_residual(x, e.T, mean, chunk=256)
+    np.testing.assert_allclose(got_f, f64, atol=1e-4)
+    np.testing.assert_allclose(got_r, _residual_rms(x, mean, e.T, f64), rtol=1e-4)
