@@ -169,9 +169,34 @@ def measure(
     return {"line": line, "boxes": boxes}
 
 
+def relearned_stage_errors(
+    path: str | Path, supersample: int, texture_scale: float, *, count: int, seed: int,
+    workers: int | None, out: Path,
+) -> dict[str, Any]:  # fmt: skip
+    """A stage model's config learned again in another world; its held-out error.
+
+    The stage's learn config (box, samples, K, prefilter, ridge) with ``supersample`` and
+    ``texture_scale`` replaced, learned to ``out``; then ``count`` held-out renders as
+    ``bench dof`` measures a stage's (:func:`app.experiments.dof_bench.stage_errors`,
+    ``seed`` 1000 + the stage's index there: the same poses) [mm, deg].
+    """
+    from .dof_bench import CASES, _error_summary, stage_errors
+    from .learning import learn, load_model
+
+    cfg = replace(
+        load_model(path).config, supersample=supersample, texture_scale=texture_scale,
+        workers=workers,
+    )  # fmt: skip
+    res = learn(cfg, out=out)
+    err, ok, _ = stage_errors(res.model, cfg, count, seed=seed, workers=workers)
+    case = next(c for c, v in CASES.items() if v.dofs == cfg.dofs and v.robot == cfg.robot)
+    return {"model": str(path), "supersample": supersample, "texture_scale": texture_scale,
+            "held_out": _error_summary(CASES[case], err, ok)}  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     from .dof_bench import CASES, Stage, stage_config
-    from .provenance import RunRecord, command_line
+    from .provenance import RunRecord
     from .runs import write_json_atomic
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -188,14 +213,40 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--renders", type=int, default=120, help="renders per box")
     ap.add_argument("--line-mm", type=float, default=0.056, help="line half-length [mm]")
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument(
+        "--stage-model", metavar="M.npz",
+        help="instead: learn this bench dof stage's config again in each variant's world and "
+        "measure its held-out error (--stage-seed: 1000 + the stage's index)",
+    )  # fmt: skip
+    ap.add_argument("--stage-seed", type=int, default=1004)
+    ap.add_argument("--stage-renders", type=int, default=96)
     ap.add_argument("--json", metavar="OUT.json")
     args = ap.parse_args(argv)
     if args.case not in CASES:
         raise SystemExit(f"unknown case {args.case!r} (choose from {', '.join(CASES)})")
     case = CASES[args.case]
     base = replace(stage_config(case, Stage(1.0, 64, 8, None)), workers=args.workers)
-    record = RunRecord(command_line("python -m app.experiments.render_smoothness", __file__))
+    import shlex
+    import sys
+
+    words = sys.argv[1:] if argv is None else argv
+    record = RunRecord("python -m app.experiments.render_smoothness " + shlex.join(words))
     out: dict[str, Any] = {"case": args.case, "variants": []}
+    if args.stage_model:
+        for spec in args.variants.split(","):
+            ss, ts = spec.split(":")
+            row = relearned_stage_errors(
+                args.stage_model, int(ss), float(ts), count=args.stage_renders,
+                seed=args.stage_seed, workers=args.workers,
+                out=Path(args.json or "smoothness.json").with_suffix(f".ss{ss}-t{ts}.npz"),
+            )  # fmt: skip
+            out["variants"].append(row)
+            print(f"supersample {ss}, texture x{ts}: held-out rms "
+                  + ", ".join(f"{d} {v:.3g}" for d, v in row["held_out"]["rms"].items()))  # fmt: skip
+        out["provenance"] = record.finish()
+        if args.json:
+            write_json_atomic(Path(args.json), out)
+        return 0
     for spec in args.variants.split(","):
         ss, ts = spec.split(":")
         cfg = replace(base, supersample=int(ss), texture_scale=float(ts))
