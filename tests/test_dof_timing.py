@@ -103,6 +103,9 @@ def test_the_readme_table_judges_the_targets_only_on_a_quiet_machine(tmp_path):
     small = _data(1.0, 10.0, 1.0)
     small["learn"]["samples"] = 1024
     assert [t["met"] for t in targets(small)] == [None, True]
+    small["targets"] = targets(small)
+    (tmp_path / "dof_timing.json").write_text(json.dumps(small))
+    assert "<= 300 s for 8192 poses: not measured (1024)" in readme.render_dof_timing(tmp_path)
 
 
 @pytest.mark.parametrize(

@@ -880,6 +880,8 @@ def render_dof_timing(results: Path) -> str:
         t = tg["learn_s"]
         # the learn command keeps both cores busy (two render workers, then BLAS)
         verdict = f"<= {t['at_most']:g} s: {_timing_verdict(t['met'], data, own=2)}"
+        if t["measured"] is None:  # the target is for 8192 poses, not a development run's
+            verdict = f"<= {t['at_most']:g} s for 8192 poses: not measured ({learn['samples']})"
         rows.append([f"`{learn['command']}`", f"{_num(learn['wall_s'])} s wall, "
                      f"{_num(learn['cpu_s'])} s CPU (all processes)", verdict])  # fmt: skip
         rows += [[f"&nbsp;&nbsp;{k}", f"{_num(v)} s wall", ""] for k, v in learn["stage_s"].items()]
