@@ -128,6 +128,20 @@ class Location:
     covariance: _Lazy = _Lazy()
     feature_residual: float | None = None
 
+    @classmethod
+    def of(cls, q: np.ndarray, distance: float, in_range: bool, point: np.ndarray,
+           q_nearest: np.ndarray, distance_nearest: float, iterations: int,
+           covariance: CovarianceSource, feature_residual: float | None) -> Location:  # fmt: skip
+        """The same record as the constructor, in one dictionary update (the compiled
+        locate's hot path: the frozen constructor sets nine fields one by one)."""
+        loc = object.__new__(cls)
+        loc.__dict__.update(
+            q=q, distance=distance, in_range=in_range, point=point, q_nearest=q_nearest,
+            distance_nearest=distance_nearest, iterations=iterations, _covariance=covariance,
+            feature_residual=feature_residual,
+        )  # fmt: skip
+        return loc
+
     def __getstate__(self) -> dict[str, Any]:
         # a pickle carries the computed matrix, not the function that computes it
         state = dict(self.__dict__)

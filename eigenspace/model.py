@@ -438,6 +438,15 @@ class EigenspaceModel:
         """
         if precision not in ("float64", "float32"):
             raise EigenspaceError(f"precision must be 'float64' or 'float32', got {precision!r}")
+        kern = self.__dict__.get("_kernel_cache", self)
+        if kern is self:
+            kern = self._kernel()
+        if kern is not None and refine and precision == "float32":
+            mode = kern.modes.get(search)
+            if mode is not None and kern.accepts(image):
+                loc = kern.locate(image, mode)  # the whole locate in one compiled call
+                if loc is not None:
+                    return loc
         f, mean_product = self._projector.project(image, precision)  # finite, bounded
         return self._locate(f, refine, search, self.feature_residual(f, mean_product))
 
@@ -464,7 +473,12 @@ class EigenspaceModel:
         """:meth:`locate_point` without validation of f (float64, shape (K,), finite);
         ``residual``: the image's :meth:`feature_residual` (None: no residual test)."""
         hot = self._hot
-        search = ("index" if hot is None else hot.auto()) if search == "auto" else search
+        kern = self._kernel() if refine else None
+        mode = None if kern is None else kern.modes.get(search)
+        if mode is not None:
+            assert kern is not None
+            return kern.locate_point(f, residual, mode)
+        search = self._search_of(search)
         if search in ("grid", "index", "exhaustive"):
             if hot is not None:
                 i, d0, r0 = hot.nearest(f, search)
@@ -505,10 +519,32 @@ class EigenspaceModel:
 
     def warm_up(self) -> EigenspaceModel:
         """Build now what the first locate builds (``search="auto"``'s choice, the step table:
-        ~0.05 s for 251^2 dense samples), e.g. before a servo loop's first frame; -> self."""
+        ~0.05 s for 251^2 dense samples; the compiled locate and, where ``auto`` is the
+        KD-tree, its flattened tree), e.g. before a servo loop's first frame; -> self."""
         if self._hot is not None:
             self._hot.warm_up()
+            kern = self._kernel()
+            if kern is not None:
+                kern.warm_up()
         return self
+
+    def _search_of(self, search: str) -> str:
+        """``search`` with ``"auto"`` resolved (:meth:`HotPath.auto`, the KD-tree elsewhere)."""
+        if search != "auto":
+            return search
+        return "index" if self._hot is None else self._hot.auto()
+
+    def _kernel(self) -> Any:
+        """The compiled locate (:class:`eigenspace.kernels.GridKernel`; built on first use),
+        or None: numba missing or disabled, or not a quadratic grid model."""
+        if "_kernel_cache" not in self.__dict__:
+            kern = None
+            if self._hot is not None and self.order == 2:
+                from . import kernels
+
+                kern = kernels.GridKernel(self) if kernels.available() else None
+            self.__dict__["_kernel_cache"] = kern  # idempotent: a race builds it twice
+        return self.__dict__["_kernel_cache"]
 
     def _location(self, res: Refinement, f: np.ndarray, q0: np.ndarray, d0: float, cov: Any,
                   residual: float | None) -> Location:  # fmt: skip
