@@ -69,118 +69,177 @@ MAX_ITER = 20
 ONE_STEP = 0.05
 
 
+# ---------------------------------------------------------------- the arena
+# Every array a locate reads lives in one arena (a uint8 buffer on transparent huge
+# pages, :func:`_arena`): one argument to unbox, and a TLB miss per 2 MB instead of per
+# 4 kB page.  The compiled code indexes it flat through one view per dtype (no array
+# views or allocations on the way: right after a render every cache line of code and
+# data costs a memory access, and numba's views and allocations are many lines each).
+(ROWS, WEIGHTS, SCALES, MEANPROJ, COARSE, COARSEHSQ, DENSE, DENSEHSQ, DENSESQ, DENSEQ, TABLE,
+ KNOTS, BLOCKS, LO, HI, STP, BANDLO, BANDHI, PARAMS, TREEF, RANGES, GRIDSHAPE, DENSITY, NBASIS,
+ CELLS, TREEI, PERM, DIMS) = range(28)  # fmt: skip
+_NSEG = 28
+_HEADER = 64 * (-(-(_NSEG * 16) // 64))  # (byte offset, count) per segment, 64-byte aligned
+# DIMS[] layout
+_D_M, _D_K, _D_H, _D_W, _D_NMAX, _D_LMAX, _D_NODES, _D_CELLS, _D_KIND, _D_M3 = range(10)
+# offsets into the float scratch S, kept in the int scratch T[0 .. _NOFF)
+(_SF, _SG, _SR0, _SJ, _SJ2, _SA, _SA2, _SD, _SL, _SGR, _SGR2, _SQ, _SQN, _SDEL, _SB, _SY, _SW,
+ _SV, _SDR, _SRD, _SOFF, _STOT, _TSTART, _TSIZE, _TSTRIDE, _TNODE, _TTOT) = range(27)  # fmt: skip
+_NOFF = 27
+
+
+@_jit()
+def _o(I64, s, size):  # pragma: no cover
+    """Element offset of segment s in the arena's view of items of ``size`` bytes."""
+    return I64[2 * s] // size
+
+
+@_jit()
+def _scratch(I64):  # pragma: no cover
+    """The float scratch S and the int scratch T (offsets first) of one locate."""
+    od = _o(I64, DIMS, 8)
+    m, k, m3 = I64[od + _D_M], I64[od + _D_K], I64[od + _D_M3]
+    depth = MAX_TREE_DEPTH + 1
+    sizes = (k, k + 1, k, (m + 1) * k, (m + 1) * k, m * m, m * m, m * m, m * m, m, m, m, m, m, m,
+             m, (m + 1) * m3, 3 * m, 3 * m, depth, depth * k)  # fmt: skip
+    T = np.empty(_NOFF + 3 * m + depth, np.int64)
+    o = 0
+    for j in range(len(sizes)):
+        T[j] = o
+        o += sizes[j]
+    T[_STOT] = o
+    T[_TSTART] = _NOFF
+    T[_TSIZE] = _NOFF + m
+    T[_TSTRIDE] = _NOFF + 2 * m
+    T[_TNODE] = _NOFF + 3 * m
+    T[_TTOT] = _NOFF + 3 * m + depth
+    return np.empty(o), T
+
+
 # ---------------------------------------------------------------- eq. (3), (14)
 @_jit(fastmath=_SUMS)
-def _project_u8(image, weights, rows, scales, kind):  # pragma: no cover - compiled
-    """eq. (3) and (14)'s products of a uint8 (H, W) image: (g (K + 1,), energy).
+def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
+    """eq. (3) and (14)'s products of a uint8 (H, W) image into S[_SG:] (K + 1); returns
+    its energy.
 
-    The prefilter (kind 1: the separable Gaussian of ``weights`` with "nearest" edges,
-    as ``Prefilter.apply``; 0: none) in float32, the horizontal pass over the whole
-    image, then per output row the vertical pass, its energy and its products with
-    the rows (H, K + 1, W) int16 of the eigenvectors and the mean (row k times
-    ``scales[k]``: :func:`quantized_rows`), so that the 0.5 MB of rows stream from
-    memory while the filter computes.  Sums in float32 per image row, then float64.
+    The prefilter (kind 1: the separable Gaussian of the weights with "nearest" edges, as
+    ``Prefilter.apply``; 0: none) in float32, the horizontal pass over the whole image,
+    then per output row the vertical pass, its energy and its products with the int16
+    rows of the eigenvectors and the mean (:func:`quantized_rows`, image row first), so
+    that the 0.5 MB of rows stream from memory while the filter computes.  Sums in
+    float32 per image row, then float64.  (2-D views with the pixel index innermost:
+    the loops vectorise.)
     """
-    h, wd = image.shape
-    nk = rows.shape[1]
-    r = (weights.size - 1) // 2 if kind == 1 else 0
-    y = np.empty((h, wd), np.float32)
-    x = np.empty(wd + 2 * r, np.float32)
+    od = _o(I64, DIMS, 8)
+    k1, h, w, kind = I64[od + _D_K] + 1, I64[od + _D_H], I64[od + _D_W], I64[od + _D_KIND]
+    ow, orow, osc = _o(I64, WEIGHTS, 4), _o(I64, ROWS, 2), _o(I64, SCALES, 8)
+    nw = I64[2 * WEIGHTS + 1]
+    weights = A32[ow : ow + nw]
+    rows = A16[orow : orow + h * k1 * w].reshape((h * k1, w))
+    r = (nw - 1) // 2 if kind == 1 else 0
+    y = np.empty((h, w), np.float32)
+    x = np.empty(w + 2 * r, np.float32)
+    z = np.empty(w, np.float32)
     for i in range(h):
-        src = image[i]
-        yi = y[i]
         if kind != 1:
-            for j in range(wd):
-                yi[j] = src[j]
+            for j in range(w):
+                y[i, j] = image[i, j]
             continue
-        for j in range(wd):
-            x[r + j] = src[j]
+        for j in range(w):
+            x[r + j] = image[i, j]
         for j in range(r):
             x[j] = x[r]
-            x[r + wd + j] = x[r + wd - 1]
-        for j in range(wd):
-            yi[j] = 0.0
-        for t in range(2 * r + 1):
+            x[r + w + j] = x[r + w - 1]
+        for j in range(w):
+            z[j] = 0.0
+        for t in range(nw):
             wt = weights[t]
-            for j in range(wd):
-                yi[j] += wt * x[j + t]
-    z = np.empty(wd, np.float32)
-    acc = np.zeros(nk)
+            for j in range(w):
+                z[j] += wt * x[j + t]
+        for j in range(w):
+            y[i, j] = z[j]
+    og = T[_SG]
+    for c in range(k1):
+        S[og + c] = 0.0
     energy = 0.0
     for i in range(h):
         if kind == 1:
-            for j in range(wd):
+            for j in range(w):
                 z[j] = 0.0
-            for t in range(2 * r + 1):
+            for t in range(nw):
                 wt = weights[t]
-                yi = y[min(max(i + t - r, 0), h - 1)]
-                for j in range(wd):
-                    z[j] += wt * yi[j]
+                b = min(max(i + t - r, 0), h - 1)
+                for j in range(w):
+                    z[j] += wt * y[b, j]
         else:
-            z[:] = y[i]
+            for j in range(w):
+                z[j] = y[i, j]
         s = np.float32(0.0)
-        for j in range(wd):
+        for j in range(w):
             s += z[j] * z[j]
         energy += np.float64(s)
-        ri = rows[i]
-        for k in range(nk):
-            e = ri[k]
+        for c in range(k1):
             s = np.float32(0.0)
-            for j in range(wd):
-                s += np.float32(e[j]) * z[j]
-            acc[k] += np.float64(s)
-    for k in range(nk):
-        acc[k] *= scales[k]
-    return acc, energy
+            rc = i * k1 + c
+            for j in range(w):
+                s += np.float32(rows[rc, j]) * z[j]
+            S[og + c] += np.float64(s)
+    for c in range(k1):
+        S[og + c] *= A64[osc + c]
+    return energy
 
 
 # ---------------------------------------------------------------- nearest dense sample
 @_jit()
-def _nearest_grid(
-    f, coarse, coarse_hsq, dense, dense_hsq, ranges, grid_shape, density
-):  # pragma: no cover
-    """:meth:`eigenspace.fastlocate.GridSearch._nearest_flat`: the nearest learning
-    projection, then the nearest dense sample in its window."""
-    m_rows, k = coarse.shape
+def _nearest_grid(A64, I64, S, T):  # pragma: no cover
+    """:meth:`eigenspace.fastlocate.GridSearch._nearest_flat` of f = S[_SF:]: the nearest
+    learning projection, then the nearest dense sample in its window."""
+    od = _o(I64, DIMS, 8)
+    m, k, nmax = I64[od + _D_M], I64[od + _D_K], I64[od + _D_NMAX]
+    of = T[_SF]
+    f = S[of : of + k]
+    nc = I64[2 * COARSEHSQ + 1]
+    oc, och = _o(I64, COARSE, 8), _o(I64, COARSEHSQ, 8)
+    coarse = A64[oc : oc + nc * k].reshape((nc, k))
     best = np.inf
     j = 0
-    for r in range(m_rows):
+    for row in range(nc):
         s = 0.0
         for c in range(k):
-            s += coarse[r, c] * f[c]
-        v = coarse_hsq[r] - s
+            s += coarse[row, c] * f[c]
+        v = A64[och + row] - s
         if v < best:
             best = v
-            j = r
-    m = grid_shape.size
-    start = np.empty(m, np.int64)
-    size = np.empty(m, np.int64)
-    stride = np.empty(m, np.int64)
+            j = row
+    ogs, orng, oden = _o(I64, GRIDSHAPE, 8), _o(I64, RANGES, 8), _o(I64, DENSITY, 8)
+    t0, t1, t2 = T[_TSTART], T[_TSIZE], T[_TSTRIDE]
     rem = j
-    for a in range(m - 1, -1, -1):
-        ja = rem % grid_shape[a]
-        rem //= grid_shape[a]
-        start[a] = ranges[a, ja, 0]
-        size[a] = ranges[a, ja, 1] - ranges[a, ja, 0]
     st = 1
-    for a in range(m - 1, -1, -1):
-        stride[a] = st
-        st *= density[a]
     total = 1
-    for a in range(m):
-        total *= size[a]
+    for a in range(m - 1, -1, -1):
+        ja = rem % I64[ogs + a]
+        rem //= I64[ogs + a]
+        lo_ = I64[orng + (a * nmax + ja) * 2]
+        T[t0 + a] = lo_
+        T[t1 + a] = I64[orng + (a * nmax + ja) * 2 + 1] - lo_
+        T[t2 + a] = st
+        st *= I64[oden + a]
+        total *= T[t1 + a]
+    odn, odh = _o(I64, DENSE, 8), _o(I64, DENSEHSQ, 8)
+    np_ = I64[2 * DENSEHSQ + 1]
+    dense = A64[odn : odn + np_ * k].reshape((np_, k))
     best = np.inf
     win = 0
-    for w in range(total):
+    for wi in range(total):
         flat = 0
-        rem = w
+        rem = wi
         for a in range(m - 1, -1, -1):
-            flat += (start[a] + rem % size[a]) * stride[a]
-            rem //= size[a]
+            flat += (T[t0 + a] + rem % T[t1 + a]) * T[t2 + a]
+            rem //= T[t1 + a]
         s = 0.0
         for c in range(k):
             s += dense[flat, c] * f[c]
-        v = dense_hsq[flat] - s
+        v = A64[odh + flat] - s
         if v < best:
             best = v
             win = flat
@@ -188,16 +247,17 @@ def _nearest_grid(
 
 
 @_jit()
-def _nearest_exhaustive(f, dense, dense_sq):  # pragma: no cover
-    """:func:`eigenspace.search.nearest_exhaustive` (argmin of |p|^2 - 2 p.f)."""
-    p, k = dense.shape
+def _nearest_exhaustive(A64, I64, S, T):  # pragma: no cover
+    """:func:`eigenspace.search.nearest_exhaustive` (argmin of |p|^2 - 2 p.f) of f = S[_SF:]."""
+    k = I64[_o(I64, DIMS, 8) + _D_K]
+    odn, osq, of = _o(I64, DENSE, 8), _o(I64, DENSESQ, 8), T[_SF]
     best = np.inf
     out = 0
-    for i in range(p):
+    for i in range(I64[2 * DENSESQ + 1]):
         s = 0.0
         for c in range(k):
-            s += dense[i, c] * f[c]
-        v = dense_sq[i] - 2.0 * s
+            s += A64[odn + i * k + c] * S[of + c]
+        v = A64[osq + i] - 2.0 * s
         if v < best:
             best = v
             out = i
@@ -205,57 +265,54 @@ def _nearest_exhaustive(f, dense, dense_sq):  # pragma: no cover
 
 
 @_jit()
-def _nearest_tree(
-    f, points, split_dim, split, lesser, greater, start, end, perm
-):  # pragma: no cover
-    """Exact nearest neighbour in a KD-tree (the flattened ``cKDTree`` of the dense points).
+def _nearest_tree(A64, I64, S, T):  # pragma: no cover
+    """Exact nearest dense sample to f = S[_SF:] in the KD-tree (:func:`flatten_tree`).
 
     Depth first, the nearer child first, the farther one pruned by its rectangle's
     distance (the incremental bound of Arya and Mount: the side distance on the split
     axis replaced by the distance to the split plane).  Ties go to the lower index.
     """
-    k = f.size
-    depth = MAX_TREE_DEPTH + 1
-    st_node = np.empty(depth, np.int64)
-    st_rd = np.empty(depth, np.float64)
-    st_off = np.empty((depth, k), np.float64)
-    off = np.zeros(k, np.float64)
+    od = _o(I64, DIMS, 8)
+    k, nodes = I64[od + _D_K], I64[od + _D_NODES]
+    oti, otf, operm, odn = _o(I64, TREEI, 8), _o(I64, TREEF, 8), _o(I64, PERM, 8), _o(I64, DENSE, 8)
+    of, ord_, ooff, tn = T[_SF], T[_SRD], T[_SOFF], T[_TNODE]
+    off = S[T[_SR0] : T[_SR0] + k]  # the current node's offsets (one view per locate)
+    for c in range(k):
+        off[c] = 0.0
     best = np.inf
     best_i = -1
-    top = 0
-    st_node[0] = 0
-    st_rd[0] = 0.0
-    st_off[0, :] = off
+    T[tn] = 0
+    S[ord_] = 0.0
+    for c in range(k):
+        S[ooff + c] = 0.0
     top = 1
     while top > 0:
         top -= 1
-        node = st_node[top]
-        rd = st_rd[top]
+        node = T[tn + top]
+        rd = S[ord_ + top]
         if rd > best:
             continue
         for c in range(k):
-            off[c] = st_off[top, c]
-        while split_dim[node] >= 0:
-            d = split_dim[node]
-            diff = f[d] - split[node]
-            if diff < 0.0:
-                near, far = lesser[node], greater[node]
-            else:
-                near, far = greater[node], lesser[node]
+            off[c] = S[ooff + top * k + c]
+        while I64[oti + node] >= 0:
+            d = I64[oti + node]
+            diff = S[of + d] - A64[otf + node]
+            lesser, greater = I64[oti + nodes + node], I64[oti + 2 * nodes + node]
+            near, far = (lesser, greater) if diff < 0.0 else (greater, lesser)
             rd_far = rd - off[d] * off[d] + diff * diff
-            if rd_far <= best and top < depth:
-                st_node[top] = far
-                st_rd[top] = rd_far
+            if rd_far <= best:
+                T[tn + top] = far
+                S[ord_ + top] = rd_far
                 for c in range(k):
-                    st_off[top, c] = off[c]
-                st_off[top, d] = diff
+                    S[ooff + top * k + c] = off[c]
+                S[ooff + top * k + d] = diff
                 top += 1
             node = near
-        for p in range(start[node], end[node]):
-            i = perm[p]
+        for p in range(I64[oti + 3 * nodes + node], I64[oti + 4 * nodes + node]):
+            i = I64[operm + p]
             s = 0.0
             for c in range(k):
-                t = points[i, c] - f[c]
+                t = A64[odn + i * k + c] - S[of + c]
                 s += t * t
             if s < best or (s == best and i < best_i):
                 best = s
@@ -265,18 +322,17 @@ def _nearest_tree(
 
 # ---------------------------------------------------------------- the quadratic spline
 @_jit()
-def _basis(t, n, x):  # pragma: no cover
-    """:func:`eigenspace.fastrefine.quadratic_basis` on knot row t (n basis functions)."""
-    lo, hi = 0, n + 3  # bisect_right over the len(t) = n + 3 knots
+def _basis(A64, o, n, x):  # pragma: no cover
+    """:func:`eigenspace.fastrefine.quadratic_basis` on the knots A64[o : o + n + 3]."""
+    lo, hi = 0, n + 3  # bisect_right over the n + 3 knots
     while lo < hi:
         mid = (lo + hi) // 2
-        if x < t[mid]:
+        if x < A64[o + mid]:
             hi = mid
         else:
             lo = mid + 1
-    i = lo - 1
-    i = min(max(i, 2), n - 1)
-    t0, t1, t2, t3 = t[i - 1], t[i], t[i + 1], t[i + 2]
+    i = min(max(lo - 1, 2), n - 1)
+    t0, t1, t2, t3 = A64[o + i - 1], A64[o + i], A64[o + i + 1], A64[o + i + 2]
     h = t2 - t1
     u = (t2 - x) / h / (t2 - t0)
     v = (x - t1) / h / (t3 - t1)
@@ -285,168 +341,184 @@ def _basis(t, n, x):  # pragma: no cover
 
 
 @_jit()
-def _weights(q, knots, nbasis, cells, with_derivs):  # pragma: no cover
-    """Basis products at q: (flat cell index, W (m + 1, 3^m)); row 0 the values,
-    row 1 + a the derivative along axis a (C order over the 3^m block, as QuadraticJet)."""
-    m = q.size
-    vals = np.empty((m, 3))
-    ders = np.empty((m, 3))
+def _jet(A64, I64, S, T, oq, oj, with_derivs):  # pragma: no cover
+    """S[oj:] = [f(q); df/dq_a] ((m + 1) K), or f(q) alone (K), of q = S[oq : oq + m] in
+    the box: QuadraticJet's basis products (C order over the cell's 3^m block, each the
+    product accumulated axis by axis) times the cell's coefficient block."""
+    od = _o(I64, DIMS, 8)
+    m, k, lmax, m3 = I64[od + _D_M], I64[od + _D_K], I64[od + _D_LMAX], I64[od + _D_M3]
+    okn, onb, ocl, oblk = (
+        _o(I64, KNOTS, 8),
+        _o(I64, NBASIS, 8),
+        _o(I64, CELLS, 8),
+        _o(I64, BLOCKS, 8),
+    )
+    ov, odr, ow = T[_SV], T[_SDR], T[_SW]
     cell = 0
     for a in range(m):
-        c, n0, n1, n2, d0, d1, d2 = _basis(knots[a], nbasis[a], q[a])
-        vals[a, 0], vals[a, 1], vals[a, 2] = n0, n1, n2
-        ders[a, 0], ders[a, 1], ders[a, 2] = d0, d1, d2
-        cell = cell * cells[a] + c
-    nw = 3**m
+        c, n0, n1, n2, d0, d1, d2 = _basis(A64, okn + a * lmax, I64[onb + a], S[oq + a])
+        S[ov + 3 * a], S[ov + 3 * a + 1], S[ov + 3 * a + 2] = n0, n1, n2
+        S[odr + 3 * a], S[odr + 3 * a + 1], S[odr + 3 * a + 2] = d0, d1, d2
+        cell = cell * I64[ocl + a] + c
     rows = m + 1 if with_derivs else 1
-    w = np.empty((rows, nw))
     for r in range(rows):
-        for idx in range(nw):
-            # QuadraticJet's _outer: the product accumulated axis by axis, in order
+        for idx in range(m3):
             digit = idx // 3 ** (m - 1)
-            x = ders[0, digit] if r == 1 else vals[0, digit]
+            x = S[(odr if r == 1 else ov) + digit]
             for a in range(1, m):
                 digit = (idx // 3 ** (m - 1 - a)) % 3
-                x = x * (ders[a, digit] if r == 1 + a else vals[a, digit])
-            w[r, idx] = x
-    return cell, w
-
-
-@_jit()
-def _jet(q, knots, nbasis, cells, blocks, with_derivs):  # pragma: no cover
-    """[f(q); df/dq_a] (m + 1, K), or f(q) alone (1, K); q inside the box."""
-    cell, w = _weights(q, knots, nbasis, cells, with_derivs)
-    blk = blocks[cell]
-    rows, nw = w.shape
-    k = blk.shape[1]
-    out = np.zeros((rows, k))
+                x = x * S[(odr if r == 1 + a else ov) + 3 * a + digit]
+            S[ow + r * m3 + idx] = x
+    base = oblk + cell * m3 * k
     for r in range(rows):
-        for idx in range(nw):
-            wv = w[r, idx]
+        for c in range(k):
+            S[oj + r * k + c] = 0.0
+        for idx in range(m3):
+            wv = S[ow + r * m3 + idx]
             for c in range(k):
-                out[r, c] += wv * blk[idx, c]
-    return out
+                S[oj + r * k + c] += wv * A64[base + idx * k + c]
 
 
 # ---------------------------------------------------------------- eq. (15): refinement
 @_jit()
-def _solve_spd(a, b):  # pragma: no cover
-    """:func:`eigenspace.search._solve_spd`: (x, ok)."""
-    n = b.size
-    x = np.zeros(n)
+def _solve_spd(S, T, oa, ob, ox, n):  # pragma: no cover
+    """:func:`eigenspace.search._solve_spd` of the (n, n) S[oa:] and S[ob:] into S[ox:]:
+    whether the matrix is positive definite."""
     if n == 1:
-        if a[0, 0] > 0.0:
-            x[0] = b[0] / a[0, 0]
-            return x, True
-        return x, False
+        if S[oa] > 0.0:
+            S[ox] = S[ob] / S[oa]
+            return True
+        return False
     if n == 2:
-        a00, a01, a11 = a[0, 0], a[0, 1], a[1, 1]
+        a00, a01, a11 = S[oa], S[oa + 1], S[oa + 3]
         det = a00 * a11 - a01 * a01
         if a00 <= 0.0 or det <= 1e-14 * a00 * a11:
-            return x, False
-        x[0] = (b[0] * a11 - b[1] * a01) / det
-        x[1] = (b[1] * a00 - b[0] * a01) / det
-        return x, True
+            return False
+        b0, b1 = S[ob], S[ob + 1]
+        S[ox] = (b0 * a11 - b1 * a01) / det
+        S[ox + 1] = (b1 * a00 - b0 * a01) / det
+        return True
     if n == 3:
-        a00, a10, a11, a20, a21, a22 = a[0, 0], a[1, 0], a[1, 1], a[2, 0], a[2, 1], a[2, 2]
+        a00, a10, a11 = S[oa], S[oa + 3], S[oa + 4]
+        a20, a21, a22 = S[oa + 6], S[oa + 7], S[oa + 8]
         if a00 <= 0.0:
-            return x, False
+            return False
         l00 = a00**0.5
         l10 = a10 / l00
         l20 = a20 / l00
         s11 = a11 - l10 * l10
         if s11 <= 0.0:
-            return x, False
+            return False
         l11 = s11**0.5
         l21 = (a21 - l20 * l10) / l11
         s22 = a22 - l20 * l20 - l21 * l21
         if s22 <= 0.0:
-            return x, False
+            return False
         l22 = s22**0.5
-        y0 = b[0] / l00
-        y1 = (b[1] - l10 * y0) / l11
-        y2 = (b[2] - l20 * y0 - l21 * y1) / l22
-        x[2] = y2 / l22
-        x[1] = (y1 - l21 * x[2]) / l11
-        x[0] = (y0 - l10 * x[1] - l20 * x[2]) / l00
-        return x, True
-    low = np.zeros((n, n))
+        y0 = S[ob] / l00
+        y1 = (S[ob + 1] - l10 * y0) / l11
+        y2 = (S[ob + 2] - l20 * y0 - l21 * y1) / l22
+        x2 = y2 / l22
+        x1 = (y1 - l21 * x2) / l11
+        S[ox] = (y0 - l10 * x1 - l20 * x2) / l00
+        S[ox + 1] = x1
+        S[ox + 2] = x2
+        return True
+    ol, oy = T[_SL], T[_SY]
     for i in range(n):
         for j in range(i + 1):
             s = 0.0
             for p in range(j):
-                s += low[i, p] * low[j, p]
-            s = a[i, j] - s
+                s += S[ol + i * n + p] * S[ol + j * n + p]
+            s = S[oa + i * n + j] - s
             if i == j:
                 if s <= 0.0:
-                    return x, False
-                low[i, i] = s**0.5
+                    return False
+                S[ol + i * n + i] = s**0.5
             else:
-                low[i, j] = s / low[j, j]
-    y = np.zeros(n)
+                S[ol + i * n + j] = s / S[ol + j * n + j]
     for i in range(n):
         s = 0.0
         for p in range(i):
-            s += low[i, p] * y[p]
-        y[i] = (b[i] - s) / low[i, i]
+            s += S[ol + i * n + p] * S[oy + p]
+        S[oy + i] = (S[ob + i] - s) / S[ol + i * n + i]
     for i in range(n - 1, -1, -1):
         s = 0.0
         for p in range(i + 1, n):
-            s += low[p, i] * x[p]
-        x[i] = (y[i] - s) / low[i, i]
-    return x, True
+            s += S[ol + p * n + i] * S[ox + p]
+        S[ox + i] = (S[oy + i] - s) / S[ol + i * n + i]
+    return True
 
 
 @_jit()
-def _normal_equations(q, f, ff, knots, nbasis, cells, blocks):  # pragma: no cover
-    """refine's normal_equations: (jet, J^T J, g = J^T (f(q) - f), cost) from one Gram matrix."""
-    jet = _jet(q, knots, nbasis, cells, blocks, True)
-    m1, k = jet.shape
-    m = m1 - 1
-    gram = np.zeros((m1, m1))
-    h = np.zeros(m1)
-    for r in range(m1):
-        for s in range(m1):
+def _normal_equations(A64, I64, S, T, oq, oj, oa, og, ff):  # pragma: no cover
+    """refine's normal_equations at q = S[oq:]: the jet into S[oj:], J^T J into S[oa:],
+    g = J^T (f(q) - f) into S[og:]; returns the cost, from one Gram matrix."""
+    od = _o(I64, DIMS, 8)
+    m, k = I64[od + _D_M], I64[od + _D_K]
+    of = T[_SF]
+    _jet(A64, I64, S, T, oq, oj, True)
+    g00 = 0.0
+    h0 = 0.0
+    for c in range(k):
+        g00 += S[oj + c] * S[oj + c]
+        h0 += S[oj + c] * S[of + c]
+    for a in range(m):
+        ga = 0.0
+        ha = 0.0
+        for c in range(k):
+            ga += S[oj + c] * S[oj + (1 + a) * k + c]
+            ha += S[oj + (1 + a) * k + c] * S[of + c]
+        S[og + a] = ga - ha
+        for b in range(m):
             acc = 0.0
             for c in range(k):
-                acc += jet[r, c] * jet[s, c]
-            gram[r, s] = acc
-        acc = 0.0
-        for c in range(k):
-            acc += jet[r, c] * f[c]
-        h[r] = acc
-    jtj = gram[1:, 1:].copy()
-    g = np.empty(m)
-    for a in range(m):
-        g[a] = gram[0, 1 + a] - h[1 + a]
-    return jet, jtj, g, max(gram[0, 0] - 2.0 * h[0] + ff, 0.0)
+                acc += S[oj + (1 + a) * k + c] * S[oj + (1 + b) * k + c]
+            S[oa + a * m + b] = acc
+    return max(g00 - 2.0 * h0 + ff, 0.0)
 
 
 @_jit()
-def _refine(
-    f, q0, lo, hi, stp, box_tol, max_iter, knots, nbasis, cells, blocks, out
-):  # pragma: no cover
-    """:func:`eigenspace.search.refine` (tol 1e-4, one_step 0.05) from q0: writes q,
-    distance, iterations, outside into out and returns J^T J (m, m)."""
-    m = q0.size
+def _value_cost(A64, I64, S, T, oq):  # pragma: no cover
+    """||f(q) - f||^2 at q = S[oq:] (f(q) into the second jet's first row)."""
+    k = I64[_o(I64, DIMS, 8) + _D_K]
+    oj2, of = T[_SJ2], T[_SF]
+    _jet(A64, I64, S, T, oq, oj2, False)
+    cost = 0.0
+    for c in range(k):
+        t = S[oj2 + c] - S[of + c]
+        cost += t * t
+    return cost
+
+
+@_jit()
+def _refine(A64, I64, S, T, max_iter, res, ro):  # pragma: no cover
+    """:func:`eigenspace.search.refine` (tol 1e-4, one_step 0.05) of f = S[_SF:] from
+    q = S[_SQ:]: q, distance, iterations and outside into res[ro:], J^T J into res."""
+    od = _o(I64, DIMS, 8)
+    m, k = I64[od + _D_M], I64[od + _D_K]
+    olo, ohi, ostp = _o(I64, LO, 8), _o(I64, HI, 8), _o(I64, STP, 8)
+    box_tol = A64[_o(I64, PARAMS, 8) + _P_BOXTOL]
+    of, oq, oqn, odel, ob = T[_SF], T[_SQ], T[_SQN], T[_SDEL], T[_SB]
+    oj, oj2, oa, oa2, odm, ogr, ogr2 = T[_SJ], T[_SJ2], T[_SA], T[_SA2], T[_SD], T[_SGR], T[_SGR2]
     ff = 0.0
-    for c in range(f.size):
-        ff += f[c] * f[c]
-    q = np.empty(m)
+    for c in range(k):
+        ff += S[of + c] * S[of + c]
     for a in range(m):
-        q[a] = min(max(q0[a], lo[a]), hi[a])
-    jet, jtj, g, cost = _normal_equations(q, f, ff, knots, nbasis, cells, blocks)
+        S[oq + a] = min(max(S[oq + a], A64[olo + a]), A64[ohi + a])
+    cost = _normal_equations(A64, I64, S, T, oq, oj, oa, ogr, ff)
     mu = 0.0
     it = 0
-    q_new = np.empty(m)
     while it < max_iter:
         it += 1
-        damped = jtj.copy()
+        for a in range(m * m):
+            S[odm + a] = S[oa + a]
         if mu > 0.0:
             for a in range(m):
-                damped[a, a] += mu * max(jtj[a, a], 1e-300)
-        delta, ok = _solve_spd(damped, -g)
-        if not ok:
+                S[odm + a * m + a] += mu * max(S[oa + a * m + a], 1e-300)
+        for a in range(m):
+            S[ob + a] = -S[ogr + a]
+        if not _solve_spd(S, T, odm, ob, odel, m):
             if mu == 0.0:
                 mu = 1e-3
                 continue
@@ -454,35 +526,43 @@ def _refine(
         conv = True
         short = mu == 0.0
         for a in range(m):
-            q_new[a] = min(max(q[a] + delta[a], lo[a]), hi[a])
-            if abs(q_new[a] - q[a]) > REFINE_TOL * stp[a]:
+            qa = S[oq + a]
+            S[oqn + a] = min(max(qa + S[odel + a], A64[olo + a]), A64[ohi + a])
+            if abs(S[oqn + a] - qa) > REFINE_TOL * A64[ostp + a]:
                 conv = False
-            if abs(delta[a]) > ONE_STEP * stp[a]:
+            if abs(S[odel + a]) > ONE_STEP * A64[ostp + a]:
                 short = False
         if conv:
             break
         if short:
-            val = _jet(q_new, knots, nbasis, cells, blocks, False)
-            cost1 = 0.0
-            for c in range(f.size):
-                t = val[0, c] - f[c]
-                cost1 += t * t
+            cost1 = _value_cost(A64, I64, S, T, oqn)
             if cost1 <= cost:
                 out1 = False
                 for a in range(m):
-                    lim = box_tol * stp[a]
-                    over = q[a] + delta[a] - q_new[a]
-                    if (q_new[a] <= lo[a] and over < -lim) or (q_new[a] >= hi[a] and over > lim):
+                    lim = box_tol * A64[ostp + a]
+                    over = S[oq + a] + S[odel + a] - S[oqn + a]
+                    if (S[oqn + a] <= A64[olo + a] and over < -lim) or (
+                        S[oqn + a] >= A64[ohi + a] and over > lim
+                    ):
                         out1 = True
-                out[:m] = q_new
-                out[m + _DIST] = math.sqrt(cost1)
-                out[m + _ITER] = it
-                out[m + _OUTSIDE] = out1
-                return jtj
-        jet_n, jtj_n, g_n, cost_n = _normal_equations(q_new, f, ff, knots, nbasis, cells, blocks)
+                for a in range(m):
+                    res[ro + a] = S[oqn + a]
+                res[ro + m + _DIST] = math.sqrt(cost1)
+                res[ro + m + _ITER] = it
+                res[ro + m + _OUTSIDE] = out1
+                for a in range(m * m):
+                    res[ro + m + _NSCALAR + a] = S[oa + a]
+                return
+        cost_n = _normal_equations(A64, I64, S, T, oqn, oj2, oa2, ogr2, ff)
         if cost_n <= cost:
-            q[:] = q_new
-            jet, jtj, g, cost = jet_n, jtj_n, g_n, cost_n
+            for a in range(m):
+                S[oq + a] = S[oqn + a]
+                S[ogr + a] = S[ogr2 + a]
+            for a in range(m * m):
+                S[oa + a] = S[oa2 + a]
+            for c in range((m + 1) * k):
+                S[oj + c] = S[oj2 + c]
+            cost = cost_n
             mu = 0.0 if mu <= 1e-3 else mu * 0.1
         else:
             mu = 1e-3 if mu == 0.0 else mu * 10.0
@@ -491,239 +571,198 @@ def _refine(
     outside = False
     clamped = False
     for a in range(m):
-        if q[a] <= lo[a] or q[a] >= hi[a]:
+        if S[oq + a] <= A64[olo + a] or S[oq + a] >= A64[ohi + a]:
             clamped = True
     if clamped:
-        delta, ok = _solve_spd(jtj, -g)
-        if not ok:
-            delta[:] = 0.0
         for a in range(m):
-            lim = box_tol * stp[a]
-            if (q[a] <= lo[a] and delta[a] < -lim) or (q[a] >= hi[a] and delta[a] > lim):
+            S[ob + a] = -S[ogr + a]
+        if not _solve_spd(S, T, oa, ob, odel, m):
+            for a in range(m):
+                S[odel + a] = 0.0
+        for a in range(m):
+            lim = box_tol * A64[ostp + a]
+            q, dl = S[oq + a], S[odel + a]
+            if (q <= A64[olo + a] and dl < -lim) or (q >= A64[ohi + a] and dl > lim):
                 outside = True
     d = 0.0
-    for c in range(f.size):
-        t = jet[0, c] - f[c]
+    for c in range(k):
+        t = S[oj + c] - S[of + c]
         d += t * t
-    out[:m] = q
-    out[m + _DIST] = math.sqrt(d)
-    out[m + _ITER] = it
-    out[m + _OUTSIDE] = outside
-    return jtj
+    for a in range(m):
+        res[ro + a] = S[oq + a]
+    res[ro + m + _DIST] = math.sqrt(d)
+    res[ro + m + _ITER] = it
+    res[ro + m + _OUTSIDE] = outside
+    for a in range(m * m):
+        res[ro + m + _NSCALAR + a] = S[oa + a]
 
 
 @_jit()
-def _from_sample(f, i, dense, dense_q, table, lo, hi, stp, box_tol, knots, nbasis, cells,
-                 blocks, out):  # pragma: no cover  # fmt: skip
-    """The refinement from dense sample i: the step table's first Gauss-Newton step
-    (:meth:`eigenspace.fastrefine.FastRefiner.refine_from_sample`) where it applies,
-    else refine; writes out[:m + ...] and returns J^T J (used when out[_TABLE] is 0)."""
-    m = dense_q.shape[1]
-    k = f.size
-    q0 = dense_q[i]
-    r0 = np.empty(k)
+def _from_sample(A64, A32, I64, S, T, i, res, ro):  # pragma: no cover
+    """The refinement of f = S[_SF:] from dense sample i into res[ro:]: the step table's first
+    Gauss-Newton step (:meth:`eigenspace.fastrefine.FastRefiner.refine_from_sample`) where
+    it applies, else refine."""
+    od = _o(I64, DIMS, 8)
+    m, k = I64[od + _D_M], I64[od + _D_K]
+    olo, ohi, ostp = _o(I64, LO, 8), _o(I64, HI, 8), _o(I64, STP, 8)
+    box_tol = A64[_o(I64, PARAMS, 8) + _P_BOXTOL]
+    odn, odq, otb = _o(I64, DENSE, 8), _o(I64, DENSEQ, 8), _o(I64, TABLE, 4)
+    of, or0, oq, oqn, odel = T[_SF], T[_SR0], T[_SQ], T[_SQN], T[_SDEL]
     d0sq = 0.0
     for c in range(k):
-        r0[c] = dense[i, c] - f[c]
-        d0sq += r0[c] * r0[c]
+        t = A64[odn + i * k + c] - S[of + c]
+        S[or0 + c] = t
+        d0sq += t * t
     d0 = math.sqrt(d0sq)
-    out[m + _INDEX] = i
-    out[m + _D0] = d0
-    out[m + _TABLE] = 0.0
-    empty = np.zeros((m, m))
-    if table.shape[0] > 0:
-        delta = np.empty(m)
+    res[ro + m + _INDEX] = i
+    res[ro + m + _D0] = d0
+    for a in range(m):
+        S[oq + a] = A64[odq + i * m + a]
+    if I64[2 * TABLE + 1] > 0:
         for a in range(m):
             acc = 0.0
             for c in range(k):
-                acc += np.float64(table[i, a, c]) * r0[c]
-            delta[a] = acc
-        if delta[0] == delta[0]:  # not NaN: a table entry
-            q_new = np.empty(m)
+                acc += np.float64(A32[otb + (i * m + a) * k + c]) * S[or0 + c]
+            S[odel + a] = acc  # the negated Gauss-Newton step
+        if S[odel] == S[odel]:  # not NaN: a table entry
             conv = True
             short = True
             for a in range(m):
-                q_new[a] = min(max(q0[a] - delta[a], lo[a]), hi[a])
-                if abs(q_new[a] - q0[a]) > REFINE_TOL * stp[a]:
+                qa = S[oq + a]
+                S[oqn + a] = min(max(qa - S[odel + a], A64[olo + a]), A64[ohi + a])
+                if abs(S[oqn + a] - qa) > REFINE_TOL * A64[ostp + a]:
                     conv = False
-                if abs(delta[a]) > ONE_STEP * stp[a]:
+                if abs(S[odel + a]) > ONE_STEP * A64[ostp + a]:
                     short = False
             if conv:
                 outside = False
                 for a in range(m):
-                    lim = box_tol * stp[a]
-                    if (q0[a] <= lo[a] and -delta[a] < -lim) or (
-                        q0[a] >= hi[a] and -delta[a] > lim
-                    ):
+                    lim = box_tol * A64[ostp + a]
+                    qa, dl = S[oq + a], -S[odel + a]
+                    if (qa <= A64[olo + a] and dl < -lim) or (qa >= A64[ohi + a] and dl > lim):
                         outside = True
-                out[:m] = q0
-                out[m + _DIST] = d0
-                out[m + _ITER] = 1
-                out[m + _OUTSIDE] = outside
-                out[m + _TABLE] = 1.0
-                out[m + _FAST] = 1.0
-                return empty
-            val = _jet(q_new, knots, nbasis, cells, blocks, False)
-            cost1 = 0.0
-            for c in range(k):
-                t = val[0, c] - f[c]
-                cost1 += t * t
+                for a in range(m):
+                    res[ro + a] = S[oq + a]
+                res[ro + m + _DIST] = d0
+                res[ro + m + _ITER] = 1
+                res[ro + m + _OUTSIDE] = outside
+                res[ro + m + _TABLE] = 1.0
+                res[ro + m + _FAST] = 1.0
+                return
+            cost1 = _value_cost(A64, I64, S, T, oqn)
             if cost1 <= d0 * d0:
                 if not short:  # a long step, accepted: refine on from where it landed
-                    jtj = _refine(f, q_new, lo, hi, stp, box_tol, MAX_ITER - 1, knots, nbasis,
-                                  cells, blocks, out)  # fmt: skip
-                    out[m + _ITER] += 1
-                    out[m + _FAST] = 1.0
-                    return jtj
+                    for a in range(m):
+                        S[oq + a] = S[oqn + a]
+                    _refine(A64, I64, S, T, MAX_ITER - 1, res, ro)
+                    res[ro + m + _ITER] += 1
+                    res[ro + m + _FAST] = 1.0
+                    return
                 out1 = False
                 for a in range(m):
-                    lim = box_tol * stp[a]
-                    over = q0[a] - delta[a] - q_new[a]
-                    if (q_new[a] <= lo[a] and over < -lim) or (q_new[a] >= hi[a] and over > lim):
+                    lim = box_tol * A64[ostp + a]
+                    qn = S[oqn + a]
+                    over = S[oq + a] - S[odel + a] - qn
+                    if (qn <= A64[olo + a] and over < -lim) or (qn >= A64[ohi + a] and over > lim):
                         out1 = True
-                out[:m] = q_new
-                out[m + _DIST] = math.sqrt(cost1)
-                out[m + _ITER] = 1
-                out[m + _OUTSIDE] = out1
-                out[m + _TABLE] = 1.0
-                out[m + _FAST] = 1.0
-                return empty
-    return _refine(f, q0, lo, hi, stp, box_tol, MAX_ITER, knots, nbasis, cells, blocks, out)
-
-
-# ---------------------------------------------------------------- the arena
-# Every array a locate reads lives in one arena (a uint8 buffer on transparent huge
-# pages, :func:`_arena`): one argument to unbox (each array argument costs ~1 us of
-# dispatch right after a render) and a TLB miss per 2 MB instead of per 4 kB page.
-(ROWS, WEIGHTS, SCALES, MEANPROJ, COARSE, COARSEHSQ, DENSE, DENSEHSQ, DENSESQ, DENSEQ, TABLE,
- KNOTS, BLOCKS, LO, HI, STP, BANDLO, BANDHI, PARAMS, TREEF, RANGES, GRIDSHAPE, DENSITY, NBASIS,
- CELLS, TREEI, PERM, DIMS) = range(28)  # fmt: skip
-_NSEG = 28
-_HEADER = 64 * (-(-(_NSEG * 16) // 64))  # (byte offset, count) per segment, 64-byte aligned
-# DIMS[] layout
-_D_M, _D_K, _D_H, _D_W, _D_NMAX, _D_LMAX, _D_NODES, _D_CELLS, _D_KIND, _D_M3 = range(10)
-
-
-@_jit()
-def _f64(arena, s):  # pragma: no cover
-    hdr = arena[:_HEADER].view(np.int64)
-    o = hdr[2 * s]
-    return arena[o : o + 8 * hdr[2 * s + 1]].view(np.float64)
-
-
-@_jit()
-def _f32(arena, s):  # pragma: no cover
-    hdr = arena[:_HEADER].view(np.int64)
-    o = hdr[2 * s]
-    return arena[o : o + 4 * hdr[2 * s + 1]].view(np.float32)
-
-
-@_jit()
-def _i64(arena, s):  # pragma: no cover
-    hdr = arena[:_HEADER].view(np.int64)
-    o = hdr[2 * s]
-    return arena[o : o + 8 * hdr[2 * s + 1]].view(np.int64)
-
-
-@_jit()
-def _i16(arena, s):  # pragma: no cover
-    hdr = arena[:_HEADER].view(np.int64)
-    o = hdr[2 * s]
-    return arena[o : o + 2 * hdr[2 * s + 1]].view(np.int16)
+                for a in range(m):
+                    res[ro + a] = S[oqn + a]
+                res[ro + m + _DIST] = math.sqrt(cost1)
+                res[ro + m + _ITER] = 1
+                res[ro + m + _OUTSIDE] = out1
+                res[ro + m + _TABLE] = 1.0
+                res[ro + m + _FAST] = 1.0
+                return
+    _refine(A64, I64, S, T, MAX_ITER, res, ro)
 
 
 # ---------------------------------------------------------------- the whole locate
 @_jit()
-def _locate_f(f, residual, arena, search, use_rr):  # pragma: no cover
-    """Search, refinement and in-range tests of f (K,): out = [q (m), scalars, J^T J (m*m)]."""
-    dims = _i64(arena, DIMS)
-    m, k, nmax, lmax, nodes = dims[_D_M], dims[_D_K], dims[_D_NMAX], dims[_D_LMAX], dims[_D_NODES]
-    dense = _f64(arena, DENSE).reshape((-1, k))
-    dense_q = _f64(arena, DENSEQ).reshape((-1, m))
-    if search == SEARCH_GRID:
-        i = _nearest_grid(f, _f64(arena, COARSE).reshape((-1, k)), _f64(arena, COARSEHSQ),
-                          dense, _f64(arena, DENSEHSQ), _i64(arena, RANGES).reshape((m, nmax, 2)),
-                          _i64(arena, GRIDSHAPE), _i64(arena, DENSITY))  # fmt: skip
-    elif search == SEARCH_TREE:
-        ti = _i64(arena, TREEI).reshape((5, nodes))
-        i = _nearest_tree(f, dense, ti[0], _f64(arena, TREEF), ti[1], ti[2], ti[3], ti[4],
-                          _i64(arena, PERM))  # fmt: skip
+def _locate(image, f_in, residual, arena, search, from_image, use_rr):  # pragma: no cover
+    """One locate: of the uint8 image (``from_image``: eq. 3, 14, the feature residual)
+    or of the point ``f_in`` (K,) with its ``residual``; then the nearest dense sample,
+    the refinement and the in-range tests.  Returns res = [f (K), q (m), the scalars
+    (``_DIST`` ...), J^T J (m * m)]; res[K + m + _STATUS] 1: the image's energy is out of
+    bounds (the general path raises the error)."""
+    A64, A32, A16, I64 = (
+        arena.view(np.float64),
+        arena.view(np.float32),
+        arena.view(np.int16),
+        arena.view(np.int64),
+    )
+    od = _o(I64, DIMS, 8)
+    m, k = I64[od + _D_M], I64[od + _D_K]
+    S, T = _scratch(I64)
+    res = np.zeros(k + m + _NSCALAR + m * m)
+    ro = k
+    op = _o(I64, PARAMS, 8)
+    of = T[_SF]
+    if from_image:
+        energy = _project(image, A32, A16, A64, I64, S, T)
+        if not 1e-30 < energy < 1e30:
+            res[ro + m + _STATUS] = 1.0
+            return res
+        inv = 1.0 / math.sqrt(energy)
+        og, omp = T[_SG], _o(I64, MEANPROJ, 8)
+        ff = 0.0
+        for c in range(k):
+            v = S[og + c] * inv - A64[omp + c]
+            S[of + c] = v
+            res[c] = v
+            ff += v * v
+        mp = S[og + k] * inv
+        res[ro + m + _MEANP] = mp
+        r2 = 1.0 - 2.0 * mp + A64[op + _P_MEANSQ] - ff
+        residual = math.sqrt(max(r2, 0.0)) / A64[op + _P_RSCALE]
     else:
-        i = _nearest_exhaustive(f, dense, _f64(arena, DENSESQ))
-    lo, hi, stp = _f64(arena, LO), _f64(arena, HI), _f64(arena, STP)
-    params = _f64(arena, PARAMS)
-    table = _f32(arena, TABLE)
-    table = table.reshape((table.size // (m * k) if table.size else 0, m, k))
-    out = np.zeros(m + _NSCALAR + m * m)
-    jtj = _from_sample(f, i, dense, dense_q, table, lo, hi, stp, params[_P_BOXTOL],
-                       _f64(arena, KNOTS).reshape((m, lmax)), _i64(arena, NBASIS),
-                       _i64(arena, CELLS), _f64(arena, BLOCKS).reshape((dims[_D_CELLS], dims[_D_M3], k)),
-                       out)  # fmt: skip
-    d = out[m + _DIST]
-    d0 = out[m + _D0]
-    if d > d0 and out[m + _FAST] == 0.0:
+        for c in range(k):
+            S[of + c] = f_in[c]
+            res[c] = f_in[c]
+    if search == SEARCH_GRID:
+        i = _nearest_grid(A64, I64, S, T)
+    elif search == SEARCH_TREE:
+        i = _nearest_tree(A64, I64, S, T)
+    else:
+        i = _nearest_exhaustive(A64, I64, S, T)
+    _from_sample(A64, A32, I64, S, T, i, res, ro)
+    d = res[ro + m + _DIST]
+    d0 = res[ro + m + _D0]
+    olo, ohi, odq = _o(I64, LO, 8), _o(I64, HI, 8), _o(I64, DENSEQ, 8)
+    if d > d0 and res[ro + m + _FAST] == 0.0:
         # the guard of EigenspaceModel._locate on refine's path (a monotone LM never takes it)
-        out[:m] = dense_q[i]
-        out[m + _DIST] = d0
-        out[m + _NOJTJ] = 1.0
-        out[m + _TABLE] = 0.0
+        for a in range(m):
+            res[ro + a] = A64[odq + i * m + a]
+        res[ro + m + _DIST] = d0
+        res[ro + m + _NOJTJ] = 1.0
         d = d0
-    ok = d <= params[_P_THR] and out[m + _OUTSIDE] == 0.0
+    ok = d <= A64[op + _P_THR] and res[ro + m + _OUTSIDE] == 0.0
     if ok:
-        band_lo, band_hi = _f64(arena, BANDLO), _f64(arena, BANDHI)
+        obl, obh = _o(I64, BANDLO, 8), _o(I64, BANDHI, 8)
         near = False
         face = False
         for a in range(m):
-            v = out[a]
-            if not (band_lo[a] < v < band_hi[a]):
+            v = res[ro + a]
+            if not (A64[obl + a] < v < A64[obh + a]):
                 near = True
-            if v <= lo[a] or v >= hi[a]:
+            if v <= A64[olo + a] or v >= A64[ohi + a]:
                 face = True
-        if near and d > params[_P_EDGE]:  # the edge test (inf: none)
+        if near and d > A64[op + _P_EDGE]:  # the edge test (inf: none)
             ok = False
-        if face and d > params[_P_FACE]:  # the face test (inf: none)
+        if face and d > A64[op + _P_FACE]:  # the face test (inf: none)
             ok = False
-    if ok and use_rr and params[_P_HASRR] != 0.0:
-        ok = params[_P_RLO] <= residual <= params[_P_RHI]
-    out[m + _INRANGE] = ok
-    out[m + _RESID] = residual
-    for a in range(m):
-        for b in range(m):
-            out[m + _NSCALAR + a * m + b] = jtj[a, b]
-    return out
-
-
-@_jit()
-def _locate_image(image, arena, search):  # pragma: no cover
-    """eq. (3), (14) and :func:`_locate_f` of a uint8 image: [f (K), out of _locate_f]
-    (out[_STATUS] 1: energy out of bounds, the general path raises the error)."""
-    dims = _i64(arena, DIMS)
-    m, k = dims[_D_M], dims[_D_K]
-    g, energy = _project_u8(image, _f32(arena, WEIGHTS),
-                            _i16(arena, ROWS).reshape((dims[_D_H], k + 1, dims[_D_W])),
-                            _f64(arena, SCALES), dims[_D_KIND])  # fmt: skip
-    res = np.zeros(k + m + _NSCALAR + m * m)
-    if not 1e-30 < energy < 1e30:
-        res[k + m + _STATUS] = 1.0
-        return res
-    mean_proj = _f64(arena, MEANPROJ)
-    params = _f64(arena, PARAMS)
-    inv = 1.0 / math.sqrt(energy)
-    f = res[:k]
-    ff = 0.0
-    for c in range(k):
-        f[c] = g[c] * inv - mean_proj[c]
-        ff += f[c] * f[c]
-    mp = g[k] * inv
-    r2 = 1.0 - 2.0 * mp + params[_P_MEANSQ] - ff
-    residual = math.sqrt(max(r2, 0.0)) / params[_P_RSCALE]
-    out = _locate_f(f.copy(), residual, arena, search, True)
-    res[k:] = out
-    res[k + m + _MEANP] = mp
+    if ok and use_rr and A64[op + _P_HASRR] != 0.0:
+        ok = A64[op + _P_RLO] <= residual <= A64[op + _P_RHI]
+    res[ro + m + _INRANGE] = ok
+    res[ro + m + _RESID] = residual
     return res
 
 
 # ---------------------------------------------------------------- the Python face
+# the arguments _locate does not use on each path (one compiled signature for both)
+_NO_IMAGE = np.zeros((1, 1), np.uint8)
+_U8 = np.dtype(np.uint8)
+_NO_F = np.zeros(1)
+
 #: Deepest KD-tree the kernel searches (its stack of pending nodes is this long).
 MAX_TREE_DEPTH = 200
 
@@ -872,6 +911,7 @@ class GridKernel:
         self._floor = model._floor_variance
         self._scale = model.covariance_scale
         self._covariance_at = model.covariance_at
+        self._status = k + m + _STATUS  # where res says the image's energy is out of bounds
         ti, tf, perm = tree or (np.full((5, 1), -1, np.int64), np.zeros(1), np.zeros(1, np.int64))
         f8, i8 = np.float64, np.int64
         segments = {
@@ -903,27 +943,23 @@ class GridKernel:
         return model._hot is not None and model.order == 2
 
     def accepts(self, image: Any) -> bool:
-        """Whether :meth:`locate` takes ``image``: a C-contiguous uint8 (H, W) array of
-        the model's window, and a prefilter the kernel has (none or Gaussian)."""
-        return (
-            self.kind >= 0
-            and type(image) is np.ndarray
-            and image.dtype == np.uint8
-            and image.shape == self.image_shape
-            and image.flags.c_contiguous
-        )
+        """Whether :meth:`locate` takes ``image``: a C-contiguous, writable (one compiled
+        signature) uint8 (H, W) array of the model's window, and a prefilter the kernel has
+        (none or Gaussian)."""
+        if not (self.kind >= 0 and type(image) is np.ndarray and image.dtype is _U8
+                and image.shape == self.image_shape):  # fmt: skip
+            return False
+        flags = image.flags
+        return flags.c_contiguous and flags.writeable
 
     def locate(self, image: np.ndarray, search: int) -> Location | None:
         """The Location of a uint8 (H, W) image (:meth:`accepts`; int16 eigenvectors, float32
         prefilter); None when its energy is out of bounds (the general path raises the error)."""
-        if not image.flags.writeable:
-            image = image.copy()  # one compiled signature
-        res = _locate_image(image, self.arena, search)
-        k = self.dims
+        res = _locate(image, _NO_F, 0.0, self.arena, search, True, True)
         v = res.tolist()
-        if v[k + self.m + _STATUS] != 0.0:
+        if v[self._status]:
             return None
-        return self._location(res[:k], res[k:], v[k:], v[k + self.m + _RESID])
+        return self._location(res, v, res[: self.dims], v[self._status - _STATUS + _RESID])
 
     def locate_point(self, f: np.ndarray, residual: float | None, search: int) -> Location:
         """The Location of f (K,) float64: search, refinement and in-range tests
@@ -931,25 +967,25 @@ class GridKernel:
         if not (f.flags.writeable and f.flags.c_contiguous):
             f = f.copy()  # one compiled signature: writable f
         r = math.nan if residual is None else float(residual)
-        out = _locate_f(f, r, self.arena, search, residual is not None)
-        return self._location(f, out, out.tolist(), residual)
+        res = _locate(_NO_IMAGE, f, r, self.arena, search, False, residual is not None)
+        return self._location(res, res.tolist(), f, residual)
 
-    def _location(self, f: np.ndarray, out: np.ndarray, v: list[float],
+    def _location(self, res: np.ndarray, v: list[float], f: np.ndarray,
                   residual: float | None) -> Location:  # fmt: skip
-        """The Location of the kernel's out (its values ``v``) for point f."""
-        m = self.m
-        (d, index, d0, iterations, _, in_range, table, no_jtj) = v[m : m + _MEANP]
+        """The Location of the kernel's ``res`` (its values ``v``) for point f: few calls,
+        every one of them costs memory accesses right after a render."""
+        k, m = self.dims, self.m
+        d, index, d0, iterations, _, in_range, table, no_jtj = v[k + m : k + m + _MEANP]
         i = int(index)
-        q = out[:m]
+        q = res[k : k + m]
         if table:  # (J^T J)^-1 J^T of the step table's row: J^T J on demand
-            assert self.table is not None
-            cov: Any = functools.partial(covariance_from_pinv, self.table[i], d, self.dims,
-                                         self._floor, self._scale)  # fmt: skip
+            cov: Any = functools.partial(_table_covariance, self.table, i, d, k, self._floor,
+                                         self._scale)  # fmt: skip
         elif no_jtj:
             cov = functools.partial(self._covariance_at, q, d)
         else:
-            cov = functools.partial(gauss_newton_covariance, out[m + _NSCALAR :].reshape(m, m),
-                                    d, self.dims, self._floor, self._scale)  # fmt: skip
+            cov = functools.partial(_jtj_covariance, res, k + m + _NSCALAR, m, d, self._floor,
+                                    self._scale)  # fmt: skip
         return Location.of(q, d, in_range != 0.0, f, self._manifold_q[i], d0, int(iterations),
                            cov, residual)  # fmt: skip
 
@@ -960,6 +996,19 @@ class GridKernel:
         if self.kind >= 0:
             self.locate(image, SEARCH_GRID)
         self.locate_point(np.zeros(self.dims), None, SEARCH_GRID)
+
+
+def _table_covariance(table: Any, i: int, d: float, dims: int, floor: float,
+                      scale: np.ndarray | None) -> np.ndarray:  # fmt: skip
+    """:func:`eigenspace.fastlocate.covariance_from_pinv` of the step table's row i."""
+    return covariance_from_pinv(table[i], d, dims, floor, scale)
+
+
+def _jtj_covariance(res: np.ndarray, o: int, m: int, d: float, floor: float,
+                    scale: np.ndarray | None) -> np.ndarray:  # fmt: skip
+    """:func:`eigenspace.uncertainty.gauss_newton_covariance` of the J^T J at res[o:]."""
+    k = o - m - _NSCALAR
+    return gauss_newton_covariance(res[o : o + m * m].reshape(m, m), d, k, floor, scale)
 
 
 def quantized_rows(
