@@ -234,11 +234,41 @@ class HotPath:
             self.__dict__["_auto"] = out  # idempotent: a race decides twice, the same way
         return out
 
-    def warm_up(self) -> None:
-        """Decide :meth:`auto` and build the step table now (both are built on first use)."""
+    def warm_up(self, model: Any = None) -> None:
+        """Decide :meth:`auto` and build the step table now (both are built on first use),
+        and ``model``'s compiled locate (:meth:`kernel`, compiled or loaded from the cache)."""
         self.auto()
         if self.refiner is not None:
             self.refiner.step_table(self.density)
+        kern = None if model is None else self.kernel(model)
+        if kern is not None:
+            kern.warm_up()
+
+    def locate_image(self, model: Any, image: Any, search: str, precision: str) -> Any:
+        """``model.locate(image)`` by the compiled locate (:meth:`kernel`), or None where it
+        has not that case (no numba, another image type, precision or search)."""
+        kern = self.kernel(model)
+        if kern is None or precision != "float32" or not kern.accepts(image):
+            return None
+        return kern.locate(image, kern.modes.get(search))
+
+    def locate_point(self, model: Any, f: np.ndarray, residual: float | None, search: str) -> Any:
+        """``model``'s locate of point f (K,) by the compiled locate (:meth:`kernel`), or None
+        where it has not that search (or no numba)."""
+        kern = self.kernel(model)
+        mode = None if kern is None else kern.modes.get(search)
+        return None if mode is None else kern.locate_point(f, residual, mode)
+
+    def kernel(self, model: Any) -> Any:
+        """:func:`eigenspace.kernels.kernel_of` ``model`` (this hot path's model; built on
+        first use, then cached): the compiled locate, or None."""
+        out = self.__dict__.get("_kernel", self)
+        if out is self:
+            from .kernels import kernel_of  # imports numba: only where a grid model locates
+
+            out = kernel_of(model)
+            self.__dict__["_kernel"] = out  # idempotent: a race builds it twice
+        return out
 
     def nearest(self, f: np.ndarray, search: str) -> tuple[int, float, np.ndarray]:
         """The nearest dense sample by ``"grid"``, ``"index"`` or ``"exhaustive"``:

@@ -428,9 +428,9 @@ class EigenspaceModel:
             KD-tree (``"index"``) or the exhaustive reference; or the inverse network q(f)
             (scattered).  ``"auto"``: ``"grid"`` where it agrees with the KD-tree.
         precision : {"float64", "float32"}
-            Arithmetic of the prefilter and projection (eq. 14).  ``"float32"`` halves the
-            memory the projection streams (the eigenvectors; caches are cold after every
-            render); f differs by ~1e-6 relative (q by < 1e-3 px, ``eigenspace.bench``).
+            Arithmetic of the prefilter and projection (eq. 14).  ``"float32"`` streams less
+            memory (caches are cold after every render): float32, or int16 eigenvectors in the
+            compiled locate (:mod:`eigenspace.kernels`); f differs by 1e-6 to 3e-6 relative.
 
         Returns
         -------
@@ -438,15 +438,8 @@ class EigenspaceModel:
         """
         if precision not in ("float64", "float32"):
             raise EigenspaceError(f"precision must be 'float64' or 'float32', got {precision!r}")
-        kern = self.__dict__.get("_kernel_cache", self)
-        if kern is self:
-            kern = self._kernel()
-        if kern is not None and refine and precision == "float32":
-            mode = kern.modes.get(search)
-            if mode is not None and kern.accepts(image):
-                loc = kern.locate(image, mode)  # the whole locate in one compiled call
-                if loc is not None:
-                    return loc
+        if refine and self._hot and (loc := self._hot.locate_image(self, image, search, precision)):
+            return loc  # the whole locate in one compiled call (eigenspace.kernels)
         f, mean_product = self._projector.project(image, precision)  # finite, bounded
         return self._locate(f, refine, search, self.feature_residual(f, mean_product))
 
@@ -473,12 +466,9 @@ class EigenspaceModel:
         """:meth:`locate_point` without validation of f (float64, shape (K,), finite);
         ``residual``: the image's :meth:`feature_residual` (None: no residual test)."""
         hot = self._hot
-        kern = self._kernel() if refine else None
-        mode = None if kern is None else kern.modes.get(search)
-        if mode is not None:
-            assert kern is not None
-            return kern.locate_point(f, residual, mode)
-        search = self._search_of(search)
+        if refine and hot is not None and (loc := hot.locate_point(self, f, residual, search)):
+            return loc  # one compiled call (eigenspace.kernels)
+        search = ("index" if hot is None else hot.auto()) if search == "auto" else search
         if search in ("grid", "index", "exhaustive"):
             if hot is not None:
                 i, d0, r0 = hot.nearest(f, search)
@@ -500,8 +490,7 @@ class EigenspaceModel:
             d0 = float(np.sqrt(r0 @ r0))
         else:
             raise EigenspaceError(f"search must be one of {get_args(SearchMethod)}, got {search!r}")
-        # the covariance is computed when asked for (Location.covariance): partial() costs
-        # a fraction of a microsecond, the inverse and its checks ~15 us
+        # the covariance is computed when asked for (Location.covariance): the inverse ~15 us
         if not refine:
             # Without refinement only the distance test applies (no box or edge test).
             ok = d0 <= self.threshold and self._residual_ok(residual)
@@ -518,41 +507,17 @@ class EigenspaceModel:
         return self._location(res, f, q0, d0, cov, residual)
 
     def warm_up(self) -> EigenspaceModel:
-        """Build now what the first locate builds (``search="auto"``'s choice, the step table:
-        ~0.05 s for 251^2 dense samples; the compiled locate and, where ``auto`` is the
-        KD-tree, its flattened tree), e.g. before a servo loop's first frame; -> self."""
+        """Build what the first locate builds (auto's search, step table, compiled locate); -> self."""
         if self._hot is not None:
-            self._hot.warm_up()
-            kern = self._kernel()
-            if kern is not None:
-                kern.warm_up()
+            self._hot.warm_up(self)
         return self
-
-    def _search_of(self, search: str) -> str:
-        """``search`` with ``"auto"`` resolved (:meth:`HotPath.auto`, the KD-tree elsewhere)."""
-        if search != "auto":
-            return search
-        return "index" if self._hot is None else self._hot.auto()
-
-    def _kernel(self) -> Any:
-        """The compiled locate (:class:`eigenspace.kernels.GridKernel`; built on first use),
-        or None: numba missing or disabled, or not a quadratic grid model."""
-        if "_kernel_cache" not in self.__dict__:
-            kern = None
-            if self._hot is not None and self.order == 2:
-                from . import kernels
-
-                kern = kernels.GridKernel(self) if kernels.available() else None
-            self.__dict__["_kernel_cache"] = kern  # idempotent: a race builds it twice
-        return self.__dict__["_kernel_cache"]
 
     def _location(self, res: Refinement, f: np.ndarray, q0: np.ndarray, d0: float, cov: Any,
                   residual: float | None) -> Location:  # fmt: skip
         """The Location of a refinement from q0 (distance d0), with the in-range tests."""
         q, d = res.q, res.distance  # q0: a row of the read-only dense samples, shared
-        ok = d <= self.threshold and not res.outside and self.edge_ok(q, d)
-        return Location(q, d, bool(ok and self._residual_ok(residual)), f, q0, d0, res.iterations,
-                        cov, residual)  # fmt: skip
+        ok = d <= self.threshold and not res.outside and self.edge_ok(q, d) and self._residual_ok(residual)
+        return Location(q, d, bool(ok), f, q0, d0, res.iterations, cov, residual)
 
     def near_edge(self, q: np.ndarray) -> bool:
         """Whether q (m,) lies in the edge test's band (:class:`eigenspace.location.EdgeBand`)."""

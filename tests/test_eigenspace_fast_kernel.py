@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import eigenspace
-from eigenspace import kernels
+from eigenspace import kernel_layout, kernels
 from eigenspace import synthetic as syn
 from eigenspace.search import nearest_exhaustive, refine
 from eigenspace.uncertainty import gauss_newton_covariance
@@ -46,7 +46,7 @@ def _numpy_model(model, monkeypatch):
     """The same model on the numpy hot path (the kernel switched off)."""
     monkeypatch.setenv("EIGENSERVO_KERNELS", "0")
     out = eigenspace.EigenspaceModel(**model.state())
-    assert out._kernel() is None
+    assert out._hot.kernel(out) is None
     monkeypatch.delenv("EIGENSERVO_KERNELS")
     return out
 
@@ -54,7 +54,7 @@ def _numpy_model(model, monkeypatch):
 @pytest.mark.skipif(not HAS_NUMBA, reason="numba is not installed")
 def test_the_compiled_locate_is_used_when_numba_is_installed(pcb_like, monkeypatch):
     model, test = pcb_like
-    assert kernels.available() and model._kernel() is not None
+    assert kernels.available() and model._hot.kernel(model) is not None
 
     def no_projection(*args, **kwargs):
         raise AssertionError("the numpy projection ran")
@@ -67,10 +67,10 @@ def test_the_compiled_locate_is_used_when_numba_is_installed(pcb_like, monkeypat
 
 def test_without_numba_the_numpy_path_locates(pcb_like, monkeypatch):
     model, test = pcb_like
-    monkeypatch.setattr(kernels, "_numba", None)
+    monkeypatch.setattr(kernel_layout, "_numba", None)
     assert not kernels.available()
     fresh = eigenspace.EigenspaceModel(**model.state())
-    assert fresh._kernel() is None
+    assert fresh._hot.kernel(fresh) is None
     a = fresh.locate(test[0], precision="float32")
     b = model.locate(test[0], precision="float32")
     np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-5 * model.learning_step.min())
