@@ -577,9 +577,8 @@ class EigenspaceModel:
         """
         return locate_robust(self, image, **kwargs)
 
-    def locate_many(
-        self, images: Any, *, refine: bool = True, search: SearchMethod = "auto"
-    ) -> list[Location]:
+    def locate_many(self, images: Any, *, refine: bool = True,
+                    search: SearchMethod = "auto") -> list[Location]:  # fmt: skip
         """:meth:`locate` for a stack (M, H, W); returns M locations."""
         if search not in get_args(SearchMethod):
             raise EigenspaceError(f"search must be one of {get_args(SearchMethod)}, got {search!r}")
