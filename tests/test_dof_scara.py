@@ -80,3 +80,22 @@ def test_the_scara4_case_learns_grid_stages_through_two_windows():
     for a, b in itertools.pairwise(configs):
         assert all(hb < ha for ha, hb in zip(a.half_range, b.half_range, strict=True))
     assert configs[0].half_range == pytest.approx(case.half_range)
+
+
+def test_the_scara4_closed_loop_renders_at_the_finest_stages_supersampling():
+    from app.experiments.dof_bench import closed_loop_model
+    from app.experiments.learning import LoadedModel
+
+    case = CASES["scara4"]
+    configs = [stage_config(case, st) for st in case.stages]
+    # the coarse stages keep the rig's default; the last one renders finer
+    assert all(cfg.supersample is None for cfg in configs[:-1])
+    assert configs[-1].supersample == case.stages[-1].supersample == 4
+    loaded = [LoadedModel(f"model{k}", cfg, None) for k, cfg in enumerate(configs)]
+    closed = closed_loop_model(loaded)
+    assert closed.model == "model0" and closed.fine == ("model1", "model2", "model3")
+    assert closed.config.supersample == 4
+    assert closed.config.half_range == configs[0].half_range and configs[0].supersample is None
+    # a cascade learned at one supersampling keeps it
+    same = closed_loop_model(loaded[:-1])
+    assert same.config == configs[0]

@@ -50,6 +50,7 @@ __all__ = [
     "DofCase",
     "Stage",
     "bench_case",
+    "closed_loop_model",
     "main_cases",
     "move_gain",
     "residuals_after_move",
@@ -84,6 +85,10 @@ class Stage:
     smoothing : float or None
         The forward network's ridge (``LearnConfig.rbf_smoothing``; None: the
         default, nearly interpolating).
+    supersample : int or None
+        Render supersampling of this stage's learning images (``LearnConfig.supersample``;
+        None: the rig's).  The closed loop's trials are rendered with the finest
+        stage's, the single shot's with the coarse model's.
     """
 
     box_fraction: float | tuple[float, ...]
@@ -93,6 +98,7 @@ class Stage:
     grid: tuple[int, ...] | None = None
     shaped_margin: float | None = None
     smoothing: float | None = None
+    supersample: int | None = None
 
 
 @dataclass(frozen=True)
@@ -179,7 +185,17 @@ CASES: dict[str, DofCase] = {
             Stage(1.0, None, 40, 3.0, grid=(9, 9, 5, 9)),
             Stage((0.2, 0.2, 0.4, 0.2), None, 40, 1.5, grid=(7, 7, 5, 7)),
             Stage((0.04, 0.04, 0.08, 0.04), None, 30, 1.0, grid=(5, 5, 5, 5)),
-            Stage((0.008, 0.008, 0.016, 0.008), None, 30, None, grid=(5, 5, 5, 5)),
+            # the last box is limited by the renderer, not by interpolation: TinyRenderer
+            # samples the texture nearest-neighbour and the subpixels' sample points repeat
+            # every few texels, so a sub-micrometre move flips whole families of them at
+            # once and the view changes in steps, as large as z's scale change over tens
+            # of micrometres (the closed loop's z error, 20 x its Cramer-Rao bound); at
+            # exactly q = 0 the sample points sit on texel boundaries and the image differs
+            # from every neighbour's by more still.  Hence an even grid (no sample on q = 0)
+            # rendered at supersampling 4, as the closed loop's camera then is (60 held-out
+            # starts, seed 1, closed-loop mean: 5^4 at 2: 0.0095 mm (27 of 30 starts); 5^4 at
+            # 4: 0.017 mm, a z bias; 4^4 at 2: 0.029 mm; 4^4 at 4: 0.0087 mm)
+            Stage((0.008, 0.008, 0.016, 0.008), None, 30, None, grid=(4, 4, 4, 4), supersample=4),
         ),
         grid=None,
         single_mm=0.05,
@@ -259,6 +275,8 @@ def stage_config(
         kw["prefilter_sigma_px"] = stage.prefilter_sigma_px
     if stage.smoothing is not None:
         kw["rbf_smoothing"] = stage.smoothing
+    if stage.supersample is not None:
+        kw["supersample"] = stage.supersample
     if stage.samples is None:
         grid = stage.grid if stage.grid is not None else case.grid
         if grid is None:
@@ -511,6 +529,23 @@ def _targets(case: DofCase, single: dict[str, Any], closed: dict[str, Any]) -> l
     return rows
 
 
+def closed_loop_model(loaded: list[Any]) -> Any:
+    """The closed loop's model: the coarse one (``loaded[0]``) with the finer stages.
+
+    Its config (hence the trials' camera) renders with the finest stage's supersampling:
+    the last moves are decided there, while the coarser stages' errors lie far above
+    the jitter a render's supersampling leaves (a coarse model learned at the rig's
+    default locates a finer render as well).
+    """
+    coarse = loaded[0]
+    return replace(
+        coarse,
+        config=replace(coarse.config, supersample=loaded[-1].config.supersample),
+        fine=tuple(s.model for s in loaded[1:]) or None,
+        fine_path=tuple(s.path for s in loaded[1:]) or None,
+    )
+
+
 def bench_case(
     name: str,
     *,
@@ -604,11 +639,7 @@ def bench_case(
     crb = cramer_rao_at_zero(coarse.config)
     base = PositionConfig(trials=trials, seed=seed, workers=workers, max_iterations=case.max_moves)
     single = position(coarse, replace(base, mode="single_shot"))
-    cascade = replace(
-        coarse,
-        fine=tuple(s.model for s in loaded[1:]) or None,
-        fine_path=tuple(s.path for s in loaded[1:]) or None,
-    )
+    cascade = closed_loop_model(loaded)
     closed = position(cascade, replace(base, mode="closed_loop"))
     s_fig, c_fig = _figures(single, case), _figures(closed, case)
     return {
