@@ -63,6 +63,33 @@ def test_kalman_smooths_noise_better_than_raw():
     assert np.sqrt(np.mean(err[-600:, 0] ** 2)) < 0.7 * noise
 
 
+def _aimed_ahead(law, signal, n, noise=0.0, seed=0):
+    """As tracking.track: the image of frame k - 1 acts at frame k and aims at frame k + 1."""
+    rng = np.random.default_rng(seed)
+    law.reset(signal(0.0))
+    errs = []
+    for k in range(DELAY, n):
+        t_cap, t_now = (k - DELAY) * DT, k * DT
+        z = signal(t_cap) + noise * rng.standard_normal(3)
+        errs.append(law.update(t_cap, z, signal(t_cap), t_now + DT) - signal(t_now + DT))
+    return np.array(errs)[60:]  # after the start-up
+
+
+def test_default_law_does_not_amplify_estimate_noise():
+    # a wide-band law with the two-frame prediction turns white estimate noise into a
+    # larger jitter that alternates in sign frame to frame (q = 1e-3: 2.5x, lag-1
+    # correlation -0.17), and a coarse model's estimates worsen off its grid node
+    sigma = TrackConfig().measurement_noise_m
+    err = _aimed_ahead(make_controller(TrackConfig()), lambda t: np.zeros(3), 3000, sigma)
+    gain = err[:, :2].std(0) / sigma
+    lag1 = [np.corrcoef(e[1:], e[:-1])[0, 1] for e in err[:, :2].T]
+    assert np.all(gain < 1.3) and np.all(np.array(lag1) > 0.2), (gain, lag1)
+    # ... while it still follows the tracking bench's circle (the desired pose 73 mm
+    # from the axis at 30 mm/s) within the lag of a constant-velocity model
+    lag = _aimed_ahead(make_controller(TrackConfig()), lambda t: circle(t, 0.073, 0.03 / 0.073), 600)
+    assert np.hypot(lag[:, 0], lag[:, 1]).max() < 0.15e-3
+
+
 def test_hold_keeps_last_reference():
     law = AlphaBeta()
     law.reset(np.zeros(3))

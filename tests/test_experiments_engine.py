@@ -205,10 +205,13 @@ def test_tracking_follows_the_turntable(socket_model):
     travelled = np.linalg.norm(tr.desired[-1, :2] - tr.desired[0, :2])
     assert travelled > 0.01  # the object really moved ~15 mm ...
     # ... and was never lost once the law had learned its velocity (in the first few
-    # frames the lag can leave the +-1.5 mm box: 0-3 lost frames over six noise seeds)
+    # frames the lag can leave the +-1.5 mm box: 0-3 lost frames over noise seeds 1-30)
     assert not tr.lost[tr.t_s >= 0.5].any() and js["lost_frames"] <= 4
-    assert js["max_distance_error_mm"] < 1.2  # ... and the hand stayed on it (box +-1.5 mm)
-    assert js["rms_distance_error_mm"] < 0.6
+    # ... and the hand stayed on it: over noise seeds 1-30 the max error after settling was
+    # 0.06-0.49 mm (median 0.10), the rms 0.02-0.18 mm.  A law that amplifies estimate
+    # noise lets the hand jitter about the object (0.7-1.3 mm max, 0.3-0.5 mm rms).
+    assert js["max_distance_error_mm"] < 0.8
+    assert js["rms_distance_error_mm"] < 0.3
     assert len(frames) == js["frames"] == 45
     assert frames[3].window is not None and frames[3].window.dtype == np.uint8
     assert all(f.rejected_fraction is None for f in frames)  # plain locate: no outlier mask

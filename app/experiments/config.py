@@ -705,7 +705,13 @@ class TrackConfig:
     kd: float = option(0.0, "PID derivative gain")
     alpha: float = option(0.7, "alpha-beta filter alpha")
     beta: float = option(0.3, "alpha-beta filter beta")
-    process_noise: float = option(1e-3, "Kalman white-acceleration density [m^2/s^3]")
+    # q sets the law's bandwidth.  A wide one (q = 1e-3: steady gains 0.86, 0.72 per
+    # frame) with the two-frame prediction (delay + one frame to the joints) amplifies
+    # white estimate noise 2.5x, negatively correlated frame to frame: the hand jitters
+    # about the object with alternating sign, and off the grid node at q = 0 a coarse
+    # model's estimates get worse, which feeds the jitter.  3e-5 passes the noise at
+    # 1.15x (positively correlated) and lags the tracking bench's 30 mm/s circle ~0.1 mm.
+    process_noise: float = option(3e-5, "Kalman white-acceleration density [m^2/s^3]")
     measurement_noise_m: float = option(
         1e-4, "Kalman measurement std", key="measurement_noise", unit="length"
     )

@@ -176,8 +176,8 @@ class Kalman(_ConstantVelocity):
     [dt^2/2, dt]], measurement H = [1, 0] with variance ``r``.
     """
 
-    q: float = 1e-3
-    r: float = 4e-10
+    q: float = 3e-5  # TrackConfig's defaults (why: TrackConfig.process_noise)
+    r: float = 1e-8
     _p: np.ndarray = field(default_factory=lambda: np.array([[1e-4, 0.0], [0.0, 1e-2]]))
 
     def reset(self, q0: np.ndarray) -> None:
