@@ -9,7 +9,7 @@ rz on the arm). Never imports eigenspace or viser.
 """
 
 from . import frames
-from .acquire import acquire
+from .acquire import acquire, acquire_sets
 from .camera import CameraState, Intrinsics, sensor_noise_var
 from .config import (
     AUTO_EXPOSURE_LIMITS,
@@ -48,6 +48,7 @@ __all__ = [
     "UserObject",
     "World",
     "acquire",
+    "acquire_sets",
     "asset_path",
     "check_window_on_object",
     "frames",

@@ -1,9 +1,10 @@
 """Learning acquisition: render the window at many displacements, in a process pool.
 
-One :class:`rig.World` per worker process, built once in the pool initializer
-(``spawn`` context: pybullet clients must not be forked). Results come back in
-the order of ``qs``; images are bit-identical to a single-process run because
-rendering and noise are pure functions of (config, pose).
+One :class:`rig.World` per worker process and rig config, the first built in the
+pool initializer (``spawn`` context: pybullet clients must not be forked), so several
+sets (``acquire_sets``: a learning set and its held-out renders) pay one pool start.
+Results come back in the order of ``qs``; images are bit-identical to a
+single-process run because rendering and noise are pure functions of (config, pose).
 """
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ import concurrent.futures as cf
 import multiprocessing as mp
 import os
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -20,14 +22,19 @@ from numpy.typing import ArrayLike, NDArray
 from .config import Cancelled, RigConfig
 from .world import World
 
-__all__ = ["acquire", "check_reachable", "render_block"]
+__all__ = ["acquire", "acquire_sets", "check_reachable", "render_block"]
 
-_WORLD: World | None = None
+# per worker process: the configs of the sets it may render, and the World of each, built the
+# first time a chunk of that set arrives (most calls render one set: one World, built at start)
+_CONFIGS: tuple[RigConfig, ...] = ()
+_WORLDS: dict[int, World] = {}
 
 
-def _init_worker(config: RigConfig) -> None:
-    global _WORLD
-    _WORLD = World(config)
+def _init_worker(configs: tuple[RigConfig, ...]) -> None:
+    global _CONFIGS
+    _CONFIGS = configs
+    _WORLDS.clear()
+    _WORLDS[0] = World(configs[0])
 
 
 def render_block(world: World, qs: ArrayLike) -> NDArray[np.uint8]:
@@ -66,9 +73,11 @@ def check_reachable(config: RigConfig, qs: ArrayLike) -> None:
             probe.move_to(q[i], teleport=True)
 
 
-def _render_chunk(qs: NDArray[np.float64]) -> NDArray[np.uint8]:
-    assert _WORLD is not None, "worker not initialised"
-    return render_block(_WORLD, qs)
+def _render_chunk(k: int, qs: NDArray[np.float64]) -> NDArray[np.uint8]:
+    assert _CONFIGS, "worker not initialised"
+    if k not in _WORLDS:
+        _WORLDS[k] = World(_CONFIGS[k])
+    return render_block(_WORLDS[k], qs)
 
 
 def default_workers() -> int:
@@ -108,38 +117,92 @@ def acquire(
     rig.Unreachable : a displacement is outside the workspace (checked before rendering).
     rig.Cancelled : ``cancel`` was set.
     """
-    q = np.asarray(qs, dtype=np.float64)
-    if q.ndim != 2 or len(q) == 0:
-        raise ValueError(f"qs must be a non-empty (M, m) array, got shape {q.shape}")
-    n = len(q)
+    return acquire_sets(
+        [(config, qs)], workers=workers, progress=progress, cancel=cancel, chunk=chunk
+    )[0]
+
+
+def _check_sets(configs: Sequence[RigConfig], arrays: Sequence[NDArray[np.float64]]) -> None:
+    """:func:`check_reachable` for each set, one probe World for the sets whose rigs differ
+    only in how they render (supersampling, noise seed): they reach the same poses."""
+    done = [False] * len(configs)
+    for j, config in enumerate(configs):
+        if done[j]:
+            continue
+        with World(config) as probe:
+            for k in range(j, len(configs)):
+                if done[k] or replace(configs[k], supersample=config.supersample,
+                                      noise_seed=config.noise_seed) != config:  # fmt: skip
+                    continue
+                for q in arrays[k]:
+                    probe.move_to(q, teleport=True)
+                done[k] = True
+
+
+def acquire_sets(
+    sets: Sequence[tuple[RigConfig, ArrayLike]],
+    *,
+    workers: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    cancel: threading.Event | None = None,
+    chunk: int = 16,
+) -> list[NDArray[np.uint8]]:
+    """:func:`acquire` of several sets ``(config, qs)`` through one pool of processes.
+
+    One pool costs each worker its start (imports, the first World) once: a learning set
+    and its held-out renders (another supersampling) go through the same workers, each of
+    which builds a set's World when its first chunk of that set arrives.  The images are
+    those :func:`acquire` gives for each set alone.  ``progress(done, total)`` counts the
+    images of all sets.
+
+    Returns
+    -------
+    list of (M_k, H_k, W_k) uint8 arrays, one per set, in the order of ``sets``.
+    """
+    if not sets:
+        raise ValueError("sets must name at least one (config, qs)")
+    configs = tuple(c for c, _ in sets)
+    # equal configs share a World in each worker
+    world_of = [configs.index(c) for c in configs]
+    arrays = [np.asarray(q, dtype=np.float64) for _, q in sets]
+    for q in arrays:
+        if q.ndim != 2 or len(q) == 0:
+            raise ValueError(f"qs must be a non-empty (M, m) array, got shape {q.shape}")
+    n = sum(len(q) for q in arrays)
     if workers is None:
         workers = default_workers()
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     workers = min(workers, max(1, n // chunk))
+    outs = [
+        np.empty((len(q), *c.window_shape), np.uint8) for c, q in zip(configs, arrays, strict=True)
+    ]
     done = 0
     if workers == 1:
-        out = np.empty((n, *config.window_shape), np.uint8)
-        with World(config) as world:
-            for i in range(n):
-                world.full_q(q[i])
-            for start in range(0, n, chunk):
-                if cancel is not None and cancel.is_set():
-                    raise Cancelled(f"acquisition cancelled after {done} of {n} images")
-                out[start : start + chunk] = render_block(world, q[start : start + chunk])
-                done = min(n, start + chunk)
-                if progress is not None:
-                    progress(done, n)
-        return out
+        for config, q, out in zip(configs, arrays, outs, strict=True):
+            with World(config) as world:
+                for i in range(len(q)):
+                    world.full_q(q[i])
+                for start in range(0, len(q), chunk):
+                    if cancel is not None and cancel.is_set():
+                        raise Cancelled(f"acquisition cancelled after {done} of {n} images")
+                    out[start : start + chunk] = render_block(world, q[start : start + chunk])
+                    done += len(out[start : start + chunk])
+                    if progress is not None:
+                        progress(done, n)
+        return outs
     ctx = mp.get_context("spawn")
-    out = np.empty((n, *config.window_shape), np.uint8)
     pool = cf.ProcessPoolExecutor(
-        workers, mp_context=ctx, initializer=_init_worker, initargs=(config,)
+        workers, mp_context=ctx, initializer=_init_worker, initargs=(configs,)
     )
     try:
-        futs = {pool.submit(_render_chunk, q[s : s + chunk]): s for s in range(0, n, chunk)}
+        futs = {
+            pool.submit(_render_chunk, world_of[k], q[s : s + chunk]): (k, s)
+            for k, q in enumerate(arrays)
+            for s in range(0, len(q), chunk)
+        }
         # while the workers start, check every q here (shape, reachability)
-        check_reachable(config, q)
+        _check_sets(configs, arrays)
         pending = set(futs)
         while pending:
             finished, pending = cf.wait(pending, timeout=0.1, return_when=cf.FIRST_COMPLETED)
@@ -148,7 +211,7 @@ def acquire(
                     f.cancel()
                 raise Cancelled(f"acquisition cancelled after {done} of {n} images")
             for f in finished:
-                s = futs[f]
+                k, s = futs[f]
                 try:
                     imgs = f.result()
                 except cf.process.BrokenProcessPool as exc:
@@ -156,10 +219,10 @@ def acquire(
                         "a rig worker process died; scripts that call rig.acquire with workers > 1 "
                         "must guard their entry point with `if __name__ == '__main__':` (spawn context)"
                     ) from exc
-                out[s : s + len(imgs)] = imgs
+                outs[k][s : s + len(imgs)] = imgs
                 done += len(imgs)
                 if progress is not None:
                     progress(done, n)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
-    return out
+    return outs

@@ -232,13 +232,25 @@ def sensor_image(
     order, like a real sensor.  ``rng=None`` gives the noiseless image (gain,
     exposure, clipping and quantisation only).
     """
-    s = np.clip(radiance * (gain * exposure), 0.0, 1.0)
+    # in place (every learning render comes through here), in float64: for a float64
+    # radiance the same operations in the same order as the expressions in the comments
+    s = np.multiply(radiance, gain * exposure, dtype=np.float64)
+    np.clip(s, 0.0, 1.0, out=s)
     dn = s * 255.0
     if rng is not None:
-        # shot noise (Gaussian approximation of Poisson in electrons) plus read noise [DN]
-        shot = np.sqrt(s * full_well_e) * (255.0 / full_well_e)
-        dn = dn + shot * rng.standard_normal(s.shape) + read_noise_dn * rng.standard_normal(s.shape)
-    return np.clip(np.rint(dn), 0, 255).astype(np.uint8)
+        # shot noise (Gaussian approximation of Poisson in electrons) plus read noise [DN]:
+        # dn + shot * N1 + read_noise_dn * N2, N1 drawn before N2, shot = sqrt(s fw) 255 / fw
+        shot = np.sqrt(np.multiply(s, full_well_e, out=s), out=s)
+        shot *= 255.0 / full_well_e
+        noise = rng.standard_normal(s.shape)
+        noise *= shot
+        dn += noise
+        rng.standard_normal(out=noise)
+        noise *= read_noise_dn
+        dn += noise
+    np.rint(dn, out=dn)
+    np.clip(dn, 0, 255, out=dn)
+    return dn.astype(np.uint8)
 
 
 def sensor_noise_var(

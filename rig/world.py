@@ -50,6 +50,10 @@ CAM_REL_TOOL = robot.CAMERA_OFFSET + np.array([0.0, 0.0, robot.TOOL_DROP])
 LIGHT_REL_TOOL = robot.LIGHT_OFFSET + np.array([0.0, 0.0, robot.TOOL_DROP])
 CONTROL_DT = 1.0 / 240.0
 _R_WRIST_CAMERA = robots.T_TOOL_CAMERA[:3, :3]  # rpy (pi, 0, 0)
+# squared light-to-surface distance at the window centre at q = 0 (falloff 1 there) [m^2]
+_FALLOFF_R0 = float(
+    np.sum((LIGHT_REL_TOOL - CAM_REL_TOOL - np.array([0.0, 0.0, cam.WORKING_DISTANCE])) ** 2)
+)
 
 
 @dataclass(frozen=True)
@@ -586,18 +590,20 @@ class World:
         return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
 
     def _falloff(self, geom: cam.WindowGeometry) -> NDArray[np.float64]:
-        """Inverse-square irradiance of the hand light over a window, 1 at q = 0's centre."""
+        """Inverse-square irradiance of the hand light over a window, 1 at q = 0's centre.
+
+        The pixel's point on the object plane is ``p = depth (u, v, 1)`` in the camera frame
+        (``depth``: the camera's height over the object), and for the camera's rotation R
+        ``|R p + t - light|^2 = |p + R^T (t - light)|^2``: a term per column plus a term per
+        row, an outer sum over the window instead of a (w, w, 3) array per frame.
+        """
         T = self._T_world_camera()
         _, light = self._light()
-        z_obj = self._look_world0[2]
-        depth = T[2, 3] - z_obj
-        pts_cam = np.stack(
-            [geom.ray_u * depth, geom.ray_v * depth, np.full_like(geom.ray_u, depth)], -1
-        )
-        pts = pts_cam @ T[:3, :3].T + T[:3, 3]
-        r2 = np.sum((pts - light) ** 2, axis=-1)
-        r0 = np.sum((LIGHT_REL_TOOL - CAM_REL_TOOL - np.array([0, 0, cam.WORKING_DISTANCE])) ** 2)
-        return r0 / r2
+        depth = T[2, 3] - self._look_world0[2]
+        a = T[:3, :3].T @ (T[:3, 3] - light)
+        cols = (depth * geom.ray_u[0] + a[0]) ** 2 + (depth + a[2]) ** 2
+        rows = (depth * geom.ray_v[:, 0] + a[1]) ** 2
+        return _FALLOFF_R0 / (rows[:, None] + cols[None, :])
 
     def _window_radiance(self) -> NDArray[np.float64]:
         out = []
@@ -605,9 +611,10 @@ class World:
             K = geom.K
             rgb = self._render(K.width, K.height, geom.proj, window=True)
             grey = rgb @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
-            rad = cam.area_average(grey, self.config.supersample) / 255.0
+            rad = cam.area_average(grey, self.config.supersample)  # a new float64 array
+            rad /= 255.0
             if self.config.falloff:
-                rad = rad * self._falloff(geom)
+                rad *= self._falloff(geom)
             out.append(rad)
         return out[0] if len(out) == 1 else np.concatenate(out, axis=0)
 

@@ -35,6 +35,7 @@ __all__ = [
     "LoadedModel",
     "acquire_held_out",
     "acquire_images",
+    "acquire_learning_sets",
     "acquire_through",
     "calibrate_on_held_out",
     "fit_images",
@@ -357,10 +358,12 @@ class LearnResult:
     learnability : Learnability or None
         The Cramer-Rao report of the learning images (also in the model's metadata).
     stage_s : dict of str to float
-        Wall time [s] per stage, in order: ``"render"`` (the learning images), the
-        fit's steps (scattered: ``"normalize"``, ``"pca"``, ``"project"``,
-        ``"manifold"``; grid: ``"eigenspace"``), ``"calibrate"`` (the held-out
-        renders and the thresholds set on them), ``"write"`` (the model file).
+        Wall time [s] per stage, in order: ``"render"`` (the learning images and, from
+        :func:`learn` on the simulator, the held-out renders, made by the same workers),
+        the fit's steps (scattered: ``"normalize"``, ``"pca"``, ``"project"``,
+        ``"manifold"``; grid: ``"eigenspace"``), ``"calibrate"`` (the thresholds set on
+        the held-out renders, and those renders when not made before), ``"write"`` (the
+        model file).
     """
 
     model: Any
@@ -437,23 +440,46 @@ def acquire_images(
         The range cannot be reached by the robot.
     Cancelled
     """
+    return acquire_learning_sets(config, held_out=False, progress=progress, cancel=cancel)[0]
+
+
+def acquire_learning_sets(
+    config: LearnConfig,
+    *,
+    held_out: bool = True,
+    progress: ProgressFn | None = None,
+    cancel: threading.Event | None = None,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """:func:`acquire_images` and, with ``held_out`` and ``config.threshold_images``, the
+    renders of :func:`acquire_held_out` and :func:`acquire_faces`, through one pool of
+    workers (``rig.acquire_sets``: each worker starts once; the same images).
+
+    Returns ``(images, held_out, faces)``, the last two None without held-out renders.
+    Raises as :func:`acquire_images`.
+    """
     if config.scene not in rig.SCENES and not (config.scene == "mesh" and config.mesh_path):
         raise ConfigError(f"unknown scene {config.scene!r} (choose one of {', '.join(rig.SCENES)})")
     user_object_appearance(config)
     _check_windows_resolved(config)
     check_cancel(cancel)
-    qs = to_full_q(learning_points(config), config.dofs)
-    total = len(qs)
+    rc = rig_config(config)
+    learn_rc = rc if config.learn_supersample is None else replace(
+        rc, supersample=config.learn_supersample
+    )  # fmt: skip
+    sets = [(learn_rc, to_full_q(learning_points(config), config.dofs))]
+    if held_out and config.threshold_images:
+        sets += [(rc, to_full_q(held_out_points(config), config.dofs)),
+                 (rc, to_full_q(face_points(config), config.dofs))]  # fmt: skip
+    total = sum(len(q) for _, q in sets)
     emit(progress, "acquire", 0, total)
 
     def _acq_progress(done: Any, *rest: Any) -> None:
         emit(progress, "acquire", int(getattr(done, "done", done)), total)
 
-    rc = rig_config(config)
-    if config.learn_supersample is not None:
-        rc = replace(rc, supersample=config.learn_supersample)
     try:
-        images = rig.acquire(rc, qs, workers=config.workers, progress=_acq_progress, cancel=cancel)
+        images = rig.acquire_sets(
+            sets, workers=config.workers, progress=_acq_progress, cancel=cancel
+        )
     except rig.Cancelled as exc:
         raise Cancelled("learning cancelled during acquisition") from exc
     except rig.Unreachable as exc:
@@ -462,7 +488,9 @@ def acquire_images(
         ) from exc
     check_cancel(cancel)
     emit(progress, "acquire", total, total)
-    return np.asarray(images)
+    if len(images) == 1:
+        return np.asarray(images[0]), None, None
+    return np.asarray(images[0]), np.asarray(images[1]), np.asarray(images[2])
 
 
 def acquire_through(
@@ -564,6 +592,7 @@ def fit_images(
     progress: ProgressFn | None = None,
     held_out: np.ndarray | None = None,
     cancel: threading.Event | None = None,
+    faces: np.ndarray | None = None,
 ) -> LearnResult:
     """Fit the eigenspace and manifold to images from :func:`acquire_images` (and save).
 
@@ -580,7 +609,11 @@ def fit_images(
         Acquisition time to report in the result [s].
     held_out : ndarray of shape (threshold_images, H, W), optional
         The held-out renders (:func:`acquire_held_out`); rendered here when
-        ``config.threshold_images > 0`` and not given (their time counts in ``fit_s``).
+        ``config.threshold_images > 0`` and not given (their time counts in ``fit_s``),
+        together with ``faces``.
+    faces : ndarray of shape (threshold_images, H, W), optional
+        With ``held_out``: the face renders (:func:`acquire_faces`) for the face test;
+        without them a given ``held_out`` sets no face threshold (a robot's renders).
     """
     emit(progress, "fit", 0, 1)
     t1 = time.perf_counter()
@@ -629,7 +662,6 @@ def fit_images(
     if config.threshold_images:
         # the out-of-range threshold from renders between the learning samples:
         # their d is the interpolation + truncation + noise residual of eq. (15)
-        faces = None
         if held_out is None:
             held_out = acquire_held_out(config, progress=progress, cancel=cancel)
             faces = acquire_faces(config, cancel=cancel)
@@ -708,7 +740,7 @@ def learn(
             progress=progress, cancel=cancel,
         )  # fmt: skip
     t0 = time.perf_counter()
-    held_out = None
+    held_out = faces = None
     if robot is not None:
         cam: Camera = camera if camera is not None else robot  # type: ignore[assignment]
         with contextlib.ExitStack() as stack:
@@ -734,12 +766,12 @@ def learn(
                 )
     else:
         config = with_windows(config)
-        images = acquire_images(config, progress=progress, cancel=cancel)
+        images, held_out, faces = acquire_learning_sets(config, progress=progress, cancel=cancel)
     acquire_s = time.perf_counter() - t0
     check_cancel(cancel)
     return fit_images(
         config, images, out=out, acquire_s=acquire_s, keep_images=keep_images, progress=progress,
-        held_out=held_out, cancel=cancel,
+        held_out=held_out, cancel=cancel, faces=faces,
     )  # fmt: skip
 
 
