@@ -22,6 +22,18 @@ The test renders are seeded poses uniform in the box, rendered by the camera
 the same renders, so the held-out errors reported beside the timings compare
 models (``--model``, ``--learn-supersample``) on the same images.
 
+Where the learning time goes: a learning render (256 x 256 px at 1x) costs about
+13 ms of CPU, 10.5 of it in TinyRenderer's ``getCameraImage`` shading the window's
+65536 pixels (already the floor it allows: the projection is cropped to the window,
+no segmentation mask, no shadow pass, the robot and table left out of the window
+renders) and 1.2 ms in the sensor noise; 8192 of them on two workers are about a
+minute.  The fit of 8192 images is about 30 s of CPU on one BLAS thread (normalise 8,
+PCA 11, the networks 8); the held-out renders go through the learning pool.  Measure
+on a quiet machine: on an oversubscribed one OpenBLAS's waiting threads inflate the
+fit's and the calibration's matrix products by up to hundreds of times (a 30 x 65536
+by 65536 x 41 product: 5 ms on one thread, seconds on two at load 8), far beyond the
+share of the cores the process gets.
+
 JSON (``--json``): ``{"learn": {...}, "locate": {...}, "held_out": {...},
 "targets": [...], "provenance": {...}}``.
 """
