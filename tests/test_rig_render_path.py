@@ -143,3 +143,21 @@ def test_acquire_sets_checks_every_set_before_rendering():
         rig.acquire_sets([], workers=1)
     with pytest.raises(ValueError, match="non-empty"):
         rig.acquire_sets([(fine, good), (held, np.zeros((0, 4)))], workers=1)
+
+
+def test_learn_renders_the_held_out_sets_in_its_pool_and_gives_the_same_model():
+    from app import experiments as ex
+    from app.experiments import learning
+
+    cfg = ex.LearnConfig(
+        scene="pcb", dofs=("x", "y"), half_range=(0.003, 0.003), grid=(5, 5), window_px=32,
+        dims=6, threshold_images=10, workers=2,
+    )  # fmt: skip
+    one_pool = ex.learn(cfg).model
+    # the older order: the learning images, then the fit rendering its held-out sets itself
+    apart = learning.fit_images(cfg, learning.acquire_images(cfg)).model
+    assert one_pool.face_threshold is not None
+    for key in ("threshold", "face_threshold", "edge_threshold", "covariance_scale",
+                "robust_min_residual", "residual_range"):  # fmt: skip
+        assert np.array_equal(getattr(one_pool, key), getattr(apart, key)), key
+    assert np.array_equal(one_pool.eigenvectors, apart.eigenvectors)
