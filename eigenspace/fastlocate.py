@@ -247,10 +247,12 @@ class HotPath:
     def locate_image(self, model: Any, image: Any, search: str, precision: str) -> Any:
         """``model.locate(image)`` by the compiled locate (:meth:`kernel`), or None where it
         has not that case (no numba, another image type, precision or search)."""
-        kern = self.kernel(model)
-        if kern is None or precision != "float32" or not kern.accepts(image):
+        kern = self.__dict__.get("_kernel", self)
+        if kern is self:
+            kern = self.kernel(model)
+        if kern is None or precision != "float32":
             return None
-        return kern.locate(image, kern.modes.get(search))
+        return kern.locate_image(image, search)
 
     def locate_point(self, model: Any, f: np.ndarray, residual: float | None, search: str) -> Any:
         """``model``'s locate of point f (K,) by the compiled locate (:meth:`kernel`), or None

@@ -82,10 +82,12 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
     its energy.
 
     The prefilter (kind 1: the separable Gaussian of the weights with "nearest" edges, as
-    ``Prefilter.apply``; 0: none) in float32, the horizontal pass over the whole image,
-    then per output row the vertical pass, its energy and its products with the int16
-    rows of the eigenvectors and the mean (:func:`quantized_rows`, image row first), so
-    that the 0.5 MB of rows stream from memory while the filter computes.  Sums in
+    ``Prefilter.apply``; 0: none) in float32, then per output row its energy and its
+    products with the int16 rows of the eigenvectors and the mean (:func:`quantized_rows`,
+    image row first), so that the 0.5 MB of rows stream from memory while the filter
+    computes.  The horizontal pass of an input row is made when the first output row
+    needs it, into a ring of the filter's length: the locate writes 5 kB of scratch, not
+    an (H, W) image (64 kB of cold cache lines and pages right after a render).  Sums in
     float32 per image row, then float64.  (2-D views with the pixel index innermost:
     the loops vectorise.)
     """
@@ -96,43 +98,42 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
     weights = A32[ow : ow + nw]
     rows = A16[orow : orow + h * k1 * w].reshape((h * k1, w))
     r = (nw - 1) // 2 if kind == 1 else 0
-    y = np.empty((h, w), np.float32)
+    ring = np.empty((nw, w), np.float32)  # ring[b % nw]: the horizontal pass of input row b
     x = np.empty(w + 2 * r, np.float32)
     z = np.empty(w, np.float32)
-    for i in range(h):
-        if kind != 1:
-            for j in range(w):
-                y[i, j] = image[i, j]
-            continue
-        for j in range(w):
-            x[r + j] = image[i, j]
-        for j in range(r):
-            x[j] = x[r]
-            x[r + w + j] = x[r + w - 1]
-        for j in range(w):
-            z[j] = 0.0
-        for t in range(nw):
-            wt = weights[t]
-            for j in range(w):
-                z[j] += wt * x[j + t]
-        for j in range(w):
-            y[i, j] = z[j]
     og = T[_SG]
     for c in range(k1):
         S[og + c] = 0.0
     energy = 0.0
+    done = 0  # input rows [0, done) have their horizontal pass in the ring
     for i in range(h):
         if kind == 1:
+            while done < h and done <= i + r:
+                for j in range(w):
+                    x[r + j] = image[done, j]
+                for j in range(r):
+                    x[j] = x[r]
+                    x[r + w + j] = x[r + w - 1]
+                for j in range(w):
+                    z[j] = 0.0
+                for t in range(nw):
+                    wt = weights[t]
+                    for j in range(w):
+                        z[j] += wt * x[j + t]
+                slot = done % nw
+                for j in range(w):
+                    ring[slot, j] = z[j]
+                done += 1
             for j in range(w):
                 z[j] = 0.0
             for t in range(nw):
                 wt = weights[t]
-                b = min(max(i + t - r, 0), h - 1)
+                b = min(max(i + t - r, 0), h - 1) % nw
                 for j in range(w):
-                    z[j] += wt * y[b, j]
+                    z[j] += wt * ring[b, j]
         else:
             for j in range(w):
-                z[j] = y[i, j]
+                z[j] = image[i, j]
         s = np.float32(0.0)
         for j in range(w):
             s += z[j] * z[j]

@@ -88,6 +88,7 @@ def kernel_of(model: Any) -> GridKernel | None:
 _NO_IMAGE = np.zeros((1, 1), np.uint8)
 _U8 = np.dtype(np.uint8)
 _NO_F = np.zeros(1)
+_new = object.__new__
 
 
 def _ro(a: np.ndarray) -> np.ndarray:
@@ -287,6 +288,29 @@ class GridKernel:
             return None
         return self._location(res, v, res[: self.dims], v[self._status - _STATUS + _RESID])
 
+    def locate_image(self, image: Any, search: str) -> Location | None:
+        """:meth:`locate` of ``image`` by the ``search`` option's name, or None where the
+        kernel has not that case (:meth:`accepts`, :attr:`modes`).
+
+        The model's locate calls this alone: one Python frame between ``model.locate`` and
+        the compiled call, the checks of :meth:`accepts` inline (right after a render every
+        call, attribute and temporary object costs cache and TLB misses: ~15 us of a
+        ~90 us locate went to the layers of Python around the compiled call).
+        """
+        mode = self.modes.get(search)
+        if (mode is None or type(image) is not np.ndarray or image.dtype is not _U8
+                or image.shape != self.image_shape or self.kind < 0):  # fmt: skip
+            return None
+        flags = image.flags
+        if not (flags.c_contiguous and flags.writeable):
+            return None
+        res = _locate(image, _NO_F, 0.0, self.arena, mode, True, True)
+        v = res.tolist()
+        st = self._status
+        if v[st]:
+            return None
+        return self._location(res, v, res[: self.dims], v[st - _STATUS + _RESID])
+
     def locate_point(self, f: np.ndarray, residual: float | None, search: int) -> Location:
         """The Location of f (K,) float64: search, refinement and in-range tests
         (``residual``: the image's feature residual; None: no residual test)."""
@@ -312,8 +336,13 @@ class GridKernel:
         else:
             cov = functools.partial(_jtj_covariance, res, k + m + _NSCALAR, m, d, self._floor,
                                     self._scale)  # fmt: skip
-        return Location.of(q, d, in_range != 0.0, f, self._manifold_q[i], d0, int(iterations),
-                           cov, residual)  # fmt: skip
+        loc = _new(Location)  # Location.of's record without its frame
+        loc.__dict__.update(
+            q=q, distance=d, in_range=in_range != 0.0, point=f, q_nearest=self._manifold_q[i],
+            distance_nearest=d0, iterations=int(iterations), _covariance=cov,
+            feature_residual=residual,
+        )  # fmt: skip
+        return loc
 
     def warm_up(self) -> None:
         """Compile (or load from numba's disk cache) both entry points, once per process."""
