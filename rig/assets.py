@@ -59,6 +59,22 @@ def cached_png(name: str, make: Callable[[], NDArray[np.uint8]]) -> Path:
     return path
 
 
+def blurred_png(path: Path, sigma_texels: float) -> Path:
+    """``path`` low-passed by a Gaussian of ``sigma_texels`` (0: ``path`` itself), cached
+    beside it (``RigConfig.texture_prefilter_px``)."""
+    if sigma_texels <= 0:
+        return path
+
+    def make() -> NDArray[np.uint8]:
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise OSError(f"could not read texture {path}")
+        out = cv2.GaussianBlur(img.astype(np.float32), (0, 0), float(sigma_texels))
+        return np.clip(np.rint(out[:, :, ::-1]), 0, 255).astype(np.uint8)
+
+    return cached_png(f"{path.stem}-g{sigma_texels:.6g}.png", make)
+
+
 def obj_text(
     mesh: trimesh.Trimesh, uv: NDArray[np.float64] | None, *, drop_bottom: bool = True
 ) -> str:

@@ -99,6 +99,18 @@ class RigConfig:
         supersample 4), so their rounding errors take only 5 phases and add up to a
         staircase in the pose (period 0.2 texel, 8 um); a pitch incommensurate with the
         samples (1.37: 125 phases) spreads them.  1 for the other scenes.
+    texture_prefilter_px : a Gaussian low-pass of the scene's texture image before it is
+        loaded, its standard deviation in window pixels on the object at q = 0 (a pixel is
+        ``camera.PIXEL_FOOTPRINT``, 0.25 mm; 0: none), as a mipmap prefilters for its
+        sample footprint.  The textures hold detail at 25 texels/mm (20 on the metal
+        objects), far above the render samples' Nyquist rate (at supersample 2 they fall
+        3.2 texels apart), and TinyRenderer samples them nearest-texel: the render
+        aliases, and a sub-texel move flips families of samples at once, so the window is
+        not a smooth function of the pose below a pixel.  Low-passed to about a render
+        sample, nearest-texel lookup approaches area sampling.  It is a property of the
+        camera (a lens's blur), not of a method: every image of the rig sees it.  In
+        window pixels, not render samples, so that learning at another ``supersample``
+        sees the same world.  The built-in scenes only.
     noise : add shot + read noise (seeded by ``noise_seed``, or ``seed``, and the pose).
     temporal_noise : also seed the noise by a frame counter, so a still hand sees fresh
         noise every frame (still reproducible for the same sequence of calls); default
@@ -139,6 +151,7 @@ class RigConfig:
     window_centers_px: tuple[tuple[float, float], ...] | None = None
     supersample: int = DEFAULT_SUPERSAMPLE
     texture_scale: float = 1.0
+    texture_prefilter_px: float = 0.0
     noise: bool = True
     temporal_noise: bool = False
     gain: float = 1.0
@@ -197,6 +210,12 @@ class RigConfig:
             raise ValueError(f"texture_scale must be in [0.5, 2], got {self.texture_scale!r}")
         if self.texture_scale != 1.0 and self.scene != "pcb":
             raise ValueError(f"texture_scale applies to the pcb only, not {self.scene!r}")
+        if not (np.isfinite(self.texture_prefilter_px) and 0.0 <= self.texture_prefilter_px <= 4.0):
+            raise ValueError(
+                f"texture_prefilter_px must be in [0, 4] px, got {self.texture_prefilter_px!r}"
+            )
+        if self.texture_prefilter_px and self.scene == "mesh":
+            raise ValueError("texture_prefilter_px applies to the built-in scenes, not a user mesh")
         if not (np.isfinite(self.gain) and self.gain > 0):
             raise ValueError(f"gain must be positive, got {self.gain!r}")
         if self.ambient is not None and not 0.0 <= self.ambient <= 1.0:

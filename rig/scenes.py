@@ -31,7 +31,15 @@ from .bullet import pybullet as p
 if TYPE_CHECKING:
     import trimesh
 
-from .assets import atomic_write, cache_dir, cached_obj, cached_png, obj_text, planar_uv
+from .assets import (
+    atomic_write,
+    blurred_png,
+    cache_dir,
+    cached_obj,
+    cached_png,
+    obj_text,
+    planar_uv,
+)
 from .user_mesh import load_user_object
 
 __all__ = ["SceneBuild", "build_scene", "hole_slot_features"]
@@ -253,8 +261,11 @@ def _resampled_png(path: Path, scale: float) -> Path:
     return cached_png(f"{path.stem}-x{scale:g}.png", make)
 
 
-def build_pcb(cid: int, seed: int, texture_scale: float = 1.0) -> SceneBuild:
-    """The pcb; ``texture_scale`` resamples the board texture (``RigConfig.texture_scale``)."""
+def build_pcb(
+    cid: int, seed: int, texture_scale: float = 1.0, texture_blur_m: float = 0.0
+) -> SceneBuild:
+    """The pcb; ``texture_scale`` resamples the board texture (``RigConfig.texture_scale``),
+    then a Gaussian of ``texture_blur_m`` [m on the board] low-passes it."""
     import trimesh
 
     tex_holder: dict[str, list[tuple[float, ...]]] = {}
@@ -282,7 +293,10 @@ def build_pcb(cid: int, seed: int, texture_scale: float = 1.0) -> SceneBuild:
 
     board_obj = cached_obj("pcb-board.obj", make_board)
     T = _pose_T(OBJECT_XY)
-    board = _mesh_body(cid, board_obj, (1, 1, 1, 1), _resampled_png(tex, texture_scale))
+    tex = blurred_png(
+        _resampled_png(tex, texture_scale), texture_blur_m * TPM * 1e3 * texture_scale
+    )
+    board = _mesh_body(cid, board_obj, (1, 1, 1, 1), tex)
     p.resetBasePositionAndOrientation(board, T[:3, 3].tolist(), [0, 0, 0, 1], physicsClientId=cid)
     # all chip packages in one mesh (one body is cheaper to render); each chip's grey
     # comes from its own column of a tiny palette texture
@@ -464,7 +478,7 @@ def _darken_cavities(img: NDArray[np.uint8], seed: int, tpm: float) -> NDArray[n
     return np.clip(img * (1.0 - mask[:, :, None]), 0, 255).astype(np.uint8)
 
 
-def build_hole_slot(cid: int, seed: int) -> SceneBuild:
+def build_hole_slot(cid: int, seed: int, texture_blur_m: float = 0.0) -> SceneBuild:
     bx, by, bz = BLOCK
     tex = cached_png(
         f"hole-slot-{seed}.png",
@@ -478,7 +492,9 @@ def build_hole_slot(cid: int, seed: int) -> SceneBuild:
 
     obj = cached_obj(f"hole-slot-{seed}.obj", make)
     T = _pose_T(OBJECT_XY)
-    body = _mesh_body(cid, obj, (0.85, 0.87, 0.9, 1.0), tex)
+    body = _mesh_body(
+        cid, obj, (0.85, 0.87, 0.9, 1.0), blurred_png(tex, texture_blur_m * TPM * 800)
+    )
     p.resetBasePositionAndOrientation(body, T[:3, 3].tolist(), [0, 0, 0, 1], physicsClientId=cid)
     return SceneBuild(
         body,
@@ -636,7 +652,7 @@ def _add_turntable(
     return tt, (mark, T_obj_mark)
 
 
-def build_socket(cid: int, seed: int) -> SceneBuild:
+def build_socket(cid: int, seed: int, texture_blur_m: float = 0.0) -> SceneBuild:
     sx, sy, _ = PLATE
     tex = cached_png(f"socket-{seed}.png", lambda: _socket_texture(seed))
 
@@ -647,7 +663,7 @@ def build_socket(cid: int, seed: int) -> SceneBuild:
 
     obj = cached_obj(f"socket-{seed}.obj", make)
     T = socket_rest_pose(0.0)
-    body = _mesh_body(cid, obj, (1, 1, 1, 1), tex)
+    body = _mesh_body(cid, obj, (1, 1, 1, 1), blurred_png(tex, texture_blur_m * TPM * 800))
     pos, quat = T[:3, 3], p.getQuaternionFromEuler([0, 0, SOCKET_START_ANGLE])
     p.resetBasePositionAndOrientation(body, pos.tolist(), quat, physicsClientId=cid)
     tt, mark = _add_turntable(cid, T)
@@ -738,14 +754,18 @@ def build_scene(
     on_turntable: bool = False,
     *,
     texture_scale: float = 1.0,
+    texture_blur_m: float = 0.0,
 ) -> SceneBuild:
     """Build the table and scene ``scene`` in client ``cid`` (``on_turntable``: a user mesh;
-    ``texture_scale``: the pcb's texel pitch, see ``RigConfig.texture_scale``)."""
+    ``texture_scale``: the pcb's texel pitch, see ``RigConfig.texture_scale``;
+    ``texture_blur_m``: a built-in scene's texture low-passed by a Gaussian of this
+    standard deviation on the object [m], see ``RigConfig.texture_prefilter_px``)."""
     for k in [k for k in _TEXTURES if k[0] == cid]:
         del _TEXTURES[k]
     out = _build_scene(
-        cid, scene, seed, mesh_path, texture_path, mesh_scale, on_turntable, texture_scale
-    )
+        cid, scene, seed, mesh_path, texture_path, mesh_scale, on_turntable, texture_scale,
+        texture_blur_m,
+    )  # fmt: skip
     out.textures = {b: t for (c, b), t in _TEXTURES.items() if c == cid}
     return out
 
@@ -759,14 +779,15 @@ def _build_scene(
     mesh_scale: float,
     on_turntable: bool,
     texture_scale: float = 1.0,
+    texture_blur_m: float = 0.0,
 ) -> SceneBuild:
     table = build_table(cid)
     if scene == "pcb":
-        out = build_pcb(cid, seed, texture_scale)
+        out = build_pcb(cid, seed, texture_scale, texture_blur_m)
     elif scene == "hole-slot":
-        out = build_hole_slot(cid, seed)
+        out = build_hole_slot(cid, seed, texture_blur_m)
     elif scene == "socket":
-        out = build_socket(cid, seed)
+        out = build_socket(cid, seed, texture_blur_m)
         out.hidden_in_window += [b for b, _ in out.extra_bodies]
         if out.turntable_body is not None:
             out.hidden_in_window.append(out.turntable_body)

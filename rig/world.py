@@ -117,6 +117,7 @@ class World:
         self._scene: SceneBuild = build_scene(
             cid, c.scene, c.seed, c.mesh_path, c.texture_path, c.mesh_scale, c.on_turntable,
             texture_scale=c.texture_scale,
+            texture_blur_m=c.texture_prefilter_px * cam.PIXEL_FOOTPRINT,
         )  # fmt: skip
         self.urdf_path = robots.urdf_path(c.robot)
         self._robot = p.loadURDF(str(self.urdf_path), useFixedBase=True, physicsClientId=cid)

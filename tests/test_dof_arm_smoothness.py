@@ -66,3 +66,30 @@ def test_texture_scale_is_checked_and_resamples_the_pcb() -> None:
     diff = np.abs(images[0] - images[1])
     assert 0 < diff.mean() < 0.05 * images[0].mean()
     assert base.texture_scale == 1.0
+
+
+def test_texture_prefilter_is_checked_and_leaves_the_default_world_alone() -> None:
+    with pytest.raises(ValueError, match="texture_prefilter_px"):
+        rig.RigConfig(texture_prefilter_px=-0.5)
+    with pytest.raises(ValueError, match="texture_prefilter_px"):
+        rig.RigConfig(texture_prefilter_px=float("nan"))
+    assert rig.RigConfig().texture_prefilter_px == 0.0
+    plain, zero = (
+        rig.acquire(rig.RigConfig(window_px=16, noise=False, **kw), np.zeros((1, 4)), workers=1)
+        for kw in ({}, {"texture_prefilter_px": 0.0})
+    )
+    assert np.array_equal(plain, zero)
+
+
+@pytest.mark.parametrize("scene", ["pcb", "hole-slot"])
+def test_texture_prefilter_low_passes_the_picture(scene: str) -> None:
+    """The same picture, blurred: the window's contrast falls with the prefilter's width,
+    its mean stays (noise off, a small window)."""
+    std, mean = [], []
+    for pf in (0.0, 0.5, 1.0):
+        cfg = rig.RigConfig(scene=scene, window_px=32, noise=False, texture_prefilter_px=pf)
+        im = rig.acquire(cfg, np.zeros((1, 4)), workers=1)[0].astype(float)
+        std.append(im.std())
+        mean.append(im.mean())
+    assert std[0] > std[1] > std[2]
+    assert np.ptp(mean) < 0.02 * mean[0]

@@ -179,6 +179,11 @@ class LearnConfig:
     texture_scale : float
         The pcb's board texture resampled by this factor (``rig.RigConfig.texture_scale``:
         a texel pitch incommensurate with the render samples).
+    texture_prefilter_px : float
+        The scene's texture low-passed by a Gaussian of this standard deviation [window px
+        on the object] before it is loaded (``rig.RigConfig.texture_prefilter_px``: what
+        nearest-texel sampling lacks of a lens and a pixel's area; 0: none).  A property
+        of the world, so the model's positioning and tracking see it too.
     prefilter : {"gaussian", "highpass"} or None
         Image prefilter passed to ``eigenspace.fit`` (None = none).
     prefilter_sigma_px : float
@@ -277,6 +282,11 @@ class LearnConfig:
     texture_scale: float = option(
         1.0, "pcb texture resampled by this factor (texel pitch vs render samples)"
     )
+    texture_prefilter_px: float = option(
+        0.0, "the scene's texture low-passed by a Gaussian of this sigma [px on the object] "
+        "before rendering (nearest-texel sampling made smooth in the pose; 0: none)",
+        metavar="SIGMA_PX",
+    )  # fmt: skip
     prefilter: Literal["gaussian", "highpass"] | None = option(
         None, "image prefilter before normalising (sets prefilter_sigma_px too)",
         read=_read_prefilter, metavar="KIND[:SIGMA_PX]", default_text="gaussian:1 (the scene's)",
@@ -478,6 +488,12 @@ class LearnConfig:
             "texture_scale",
             self.texture_scale,
             "0.5..2",
+        )
+        _check(
+            math.isfinite(self.texture_prefilter_px) and 0.0 <= self.texture_prefilter_px <= 4.0,
+            "texture_prefilter_px",
+            self.texture_prefilter_px,
+            "0..4",
         )
         _check(self.density is None or self.density >= 2, "density", self.density, ">= 2")
         _check(

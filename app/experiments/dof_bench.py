@@ -135,6 +135,8 @@ class DofCase:
         so every stage's, since all stages locate from the same image.
     texture_scale : float
         The pcb texture's resampling (``rig.RigConfig.texture_scale``), every stage's.
+    texture_prefilter_px : float
+        The texture's low-pass (``rig.RigConfig.texture_prefilter_px``), every stage's.
     """
 
     robot: str
@@ -153,6 +155,7 @@ class DofCase:
     window_centers_px: tuple[tuple[float, float], ...] | None = None
     supersample: int | None = None
     texture_scale: float = 1.0
+    texture_prefilter_px: float = 0.0
 
 
 _DEG = math.pi / 180.0
@@ -270,6 +273,7 @@ def stage_config(
         "window_centers_px": case.window_centers_px,
         "supersample": case.supersample,
         "texture_scale": case.texture_scale,
+        "texture_prefilter_px": case.texture_prefilter_px,
     }
     if stage.prefilter_sigma_px is not None:
         kw["prefilter_sigma_px"] = stage.prefilter_sigma_px

@@ -148,6 +148,8 @@ def rig_config(
         kwargs["supersample"] = config.supersample
     if config.texture_scale != 1.0:
         kwargs["texture_scale"] = config.texture_scale
+    if config.texture_prefilter_px:
+        kwargs["texture_prefilter_px"] = config.texture_prefilter_px
     return rig.RigConfig(**kwargs)
 
 

@@ -10,14 +10,19 @@ worth to an estimator that assumes it):
   slope.  A staircase here is the renderer's: TinyRenderer samples textures
   nearest-texel, and when the render samples' pitch is commensurate with the
   texel pitch (the pcb at supersample 2 or 4: 3.2 or 1.6 texels at q = 0, 5
-  phases) their rounding errors add up coherently.
+  phases) their rounding errors add up coherently; and the texture holds detail far
+  above the render samples' Nyquist rate, which aliases.  ``texture_prefilter_px``
+  (a low-pass of the texture, as a mipmap's) removes both at their source.
 * :func:`polynomial_departure` -- uniform in a box of all DOFs, each pixel fitted
   by a polynomial of degree ``order`` in q; the residual images mapped to q by
   least squares on the fitted linear term.  In 6 DOF this is dominated by the
   weak directions (x - ry, y - rx on the arm): a small departure along them is a
   large pose error.
 
-JSON (``--json``): ``{"variants": [{"supersample", "texture_scale", "line": {DOF:
+Variants are ``SUPERSAMPLE:TEXTURE_SCALE[:TEXTURE_PREFILTER_PX]``.
+
+JSON (``--json``): ``{"variants": [{"supersample", "texture_scale",
+"texture_prefilter_px", "line": {DOF:
 {"half", "rms", "max"}}, "boxes": [{"fraction", "order", "rms": {DOF: ...}}]}],
 "units": {DOF: unit}, "provenance": {...}}``.
 """
@@ -171,12 +176,12 @@ def measure(
 
 def relearned_stage_errors(
     path: str | Path, supersample: int, texture_scale: float, *, count: int, seed: int,
-    workers: int | None, out: Path,
+    workers: int | None, out: Path, texture_prefilter_px: float = 0.0,
 ) -> dict[str, Any]:  # fmt: skip
     """A stage model's config learned again in another world; its held-out error.
 
-    The stage's learn config (box, samples, K, prefilter, ridge) with ``supersample`` and
-    ``texture_scale`` replaced, learned to ``out``; then ``count`` held-out renders as
+    The stage's learn config (box, samples, K, prefilter, ridge) with ``supersample``,
+    ``texture_scale`` and ``texture_prefilter_px`` replaced, learned to ``out``; then ``count`` held-out renders as
     ``bench dof`` measures a stage's (:func:`app.experiments.dof_bench.stage_errors`,
     ``seed`` 1000 + the stage's index there: the same poses) [mm, deg].
     """
@@ -185,13 +190,22 @@ def relearned_stage_errors(
 
     cfg = replace(
         load_model(path).config, supersample=supersample, texture_scale=texture_scale,
-        workers=workers,
+        texture_prefilter_px=texture_prefilter_px, workers=workers,
     )  # fmt: skip
     res = learn(cfg, out=out)
     err, ok, _ = stage_errors(res.model, cfg, count, seed=seed, workers=workers)
     case = next(c for c, v in CASES.items() if v.dofs == cfg.dofs and v.robot == cfg.robot)
     return {"model": str(path), "supersample": supersample, "texture_scale": texture_scale,
+            "texture_prefilter_px": texture_prefilter_px,
             "held_out": _error_summary(CASES[case], err, ok)}  # fmt: skip
+
+
+def _variant(spec: str) -> tuple[int, float, float]:
+    """``SUPERSAMPLE:TEXTURE_SCALE[:TEXTURE_PREFILTER_PX]`` -> (int, float, float)."""
+    parts = spec.split(":")
+    if len(parts) not in (2, 3):
+        raise ValueError(f"{spec!r} is not SUPERSAMPLE:TEXTURE_SCALE[:TEXTURE_PREFILTER_PX]")
+    return int(parts[0]), float(parts[1]), float(parts[2]) if len(parts) == 3 else 0.0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -202,8 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--case", default="arm6", help="a bench dof case (default arm6)")
     ap.add_argument(
-        "--variants", default="2:1,4:1,3:1,2:1.37",
-        help="SUPERSAMPLE:TEXTURE_SCALE,... (default %(default)s)",
+        "--variants", default="2:1,4:1,3:1,2:1.37,2:1:0.5",
+        help="SUPERSAMPLE:TEXTURE_SCALE[:TEXTURE_PREFILTER_PX],... (default %(default)s)",
     )  # fmt: skip
     ap.add_argument(
         "--fractions", default="0.044,0.011",
@@ -226,6 +240,10 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"unknown case {args.case!r} (choose from {', '.join(CASES)})")
     case = CASES[args.case]
     base = replace(stage_config(case, Stage(1.0, 64, 8, None)), workers=args.workers)
+    try:
+        variants = [_variant(v) for v in args.variants.split(",")]
+    except ValueError as e:
+        ap.error(f"--variants: {e}")
     import shlex
     import sys
 
@@ -233,23 +251,21 @@ def main(argv: list[str] | None = None) -> int:
     record = RunRecord("python -m app.experiments.render_smoothness " + shlex.join(words))
     out: dict[str, Any] = {"case": args.case, "variants": []}
     if args.stage_model:
-        for spec in args.variants.split(","):
-            ss, ts = spec.split(":")
+        for ss, ts, pf in variants:
             row = relearned_stage_errors(
-                args.stage_model, int(ss), float(ts), count=args.stage_renders,
-                seed=args.stage_seed, workers=args.workers,
-                out=Path(args.json or "smoothness.json").with_suffix(f".ss{ss}-t{ts}.npz"),
+                args.stage_model, ss, ts, count=args.stage_renders,
+                seed=args.stage_seed, workers=args.workers, texture_prefilter_px=pf,
+                out=Path(args.json or "smoothness.json").with_suffix(f".ss{ss}-t{ts:g}-p{pf:g}.npz"),
             )  # fmt: skip
             out["variants"].append(row)
-            print(f"supersample {ss}, texture x{ts}: held-out rms "
+            print(f"supersample {ss}, texture x{ts:g}, prefilter {pf:g} px: held-out rms "
                   + ", ".join(f"{d} {v:.3g}" for d, v in row["held_out"]["rms"].items()))  # fmt: skip
         out["provenance"] = record.finish()
         if args.json:
             write_json_atomic(Path(args.json), out)
         return 0
-    for spec in args.variants.split(","):
-        ss, ts = spec.split(":")
-        cfg = replace(base, supersample=int(ss), texture_scale=float(ts))
+    for ss, ts, pf in variants:
+        cfg = replace(base, supersample=ss, texture_scale=ts, texture_prefilter_px=pf)
         res = measure(
             cfg, line_half_m=args.line_mm * 1e-3,
             fractions=tuple(float(f) for f in args.fractions.split(",") if f.strip()),
@@ -257,10 +273,10 @@ def main(argv: list[str] | None = None) -> int:
             workers=args.workers,
             line_dofs=None if not args.line_dofs else tuple(args.line_dofs.split(",")),
         )  # fmt: skip
-        row = {"supersample": int(ss), "texture_scale": float(ts), **res}
+        row = {"supersample": ss, "texture_scale": ts, "texture_prefilter_px": pf, **res}
         out["variants"].append(row)
         print(
-            f"supersample {ss}, texture x{ts}: line "
+            f"supersample {ss}, texture x{ts:g}, prefilter {pf:g} px: line "
             + ", ".join(f"{d} {v['rms']:.2g}/{v['max']:.2g}" for d, v in res["line"].items())
         )
         for b in res["boxes"]:
