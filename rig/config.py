@@ -101,16 +101,18 @@ class RigConfig:
         samples (1.37: 125 phases) spreads them.  1 for the other scenes.
     texture_prefilter_px : a Gaussian low-pass of the scene's texture image before it is
         loaded, its standard deviation in window pixels on the object at q = 0 (a pixel is
-        ``camera.PIXEL_FOOTPRINT``, 0.25 mm; 0: none), as a mipmap prefilters for its
-        sample footprint.  The textures hold detail at 25 texels/mm (20 on the metal
-        objects), far above the render samples' Nyquist rate (at supersample 2 they fall
-        3.2 texels apart), and TinyRenderer samples them nearest-texel: the render
-        aliases, and a sub-texel move flips families of samples at once, so the window is
-        not a smooth function of the pose below a pixel.  Low-passed to about a render
-        sample, nearest-texel lookup approaches area sampling.  It is a property of the
-        camera (a lens's blur), not of a method: every image of the rig sees it.  In
-        window pixels, not render samples, so that learning at another ``supersample``
-        sees the same world.  The built-in scenes only.
+        ``camera.PIXEL_FOOTPRINT``, 0.25 mm; 0: none): a lens's blur, as a mipmap
+        prefilters for its footprint; in window pixels, not render samples, so that
+        learning at another ``supersample`` sees the same world.  The built-in scenes
+        only.  It does not make the window smoother in the pose below a pixel: a
+        nearest-texel lookup I(round(u)) departs from I(u) by about grad I . (round(u) - u),
+        and the pose's signal is grad I . du/dq, so a low-pass lowers both alike; the
+        rounding is a position error (up to half a texel, 20 um on the pcb) that only
+        finer texels (``texture_scale`` > 1) or sample phases that do not repeat
+        (``texture_scale``, ``supersample`` 3) average away.  Measured on the arm's
+        256 px window (results/render-smoothness-arm6-prefilter.json): 0.5 px leaves the
+        line roughness as it was and raises the departure from a quadratic in a
+        0.015 x box along the weak x - ry diagonal (35 -> 49 um).
     noise : add shot + read noise (seeded by ``noise_seed``, or ``seed``, and the pose).
     temporal_noise : also seed the noise by a frame counter, so a still hand sees fresh
         noise every frame (still reproducible for the same sequence of calls); default

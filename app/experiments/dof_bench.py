@@ -227,8 +227,16 @@ CASES: dict[str, DofCase] = {
             Stage(0.15, 2048, 40, 1.0, shaped_margin=1.25),
             # small boxes: a ridge on the network averages the learning images' noise
             # (stage 3's held-out x error 0.144 -> 0.071 mm RMS; on stage 2 it doubles it)
-            Stage(0.05, 2048, 40, 1.0, shaped_margin=1.25, smoothing=1.0),
-            Stage(0.015, 2048, 40, None, shaped_margin=1.25, smoothing=1.0),
+            # the two smallest boxes are a pixel or two wide, where the render is not smooth
+            # in the pose: TinyRenderer samples the texture nearest-texel, and at
+            # supersampling 2 the samples fall 3.2 texels apart (5 phases), so their
+            # rounding errors add up coherently; at 3 (2.13 texels, 15 phases) they spread.
+            # Stage 4 learned again in its committed box (512 poses, 96 held-out renders,
+            # x / y RMS): supersampling 2 24 / 25 um, 3 13 / 17 um; the pcb texture
+            # resampled x1.37 21 / 22 um (x1.37 at 3: 17 / 15 um); low-passed by 0.5 px
+            # (texture_prefilter_px) no smoother (render_smoothness)
+            Stage(0.05, 2048, 40, 1.0, shaped_margin=1.25, smoothing=1.0, supersample=3),
+            Stage(0.015, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3),
         ),
         grid=None,
         single_mm=0.2,
