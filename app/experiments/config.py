@@ -181,9 +181,10 @@ class LearnConfig:
         a texel pitch incommensurate with the render samples).
     texture_prefilter_px : float
         The scene's texture low-passed by a Gaussian of this standard deviation [window px
-        on the object] before it is loaded (``rig.RigConfig.texture_prefilter_px``: what
-        nearest-texel sampling lacks of a lens and a pixel's area; 0: none).  A property
-        of the world, so the model's positioning and tracking see it too.
+        on the object] before it is loaded (``rig.RigConfig.texture_prefilter_px``: a
+        lens's blur; 0: none).  A property of the world, so the model's positioning and
+        tracking see it too.  It does not make the render smoother in the pose (the
+        rig's docstring says why and what does).
     prefilter : {"gaussian", "highpass"} or None
         Image prefilter passed to ``eigenspace.fit`` (None = none).
     prefilter_sigma_px : float
@@ -284,7 +285,7 @@ class LearnConfig:
     )
     texture_prefilter_px: float = option(
         0.0, "the scene's texture low-passed by a Gaussian of this sigma [px on the object] "
-        "before rendering (nearest-texel sampling made smooth in the pose; 0: none)",
+        "before rendering (a lens's blur; 0: none)",
         metavar="SIGMA_PX",
     )  # fmt: skip
     prefilter: Literal["gaussian", "highpass"] | None = option(

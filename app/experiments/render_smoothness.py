@@ -10,9 +10,9 @@ worth to an estimator that assumes it):
   slope.  A staircase here is the renderer's: TinyRenderer samples textures
   nearest-texel, and when the render samples' pitch is commensurate with the
   texel pitch (the pcb at supersample 2 or 4: 3.2 or 1.6 texels at q = 0, 5
-  phases) their rounding errors add up coherently; and the texture holds detail far
-  above the render samples' Nyquist rate, which aliases.  ``texture_prefilter_px``
-  (a low-pass of the texture, as a mipmap's) removes both at their source.
+  phases) their rounding errors add up coherently.  A low-pass of the texture
+  (``texture_prefilter_px``, as a mipmap's) does not help: the rounding is a position
+  error, and the blur lowers the render's departure and the pose's signal alike.
 * :func:`polynomial_departure` -- uniform in a box of all DOFs, each pixel fitted
   by a polynomial of degree ``order`` in q; the residual images mapped to q by
   least squares on the fitted linear term.  In 6 DOF this is dominated by the
@@ -22,9 +22,8 @@ worth to an estimator that assumes it):
 Variants are ``SUPERSAMPLE:TEXTURE_SCALE[:TEXTURE_PREFILTER_PX]``.
 
 JSON (``--json``): ``{"variants": [{"supersample", "texture_scale",
-"texture_prefilter_px", "line": {DOF:
-{"half", "rms", "max"}}, "boxes": [{"fraction", "order", "rms": {DOF: ...}}]}],
-"units": {DOF: unit}, "provenance": {...}}``.
+"texture_prefilter_px", "line": {DOF: {"half", "rms", "max"}}, "boxes": [{"fraction",
+"order", "rms": {DOF: ...}}]}], "units": {DOF: unit}, "provenance": {...}}``.
 """
 
 from __future__ import annotations
