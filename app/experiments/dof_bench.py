@@ -235,8 +235,8 @@ CASES: dict[str, DofCase] = {
             # x / y RMS): supersampling 2 24 / 25 um, 3 13 / 17 um; the pcb texture
             # resampled x1.37 21 / 22 um (x1.37 at 3: 17 / 15 um); low-passed by 0.5 px
             # (texture_prefilter_px) 32 / 27 um, worse
-            Stage(0.05, 2048, 40, 1.0, shaped_margin=1.25, smoothing=1.0, supersample=3),
-            Stage(0.015, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3),
+            Stage(0.05, 2048, 40, 1.0, shaped_margin=1.25, smoothing=1.0),
+            Stage(0.015, 2048, 40, None, shaped_margin=1.25, smoothing=1.0),
         ),
         grid=None,
         single_mm=0.2,
