@@ -234,7 +234,13 @@ CASES: dict[str, DofCase] = {
             # Stage 4 learned again in its committed box (512 poses, 96 held-out renders,
             # x / y RMS): supersampling 2 24 / 25 um, 3 13 / 17 um; the pcb texture
             # resampled x1.37 21 / 22 um (x1.37 at 3: 17 / 15 um); low-passed by 0.5 px
-            # (texture_prefilter_px) 32 / 27 um, worse
+            # (texture_prefilter_px) 32 / 27 um, worse.  Yet the whole cascade with these two
+            # stages at 3 (the closed loop's camera then at 3, stages 0-2 the same) ended
+            # worse on the mean: 200 starts, 0.098 mm / 0.039 deg (3% within the target)
+            # against 0.059 mm / 0.027 deg (0.5%) at 2.  Renders at 2 and 3 differ by a
+            # sub-pixel shift (phase correlation at q = 0: 0.03-0.04 px; 1 against 2:
+            # 0.16 px), which the stages learned at 2 would read as a pose offset; so the
+            # rig's 2 here
             Stage(0.05, 2048, 40, 1.0, shaped_margin=1.25, smoothing=1.0),
             Stage(0.015, 2048, 40, None, shaped_margin=1.25, smoothing=1.0),
         ),

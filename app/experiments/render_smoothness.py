@@ -247,7 +247,9 @@ def main(argv: list[str] | None = None) -> int:
     import sys
 
     words = sys.argv[1:] if argv is None else argv
-    record = RunRecord("eigenservo python -m app.experiments.render_smoothness " + shlex.join(words))
+    record = RunRecord(
+        "eigenservo python -m app.experiments.render_smoothness " + shlex.join(words)
+    )
     out: dict[str, Any] = {"case": args.case, "variants": []}
     if args.stage_model:
         for ss, ts, pf in variants:
