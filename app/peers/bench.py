@@ -21,7 +21,8 @@ in-range trials with an estimate (and again, as ``*_when_ok``, over those
 the method accepted), with the median beside the documented mean / p95 /
 max; a trial "converges or is correctly flagged" when it is in range, flagged ok and within ``tolerance_mm`` /
 ``tolerance_deg``, or out of range and flagged not ok.  Estimate times are
-per image; for photometric servoing they are the computation of a whole
+per image, the one-shot methods in a rotating order (each first after the render
+in as many trials); for photometric servoing they are the computation of a whole
 servo run excluding the renders, and ``iterations`` counts its moves.
 
 Also the scaling table: locate time against manifold size (1e3 .. 1e6 dense
@@ -425,6 +426,7 @@ def bench_scene(
             max_iterations=cfg.photometric_max_iterations,
         )
         cfg.log(f"[{scene}] {cfg.trials} trials x {len(METHODS)} methods...")
+        names = list(one_shot)
         for i, (q_true, inside) in enumerate(trials):
             q4 = to_full_q(q_true, dofs)
             try:
@@ -434,7 +436,12 @@ def bench_scene(
             image = world.window()
             if inside and len(queries) < cfg.scaling_queries:
                 queries.append(image)
-            for name, est in one_shot.items():
+            # a rotating order: whoever runs first after the render finds the caches coldest
+            # (pcb, interleaved: ECC 0.91 ms first against 0.83 ms after the others, which share
+            # OpenCV's code; the eigenspace 0.126 against 0.120), so each method is first as often
+            start = i % len(one_shot)
+            for name in names[start:] + names[:start]:
+                est = one_shot[name]
                 t1 = time.perf_counter()
                 e = est.estimate(image)
                 ms = (time.perf_counter() - t1) * 1e3
