@@ -98,7 +98,7 @@ def learn_on_cluster(
             "cluster: learning with several windows runs on the local pool only "
             "(drop --cluster or use one window)"
         )
-    if config.inbetween > 1:
+    if max(config.inbetween_factors) > 1:
         # the synthesised samples are made from every learning image at once, in memory
         raise ConfigError(
             "cluster: --inbetween runs on the local pool only (drop --cluster or --inbetween)"

@@ -80,6 +80,13 @@ def _read_grid(value: Any, context: Mapping[str, Any]) -> tuple[int, ...]:
     return parse_int_list(value, len(context["dofs"]), name="grid")
 
 
+def _read_inbetween(value: Any, context: Mapping[str, Any]) -> int | tuple[int, ...]:
+    # one number stays an int (every model file before per-DOF factors says one)
+    one = isinstance(value, int) or (isinstance(value, str) and "," not in value)
+    factors = parse_int_list(value, 1 if one else len(context["dofs"]), name="inbetween")
+    return factors[0] if len(set(factors)) == 1 else factors
+
+
 def _read_prefilter(value: Any, context: Mapping[str, Any]) -> Fields:
     # "none" (or "") is kept as the string: learn_config_for_scene turns it into no prefilter,
     # while None there means "the scene's default"
@@ -208,10 +215,11 @@ class LearnConfig:
         Several windows of ``window_px`` concatenated into one vector (the paper's
         footnote 1): with no ``window_centers_px`` they are placed where the
         learnability is best (``app.experiments.windows.choose_windows``, at learn time).
-    inbetween : int
-        Fit the manifold through a grid this many times finer per axis, its new
-        samples synthesised from the learning images (``app.experiments.inbetween``;
-        x, y, theta grids only); 1 = the learning grid alone.
+    inbetween : int or tuple of int
+        Fit the manifold through a grid this many times finer per axis (one factor,
+        or one per DOF), its new samples synthesised from the learning images
+        (``app.experiments.inbetween``; x, y, theta or x, y, z, theta grids only);
+        1 = the learning grid alone.
     window_centers_px : tuple of (u, v) or None
         The windows' centres [px] in the full 512 x 384 sensor image (sets ``windows``).
     workers : int or None
@@ -317,10 +325,11 @@ class LearnConfig:
         1, "several windows of --window px, concatenated (the paper's footnote 1), placed "
         "where the learnability is best", metavar="N",
     )  # fmt: skip
-    inbetween: int = option(
-        1, "fit the manifold through a grid N times finer, its new samples synthesised "
-        "from the learning images (the view's rigid motion, estimated from them; x, y, "
-        "theta grids; 1: the learning grid alone)", metavar="N",
+    inbetween: int | tuple[int, ...] = option(
+        1, "fit the manifold through a grid N times finer (one N, or one per DOF), its new "
+        "samples synthesised from the learning images (the view's motion, estimated from "
+        "them; x, y, theta or x, y, z, theta grids; 1: the learning grid alone)",
+        read=_read_inbetween, metavar="N", value_text="an integer or one per DOF, e.g. 2,2,1,2",
     )  # fmt: skip
     window_centers_px: tuple[tuple[float, float], ...] | None = option(
         None, "place the windows: their centres in the full 512 x 384 image [px] (sets "
@@ -428,11 +437,17 @@ class LearnConfig:
         _check(16 <= self.window_px <= 512, "window_px", self.window_px, "16..512 pixels")
         _check(1 <= self.dims <= 64, "dims", self.dims, "1..64")
         _check(1 <= self.windows <= 16, "windows", self.windows, "1..16 windows")
-        _check(1 <= self.inbetween <= 4, "inbetween", self.inbetween, "1..4")
-        if self.inbetween > 1 and (tuple(self.dofs) != ("x", "y", "theta") or self.scattered):
+        if isinstance(self.inbetween, tuple | list):
+            object.__setattr__(self, "inbetween", tuple(int(v) for v in self.inbetween))
+            _check(len(self.inbetween) == n, "inbetween", self.inbetween, f"1 or {n} values")
+        factors = self.inbetween_factors
+        _check(all(1 <= f <= 4 for f in factors), "inbetween", self.inbetween, "1..4")
+        rigid = tuple(self.dofs) in (("x", "y", "theta"), ("x", "y", "z", "theta"))
+        if max(factors) > 1 and (not rigid or self.scattered):
             raise ConfigError(
                 f"inbetween={self.inbetween} is invalid: the synthesised samples need a grid "
-                f"over x, y, theta (the SCARA's rigid view motion), got dofs {','.join(self.dofs)}"
+                f"over x, y, theta or x, y, z, theta (the SCARA's view motion), got dofs "
+                f"{','.join(self.dofs)}"
             )
         _check(
             not self.turntable or self.mesh_path is not None,
@@ -517,6 +532,13 @@ class LearnConfig:
         if self.sampling == "sobol" and self.samples is not None:
             return int(self.samples)
         return math.prod(self.grid)
+
+    @property
+    def inbetween_factors(self) -> tuple[int, ...]:
+        """``inbetween`` per DOF (one factor broadcast to every DOF)."""
+        if isinstance(self.inbetween, tuple):
+            return self.inbetween
+        return (int(self.inbetween),) * len(self.dofs)
 
     @property
     def scattered(self) -> bool:

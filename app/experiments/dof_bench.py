@@ -89,6 +89,9 @@ class Stage:
         Render supersampling of this stage's learning images (``LearnConfig.supersample``;
         None: the rig's).  The closed loop's trials are rendered with the finest
         stage's, the single shot's with the coarse model's.
+    inbetween : int or tuple of int
+        The manifold through a grid this many times finer per DOF, its new samples
+        synthesised from the learning images (``LearnConfig.inbetween``; a grid stage).
     """
 
     box_fraction: float | tuple[float, ...]
@@ -99,6 +102,7 @@ class Stage:
     shaped_margin: float | None = None
     smoothing: float | None = None
     supersample: int | None = None
+    inbetween: int | tuple[int, ...] = 1
 
 
 @dataclass(frozen=True)
@@ -185,7 +189,17 @@ CASES: dict[str, DofCase] = {
         # other's weak direction.
         window_centers_px=((256.0, 192.0), (64.0, 192.0)),
         stages=(
-            Stage(1.0, None, 40, 3.0, grid=(9, 9, 5, 9)),
+            # the spline between learning steps of ~10 px cross-fades the images instead of
+            # shifting them: the coarse manifold runs through a grid twice as fine in x, y and
+            # theta, its new samples synthesised from the learning images by the view's motion
+            # (the quill's zoom included; app.experiments.inbetween).  200 held-out renders
+            # (seed 1), mean |error| x, y, z [mm], theta [deg]: the grid alone 0.10, 0.41,
+            # 0.30, 0.51; (2, 2, 1, 2) 0.023, 0.060, 0.082, 0.071; (2, 2, 2, 2) 0.024, 0.063,
+            # 0.090, 0.075 at three times the synthesis (z's error is not its own step: it lies
+            # along x against z, as y's along theta); with K = 60 0.022, 0.050, 0.078, 0.060
+            # (a 2 px Gaussian 0.023, 0.058, 0.073, 0.074 at K = 40, 1.5 px 0.024, 0.067,
+            # 0.075, 0.084)
+            Stage(1.0, None, 60, 3.0, grid=(9, 9, 5, 9), inbetween=(2, 2, 1, 2)),
             Stage((0.2, 0.2, 0.4, 0.2), None, 40, 1.5, grid=(7, 7, 5, 7)),
             Stage((0.04, 0.04, 0.08, 0.04), None, 30, 1.0, grid=(5, 5, 5, 5)),
             # the last box is limited by the renderer, not by interpolation: TinyRenderer
@@ -295,6 +309,8 @@ def stage_config(
         kw["rbf_smoothing"] = stage.smoothing
     if stage.supersample is not None:
         kw["supersample"] = stage.supersample
+    if stage.inbetween != 1:
+        kw["inbetween"] = stage.inbetween
     if stage.samples is None:
         grid = stage.grid if stage.grid is not None else case.grid
         if grid is None:
@@ -633,7 +649,7 @@ def bench_case(
             else list(st.box_fraction), "samples": st.samples,
             "grid": None if st.samples is not None else list(cfg.grid), "dims": st.dims,
             "prefilter_sigma_px": st.prefilter_sigma_px, "shaped_margin": st.shaped_margin,
-            "smoothing": st.smoothing,
+            "smoothing": st.smoothing, "inbetween": list(cfg.inbetween_factors),
             "half_range_mm_deg": _report_units(case, cfg.half_range),
             "learn_s": learn_s, "reused": reused,
         }  # fmt: skip

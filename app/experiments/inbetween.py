@@ -61,9 +61,17 @@ import rig
 from .config import LearnConfig
 from .errors import ConfigError
 
-__all__ = ["RigidMotion", "estimate_motion", "estimate_shading", "refine_model", "synthesise"]
+__all__ = [
+    "RigidMotion",
+    "ShadingField",
+    "estimate_motion",
+    "estimate_shading",
+    "estimate_shading_field",
+    "refine_model",
+    "synthesise",
+]
 
-_RIGID_DOFS = ("x", "y", "theta")
+_RIGID_DOFS = (("x", "y", "theta"), ("x", "y", "z", "theta"))
 #: learning images synthesised and projected at once (bounds the memory)
 _CHUNK = 256
 #: pixels of a warped window closer than this to its border count as unseen (the
@@ -79,6 +87,20 @@ _SHADING_DARK = 24.0
 _SHADING_BLUR_PX = 1.0
 
 
+#: the principal point [px] (full sensor), about which a move of the quill scales the view
+_PRINCIPAL_PX = np.array([rig.camera.SENSOR_W / 2, rig.camera.SENSOR_H / 2])
+
+
+def _xyzt(q: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, theta) of a displacement over x, y, theta (z = 0) or x, y, z, theta."""
+    v = [float(e) for e in np.asarray(q, float).ravel()]
+    if len(v) == 3:
+        return v[0], v[1], 0.0, v[2]
+    if len(v) == 4:
+        return v[0], v[1], v[2], v[3]
+    raise ValueError(f"a displacement over x, y, theta or x, y, z, theta, got {len(v)} values")
+
+
 @dataclass(frozen=True)
 class RigidMotion:
     """The view's rigid motion in the sensor plane as a function of q = (x, y, theta).
@@ -91,22 +113,30 @@ class RigidMotion:
         k, the image's rotation per rad of theta (about +-1).
     translation_px_m : ndarray of shape (2, 2)
         M, image motion (u, v) per m of (x, y).
+    zoom_per_m : float
+        b, the view's scale change per m of z (the quill): at z the pixel p sees what
+        the pixel c + (1 + b z) (p - c) saw at z = 0, c the principal point (the
+        camera looks straight down at a plane: exact for a pinhole, b = +-1 / the
+        working distance); 0 for an x, y, theta grid.
     """
 
     axis_px: tuple[float, float]
     roll_sense: float
     translation_px_m: np.ndarray
+    zoom_per_m: float = 0.0
 
     def world(self, q: np.ndarray) -> np.ndarray:
-        """G(q): homogeneous (3, 3) map from sensor pixels to object-plane pixels at q (3,)."""
-        x, y, th = (float(v) for v in q)
+        """G(q): homogeneous (3, 3) map from sensor pixels to object-plane pixels at q,
+        (x, y, theta) or (x, y, z, theta)."""
+        x, y, z, th = _xyzt(q)
         c, s = np.cos(self.roll_sense * th), np.sin(self.roll_sense * th)
         a = np.asarray(self.axis_px, float)
         t = a + self.translation_px_m @ np.array([x, y])
         rot = np.array([[c, -s], [s, c]])
+        zoom = 1.0 + self.zoom_per_m * z
         out = np.eye(3)
-        out[:2, :2] = rot
-        out[:2, 2] = t - rot @ a
+        out[:2, :2] = zoom * rot
+        out[:2, 2] = t + rot @ ((1.0 - zoom) * _PRINCIPAL_PX - a)
         return out
 
     def source_map(
@@ -130,40 +160,46 @@ def _split(image: np.ndarray, n: int) -> list[np.ndarray]:
     return [image[k * h : (k + 1) * h] for k in range(n)]
 
 
-def _ecc(template: np.ndarray, moved: np.ndarray) -> np.ndarray | None:
-    """Euclidean (2, 3) W with moved(W p) ~ template(p), or None when ECC does not converge."""
+def _ecc(template: np.ndarray, moved: np.ndarray, *, scale: bool = False) -> np.ndarray | None:
+    """Euclidean (or, with ``scale``, affine) (2, 3) W with moved(W p) ~ template(p), or None
+    when ECC does not converge."""
     import cv2
 
     a = cv2.GaussianBlur(template.astype(np.float32), (0, 0), 1.0)
     b = cv2.GaussianBlur(moved.astype(np.float32), (0, 0), 1.0)
     w = np.eye(2, 3, dtype=np.float32)
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 200, 1e-6)
+    kind = cv2.MOTION_AFFINE if scale else cv2.MOTION_EUCLIDEAN
     try:
-        _, w = cv2.findTransformECC(a, b, w, cv2.MOTION_EUCLIDEAN, crit, None, 5)  # type: ignore[call-overload]
+        _, w = cv2.findTransformECC(a, b, w, kind, crit, None, 5)  # type: ignore[call-overload]
     except cv2.error:
         return None
     return np.asarray(w, float)
 
 
 def _check_rigid(config: LearnConfig) -> None:
-    if tuple(config.dofs) != _RIGID_DOFS or config.scattered:
+    if tuple(config.dofs) not in _RIGID_DOFS or config.scattered:
         raise ConfigError(
-            f"inbetween needs a grid over x, y, theta (the SCARA's rigid view motion), "
-            f"got dofs {','.join(config.dofs)}"
+            f"inbetween needs a grid over x, y, theta or x, y, z, theta (the SCARA's view "
+            f"motion), got dofs {','.join(config.dofs)}"
         )
 
 
 def estimate_motion(
     config: LearnConfig, images: np.ndarray, axes: tuple[np.ndarray, ...]
 ) -> RigidMotion:
-    """Estimate :class:`RigidMotion` from the learning images (grid in C order over x, y, theta).
+    """Estimate :class:`RigidMotion` from the learning images (grid in C order over the DOFs).
 
     Registers the centre sample and two corner samples with their neighbours along
-    each DOF, per window, and fits a, k and M to the registrations by least squares.
+    each DOF, per window, and fits a, k and M (and b, with z) to the registrations
+    by least squares.  Across a step of z the registrations are affine (a move of
+    the quill scales the view).
     """
     from scipy.optimize import least_squares
 
     _check_rigid(config)
+    m = len(config.dofs)
+    zoom = m == 4
     shape = tuple(len(a) for a in axes)
     grid = images.reshape(*shape, *images.shape[1:])
     offsets = _window_offsets(config)
@@ -171,37 +207,41 @@ def estimate_motion(
     mid = tuple(n // 2 for n in shape)
     last = tuple(n - 1 for n in shape)
     pairs = []
-    for base, sign in ((mid, 1), (mid, -1), ((0, 0, 0), 1), (last, -1)):
-        for d in range(3):
+    for base, sign in ((mid, 1), (mid, -1), ((0,) * m, 1), (last, -1)):
+        for d in range(m):
             other = list(base)
             other[d] += sign
             pairs.append((base, tuple(other)))
     obs = []
     for ref, nb in pairs:
-        q_ref = np.array([axes[d][ref[d]] for d in range(3)])
-        q_nb = np.array([axes[d][nb[d]] for d in range(3)])
+        q_ref = np.array([axes[d][ref[d]] for d in range(m)])
+        q_nb = np.array([axes[d][nb[d]] for d in range(m)])
         for k, (wa, wb) in enumerate(
             zip(_split(grid[ref], n_win), _split(grid[nb], n_win), strict=True)
         ):
-            w = _ecc(wa, wb)
+            # affine only across a move of the quill: more freedom is more noise elsewhere
+            w = _ecc(wa, wb, scale=zoom and q_ref[2] != q_nb[2])
             if w is not None:
                 obs.append((q_ref, q_nb, offsets[k], w))
-    if len(obs) < 6:
+    if len(obs) < 2 * m:
         raise ConfigError(
             "inbetween: the learning images could not be registered (too little texture)"
         )
     # start: the window centres' motion per step from the central registrations
     m0 = np.zeros((2, 2))
-    for q_ref, q_nb, _, w in obs[: 3 * n_win * 2]:
+    for q_ref, q_nb, _, w in obs[: m * n_win * 2]:
         dq = q_nb - q_ref
         for d in range(2):
             if abs(dq[d]) > 0:
                 m0[:, d] += -w[:, 2] / dq[d] / (2 * n_win)
     sense0 = 1.0
-    centre = np.array([rig.camera.SENSOR_W / 2, rig.camera.SENSOR_H / 2])
+
+    def motion(p: np.ndarray) -> RigidMotion:
+        zoom_b = float(p[7]) if zoom else 0.0
+        return RigidMotion((float(p[0]), float(p[1])), float(p[2]), p[3:7].reshape(2, 2), zoom_b)
 
     def residuals(p: np.ndarray) -> np.ndarray:
-        mot = RigidMotion((p[0], p[1]), p[2], p[3:7].reshape(2, 2))
+        mot = motion(p)
         out = []
         for q_ref, q_nb, off, w in obs:
             # moved(W p) ~ template(p): W maps the view at q_ref to the view at q_nb
@@ -212,13 +252,13 @@ def estimate_motion(
     best = None
     for s in (sense0, -sense0):
         # a roll of one step moves the window centres by ~ step x lever: start the axis far off
-        p0 = np.r_[centre, s, m0.ravel()]
-        r = least_squares(residuals, p0, x_scale=np.r_[100, 100, 1, np.abs(m0).ravel() + 1e3])
+        p0 = np.r_[_PRINCIPAL_PX, s, m0.ravel(), [0.0] if zoom else []]
+        scale = np.r_[100, 100, 1, np.abs(m0).ravel() + 1e3, [10.0] if zoom else []]
+        r = least_squares(residuals, p0, x_scale=scale)
         if best is None or r.cost < best.cost:
             best = r
     assert best is not None
-    p = best.x
-    return RigidMotion((float(p[0]), float(p[1])), float(p[2]), p[3:7].reshape(2, 2))
+    return motion(best.x)
 
 
 def _sensor_terms(u: np.ndarray, v: np.ndarray, degree: int) -> np.ndarray:
@@ -260,10 +300,50 @@ def estimate_shading(
     Returns
     -------
     ndarray of shape (n*w, w), float32
-        S over the stacked windows, geometric mean 1.
+        S over the stacked windows, geometric mean 1 (at z = 0 on an x, y, z, theta
+        grid: :func:`estimate_shading_field`).
+    """
+    return estimate_shading_field(config, images, axes, motion, degree=degree).at(0.0)
+
+
+@dataclass(frozen=True)
+class ShadingField:
+    """The sensor-fixed shading over the stacked windows as a function of z.
+
+    log S(p, z) = ``log_s0`` + (z / ``z_half``) ``log_s1``: the hand light sits 60 mm
+    beside and below the camera, so a move of the quill changes the light's height
+    over the object by more than the camera's (its fall-off over the sensor with it),
+    while x, y and theta move camera and light rigidly over the plane and leave it.
+    """
+
+    log_s0: np.ndarray
+    log_s1: np.ndarray | None = None
+    z_half: float = 1.0
+
+    def at(self, z: float) -> np.ndarray:
+        """S at the quill's z [m], (n*w, w) float32."""
+        log_s = self.log_s0 if self.log_s1 is None else self.log_s0 + (z / self.z_half) * self.log_s1
+        return np.exp(log_s - self.log_s0.mean()).astype(np.float32)
+
+
+def estimate_shading_field(
+    config: LearnConfig,
+    images: np.ndarray,
+    axes: tuple[np.ndarray, ...],
+    motion: RigidMotion,
+    *,
+    degree: int = _SHADING_DEGREE,
+) -> ShadingField:
+    """:func:`estimate_shading`, with z: log S(p, z) linear in z (:class:`ShadingField`).
+
+    The pairs along z compare the views at two heights, which tells the z term: each
+    pair's equation holds log S(p, z_k) - log S(s, z_j).
     """
     import cv2
 
+    m = len(axes)
+    zi = list(config.dofs).index("z") if "z" in config.dofs else None
+    z_half = float(config.half_range[zi]) if zi is not None else 1.0
     shape = tuple(len(a) for a in axes)
     grid = images.reshape(*shape, *images.shape[1:])
     offsets = _window_offsets(config)
@@ -275,37 +355,44 @@ def estimate_shading(
     inside[r : hw - r, r : w - r] = 1.0
     flags = cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP
     picks = [np.unique(np.linspace(0, n - 2, 3).round().astype(int)) for n in shape]
+    # every other row and column (neighbouring pixels are alike); every fourth over a
+    # 4-D grid's three times as many pairs (bounds the least squares' memory)
+    stride = 2 if m == 3 else 4
     rows_a: list[np.ndarray] = []
     rows_b: list[np.ndarray] = []
     pair_of: list[np.ndarray] = []
     n_pairs = 0
     for base in itertools.product(*picks):
-        for d in range(3):
+        for d in range(m):
             nb = list(base)
             nb[d] += 1
-            q_j = np.array([axes[e][base[e]] for e in range(3)])
-            q_k = np.array([axes[e][nb[e]] for e in range(3)])
+            q_j = np.array([axes[e][base[e]] for e in range(m)])
+            q_k = np.array([axes[e][nb[e]] for e in range(m)])
             for j_idx, k_idx, qa, qb in ((tuple(base), tuple(nb), q_j, q_k),
                                          (tuple(nb), tuple(base), q_k, q_j)):  # fmt: skip
                 src_all = np.asarray(grid[j_idx], np.float32)
                 dst_all = np.asarray(grid[k_idx], np.float32)
                 for win, off in enumerate(offsets):
                     rows = slice(win * hw, (win + 1) * hw)
-                    m = motion.source_map(qa, qb, off)
-                    warped = cv2.warpAffine(src_all[rows], m, (w, hw), flags=flags,
+                    mm = motion.source_map(qa, qb, off)
+                    warped = cv2.warpAffine(src_all[rows], mm, (w, hw), flags=flags,
                                             borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
                     warped = cv2.GaussianBlur(warped, (0, 0), _SHADING_BLUR_PX)
                     dst = cv2.GaussianBlur(dst_all[rows], (0, 0), _SHADING_BLUR_PX)
-                    seen = cv2.warpAffine(inside, m, (w, hw), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                    seen = cv2.warpAffine(inside, mm, (w, hw), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                                           borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)  # fmt: skip
                     ok = (seen > 0) & (warped > _SHADING_DARK) & (dst > _SHADING_DARK)
-                    # every other row and column: neighbouring pixels are alike
-                    ok[::2] = False
-                    ok[:, ::2] = False
-                    vv, uu = np.nonzero(ok)
-                    su = m[0, 0] * uu + m[0, 1] * vv + m[0, 2] + off[0]
-                    sv = m[1, 0] * uu + m[1, 1] * vv + m[1, 2] + off[1]
-                    rows_a.append(terms[win][vv, uu] - _sensor_terms(su, sv, degree))
+                    sub = np.zeros_like(ok)
+                    sub[1::stride, 1::stride] = True
+                    vv, uu = np.nonzero(ok & sub)
+                    su = mm[0, 0] * uu + mm[0, 1] * vv + mm[0, 2] + off[0]
+                    sv = mm[1, 0] * uu + mm[1, 1] * vv + mm[1, 2] + off[1]
+                    tk, tj = terms[win][vv, uu], _sensor_terms(su, sv, degree)
+                    if zi is None:
+                        rows_a.append(tk - tj)
+                    else:
+                        zk, zj = qb[zi] / z_half, qa[zi] / z_half
+                        rows_a.append(np.hstack([tk - tj, zk * tk - zj * tj]))
                     rows_b.append(np.log(dst[vv, uu]) - np.log(warped[vv, uu]))
                     pair_of.append(np.full(len(vv), n_pairs))
                 n_pairs += 1
@@ -327,8 +414,10 @@ def estimate_shading(
         res = res - gm[pair]
         sigma = 1.4826 * float(np.median(np.abs(res[keep])))
         keep = np.abs(res) <= 3.0 * sigma
-    log_s = np.concatenate([t @ coef for t in terms])
-    return np.exp(log_s - log_s.mean()).astype(np.float32)
+    nt = terms[0].shape[-1]
+    log_s0 = np.concatenate([t @ coef[:nt] for t in terms])
+    log_s1 = None if zi is None else np.concatenate([t @ coef[nt:] for t in terms])
+    return ShadingField(log_s0, log_s1, z_half)
 
 
 def synthesise(
@@ -337,7 +426,7 @@ def synthesise(
     q: np.ndarray,
     offsets: list[tuple[float, float]],
 ) -> np.ndarray:
-    """The view at ``q`` from samples (image (n*w, w), q_j (3,), weight) around it.
+    """The view at ``q`` from samples (image (n*w, w), q_j, weight) around it.
 
     Each sample is warped to q (bicubic); per pixel the weights of the samples that
     saw it (inside their window, ``_MARGIN_PX`` from its border) are renormalised.
@@ -382,18 +471,32 @@ def _flat_fielded(images: np.ndarray, shading: np.ndarray) -> np.ndarray:
     gain.  The eigenspace normalises every image to unit energy, so the blend of
     the samples around a new pose is formed among images of one energy, as the
     projection sees them (a blend of raw images weights a brighter sample more).
+    ``shading``: one (H, W) for all, or one per image (M, H, W).
     """
     flat = images.astype(np.float32) / shading
     rms = np.sqrt(np.mean(np.square(flat, dtype=np.float64), axis=(1, 2)))
     return flat * (float(np.median(rms)) / rms)[:, None, None].astype(np.float32)
 
 
-def refined_axes(axes: tuple[np.ndarray, ...], factor: int) -> tuple[np.ndarray, ...]:
-    """Each axis with ``factor - 1`` equally spaced points inserted in every interval."""
-    return tuple(np.linspace(a[0], a[-1], (len(a) - 1) * factor + 1) for a in axes)
+def _factors(factor: int | tuple[int, ...], m: int) -> tuple[int, ...]:
+    out = (int(factor),) * m if isinstance(factor, int | np.integer) else tuple(map(int, factor))
+    if len(out) != m or any(f < 1 for f in out):
+        raise ConfigError(f"inbetween factor must be >= 1, one or one per DOF ({m}), got {factor}")
+    return out
 
 
-def refine_model(model: Any, config: LearnConfig, images: np.ndarray, *, factor: int = 2) -> Any:
+def refined_axes(
+    axes: tuple[np.ndarray, ...], factor: int | tuple[int, ...]
+) -> tuple[np.ndarray, ...]:
+    """Each axis with ``factor - 1`` equally spaced points inserted in every interval
+    (one factor for all axes, or one per axis)."""
+    fs = _factors(factor, len(axes))
+    return tuple(np.linspace(a[0], a[-1], (len(a) - 1) * f + 1) for a, f in zip(axes, fs, strict=True))
+
+
+def refine_model(
+    model: Any, config: LearnConfig, images: np.ndarray, *, factor: int | tuple[int, ...] = 2
+) -> Any:
     """``model`` with its manifold fitted through a ``factor`` times finer grid (see the module doc).
 
     Parameters
@@ -401,11 +504,12 @@ def refine_model(model: Any, config: LearnConfig, images: np.ndarray, *, factor:
     model : eigenspace.EigenspaceModel
         Fitted to ``images`` over ``grid_axes(config)``.
     config : LearnConfig
-        x, y, theta on a grid.
+        x, y, theta or x, y, z, theta on a grid.
     images : ndarray of shape (M, n*w, w)
         The learning images, C order over the grid.
-    factor : int
-        Grid refinement per axis (2: a sample in the middle of every interval).
+    factor : int or tuple of int
+        Grid refinement per axis (2: a sample in the middle of every interval), one
+        for all axes or one per DOF.
 
     Returns
     -------
@@ -416,43 +520,52 @@ def refine_model(model: Any, config: LearnConfig, images: np.ndarray, *, factor:
     from .learning import grid_axes
 
     _check_rigid(config)
-    if factor < 1:
-        raise ConfigError(f"inbetween factor must be >= 1, got {factor}")
+    m = len(config.dofs)
+    fs = np.array(_factors(factor, m))
     axes = grid_axes(config)
-    if factor == 1:
+    if np.all(fs == 1):
         return model
     motion = estimate_motion(config, images, axes)
     offsets = _window_offsets(config)
     shape = tuple(len(a) for a in axes)
-    grid = _flat_fielded(images, shading := estimate_shading(config, images, axes, motion))
-    grid = grid.reshape(*shape, *images.shape[1:])
-    fine = refined_axes(axes, factor)
+    field = estimate_shading_field(config, images, axes, motion)
+    zi = list(config.dofs).index("z") if "z" in config.dofs else None
+    if zi is None:
+        shade_of = lambda q: field.at(0.0)  # noqa: E731
+        per_image: np.ndarray = field.at(0.0)
+    else:
+        shade_of = lambda q: field.at(float(q[zi]))  # noqa: E731
+        by_z = np.stack([field.at(float(z)) for z in axes[zi]])
+        per_image = by_z[np.unravel_index(np.arange(len(images)), shape)[zi]]
+    grid = _flat_fielded(images, per_image).reshape(*shape, *images.shape[1:])
+    del per_image
+    fine = refined_axes(axes, tuple(fs))
     fshape = tuple(len(a) for a in fine)
     points = np.empty((int(np.prod(fshape)), model.dims))
     todo: list[tuple[int, np.ndarray]] = []
     originals: list[tuple[int, tuple[int, ...]]] = []
     for flat, idx in enumerate(itertools.product(*(range(n) for n in fshape))):
-        if all(i % factor == 0 for i in idx):
-            originals.append((flat, tuple(i // factor for i in idx)))
+        if all(i % f == 0 for i, f in zip(idx, fs, strict=True)):
+            originals.append((flat, tuple(i // f for i, f in zip(idx, fs, strict=True))))
         else:
             todo.append((flat, np.array(idx)))
     orig_idx = [np.ravel_multi_index(o, shape) for _, o in originals]
     points[[f for f, _ in originals]] = np.asarray(model.grid_points)[orig_idx]
 
     def one(idx: np.ndarray) -> np.ndarray:
-        q = np.array([fine[d][idx[d]] for d in range(3)])
-        lo = idx // factor
-        t = (idx - lo * factor) / factor
+        q = np.array([fine[d][idx[d]] for d in range(m)])
+        lo = idx // fs
+        t = (idx - lo * fs) / fs
         corners = []
-        for bits in itertools.product((0, 1), repeat=3):
+        for bits in itertools.product((0, 1), repeat=m):
             b = np.array(bits)
             if np.any((b == 1) & (t == 0)):
                 continue
             wt = float(np.prod(np.where(b == 1, t, 1 - t)))
             j = tuple(int(v) for v in lo + b)
-            qj = np.array([axes[d][j[d]] for d in range(3)])
+            qj = np.array([axes[d][j[d]] for d in range(m)])
             corners.append((grid[j], qj, wt))
-        return synthesise(motion, corners, q, offsets) * shading
+        return synthesise(motion, corners, q, offsets) * shade_of(q)
 
     for s in range(0, len(todo), _CHUNK):
         chunk = todo[s : s + _CHUNK]

@@ -654,10 +654,10 @@ def fit_images(
             metadata=metadata,
             seed=config.seed,
         )
-    if config.inbetween > 1:
+    if max(config.inbetween_factors) > 1:
         from .inbetween import refine_model
 
-        model = refine_model(model, config, images, factor=config.inbetween)
+        model = refine_model(model, config, images, factor=config.inbetween_factors)
     if not config.scattered:
         stage_s["eigenspace"] = time.perf_counter() - t1
     t_cal = time.perf_counter()
