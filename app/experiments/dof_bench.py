@@ -185,9 +185,14 @@ CASES: dict[str, DofCase] = {
         # 0.67 deg single shot).  A window over the tool point's image (8 px from it)
         # sees theta as a turn about its own centre, but z then shifts its view by
         # 1.5 px/mm and the error moves to x against z (9 x 9 x 5 x 9: x 0.59 mm, z 1.4
-        # mm, y 0.14 mm, theta 0.26 deg).  Both windows, one vector: each resolves the
-        # other's weak direction.
-        window_centers_px=((256.0, 192.0), (64.0, 192.0)),
+        # mm, y 0.14 mm, theta 0.26 deg).  Two windows, one vector, each resolving the
+        # other's weak direction: with the tool point's window, a second one on the far
+        # side of the principal point (448, 192) instead of the centred one sees z shift
+        # its view the other way along u and theta shift it with a lever of ~390 px
+        # against ~8 (coarse stage, 200 held-out renders, seed 1, K = 40, mean |error| x,
+        # y, z [mm], theta [deg]: with the centred window 0.023, 0.060, 0.082, 0.071; with
+        # (448, 192) 0.019, 0.028, 0.047, 0.045; all three 0.017, 0.056, 0.048, 0.068)
+        window_centers_px=((64.0, 192.0), (448.0, 192.0)),
         stages=(
             # the spline between learning steps of ~10 px cross-fades the images instead of
             # shifting them: the coarse manifold runs through a grid twice as fine in x, y and
