@@ -203,7 +203,8 @@ CASES: dict[str, DofCase] = {
             # 0.090, 0.075 at three times the synthesis (z's error is not its own step: it lies
             # along x against z, as y's along theta); with K = 60 0.022, 0.050, 0.078, 0.060
             # (a 2 px Gaussian 0.023, 0.058, 0.073, 0.074 at K = 40, 1.5 px 0.024, 0.067,
-            # 0.075, 0.084)
+            # 0.075, 0.084); these with the centred window, with the far one (the case's)
+            # this stage gives 0.020, 0.031, 0.048, 0.048
             Stage(1.0, None, 60, 3.0, grid=(9, 9, 5, 9), inbetween=(2, 2, 1, 2)),
             Stage((0.2, 0.2, 0.4, 0.2), None, 40, 1.5, grid=(7, 7, 5, 7)),
             Stage((0.04, 0.04, 0.08, 0.04), None, 30, 1.0, grid=(5, 5, 5, 5)),
