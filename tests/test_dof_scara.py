@@ -101,9 +101,9 @@ def test_the_scara4_closed_loop_renders_at_the_finest_stages_supersampling():
     assert same.config == configs[0]
 
 
-def test_the_scara4_coarse_stage_synthesises_samples_between_its_grids_in_x_y_theta():
+def test_the_scara4_coarse_stage_synthesises_samples_between_its_grids():
     case = CASES["scara4"]
     configs = [stage_config(case, st) for st in case.stages]
-    assert configs[0].inbetween_factors == (2, 2, 1, 2)
+    assert configs[0].inbetween_factors == (2, 2, 2, 2)
     # the finer boxes' steps are a few pixels: their grids alone
     assert all(cfg.inbetween_factors == (1, 1, 1, 1) for cfg in configs[1:])

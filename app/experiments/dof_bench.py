@@ -195,17 +195,19 @@ CASES: dict[str, DofCase] = {
         window_centers_px=((64.0, 192.0), (448.0, 192.0)),
         stages=(
             # the spline between learning steps of ~10 px cross-fades the images instead of
-            # shifting them: the coarse manifold runs through a grid twice as fine in x, y and
-            # theta, its new samples synthesised from the learning images by the view's motion
-            # (the quill's zoom included; app.experiments.inbetween).  200 held-out renders
-            # (seed 1), mean |error| x, y, z [mm], theta [deg]: the grid alone 0.10, 0.41,
-            # 0.30, 0.51; (2, 2, 1, 2) 0.023, 0.060, 0.082, 0.071; (2, 2, 2, 2) 0.024, 0.063,
-            # 0.090, 0.075 at three times the synthesis (z's error is not its own step: it lies
-            # along x against z, as y's along theta); with K = 60 0.022, 0.050, 0.078, 0.060
-            # (a 2 px Gaussian 0.023, 0.058, 0.073, 0.074 at K = 40, 1.5 px 0.024, 0.067,
-            # 0.075, 0.084); these with the centred window, with the far one (the case's)
-            # this stage gives 0.020, 0.031, 0.048, 0.048
-            Stage(1.0, None, 60, 3.0, grid=(9, 9, 5, 9), inbetween=(2, 2, 1, 2)),
+            # shifting them: the coarse manifold runs through a grid twice as fine, its new
+            # samples synthesised from the learning images by the view's motion (the quill's
+            # zoom included; app.experiments.inbetween).  200 held-out renders (seed 1), mean
+            # |error| x, y, z [mm], theta [deg], with the centred window and K = 40: the grid
+            # alone 0.10, 0.41, 0.30, 0.51; (2, 2, 1, 2) 0.023, 0.060, 0.082, 0.071; (2, 2, 2,
+            # 2) 0.024, 0.063, 0.090, 0.075 (z's error was not its own step but lay along x
+            # against z, as y's along theta); K = 60 0.022, 0.050, 0.078, 0.060 (a 2 px
+            # Gaussian 0.023, 0.058, 0.073, 0.074 at K = 40, 1.5 px 0.024, 0.067, 0.075,
+            # 0.084).  With the far window (the case's) and K = 60: (2, 2, 1, 2) 0.020, 0.031,
+            # 0.048, 0.048; (2, 2, 2, 2) 0.019, 0.031, 0.037, 0.048 (z now seen well enough
+            # for its own in-between samples to count); a 2 px Gaussian 0.024, 0.032, 0.054,
+            # 0.051
+            Stage(1.0, None, 60, 3.0, grid=(9, 9, 5, 9), inbetween=2),
             Stage((0.2, 0.2, 0.4, 0.2), None, 40, 1.5, grid=(7, 7, 5, 7)),
             Stage((0.04, 0.04, 0.08, 0.04), None, 30, 1.0, grid=(5, 5, 5, 5)),
             # the last box is limited by the renderer, not by interpolation: TinyRenderer
