@@ -11,6 +11,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from plane_views import plane_windows
 from scipy import ndimage
 
 import eigenspace
@@ -53,20 +54,9 @@ def texture():
 
 def _views(texture, qs, shade=None, centres=CENTRES):
     """Two W px windows of the plane under q (x, y, z [m], theta [rad]) with ``TRUE``'s motion."""
-    coeffs, scale = texture
-    offsets = _offsets(centres)
-    vv, uu = np.mgrid[0:W, 0:W].astype(float)
-    out = np.empty((len(qs), 2 * W, W))
-    for i, q in enumerate(qs):
-        g = TRUE.world(np.asarray(q))
-        for k, (ou, ov) in enumerate(offsets):
-            pu, pv = uu + ou, vv + ov
-            wu = g[0, 0] * pu + g[0, 1] * pv + g[0, 2]
-            wv = g[1, 0] * pu + g[1, 1] * pv + g[1, 2]
-            img = ndimage.map_coordinates(coeffs, [wv, wu], order=3, mode="grid-wrap",
-                                          prefilter=False)  # fmt: skip
-            out[i, k * W : (k + 1) * W] = 128.0 + scale * img
-        if shade is not None:
+    out = plane_windows(texture, TRUE, _offsets(centres), W, qs)
+    if shade is not None:
+        for i, q in enumerate(qs):
             out[i] *= shade(float(q[2]), centres)
     return out
 

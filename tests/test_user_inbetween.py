@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from plane_views import plane_windows
 from scipy import ndimage
 
 import eigenspace
@@ -37,19 +38,7 @@ def grid_views(texture):
 
 def _views(texture, qs):
     """Two W px windows of a plane seen under q (x, y [m], theta [rad]) with ``TRUE``'s motion."""
-    coeffs, scale = texture
-    vv, uu = np.mgrid[0:W, 0:W].astype(float)
-    out = np.empty((len(qs), 2 * W, W))
-    for i, q in enumerate(qs):
-        g = TRUE.world(np.asarray(q))
-        for k, (ou, ov) in enumerate(OFFSETS):
-            pu, pv = uu + ou, vv + ov
-            wu = g[0, 0] * pu + g[0, 1] * pv + g[0, 2]
-            wv = g[1, 0] * pu + g[1, 1] * pv + g[1, 2]
-            img = ndimage.map_coordinates(coeffs, [wv, wu], order=3, mode="grid-wrap",
-                                          prefilter=False)  # fmt: skip
-            out[i, k * W : (k + 1) * W] = 128.0 + scale * img
-    return out
+    return plane_windows(texture, TRUE, OFFSETS, W, qs)
 
 
 def test_the_views_rigid_motion_is_recovered_from_the_learning_images(grid_views):
