@@ -104,6 +104,6 @@ def test_the_scara4_closed_loop_renders_at_the_finest_stages_supersampling():
 def test_the_scara4_coarse_stage_synthesises_samples_between_its_grids():
     case = CASES["scara4"]
     configs = [stage_config(case, st) for st in case.stages]
-    assert configs[0].inbetween_factors == (2, 2, 2, 2)
+    assert configs[0].inbetween_factors == (2, 3, 2, 3)
     # the finer boxes' steps are a few pixels: their grids alone
     assert all(cfg.inbetween_factors == (1, 1, 1, 1) for cfg in configs[1:])

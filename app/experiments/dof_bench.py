@@ -206,8 +206,8 @@ CASES: dict[str, DofCase] = {
             # 0.084).  With the far window (the case's) and K = 60: (2, 2, 1, 2) 0.020, 0.031,
             # 0.048, 0.048; (2, 2, 2, 2) 0.019, 0.031, 0.037, 0.048 (z now seen well enough
             # for its own in-between samples to count); a 2 px Gaussian 0.024, 0.032, 0.054,
-            # 0.051
-            Stage(1.0, None, 60, 3.0, grid=(9, 9, 5, 9), inbetween=2),
+            # 0.051; (2, 3, 2, 3), y and theta three times finer, 0.019, 0.023, 0.037, 0.041
+            Stage(1.0, None, 60, 3.0, grid=(9, 9, 5, 9), inbetween=(2, 3, 2, 3)),
             Stage((0.2, 0.2, 0.4, 0.2), None, 40, 1.5, grid=(7, 7, 5, 7)),
             Stage((0.04, 0.04, 0.08, 0.04), None, 30, 1.0, grid=(5, 5, 5, 5)),
             # the last box is limited by the renderer, not by interpolation: TinyRenderer
