@@ -126,3 +126,6 @@ def test_track_seed_seeds_the_sensor_noise(monkeypatch):
 
 class _FakeModel:
     threshold = 1.0
+
+    def warm_up(self):
+        return self

@@ -525,6 +525,8 @@ def _worker_init(model_path: str, rig_cfg: Any, fine_paths: tuple[str, ...] = ()
     limit_process_blas_threads(1)
     loaded = load_model(model_path)
     fine = tuple(load_model(p).model for p in fine_paths) or None
+    for m in (loaded.model, *(fine or ())):
+        m.warm_up()  # the compiled locate before the first trial, not in its timing
     world = SimulatedRig(rig.World(rig_cfg))
     _WORKER.update(model=loaded.model, learn=loaded.config, world=world, fine=fine)
 
@@ -602,6 +604,9 @@ def position(
 
     # coarse to fine: the fine model only matters after the first move (closed loop)
     fine = loaded.fine if config.mode == "closed_loop" else None
+    if robot is not None or workers == 1:
+        for m in (loaded.model, *cascade_stages(fine)):
+            m.warm_up()  # the compiled locate before the first trial, not in its timing
     stop_reason = None
     if robot is not None:
         with blas_threads(1):

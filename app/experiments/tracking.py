@@ -248,6 +248,8 @@ def track(
     TrackResult
     """
     loaded = model if isinstance(model, LoadedModel) else load_model(model)
+    # the compiled locate (seconds on a fresh numba cache) before the first frame, not in it
+    loaded.model.warm_up()
     learn = loaded.config
     dofs = learn.dofs
     thr = float(
