@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from app.experiments.config import LearnConfig
-from app.experiments.dof_bench import CASES, SHAPED_FLOOR, Stage, shaped_box, stage_config
+from app.experiments.dof_bench import SHAPED_FLOOR, shaped_box
+from app.experiments.dof_cases import CASES, Stage, stage_config
 from app.experiments.errors import ConfigError
 from app.experiments.learning import box_matrix, face_points, held_out_points, learning_points
 from app.experiments.positioning import in_shaped_box

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import eigenspace
-from app.experiments.dof_bench import CASES, stage_config
+from app.experiments.dof_cases import CASES, stage_config
 from eigenspace import synthetic as syn
 
 _DOFS = ("x", "y", "z", "rz")

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from app.cli import main
-from app.experiments.dof_bench import CASES, stage_config
+from app.experiments.dof_cases import CASES, stage_config
 from app.experiments.readme import render_table
 
 

@@ -184,7 +184,8 @@ def relearned_stage_errors(
     ``bench dof`` measures a stage's (:func:`app.experiments.dof_bench.stage_errors`,
     ``seed`` 1000 + the stage's index there: the same poses) [mm, deg].
     """
-    from .dof_bench import CASES, _error_summary, stage_errors
+    from .dof_bench import _error_summary, stage_errors
+    from .dof_cases import CASES
     from .learning import learn, load_model
 
     cfg = replace(
@@ -208,7 +209,7 @@ def _variant(spec: str) -> tuple[int, float, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .dof_bench import CASES, Stage, stage_config
+    from .dof_cases import CASES, Stage, stage_config
     from .provenance import RunRecord
     from .runs import write_json_atomic
 
