@@ -93,6 +93,33 @@ def test_the_quills_zoom_is_recovered_from_the_learning_images(grid_views):
     assert worst < 0.1, worst
 
 
+def test_a_registration_stuck_at_the_identity_does_not_pull_the_motion(grid_views, monkeypatch):
+    """ECC started from the identity may settle there where a step moves the view by 10 px
+    or more (a roll step at the box's corner through the far window): one such pair must
+    not bend the fitted motion (a least-squares fit on it: roll 0.69 per rad on the rig)."""
+    import app.experiments.inbetween as ib
+
+    real = ib._ecc
+    calls = {"n": 0}
+
+    def stuck(template, moved, *, scale=False, start=None):
+        if start is None:
+            calls["n"] += 1
+            # the roll pair at the grid's first corner, through the second window
+            if calls["n"] == 2 * 8 + 3 * 2 + 1 + 1:
+                return np.eye(2, 3)
+            return real(template, moved, scale=scale)
+        return real(template, moved, scale=scale, start=start)
+
+    monkeypatch.setattr(ib, "_ecc", stuck)
+    axes = grid_axes(CONFIG)
+    mot = estimate_motion(CONFIG, grid_views, axes)
+    assert calls["n"] >= 24
+    assert mot.roll_sense == pytest.approx(-1.0, abs=0.02)
+    np.testing.assert_allclose(mot.translation_px_m, TRUE.translation_px_m, atol=40.0)
+    assert mot.zoom_per_m == pytest.approx(TRUE.zoom_per_m, rel=0.05)
+
+
 def _shade(z, centres):
     """A fall-off fixed to the sensor whose tilt changes with the quill (log-linear in z)."""
     out = []

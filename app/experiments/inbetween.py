@@ -160,14 +160,20 @@ def _split(image: np.ndarray, n: int) -> list[np.ndarray]:
     return [image[k * h : (k + 1) * h] for k in range(n)]
 
 
-def _ecc(template: np.ndarray, moved: np.ndarray, *, scale: bool = False) -> np.ndarray | None:
+def _ecc(
+    template: np.ndarray,
+    moved: np.ndarray,
+    *,
+    scale: bool = False,
+    start: np.ndarray | None = None,
+) -> np.ndarray | None:
     """Euclidean (or, with ``scale``, affine) (2, 3) W with moved(W p) ~ template(p), or None
-    when ECC does not converge."""
+    when ECC does not converge; ``start``: the first guess of W (default the identity)."""
     import cv2
 
     a = cv2.GaussianBlur(template.astype(np.float32), (0, 0), 1.0)
     b = cv2.GaussianBlur(moved.astype(np.float32), (0, 0), 1.0)
-    w = np.eye(2, 3, dtype=np.float32)
+    w = np.eye(2, 3, dtype=np.float32) if start is None else np.asarray(start, np.float32).copy()
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 200, 1e-6)
     kind = cv2.MOTION_AFFINE if scale else cv2.MOTION_EUCLIDEAN
     try:
@@ -192,8 +198,9 @@ def estimate_motion(
 
     Registers the centre sample and two corner samples with their neighbours along
     each DOF, per window, and fits a, k and M (and b, with z) to the registrations
-    by least squares.  Across a step of z the registrations are affine (a move of
-    the quill scales the view).
+    by robust least squares, then registers every pair again from the fit's
+    prediction and fits once more.  Across a step of z the registrations are
+    affine (a move of the quill scales the view).
     """
     from scipy.optimize import least_squares
 
@@ -212,7 +219,7 @@ def estimate_motion(
             other = list(base)
             other[d] += sign
             pairs.append((base, tuple(other)))
-    obs = []
+    views = []
     for ref, nb in pairs:
         q_ref = np.array([axes[d][ref[d]] for d in range(m)])
         q_nb = np.array([axes[d][nb[d]] for d in range(m)])
@@ -220,9 +227,12 @@ def estimate_motion(
             zip(_split(grid[ref], n_win), _split(grid[nb], n_win), strict=True)
         ):
             # affine only across a move of the quill: more freedom is more noise elsewhere
-            w = _ecc(wa, wb, scale=zoom and q_ref[2] != q_nb[2])
-            if w is not None:
-                obs.append((q_ref, q_nb, offsets[k], w))
+            views.append((q_ref, q_nb, offsets[k], wa, wb, zoom and q_ref[2] != q_nb[2]))
+    obs = []
+    for q_ref, q_nb, off, wa, wb, affine in views:
+        w = _ecc(wa, wb, scale=affine)
+        if w is not None:
+            obs.append((q_ref, q_nb, off, w))
     if len(obs) < 2 * m:
         raise ConfigError(
             "inbetween: the learning images could not be registered (too little texture)"
@@ -234,7 +244,6 @@ def estimate_motion(
         for d in range(2):
             if abs(dq[d]) > 0:
                 m0[:, d] += -w[:, 2] / dq[d] / (2 * n_win)
-    sense0 = 1.0
 
     def motion(p: np.ndarray) -> RigidMotion:
         zoom_b = float(p[7]) if zoom else 0.0
@@ -249,15 +258,27 @@ def estimate_motion(
             out.append((pred - w).ravel() * np.array([30, 30, 1, 30, 30, 1]))
         return np.concatenate(out)
 
+    # ECC from the identity can settle on a wrong optimum where a step moves the view by
+    # 10-15 px (a roll step at the box's corners, through the far window): one such pair
+    # among the 64 of a 4-D grid pulled a least-squares fit to a roll of 0.69 per rad and
+    # a y scale 11 % short.  So a robust fit (residuals in px, 1 px soft threshold) first,
+    # then every pair registered again from its prediction, and fitted again
+    scale0 = np.r_[100, 100, 1, np.abs(m0).ravel() + 1e3, [10.0] if zoom else []]
     best = None
-    for s in (sense0, -sense0):
+    for s in (1.0, -1.0):
         # a roll of one step moves the window centres by ~ step x lever: start the axis far off
         p0 = np.r_[_PRINCIPAL_PX, s, m0.ravel(), [0.0] if zoom else []]
-        scale = np.r_[100, 100, 1, np.abs(m0).ravel() + 1e3, [10.0] if zoom else []]
-        r = least_squares(residuals, p0, x_scale=scale)
+        r = least_squares(residuals, p0, x_scale=scale0, loss="soft_l1", f_scale=1.0)
         if best is None or r.cost < best.cost:
             best = r
     assert best is not None
+    first = motion(best.x)
+    obs = []
+    for q_ref, q_nb, off, wa, wb, affine in views:
+        w = _ecc(wa, wb, scale=affine, start=first.source_map(q_nb, q_ref, off))
+        if w is not None:
+            obs.append((q_ref, q_nb, off, w))
+    best = least_squares(residuals, best.x, x_scale=scale0, loss="soft_l1", f_scale=1.0)
     return motion(best.x)
 
 
