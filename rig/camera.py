@@ -141,11 +141,23 @@ def window_geometry(
 
 
 def gl_projection(K: Intrinsics, near: float = NEAR, far: float = FAR) -> list[float]:
-    """Column-major OpenGL projection (16,) reproducing pinhole ``K`` on a K.width x K.height viewport."""
-    left = -K.cx / K.fx * near
-    right = (K.width - K.cx) / K.fx * near
-    top = K.cy / K.fy * near
-    bottom = -(K.height - K.cy) / K.fy * near
+    """Column-major OpenGL projection (16,) reproducing pinhole ``K`` in pybullet's TinyRenderer.
+
+    Rendered on a K.width x K.height viewport, pixel (column i, row j) then shows the ray
+    through (i + 0.5, j + 0.5) of ``K``, the pixel's centre, as :class:`Intrinsics` and
+    the window's rays have it.  TinyRenderer does not sample there: it evaluates a
+    triangle at the integer viewport point (i, H - 1 - j), y up, then flips the buffer
+    to rows from the top, so an unshifted frustum puts pixel (i, j) at (i, j + 1) of K,
+    half a sample left of and below its centre.  The frustum is built for the principal
+    point (cx - 1/2, cy + 1/2) instead.  In window pixels the offset is 1/(2 s) at
+    supersampling s, so without it renders at different s would be shifted against each
+    other (1/4 px between 1 and 2) and against the pinhole model.
+    """
+    cx, cy = K.cx - 0.5, K.cy + 0.5  # TinyRenderer's sample points, see above
+    left = -cx / K.fx * near
+    right = (K.width - cx) / K.fx * near
+    top = cy / K.fy * near
+    bottom = -(K.height - cy) / K.fy * near
     P = np.array(
         [
             [2 * near / (right - left), 0.0, (right + left) / (right - left), 0.0],

@@ -13,9 +13,11 @@ from app.cli import main
 from app.experiments.basin import BasinConfig, basin_starts
 from app.experiments.config import LearnConfig
 
-# +-1 mm over x, y in a 48 px window: learns in a few seconds
+# +-1 mm over x, y in a 64 px window: learns in a few seconds.  A 48 px window was too
+# small to converge reliably: over 20 starts at a quarter of the box the closed loop's
+# success ranged 0.25-1.0 with the pcb's texture seed (seeds 0-4), 0.95-1.0 at 64 px
 TINY = LearnConfig(scene="pcb", dofs=("x", "y"), half_range=(0.001, 0.001), grid=(7, 7),
-                   window_px=48, dims=6, workers=1)  # fmt: skip
+                   window_px=64, dims=6, workers=1)  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -128,6 +130,6 @@ def test_readme_table_is_rendered_from_the_results_file(tiny_model, tmp_path):
     assert data["provenance"]["trials"] == 2
     table = render_table("basin", out.parent)
     assert "basin-tiny.json" in table and "| photometric |" in table
-    assert "Model: 7x7 grid over x +-1 mm, y +-1 mm, 48 px, 6-D" in table
+    assert "Model: 7x7 grid over x +-1 mm, y +-1 mm, 64 px, 6-D" in table
     s = data["methods"]["eigenspace"]["success"][0]
     assert f"| eigenspace | {100 * s:.0f}% |" in table

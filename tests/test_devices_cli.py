@@ -17,7 +17,10 @@ from app.devices.fake_robot import FakeRobotServer, RigView
 from app.experiments.learning import learn_config_for_scene, rig_config
 from app.experiments.recorded import read_set
 
-GRID = ["--dofs", "x,y", "--range", "6mm,6mm", "--grid", "5,5", "--window", "64", "--dims", "8",
+# 1.5 mm learning steps (6 px): over 10 held-out poses and the pcb seeds 0-2 the locate
+# error was at most 0.46 mm (median 0.05-0.11); at 3 mm (5 x 5) the median was 0.35-0.62
+# mm and the largest 0.73-1.38, as large as the checks below allow
+GRID = ["--dofs", "x,y", "--range", "6mm,6mm", "--grid", "9,9", "--window", "64", "--dims", "8",
         "--threshold-images", "10"]  # fmt: skip
 LIMITS = {"x_mm": 20.0, "y_mm": 20.0}
 
@@ -41,7 +44,7 @@ def learned(tmp_path_factory: pytest.TempPathFactory, view: RigView) -> dict[str
         assert main(["learn", "--robot-at", a, "--camera", a, *GRID, "--out", str(tcp),
                      "--run-dir", str(root / "run_tcp"), "--quiet"]) == 0  # fmt: skip
         moves = [r for r in server.requests if r.get("op") == "move"]
-    assert len(moves) == 25 + 10  # the grid, then the held-out displacements
+    assert len(moves) == 81 + 10  # the grid, then the held-out displacements
     return {"root": root, "sim": sim, "tcp": tcp}
 
 
@@ -57,7 +60,7 @@ def test_learning_over_tcp_equals_the_simulator(learned: dict[str, Path]) -> Non
     np.testing.assert_allclose(tcp.threshold, sim.threshold, rtol=1e-9)  # type: ignore[attr-defined]
     # every image the robot gave is in the run folder, a learning set that reads back
     images = read_set(learned["root"] / "run_tcp" / "images")
-    assert images.images.shape == (25, 64, 64) and images.dofs == ("x", "y")
+    assert images.images.shape == (81, 64, 64) and images.dofs == ("x", "y")
     assert np.abs(images.q).max() == pytest.approx(0.006)
     assert len(read_set(learned["root"] / "run_tcp" / "images" / "held_out").files) == 10
 
@@ -106,7 +109,7 @@ def test_a_server_that_disconnects_mid_learn_keeps_the_images(
     assert "closed the connection" in err and str(run / "images") in err
     results = json.loads((run / "results.json").read_text())
     taken = results["images_taken"]
-    assert 5 <= taken < 25 and "closed the connection" in results["stop_reason"]
+    assert 5 <= taken < 81 and "closed the connection" in results["stop_reason"]
     rows = list(csv.reader(open(run / "images" / "poses.csv")))
     assert len(rows) == taken + 1
     assert len(read_set(run / "images").files) == taken
@@ -146,7 +149,7 @@ def test_locate_frames_of_the_robot_camera(
         assert r["in_range"]
         got = [r["q"]["x_mm"], r["q"]["y_mm"]]
         np.testing.assert_allclose(got, np.asarray(expected.q) * 1e3, rtol=0, atol=1e-9)
-        assert got == pytest.approx([2.5, -1.5], abs=0.5)  # 3 mm learning steps, 64 px
+        assert got == pytest.approx([2.5, -1.5], abs=0.5)  # 1.5 mm learning steps, 64 px
 
 
 @pytest.mark.parametrize(
@@ -210,7 +213,7 @@ def test_a_model_learned_from_the_robots_images_positions_it(
                      "--trials", "3", "--run-dir", str(tmp_path / "pos"), "--quiet"]) == 0  # fmt: skip
     res = json.loads((tmp_path / "pos" / "results.json").read_text())
     assert res["trials"] == 3 and res["acted"] >= 1
-    # the 3 mm steps of the 5 x 5 grid, a 64 px window: well under a step
+    # the 1.5 mm steps of the 9 x 9 grid, a 64 px window: well under a step
     assert res["translation_error_mm"]["max"] < 1.0
 
 

@@ -19,7 +19,7 @@ from app.experiments.recorded_bench import write_foreign_set
 
 def test_a_foreign_set_learns_and_locates_as_the_simulated_set(tmp_path: Path) -> None:
     config = learn_config_for_scene(
-        "pcb", dofs=("x", "y"), half_range=(0.005, 0.005), grid=(9, 9), window_px=64,
+        "pcb", dofs=("x", "y"), half_range=(0.005, 0.005), grid=(11, 11), window_px=64,
         threshold_images=0, workers=1,
     )  # fmt: skip
     images = acquire_images(config)
@@ -35,8 +35,9 @@ def test_a_foreign_set_learns_and_locates_as_the_simulated_set(tmp_path: Path) -
         == np.uint16
     )
     assert cv2.imread(str(tmp_path / "foreign" / foreign.files[1]), cv2.IMREAD_UNCHANGED).ndim == 3
-    assert foreign.files[0] == "frame-0001.png" and len(foreign.files) == 81
-    # test windows at known displacements between the learning samples
+    assert foreign.files[0] == "frame-0001.png" and len(foreign.files) == 121
+    # test windows at known displacements between the learning samples (at 1.25 mm steps,
+    # 9 x 9, one of the three lay 0.92 mm off with the pcb's seed 0: too coarse to check)
     truth = np.array([[1.3, -2.2], [-3.1, 0.7], [2.6, 3.4]])
     names = []
     with rig.World(rig_config(config, noise_seed=7)) as world:
@@ -54,7 +55,7 @@ def test_a_foreign_set_learns_and_locates_as_the_simulated_set(tmp_path: Path) -
         rows = json.loads(out.read_text())["results"]
         located[name] = np.array([[r["q"]["x_mm"], r["q"]["y_mm"]] for r in rows])
     np.testing.assert_allclose(located["foreign"], located["record"], rtol=0, atol=1e-6)
-    assert np.abs(located["foreign"] - truth).max() < 0.5  # 1.25 mm learning steps, 64 px
+    assert np.abs(located["foreign"] - truth).max() < 0.5  # 1 mm learning steps, 64 px
     assert read_image(names[0]).shape == (64, 64)
 
 
