@@ -246,13 +246,10 @@ class HotPath:
 
     def locate_image(self, model: Any, image: Any, search: str, precision: str) -> Any:
         """``model.locate(image)`` by the compiled locate (:meth:`kernel`), or None where it
-        has not that case (no numba, another image type, precision or search)."""
-        kern = self.__dict__.get("_kernel", self)
-        if kern is self:
-            kern = self.kernel(model)
-        if kern is None or precision != "float32":
-            return None
-        return kern.locate_image(image, search)
+        has not that case (no numba, another image type, precision or search).  Once the
+        kernel is built, its own ``locate_image`` answers in place of this method."""
+        kern = self.kernel(model)
+        return None if kern is None else kern.locate_image(model, image, search, precision)
 
     def locate_point(self, model: Any, f: np.ndarray, residual: float | None, search: str) -> Any:
         """``model``'s locate of point f (K,) by the compiled locate (:meth:`kernel`), or None
@@ -269,6 +266,8 @@ class HotPath:
             from .kernels import kernel_of  # imports numba: only where a grid model locates
 
             out = kernel_of(model)
+            # model.locate calls the kernel's locate_image directly: one Python frame less
+            self.__dict__["locate_image"] = _no_kernel if out is None else out.locate_image
             self.__dict__["_kernel"] = out  # idempotent: a race builds it twice
         return out
 
@@ -295,6 +294,11 @@ class HotPath:
         pinv = table[i]
         res = fr.refine_from_sample(f, q0, r0, d0, pinv)
         return None if res is None else (res, pinv)
+
+
+def _no_kernel(model: Any, image: Any, search: str, precision: str) -> None:
+    """:meth:`HotPath.locate_image` without a compiled locate: the numpy path."""
+    return None
 
 
 def covariance_of(

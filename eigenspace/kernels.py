@@ -30,12 +30,15 @@ from typing import Any
 import numpy as np
 
 from .kernel_layout import (
+    _DIST,
     _HEADER,
-    _MEANP,
+    _INDEX,
+    _NOJTJ,
     _NSCALAR,
     _NSEG,
     _RESID,
     _STATUS,
+    _TABLE,
     BANDHI,
     BANDLO,
     BLOCKS,
@@ -89,6 +92,7 @@ _NO_IMAGE = np.zeros((1, 1), np.uint8)
 _U8 = np.dtype(np.uint8)
 _NO_F = np.zeros(1)
 _new = object.__new__
+_set = object.__setattr__
 
 
 def _ro(a: np.ndarray) -> np.ndarray:
@@ -236,6 +240,9 @@ class GridKernel:
         self._scale = model.covariance_scale
         self._covariance_at = model.covariance_at
         self._status = k + m + _STATUS  # where res says the image's energy is out of bounds
+        self._km = k + m  # where res's scalars start
+        #: the compiled image locate (:meth:`_entry` once :meth:`warm_up` ran)
+        self._call: Any = _locate
         ti, tf, perm = tree or (np.full((5, 1), -1, np.int64), np.zeros(1), np.zeros(1, np.int64))
         f8, i8 = np.float64, np.int64
         segments = {
@@ -282,34 +289,28 @@ class GridKernel:
         energy is out of bounds (the general path raises the error)."""
         if search is None:
             return None
-        res = _locate(image, _NO_F, 0.0, self.arena, search, True, True)
-        v = res.tolist()
-        if v[self._status]:
-            return None
-        return self._location(res, v, res[: self.dims], v[self._status - _STATUS + _RESID])
+        return self._location(_locate(image, _NO_F, 0.0, self.arena, search, True, True))
 
-    def locate_image(self, image: Any, search: str) -> Location | None:
-        """:meth:`locate` of ``image`` by the ``search`` option's name, or None where the
-        kernel has not that case (:meth:`accepts`, :attr:`modes`).
+    def locate_image(self, model: Any, image: Any, search: str, precision: str) -> Location | None:
+        """``model.locate(image)`` (the model of this kernel) by :meth:`locate`, or None where
+        the kernel has not that case (:meth:`accepts`, :attr:`modes`, ``precision`` other than
+        ``"float32"``).
 
-        The model's locate calls this alone: one Python frame between ``model.locate`` and
-        the compiled call, the checks of :meth:`accepts` inline (right after a render every
-        call, attribute and temporary object costs cache and TLB misses: ~15 us of a
-        ~90 us locate went to the layers of Python around the compiled call).
+        The model's locate calls this alone (:meth:`eigenspace.fastlocate.HotPath.kernel`
+        puts it in place of the hot path's method): one Python frame between
+        ``model.locate`` and the compiled code, the checks of :meth:`accepts` inline, and
+        the compiled code entered without numba's dispatch (:meth:`_entry`).  Right after a
+        render every call, attribute and temporary object costs cache and TLB misses (pcb,
+        caches evicted: numba's dispatch of the call 6-9 us, the Location 10 us).
         """
         mode = self.modes.get(search)
         if (mode is None or type(image) is not np.ndarray or image.dtype is not _U8
-                or image.shape != self.image_shape or self.kind < 0):  # fmt: skip
+                or image.shape != self.image_shape or precision != "float32"):  # fmt: skip
             return None
         flags = image.flags
         if not (flags.c_contiguous and flags.writeable):
             return None
-        res = _locate(image, _NO_F, 0.0, self.arena, mode, True, True)
-        v = res.tolist()
-        st = self._status
-        if v[st]:
-            return None
-        return self._location(res, v, res[: self.dims], v[st - _STATUS + _RESID])
+        return self._location(self._call(image, _NO_F, 0.0, self.arena, mode, True, True))
 
     def locate_point(self, f: np.ndarray, residual: float | None, search: int) -> Location:
         """The Location of f (K,) float64: search, refinement and in-range tests
@@ -318,31 +319,62 @@ class GridKernel:
             f = f.copy()  # one compiled signature: writable f
         r = math.nan if residual is None else float(residual)
         res = _locate(_NO_IMAGE, f, r, self.arena, search, False, residual is not None)
-        return self._location(res, res.tolist(), f, residual)
-
-    def _location(self, res: np.ndarray, v: list[float], f: np.ndarray,
-                  residual: float | None) -> Location:  # fmt: skip
-        """The Location of the kernel's ``res`` (its values ``v``) for point f: few calls,
-        every one of them costs memory accesses right after a render."""
-        k, m = self.dims, self.m
-        d, index, d0, iterations, _, in_range, table, no_jtj = v[k + m : k + m + _MEANP]
-        i = int(index)
-        q = res[k : k + m]
-        if table:  # (J^T J)^-1 J^T of the step table's row: J^T J on demand
-            cov: Any = functools.partial(_table_covariance, self.table, i, d, k, self._floor,
-                                         self._scale)  # fmt: skip
-        elif no_jtj:
-            cov = functools.partial(self._covariance_at, q, d)
-        else:
-            cov = functools.partial(_jtj_covariance, res, k + m + _NSCALAR, m, d, self._floor,
-                                    self._scale)  # fmt: skip
-        loc = _new(Location)  # Location.of's record without its frame
-        loc.__dict__.update(
-            q=q, distance=d, in_range=in_range != 0.0, point=f, q_nearest=self._manifold_q[i],
-            distance_nearest=d0, iterations=int(iterations), _covariance=cov,
-            feature_residual=residual,
-        )  # fmt: skip
+        loc = self._location(res)
+        assert loc is not None  # a point has no energy test
+        loc.__dict__.update(point=f, feature_residual=residual)
         return loc
+
+    def _location(self, res: np.ndarray) -> Location | None:
+        """The Location of the kernel's ``res`` (None: the image's energy is out of bounds):
+        few calls, every one of them costs memory accesses right after a render; the
+        covariance is computed from ``res`` on first access (:meth:`_covariance_of`)."""
+        v = res.tolist()
+        k, km, st = self.dims, self._km, self._status
+        if v[st]:
+            return None
+        d, index, d0, iterations, _, in_range = v[km : km + _TABLE]
+        loc = _new(Location)  # Location.of's record without its frame
+        _set(loc, "__dict__", {
+            "q": res[k:km], "distance": d, "in_range": in_range != 0.0, "point": res[:k],
+            "q_nearest": self._manifold_q[int(index)], "distance_nearest": d0,
+            "iterations": int(iterations), "_covariance": functools.partial(self._covariance_of, res),
+            "feature_residual": v[st - _STATUS + _RESID],
+        })  # fmt: skip
+        return loc
+
+    def _covariance_of(self, res: np.ndarray) -> np.ndarray:
+        """The covariance of the Location of ``res``: from the step table's row (a table
+        step), at q (the guard's dense sample) or from the refinement's J^T J."""
+        k, km = self.dims, self._km
+        d = float(res[km + _DIST])
+        if res[km + _TABLE]:  # (J^T J)^-1 J^T of the step table's row: J^T J from it
+            return _table_covariance(self.table, int(res[km + _INDEX]), d, k, self._floor,
+                                     self._scale)  # fmt: skip
+        if res[km + _NOJTJ]:
+            return self._covariance_at(res[k:km], d)
+        return _jtj_covariance(res, km + _NSCALAR, self.m, d, self._floor, self._scale)
+
+    def _entry(self) -> Any:
+        """The compiled image locate without numba's dispatch: the entry point of
+        ``_locate``'s signature for a writable C-contiguous uint8 (H, W) image (what
+        :meth:`locate_image` checks), or the dispatcher where numba has none to give.
+
+        The dispatcher types every argument on every call (~7 us of a locate right after
+        a render); the entry point takes the arguments as that signature says, so only
+        :meth:`locate_image`'s checked calls go through it.
+        """
+        import numba
+
+        image = np.zeros(self.image_shape, np.uint8)
+        image[0, 0] = 1
+        _locate(image, _NO_F, 0.0, self.arena, SEARCH_GRID, True, True)  # compiled or loaded
+        args = (image, _NO_F, 0.0, self.arena, SEARCH_GRID, True, True)
+        sig = tuple(numba.typeof(a) for a in args)
+        cres = getattr(_locate, "overloads", {}).get(sig)
+        entry = getattr(cres, "entry_point", None)
+        if entry is None or not np.array_equal(entry(*args), _locate(*args)):
+            return _locate  # pragma: no cover - another numba
+        return entry
 
     def warm_up(self) -> None:
         """Compile (or load from numba's disk cache) both entry points, once per process."""
@@ -350,6 +382,7 @@ class GridKernel:
         image[0, 0] = 1
         if self.kind >= 0:
             self.locate(image, SEARCH_GRID)
+            self.__dict__["_call"] = self._entry()
         self.locate_point(np.zeros(self.dims), None, SEARCH_GRID)
 
 

@@ -150,3 +150,33 @@ def test_quantized_rows_reconstruct_the_eigenvectors(pcb_like):
     err = np.abs(back[:-1] - model.eigenvectors_flat)
     assert np.all(err <= peak / 32767.0)  # half a step of each row's scale, with room
     np.testing.assert_allclose(mean_proj, model.mean_projection, rtol=0, atol=1e-5)
+
+
+@pytest.mark.skipif(not HAS_NUMBA, reason="numba is not installed")
+def test_the_entry_point_call_is_the_dispatched_call(pcb_like):
+    """After warm_up the model's locate enters the compiled code without numba's dispatch,
+    straight from model.locate to the kernel: the same records as the dispatched call."""
+    model, test = pcb_like
+    fresh = eigenspace.EigenspaceModel(**model.state()).warm_up()
+    kern = fresh._hot.kernel(fresh)
+    assert kern._call is not kernels._locate  # numba gave the signature's entry point
+    assert fresh._hot.locate_image == kern.locate_image
+    for img in test[:8]:
+        a = fresh.locate(img, precision="float32")
+        b = kern.locate(img, kernels.SEARCH_GRID)
+        res = kernels._locate(img, kernels._NO_F, 0.0, kern.arena, kernels.SEARCH_GRID, True, True)
+        np.testing.assert_array_equal(a.point, res[: model.dims])
+        for loc in (a, b):
+            np.testing.assert_array_equal(loc.q, res[model.dims : model.dims + model.m])
+        assert (a.distance, a.in_range, a.iterations) == (b.distance, b.in_range, b.iterations)
+        assert a.feature_residual == b.feature_residual
+        np.testing.assert_array_equal(a.q_nearest, b.q_nearest)
+        np.testing.assert_array_equal(a.covariance, b.covariance)
+    # the cases the kernel has not go the general way: another precision, a read-only image
+    img = test[0].copy()
+    assert kern.locate_image(fresh, img, "auto", "float64") is None
+    img.setflags(write=False)
+    assert kern.locate_image(fresh, img, "auto", "float32") is None
+    general = fresh.locate(img, precision="float32")  # the numpy float32 path
+    np.testing.assert_allclose(general.q, fresh.locate(test[0], precision="float32").q, rtol=0,
+                               atol=1e-5 * model.learning_step.min())  # fmt: skip
