@@ -37,6 +37,41 @@ def _jit(fastmath: Any = False) -> Any:
     return _numba.njit(cache=True, nogil=True, fastmath=fastmath, error_model="numpy")
 
 
+def _prefetch_intrinsic() -> Any:
+    """``_prefetch(a, i)``: a hint to fetch the cache line of ``a[i]`` (1-D array, no bounds
+    check needed: a prefetch never faults), compiled to one prefetch instruction."""
+    from llvmlite import ir
+    from numba.core import cgutils, types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def _prefetch(typingctx: Any, arr: Any, idx: Any) -> Any:
+        if not (isinstance(arr, types.Array) and arr.ndim == 1 and isinstance(idx, types.Integer)):
+            return None
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            ary = context.make_array(signature.args[0])(context, builder, args[0])
+            i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+            fn = cgutils.get_or_insert_function(
+                builder.module,
+                ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                "llvm.prefetch.p0",
+            )
+            ptr = builder.bitcast(builder.gep(ary.data, [args[1]]), i8p)
+            builder.call(fn, [ptr, i32(0), i32(3), i32(1)])  # read, keep in all levels, data
+            return context.get_dummy_value()
+
+        return types.void(arr, idx), codegen
+
+    return _prefetch
+
+
+_prefetch: Any = None if _numba is None else _prefetch_intrinsic()
+
+#: How many image rows ahead the projection asks for its eigenvector rows (4 kB an image
+#: row on pcb; :func:`eigenspace.kernel_locate._project`).
+PREFETCH_ROWS = 2
+
 # reassociation (SIMD sums) and contraction only; NaN and inf keep their meaning
 _SUMS = {"reassoc", "contract", "nsz"}
 

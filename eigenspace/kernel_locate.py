@@ -60,6 +60,7 @@ from .kernel_layout import (
     MEANPROJ,
     PARAMS,
     PERM,
+    PREFETCH_ROWS,
     RANGES,
     ROWS,
     SCALES,
@@ -70,6 +71,7 @@ from .kernel_layout import (
     WEIGHTS,
     _jit,
     _o,
+    _prefetch,
     _scratch,
 )
 from .kernel_refine import _from_sample
@@ -85,11 +87,13 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
     ``Prefilter.apply``; 0: none) in float32, then per output row its energy and its
     products with the int16 rows of the eigenvectors and the mean (:func:`quantized_rows`,
     image row first), so that the 0.5 MB of rows stream from memory while the filter
-    computes.  The horizontal pass of an input row is made when the first output row
-    needs it, into a ring of the filter's length: the locate writes 5 kB of scratch, not
-    an (H, W) image (64 kB of cold cache lines and pages right after a render).  Sums in
-    float32 per image row, then float64.  (2-D views with the pixel index innermost:
-    the loops vectorise.)
+    computes: each output row asks for the rows ``PREFETCH_ROWS`` further down, a prefetch
+    per cache line spread over its products (the hardware prefetcher alone lets the
+    filter's arithmetic and the reads take turns).  The horizontal pass of an input row is
+    made when the first output row needs it, into a ring of the filter's length: the
+    locate writes 5 kB of scratch, not an (H, W) image (64 kB of cold cache lines and
+    pages right after a render).  Sums in float32 per image row, then float64.  (2-D
+    views with the pixel index innermost: the loops vectorise.)
     """
     od = _o(I64, DIMS, 8)
     k1, h, w, kind = I64[od + _D_K] + 1, I64[od + _D_H], I64[od + _D_W], I64[od + _D_KIND]
@@ -138,7 +142,12 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
         for j in range(w):
             s += z[j] * z[j]
         energy += np.float64(s)
+        ahead = i + PREFETCH_ROWS < h
         for c in range(k1):
+            if ahead:  # this row's products with the eigenvectors of a row further down
+                p0 = orow + ((i + PREFETCH_ROWS) * k1 + c) * w
+                for p in range(p0, p0 + w, 32):
+                    _prefetch(A16, p)
             s = np.float32(0.0)
             rc = i * k1 + c
             for j in range(w):
@@ -188,6 +197,19 @@ def _nearest_grid(A64, I64, S, T):  # pragma: no cover
     odn, odh = _o(I64, DENSE, 8), _o(I64, DENSEHSQ, 8)
     np_ = I64[2 * DENSEHSQ + 1]
     dense = A64[odn : odn + np_ * k].reshape((np_, k))
+    # the window's runs along the last axis are contiguous: ask for all of them at once
+    # (27 runs of 3 kB on pcb, each a wait for memory when read one after the other)
+    run = T[t1 + m - 1]
+    for ri in range(total // run):
+        flat = T[t0 + m - 1]
+        rem = ri
+        for a in range(m - 2, -1, -1):
+            flat += (T[t0 + a] + rem % T[t1 + a]) * T[t2 + a]
+            rem //= T[t1 + a]
+        for p in range(odn + flat * k, odn + (flat + run) * k, 8):
+            _prefetch(A64, p)
+        for p in range(odh + flat, odh + flat + run, 8):
+            _prefetch(A64, p)
     best = np.inf
     win = 0
     for wi in range(total):
