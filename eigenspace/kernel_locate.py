@@ -92,8 +92,10 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
     filter's arithmetic and the reads take turns).  The horizontal pass of an input row is
     made when the first output row needs it, into a ring of the filter's length: the
     locate writes 5 kB of scratch, not an (H, W) image (64 kB of cold cache lines and
-    pages right after a render).  Sums in float32 per image row, then float64.  (2-D
-    views with the pixel index innermost: the loops vectorise.)
+    pages right after a render).  Sums in float32 per image row, then float64.  (Every
+    inner loop indexes a 1-D view of one row from 0: an index such as ``x[r + j]`` may
+    be negative for all the compiler knows, and numba's wraparound for it kept the loop
+    scalar.)
     """
     od = _o(I64, DIMS, 8)
     k1, h, w, kind = I64[od + _D_K] + 1, I64[od + _D_H], I64[od + _D_W], I64[od + _D_KIND]
@@ -113,8 +115,10 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
     for i in range(h):
         if kind == 1:
             while done < h and done <= i + r:
+                img = image[done]
+                xr = x[r:]
                 for j in range(w):
-                    x[r + j] = image[done, j]
+                    xr[j] = img[j]
                 for j in range(r):
                     x[j] = x[r]
                     x[r + w + j] = x[r + w - 1]
@@ -122,22 +126,24 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
                     z[j] = 0.0
                 for t in range(nw):
                     wt = weights[t]
+                    xt = x[t:]
                     for j in range(w):
-                        z[j] += wt * x[j + t]
-                slot = done % nw
+                        z[j] += wt * xt[j]
+                rrow = ring[done % nw]
                 for j in range(w):
-                    ring[slot, j] = z[j]
+                    rrow[j] = z[j]
                 done += 1
             for j in range(w):
                 z[j] = 0.0
             for t in range(nw):
                 wt = weights[t]
-                b = min(max(i + t - r, 0), h - 1) % nw
+                rb = ring[min(max(i + t - r, 0), h - 1) % nw]
                 for j in range(w):
-                    z[j] += wt * ring[b, j]
+                    z[j] += wt * rb[j]
         else:
+            img = image[i]
             for j in range(w):
-                z[j] = image[i, j]
+                z[j] = img[j]
         s = np.float32(0.0)
         for j in range(w):
             s += z[j] * z[j]
@@ -149,9 +155,9 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
                 for p in range(p0, p0 + w, 32):
                     _prefetch(A16, p)
             s = np.float32(0.0)
-            rc = i * k1 + c
+            rw = rows[i * k1 + c]
             for j in range(w):
-                s += np.float32(rows[rc, j]) * z[j]
+                s += np.float32(rw[j]) * z[j]
             S[og + c] += np.float64(s)
     for c in range(k1):
         S[og + c] *= A64[osc + c]
