@@ -166,7 +166,17 @@ CASES: dict[str, DofCase] = {
             # 0.084).  With the far window (the case's) and K = 60: (2, 2, 1, 2) 0.020, 0.031,
             # 0.048, 0.048; (2, 2, 2, 2) 0.019, 0.031, 0.037, 0.048 (z now seen well enough
             # for its own in-between samples to count); a 2 px Gaussian 0.024, 0.032, 0.054,
-            # 0.051; (2, 3, 2, 3), y and theta three times finer, 0.019, 0.023, 0.037, 0.041
+            # 0.051; (2, 3, 2, 3), y and theta three times finer, 0.019, 0.023, 0.037, 0.041;
+            # with the view's motion fitted robustly (one stuck registration had bent it to a
+            # roll of 0.69 per rad: inbetween.estimate_motion) 0.016, 0.014, 0.033, 0.021, and
+            # on renders with the principal point corrected 0.016, 0.014, 0.032, 0.023.  What
+            # is left grows with |x| (|x| < 5 mm: 0.034 mm mean, > 8 mm: 0.068 mm, mostly z):
+            # the windows near the sensor's edges see past the board's edges there (up to
+            # ~40 % of the near window off the board at x = -10 mm), the likely cause.  Not
+            # better: a real grid of 9 in z with (2, 3, 1, 3) 0.017, 0.014, 0.033, 0.020;
+            # the windows moved in to (128, 192) and (376, 192), clear of the board's edges
+            # but with a shorter lever for z, 0.033, 0.027, 0.157, 0.037; a cubic spline
+            # through the same samples 0.017, 0.023, 0.038, 0.042 (before the motion fix)
             Stage(1.0, None, 60, 3.0, grid=(9, 9, 5, 9), inbetween=(2, 3, 2, 3)),
             Stage((0.2, 0.2, 0.4, 0.2), None, 40, 1.5, grid=(7, 7, 5, 7)),
             Stage((0.04, 0.04, 0.08, 0.04), None, 30, 1.0, grid=(5, 5, 5, 5)),
