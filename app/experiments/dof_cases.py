@@ -226,15 +226,14 @@ CASES: dict[str, DofCase] = {
             # Stage 4 learned again in its committed box (512 poses, 96 held-out renders,
             # x / y RMS): supersampling 2 24 / 25 um, 3 13 / 17 um; the pcb texture
             # resampled x1.37 21 / 22 um (x1.37 at 3: 17 / 15 um); low-passed by 0.5 px
-            # (texture_prefilter_px) 32 / 27 um, worse.  Yet the whole cascade with these two
-            # stages at 3 (the closed loop's camera then at 3, stages 0-2 the same) ended
-            # worse on the mean: 200 starts, 0.098 mm / 0.039 deg (3% within the target)
-            # against 0.059 mm / 0.027 deg (0.5%) at 2.  Renders at 2 and 3 differ by a
-            # sub-pixel shift (phase correlation at q = 0: 0.03-0.04 px; 1 against 2:
-            # 0.16 px), which the stages learned at 2 would read as a pose offset; so the
-            # rig's 2 here
-            Stage(0.05, 2048, 40, 1.0, shaped_margin=1.25, smoothing=1.0),
-            Stage(0.015, 2048, 40, None, shaped_margin=1.25, smoothing=1.0),
+            # (texture_prefilter_px) 32 / 27 um, worse.  Hence these two stages at 3, the
+            # closed loop's camera then at 3 too (stages 0-2 learned at the rig's 2 locate
+            # its renders alike: since rig.camera.gl_projection puts TinyRenderer's
+            # samples on the pinhole model, renders at 2 and 3 no longer differ by a
+            # sub-pixel shift, which had made this cascade worse than at 2: 0.098 against
+            # 0.059 mm mean over 200 starts)
+            Stage(0.05, 2048, 40, 1.0, shaped_margin=1.25, smoothing=1.0, supersample=3),
+            Stage(0.015, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3),
         ),
         grid=None,
         single_mm=0.2,
