@@ -27,7 +27,7 @@ def test_nearest_texel_lookups_depart_from_smoothness_in_a_small_box(scene):
     kw = {"supersample": 2, "renders": 40}
     near = plane_departure(scene, HALF, 0.005, lookup="nearest", **kw)
     smooth = plane_departure(scene, HALF, 0.005, lookup="smooth", **kw)
-    # 120 renders: x 18.6 um against 5.1 um
+    # x 3.2 um against 1.1 um (120 renders: 18.6 against 5.1)
     assert near[0] > 2 * smooth[0]
 
 

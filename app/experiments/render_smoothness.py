@@ -17,7 +17,15 @@ worth to an estimator that assumes it):
   by a polynomial of degree ``order`` in q; the residual images mapped to q by
   least squares on the fitted linear term.  In 6 DOF this is dominated by the
   weak directions (x - ry, y - rx on the arm): a small departure along them is a
-  large pose error.
+  large pose error.  Its growth with the box (x: 17 um at 0.005 of the arm6 box, 35
+  at 0.015, 210 at 0.045) is not the renderer's: the pcb's texture alone on a flat
+  plane, every sample mapped by its exact homography (:mod:`.plane_smoothness`,
+  results/render-smoothness-arm6-plane.json), gives 19, 32 and 209 um with
+  TinyRenderer's nearest-texel lookup, and 5, 52 and 215 um with a smooth (cubic)
+  one.  Above a few thousandths of the box the view itself is far from quadratic in
+  the pose (at 0.045 still 211 um with the texture blurred by a pixel); below, the
+  nearest-texel lookup sets the floor (0.0015 of the box: 7.6 um against 0.9 smooth;
+  texels twice as fine 6.4 um).
 
 Variants are ``SUPERSAMPLE:TEXTURE_SCALE[:TEXTURE_PREFILTER_PX]``.
 
