@@ -234,6 +234,16 @@ CASES: dict[str, DofCase] = {
             # 0.059 mm mean over 200 starts)
             Stage(0.05, 2048, 40, 1.0, shaped_margin=1.25, smoothing=1.0, supersample=3),
             Stage(0.015, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3),
+            # each further box shaped by the last one's held-out error shrinks it again,
+            # less each time (96 renders, x / y RMS: stage 4 26 / 26 um, 5 14 / 15, 6 9.0
+            # / 9.7, 7 8.9 / 7.4 at --samples-scale 0.25), down to the floor that the
+            # nearest-texel lookup sets in such boxes (app.experiments.plane_smoothness);
+            # 200 starts, closed-loop mean with 5, 6, 7, 8 stages 0.036, 0.025, 0.017,
+            # 0.014 mm, within the target 2.5, 4, 15, 22 %; the five moves are nearly all
+            # used (4.8 on the mean from 6 stages on)
+            Stage(0.005, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3),
+            Stage(0.005, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3),
+            Stage(0.005, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3),
         ),
         grid=None,
         single_mm=0.2,
