@@ -75,3 +75,29 @@ def test_fine_model_option_reads_a_list() -> None:
     assert PositionConfig().fine_model == ()
     with pytest.raises(ValueError, match="fine_model"):
         parse_position({"fine_model": ""})
+
+
+def test_the_cascade_camera_renders_as_the_finest_stage_learned(tmp_path) -> None:
+    # a coarse model at the rig's supersampling and a finer one learned at 3: position
+    # and basin with --fine-model must render the trials' images as the finest stage
+    # learned, as the dof bench's closed loop does
+    from app.cli import main
+    from app.experiments.commands._common import with_fine_model
+    from app.experiments.learning import load_model
+
+    paths = {}
+    for name, rng, extra in (
+        ("coarse", "1mm,1mm", []),
+        ("fine", "0.2mm,0.2mm", ["--supersample", "3"]),
+    ):
+        paths[name] = tmp_path / f"{name}.npz"
+        assert main(["learn", "--scene", "pcb", "--range", rng, "--grid", "3,3", "--window", "32",
+                     "--dims", "4", "--workers", "1", "--quiet", *extra, "--out", str(paths[name]),
+                     "--run-dir", str(tmp_path / name)]) == 0  # fmt: skip
+    coarse = load_model(paths["coarse"])
+    assert coarse.config.supersample is None
+    cascade = with_fine_model(coarse, str(paths["fine"]))
+    assert cascade.config.supersample == 3 and cascade.fine is not None
+    assert cascade.config.half_range == coarse.config.half_range
+    # without a fine model nothing changes
+    assert with_fine_model(coarse, None) is coarse

@@ -63,7 +63,8 @@ def with_fine_model(loaded: Any, fine_path: str | Sequence[str] | None) -> Any:
     """``loaded`` with the ``--fine-model`` file(s) as its fine stage(s), if given.
 
     One file (or a comma-separated list, coarse to fine: a cascade); each must be
-    learned on the same scene over the same DOFs.
+    learned on the same scene over the same DOFs.  The camera then renders with the
+    finest stage's supersampling.
     """
     if not fine_path:
         return loaded
@@ -81,10 +82,17 @@ def with_fine_model(loaded: Any, fine_path: str | Sequence[str] | None) -> Any:
                 f"{','.join(fine.config.dofs)}, the model on {loaded.config.scene} over "
                 f"{','.join(loaded.config.dofs)}"
             )
+    # the camera renders as the finest stage learned: the last moves are decided there,
+    # and a coarser stage's error lies far above what a render's supersampling changes
+    # (the bench's closed loop, dof_bench.closed_loop_model, does the same)
+    config = dataclasses.replace(loaded.config, supersample=stages[-1].config.supersample)
     if len(stages) == 1:
-        return dataclasses.replace(loaded, fine=stages[0].model, fine_path=stages[0].path)
+        return dataclasses.replace(
+            loaded, config=config, fine=stages[0].model, fine_path=stages[0].path
+        )
     return dataclasses.replace(
         loaded,
+        config=config,
         fine=tuple(f.model for f in stages),
         fine_path=tuple(f.path for f in stages),
     )
