@@ -79,6 +79,9 @@ class RunRecord:
         self.command = command
         self._t0 = time.perf_counter()
         self._date = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+        # the revision that started the run: a checkout that moves on during a long run
+        # (another commit landing) must not be credited with figures it did not measure
+        self._commit = _git_commit()
         self._start = os.getloadavg()
         self._samples: list[float] = [self._start[0]]
         self._stop = threading.Event()
@@ -103,7 +106,7 @@ class RunRecord:
         -------
         dict
             ``command``, ``date_utc`` (start), ``elapsed_s``, ``cpus``,
-            ``git_commit``, ``loadavg_start`` (1/5/15 min), ``loadavg_end``,
+            ``git_commit`` (at the start), ``loadavg_start`` (1/5/15 min), ``loadavg_end``,
             ``loadavg_1min_mean`` / ``_max`` over the run, then ``extra``.
         """
         self._stop.set()
@@ -115,7 +118,7 @@ class RunRecord:
             "date_utc": self._date,
             "elapsed_s": round(time.perf_counter() - self._t0, 1),
             "cpus": os.cpu_count(),
-            "git_commit": _git_commit(),
+            "git_commit": self._commit,
             "loadavg_start": [round(v, 2) for v in self._start],
             "loadavg_end": [round(v, 2) for v in end],
             "loadavg_1min_mean": round(sum(samples) / len(samples), 2),
