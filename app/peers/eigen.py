@@ -45,7 +45,8 @@ class EigenspaceEstimator:
         if not ok:
             info["reason"] = "eigenspace distance above threshold or optimum outside the box"
         # the frozen record without its generated __init__ (three __setattr__ calls): right
-        # after a render every call costs cache misses, and this is the timed estimate
+        # after a render every call costs cache misses, and this is the timed estimate; q
+        # is the Location's own (a slice of the array each locate returns afresh), no copy
         out = _new(Estimate)
-        _set(out, "__dict__", {"q": res.q.copy(), "ok": ok, "info": info})
+        _set(out, "__dict__", {"q": res.q, "ok": ok, "info": info})
         return out
