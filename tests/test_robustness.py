@@ -241,4 +241,8 @@ def test_exposure_check_learns_and_positions_with_auto_exposure():
 
     r = exposure.measure("pcb", True, 8, 2)
     assert r["acted"] >= 6 and r["translation_mm"]["mean"] < 0.3
-    assert r["learning_clipped_fraction"] == 0.0 and 150 < r["learning_p99_grey"] < 200
+    # below saturation: the metered 99th percentile sits well under 255, and at most a few
+    # pixels in a million reach it (shot noise on the brightest texels: 3 of the learning
+    # set's 7.2 million on the centred renders); a saturated window clips whole regions
+    # (the fixed exposure clips 4e-4 of the same learning set, p99 grey 213)
+    assert r["learning_clipped_fraction"] < 1e-5 and 150 < r["learning_p99_grey"] < 200
