@@ -248,8 +248,8 @@ class HotPath:
         """``model.locate(image)`` by the compiled locate (:meth:`kernel`), or None where it
         has not that case (no numba, another image type, precision or search).  Once the
         kernel is built, its own ``locate_image`` answers in place of this method."""
-        kern = self.kernel(model)
-        return None if kern is None else kern.locate_image(model, image, search, precision)
+        self.kernel(model)  # puts the image locate in place of this method
+        return self.__dict__["locate_image"](model, image, search, precision)
 
     def locate_point(self, model: Any, f: np.ndarray, residual: float | None, search: str) -> Any:
         """``model``'s locate of point f (K,) by the compiled locate (:meth:`kernel`), or None
@@ -266,8 +266,11 @@ class HotPath:
             from .kernels import kernel_of  # imports numba: only where a grid model locates
 
             out = kernel_of(model)
-            # model.locate calls the kernel's locate_image directly: one Python frame less
-            self.__dict__["locate_image"] = _no_kernel if out is None else out.locate_image
+            # model.locate calls the kernel's locate_image directly: one Python frame less;
+            # a prefilter the kernel has not (kind -1: the high-pass) keeps every image on
+            # the numpy path, decided once here rather than on every call
+            images = _no_kernel if out is None or out.kind < 0 else out.locate_image
+            self.__dict__["locate_image"] = images
             self.__dict__["_kernel"] = out  # idempotent: a race builds it twice
         return out
 

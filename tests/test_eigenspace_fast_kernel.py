@@ -180,3 +180,21 @@ def test_the_entry_point_call_is_the_dispatched_call(pcb_like):
     general = fresh.locate(img, precision="float32")  # the numpy float32 path
     np.testing.assert_allclose(general.q, fresh.locate(test[0], precision="float32").q, rtol=0,
                                atol=1e-5 * model.learning_step.min())  # fmt: skip
+
+
+@pytest.mark.skipif(not HAS_NUMBA, reason="numba is not installed")
+def test_a_prefilter_the_kernel_has_not_stays_on_the_numpy_path(pcb_like, monkeypatch):
+    # the kernel filters with a Gaussian or not at all: a high-pass model's images must
+    # not reach it (they would be projected unfiltered), however the locate is asked
+    _, test = pcb_like
+    spec = syn.texture_spectrum(128, seed=31, blur_px=1.5)
+    ax = np.linspace(-4.0, 4.0, 9)
+    learn = syn.to_sensor(syn.shifted_windows(spec, syn.grid(ax, ax), 40), seed=32)
+    hp = {"kind": "highpass", "sigma_px": 2.0}
+    model = eigenspace.fit(learn, [ax, ax], dims=8, density=81, prefilter=hp)
+    ref = _numpy_model(model, monkeypatch)
+    model.warm_up()
+    for image in test[:8]:
+        a, b = model.locate(image, precision="float32"), ref.locate(image, precision="float32")
+        np.testing.assert_allclose(a.q, b.q, atol=1e-6)
+        assert a.in_range == b.in_range
