@@ -120,6 +120,24 @@ def test_a_registration_stuck_at_the_identity_does_not_pull_the_motion(grid_view
     assert mot.zoom_per_m == pytest.approx(TRUE.zoom_per_m, rel=0.05)
 
 
+def test_registrations_that_fail_from_the_fits_prediction_are_a_clear_error(
+    grid_views, monkeypatch
+):
+    # the second pass registers every pair again from the first fit's prediction; if
+    # too few of those converge, the fit has nothing to stand on: a ConfigError, as in
+    # the first pass, not an error from inside the least-squares solver
+    import app.experiments.inbetween as ib
+
+    real = ib._ecc
+
+    def fails_from_a_start(template, moved, *, scale=False, start=None):
+        return real(template, moved, scale=scale) if start is None else None
+
+    monkeypatch.setattr(ib, "_ecc", fails_from_a_start)
+    with pytest.raises(ConfigError, match="could not be registered"):
+        estimate_motion(CONFIG, grid_views, grid_axes(CONFIG))
+
+
 def _shade(z, centres):
     """A fall-off fixed to the sensor whose tilt changes with the quill (log-linear in z)."""
     out = []

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -101,3 +103,13 @@ def test_the_cascade_camera_renders_as_the_finest_stage_learned(tmp_path) -> Non
     assert cascade.config.half_range == coarse.config.half_range
     # without a fine model nothing changes
     assert with_fine_model(coarse, None) is coarse
+    # a script's position step with a cascade renders the same way (its written config is
+    # the one its trials' camera used)
+    script = tmp_path / "cascade.toml"
+    script.write_text(
+        f'[[steps]]\nkind = "position"\nmodel = "{paths["coarse"]}"\ntrials = 1\n'
+        f'workers = 1\nmode = "closed_loop"\nfine_model = ["{paths["fine"]}"]\n'
+    )
+    assert main(["run", str(script), "--run-dir", str(tmp_path / "run"), "--quiet"]) == 0
+    written = json.loads((tmp_path / "run" / "01-position" / "config.json").read_text())
+    assert written["learn"]["supersample"] == 3

@@ -302,18 +302,10 @@ def _targets(case: DofCase, single: dict[str, Any], closed: dict[str, Any]) -> l
 def closed_loop_model(loaded: list[Any]) -> Any:
     """The closed loop's model: the coarse one (``loaded[0]``) with the finer stages.
 
-    Its config (hence the trials' camera) renders with the finest stage's supersampling:
-    the last moves are decided there, while the coarser stages' errors lie far above
-    the jitter a render's supersampling leaves (a coarse model learned at the rig's
-    default locates a finer render as well).
+    Its camera renders with the finest stage's supersampling
+    (:meth:`~app.experiments.learning.LoadedModel.with_stages`).
     """
-    coarse = loaded[0]
-    return replace(
-        coarse,
-        config=replace(coarse.config, supersample=loaded[-1].config.supersample),
-        fine=tuple(s.model for s in loaded[1:]) or None,
-        fine_path=tuple(s.path for s in loaded[1:]) or None,
-    )
+    return loaded[0].with_stages(loaded[1:])
 
 
 def bench_case(

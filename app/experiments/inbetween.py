@@ -228,15 +228,21 @@ def estimate_motion(
         ):
             # affine only across a move of the quill: more freedom is more noise elsewhere
             views.append((q_ref, q_nb, offsets[k], wa, wb, zoom and q_ref[2] != q_nb[2]))
-    obs = []
-    for q_ref, q_nb, off, wa, wb, affine in views:
-        w = _ecc(wa, wb, scale=affine)
-        if w is not None:
-            obs.append((q_ref, q_nb, off, w))
-    if len(obs) < 2 * m:
-        raise ConfigError(
-            "inbetween: the learning images could not be registered (too little texture)"
-        )
+
+    def register(start: RigidMotion | None) -> list[tuple[Any, ...]]:
+        out = []
+        for q_ref, q_nb, off, wa, wb, affine in views:
+            w0 = None if start is None else start.source_map(q_nb, q_ref, off)
+            w = _ecc(wa, wb, scale=affine, start=w0)
+            if w is not None:
+                out.append((q_ref, q_nb, off, w))
+        if len(out) < 2 * m:
+            raise ConfigError(
+                "inbetween: the learning images could not be registered (too little texture)"
+            )
+        return out
+
+    obs = register(None)
     # start: the window centres' motion per step from the central registrations
     m0 = np.zeros((2, 2))
     for q_ref, q_nb, _, w in obs[: m * n_win * 2]:
@@ -272,12 +278,7 @@ def estimate_motion(
         if best is None or r.cost < best.cost:
             best = r
     assert best is not None
-    first = motion(best.x)
-    obs = []
-    for q_ref, q_nb, off, wa, wb, affine in views:
-        w = _ecc(wa, wb, scale=affine, start=first.source_map(q_nb, q_ref, off))
-        if w is not None:
-            obs.append((q_ref, q_nb, off, w))
+    obs = register(motion(best.x))
     best = least_squares(residuals, best.x, x_scale=scale0, loss="soft_l1", f_scale=1.0)
     return motion(best.x)
 

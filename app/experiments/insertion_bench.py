@@ -100,8 +100,7 @@ def _model(scene: str, cfg: InsertionBenchConfig, models: Path, progress: Any) -
             raise ValueError(f"{path} was learned on {loaded.config.scene}, not {scene}")
         fine = Path(cfg.models_dir) / f"{name}-fine.npz"
         if fine.is_file():
-            f = load_model(fine)
-            loaded = replace(loaded, fine=f.model, fine_path=f.path)
+            loaded = loaded.with_stages([load_model(fine)])
         return loaded
     exp = next(e for e in PAPER_EXPERIMENTS if e.name == name)
     t0 = time.perf_counter()
@@ -218,8 +217,7 @@ def _job(
     _, method, path, fine_path = job
     loaded = load_model(path)
     if fine_path is not None:
-        f = load_model(fine_path)
-        loaded = replace(loaded, fine=f.model, fine_path=f.path)
+        loaded = loaded.with_stages([load_model(fine_path)])
     t0 = time.perf_counter()
     trials = run_insert_trials(
         loaded, method=method, trials=cfg.trials, seed=cfg.seed, clearances_m=cfg.clearances_m,

@@ -419,6 +419,36 @@ class LoadedModel:
     fine: Any = None
     fine_path: Path | tuple[Path | None, ...] | None = None
 
+    def with_stages(self, stages: Any) -> LoadedModel:
+        """This model with ``stages`` (loaded models, coarse to fine) as its fine stages.
+
+        Every stage must be learned on the same scene over the same DOFs
+        (:class:`ModelMismatch` otherwise).  The camera then renders with the finest
+        stage's supersampling: the last moves are decided there, while a coarser
+        stage's error lies far above what a render's supersampling changes (a coarse
+        model learned at the rig's default locates a finer render as well).  No
+        stages: the model unchanged.
+        """
+        stages = tuple(stages)
+        if not stages:
+            return self
+        for fine in stages:
+            if (fine.config.scene, fine.config.dofs) != (self.config.scene, self.config.dofs):
+                raise ModelMismatch(
+                    f"fine model {fine.path} was learned on {fine.config.scene} over "
+                    f"{','.join(fine.config.dofs)}, the model on {self.config.scene} over "
+                    f"{','.join(self.config.dofs)}"
+                )
+        config = replace(self.config, supersample=stages[-1].config.supersample)
+        if len(stages) == 1:
+            return replace(self, config=config, fine=stages[0].model, fine_path=stages[0].path)
+        return replace(
+            self,
+            config=config,
+            fine=tuple(f.model for f in stages),
+            fine_path=tuple(f.path for f in stages),
+        )
+
 
 def acquire_images(
     config: LearnConfig,

@@ -31,7 +31,6 @@ run folder's ``results.json`` lists every step's summary.
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 import tomllib
 from collections.abc import Mapping
@@ -176,10 +175,7 @@ def run_script(
                     else load_model(Path(r) if Path(r).is_absolute() else base / r)
                     for r in pcfg.fine_model
                 ]  # fmt: skip
-                loaded = dataclasses.replace(
-                    loaded, fine=tuple(f.model for f in stages),
-                    fine_path=tuple(f.path for f in stages),
-                )  # fmt: skip
+                loaded = loaded.with_stages(stages)
             sub.write_config(
                 {"learn": config_to_dict(loaded.config), "position": config_to_dict(pcfg)}
             )

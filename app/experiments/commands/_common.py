@@ -68,34 +68,10 @@ def with_fine_model(loaded: Any, fine_path: str | Sequence[str] | None) -> Any:
     """
     if not fine_path:
         return loaded
-    import dataclasses
-
-    from ..errors import ModelMismatch
     from ..learning import load_model
 
     paths = fine_path.split(",") if isinstance(fine_path, str) else list(fine_path)
-    stages = [load_model(p.strip()) for p in paths if p.strip()]
-    for fine in stages:
-        if (fine.config.scene, fine.config.dofs) != (loaded.config.scene, loaded.config.dofs):
-            raise ModelMismatch(
-                f"--fine-model {fine.path} was learned on {fine.config.scene} over "
-                f"{','.join(fine.config.dofs)}, the model on {loaded.config.scene} over "
-                f"{','.join(loaded.config.dofs)}"
-            )
-    # the camera renders as the finest stage learned: the last moves are decided there,
-    # and a coarser stage's error lies far above what a render's supersampling changes
-    # (the bench's closed loop, dof_bench.closed_loop_model, does the same)
-    config = dataclasses.replace(loaded.config, supersample=stages[-1].config.supersample)
-    if len(stages) == 1:
-        return dataclasses.replace(
-            loaded, config=config, fine=stages[0].model, fine_path=stages[0].path
-        )
-    return dataclasses.replace(
-        loaded,
-        config=config,
-        fine=tuple(f.model for f in stages),
-        fine_path=tuple(f.path for f in stages),
-    )
+    return loaded.with_stages(load_model(p.strip()) for p in paths if p.strip())
 
 
 def add_run_dir(parser: argparse.ArgumentParser) -> None:
