@@ -68,9 +68,9 @@ def _prefetch_intrinsic() -> Any:
 
 _prefetch: Any = None if _numba is None else _prefetch_intrinsic()
 
-#: How many image rows ahead the projection asks for its eigenvector rows (4 kB an image
-#: row on pcb; :func:`eigenspace.kernel_locate._project`).
-PREFETCH_ROWS = 2
+#: Image rows the projection filters and multiplies at a time (:func:`eigenspace.kernel_locate._project`;
+#: its rows are stored in these blocks, :func:`eigenspace.kernels.blocked_rows`).
+BLOCK_ROWS = 16
 
 # reassociation (SIMD sums) and contraction only; NaN and inf keep their meaning
 _SUMS = {"reassoc", "contract", "nsz"}

@@ -46,6 +46,7 @@ from .kernel_layout import (
     _TSTRIDE,
     BANDHI,
     BANDLO,
+    BLOCK_ROWS,
     COARSE,
     COARSEHSQ,
     DENSE,
@@ -60,7 +61,6 @@ from .kernel_layout import (
     MEANPROJ,
     PARAMS,
     PERM,
-    PREFETCH_ROWS,
     RANGES,
     ROWS,
     SCALES,
@@ -79,85 +79,113 @@ from .kernel_refine import _from_sample
 
 # ---------------------------------------------------------------- eq. (3), (14)
 @_jit(fastmath=_SUMS)
+def _taps(dst, src, offs, weights, nw, n):  # pragma: no cover - compiled
+    """dst[p] = sum_t weights[t] src[p + t offs] for p < n (``nw`` taps, ``src`` long enough).
+
+    Three taps a pass over dst: each pass is a loop the compiler vectorises, with its
+    entry cost (alias checks, remainder) and a load and store of dst; one tap a pass
+    made the filter three times slower than its arithmetic.
+    """
+    t = 0
+    if nw >= 3:
+        w0, w1, w2 = weights[0], weights[1], weights[2]
+        a, b, c = src[0:], src[offs:], src[2 * offs :]
+        for p in range(n):
+            dst[p] = w0 * a[p] + w1 * b[p] + w2 * c[p]
+        t = 3
+    else:
+        w0 = weights[0]
+        for p in range(n):
+            dst[p] = w0 * src[p]
+        t = 1
+    while t + 3 <= nw:
+        w0, w1, w2 = weights[t], weights[t + 1], weights[t + 2]
+        a, b, c = src[t * offs :], src[(t + 1) * offs :], src[(t + 2) * offs :]
+        for p in range(n):
+            dst[p] += w0 * a[p] + w1 * b[p] + w2 * c[p]
+        t += 3
+    while t < nw:
+        w0 = weights[t]
+        a = src[t * offs :]
+        for p in range(n):
+            dst[p] += w0 * a[p]
+        t += 1
+
+
+@_jit(fastmath=_SUMS)
 def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
     """eq. (3) and (14)'s products of a uint8 (H, W) image into S[_SG:] (K + 1); returns
     its energy.
 
     The prefilter (kind 1: the separable Gaussian of the weights with "nearest" edges, as
-    ``Prefilter.apply``; 0: none) in float32, then per output row its energy and its
-    products with the int16 rows of the eigenvectors and the mean (:func:`quantized_rows`,
-    image row first), so that the 0.5 MB of rows stream from memory while the filter
-    computes: each output row asks for the rows ``PREFETCH_ROWS`` further down, a prefetch
-    per cache line spread over its products (the hardware prefetcher alone lets the
-    filter's arithmetic and the reads take turns).  The horizontal pass of an input row is
-    made when the first output row needs it, into a ring of the filter's length: the
-    locate writes 5 kB of scratch, not an (H, W) image (64 kB of cold cache lines and
-    pages right after a render).  Sums in float32 per image row, then float64.  (Every
-    inner loop indexes a 1-D view of one row from 0: an index such as ``x[r + j]`` may
-    be negative for all the compiler knows, and numba's wraparound for it kept the loop
-    scalar.)
+    ``Prefilter.apply``; 0: none) in float32, then the energy and the products with the
+    int16 rows of the eigenvectors and the mean, ``BLOCK_ROWS`` image rows at a time: the
+    block's input rows padded by edge replication (the last 2r rows of a block are the
+    first of the next), the vertical pass over the whole block in one loop, the
+    horizontal pass per row, then one loop per eigenvector over the block's pixels, its
+    rows stored block by block as the loop reads them (:func:`eigenspace.kernels.blocked_rows`:
+    the 0.5 MB of rows are one sequential stream).  Per row and eigenvector a loop of W
+    pixels with its own sum, as before, cost more in loop entries and reductions than in
+    arithmetic (pcb: 24 us warm, 15 blocked).  The scratch is a block's rows (30 kB on
+    pcb), not an (H, W) image.  Sums in float32 per block, then float64.  (Every inner
+    loop indexes a 1-D view from 0: an index such as ``x[r + j]`` may be negative for all
+    the compiler knows, and numba's wraparound for it kept the loop scalar.)
     """
     od = _o(I64, DIMS, 8)
     k1, h, w, kind = I64[od + _D_K] + 1, I64[od + _D_H], I64[od + _D_W], I64[od + _D_KIND]
     ow, orow, osc = _o(I64, WEIGHTS, 4), _o(I64, ROWS, 2), _o(I64, SCALES, 8)
     nw = I64[2 * WEIGHTS + 1]
     weights = A32[ow : ow + nw]
-    rows = A16[orow : orow + h * k1 * w].reshape((h * k1, w))
     r = (nw - 1) // 2 if kind == 1 else 0
-    ring = np.empty((nw, w), np.float32)  # ring[b % nw]: the horizontal pass of input row b
-    x = np.empty(w + 2 * r, np.float32)
-    z = np.empty(w, np.float32)
+    wp = w + 2 * r  # a padded row
+    nb = BLOCK_ROWS
+    xf = np.empty((nb + 2 * r) * wp, np.float32)  # the block's input rows, padded
+    v = np.empty(nb * wp, np.float32)  # their vertical pass
+    z = np.empty(nb * w, np.float32)  # the block's filtered rows
     og = T[_SG]
     for c in range(k1):
         S[og + c] = 0.0
     energy = 0.0
-    done = 0  # input rows [0, done) have their horizontal pass in the ring
-    for i in range(h):
+    for i0 in range(0, h, nb):
+        bb = min(nb, h - i0)
         if kind == 1:
-            while done < h and done <= i + r:
-                img = image[done]
-                xr = x[r:]
+            u0 = 0
+            if i0 > 0:  # only the last block is short: the previous one had nb rows
+                tail = xf[nb * wp :]
+                for p in range(2 * r * wp):
+                    xf[p] = tail[p]
+                u0 = 2 * r
+            for u in range(u0, bb + 2 * r):  # xf row u: input row i0 - r + u, clamped
+                img = image[min(max(i0 - r + u, 0), h - 1)]
+                row = xf[u * wp :]
+                xr = row[r:]
                 for j in range(w):
                     xr[j] = img[j]
+                lo, hi = np.float32(img[0]), np.float32(img[w - 1])
+                xe = row[r + w :]
                 for j in range(r):
-                    x[j] = x[r]
-                    x[r + w + j] = x[r + w - 1]
-                for j in range(w):
-                    z[j] = 0.0
-                for t in range(nw):
-                    wt = weights[t]
-                    xt = x[t:]
-                    for j in range(w):
-                        z[j] += wt * xt[j]
-                rrow = ring[done % nw]
-                for j in range(w):
-                    rrow[j] = z[j]
-                done += 1
-            for j in range(w):
-                z[j] = 0.0
-            for t in range(nw):
-                wt = weights[t]
-                rb = ring[min(max(i + t - r, 0), h - 1) % nw]
-                for j in range(w):
-                    z[j] += wt * rb[j]
+                    row[j] = lo
+                    xe[j] = hi
+            _taps(v, xf, wp, weights, nw, bb * wp)
+            for ii in range(bb):
+                _taps(z[ii * w :], v[ii * wp :], 1, weights, nw, w)
         else:
-            img = image[i]
-            for j in range(w):
-                z[j] = img[j]
+            for ii in range(bb):
+                img = image[i0 + ii]
+                zr = z[ii * w :]
+                for j in range(w):
+                    zr[j] = img[j]
+        n = bb * w
         s = np.float32(0.0)
-        for j in range(w):
-            s += z[j] * z[j]
+        for p in range(n):
+            s += z[p] * z[p]
         energy += np.float64(s)
-        ahead = i + PREFETCH_ROWS < h
+        base = orow + i0 * k1 * w
         for c in range(k1):
-            if ahead:  # this row's products with the eigenvectors of a row further down
-                p0 = orow + ((i + PREFETCH_ROWS) * k1 + c) * w
-                for p in range(p0, p0 + w, 32):
-                    _prefetch(A16, p)
+            rw = A16[base + c * n :]
             s = np.float32(0.0)
-            rw = rows[i * k1 + c]
-            for j in range(w):
-                s += np.float32(rw[j]) * z[j]
+            for p in range(n):
+                s += np.float32(rw[p]) * z[p]
             S[og + c] += np.float64(s)
     for c in range(k1):
         S[og + c] *= A64[osc + c]

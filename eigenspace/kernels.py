@@ -41,6 +41,7 @@ from .kernel_layout import (
     _TABLE,
     BANDHI,
     BANDLO,
+    BLOCK_ROWS,
     BLOCKS,
     CELLS,
     COARSE,
@@ -77,7 +78,7 @@ from .kernel_locate import _locate
 from .location import Location
 from .uncertainty import gauss_newton_covariance
 
-__all__ = ["GridKernel", "available", "kernel_of", "quantized_rows"]
+__all__ = ["GridKernel", "available", "blocked_rows", "kernel_of", "quantized_rows"]
 
 
 def kernel_of(model: Any) -> GridKernel | None:
@@ -246,7 +247,7 @@ class GridKernel:
         ti, tf, perm = tree or (np.full((5, 1), -1, np.int64), np.zeros(1), np.zeros(1, np.int64))
         f8, i8 = np.float64, np.int64
         segments = {
-            ROWS: rows, WEIGHTS: weights.astype(np.float32), SCALES: scales,
+            ROWS: blocked_rows(rows), WEIGHTS: weights.astype(np.float32), SCALES: scales,
             MEANPROJ: mean_proj, COARSE: grid._coarse, COARSEHSQ: grid._coarse_hsq,
             DENSE: model.manifold_points.astype(f8), DENSEHSQ: grid._dense_hsq,
             DENSESQ: model._index.sqnorms, DENSEQ: model.manifold_q.astype(f8),
@@ -405,7 +406,7 @@ def _jtj_covariance(res: np.ndarray, o: int, m: int, d: float, floor: float,
 def quantized_rows(
     eigenvectors: np.ndarray, mean: np.ndarray, image_shape: tuple[int, int]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The eigenvectors and the mean as int16 rows with one scale each, for :func:`_project_u8`.
+    """The eigenvectors and the mean as int16 rows with one scale each, for the compiled projection.
 
     Row k is round(e_k / s_k) with s_k = max |e_k| / 32767: an error of at most 1.5e-5 of
     the row's largest entry per pixel.  On the pcb and hole-slot bench models f stays within
@@ -416,7 +417,7 @@ def quantized_rows(
     Returns
     -------
     rows : ndarray of shape (H, K + 1, W), int16
-        Image row first, so the projection reads them in one sequential pass.
+        Image row first (:func:`blocked_rows` puts them in the order the projection reads).
     scales : ndarray of shape (K + 1,), float64
     mean_proj : ndarray of shape (K,), float64
         E c in the quantised eigenvectors (f = E_q i_hat - E_q c, as eq. 14).
@@ -429,6 +430,16 @@ def quantized_rows(
     rows = q.astype(np.int16).reshape(k1, *image_shape).transpose(1, 0, 2)
     mean_proj = (q[:-1] * scales[:-1, np.newaxis]) @ mean.astype(np.float64)
     return rows, scales, mean_proj
+
+
+def blocked_rows(rows: np.ndarray, block: int = BLOCK_ROWS) -> np.ndarray:
+    """:func:`quantized_rows`' (H, K + 1, W) rows in the order the projection reads them
+    (:func:`eigenspace.kernel_locate._project`), flat: per block of ``block`` image rows
+    (the last one may be shorter) the (K + 1, rows, W) products' operands, one after the
+    other."""
+    h = rows.shape[0]
+    parts = [rows[i : i + block].transpose(1, 0, 2).reshape(-1) for i in range(0, h, block)]
+    return np.concatenate(parts)
 
 
 def _blocks(coefficients: np.ndarray, cells: Sequence[int]) -> np.ndarray:
