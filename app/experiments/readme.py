@@ -467,6 +467,19 @@ def render_peers(results: Path) -> str:
                     ms,
                 ]
             )
+            ref = s.get("reference")
+            if ref is not None:  # the eigenspace's float64 reference on the same images
+                rows.append(
+                    [
+                        scene,
+                        "eigenspace, float64 reference",
+                        _num(ref["translation_error_mm"]["mean"]),
+                        _num(ref["translation_error_mm"]["p95"]),
+                        _num(ref["rotation_error_deg"]["mean"]),
+                        f"{ref['converged_fraction']:.2f}",
+                        "not timed",
+                    ]
+                )
     pf = cfg.get("prefilter")
     what = (
         f"{cfg.get('trials')} trials per scene, {_pct(cfg.get('out_of_range_fraction'), 0)} "

@@ -11,6 +11,12 @@ then run every method on the same random trials rendered by the rig:
 - ``ecc`` -- ``cv2.findTransformECC``, Euclidean, started from phase correlation;
 - ``photometric`` -- closed-loop photometric servoing (renders after every move).
 
+Beside the eigenspace, untimed and last in every trial, its reference locate
+(:class:`app.peers.eigen.ReferenceEigenspace`: float64, exhaustive search,
+``search.refine``) on the same image: the eigenspace entry's ``reference`` and
+``vs_reference`` (relative difference of the mean errors), so that "no loss of
+accuracy" is a figure of the run.
+
 The registration baselines get the TRUE pixel scale (``world.metres_per_pixel``)
 and the true image/robot axis mapping and rotation centre computed from the
 rig's camera poses, an advantage the eigenspace does not need.
@@ -53,7 +59,7 @@ import numpy as np
 from app.experiments.runs import write_json_atomic
 from app.peers.base import Estimate, Estimator
 from app.peers.calibration import Calibration
-from app.peers.eigen import EigenspaceEstimator
+from app.peers.eigen import EigenspaceEstimator, ReferenceEigenspace
 from app.peers.photometric import PhotometricServo
 from app.peers.registration import ECCAlignment, PhaseCorrelation
 from app.peers.template import TemplateMatcher
@@ -425,6 +431,8 @@ def bench_scene(
             half_range=tuple(half),
             max_iterations=cfg.photometric_max_iterations,
         )
+        reference = ReferenceEigenspace(model, dofs=dofs)
+        reference_records: list[_Record] = []
         cfg.log(f"[{scene}] {cfg.trials} trials x {len(METHODS)} methods...")
         names = list(one_shot)
         for i, (q_true, inside) in enumerate(trials):
@@ -452,6 +460,10 @@ def bench_scene(
             ms = float(e.info.get("compute_s", math.nan)) * 1e3
             its = int(e.info.get("iterations", 0))
             records["photometric"].append(_Record(inside, e.ok, err_mm, err_deg, ms, its))
+            # last, untimed: the eigenspace's reference locate on the same image (it runs
+            # after every timed method, so it changes none of their caches)
+            e = reference.estimate(image)
+            reference_records.append(_Record(inside, e.ok, *_errors(e, q_true, dofs)))
             if (i + 1) % max(1, cfg.trials // 5) == 0:
                 cfg.log(f"[{scene}]   {i + 1}/{cfg.trials} trials")
     methods = {m: _summarise(records[m], cfg) for m in METHODS}
@@ -461,7 +473,31 @@ def bench_scene(
     methods["photometric"]["note"] = (
         "closed loop: error is the residual after servoing; estimate_ms excludes renders"
     )
+    methods["eigenspace"].update(_reference_summary(methods["eigenspace"], reference_records, cfg))
     return SceneRun(methods, lc, images, queries, cal, learned.learn_s)
+
+
+def _reference_summary(
+    fast: dict[str, Any], records: list[_Record], cfg: PeersBenchConfig
+) -> dict[str, Any]:
+    """The eigenspace entry's ``reference`` (the float64 reference locate on the same trials,
+    :class:`app.peers.eigen.ReferenceEigenspace`, untimed) and ``vs_reference``: the
+    relative difference of the mean errors, (eigenspace - reference) / reference."""
+    ref = _summarise(records, cfg)
+    del ref["estimate_ms"]  # not timed: it runs after the timed methods
+    ref["method"] = "float64 projection, exhaustive nearest dense sample, search.refine"
+
+    def rel(key: str) -> float | None:
+        a, b = fast[key]["mean"], ref[key]["mean"]
+        return None if a is None or not b else (a - b) / b
+
+    return {
+        "reference": ref,
+        "vs_reference": {
+            "translation_error_mean": rel("translation_error_mm"),
+            "rotation_error_mean": rel("rotation_error_deg"),
+        },
+    }
 
 
 def _servo(
@@ -608,6 +644,27 @@ def targets(result: dict[str, Any]) -> list[tuple[str, bool | None, str]]:
                 f"{_f(ratio)}x",
             )
         )
+    # issue 14: no loss of accuracy, computed against the reference locate on the same images
+    for scene in ("pcb", "hole-slot"):
+        if scene not in scenes:
+            continue
+        ev = scenes[scene]["eigenspace"]
+        ref, vs = ev.get("reference"), ev.get("vs_reference") or {}
+        rel = vs.get("translation_error_mean")
+        detail = (
+            "no reference in this results file"
+            if ref is None
+            else f"{_f(mean(scene, 'eigenspace'))} vs {_f(ref['translation_error_mm']['mean'])} mm"
+            + ("" if rel is None else f" ({100 * rel:+.2f} %)")
+        )
+        out.append(
+            (
+                f"{scene}: eigenspace mean error within 5% of the float64 reference locate's "
+                "(same images)",
+                None if rel is None else rel <= 0.05,
+                detail,
+            )
+        )
     rows = [r for r in result["scaling"] if r["method"] == "eigenspace"]
     if rows:
         by = {r["points"]: r["locate_ms"] for r in rows}
@@ -650,6 +707,13 @@ def format_table(result: dict[str, Any]) -> str:
                 f"  {m:<18} {_f(t['mean']):>8} {_f(t.get('median')):>7} {_f(t['p95']):>7} {_f(t['max']):>7}  {_f(r['mean']):>8} {_f(r['p95']):>6} {_f(r['max']):>6}"
                 f"  {s['converged_fraction']:>7.2f}  {_f(ms['median']):>7} {_f(ms['p95']):>7}  {_f(its):>5}"
             )
+            ref = s.get("reference")
+            if ref is not None:  # the float64 reference locate on the same images, untimed
+                t, r = ref["translation_error_mm"], ref["rotation_error_deg"]
+                lines.append(
+                    f"  {'  float64 ref':<18} {_f(t['mean']):>8} {_f(t.get('median')):>7} {_f(t['p95']):>7} {_f(t['max']):>7}  {_f(r['mean']):>8} {_f(r['p95']):>6} {_f(r['max']):>6}"
+                    f"  {ref['converged_fraction']:>7.2f}  {'-':>7} {'-':>7}  {'-':>5}"
+                )
     if result["scaling"]:
         lines.append("")
         lines.append("locate time [ms, median] vs manifold size")

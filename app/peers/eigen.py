@@ -50,3 +50,58 @@ class EigenspaceEstimator:
         out = _new(Estimate)
         _set(out, "__dict__", {"q": res.q, "ok": ok, "info": info})
         return out
+
+
+class ReferenceEigenspace:
+    """The locate the compiled one is tested against, written from its definitions, as an
+    :class:`app.peers.base.Estimator`: the accuracy the speed work must keep.
+
+    eq. (3) and (14) in float64 (``eigenspace.normalize``: the prefilter by
+    ``ndimage``, unit energy; then ``E i_hat - E c``), the exact nearest dense
+    manifold sample (exhaustive search), eq. (15) by ``eigenspace.search.refine``
+    (Levenberg-Marquardt on the spline) and the model's in-range tests (distance,
+    box, edge and face, residual range).  No float32, int16 rows, window search or
+    step table.
+
+    Parameters
+    ----------
+    model : eigenspace.EigenspaceModel
+        A fitted grid model (axes in metres / radians, in ``dofs`` order).
+    dofs : sequence of str
+    """
+
+    name = "eigenspace_reference"
+
+    def __init__(self, model: Any, *, dofs: Sequence[str]) -> None:
+        if len(model.axes) != len(dofs):
+            raise ValueError(f"model has {len(model.axes)} axes but dofs is {tuple(dofs)}")
+        if model.layout != "grid":
+            raise ValueError("the reference locate is written for grid models")
+        self.model = model
+        self.dofs = tuple(dofs)
+        self._rows = np.vstack([model.eigenvectors_flat, model.mean[np.newaxis]]).astype(np.float64)
+        self._sqnorms = np.einsum("ij,ij->i", model.manifold_points, model.manifold_points)
+
+    def estimate(self, image: np.ndarray) -> Estimate:
+        """Locate ``image`` by the reference; see the class docstring."""
+        from eigenspace.normalize import as_image_stack, normalize
+        from eigenspace.search import nearest_exhaustive, refine
+
+        m = self.model
+        xn = normalize(as_image_stack(image, m.image_shape, single=True), m.prefilter)[0]
+        g = self._rows @ xn
+        f = g[: m.dims] - m.mean_projection
+        residual = m.feature_residual(f, float(g[m.dims]))
+        i, _ = nearest_exhaustive(m.manifold_points, f, self._sqnorms)
+        res = refine(m.manifold, f, m.manifold_q[i], step=m.learning_step,
+                     box_tolerance=m.box_tolerance)  # fmt: skip
+        rr = m.residual_range
+        ok = bool(
+            res.distance <= m.threshold
+            and not res.outside
+            and m.edge_ok(res.q, res.distance)
+            and (rr is None or rr[0] <= residual <= rr[1])
+        )
+        return Estimate(
+            q=res.q, ok=ok, info={"distance": res.distance, "iterations": res.iterations}
+        )
