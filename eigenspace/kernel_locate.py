@@ -121,15 +121,15 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
     ``Prefilter.apply``; 0: none) in float32, then the energy and the products with the
     int16 rows of the eigenvectors and the mean, ``BLOCK_ROWS`` image rows at a time: the
     block's input rows padded by edge replication (the last 2r rows of a block are the
-    first of the next), the vertical pass over the whole block in one loop, the
-    horizontal pass per row, then one loop per eigenvector over the block's pixels, its
-    rows stored block by block as the loop reads them (:func:`eigenspace.kernels.blocked_rows`:
-    the 0.5 MB of rows are one sequential stream).  Per row and eigenvector a loop of W
-    pixels with its own sum, as before, cost more in loop entries and reductions than in
-    arithmetic (pcb: 24 us warm, 15 blocked).  The scratch is a block's rows (30 kB on
-    pcb), not an (H, W) image.  Sums in float32 per block, then float64.  (Every inner
-    loop indexes a 1-D view from 0: an index such as ``x[r + j]`` may be negative for all
-    the compiler knows, and numba's wraparound for it kept the loop scalar.)
+    first of the next), each pass of the filter over the whole block in one loop, then
+    one loop per eigenvector over the block's pixels, the rows stored block by block in
+    the order these loops read them (:func:`eigenspace.kernels.blocked_rows`: the 0.5 MB
+    are one sequential stream).  A loop of W pixels per image row and eigenvector, each
+    with its own sum, costs more in loop entries and reductions than in arithmetic (pcb:
+    24 us warm against 13).  The scratch is a block's rows (40 kB on pcb), not an
+    (H, W) image.  Sums in float32 per block, then float64.  (Every inner loop indexes a
+    1-D view from 0: an index such as ``x[r + j]`` may be negative for all the compiler
+    knows, and numba's wraparound for it kept the loop scalar.)
     """
     od = _o(I64, DIMS, 8)
     k1, h, w, kind = I64[od + _D_K] + 1, I64[od + _D_H], I64[od + _D_W], I64[od + _D_KIND]
@@ -141,6 +141,7 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
     nb = BLOCK_ROWS
     xf = np.empty((nb + 2 * r) * wp, np.float32)  # the block's input rows, padded
     v = np.empty(nb * wp, np.float32)  # their vertical pass
+    zp = np.empty(nb * wp, np.float32)  # its horizontal pass, padded rows
     z = np.empty(nb * w, np.float32)  # the block's filtered rows
     og = T[_SG]
     for c in range(k1):
@@ -167,8 +168,13 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
                     row[j] = lo
                     xe[j] = hi
             _taps(v, xf, wp, weights, nw, bb * wp)
+            # the horizontal pass over the block in one loop too (a padded row's last 2r
+            # outputs straddle into the next row: dropped), then the rows without padding
+            _taps(zp, v, 1, weights, nw, bb * wp - 2 * r)
             for ii in range(bb):
-                _taps(z[ii * w :], v[ii * wp :], 1, weights, nw, w)
+                zr, zs = z[ii * w :], zp[ii * wp :]
+                for j in range(w):
+                    zr[j] = zs[j]
         else:
             for ii in range(bb):
                 img = image[i0 + ii]
@@ -244,21 +250,24 @@ def _nearest_grid(A64, I64, S, T):  # pragma: no cover
             _prefetch(A64, p)
         for p in range(odh + flat, odh + flat + run, 8):
             _prefetch(A64, p)
+    # in C order over the window, run by run (an integer division per point cost more
+    # than its product with f)
     best = np.inf
     win = 0
-    for wi in range(total):
-        flat = 0
-        rem = wi
-        for a in range(m - 1, -1, -1):
-            flat += (T[t0 + a] + rem % T[t1 + a]) * T[t2 + a]
+    for ri in range(total // run):
+        start = T[t0 + m - 1]
+        rem = ri
+        for a in range(m - 2, -1, -1):
+            start += (T[t0 + a] + rem % T[t1 + a]) * T[t2 + a]
             rem //= T[t1 + a]
-        s = 0.0
-        for c in range(k):
-            s += dense[flat, c] * f[c]
-        v = A64[odh + flat] - s
-        if v < best:
-            best = v
-            win = flat
+        for flat in range(start, start + run):
+            s = 0.0
+            for c in range(k):
+                s += dense[flat, c] * f[c]
+            v = A64[odh + flat] - s
+            if v < best:
+                best = v
+                win = flat
     return win
 
 
