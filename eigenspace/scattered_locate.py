@@ -24,15 +24,43 @@ from .search import Refinement
 __all__ = ["HalfResolutionProjector", "ScatteredRefiner", "locate_parts", "scattered_projector"]
 
 
+#: A refinement stops when STALL_STEPS accepted steps in a row each lower the cost
+#: ||f(q) - f_c||^2 by less than STALL_STD^2 sigma^2, sigma^2 = d^2 / (K - m) the noise the
+#: covariance assumes: a step's decrease is about its squared length in the metric J^T J
+#: (Gauss-Newton), so each moved q by less than STALL_STD standard deviations of its own
+#: estimate.  Chosen on held-out renders of the six-axis arm (200 of the 8192-pose coarse
+#: model, 100-150 per cascade stage) and a synthetic 6-DOF plane: one step of 0.3 sigma
+#: alone stops a few refinements on a transient plateau (the distance 5 % above the
+#: converged one); two in a row keep every stopped refinement within 0.2 sigma of it.
+STALL_STD = 0.3
+STALL_STEPS = 2
+
+
 class ScatteredRefiner:
     """Refinement of q on a scattered model's forward network, from a start q0.
 
     The Levenberg-Marquardt of :func:`eigenspace.search.refine` (Marquardt's
     scaling, steps clamped to the box, the short Gauss-Newton step taken without
-    a jet, the same outside test), with numpy's LAPACK for the m x m systems (the
-    pure-Python Cholesky of ``search`` is made for m <= 3) and the network's jet
-    from centres stored DOF-major, so that its element-wise work is on
-    contiguous rows.
+    a gradient, the same outside test), with numpy's LAPACK for the m x m systems
+    (the pure-Python Cholesky of ``search`` is made for m <= 3) and the network
+    evaluated from centres stored DOF-major, so that its element-wise work is on
+    contiguous rows.  Three things make it cheaper per locate than that loop:
+
+    * each trial point costs f(q) alone (one (C,) x (C, K) product); the gradient
+      rows ((m, C) x (C, K), the bulk of a jet) are computed only where a step is
+      accepted, from the same distances to the centres;
+    * the gradient's product is in float32: it only steers the steps, while the
+      cost that accepts them, the distance returned and the stopping tests are in
+      float64.  Its rows are exact to 1e-3 of their norm on the six-axis arm's
+      2048-centre coarse networks (kernel sums that cancel by 1e4), to 6e-6 on the
+      fine stages; the stationary point moves by (J^T J)^-1 dJ^T r, about
+      sqrt(K - m) |dJ| / |J| standard deviations of the estimate, a few thousandths
+      (the coarse estimates are millimetres off anyway);
+    * it stops when the steps stall (:data:`STALL_STD`, :data:`STALL_STEPS`): on a
+      network too coarse to carry the pose between its samples (the arm's 6-D
+      coarse model) the cost has a long flat valley, and the steps along it move q
+      by a fraction of its uncertainty while using up the iteration cap (half of
+      the 8192-pose model's refinements ran to it).
 
     Parameters
     ----------
@@ -43,6 +71,10 @@ class ScatteredRefiner:
         See :func:`eigenspace.search.refine`.
     max_iter, tol, one_step : int, float, float
         As :func:`eigenspace.search.refine`'s.
+    stall, stall_steps : float, int
+        The stall test: ``stall_steps`` accepted steps in a row of less than
+        ``stall`` standard deviations each (``stall=0``: iterate to ``tol`` or
+        ``max_iter`` as :func:`eigenspace.search.refine` does).
     """
 
     def __init__(
@@ -54,45 +86,53 @@ class ScatteredRefiner:
         max_iter: int = 20,
         tol: float = 1e-4,
         one_step: float = 0.05,
+        stall: float = STALL_STD,
+        stall_steps: int = STALL_STEPS,
     ) -> None:
         self.manifold = manifold
         self.step = np.asarray(step, dtype=np.float64)
         self.box_tolerance = float(box_tolerance)
         self.max_iter, self.tol, self.one_step = int(max_iter), float(tol), float(one_step)
+        #: the stall test on the relative decrease of the cost: stall^2 / (K - m)
+        self.stall_decrease = float(stall) ** 2 / max(manifold.dims - manifold.m, 1)
+        self.stall_steps = int(stall_steps)
         self._centers_t = np.ascontiguousarray(manifold.centers.T)  # (m, C)
+        self._weights32 = np.ascontiguousarray(manifold.weights, dtype=np.float32)
         # df/dq = (axes / scale) df/du: the chain rule as one (m, m) matrix
         self._dq = np.ascontiguousarray(manifold.axes / manifold.scale[None, :])
 
-    def jet(self, q: np.ndarray) -> np.ndarray:
-        """f(q) and df/dq_a, stacked (m + 1, K): :meth:`RbfManifold.jet` to round-off."""
+    def value(self, q: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """f(q) (K,) (:meth:`RbfManifold.value` to round-off) and what :meth:`gradient`
+        reuses: u - u_c (m, C) and its norms (C,)."""
         man = self.manifold
         u = man.to_u(q)
         diff = u[:, None] - self._centers_t  # (m, C)
         r = np.sqrt(np.einsum("ij,ij->j", diff, diff))
-        lhs = np.empty((diff.shape[0] + 1, r.size))
-        np.multiply(r * r, r, out=lhs[0])
-        np.multiply(diff, 3.0 * r, out=lhs[1:])
-        out = lhs @ man.weights
-        out[0] += man.poly[0] + u @ man.poly[1:]
-        out[1:] = self._dq @ (out[1:] + man.poly[1:])
-        return out
+        out = (r * r * r) @ man.weights
+        out += man.poly[0]
+        out += u @ man.poly[1:]
+        return out, (diff, r)
+
+    def gradient(self, at: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        """df/dq_a (m, K) at the point :meth:`value` gave ``at`` for; the product in float32."""
+        diff, r = at
+        lhs = np.multiply(diff, 3.0 * r, dtype=np.float32)  # d r^3 / du = 3 r (u - c)
+        out = (lhs @ self._weights32).astype(np.float64)
+        out += self.manifold.poly[1:]
+        return self._dq @ out
 
     def refine(self, f: np.ndarray, q0: np.ndarray) -> Refinement:
         """The refined q for the projection f (K,) from q0 (m,)."""
         lo, hi, stp = self.manifold.lower, self.manifold.upper, self.step
-        ff = float(f @ f)
-
-        def normal_equations(qq: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-            # one Gram matrix of the jet rows gives J^T J, J^T (f(q) - f_c) and the cost
-            jet = self.jet(qq)
-            gram = jet @ jet.T
-            h = jet @ f
-            return jet, gram[1:, 1:], gram[0, 1:] - h[1:], max(gram[0, 0] - 2.0 * h[0] + ff, 0.0)
-
         q = np.clip(np.asarray(q0, dtype=np.float64), lo, hi)
-        jet, jtj, g, cost = normal_equations(q)
+        value, at = self.value(q)
+        res = value - f
+        cost = float(res @ res)
+        grad = self.gradient(at)
+        jtj, g = grad @ grad.T, grad @ res
         mu = 0.0  # plain Gauss-Newton while it decreases the cost; Marquardt damping otherwise
         it = 0
+        nstall = 0  # accepted steps in a row that stalled
         for it in range(1, self.max_iter + 1):
             a = jtj + np.diag(mu * np.maximum(np.diag(jtj), 1e-300)) if mu > 0.0 else jtj
             delta = _solve_spd(a, -g)
@@ -104,28 +144,32 @@ class ScatteredRefiner:
             q_new = np.clip(q + delta, lo, hi)
             if np.all(np.abs(q_new - q) <= self.tol * stp):
                 break  # converged: the next step would change q by less than tol
-            if mu == 0.0 and self.one_step > 0.0 and np.all(np.abs(delta) <= self.one_step * stp):
-                # a short Gauss-Newton step: taken if it lowers the cost, then stop
-                r1 = self.manifold.value(q_new) - f
-                cost1 = float(r1 @ r1)
-                if cost1 <= cost:
-                    out1 = _clamped_beyond(q_new, q + delta - q_new, lo, hi, self._lim())
-                    return Refinement(q_new, math.sqrt(cost1), it, out1, jtj.copy())
-            jet_new, jtj_new, g_new, cost_new = normal_equations(q_new)
-            if cost_new <= cost:
-                q, jet, jtj, g, cost = q_new, jet_new, jtj_new, g_new, cost_new
-                mu = 0.0 if mu <= 1e-3 else mu * 0.1
-            else:
+            value, at = self.value(q_new)
+            res_new = value - f
+            cost_new = float(res_new @ res_new)
+            if cost_new > cost:  # rejected: more damping, no gradient needed
                 mu = 1e-3 if mu == 0.0 else mu * 10.0
                 if mu > 1e8:
                     break
+                continue
+            if mu == 0.0 and self.one_step > 0.0 and np.all(np.abs(delta) <= self.one_step * stp):
+                # a short Gauss-Newton step that lowers the cost: taken, then stop
+                out1 = _clamped_beyond(q_new, q + delta - q_new, lo, hi, self._lim())
+                return Refinement(q_new, math.sqrt(cost_new), it, out1, jtj.copy())
+            stalled = cost - cost_new < self.stall_decrease * cost
+            q, res, cost = q_new, res_new, cost_new
+            grad = self.gradient(at)
+            jtj, g = grad @ grad.T, grad @ res
+            mu = 0.0 if mu <= 1e-3 else mu * 0.1
+            nstall = nstall + 1 if stalled else 0
+            if nstall >= self.stall_steps:
+                break
         # is the clamp active?  One unconstrained Gauss-Newton step from q tells
         outside = False
         if np.any((q <= lo) | (q >= hi)):
             d = _solve_spd(jtj, -g)
             outside = _clamped_beyond(q, np.zeros_like(q) if d is None else d, lo, hi, self._lim())
-        r = jet[0] - f  # exact distance at the answer (no cancellation)
-        return Refinement(q, float(np.sqrt(r @ r)), it, outside, jtj.copy())
+        return Refinement(q, math.sqrt(cost), it, outside, jtj.copy())
 
     def _lim(self) -> np.ndarray:
         return self.box_tolerance * self.step
