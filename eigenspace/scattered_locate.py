@@ -16,6 +16,8 @@ import time
 from typing import Any
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
 
 from .projection import Precision, Projector
 from .scattered import RbfManifold
@@ -176,12 +178,17 @@ class ScatteredRefiner:
 
 
 def _solve_spd(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
-    """a x = b for a symmetric positive-definite a (m, m); None when it is not."""
-    try:
-        low = np.linalg.cholesky(a)
-    except np.linalg.LinAlgError:
+    """a x = b for a symmetric positive-definite a (m, m); None when it is not.
+
+    LAPACK's Cholesky and its solve called directly: 4 us for m = 6, where
+    ``np.linalg.cholesky`` and two ``np.linalg.solve`` cost 26 (their wrappers,
+    not the arithmetic), a tenth of a locate's refinement at ten solves.
+    """
+    low, info = _potrf(a, lower=1)
+    if info != 0:
         return None
-    return np.linalg.solve(low.T, np.linalg.solve(low, b))
+    x, info = _potrs(low, b, lower=1)
+    return x if info == 0 else None
 
 
 def _clamped_beyond(
