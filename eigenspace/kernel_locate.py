@@ -351,8 +351,8 @@ def _locate(image, f_in, residual, arena, search, from_image, use_rr):  # pragma
     """One locate: of the uint8 image (``from_image``: eq. 3, 14, the feature residual)
     or of the point ``f_in`` (K,) with its ``residual``; then the nearest dense sample,
     the refinement and the in-range tests.  Returns res = [f (K), q (m), the scalars
-    (``_DIST`` ...), J^T J (m * m)]; res[K + m + _STATUS] 1: the image's energy is out of
-    bounds (the general path raises the error)."""
+    (``_DIST`` ...), J^T J (m * m), the nearest dense sample's q (m)]; res[K + m + _STATUS]
+    1: the image's energy is out of bounds (the general path raises the error)."""
     A64, A32, A16, I64 = (
         arena.view(np.float64),
         arena.view(np.float32),
@@ -362,7 +362,7 @@ def _locate(image, f_in, residual, arena, search, from_image, use_rr):  # pragma
     od = _o(I64, DIMS, 8)
     m, k = I64[od + _D_M], I64[od + _D_K]
     S, T = _scratch(I64)
-    res = np.zeros(k + m + _NSCALAR + m * m)
+    res = np.zeros(k + m + _NSCALAR + m * m + m)
     ro = k
     op = _o(I64, PARAMS, 8)
     of = T[_SF]
@@ -423,4 +423,7 @@ def _locate(image, f_in, residual, arena, search, from_image, use_rr):  # pragma
         ok = A64[op + _P_RLO] <= residual <= A64[op + _P_RHI]
     res[ro + m + _INRANGE] = ok
     res[ro + m + _RESID] = residual
+    oqn = ro + m + _NSCALAR + m * m
+    for a in range(m):
+        res[oqn + a] = A64[odq + i * m + a]
     return res

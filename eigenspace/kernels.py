@@ -236,12 +236,12 @@ class GridKernel:
         auto = self.modes.get(hot.auto())
         if auto is not None:
             self.modes["auto"] = auto
-        self._manifold_q = model.manifold_q
         self._floor = model._floor_variance
         self._scale = model.covariance_scale
         self._covariance_at = model.covariance_at
-        self._status = k + m + _STATUS  # where res says the image's energy is out of bounds
         self._km = k + m  # where res's scalars start
+        self._qn = k + m + _NSCALAR + m * m  # where res's q_nearest starts
+        self._cov = self._covariance_of  # bound once: one object less per locate
         #: the compiled image locate (:meth:`_entry` once :meth:`warm_up` ran)
         self._call: Any = _locate
         ti, tf, perm = tree or (np.full((5, 1), -1, np.int64), np.zeros(1), np.zeros(1, np.int64))
@@ -328,18 +328,21 @@ class GridKernel:
     def _location(self, res: np.ndarray) -> Location | None:
         """The Location of the kernel's ``res`` (None: the image's energy is out of bounds):
         few calls, every one of them costs memory accesses right after a render; the
-        covariance is computed from ``res`` on first access (:meth:`_covariance_of`)."""
-        v = res.tolist()
-        k, km, st = self.dims, self._km, self._status
-        if v[st]:
+        covariance is computed from ``res`` on first access (:meth:`_covariance_of`).  Every
+        array of the record is a slice of ``res`` (q_nearest too: an index into the model's
+        dense samples costs another path through numpy), and only the scalars become
+        Python floats."""
+        k, km = self.dims, self._km
+        v = res[km : km + _NSCALAR].tolist()
+        if v[_STATUS]:
             return None
-        d, index, d0, iterations, _, in_range = v[km : km + _TABLE]
+        d, _, d0, iterations, _, in_range = v[:_TABLE]
         loc = _new(Location)  # Location.of's record without its frame
         _set(loc, "__dict__", {
             "q": res[k:km], "distance": d, "in_range": in_range != 0.0, "point": res[:k],
-            "q_nearest": self._manifold_q[int(index)], "distance_nearest": d0,
-            "iterations": int(iterations), "_covariance": functools.partial(self._covariance_of, res),
-            "feature_residual": v[st - _STATUS + _RESID],
+            "q_nearest": res[self._qn :], "distance_nearest": d0,
+            "iterations": int(iterations), "_covariance": functools.partial(self._cov, res),
+            "feature_residual": v[_RESID],
         })  # fmt: skip
         return loc
 
