@@ -40,8 +40,8 @@ class EigenspaceEstimator:
     def estimate(self, image: np.ndarray) -> Estimate:
         """Locate ``image`` on the manifold (float32 projection: the loop's caches are cold)."""
         res = self.model.locate(image, precision="float32")
-        ok = bool(res.in_range)
-        info: dict = {"distance": float(res.distance), "iterations": int(res.iterations)}
+        ok = res.in_range  # a bool, distance a float, iterations an int (Location's types)
+        info: dict = {"distance": res.distance, "iterations": res.iterations}
         if not ok:
             info["reason"] = "eigenspace distance above threshold or optimum outside the box"
         # the frozen record without its generated __init__ (three __setattr__ calls): right
