@@ -44,6 +44,17 @@ positioning experiment also fits the same images without the prefilter and
 closed-loop trials switch to that sharp model after the first move (coarse to
 fine); learning time counts both fits.
 
+The pcb experiments render at supersampling 4 (the rig's default is 2).  The
+closed loop ends where the sharp model's samples near q = 0 put it, and
+TinyRenderer looks the board's texture up nearest-texel, so at 2 the figure
+follows how the render samples fall on the texels there (moving the principal
+point by a quarter of a sample moved it between 0.006 and 0.017 mm): a property
+of the simulated camera, not of the method, which a camera integrating over its
+pixels does not have.  Chosen on trials of seed 1 (the committed run is seed
+0), pcb-21, 150 trials, closed-loop / single-shot mean: supersampling 2
+0.0152 / 0.0261 mm, 4 0.0043 / 0.0187 mm, 6 0.0026 / 0.0174 mm at 2.4x the
+learning time of 4.
+
 Each positioning experiment runs the same seeded trials single-shot and
 closed-loop.  ``quick=True`` keeps the names and setups but runs fewer trials
 and a shorter tracking run.
@@ -127,6 +138,7 @@ _XY = ("x", "y")
 _PF: dict[str, Any] = {"prefilter": "gaussian", "prefilter_sigma_px": 1.0}
 _XYT = ("x", "y", "theta")
 _TEN_DEG = math.radians(10.0)
+PCB_SUPERSAMPLE = 4  # see the module docstring
 HOLE_SLOT_WINDOW_PX = 256  # see the module docstring (the PCB's 128 px: the -w128 rows)
 _HS: dict[str, Any] = {"scene": "hole-slot", "dofs": _XYT, "half_range": (0.01, 0.01, _TEN_DEG),
        "grid": (11, 11, 11), **_PF}  # fmt: skip
@@ -135,14 +147,14 @@ PAPER_EXPERIMENTS: tuple[PaperExperiment, ...] = (
     PaperExperiment(
         "pcb-16",
         LearnConfig(scene="pcb", dofs=_XY, half_range=(0.01, 0.01), grid=(16, 16), dims=15,
-                    window_px=128, **_PF),
+                    window_px=128, supersample=PCB_SUPERSAMPLE, **_PF),
         0.676, 0.693,
         targets=_both_modes("mean_mm", 0.1, 0.1),
     ),
     PaperExperiment(
         "pcb-21",
         LearnConfig(scene="pcb", dofs=_XY, half_range=(0.01, 0.01), grid=(21, 21), dims=15,
-                    window_px=128, **_PF),
+                    window_px=128, supersample=PCB_SUPERSAMPLE, **_PF),
         0.151, 0.107,
         targets=_both_modes("mean_mm", 0.03, 0.01),
     ),
