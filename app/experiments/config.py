@@ -587,6 +587,9 @@ class PositionConfig:
         Closed-loop cascade: model files over smaller boxes of the same scene and
         DOFs, coarse to fine, used after the first move (the finest whose box holds
         the image; ``app.experiments.positioning.locate_cascade``).
+    fuse_moves : bool
+        Closed loop: act on each estimate fused with the previous one less the move
+        (:mod:`app.experiments.move_fusion`); needs stages with ``error_cov`` metadata.
     """
 
     trials: int = option(1000, "random displacements")
@@ -615,6 +618,11 @@ class PositionConfig:
         "(occluders, highlights) before projecting; an untrusted image counts as out of range "
         "and is never acted on; slower than the plain locate",
     )  # fmt: skip
+    fuse_moves: bool = option(
+        False, "closed loop: fuse each estimate with the one before it, less the move made "
+        "(a Kalman update with the deciding stages' held-out error covariances, stored by "
+        "bench dof; a stage without one starts afresh)",
+    )  # fmt: skip
     fine_model: tuple[str, ...] = option(
         (), "closed loop, coarse to fine: models of the same scene and DOFs over smaller boxes "
         "(each its own eigenspace), coarse to fine; after the first move the finest whose box "
@@ -625,6 +633,7 @@ class PositionConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "fine_model", tuple(str(p) for p in self.fine_model))
         _check(isinstance(self.robust, bool), "robust", self.robust, "true or false")
+        _check(isinstance(self.fuse_moves, bool), "fuse_moves", self.fuse_moves, "true or false")
         _check(1 <= self.trials <= 1_000_000, "trials", self.trials, "1..1000000")
         _check(self.mode in get_args(PositionMode), "mode", self.mode, "single_shot or closed_loop")
         _check(1 <= self.max_iterations <= 100, "max_iterations", self.max_iterations, "1..100")

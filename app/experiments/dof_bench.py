@@ -213,15 +213,20 @@ def residuals_after_move(
     return np.vstack([measured, (g @ ei.T).T + ((g - np.eye(m)) @ qj.T).T])
 
 
-def _with_move_gain(loaded: Any, gain: np.ndarray | None) -> Any:
-    """The stage's model with ``gain`` in its metadata (positioning.move_of), saved to its
-    file (the trial workers load the file)."""
+def _with_move_gain(loaded: Any, gain: np.ndarray | None, cov: np.ndarray | None = None) -> Any:
+    """The stage's model with ``gain`` (positioning.move_of) and its held-out error second
+    moment ``cov`` (move_fusion.ERROR_COV_KEY) in its metadata, saved to its file (the trial
+    workers load the file)."""
     from .learning import LoadedModel
+    from .move_fusion import ERROR_COV_KEY
     from .positioning import MOVE_GAIN_KEY
 
-    meta = {k: v for k, v in loaded.model.metadata.items() if k != MOVE_GAIN_KEY}
+    drop = (MOVE_GAIN_KEY, ERROR_COV_KEY)
+    meta = {k: v for k, v in loaded.model.metadata.items() if k not in drop}
     if gain is not None:
         meta[MOVE_GAIN_KEY] = np.asarray(gain).tolist()
+    if cov is not None:
+        meta[ERROR_COV_KEY] = np.asarray(cov).tolist()
     if meta == loaded.model.metadata:
         return loaded
     model = loaded.model.replace(metadata=meta)
@@ -390,7 +395,9 @@ def bench_case(
             )  # fmt: skip
             row["held_out_error"] = _error_summary(case, err, ok)
             gain = move_gain(err[ok], truth[ok], case.half_range)
-            hit = _with_move_gain(hit, gain)
+            # the second moment about 0 (a bias counts as error) of the in-range estimates
+            cov = err[ok].T @ err[ok] / max(1, int(np.sum(ok)))
+            hit = _with_move_gain(hit, gain, cov if gain is None else None)
             loaded[-1] = hit
             row["move_gain"] = None if gain is None else gain.tolist()
             previous = residuals_after_move(
@@ -402,7 +409,7 @@ def bench_case(
     base = PositionConfig(trials=trials, seed=seed, workers=workers, max_iterations=case.max_moves)
     single = position(coarse, replace(base, mode="single_shot"))
     cascade = closed_loop_model(loaded)
-    closed = position(cascade, replace(base, mode="closed_loop"))
+    closed = position(cascade, replace(base, mode="closed_loop", fuse_moves=case.fuse_moves))
     s_fig, c_fig = _figures(single, case), _figures(closed, case)
     return {
         "robot": case.robot,

@@ -101,6 +101,9 @@ class DofCase:
         The pcb texture's resampling (``rig.RigConfig.texture_scale``), every stage's.
     texture_prefilter_px : float
         The texture's low-pass (``rig.RigConfig.texture_prefilter_px``), every stage's.
+    fuse_moves : bool
+        The closed loop fuses each estimate with the one before it, less the move
+        (``PositionConfig.fuse_moves``, :mod:`app.experiments.move_fusion`).
     """
 
     robot: str
@@ -120,6 +123,7 @@ class DofCase:
     supersample: int | None = None
     texture_scale: float = 1.0
     texture_prefilter_px: float = 0.0
+    fuse_moves: bool = False
 
 
 _DEG = math.pi / 180.0
@@ -252,6 +256,9 @@ CASES: dict[str, DofCase] = {
         closed_deg=0.004,
         closed_fraction=0.99,
         error_renders=96,
+        # the finest stages' floor is the render's, nearly independent from one pose to the
+        # next (app.experiments.move_fusion): the last moves fuse their estimates
+        fuse_moves=True,
     ),
 }
 

@@ -51,6 +51,7 @@ from .learning import (
     to_full_q,
     weak_warning,
 )
+from .move_fusion import MoveFusion
 from .stats import axis_error, summary
 
 __all__ = [
@@ -301,6 +302,7 @@ def run_trial(
     steps: list[TrialStep] = []
     rejected: list[float] = []
     predicted: tuple[float, ...] = ()
+    fusion = MoveFusion(len(dofs)) if config.fuse_moves else None
     rot_j = [j for j, d in enumerate(dofs) if d in ANGLE_DOFS]
     trans_j = [j for j, d in enumerate(dofs) if d not in ANGLE_DOFS]
     while True:
@@ -324,6 +326,8 @@ def run_trial(
         # judged against the box of the model that decided: a shaped cascade stage's box
         # may reach beyond the coarse one's along the axes the coarse model leaves alone
         ok = in_learned_range(loc, half if used is model else model_half_range(used))
+        if fusion is not None and ok:
+            est = fusion.update(est, used)
         converged = False
         if ok and iterations > 0:
             small_t = float(np.linalg.norm(est[trans_j])) <= config.tolerance_m
@@ -334,6 +338,8 @@ def run_trial(
             commanded = commanded - to_full_q(move_of(used, est), dofs)
             robot.move_to(commanded)
             iterations += 1
+            if fusion is not None:
+                fusion.moved()
         q_after = np.asarray(robot.hand_q(dofs), float)
         steps.append(
             TrialStep(index, len(steps), q_true, est, float(loc.distance), ok, q_after, frac)
