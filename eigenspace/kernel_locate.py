@@ -139,6 +139,7 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
     r = (nw - 1) // 2 if kind == 1 else 0
     wp = w + 2 * r  # a padded row
     nb = BLOCK_ROWS
+    one = np.int64(1)  # not the literal 1: numba would compile _taps a second time for it
     xf = np.empty((nb + 2 * r) * wp, np.float32)  # the block's input rows, padded
     v = np.empty(nb * wp, np.float32)  # their vertical pass
     zp = np.empty(nb * wp, np.float32)  # its horizontal pass, padded rows
@@ -170,7 +171,7 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
             _taps(v, xf, wp, weights, nw, bb * wp)
             # the horizontal pass over the block in one loop too (a padded row's last 2r
             # outputs straddle into the next row: dropped), then the rows without padding
-            _taps(zp, v, 1, weights, nw, bb * wp - 2 * r)
+            _taps(zp, v, one, weights, nw, bb * wp - 2 * r)
             for ii in range(bb):
                 zr, zs = z[ii * w :], zp[ii * wp :]
                 for j in range(w):

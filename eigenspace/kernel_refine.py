@@ -398,7 +398,8 @@ def _from_sample(A64, A32, I64, S, T, i, res, ro):  # pragma: no cover
                 if not short:  # a long step, accepted: refine on from where it landed
                     for a in range(m):
                         S[oq + a] = S[oqn + a]
-                    _refine(A64, I64, S, T, MAX_ITER - 1, res, ro)
+                    # np.int64: one compiled _refine for both calls (a literal is a type)
+                    _refine(A64, I64, S, T, np.int64(MAX_ITER - 1), res, ro)
                     res[ro + m + _ITER] += 1
                     res[ro + m + _FAST] = 1.0
                     return
@@ -417,4 +418,4 @@ def _from_sample(A64, A32, I64, S, T, i, res, ro):  # pragma: no cover
                 res[ro + m + _TABLE] = 1.0
                 res[ro + m + _FAST] = 1.0
                 return
-    _refine(A64, I64, S, T, MAX_ITER, res, ro)
+    _refine(A64, I64, S, T, np.int64(MAX_ITER), res, ro)
