@@ -126,7 +126,7 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
     the order these loops read them (:func:`eigenspace.kernels.blocked_rows`: the 0.5 MB
     are one sequential stream).  A loop of W pixels per image row and eigenvector, each
     with its own sum, costs more in loop entries and reductions than in arithmetic (pcb:
-    24 us warm against 13).  The scratch is a block's rows (40 kB on pcb), not an
+    24 us warm against 13).  The scratch is a block's rows (22 kB on pcb), not an
     (H, W) image.  Sums in float32 per block, then float64.  (Every inner loop indexes a
     1-D view from 0: an index such as ``x[r + j]`` may be negative for all the compiler
     knows, and numba's wraparound for it kept the loop scalar.)
@@ -142,8 +142,9 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
     one = np.int64(1)  # not the literal 1: numba would compile _taps a second time for it
     xf = np.empty((nb + 2 * r) * wp, np.float32)  # the block's input rows, padded
     v = np.empty(nb * wp, np.float32)  # their vertical pass
-    zp = np.empty(nb * wp, np.float32)  # its horizontal pass, padded rows
-    z = np.empty(nb * w, np.float32)  # the block's filtered rows
+    # two buffers, each reused once read (the scratch is written cold after every render):
+    zp = xf[: nb * wp]  # the horizontal pass, where the rows the vertical pass read were
+    z = v[: nb * w]  # the block's filtered rows, where their vertical pass was
     og = T[_SG]
     for c in range(k1):
         S[og + c] = 0.0
