@@ -202,6 +202,19 @@ def _project(image, A32, A16, A64, I64, S, T):  # pragma: no cover - compiled
 
 # ---------------------------------------------------------------- nearest dense sample
 @_jit()
+def _run_start(T, t0, t1, t2, m, ri):  # pragma: no cover
+    """Flat index of the first dense sample of the ``ri``-th run of the window whose start,
+    size and stride per axis are at ``T[t0:]``, ``T[t1:]``, ``T[t2:]`` (runs lie along the
+    last axis, in C order over the others)."""
+    start = T[t0 + m - 1]
+    rem = ri
+    for a in range(m - 2, -1, -1):
+        start += (T[t0 + a] + rem % T[t1 + a]) * T[t2 + a]
+        rem //= T[t1 + a]
+    return start
+
+
+@_jit()
 def _nearest_grid(A64, I64, S, T):  # pragma: no cover
     """:meth:`eigenspace.fastlocate.GridSearch._nearest_flat` of f = S[_SF:]: the nearest
     learning projection, then the nearest dense sample in its window."""
@@ -243,11 +256,7 @@ def _nearest_grid(A64, I64, S, T):  # pragma: no cover
     # (27 runs of 3 kB on pcb, each a wait for memory when read one after the other)
     run = T[t1 + m - 1]
     for ri in range(total // run):
-        flat = T[t0 + m - 1]
-        rem = ri
-        for a in range(m - 2, -1, -1):
-            flat += (T[t0 + a] + rem % T[t1 + a]) * T[t2 + a]
-            rem //= T[t1 + a]
+        flat = _run_start(T, t0, t1, t2, m, ri)
         for p in range(odn + flat * k, odn + (flat + run) * k, 8):
             _prefetch(A64, p)
         for p in range(odh + flat, odh + flat + run, 8):
@@ -257,11 +266,7 @@ def _nearest_grid(A64, I64, S, T):  # pragma: no cover
     best = np.inf
     win = 0
     for ri in range(total // run):
-        start = T[t0 + m - 1]
-        rem = ri
-        for a in range(m - 2, -1, -1):
-            start += (T[t0 + a] + rem % T[t1 + a]) * T[t2 + a]
-            rem //= T[t1 + a]
+        start = _run_start(T, t0, t1, t2, m, ri)
         for flat in range(start, start + run):
             s = 0.0
             for c in range(k):
