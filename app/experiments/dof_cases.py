@@ -268,6 +268,8 @@ CASES: dict[str, DofCase] = {
         # (x1.618: steps 4x finer along x alone).  All of these change the world the
         # cascade sees, hence every stage; fused moves do not (23.5 -> 33.5 % within target)
         fuse_moves=True,
+        # the golden ratio: the render samples' phases on the texels never repeat
+        texture_scale=1.618,
     ),
 }
 
