@@ -268,7 +268,12 @@ CASES: dict[str, DofCase] = {
         # (x1.618: steps 4x finer along x alone).  All of these change the world the
         # cascade sees, hence every stage; fused moves do not (23.5 -> 33.5 % within target)
         fuse_moves=True,
-        # the golden ratio: the render samples' phases on the texels never repeat
+        # the golden ratio: the render samples' phases on the texels never repeat, and the
+        # staircase that the nearest-texel lookup makes of the view shrinks (a line of renders
+        # along x: 1.8 -> 0.4 um RMS from a straight line).  The same cascade learned again
+        # (200 starts, fused moves): stage 3's x / y RMS 96 / 87 -> 43 / 34 um, stage 7's 8.9 /
+        # 7.4 -> 4.9 / 6.5 um; within target 33.5 -> 56 %.  The Cramer-Rao bound rises (0.53
+        # -> 0.92 um, 0.00025 -> 0.00043 deg): the cubic resampling softens the finest detail
         texture_scale=1.618,
     ),
 }
