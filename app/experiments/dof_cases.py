@@ -256,18 +256,17 @@ CASES: dict[str, DofCase] = {
         closed_deg=0.004,
         closed_fraction=0.99,
         error_renders=96,
-        # the finest stages' floor is the render's, nearly independent from one pose to the
-        # next (app.experiments.move_fusion): the last moves fuse their estimates.  Stage 7
-        # learned again in its box (512 poses, 160 held-out renders, x / y RMS [um]): as
-        # committed 8.5 / 7.4; noise off in learning and test 9.9 / 8.7; a linear model of
-        # the pixels in the pose 9.9 / 8.3 (noise off 10.2 / 8.5), quadratic 9.1 / 8.1;
-        # pixels weighted by their learning residual 8.1 / 7.9; supersampling 6 7.0 / 6.4;
-        # the texture resampled x1.618 (golden: texel phases that never repeat) 6.4 / 6.9;
-        # two 256 px windows side by side, (128, 192) and (384, 192), one model 3.8 / 5.3.
-        # A line of renders along x stays bit for bit the same over 2.5 um, then jumps
-        # (x1.618: steps 4x finer along x alone).  All of these change the world the
-        # cascade sees, hence every stage; fused moves do not (23.5 -> 33.5 % within target)
-        fuse_moves=True,
+        # the finest stages' floor is the render's.  Stage 7 learned again in its box (512
+        # poses, 160 held-out renders, x / y RMS [um]): as committed 8.5 / 7.4; noise off in
+        # learning and test 9.9 / 8.7; a linear model of the pixels in the pose 9.9 / 8.3
+        # (noise off 10.2 / 8.5), quadratic 9.1 / 8.1; pixels weighted by their learning
+        # residual 8.1 / 7.9; supersampling 6 7.0 / 6.4; the texture resampled x1.618 6.4 /
+        # 6.9; two 256 px windows side by side, (128, 192) and (384, 192), one model 3.8 /
+        # 5.3.  A line of renders along x stays bit for bit the same over 2.5 um, then jumps.
+        # Fusing the last moves' estimates (PositionConfig.fuse_moves) took the cascade at
+        # texture 1 from 23.5 to 33.5 % within target; at x1.618 (below) it does not help
+        # (200 starts: 56.0 % fused, 57.5 % not), hence off
+        fuse_moves=False,
         # the golden ratio: the render samples' phases on the texels never repeat, and the
         # staircase that the nearest-texel lookup makes of the view shrinks (a line of renders
         # along x: 1.8 -> 0.4 um RMS from a straight line).  The same cascade learned again
