@@ -250,7 +250,9 @@ CASES: dict[str, DofCase] = {
             # the last stage decides the end, and its floor is the render's non-smoothness,
             # which the ridge averages over more samples (its box on the x1.618 texture, 160
             # held-out renders, x / y RMS: 512 poses 5.6 / 6.2 um, 2048 poses 4.5 / 4.4; a
-            # ridge of 3 5.2 / 5.0 at 2048): four times the others'
+            # ridge of 3 5.2 / 5.0 at 2048): four times the others' (stage 6 at four times as
+            # well made stage 7's shaped box wider and the closed loop worse: 54 % within target
+            # against 64.5 %, the same 200 starts)
             Stage(0.005, 8192, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3),
         ),
         grid=None,
