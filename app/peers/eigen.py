@@ -92,16 +92,11 @@ class ReferenceEigenspace:
         g = self._rows @ xn
         f = g[: m.dims] - m.mean_projection
         residual = m.feature_residual(f, float(g[m.dims]))
-        i, _ = nearest_exhaustive(m.manifold_points, f, self._sqnorms)
+        i, d0 = nearest_exhaustive(m.manifold_points, f, self._sqnorms)
         res = refine(m.manifold, f, m.manifold_q[i], step=m.learning_step,
                      box_tolerance=m.box_tolerance)  # fmt: skip
-        rr = m.residual_range
-        ok = bool(
-            res.distance <= m.threshold
-            and not res.outside
-            and m.edge_ok(res.q, res.distance)
-            and (rr is None or rr[0] <= residual <= rr[1])
-        )
+        # the in-range tests are the model's own (not part of the speed work): one rule
+        loc = m._location(res, f, m.manifold_q[i], d0, None, residual)
         return Estimate(
-            q=res.q, ok=ok, info={"distance": res.distance, "iterations": res.iterations}
+            q=loc.q, ok=loc.in_range, info={"distance": loc.distance, "iterations": loc.iterations}
         )
