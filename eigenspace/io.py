@@ -12,7 +12,7 @@ networks' arrays ``net_*``, stored so that loading does not refit them);
 version 1 files are grid models and still load.  The header holds the format name and version, the image
 shape, axis lengths, order, dims, density, prefilter (by name and
 parameters), threshold, the covariance calibration (``covariance_scale``, absent
-or null in older files), the caller's ``metadata`` and a SHA-256 checksum over
+or null in older files), the ``estimate`` (absent in older files: ``"forward"``), the caller's ``metadata`` and a SHA-256 checksum over
 the arrays (name, dtype, shape and bytes).  The dense manifold and the search
 index are not stored: they are rebuilt deterministically from the learning
 projections on load, so a loaded model locates bit-identically.
@@ -112,6 +112,7 @@ def write_state(state: Mapping[str, Any], path: str | Path) -> Path:
         "threshold": float(state["threshold"]),
         "threshold_source": str(state["threshold_source"]),
         "box_tolerance": float(state["box_tolerance"]),
+        "estimate": str(state.get("estimate", "forward")),
         "metadata": state["metadata"],
         "residual_rms": state.get("residual_rms") is not None,
         "block_points": state.get("block_points") is not None,
@@ -318,6 +319,14 @@ def _optional_cut(path: Path, value: Any) -> float | None:
     return float(value)
 
 
+def _estimate(path: Path, value: Any, scattered: bool) -> str:
+    """The header's ``estimate``: absent in older files (``"forward"``), else a known one."""
+    if value == "forward" or (value == "inverse" and scattered):
+        return str(value)
+    raise ModelFileError(f"{path} is corrupt: estimate {value!r} is not 'forward' or 'inverse'"
+                         + ("" if scattered else " (a grid model)"))
+
+
 def _optional_scale(path: Path, value: Any) -> np.ndarray | None:
     """The header's ``covariance_scale``: absent or null (not calibrated), or positive numbers."""
     if value is None:
@@ -440,6 +449,7 @@ def read_state(path: str | Path) -> dict[str, Any]:
             residual_range=_optional_range(path, header.get("residual_range")),
             edge_threshold=_optional_positive(path, "edge_threshold", header.get("edge_threshold")),
             face_threshold=_optional_positive(path, "face_threshold", header.get("face_threshold")),
+            estimate=_estimate(path, header.get("estimate", "forward"), scattered),
         )
     except ModelFileError:
         raise

@@ -27,15 +27,16 @@ from .fastlocate import HotPath, covariance_of
 from .location import EdgeBand, Location, readonly
 from .manifold import SplineManifold
 from .normalize import Prefilter
-from .projection import Precision, Projector, edge_threshold_of, residual_range_of
+from .projection import Precision, Projector, checked_point, edge_threshold_of, residual_range_of
 from .robust import RobustLocation, locate_robust
 from .robust.faces import face_ok, face_threshold_of
 from .scattered import InverseNetwork, RbfManifold
-from .scattered_locate import ScatteredRefiner, scattered_projector
+from .scattered_locate import ScatteredRefiner, check_estimate, estimated, scattered_projector
 from .search import DenseIndex, Refinement, refine
 from .uncertainty import checked_scale, gauss_newton_covariance
 
 SearchMethod = Literal["auto", "grid", "index", "exhaustive", "inverse"]
+Estimate = Literal["forward", "inverse"]
 
 
 class EigenspaceModel:
@@ -97,6 +98,11 @@ class EigenspaceModel:
         Per-DOF factor of the predicted std of :attr:`Location.covariance`,
         measured on held-out images (:func:`eigenspace.uncertainty.calibrate_covariance`);
         None: the uncalibrated Gauss-Newton covariance.
+    estimate : {"forward", "inverse"}
+        Where a located ``q`` comes from (:func:`eigenspace.scattered_locate.estimated`):
+        the refinement on the forward network (the paper's search), or, for a scattered
+        model, the inverse network q(f) at the image's projection, the refinement then
+        deciding only whether it is in range.
     """
 
     def __init__(
@@ -125,6 +131,7 @@ class EigenspaceModel:
         residual_range: Sequence[float] | None = None,
         edge_threshold: float | None = None,
         face_threshold: float | None = None,
+        estimate: Estimate = "forward",
     ) -> None:
         self.image_shape = (int(image_shape[0]), int(image_shape[1]))
         self.poses = None if poses is None else readonly(np.asarray(poses, dtype=np.float64))
@@ -141,6 +148,7 @@ class EigenspaceModel:
         self.threshold = float(threshold)
         self.threshold_source = str(threshold_source)
         self.box_tolerance = float(box_tolerance)
+        self.estimate: Estimate = check_estimate(estimate, poses is not None)
         self.metadata: dict[str, Any] = json.loads(json.dumps(dict(metadata or {})))
         self.residual_rms = (
             None
@@ -287,6 +295,7 @@ class EigenspaceModel:
             "face_threshold": self.face_threshold,
             "poses": self.poses,
             "covariance_scale": self.covariance_scale,
+            "estimate": self.estimate,
             "networks": None if self.poses is None else self._network_arrays(),
             **({} if self.poses is None else {"axes": None}),
         }
@@ -441,24 +450,13 @@ class EigenspaceModel:
         if refine and self._hot and (loc := self._hot.locate_image(self, image, search, precision)):
             return loc  # the whole locate in one compiled call (eigenspace.kernels)
         f, mean_product = self._projector.project(image, precision)  # finite, bounded
-        return self._locate(f, refine, search, self.feature_residual(f, mean_product))
+        return estimated(self, self._locate(f, refine, search, self.feature_residual(f, mean_product)))
 
     def locate_point(
         self, f: np.ndarray, *, refine: bool = True, search: SearchMethod = "auto"
     ) -> Location:
         """Locate an eigenspace point f (K,) on the manifold; see :meth:`locate`."""
-        f = np.asarray(f, dtype=np.float64)
-        if f.shape != (self.dims,):
-            raise EigenspaceError(f"eigenspace point must have shape ({self.dims},), got {f.shape}")
-        if not np.all(np.isfinite(f)):
-            raise EigenspaceError("eigenspace point contains NaN or inf")
-        with np.errstate(over="ignore"):
-            big = not math.isfinite(float(f @ f))
-        if big:
-            raise EigenspaceError(
-                "eigenspace point is too large (its norm overflows); a projected image has norm <= 2"
-            )
-        return self._locate(f, refine, search)
+        return estimated(self, self._locate(checked_point(f, self.dims), refine, search))
 
     def _locate(
         self, f: np.ndarray, refine: bool, search: str, residual: float | None = None
@@ -584,7 +582,7 @@ class EigenspaceModel:
             raise EigenspaceError(f"search must be one of {get_args(SearchMethod)}, got {search!r}")
         fs, xc = self._projector.project_many(images)
         return [
-            self._locate(f, refine, search, self.feature_residual(f, float(c)))
+            estimated(self, self._locate(f, refine, search, self.feature_residual(f, float(c))))
             for f, c in zip(fs, xc, strict=True)
         ]
 

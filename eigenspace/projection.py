@@ -22,9 +22,25 @@ from .errors import EigenspaceError, ImageError
 from .location import readonly
 from .normalize import Prefilter, as_image_stack, normalize, to_blocked
 
-__all__ = ["Precision", "Projector", "edge_threshold_of", "residual_range_of"]
+__all__ = ["Precision", "Projector", "checked_point", "edge_threshold_of", "residual_range_of"]
 
 Precision = Literal["float64", "float32"]
+
+
+def checked_point(f: Any, dims: int) -> np.ndarray:
+    """An eigenspace point f as float64 (dims,), or EigenspaceError naming what is wrong."""
+    f = np.asarray(f, dtype=np.float64)
+    if f.shape != (dims,):
+        raise EigenspaceError(f"eigenspace point must have shape ({dims},), got {f.shape}")
+    if not np.all(np.isfinite(f)):
+        raise EigenspaceError("eigenspace point contains NaN or inf")
+    with np.errstate(over="ignore"):
+        big = not math.isfinite(float(f @ f))
+    if big:
+        raise EigenspaceError(
+            "eigenspace point is too large (its norm overflows); a projected image has norm <= 2"
+        )
+    return f
 
 
 class Projector:

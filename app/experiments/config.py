@@ -52,6 +52,7 @@ DOF_COLUMNS: dict[str, tuple[str, float]] = {
 ROBOT_DOF_NAMES = {"scara": ("x", "y", "z", "theta"), "arm6": DOF_NAMES}
 Robot = Literal["scara", "arm6"]
 Sampling = Literal["grid", "sobol"]
+Estimate = Literal["forward", "inverse"]
 PositionMode = Literal["single_shot", "closed_loop"]
 Controller = Literal["pid", "alpha_beta", "kalman"]
 InsertMethod = Literal["eigenspace", "closed_loop", "ecc", "none"]
@@ -162,6 +163,10 @@ class LearnConfig:
         must hold it (at least the row sums of |B|).  None: the box
         ``half_range`` along the DOFs.  Set by ``bench dof``'s shaped cascade
         stages (:mod:`app.experiments.dof_bench`), not a command-line option.
+    estimate : {"forward", "inverse"}
+        With ``sampling="sobol"``: the model's ``estimate`` (``eigenspace.EigenspaceModel``):
+        q refined on the forward network, or the inverse network's q(f) (``bench dof``'s
+        small cascade boxes, where it is the more accurate).
     rbf_smoothing : float or None
         With ``sampling="sobol"``: the forward network's ridge (``eigenspace.fit``'s
         ``smoothing``; None: its default, nearly interpolating).  Set by ``bench
@@ -274,6 +279,11 @@ class LearnConfig:
     samples: int | None = option(
         None, "scattered learning poses with --sampling sobol (e.g. 8192)", metavar="N",
         default_text="none (the grid)",
+    )  # fmt: skip
+    estimate: Estimate = option(
+        "forward", "with --sampling sobol, where a located q comes from: forward (refined on "
+        "the manifold, the paper's search) or inverse (the inverse network q(f), the "
+        "paper's alternative; the better over a small box)",
     )  # fmt: skip
     box_axes: tuple[float, ...] | None = None
     rbf_smoothing: float | None = None
@@ -414,6 +424,10 @@ class LearnConfig:
                 not isinstance(self.samples, bool) and n + 2 <= self.samples <= 70_000,
                 "samples", self.samples, f"{n + 2}..70000 poses for {n} DOF",
             )  # fmt: skip
+        _check(self.estimate in ("forward", "inverse"), "estimate", self.estimate,
+               "forward or inverse")  # fmt: skip
+        if self.estimate == "inverse":
+            _check(self.scattered, "estimate", self.estimate, "inverse only with sampling = sobol")
         if self.rbf_smoothing is not None:
             _check(
                 self.scattered, "rbf_smoothing", self.rbf_smoothing, "only with sampling = sobol"

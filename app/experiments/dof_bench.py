@@ -213,6 +213,31 @@ def residuals_after_move(
     return np.vstack([measured, (g @ ei.T).T + ((g - np.eye(m)) @ qj.T).T])
 
 
+def _reusable(path: Path, config: LearnConfig) -> Any:
+    """The stage's model file if it was learned with ``config``, else None.
+
+    The estimate (``LearnConfig.estimate``) is a setting of the locate, not of what was
+    learned (the images, the eigenspace and the networks are the same): a file that
+    differs in it alone is reused with the estimate set, and saved so (the trial workers
+    load the file).
+    """
+    from .learning import METADATA_KEY, LoadedModel, load_model
+
+    if not path.exists():
+        return None
+    cand = load_model(path)
+    same = replace(cand.config, workers=config.workers, estimate=config.estimate)
+    if config_to_dict(same) != config_to_dict(config):
+        return None
+    if cand.model.estimate == config.estimate and cand.config.estimate == config.estimate:
+        return cand
+    stored = replace(cand.config, estimate=config.estimate)
+    meta = {**cand.model.metadata, METADATA_KEY: config_to_dict(stored)}
+    model = cand.model.replace(estimate=config.estimate, metadata=meta)
+    model.save(path)
+    return LoadedModel(model, stored, path)
+
+
 def _with_move_gain(loaded: Any, gain: np.ndarray | None, cov: np.ndarray | None = None) -> Any:
     """The stage's model with ``gain`` (positioning.move_of) and its held-out error second
     moment ``cov`` (move_fusion.ERROR_COV_KEY) in its metadata, saved to its file (the trial
@@ -344,7 +369,7 @@ def bench_case(
         with the same config, instead of learning it again.
     """
     from .cramer_rao import cramer_rao_at_zero
-    from .learning import LoadedModel, box_matrix, learn, load_model
+    from .learning import LoadedModel, box_matrix, learn
     from .positioning import position
 
     case = CASES[name]
@@ -366,11 +391,7 @@ def bench_case(
         cfg = replace(stage_config(case, st, box=box), workers=workers)
         path = models_dir / f"{name}-stage{k}.npz"
         t0 = time.perf_counter()
-        hit = None
-        if reuse and path.exists():
-            cand = load_model(path)
-            if config_to_dict(replace(cand.config, workers=workers)) == config_to_dict(cfg):
-                hit = cand
+        hit = _reusable(path, cfg) if reuse else None
         reused = hit is not None
         if hit is None:
             res = learn(cfg, out=path)

@@ -52,6 +52,8 @@ class Stage:
     inbetween : int or tuple of int
         The manifold through a grid this many times finer per DOF, its new samples
         synthesised from the learning images (``LearnConfig.inbetween``; a grid stage).
+    estimate : {"forward", "inverse"}
+        Where the stage's located q comes from (``LearnConfig.estimate``; a Sobol stage).
     """
 
     box_fraction: float | tuple[float, ...]
@@ -63,6 +65,7 @@ class Stage:
     smoothing: float | None = None
     supersample: int | None = None
     inbetween: int | tuple[int, ...] = 1
+    estimate: str = "forward"
 
 
 @dataclass(frozen=True)
@@ -236,8 +239,14 @@ CASES: dict[str, DofCase] = {
             # samples on the pinhole model, renders at 2 and 3 no longer differ by a
             # sub-pixel shift, which had made this cascade worse than at 2: 0.098 against
             # 0.059 mm mean over 200 starts)
-            Stage(0.05, 2048, 40, 1.0, shaped_margin=1.25, smoothing=1.0, supersample=3),
-            Stage(0.015, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3),
+            # from this stage on the inverse network gives q (Stage.estimate;
+            # eigenspace.scattered_locate.estimated): 200 starts at --samples-scale 0.25 on
+            # the same models, within target: refined everywhere 64.5 %; the inverse on
+            # stage 7 alone 76 %, on 4-7 89 %, on 3-7 89.5 %, on every stage 81.5 %
+            Stage(0.05, 2048, 40, 1.0, shaped_margin=1.25, smoothing=1.0, supersample=3,
+                  estimate="inverse"),
+            Stage(0.015, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3,
+                  estimate="inverse"),
             # each further box shaped by the last one's held-out error shrinks it again,
             # less each time (96 renders, x / y RMS: stage 4 26 / 26 um, 5 14 / 15, 6 9.0
             # / 9.7, 7 8.9 / 7.4 at --samples-scale 0.25), down to the floor that the
@@ -245,15 +254,18 @@ CASES: dict[str, DofCase] = {
             # 200 starts, closed-loop mean with 5, 6, 7, 8 stages 0.036, 0.025, 0.017,
             # 0.014 mm, within the target 2.5, 4, 15, 22 %; the five moves are nearly all
             # used (4.8 on the mean from 6 stages on)
-            Stage(0.005, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3),
-            Stage(0.005, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3),
+            Stage(0.005, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3,
+                  estimate="inverse"),
+            Stage(0.005, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3,
+                  estimate="inverse"),
             # the last stage decides the end, and its floor is the render's non-smoothness,
             # which the ridge averages over more samples (its box on the x1.618 texture, 160
             # held-out renders, x / y RMS: 512 poses 5.6 / 6.2 um, 2048 poses 4.5 / 4.4; a
             # ridge of 3 5.2 / 5.0 at 2048): four times the others' (stage 6 at four times as
             # well made stage 7's shaped box wider and the closed loop worse: 54 % within target
             # against 64.5 %, the same 200 starts)
-            Stage(0.005, 8192, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3),
+            Stage(0.005, 8192, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3,
+                  estimate="inverse"),
         ),
         grid=None,
         single_mm=0.2,
@@ -326,6 +338,8 @@ def stage_config(
         kw["supersample"] = stage.supersample
     if stage.inbetween != 1:
         kw["inbetween"] = stage.inbetween
+    if stage.estimate != "forward":
+        kw["estimate"] = stage.estimate
     if stage.samples is None:
         grid = stage.grid if stage.grid is not None else case.grid
         if grid is None:

@@ -673,6 +673,8 @@ def fit_images(
             smoothing=config.rbf_smoothing,
             timings=stage_s,
         )
+        if config.estimate != "forward":
+            model = model.replace(estimate=config.estimate)
     else:
         model = eigenspace.fit(
             images,
