@@ -37,6 +37,7 @@ from .robust import (
     locate_robust,
 )
 from .scattered import PoseError, sobol_poses
+from .scattered_locate import calibrate_box_tolerance_from_images
 
 __all__ = [
     "FORMAT_VERSION",
@@ -54,6 +55,7 @@ __all__ = [
     "RobustLocation",
     "RobustOptions",
     "ThresholdCalibration",
+    "calibrate_box_tolerance_from_images",
     "calibrate_edge_threshold_from_images",
     "calibrate_face_threshold_from_images",
     "calibrate_min_residual_from_images",

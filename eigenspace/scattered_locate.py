@@ -28,6 +28,8 @@ from .search import Refinement
 __all__ = [
     "HalfResolutionProjector",
     "ScatteredRefiner",
+    "box_overshoot",
+    "calibrate_box_tolerance_from_images",
     "check_estimate",
     "estimated",
     "locate_parts",
@@ -184,6 +186,46 @@ class ScatteredRefiner:
 
     def _lim(self) -> np.ndarray:
         return self.box_tolerance * self.step
+
+
+def box_overshoot(model: Any, f: np.ndarray) -> float:
+    """How far [learning steps] beyond its box a scattered model's refinement of f would go.
+
+    The largest outward component, over the coordinates the box clamps, of the
+    unconstrained Gauss-Newton step from the refined q (the refinement's outside test,
+    which flags f when it exceeds ``model.box_tolerance``); 0 when nothing is clamped.
+    """
+    fr: ScatteredRefiner = model.refiner
+    i, _ = model._index.nearest(f)
+    res = fr.refine(f, model.manifold_q[i])
+    lo, hi = fr.manifold.lower, fr.manifold.upper
+    at_lo, at_hi = res.q <= lo, res.q >= hi
+    if not np.any(at_lo | at_hi) or res.jtj is None:
+        return 0.0
+    value, at = fr.value(res.q)
+    d = _solve_spd(res.jtj, -(fr.gradient(at) @ (value - f)))
+    if d is None:
+        return 0.0
+    out = np.where(at_lo, -d, np.where(at_hi, d, 0.0)) / fr.step
+    return max(0.0, float(out.max()))
+
+
+def calibrate_box_tolerance_from_images(model: Any, images: Any, *, margin: float = 1.5) -> float:
+    """A scattered model's ``box_tolerance`` [learning steps] from held-out in-box images.
+
+    ``margin`` times the largest :func:`box_overshoot` among them, and never below the
+    model's own.  A model whose estimates scatter widely (the six-axis arm's coarse
+    one: millimetres in a +-5 mm box, its weak x - ry and y - rx diagonals as wide as
+    the box) puts many in-box views on its box's faces, and a step or more beyond
+    them; the default tolerance (0.1 steps) calls them out of range.  Held-out renders
+    up to the box's faces (``LearnConfig.held_out_fraction`` 1) tell how far such
+    views go.  Use the result with ``model.replace(box_tolerance=...)``.
+    """
+    if model.layout != "scattered":
+        raise EigenspaceError("the box tolerance is calibrated for a scattered model")
+    fs = np.atleast_2d(model.project_many(images))
+    worst = max((box_overshoot(model, f) for f in fs), default=0.0)
+    return max(float(model.box_tolerance), float(margin) * worst)
 
 
 def check_estimate(estimate: Any, scattered: bool) -> Any:

@@ -99,3 +99,38 @@ def test_a_file_with_an_unknown_estimate_is_corrupt(plane6, tmp_path):
     path = write_state({**model.state(), "estimate": "sideways"}, tmp_path / "bad.npz")
     with pytest.raises(ModelFileError, match="estimate 'sideways'"):
         eigenspace.load(path)
+
+
+def test_the_box_tolerance_is_set_on_held_out_views_up_to_the_faces(plane6):
+    from eigenspace.scattered_locate import box_overshoot
+
+    model, _, _ = plane6
+    tex = syn.texture(512, seed=3, blur_px=3.0)
+    cam = syn.PlaneCamera(height_mm=120.0, mm_per_px=0.25)
+    q = np.random.default_rng(8).uniform(-1.0, 1.0, (60, 6)) * np.array(HALF)
+    views = syn.plane_windows(tex, q, 32, dofs=DOFS, camera=cam, supersample=2)
+    images = syn.to_sensor(views, noise_sigma=2.0, seed=9)
+    over = [box_overshoot(model, f) for f in model.project_many(images)]
+    assert min(over) == 0.0  # views inside: nothing clamped
+    tol = eigenspace.calibrate_box_tolerance_from_images(model, images, margin=1.5)
+    assert tol == pytest.approx(max(model.box_tolerance, 1.5 * max(over)))
+    wide = model.replace(box_tolerance=tol)
+    # the refinement's outside test: some of these in-box views fail it at the default
+    # tolerance, none at the calibrated one
+    def outside(m):
+        return [m.refiner.refine(f, m.manifold_q[m._index.nearest(f)[0]]).outside
+                for f in m.project_many(images)]  # fmt: skip
+
+    assert any(outside(model)) and not any(outside(wide))
+    # a tolerance is only ever widened
+    assert eigenspace.calibrate_box_tolerance_from_images(wide, images[:3]) >= tol
+
+
+def test_a_grid_model_has_no_box_tolerance_to_calibrate():
+    axis = np.linspace(-1.0, 1.0, 7)
+    tex = syn.texture(256, seed=1, blur_px=2.0)
+    q = np.array([[x, y] for x in axis for y in axis])
+    views = syn.plane_windows(tex, q, 24, dofs=("x", "y"), supersample=1)
+    model = eigenspace.fit(syn.to_sensor(views, noise_sigma=1.0, seed=1), [axis, axis], dims=6)
+    with pytest.raises(EigenspaceError, match="scattered model"):
+        eigenspace.calibrate_box_tolerance_from_images(model, views[:3])

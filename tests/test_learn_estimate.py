@@ -75,3 +75,51 @@ def test_a_file_differing_in_the_estimate_alone_is_reused_with_it_set(tmp_path) 
     # anything else learned differently is not reused
     assert _reusable(path, LearnConfig(**{**cfg.__dict__, "dims": 5})) is None
     assert _reusable(tmp_path / "absent.npz", cfg) is None
+
+
+def test_held_out_fraction_is_checked_and_spans_the_box() -> None:
+    from app.experiments.learning import held_out_points
+
+    with pytest.raises(ConfigError, match="held_out_fraction"):
+        LearnConfig(scene="pcb", held_out_fraction=0.2)
+    base = LearnConfig(scene="pcb", threshold_images=400, half_range=(0.01, 0.01))
+    full = LearnConfig(**{**base.__dict__, "held_out_fraction": 1.0})
+    assert np.abs(held_out_points(base)).max() <= 0.009
+    assert np.abs(held_out_points(full)).max() > 0.0099
+
+
+def test_the_box_tolerance_is_calibrated_only_on_views_up_to_the_faces(tmp_path) -> None:
+    from app.experiments.learning import calibrate_on_held_out, held_out_points
+    from eigenspace.scattered_locate import box_overshoot
+
+    tex = syn.texture(256, seed=1, blur_px=2.0)
+    for frac in (0.9, 1.0):
+        cfg = LearnConfig(scene="pcb", sampling="sobol", samples=64, half_range=(5e-4, 5e-4),
+                          window_px=24, dims=6, workers=1, threshold_images=30,
+                          held_out_fraction=frac)  # fmt: skip
+        model = eigenspace.load(_model_file(tmp_path / f"m{frac}.npz", cfg))
+        q = held_out_points(cfg) * 1e3  # the synthetic plane's poses are in mm
+        views = syn.plane_windows(tex, q, 24, dofs=("x", "y"), supersample=1)
+        held = syn.to_sensor(views, noise_sigma=1.0, seed=4)
+        out = calibrate_on_held_out(model, held)
+        if frac < 1.0:
+            assert out.box_tolerance == model.box_tolerance
+        else:
+            worst = max(box_overshoot(model, f) for f in model.project_many(held))
+            assert out.box_tolerance == pytest.approx(max(model.box_tolerance, 1.5 * worst))
+
+
+def test_a_clamped_estimate_is_acted_on_only_when_the_model_set_its_own_box_test() -> None:
+    from types import SimpleNamespace
+
+    from app.experiments.positioning import clamp_calibrated, in_learned_range
+    from eigenspace.location import BOX_TOLERANCE_STEPS
+
+    loc = SimpleNamespace(in_range=True, distance=0.01, q=np.array([0.005, 0.0]))
+    half = np.array([0.005, 0.005])
+    assert not in_learned_range(loc, half)
+    assert in_learned_range(loc, half, clamped_ok=True)
+    assert not in_learned_range(SimpleNamespace(**{**loc.__dict__, "in_range": False}), half,
+                                clamped_ok=True)  # fmt: skip
+    assert not clamp_calibrated(SimpleNamespace(box_tolerance=BOX_TOLERANCE_STEPS))
+    assert clamp_calibrated(SimpleNamespace(box_tolerance=2 * BOX_TOLERANCE_STEPS))

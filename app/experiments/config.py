@@ -352,6 +352,11 @@ class LearnConfig:
         "threshold on d (1.5 x their largest d); 0 = half a learning step",
         metavar="N", default_text="30 (the scene's)",
     )  # fmt: skip
+    held_out_fraction: float = option(
+        0.9, "the part of the box (per DOF) the held-out renders are drawn from; 1 = up to "
+        "its faces, so that in-box views there set the edge test and a scattered model's "
+        "box tolerance too", metavar="F",
+    )  # fmt: skip
     auto_exposure: bool = option(
         False, "meter the camera's exposure every frame, so that a brighter or dimmer light "
         "does not clip the 8-bit sensor (off: the paper's fixed exposure)",
@@ -424,6 +429,11 @@ class LearnConfig:
                 not isinstance(self.samples, bool) and n + 2 <= self.samples <= 70_000,
                 "samples", self.samples, f"{n + 2}..70000 poses for {n} DOF",
             )  # fmt: skip
+        _check(
+            isinstance(self.held_out_fraction, int | float)
+            and 0.5 <= self.held_out_fraction <= 1.0,
+            "held_out_fraction", self.held_out_fraction, "a fraction of the box in [0.5, 1]",
+        )  # fmt: skip
         _check(self.estimate in ("forward", "inverse"), "estimate", self.estimate,
                "forward or inverse")  # fmt: skip
         if self.estimate == "inverse":

@@ -54,6 +54,9 @@ class Stage:
         synthesised from the learning images (``LearnConfig.inbetween``; a grid stage).
     estimate : {"forward", "inverse"}
         Where the stage's located q comes from (``LearnConfig.estimate``; a Sobol stage).
+    threshold_images, held_out_fraction : int or None, float or None
+        The held-out renders that calibrate the stage's out-of-range tests
+        (``LearnConfig``'s; None: the scene's).
     """
 
     box_fraction: float | tuple[float, ...]
@@ -66,6 +69,8 @@ class Stage:
     supersample: int | None = None
     inbetween: int | tuple[int, ...] = 1
     estimate: str = "forward"
+    threshold_images: int | None = None
+    held_out_fraction: float | None = None
 
 
 @dataclass(frozen=True)
@@ -216,7 +221,13 @@ CASES: dict[str, DofCase] = {
         # measured error axes (shaped), wide along the weak diagonals, tight along the
         # strong ones; box_fraction only says the stage's nominal size when unshaped
         stages=(
-            Stage(1.0, 8192, 40, 4.0),
+            # the trials start anywhere in this box, and the coarse model's estimates
+            # scatter by millimetres: its out-of-range tests are set on 200 held-out
+            # renders up to the box's faces (Stage.held_out_fraction; the box tolerance
+            # too, app.experiments.learning.calibrate_on_held_out), not on 30 in 90 % of
+            # it, which called 7 of 200 starts out of range (3 by the box clamp, 6 by
+            # the edge test)
+            Stage(1.0, 8192, 40, 4.0, threshold_images=200, held_out_fraction=1.0),
             # the coarse model moves only along the axes it resolves (bench's move gain);
             # the others keep the start's own offset, whose extremes the residuals after
             # the move already include (residuals_after_move), hence the small margin
@@ -340,6 +351,10 @@ def stage_config(
         kw["inbetween"] = stage.inbetween
     if stage.estimate != "forward":
         kw["estimate"] = stage.estimate
+    if stage.threshold_images is not None:
+        kw["threshold_images"] = stage.threshold_images
+    if stage.held_out_fraction is not None:
+        kw["held_out_fraction"] = stage.held_out_fraction
     if stage.samples is None:
         grid = stage.grid if stage.grid is not None else case.grid
         if grid is None:

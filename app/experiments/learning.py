@@ -77,7 +77,6 @@ SCENE_THRESHOLD_IMAGES = 30
 #: (``--no-auto-exposure``) keeps the paper's fixed exposure.
 SCENE_AUTO_EXPOSURE = True
 THRESHOLD_MARGIN = 1.5  # threshold = margin x the largest held-out d
-_HELD_OUT_FRACTION = 0.9  # held-out displacements: within 90% of the box (off its edge)
 
 
 def learn_config_for_scene(scene: str, **overrides: Any) -> LearnConfig:
@@ -235,14 +234,14 @@ def held_out_points(config: LearnConfig) -> np.ndarray:
     """Displacements of the held-out threshold renders, shape (threshold_images, m).
 
     Seeded by the learning seed (a stream distinct from the positioning trials'
-    ``default_rng([seed, i])``), uniform in 90 % of the box (an estimate on the
-    box edge is out of range by the box test anyway).
+    ``default_rng([seed, i])``), uniform in ``held_out_fraction`` of the box (default
+    90 %: an estimate on the box edge is out of range by the box test anyway).
     """
     rng = np.random.default_rng([config.seed, 1, 0x7E57])
     if config.box_axes is not None:
         u = rng.uniform(-1.0, 1.0, (config.threshold_images, len(config.dofs)))
-        return (u * _HELD_OUT_FRACTION) @ box_matrix(config).T
-    half = np.asarray(config.half_range) * _HELD_OUT_FRACTION
+        return (u * config.held_out_fraction) @ box_matrix(config).T
+    half = np.asarray(config.half_range) * config.held_out_fraction
     return rng.uniform(-1.0, 1.0, (config.threshold_images, len(config.dofs))) * half
 
 
@@ -588,6 +587,14 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray, faces: np.ndarray | 
     faces : ndarray of shape (threshold_images, H, W), optional
         From :func:`acquire_faces`: the face test's threshold (none without them).
     """
+    if model.layout == "scattered" and config_of(model).held_out_fraction >= 1.0:
+        # held-out views up to the box's faces: those that the refinement puts beyond a
+        # face (widely scattered estimates) stay in range, with the threshold's margin
+        tol = eigenspace.calibrate_box_tolerance_from_images(
+            model, held_out, margin=THRESHOLD_MARGIN
+        )
+        if tol > model.box_tolerance:
+            model = model.replace(box_tolerance=tol)
     cal = eigenspace.calibrate_threshold_from_images(model, held_out, margin=THRESHOLD_MARGIN)
     # the robust projection's residual cut from the same renders, with the same margin
     # (below the smallest in-range residual, as the threshold is above the largest d)

@@ -35,6 +35,7 @@ import numpy as np
 import rig
 from app.devices import Camera, DeviceError, Robot, Unreachable
 from app.devices.simulated import SimulatedRig
+from eigenspace.location import BOX_TOLERANCE_STEPS
 from eigenspace.threads import blas_threads, limit_process_blas_threads
 
 from .config import ANGLE_DOFS, LearnConfig, PositionConfig, config_to_dict
@@ -115,18 +116,32 @@ def _on_edge(q: np.ndarray, half_range: np.ndarray) -> bool:
     return bool(np.any(np.abs(q) >= half_range * (1 - 1e-9)))
 
 
-def in_learned_range(location: Any, half_range: Any, threshold: float | None = None) -> bool:
+def in_learned_range(
+    location: Any, half_range: Any, threshold: float | None = None, *, clamped_ok: bool = False
+) -> bool:
     """Whether a located image may be acted on.
 
     False if the model says it is out of range (d above its threshold, eq. 15),
-    if a robust result (``RobustLocation``) is not trusted, if d exceeds ``threshold`` (when given), or if the estimate sits on the
-    learned box's boundary (the optimum was clamped: the true q is likely beyond).
+    if a robust result (``RobustLocation``) is not trusted, if d exceeds ``threshold``
+    (when given), or if the estimate sits on the learned box's boundary (the optimum was
+    clamped: the true q is likely beyond) and not ``clamped_ok`` (:func:`clamp_calibrated`).
     """
     if not bool(location.in_range) or not bool(getattr(location, "trusted", True)):
         return False
     if threshold is not None and float(location.distance) > threshold:
         return False
-    return not _on_edge(np.asarray(location.q, float), np.asarray(half_range, float))
+    return clamped_ok or not _on_edge(np.asarray(location.q, float), np.asarray(half_range, float))
+
+
+def clamp_calibrated(model: Any) -> bool:
+    """Whether ``model``'s own box test was set on held-out views up to its box's faces.
+
+    Its ``box_tolerance`` then exceeds the default
+    (:func:`app.experiments.learning.calibrate_on_held_out` with ``held_out_fraction``
+    1): in-box views that it clamps to a face are in range by its own test, which
+    :func:`in_learned_range` then trusts instead of its boundary rule.
+    """
+    return float(getattr(model, "box_tolerance", 0.0)) > BOX_TOLERANCE_STEPS
 
 
 def cascade_stages(fine_model: Any) -> tuple[Any, ...]:
@@ -325,7 +340,8 @@ def run_trial(
         est = np.asarray(loc.q, float)
         # judged against the box of the model that decided: a shaped cascade stage's box
         # may reach beyond the coarse one's along the axes the coarse model leaves alone
-        ok = in_learned_range(loc, half if used is model else model_half_range(used))
+        ok = (in_learned_range(loc, half, clamped_ok=clamp_calibrated(model)) if used is model
+              else in_learned_range(loc, model_half_range(used)))  # fmt: skip
         if fusion is not None and ok:
             est = fusion.update(est, used)
         converged = False
