@@ -64,3 +64,15 @@ def test_the_readme_table_says_met_and_missed_from_the_file(tmp_path: Path) -> N
     assert "0.500 mm" in text and "0.000300 mm, 0.000100 deg" in text
     assert "single-shot mean: 0.500 mm (<= 0.2 mm) — **missed**" in text
     assert "closed loop: 99.5% (>= 99.0%) — met" in text
+
+
+def test_the_readme_table_names_the_stages_that_take_the_inverse_estimate(tmp_path: Path) -> None:
+    case = _case(0.5, 0.995)
+    case["stages"] = [
+        {"box_fraction": 1.0, "samples": 64, "dims": 8, "estimate": "forward"},
+        {"box_fraction": 0.1, "samples": 32, "dims": 8, "estimate": "inverse"},
+    ]
+    (tmp_path / "dof.json").write_text(json.dumps({"cases": {"arm6": case}}))
+    text = render_table("dof", tmp_path)
+    assert "1.00x, 64, 8; 0.100x, 32, 8 (inverse)" in text
+    assert "| 1.00x, 64, 8 (coarse) |" in text

@@ -404,6 +404,7 @@ def bench_case(
             "grid": None if st.samples is not None else list(cfg.grid), "dims": st.dims,
             "prefilter_sigma_px": st.prefilter_sigma_px, "shaped_margin": st.shaped_margin,
             "smoothing": st.smoothing, "inbetween": list(cfg.inbetween_factors),
+            "estimate": cfg.estimate,
             "half_range_mm_deg": _report_units(case, cfg.half_range),
             "learn_s": learn_s, "reused": reused,
         }  # fmt: skip

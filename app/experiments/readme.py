@@ -838,7 +838,7 @@ def render_dof(results: Path) -> str:
     """Positioning in 4 and 6 DOF: ``results/dof.json`` (``bench dof``)."""
     cmd = "eigenservo bench dof --json results/dof.json"
     data = _load(results / "dof.json", cmd)
-    head = ["case", "stages (box, samples or grid, K)", "mode", "mean", "p99", "moves",
+    head = ["case", "stages (box, samples or grid, K; inverse: q from the inverse network)", "mode", "mean", "p99", "moves",
             "within the closed-loop target", "Cramer-Rao std at q = 0"]  # fmt: skip
     rows: list[list[str]] = []
     tg: list[str] = []
@@ -848,7 +848,7 @@ def render_dof(results: Path) -> str:
             # a shaped stage's box lies along the previous stage's error axes (bench dof)
             f"{'shaped' if st.get('shaped_margin') else _box(st['box_fraction'])}, "
             f"{st['samples'] if st.get('samples') is not None else 'x'.join(map(str, st['grid']))}, "
-            f"{st['dims']}"
+            f"{st['dims']}{' (inverse)' if st.get('estimate') == 'inverse' else ''}"
             for st in c["stages"]
         )
         crb = c["cramer_rao"]
