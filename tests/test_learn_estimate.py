@@ -102,9 +102,12 @@ def test_the_box_tolerance_is_calibrated_only_on_views_up_to_the_faces(tmp_path)
         views = syn.plane_windows(tex, q, 24, dofs=("x", "y"), supersample=1)
         held = syn.to_sensor(views, noise_sigma=1.0, seed=4)
         out = calibrate_on_held_out(model, held)
+        largest = max(loc.distance for loc in out.replace(edge_threshold=None).locate_many(held))
         if frac < 1.0:
             assert out.box_tolerance == model.box_tolerance
+            assert out.edge_threshold == pytest.approx(largest)
         else:
+            assert out.edge_threshold == pytest.approx(1.5 * largest)
             worst = max(box_overshoot(model, f) for f in model.project_many(held))
             assert out.box_tolerance == pytest.approx(max(model.box_tolerance, 1.5 * worst))
 

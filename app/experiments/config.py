@@ -354,8 +354,8 @@ class LearnConfig:
     )  # fmt: skip
     held_out_fraction: float = option(
         0.9, "the part of the box (per DOF) the held-out renders are drawn from; 1 = up to "
-        "its faces, so that in-box views there set the edge test and a scattered model's "
-        "box tolerance too", metavar="F",
+        "its faces: the edge and face tests then take the threshold's margin too, and a "
+        "scattered model's box tolerance is set on them", metavar="F",
     )  # fmt: skip
     auto_exposure: bool = option(
         False, "meter the camera's exposure every frame, so that a brighter or dimmer light "

@@ -224,9 +224,10 @@ CASES: dict[str, DofCase] = {
             # the trials start anywhere in this box, and the coarse model's estimates
             # scatter by millimetres: its out-of-range tests are set on 200 held-out
             # renders up to the box's faces (Stage.held_out_fraction; the box tolerance
-            # too, app.experiments.learning.calibrate_on_held_out), not on 30 in 90 % of
-            # it, which called 7 of 200 starts out of range (3 by the box clamp, 6 by
-            # the edge test)
+            # and the edge and face tests' margin too, app.experiments.learning.
+            # calibrate_on_held_out), not on 30 in 90 % of it, which called 7 of 200
+            # starts out of range (3 by the box clamp, 6 by the edge test); without the
+            # margin on the edge test, 17 of 1000
             Stage(1.0, 8192, 40, 4.0, threshold_images=200, held_out_fraction=1.0),
             # the coarse model moves only along the axes it resolves (bench's move gain);
             # the others keep the start's own offset, whose extremes the residuals after

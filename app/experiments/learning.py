@@ -587,7 +587,11 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray, faces: np.ndarray | 
     faces : ndarray of shape (threshold_images, H, W), optional
         From :func:`acquire_faces`: the face test's threshold (none without them).
     """
-    if model.layout == "scattered" and config_of(model).held_out_fraction >= 1.0:
+    # held-out views up to the box's faces (held_out_fraction 1) are themselves the views
+    # the edge and face tests would judge: their largest d gets the threshold's margin
+    to_faces = config_of(model).held_out_fraction >= 1.0
+    edge_margin = THRESHOLD_MARGIN if to_faces else 1.0
+    if model.layout == "scattered" and to_faces:
         # held-out views up to the box's faces: those that the refinement puts beyond a
         # face (widely scattered estimates) stay in range, with the threshold's margin
         tol = eigenspace.calibrate_box_tolerance_from_images(
@@ -606,7 +610,7 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray, faces: np.ndarray | 
         robust_min_residual=cut.min_residual,
         residual_range=rr.residual_range,
         # the edge test: near the box's boundary d may not exceed the largest held-out d
-        edge_threshold=float(cal.distances.max()),
+        edge_threshold=edge_margin * float(cal.distances.max()),
     )
     # the level of Location.covariance from the same renders, whose true q is known: the
     # manifold's interpolation error, nearly all of the error on the scenes, is mostly
@@ -617,7 +621,7 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray, faces: np.ndarray | 
         # the face test: an estimate the box clamps may not have a d above what
         # renders on the faces give (a view just outside fits a face; eigenspace.robust.faces)
         face = eigenspace.calibrate_face_threshold_from_images(model, faces)
-        model = model.replace(face_threshold=face.threshold)
+        model = model.replace(face_threshold=edge_margin * face.threshold)
     return model
 
 
