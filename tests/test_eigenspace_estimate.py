@@ -82,12 +82,18 @@ def test_an_unknown_estimate_is_refused(plane6, value):
         model.replace(estimate=value)
 
 
-def test_a_grid_model_has_no_inverse_network_to_estimate_with():
-    axis = np.linspace(-1.0, 1.0, 9)
+def _grid_model(n: int) -> tuple[eigenspace.EigenspaceModel, np.ndarray]:
+    """A 2-DOF grid model of the synthetic plane (n x n poses) and its learning images."""
+    axis = np.linspace(-1.0, 1.0, n)
     tex = syn.texture(256, seed=1, blur_px=2.0)
     q = np.array([[x, y] for x in axis for y in axis])
-    views = syn.plane_windows(tex, q, 24, dofs=("x", "y"), supersample=1)
-    model = eigenspace.fit(syn.to_sensor(views, noise_sigma=1.0, seed=1), [axis, axis], dims=6)
+    images = syn.to_sensor(syn.plane_windows(tex, q, 24, dofs=("x", "y"), supersample=1),
+                           noise_sigma=1.0, seed=1)  # fmt: skip
+    return eigenspace.fit(images, [axis, axis], dims=6), images
+
+
+def test_a_grid_model_has_no_inverse_network_to_estimate_with():
+    model, _ = _grid_model(9)
     with pytest.raises(EigenspaceError, match="needs a scattered model"):
         model.replace(estimate="inverse")
 
@@ -127,10 +133,6 @@ def test_the_box_tolerance_is_set_on_held_out_views_up_to_the_faces(plane6):
 
 
 def test_a_grid_model_has_no_box_tolerance_to_calibrate():
-    axis = np.linspace(-1.0, 1.0, 7)
-    tex = syn.texture(256, seed=1, blur_px=2.0)
-    q = np.array([[x, y] for x in axis for y in axis])
-    views = syn.plane_windows(tex, q, 24, dofs=("x", "y"), supersample=1)
-    model = eigenspace.fit(syn.to_sensor(views, noise_sigma=1.0, seed=1), [axis, axis], dims=6)
+    model, images = _grid_model(7)
     with pytest.raises(EigenspaceError, match="scattered model"):
-        eigenspace.calibrate_box_tolerance_from_images(model, views[:3])
+        eigenspace.calibrate_box_tolerance_from_images(model, images[:3])
