@@ -250,8 +250,10 @@ def estimated(model: Any, loc: Location) -> Location:
     of f by how well it predicts q.  On the six-axis arm's last cascade stage (+-40 um,
     +-0.02 deg along the x - ry diagonal, 2048 poses, 160 held-out renders, seed 11),
     x / y RMS: refined 4.9 / 4.0 um, 71 % within 7 um and 0.004 deg; inverse 3.2 /
-    3.4 um, 90 %.  Over the coarse boxes the refinement is the better (the inverse
-    network is too smooth to follow the view there): ``bench dof`` chooses per stage.
+    3.4 um, 90 %.  Over larger boxes either may be the better (the arm's third stage,
+    x RMS: refined 79 um, inverse 119 um; its second: 0.89 mm, 0.52 mm), and the
+    better estimate alone need not make the better cascade: ``bench dof`` chooses per
+    stage on the closed loop.
     """
     if model.estimate == "forward":
         return loc

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import LearnConfig
+from .config import Estimate, LearnConfig
 
 __all__ = ["CASES", "DofCase", "Stage", "stage_config"]
 
@@ -68,7 +68,7 @@ class Stage:
     smoothing: float | None = None
     supersample: int | None = None
     inbetween: int | tuple[int, ...] = 1
-    estimate: str = "forward"
+    estimate: Estimate = "forward"
     threshold_images: int | None = None
     held_out_fraction: float | None = None
 
