@@ -589,7 +589,8 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray, faces: np.ndarray | 
     """
     # held-out views up to the box's faces (held_out_fraction 1) are themselves the views
     # the edge and face tests would judge: their largest d gets the threshold's margin
-    to_faces = config_of(model).held_out_fraction >= 1.0
+    config = config_of(model)
+    to_faces = config.held_out_fraction >= 1.0
     edge_margin = THRESHOLD_MARGIN if to_faces else 1.0
     if model.layout == "scattered" and to_faces:
         # held-out views up to the box's faces: those that the refinement puts beyond a
@@ -615,7 +616,7 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray, faces: np.ndarray | 
     # the level of Location.covariance from the same renders, whose true q is known: the
     # manifold's interpolation error, nearly all of the error on the scenes, is mostly
     # tangential and the residual alone under-predicts it (eigenspace.uncertainty)
-    cov = calibrate_covariance(model, held_out, held_out_points(config_of(model)))
+    cov = calibrate_covariance(model, held_out, held_out_points(config))
     model = model.replace(covariance_scale=cov.scale)
     if faces is not None:
         # the face test: an estimate the box clamps may not have a d above what
