@@ -91,13 +91,26 @@ def bench_scattered(samples: int, window: int, trials: int, seed: int) -> dict[s
         c0 = time.process_time()
         locs = [model.locate(im, search=search) for im in test]  # type: ignore[arg-type]
         locate_cpu_ms = (time.process_time() - c0) / n * 1e3
-        err = np.abs(np.array([loc.q for loc in locs]) - qt)
+        c0 = time.process_time()
+        locs32 = [model.locate(im, search=search, precision="float32") for im in test]  # type: ignore[arg-type]
+        locate32_cpu_ms = (time.process_time() - c0) / n * 1e3
+        q64 = np.array([loc.q for loc in locs])
+        err = np.abs(q64 - qt)
         out[search] = {
             "locate_ms": median_time(
                 lambda i, s=search: model.locate(test[i % n], search=s),  # type: ignore[misc]
                 max(20, 3 * n),
             ),
             "locate_cpu_ms": locate_cpu_ms,
+            # the float32 arithmetic of bench dof-timing's locate, on the same images
+            "locate_float32_ms": median_time(
+                lambda i, s=search: model.locate(test[i % n], search=s, precision="float32"),  # type: ignore[misc]
+                max(20, 3 * n),
+            ),
+            "locate_float32_cpu_ms": locate32_cpu_ms,
+            "float32_max_q_difference": np.abs(
+                np.array([loc.q for loc in locs32]) - q64
+            ).max(axis=0).tolist(),
             "mean_abs_error": err.mean(axis=0).tolist(),
             "median_abs_error": np.median(err, axis=0).tolist(),
             "in_range_fraction": float(np.mean([loc.in_range for loc in locs])),

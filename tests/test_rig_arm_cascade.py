@@ -10,7 +10,12 @@ import pytest
 
 from app.experiments.config import PositionConfig
 from app.experiments.options import parse_position
-from app.experiments.positioning import cascade_stages, locate_cascade, model_half_range
+from app.experiments.positioning import (
+    DESCENT_SLACK,
+    cascade_stages,
+    locate_cascade,
+    model_half_range,
+)
 
 
 @dataclass
@@ -44,22 +49,47 @@ class _Stage:
         return _Loc(q, 0.0, bool(np.all(np.abs(image) <= self.half)))
 
 
-def test_the_finest_stage_whose_box_holds_the_image_decides() -> None:
+def test_the_stages_are_tried_coarse_to_fine_while_the_estimate_fits_the_next_box() -> None:
     log: list[str] = []
     coarse, mid, fine = (
         _Stage(h, log, n) for h, n in ((5.0, "coarse"), (1.0, "mid"), (0.2, "fine"))
     )
     loc, frac = locate_cascade(coarse, (mid, fine), np.array([0.1, -0.05]))
-    assert log == ["fine"] and frac is None
+    assert log == ["mid", "fine"] and frac is None
     np.testing.assert_allclose(loc.q, [0.1, -0.05])
     log.clear()
+    # mid's estimate lies beyond (1 + DESCENT_SLACK) x fine's box: fine is not tried
+    assert 0.5 > (1 + DESCENT_SLACK) * fine.half
     loc, _ = locate_cascade(coarse, (mid, fine), np.array([0.5, 0.0]))
-    assert log == ["fine", "mid"]
+    assert log == ["mid"]
     np.testing.assert_allclose(loc.q, [0.5, 0.0])
     log.clear()
+    # within the slack fine is tried, and its own test rejects the view beyond its box
+    loc, _ = locate_cascade(coarse, (mid, fine), np.array([0.25, 0.0]))
+    assert log == ["mid", "fine"]
+    np.testing.assert_allclose(loc.q, [0.25, 0.0])
+    log.clear()
     loc, _ = locate_cascade(coarse, (mid, fine), np.array([3.0, 0.0]))
-    assert log == ["fine", "mid", "coarse"]
+    assert log == ["mid", "coarse"]
     np.testing.assert_allclose(loc.q, [3.0, 0.0])
+
+
+@dataclass
+class _Overconfident(_Stage):
+    """A tiny box whose tests pass a view from far beyond it, with an estimate inside."""
+
+    def locate(self, image: np.ndarray) -> _Loc:
+        self.calls.append(self.name)
+        return _Loc(0.1 * np.asarray(image, float), 0.0, True)
+
+
+def test_a_view_beyond_a_tiny_box_is_decided_by_the_stage_whose_box_holds_it() -> None:
+    log: list[str] = []
+    coarse, mid = _Stage(5.0, log, "coarse"), _Stage(1.0, log, "mid")
+    tiny = _Overconfident(0.2, log, "tiny")
+    loc, _ = locate_cascade(coarse, (mid, tiny), np.array([0.6, 0.0]))
+    assert log == ["mid"]  # tried finest first, tiny would have said 0.06
+    np.testing.assert_allclose(loc.q, [0.6, 0.0])
 
 
 def test_stages_and_their_boxes() -> None:

@@ -609,8 +609,8 @@ class PositionConfig:
         an untrusted result counts as out of range and is never acted on.
     fine_model : tuple of str
         Closed-loop cascade: model files over smaller boxes of the same scene and
-        DOFs, coarse to fine, used after the first move (the finest whose box holds
-        the image; ``app.experiments.positioning.locate_cascade``).
+        DOFs, coarse to fine, used after the first move (tried coarse to fine while
+        each estimate fits the next box; ``app.experiments.positioning.locate_cascade``).
     fuse_moves : bool
         Closed loop: act on each estimate fused with the previous one less the move
         (:mod:`app.experiments.move_fusion`); needs stages with ``error_cov`` metadata.
@@ -649,8 +649,9 @@ class PositionConfig:
     )  # fmt: skip
     fine_model: tuple[str, ...] = option(
         (), "closed loop, coarse to fine: models of the same scene and DOFs over smaller boxes "
-        "(each its own eigenspace), coarse to fine; after the first move the finest whose box "
-        "holds the image locates it (a cascade)", read=_read_paths, metavar="FINE.npz[,...]",
+        "(each its own eigenspace), coarse to fine; after the first move they locate the image "
+        "in turn while each estimate fits the next one's box, and the last to pass its tests "
+        "decides (a cascade)", read=_read_paths, metavar="FINE.npz[,...]",
         default_text="none", value_text="model files (or, in a script, learn step names)",
     )  # fmt: skip
 

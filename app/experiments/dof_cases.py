@@ -227,15 +227,22 @@ CASES: dict[str, DofCase] = {
             # and the edge and face tests' margin too, app.experiments.learning.
             # calibrate_on_held_out), not on 30 in 90 % of it, which called 7 of 200
             # starts out of range (3 by the box clamp, 6 by the edge test); without the
-            # margin on the edge test, 17 of 1000
-            Stage(1.0, 8192, 40, 4.0, threshold_images=200, held_out_fraction=1.0),
+            # margin on the edge test, 17 of 1000.  With 200 such renders, 3 of 200 starts
+            # at seed 1 were still out of range, all by the box test, near corners of the
+            # box in three or more DOFs at once: their refinements went 0.46-0.65 steps
+            # beyond a face, the tolerance was 0.35 (1.5 x the largest of the 200), so 1000
+            Stage(1.0, 8192, 40, 4.0, threshold_images=1000, held_out_fraction=1.0),
             # the coarse model moves only along the axes it resolves (bench's move gain);
             # the others keep the start's own offset, whose extremes the residuals after
             # the move already include (residuals_after_move), hence the small margin
             # (its held-out error RMS along x - ry was 0.45 of the spread with 512 poses,
             # the weakest link, hence twice the poses of the others)
             Stage(0.4, 4096, 40, 2.0, shaped_margin=1.1),
-            Stage(0.15, 2048, 40, 1.0, shaped_margin=1.25),
+            # stages 2 and 3 decide the third and fourth moves, and the fifth starts where
+            # stage 3 leaves the pose: four times the poses (learned again in their boxes,
+            # the other stages as they were, 200 starts at seed 1, within target: 2048
+            # poses 88 %, 8192 94.5 %)
+            Stage(0.15, 8192, 40, 1.0, shaped_margin=1.25),
             # small boxes: a ridge on the network averages the learning images' noise
             # (stage 3's held-out x error 0.144 -> 0.071 mm RMS; on stage 2 it doubles it)
             # the two smallest boxes are a pixel or two wide, where the render is not smooth
@@ -255,7 +262,7 @@ CASES: dict[str, DofCase] = {
             # eigenspace.scattered_locate.estimated): 200 starts at --samples-scale 0.25 on
             # the same models, within target: refined everywhere 64.5 %; the inverse on
             # stage 7 alone 76 %, on 4-7 89 %, on 3-7 89.5 %, on every stage 81.5 %
-            Stage(0.05, 2048, 40, 1.0, shaped_margin=1.25, smoothing=1.0, supersample=3,
+            Stage(0.05, 8192, 40, 1.0, shaped_margin=1.25, smoothing=1.0, supersample=3,
                   estimate="inverse"),
             Stage(0.015, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3,
                   estimate="inverse"),

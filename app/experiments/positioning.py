@@ -194,25 +194,50 @@ def in_shaped_box(model: Any, q: Any) -> bool:
 def locate_cascade(
     model: Any, stages: tuple[Any, ...], image: np.ndarray, robust: bool = False
 ) -> tuple[Any, float | None]:
-    """Locate with the finest stage whose box holds the image, else ``model`` (coarse to fine).
+    """Locate with the cascade's stages, coarse to fine, else ``model``.
 
-    The stages (coarse to fine; smaller boxes, each with its own eigenspace) are
-    tried finest first; the first whose estimate passes :func:`in_learned_range`
-    against its own box decides.  A stage's box and distance tests reject an image
-    beyond its box, so a coarser stage (at last ``model``) then decides.
+    The first stage locates the image; each next stage is tried only while the
+    estimate so far lies within (1 + :data:`DESCENT_SLACK`) x that stage's box,
+    and decides if it passes its own tests (:func:`in_learned_range`, its shaped
+    box).  The last stage to pass decides; when the first stage already fails,
+    ``model`` decides.
     """
     loc, frac, _ = locate_cascade_stage(model, stages, image, robust)
     return loc, frac
+
+
+#: How far beyond a stage's box [in its half-widths] the estimate of the stage before
+#: it may lie for the stage to be tried (:func:`locate_cascade`).  The smallest boxes
+#: are a few microns wide, and an image from tens of microns beyond one may still give
+#: an estimate inside it that passes its tests (bench dof, arm6, 200 starts at seed 0:
+#: the last stage accepted views 20-90 um off, stage 6 one 53 um off and moved it 10
+#: um); the stage before, whose box holds such a view, says where it is.  Chosen on
+#: 200 starts at seed 1 (within target with 0.25, 0.5: see dof_cases' arm6 case).
+DESCENT_SLACK = 0.5
+
+
+def _may_hold(stage: Any, q: np.ndarray) -> bool:
+    """Whether q (m,) lies within (1 + DESCENT_SLACK) x the stage's box (bounding and shaped)."""
+    grow = 1.0 + DESCENT_SLACK
+    if np.any(np.abs(q) > grow * model_half_range(stage)):
+        return False
+    return in_shaped_box(stage, q / grow)
 
 
 def locate_cascade_stage(
     model: Any, stages: tuple[Any, ...], image: np.ndarray, robust: bool = False
 ) -> tuple[Any, float | None, Any]:
     """:func:`locate_cascade`, and the model (stage or ``model``) that decided."""
-    for stage in reversed(stages):
+    found: tuple[Any, float | None, Any] | None = None
+    for stage in stages:
+        if found is not None and not _may_hold(stage, np.asarray(found[0].q, float)):
+            break
         loc, frac = locate(stage, image, robust)
-        if in_learned_range(loc, model_half_range(stage)) and in_shaped_box(stage, loc.q):
-            return loc, frac, stage
+        if not (in_learned_range(loc, model_half_range(stage)) and in_shaped_box(stage, loc.q)):
+            break
+        found = (loc, frac, stage)
+    if found is not None:
+        return found
     loc, frac = locate(model, image, robust)
     return loc, frac, model
 
@@ -293,9 +318,10 @@ def run_trial(
         the seeded random one.
     fine_model : eigenspace model or sequence of them, optional
         Used instead of ``model`` after the first move (closed loop, coarse to
-        fine): a sequence is a cascade of smaller boxes, coarse to fine, and the
-        finest stage whose box holds the image decides (:func:`locate_cascade`);
-        when every stage judges the image out of range, ``model`` decides.
+        fine): a sequence is a cascade of smaller boxes, coarse to fine, tried in
+        that order while each estimate fits the next stage's box; the last stage
+        to pass its own tests decides (:func:`locate_cascade`), and when the first
+        judges the image out of range, ``model`` does.
     camera : app.devices.Camera, optional
         The camera on the hand (default: ``robot``, which is then both).
     """

@@ -779,12 +779,19 @@ def render_scattered(results: Path) -> str:
             f"{d} {_num(e)} {u}"
             for d, e, u in zip(c["dofs"], r["mean_abs_error"], c["units"], strict=True)
         )
-        ok = r["locate_ms"] <= target["locate_ms"]
-        rows.append(
-            [f"locate, {search} start", f"{_num(r['locate_ms'])} ms wall, "
-             f"{_num(r['locate_cpu_ms'])} ms CPU",
-             f"<= {target['locate_ms']:g} ms: {_timing_verdict(ok, data)}"]
-        )  # fmt: skip
+        for prec, key in (("float32", "locate_float32"), ("float64", "locate")):
+            if f"{key}_ms" not in r:
+                continue
+            ok = r[f"{key}_ms"] <= target["locate_ms"]
+            rows.append(
+                [f"locate, {search} start, {prec}", f"{_num(r[f'{key}_ms'])} ms wall, "
+                 f"{_num(r[f'{key}_cpu_ms'])} ms CPU",
+                 f"<= {target['locate_ms']:g} ms: {_timing_verdict(ok, data)}"]
+            )  # fmt: skip
+        if "float32_max_q_difference" in r:
+            diff = ", ".join(f"{d} {_num(e)} {u}" for d, e, u in
+                             zip(c["dofs"], r["float32_max_q_difference"], c["units"], strict=True))  # fmt: skip
+            rows.append([f"largest float32 - float64 difference in q, {search} start", diff, ""])
         rows.append([f"single-shot mean abs error, {search} start", err, ""])
     box = ", ".join(
         f"{d} +-{b:g} {u}" for d, b, u in zip(c["dofs"], c["box"], c["units"], strict=True)
