@@ -135,6 +135,8 @@ class DofCase:
 
 
 _DEG = math.pi / 180.0
+#: The arm6 case's shaped margin from its stage 3 on (see the case).
+MARGIN_FINE = 1.6
 
 # The stages: a coarse model over the whole box, blurred (a smoother manifold between
 # the few samples per axis that 4-6 DOF afford: on the scara4 box at 2048 Sobol poses,
@@ -243,6 +245,11 @@ CASES: dict[str, DofCase] = {
             # the other stages as they were, 200 starts at seed 1, within target: 2048
             # poses 88 %, 8192 94.5 %)
             Stage(0.15, 8192, 40, 1.0, shaped_margin=1.25),
+            # the finer boxes are 1.6 x the largest of the 96 held-out errors before them,
+            # not 1.25 x: in the loop the pose a move leaves goes beyond that largest one
+            # more often than 96 renders tell (200 starts at seed 1, the same stages 0-2:
+            # stages 3-7 shaped on 1.25 x errors from that stage 2, 82.5 % within target;
+            # shaped on the larger errors of a stage 2 of 2048 poses, 94.5 %)
             # small boxes: a ridge on the network averages the learning images' noise
             # (stage 3's held-out x error 0.144 -> 0.071 mm RMS; on stage 2 it doubles it)
             # the two smallest boxes are a pixel or two wide, where the render is not smooth
@@ -262,9 +269,9 @@ CASES: dict[str, DofCase] = {
             # eigenspace.scattered_locate.estimated): 200 starts at --samples-scale 0.25 on
             # the same models, within target: refined everywhere 64.5 %; the inverse on
             # stage 7 alone 76 %, on 4-7 89 %, on 3-7 89.5 %, on every stage 81.5 %
-            Stage(0.05, 8192, 40, 1.0, shaped_margin=1.25, smoothing=1.0, supersample=3,
+            Stage(0.05, 8192, 40, 1.0, shaped_margin=MARGIN_FINE, smoothing=1.0, supersample=3,
                   estimate="inverse"),
-            Stage(0.015, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3,
+            Stage(0.015, 2048, 40, None, shaped_margin=MARGIN_FINE, smoothing=1.0, supersample=3,
                   estimate="inverse"),
             # each further box shaped by the last one's held-out error shrinks it again,
             # less each time (96 renders, x / y RMS: stage 4 26 / 26 um, 5 14 / 15, 6 9.0
@@ -273,9 +280,9 @@ CASES: dict[str, DofCase] = {
             # 200 starts, closed-loop mean with 5, 6, 7, 8 stages 0.036, 0.025, 0.017,
             # 0.014 mm, within the target 2.5, 4, 15, 22 %; the five moves are nearly all
             # used (4.8 on the mean from 6 stages on)
-            Stage(0.005, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3,
+            Stage(0.005, 2048, 40, None, shaped_margin=MARGIN_FINE, smoothing=1.0, supersample=3,
                   estimate="inverse"),
-            Stage(0.005, 2048, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3,
+            Stage(0.005, 2048, 40, None, shaped_margin=MARGIN_FINE, smoothing=1.0, supersample=3,
                   estimate="inverse"),
             # the last stage decides the end, and its floor is the render's non-smoothness,
             # which the ridge averages over more samples (its box on the x1.618 texture, 160
@@ -283,7 +290,7 @@ CASES: dict[str, DofCase] = {
             # ridge of 3 5.2 / 5.0 at 2048): four times the others' (stage 6 at four times as
             # well made stage 7's shaped box wider and the closed loop worse: 54 % within target
             # against 64.5 %, the same 200 starts)
-            Stage(0.005, 8192, 40, None, shaped_margin=1.25, smoothing=1.0, supersample=3,
+            Stage(0.005, 8192, 40, None, shaped_margin=MARGIN_FINE, smoothing=1.0, supersample=3,
                   estimate="inverse"),
         ),
         grid=None,
