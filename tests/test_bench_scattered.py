@@ -25,7 +25,8 @@ def test_both_arithmetics_are_timed_on_the_same_images(small_run):
             assert np.isfinite(r[key]) and r[key] > 0, (search, key)
         diff = np.asarray(r["float32_max_q_difference"])
         assert diff.shape == (6,)
-        # float32 rounds f by ~1e-6 relative: q moves far less than its own error
+        # float32 rounds f by ~1e-6 relative: on this small run q moves far less than its
+        # own error (on the full bench the inverse start can end in another minimum)
         assert np.all(diff <= 1e-3 * half), diff
         assert np.all(diff <= 0.01 * np.asarray(r["mean_abs_error"]) + 1e-9), diff
 

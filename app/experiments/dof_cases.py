@@ -249,7 +249,9 @@ CASES: dict[str, DofCase] = {
             # not 1.25 x: in the loop the pose a move leaves goes beyond that largest one
             # more often than 96 renders tell (200 starts at seed 1, the same stages 0-2:
             # stages 3-7 shaped on 1.25 x errors from that stage 2, 82.5 % within target;
-            # shaped on the larger errors of a stage 2 of 2048 poses, 94.5 %)
+            # shaped on the larger errors of a stage 2 of 2048 poses, 94.5 %); at 1.6 the
+            # whole cascade learned again gives 97.8 % of 1000 starts at seed 0 (at 1.25,
+            # 87.2 %)
             # small boxes: a ridge on the network averages the learning images' noise
             # (stage 3's held-out x error 0.144 -> 0.071 mm RMS; on stage 2 it doubles it)
             # the two smallest boxes are a pixel or two wide, where the render is not smooth

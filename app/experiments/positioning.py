@@ -212,7 +212,8 @@ def locate_cascade(
 #: an estimate inside it that passes its tests (bench dof, arm6, 200 starts at seed 0:
 #: the last stage accepted views 20-90 um off, stage 6 one 53 um off and moved it 10
 #: um); the stage before, whose box holds such a view, says where it is.  Chosen on
-#: 200 starts at seed 1 (within target with 0.25, 0.5: see dof_cases' arm6 case).
+#: 200 starts at seed 1, apart from the reported seed 0 (arm6, within target: slack 0
+#: 93 %, 0.25 94 %, 0.5 94.5 %).
 DESCENT_SLACK = 0.5
 
 
