@@ -14,9 +14,9 @@ def collect_and_train(app: Any) -> None:
     assert not app.state.errors, app.state.errors
 
 
-def socket_script(name: str, *, track_s: float, extra: str = "") -> str:
+def socket_script(name: str, *, track_s: float, speed: str = "2cm/s", extra: str = "") -> str:
     """A scripted run (``eigenservo run`` TOML): learn a tiny socket model, track it for
-    ``track_s`` simulated seconds, then the steps in ``extra``."""
+    ``track_s`` simulated seconds at ``speed``, then the steps in ``extra``."""
     return f"""
 name = "{name}"
 
@@ -34,6 +34,6 @@ workers = 1
 [[steps]]
 kind = "track"
 model = "sock"
-speed = "2cm/s"
+speed = "{speed}"
 duration = "{track_s:g}s"
 {extra}"""

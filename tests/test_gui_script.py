@@ -59,6 +59,7 @@ def test_a_watched_script_moves_the_robot_turntable_and_marker(
     script = tmp_path / "watch.toml"
     script.write_text(SCRIPT)
     mirrored: list[tuple[Any, np.ndarray, np.ndarray]] = []
+    shown_at: list[float] = []
     on_step = ScriptMirror.on_step
 
     def spy(self: ScriptMirror, step: Any) -> None:
@@ -66,6 +67,7 @@ def test_a_watched_script_moves_the_robot_turntable_and_marker(
         on_step(self, step)
         if self.n_shown > n:  # handed to the viewer: the viewer's world then
             mirrored.append((step, self._app.world.hand_q(), self._app.world.target_q()))
+            shown_at.append(time.perf_counter())
 
     monkeypatch.setattr(ScriptMirror, "on_step", spy)
     app = App(GuiOptions(scene="pcb", workers=1, view_hz=30.0), port=free_port())
@@ -88,6 +90,11 @@ def test_a_watched_script_moves_the_robot_turntable_and_marker(
         tracks = [m for m in mirrored if hasattr(m[0], "desired")]
         trials = [m for m in mirrored if not hasattr(m[0], "desired")]
         assert len(tracks) >= 3 and len(trials) >= 1, (len(tracks), len(trials))
+        # "Real time" is ticked (the default): the track was paced to the wall clock, so
+        # between two frames shown at least their simulated time went by.
+        walls = [w for w, m in zip(shown_at, mirrored, strict=True) if hasattr(m[0], "desired")]
+        sim = tracks[-1][0].t_s - tracks[0][0].t_s
+        assert sim > 0.5 and walls[-1] - walls[0] >= sim - 1e-3, (walls[-1] - walls[0], sim)
         # The viewer's world took the engine's state: turntable exactly, hand within the
         # rig's repeatability.
         for step, hand, target in tracks:

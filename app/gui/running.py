@@ -256,7 +256,7 @@ class RunFeatures:
         rate = RateMeter()
         self.loop_rate = rate
         clients = self.server.get_clients
-        realtime = bool(self.controls.realtime_check.value)
+        realtime = self.realtime
         wall0: list[float] = []
         view_period = 1.0 / max(1.0, self.options.view_hz)
         next_view = [0.0]

@@ -14,7 +14,11 @@ those states in the viewer's own world of the same scene (worker thread):
   model's scene is loaded and its manifold drawn.
 
 It hands over at most ``view_hz`` frames a second and only while a browser
-looks, so an unwatched script runs at full speed.
+looks, so an unwatched script runs at full speed. While one looks and the
+viewer's "Real time" box is ticked, a tracking step is paced to the wall clock
+as the viewer's own tracking is: unpaced, a short track is over in a fraction
+of a second, a handful of frames no one can follow. The pacing only waits; the
+simulated run and its results are the same either way.
 """
 
 from __future__ import annotations
@@ -37,6 +41,9 @@ class ViewerHost(Protocol):
 
     @property
     def view_hz(self) -> float: ...
+
+    @property
+    def realtime(self) -> bool: ...
 
     def has_viewers(self) -> bool: ...
 
@@ -78,6 +85,7 @@ class ScriptMirror:
         self._prepared = -1  # the step whose model is shown
         self._loaded: Any = None
         self._next = 0.0
+        self._wall0: tuple[int, float] | None = None  # (step index, wall time at t = 0)
         self.n_shown = 0
         self.models_shown: list[str] = []
 
@@ -95,15 +103,19 @@ class ScriptMirror:
     def on_step(self, step: Any) -> None:
         """A positioning step or tracking frame: mirror it in the viewer's world."""
         app = self._app
-        now = time.perf_counter()
-        if now < self._next or not app.has_viewers():
+        if not app.has_viewers():
             return
-        self._next = now + 1.0 / max(1.0, app.view_hz)
-        if self._prepared != self._index:
+        if self._prepared != self._index:  # before the pacing starts its clock
             self._prepared = self._index
             model = self._model_of(self._index)
             if model is not None:
                 self._adopt(model)
+        if hasattr(step, "desired") and app.realtime:
+            self._pace(float(step.t_s))
+        now = time.perf_counter()
+        if now < self._next:
+            return
+        self._next = now + 1.0 / max(1.0, app.view_hz)
         world = app.world
         if world is None or self._loaded is None:
             return
@@ -136,6 +148,14 @@ class ScriptMirror:
         self.n_shown += 1
 
     # ---- helpers ------------------------------------------------------------------------
+    def _pace(self, t_s: float) -> None:
+        """Wait until the wall clock has gone ``t_s`` since this step's first frame."""
+        if self._wall0 is None or self._wall0[0] != self._index:
+            self._wall0 = (self._index, time.perf_counter() - t_s)
+        lag = self._wall0[1] + t_s - time.perf_counter()
+        if lag > 0:
+            self._cancel.wait(lag)  # a cancelled job does not sit out the wait
+
     def _model_of(self, index: int) -> Path | None:
         if index >= len(self._steps):
             return None

@@ -147,7 +147,10 @@ def test_second_client_joins_during_tracking(make_app: Any, open_page: Any) -> N
     expect(button(page, "Start tracking")).to_be_enabled(timeout=60_000)
 
 
-WATCH_SCRIPT = socket_script("browser-watch", track_s=8.0)
+# A still turntable: the tiny model keeps hold of it, so the track lasts its 8 s, which the
+# viewer paces to the wall clock ("Real time"). A moving one is lost within 3 s; unpaced, the
+# whole track took 0.3 s and a browser under load drew one of its frames.
+WATCH_SCRIPT = socket_script("browser-watch", track_s=8.0, speed="0cm/s")
 
 
 @pytest.mark.slow
