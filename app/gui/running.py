@@ -86,6 +86,7 @@ class RunFeatures:
     _job_load_scene: Any
     _world_fits: Any
     show: Any
+    realtime: bool
 
     # --------------------------------------------------------------------------- positioning
     def on_position(self) -> bool:
