@@ -86,7 +86,6 @@ class RunFeatures:
     _job_load_scene: Any
     _world_fits: Any
     show: Any
-    realtime: bool
 
     # --------------------------------------------------------------------------- positioning
     def on_position(self) -> bool:
@@ -257,7 +256,7 @@ class RunFeatures:
         rate = RateMeter()
         self.loop_rate = rate
         clients = self.server.get_clients
-        realtime = self.realtime
+        realtime = bool(self.controls.realtime_check.value)
         wall0: list[float] = []
         view_period = 1.0 / max(1.0, self.options.view_hz)
         next_view = [0.0]
