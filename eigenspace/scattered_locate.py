@@ -310,10 +310,16 @@ def locate_parts(model: Any, image: Any, *, precision: str = "float32") -> dict[
 
 
 #: The decimated projection (:class:`HalfResolutionProjector`) for Gaussian prefilters of
-#: at least this sigma [px]: at 4 px its f is that of the full-resolution projection to
-#: 1.4e-4 relative (the arm's 256 px coarse model, 30 renders: |df| 3e-5 against an
-#: eq. (15) residual d of 2e-2); a stride of 3 or 4 misses by 2e-2 and 3e-3.
-HALF_RESOLUTION_MIN_SIGMA_PX = 4.0
+#: at least this sigma [px].  A product of two images blurred by sigma keeps
+#: exp(-pi^2 sigma^2 / 4) of its amplitude at the half grid's alias (5e-5 at 2 px), and
+#: the cubic midpoints of eigenvectors so blurred are as close.  Measured, f against the
+#: full-resolution projection's: at 4 px 1.4e-4 relative (the arm's 256 px coarse model,
+#: 30 renders: |df| 3e-5 against an eq. (15) residual d of 2e-2); at 2 px 7.5e-4 on the
+#: arm's second stage (30 renders in its box: q moves by 21 um / 0.011 deg at most, 3 %
+#: of its own mean error; the mean errors agree to three digits) and 2e-4 on the
+#: synthetic plane of ``bench eigenspace --case scattered`` (its 40 test images: q the
+#: same to the last bit).  A stride of 3 or 4 at 4 px misses by 2e-2 and 3e-3.
+HALF_RESOLUTION_MIN_SIGMA_PX = 2.0
 _B = 16  # outputs per block of the decimated blur's products
 _CUBIC_MID = (-1 / 16, 9 / 16, 9 / 16, -1 / 16)  # Keys cubic at the midpoint of pixels 1, 2
 
@@ -346,7 +352,7 @@ def _shifted_gaussian(sigma_px: float) -> tuple[np.ndarray, int]:
 class HalfResolutionProjector(Projector):
     """eq. (3) and (14) at half resolution for a strongly blurred model (float32 locate).
 
-    A Gaussian prefilter of sigma >= 4 px leaves nothing above a quarter of the
+    A Gaussian prefilter of sigma >= 2 px leaves almost nothing above a quarter of the
     sampling rate, so the blurred image is held by its values on a grid of half
     the resolution placed at the centres of 2 x 2 pixel blocks (2i + 1/2): the blur
     is computed there only (its kernel sampled half a pixel off), the eigenvectors

@@ -122,8 +122,10 @@ def test_bad_input_is_one_line_and_exit_2(argv, match, capsys):
     assert len(err) == 1 and match in err[0]
 
 
-def test_half_resolution_projection_is_the_full_one_for_a_4px_blur():
-    """The float32 locate of a 4 px-blurred scattered model projects at half resolution."""
+@pytest.mark.parametrize("sigma_px", [2.0, 4.0])
+def test_half_resolution_projection_is_the_full_one_for_a_wide_blur(sigma_px: float) -> None:
+    """The float32 locate of a scattered model blurred by 2 px or more projects at half
+    resolution, and gives the full-resolution projection's f."""
     from eigenspace.scattered_locate import HalfResolutionProjector
 
     tex = syn.texture(512, seed=5, blur_px=3.0)
@@ -134,7 +136,7 @@ def test_half_resolution_projection_is_the_full_one_for_a_4px_blur():
         views = syn.plane_windows(tex, qq, 64, dofs=("x", "y"), camera=cam, supersample=1)
         return syn.to_sensor(views, noise_sigma=2.0, seed=seed)
 
-    pf = {"kind": "gaussian", "sigma_px": 4.0}
+    pf = {"kind": "gaussian", "sigma_px": sigma_px}
     model = eigenspace.fit(render(q, 1), poses=q, dims=6, prefilter=pf)
     assert isinstance(model._projector, HalfResolutionProjector)
     for im in render(np.random.default_rng(0).uniform(-1.5, 1.5, (4, 2)), 3):
