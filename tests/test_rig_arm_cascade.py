@@ -12,8 +12,10 @@ from app.experiments.config import PositionConfig
 from app.experiments.options import parse_position
 from app.experiments.positioning import (
     DESCENT_SLACK,
+    SHAPED_BOX_TOLERANCE,
     cascade_stages,
     locate_cascade,
+    locate_cascade_stage,
     model_half_range,
 )
 
@@ -90,6 +92,56 @@ def test_a_view_beyond_a_tiny_box_is_decided_by_the_stage_whose_box_holds_it() -
     loc, _ = locate_cascade(coarse, (mid, tiny), np.array([0.6, 0.0]))
     assert log == ["mid"]  # tried finest first, tiny would have said 0.06
     np.testing.assert_allclose(loc.q, [0.6, 0.0])
+
+
+@dataclass
+class _Shaped(_Stage):
+    """A stage learned over the diamond {B u : |u| <= 1}, B = half / 2 [[1, 1], [-1, 1]]
+    (its bounding box [-half, half]^2), that reads the true q anywhere in that box.
+    Its learn config is in metres: half / 100."""
+
+    @property
+    def metadata(self) -> dict:
+        from app.experiments.config import LearnConfig, config_to_dict
+        from app.experiments.learning import METADATA_KEY
+
+        h = self.half / 100
+        b = h / 2
+        cfg = LearnConfig(
+            dofs=("x", "y"), half_range=(h, h), sampling="sobol", samples=16,
+            box_axes=(b, b, -b, b),
+        )  # fmt: skip
+        return {METADATA_KEY: config_to_dict(cfg)}
+
+    @property
+    def manifold(self) -> _Manifold:
+        h = self.half / 100
+        return _Manifold(np.array([-h, -h]), np.array([h, h]))
+
+    def locate(self, image: np.ndarray) -> _Loc:
+        self.calls.append(self.name)
+        return _Loc(np.asarray(image, float), 0.0, bool(np.all(np.abs(image) < self.half / 100)))
+
+
+def test_the_first_stage_may_decide_a_view_just_beyond_its_shaped_box() -> None:
+    log: list[str] = []
+    coarse = _Stage(0.05, log, "coarse")
+    first, fine = _Shaped(1.0, log, "first"), _Shaped(0.2, log, "fine")  # +-1 cm, +-2 mm
+    # (0.6, 0.6) is u = (0, 1.2) in the first stage's box: beyond it, inside its slack
+    assert SHAPED_BOX_TOLERANCE < 0.2 < DESCENT_SLACK
+    loc, _, used = locate_cascade_stage(coarse, (first, fine), np.array([0.6, 0.6]) / 100)
+    assert used is first and log == ["first"]  # before, the coarse model decided
+    np.testing.assert_allclose(loc.q, [0.006, 0.006])
+    log.clear()
+    # u = (0, 1.8): beyond the slack too, so the coarse model decides
+    loc, _, used = locate_cascade_stage(coarse, (first, fine), np.array([0.9, 0.9]) / 100)
+    assert used is coarse and log == ["first", "coarse"]
+    log.clear()
+    # a finer stage keeps its own shaped box: u = (0, 1.2) in fine's is tried, not taken
+    loc, _, used = locate_cascade_stage(coarse, (first, fine), np.array([0.12, 0.12]) / 100)
+    assert used is first and log == ["first", "fine"]
+    loc, _, used = locate_cascade_stage(coarse, (first, fine), np.array([0.05, 0.05]) / 100)
+    assert used is fine
 
 
 def test_stages_and_their_boxes() -> None:

@@ -200,7 +200,10 @@ def locate_cascade(
     estimate so far lies within (1 + :data:`DESCENT_SLACK`) x that stage's box,
     and decides if it passes its own tests (:func:`in_learned_range`, its shaped
     box).  The last stage to pass decides; when the first stage already fails,
-    ``model`` decides.
+    ``model`` decides.  The first stage's shaped box is held to the descent's slack
+    (:func:`_may_hold`), not to :data:`SHAPED_BOX_TOLERANCE`: after the coarse model's
+    move the pose may lie beyond it, and the alternative is the coarse model again,
+    whose move (its gain, :func:`move_of`) leaves the weak axes where they are.
     """
     loc, frac, _ = locate_cascade_stage(model, stages, image, robust)
     return loc, frac
@@ -234,7 +237,9 @@ def locate_cascade_stage(
         if found is not None and not _may_hold(stage, np.asarray(found[0].q, float)):
             break
         loc, frac = locate(stage, image, robust)
-        if not (in_learned_range(loc, model_half_range(stage)) and in_shaped_box(stage, loc.q)):
+        q = np.asarray(loc.q, float)
+        boxed = in_shaped_box(stage, q) if found is not None else _may_hold(stage, q)
+        if not (boxed and in_learned_range(loc, model_half_range(stage))):
             break
         found = (loc, frac, stage)
     if found is not None:
