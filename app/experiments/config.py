@@ -614,6 +614,10 @@ class PositionConfig:
     fuse_moves : bool
         Closed loop: act on each estimate fused with the previous one less the move
         (:mod:`app.experiments.move_fusion`); needs stages with ``error_cov`` metadata.
+    fuse_stages : bool
+        Closed loop, cascade: act on the estimates of the stages that passed on the
+        image, weighted by their ``error_cov`` (:func:`app.experiments.move_fusion.
+        fuse_stages`), instead of the deciding stage's alone.
     """
 
     trials: int = option(1000, "random displacements")
@@ -647,6 +651,11 @@ class PositionConfig:
         "(a Kalman update with the deciding stages' held-out error covariances, stored by "
         "bench dof; a stage without one starts afresh)",
     )  # fmt: skip
+    fuse_stages: bool = option(
+        False, "closed loop, cascade: act on the estimates of the stages that passed on the "
+        "image, weighted by their held-out error covariances (stored by bench dof), the "
+        "deciding stage's and those of the stages before it whose error is comparable",
+    )  # fmt: skip
     fine_model: tuple[str, ...] = option(
         (), "closed loop, coarse to fine: models of the same scene and DOFs over smaller boxes "
         "(each its own eigenspace), coarse to fine; after the first move they locate the image "
@@ -659,6 +668,9 @@ class PositionConfig:
         object.__setattr__(self, "fine_model", tuple(str(p) for p in self.fine_model))
         _check(isinstance(self.robust, bool), "robust", self.robust, "true or false")
         _check(isinstance(self.fuse_moves, bool), "fuse_moves", self.fuse_moves, "true or false")
+        _check(
+            isinstance(self.fuse_stages, bool), "fuse_stages", self.fuse_stages, "true or false"
+        )
         _check(1 <= self.trials <= 1_000_000, "trials", self.trials, "1..1000000")
         _check(self.mode in get_args(PositionMode), "mode", self.mode, "single_shot or closed_loop")
         _check(1 <= self.max_iterations <= 100, "max_iterations", self.max_iterations, "1..100")

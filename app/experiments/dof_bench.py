@@ -431,7 +431,8 @@ def bench_case(
     base = PositionConfig(trials=trials, seed=seed, workers=workers, max_iterations=case.max_moves)
     single = position(coarse, replace(base, mode="single_shot"))
     cascade = closed_loop_model(loaded)
-    closed = position(cascade, replace(base, mode="closed_loop", fuse_moves=case.fuse_moves))
+    loop = replace(base, mode="closed_loop", fuse_moves=case.fuse_moves)
+    closed = position(cascade, replace(loop, fuse_stages=case.fuse_stages))
     s_fig, c_fig = _figures(single, case), _figures(closed, case)
     return {
         "robot": case.robot,

@@ -112,6 +112,9 @@ class DofCase:
     fuse_moves : bool
         The closed loop fuses each estimate with the one before it, less the move
         (``PositionConfig.fuse_moves``, :mod:`app.experiments.move_fusion`).
+    fuse_stages : bool
+        The closed loop acts on the passing stages' estimates fused
+        (``PositionConfig.fuse_stages``, :func:`app.experiments.move_fusion.fuse_stages`).
     """
 
     robot: str
@@ -132,6 +135,7 @@ class DofCase:
     texture_scale: float = 1.0
     texture_prefilter_px: float = 0.0
     fuse_moves: bool = False
+    fuse_stages: bool = False
 
 
 _DEG = math.pi / 180.0
@@ -313,6 +317,9 @@ CASES: dict[str, DofCase] = {
         # texture 1 from 23.5 to 33.5 % within target; at x1.618 (below) it does not help
         # (200 starts: 56.0 % fused, 57.5 % not), hence off
         fuse_moves=False,
+        # one image's estimates by the stages that passed on it, weighted by their
+        # covariances (move_fusion.STAGE_FUSION_RATIO, with the figures it was chosen on)
+        fuse_stages=True,
         # the golden ratio: the render samples' phases on the texels never repeat, and the
         # staircase that the nearest-texel lookup makes of the view shrinks (a line of renders
         # along x: 1.8 -> 0.4 um RMS from a straight line).  The same cascade learned again

@@ -19,17 +19,24 @@ distance over the chi-square's 0.999 quantile): a stage that misjudged its box.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from scipy import stats
 
-__all__ = ["ERROR_COV_KEY", "MoveFusion", "error_cov_of"]
+__all__ = ["ERROR_COV_KEY", "STAGE_FUSION_RATIO", "MoveFusion", "error_cov_of", "fuse_stages"]
 
 #: Model metadata key of a stage's held-out error second moment R (m, m) [m, rad].
 ERROR_COV_KEY = "error_cov"
 #: A fused estimate is dropped when the prior puts it beyond this quantile.
 GATE_QUANTILE = 0.999
+#: :func:`fuse_stages` takes a stage before the deciding one while the trace of its error
+#: covariance is at most this many times the decider's.  Chosen on the six-axis arm's
+#: fifth moves (bench dof, 400 starts each at seeds 1 and 3, apart from the reported seed
+#: 0; within target, decider alone: 98.5 / 97.5 %; ratio 4: the same; 8: 99.0 / 98.3 %;
+#: 16: 99.0 / 98.5 %; 32: 99.0 / 98.0 %; every stage: 99.0 / 98.3 %).
+STAGE_FUSION_RATIO = 16.0
 
 
 def error_cov_of(model: Any) -> np.ndarray | None:
@@ -41,6 +48,45 @@ def error_cov_of(model: Any) -> np.ndarray | None:
     if cov is None or meta.get(MOVE_GAIN_KEY) is not None:
         return None
     return np.asarray(cov, dtype=float)
+
+
+def fuse_stages(estimates: Sequence[tuple[np.ndarray, Any]]) -> np.ndarray:
+    """One image's estimate from the cascade stages that passed their tests on it.
+
+    ``estimates``: (q (m,), model) of each stage that passed, coarse to fine, the
+    last the deciding one.  The decider's q, fused with those of the stages before it
+    whose held-out error covariance R_k has a trace of at most
+    :data:`STAGE_FUSION_RATIO` times the decider's, weighted by R_k^-1:
+    (sum R_k^-1)^-1 sum R_k^-1 q_k.  The stages learned different images in different
+    boxes, and on the same image their errors are correlated (0.3-0.85 between the
+    arm's stages 4-7 along x) but not the same, so the weighted mean is closer than the
+    finest alone more often than not.  A stage without a covariance is left out; the
+    decider's q alone when it has none or nothing else qualifies.
+    """
+    q_dec, model_dec = estimates[-1]
+    q_dec = np.asarray(q_dec, dtype=float)
+    r_dec = error_cov_of(model_dec)
+    if r_dec is None or len(estimates) < 2:
+        return q_dec
+    limit = STAGE_FUSION_RATIO * float(np.trace(r_dec))
+    weights, sums = [], []
+    for q, model in estimates:
+        r = error_cov_of(model)
+        if r is None or float(np.trace(r)) > limit:
+            continue
+        try:
+            w = np.linalg.inv(r)
+        except np.linalg.LinAlgError:
+            continue
+        weights.append(w)
+        sums.append(w @ np.asarray(q, dtype=float))
+    if len(weights) < 2:
+        return q_dec
+    try:
+        fused = np.linalg.solve(sum(weights), sum(sums))
+    except np.linalg.LinAlgError:
+        return q_dec
+    return fused if np.all(np.isfinite(fused)) else q_dec
 
 
 class MoveFusion:

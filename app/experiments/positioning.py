@@ -52,7 +52,7 @@ from .learning import (
     to_full_q,
     weak_warning,
 )
-from .move_fusion import MoveFusion
+from .move_fusion import MoveFusion, fuse_stages
 from .stats import axis_error, summary
 
 __all__ = [
@@ -232,20 +232,28 @@ def locate_cascade_stage(
     model: Any, stages: tuple[Any, ...], image: np.ndarray, robust: bool = False
 ) -> tuple[Any, float | None, Any]:
     """:func:`locate_cascade`, and the model (stage or ``model``) that decided."""
-    found: tuple[Any, float | None, Any] | None = None
+    return locate_cascade_path(model, stages, image, robust)[-1]
+
+
+def locate_cascade_path(
+    model: Any, stages: tuple[Any, ...], image: np.ndarray, robust: bool = False
+) -> list[tuple[Any, float | None, Any]]:
+    """(location, rejected fraction, stage) of each stage that passed, coarse to fine
+    (:func:`locate_cascade`; the last decides), or ``model``'s alone."""
+    path: list[tuple[Any, float | None, Any]] = []
     for stage in stages:
-        if found is not None and not _may_hold(stage, np.asarray(found[0].q, float)):
+        if path and not _may_hold(stage, np.asarray(path[-1][0].q, float)):
             break
         loc, frac = locate(stage, image, robust)
         q = np.asarray(loc.q, float)
-        boxed = in_shaped_box(stage, q) if found is not None else _may_hold(stage, q)
+        boxed = in_shaped_box(stage, q) if path else _may_hold(stage, q)
         if not (boxed and in_learned_range(loc, model_half_range(stage))):
             break
-        found = (loc, frac, stage)
-    if found is not None:
-        return found
+        path.append((loc, frac, stage))
+    if path:
+        return path
     loc, frac = locate(model, image, robust)
-    return loc, frac, model
+    return [(loc, frac, model)]
 
 
 #: Model metadata key of the move gain G (m, m): a move is -G q_hat instead of -q_hat.
@@ -355,11 +363,13 @@ def run_trial(
     while True:
         image = cam.window()
         t0 = time.perf_counter()
+        path: list[tuple[Any, float | None, Any]] = []
         if iterations == 0 or not stages:
             loc, frac = locate(model, image, config.robust)
             used = model
         else:
-            loc, frac, used = locate_cascade_stage(model, stages, image, config.robust)
+            path = locate_cascade_path(model, stages, image, config.robust)
+            loc, frac, used = path[-1]
         if frac is not None:
             rejected.append(frac)
         locate_s.append(time.perf_counter() - t0)
@@ -374,6 +384,8 @@ def run_trial(
         # may reach beyond the coarse one's along the axes the coarse model leaves alone
         ok = (in_learned_range(loc, half, clamped_ok=clamp_calibrated(model)) if used is model
               else in_learned_range(loc, model_half_range(used)))  # fmt: skip
+        if config.fuse_stages and ok and len(path) > 1:
+            est = fuse_stages([(np.asarray(p[0].q, float), p[2]) for p in path])
         if fusion is not None and ok:
             est = fusion.update(est, used)
         converged = False
