@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from app.experiments.config import ConfigError, PositionConfig
-from app.experiments.move_fusion import ERROR_COV_KEY, MoveFusion, error_cov_of
+from app.experiments.move_fusion import (
+    ERROR_COV_KEY,
+    STAGE_FUSION_RATIO,
+    MoveFusion,
+    error_cov_of,
+    fuse_stages,
+)
 from app.experiments.positioning import MOVE_GAIN_KEY, run_trial
 
 SIGMA = 1e-5  # the fake stage's error per DOF [m]
@@ -80,21 +86,27 @@ class _Robot:
 
 
 class _Model:
-    """Locates with an error that is a fixed random function of the pose (as a render's)."""
+    """Locates with an error that is a fixed random function of the pose (as a render's),
+    and of ``salt`` (models learned apart err apart); its box is +-1 mm."""
 
-    def __init__(self) -> None:
+    def __init__(self, salt: int = 0) -> None:
         self.metadata = {ERROR_COV_KEY: (SIGMA**2 * np.eye(2)).tolist()}
+        self.salt = salt
+        self.manifold = SimpleNamespace(lower=np.full(2, -1e-3), upper=np.full(2, 1e-3))
 
     def locate(self, image: np.ndarray) -> SimpleNamespace:
         key = [int(v) for v in np.round(np.asarray(image) * 1e9)]
-        e = np.random.default_rng([abs(k) for k in key] + [k < 0 for k in key]).normal(0, SIGMA, 2)
+        seed = [abs(k) for k in key] + [k < 0 for k in key] + [self.salt]
+        e = np.random.default_rng(seed).normal(0, SIGMA, 2)
         return SimpleNamespace(q=np.asarray(image) + e, distance=0.0, in_range=True)
 
 
 def _final_rms(fuse: bool, trials: int = 150) -> float:
     learn = SimpleNamespace(dofs=("x", "y"), half_range=(1e-3, 1e-3))
+    # starts in 90 % of the box: 10 sigma inside it, no estimate beyond its faces
     cfg = PositionConfig(trials=trials, mode="closed_loop", max_iterations=5, tolerance_m=0.0,
-                         tolerance_rad=0.0, fuse_moves=fuse, workers=1)  # fmt: skip
+                         tolerance_rad=0.0, fuse_moves=fuse, workers=1,
+                         range_fraction=0.9)  # fmt: skip
     ends = [run_trial(_Robot(), _Model(), learn, cfg, i).q_end[:2] for i in range(trials)]
     return float(np.sqrt(np.mean(np.square(ends))))
 
@@ -105,6 +117,40 @@ def test_fused_moves_average_the_error_of_independent_locates() -> None:
     assert fused < 0.6 * SIGMA  # five locates averaged: 1 / sqrt(5) = 0.45 of it
 
 
+def test_stage_fusion_weighs_each_stage_by_its_covariance() -> None:
+    a, b = _stage(np.diag([4.0, 1.0])), _stage(np.eye(2))
+    qa, qb = np.array([1.0, 1.0]), np.array([0.0, -1.0])
+    # (sum R^-1)^-1 sum R^-1 q: x (1/4 + 0) / (1/4 + 1) = 0.2; y (1 - 1) / 2 = 0
+    np.testing.assert_allclose(fuse_stages([(qa, a), (qb, b)]), [0.2, 0.0])
+    # a stage whose error is far larger than the decider's is left out
+    far = _stage(np.eye(2) * 1.01 * STAGE_FUSION_RATIO)
+    np.testing.assert_array_equal(fuse_stages([(qa, far), (qb, b)]), qb)
+    # without the decider's covariance, or alone, the decider's q
+    np.testing.assert_array_equal(fuse_stages([(qa, a), (qb, _stage(None))]), qb)
+    np.testing.assert_array_equal(fuse_stages([(qb, b)]), qb)
+    # a stage without one is skipped, the others fused
+    np.testing.assert_allclose(fuse_stages([(qa, _stage(None)), (qa, a), (qb, b)]), [0.2, 0.0])
+
+
+def _cascade_rms(fuse: bool, trials: int = 150) -> float:
+    learn = SimpleNamespace(dofs=("x", "y"), half_range=(1e-3, 1e-3))
+    cfg = PositionConfig(trials=trials, mode="closed_loop", max_iterations=3, tolerance_m=0.0,
+                         tolerance_rad=0.0, fuse_stages=fuse, workers=1,
+                         range_fraction=0.9)  # fmt: skip
+    coarse, stages = _Model(0), [_Model(1), _Model(2)]
+    ends = [run_trial(_Robot(), coarse, learn, cfg, i, fine_model=stages).q_end[:2]
+            for i in range(trials)]  # fmt: skip
+    return float(np.sqrt(np.mean(np.square(ends))))
+
+
+def test_fused_stages_average_the_errors_of_the_stages_on_one_image() -> None:
+    plain, fused = _cascade_rms(False), _cascade_rms(True)
+    assert 0.8 * SIGMA < plain < 1.2 * SIGMA  # the finest stage's error
+    assert fused < 0.85 * SIGMA  # two independent stages averaged: 1 / sqrt(2) = 0.71
+
+
 def test_fuse_moves_must_be_a_bool() -> None:
     with pytest.raises(ConfigError, match="fuse_moves"):
         PositionConfig(fuse_moves="yes")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="fuse_stages"):
+        PositionConfig(fuse_stages=1)  # type: ignore[arg-type]
