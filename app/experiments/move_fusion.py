@@ -33,9 +33,13 @@ ERROR_COV_KEY = "error_cov"
 GATE_QUANTILE = 0.999
 #: :func:`fuse_stages` takes a stage before the deciding one while the trace of its error
 #: covariance is at most this many times the decider's.  Chosen on the six-axis arm's
-#: fifth moves (bench dof, 400 starts each at seeds 1 and 3, apart from the reported seed
-#: 0; within target, decider alone: 98.5 / 97.5 %; ratio 4: the same; 8: 99.0 / 98.3 %;
-#: 16: 99.0 / 98.5 %; 32: 99.0 / 98.0 %; every stage: 99.0 / 98.3 %).
+#: fifth moves, apart from the reported seed 0: 400 starts each at seeds 1 and 3, every
+#: stage's estimate logged on each fifth image, and the pose after the move judged
+#: (within target: the decider alone 98.5 / 97.5 %; ratio 4 the same; 8 99.0 / 98.3 %;
+#: 16 99.0 / 98.5 %; 32 99.0 / 98.0 %; every stage 99.0 / 98.3 %).  Run with it, fusing
+#: every move's stages, with the first stage's slack (positioning.locate_cascade): 99.0
+#: and 99.0 % of those starts (bench dof --seed 1 and 3 on the same models; 98.0 and
+#: 97.5 % without either).
 STAGE_FUSION_RATIO = 16.0
 
 
