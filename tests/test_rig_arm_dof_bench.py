@@ -76,3 +76,12 @@ def test_the_readme_table_names_the_stages_that_take_the_inverse_estimate(tmp_pa
     text = render_table("dof", tmp_path)
     assert "1.00x, 64, 8; 0.100x, 32, 8 (inverse)" in text
     assert "| 1.00x, 64, 8 (coarse) |" in text
+
+
+def test_the_readme_table_says_what_the_closed_loop_fuses(tmp_path: Path) -> None:
+    case = _case(0.5, 0.995)
+    (tmp_path / "dof.json").write_text(json.dumps({"cases": {"arm6": case}}))
+    assert "| closed loop |" in render_table("dof", tmp_path)  # a file from before the key
+    case["closed_loop_fusion"] = {"moves": False, "stages": True}
+    (tmp_path / "dof.json").write_text(json.dumps({"cases": {"arm6": case}}))
+    assert "| closed loop (stages fused) |" in render_table("dof", tmp_path)

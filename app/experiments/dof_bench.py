@@ -444,6 +444,8 @@ def bench_case(
         "cramer_rao": crb.to_dict(),
         "single_shot": s_fig,
         "closed_loop": c_fig,
+        # what the loop acts on besides the deciding stage's estimate (move_fusion)
+        "closed_loop_fusion": {"moves": case.fuse_moves, "stages": case.fuse_stages},
         "targets": _targets(case, s_fig, c_fig),
     }
 

@@ -860,7 +860,10 @@ def render_dof(results: Path) -> str:
         )
         crb = c["cramer_rao"]
         bound = f"{_num(crb['translation_mm'])} mm, {_num(crb['rotation_deg'])} deg"
-        for mode, label in (("single_shot", "single shot"), ("closed_loop", "closed loop")):
+        fusion = c.get("closed_loop_fusion") or {}
+        fused = [k for k in ("moves", "stages") if fusion.get(k)]
+        loop = "closed loop" + (f" ({' and '.join(fused)} fused)" if fused else "")
+        for mode, label in (("single_shot", "single shot"), ("closed_loop", loop)):
             f = c[mode]
             rows.append([
                 f"{name} ({c['robot']}, {','.join(c['dofs'])}, {c['window_px']} px)"
