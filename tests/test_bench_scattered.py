@@ -25,10 +25,14 @@ def test_both_arithmetics_are_timed_on_the_same_images(small_run):
             assert np.isfinite(r[key]) and r[key] > 0, (search, key)
         diff = np.asarray(r["float32_max_q_difference"])
         assert diff.shape == (6,)
-        # float32 rounds f by ~1e-6 relative: on this small run q moves far less than its
-        # own error (on the full bench the inverse start can end in another minimum)
-        assert np.all(diff <= 1e-3 * half), diff
-        assert np.all(diff <= 0.01 * np.asarray(r["mean_abs_error"]) + 1e-9), diff
+        # the float32 path projects this 2 px-blurred model at half resolution, whose f is
+        # the full one's to ~1e-3 relative (more at 64 px than at 256: the window's edges
+        # weigh more); q moves along the shallow valley by far less than its own error:
+        # measured 0.1 % of it from the index start, 2.2 % from the inverse start (which
+        # on the full bench can end in another minimum)
+        assert np.all(diff <= 0.05 * np.asarray(r["mean_abs_error"]) + 1e-9), diff
+        if search == "index":
+            assert np.all(diff <= 1e-3 * half), diff
 
 
 def test_the_readme_judges_each_arithmetic_on_its_own_figure(small_run, tmp_path):
