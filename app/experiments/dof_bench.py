@@ -431,8 +431,10 @@ def bench_case(
     base = PositionConfig(trials=trials, seed=seed, workers=workers, max_iterations=case.max_moves)
     single = position(coarse, replace(base, mode="single_shot"))
     cascade = closed_loop_model(loaded)
-    loop = replace(base, mode="closed_loop", fuse_moves=case.fuse_moves)
-    closed = position(cascade, replace(loop, fuse_stages=case.fuse_stages))
+    loop = replace(
+        base, mode="closed_loop", fuse_moves=case.fuse_moves, fuse_stages=case.fuse_stages
+    )
+    closed = position(cascade, loop)
     s_fig, c_fig = _figures(single, case), _figures(closed, case)
     return {
         "robot": case.robot,

@@ -253,11 +253,6 @@ class App(LearnFeatures, RunFeatures):
         """Most viewer frames per second."""
         return float(self.options.view_hz)
 
-    @property
-    def realtime(self) -> bool:
-        """The "Real time" box: tracking (the viewer's own, a script's) paced to the wall clock."""
-        return bool(self.controls.realtime_check.value)
-
     def has_viewers(self) -> bool:
         """A browser is connected (frames for nobody are not worth making)."""
         return bool(self.server.get_clients())

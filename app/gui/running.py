@@ -87,6 +87,11 @@ class RunFeatures:
     _world_fits: Any
     show: Any
 
+    @property
+    def realtime(self) -> bool:
+        """The "Real time" box: tracking (the viewer's own, a script's) paced to the wall clock."""
+        return bool(self.controls.realtime_check.value)
+
     # --------------------------------------------------------------------------- positioning
     def on_position(self) -> bool:
         """ "Position": displace the robot, locate the image, move by minus the estimate."""
@@ -256,7 +261,7 @@ class RunFeatures:
         rate = RateMeter()
         self.loop_rate = rate
         clients = self.server.get_clients
-        realtime = bool(self.controls.realtime_check.value)
+        realtime = self.realtime
         wall0: list[float] = []
         view_period = 1.0 / max(1.0, self.options.view_hz)
         next_view = [0.0]
