@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from app.experiments.config import PositionConfig
+from app.experiments.errors import ConfigError
 from app.experiments.options import parse_position
 from app.experiments.positioning import (
     DESCENT_SLACK,
@@ -194,3 +195,34 @@ def test_the_cascade_camera_renders_as_the_finest_stage_learned(tmp_path) -> Non
     assert main(["run", str(script), "--run-dir", str(tmp_path / "run"), "--quiet"]) == 0
     written = json.loads((tmp_path / "run" / "01-position" / "config.json").read_text())
     assert written["learn"]["supersample"] == 3
+
+
+@dataclass
+class _PrecisionStage(_Stage):
+    """A stage whose locate takes the arithmetic, as EigenspaceModel.locate does."""
+
+    precisions: list[str] = field(default_factory=list)
+
+    def locate(self, image: np.ndarray, precision: str = "float64") -> _Loc:  # type: ignore[override]
+        self.precisions.append(precision)
+        return super().locate(image)
+
+
+def test_the_precision_reaches_every_stage_and_float64_needs_no_argument() -> None:
+    coarse, mid, fine = (_PrecisionStage(h) for h in (5.0, 1.0, 0.2))
+    locate_cascade(coarse, (mid, fine), np.array([0.1, -0.05]), precision="float32")
+    assert mid.precisions == ["float32"] and fine.precisions == ["float32"]
+    # the coarse model decides when the first stage fails
+    locate_cascade(coarse, (mid, fine), np.array([3.0, 0.0]), precision="float32")
+    assert coarse.precisions == ["float32"]
+    # the default passes nothing: a model whose locate has no precision still works
+    plain = (_Stage(1.0), _Stage(0.2))
+    loc, _ = locate_cascade(_Stage(5.0), plain, np.array([0.1, -0.05]))
+    assert np.allclose(loc.q, [0.1, -0.05])
+
+
+def test_position_precision_is_an_option_and_checked() -> None:
+    assert parse_position({"precision": "float32"}).precision == "float32"
+    assert PositionConfig().precision == "float64"
+    with pytest.raises(ConfigError, match="one of float64, float32"):
+        parse_position({"precision": "float16"})

@@ -32,6 +32,7 @@ __all__ = [
     "LearnConfig",
     "PositionConfig",
     "PositionMode",
+    "Precision",
     "RecordedConfig",
     "Sampling",
     "SnapshotConfig",
@@ -54,6 +55,7 @@ Robot = Literal["scara", "arm6"]
 Sampling = Literal["grid", "sobol"]
 Estimate = Literal["forward", "inverse"]
 PositionMode = Literal["single_shot", "closed_loop"]
+Precision = Literal["float64", "float32"]
 Controller = Literal["pid", "alpha_beta", "kalman"]
 InsertMethod = Literal["eigenspace", "closed_loop", "ecc", "none"]
 
@@ -618,6 +620,10 @@ class PositionConfig:
         Closed loop, cascade: act on the estimates of the stages that passed on the
         image, weighted by their ``error_cov`` (:func:`app.experiments.move_fusion.
         fuse_stages`), instead of the deciding stage's alone.
+    precision : {"float64", "float32"}
+        Arithmetic of every locate (``EigenspaceModel.locate``'s ``precision``):
+        float64, the exact reference, or float32, the fast path that tracking takes (a
+        scattered model with a prefilter of 2 px or more projects at half resolution).
     """
 
     trials: int = option(1000, "random displacements")
@@ -656,6 +662,11 @@ class PositionConfig:
         "image, weighted by their held-out error covariances (stored by bench dof), the "
         "deciding stage's and those of the stages before it whose error is comparable",
     )  # fmt: skip
+    precision: Precision = option(
+        "float64", "arithmetic of every locate: float64 (the exact reference) or float32 "
+        "(the fast path that tracking takes; a scattered model blurred by 2 px or more "
+        "projects at half resolution)",
+    )  # fmt: skip
     fine_model: tuple[str, ...] = option(
         (), "closed loop, coarse to fine: models of the same scene and DOFs over smaller boxes "
         "(each its own eigenspace), coarse to fine; after the first move they locate the image "
@@ -672,6 +683,10 @@ class PositionConfig:
             isinstance(self.fuse_stages, bool), "fuse_stages", self.fuse_stages, "true or false"
         )
         _check(1 <= self.trials <= 1_000_000, "trials", self.trials, "1..1000000")
+        _check(
+            self.precision in get_args(Precision), "precision", self.precision,
+            "float64 or float32",
+        )  # fmt: skip
         _check(self.mode in get_args(PositionMode), "mode", self.mode, "single_shot or closed_loop")
         _check(1 <= self.max_iterations <= 100, "max_iterations", self.max_iterations, "1..100")
         _check(self.tolerance_m >= 0, "tolerance_m", self.tolerance_m, ">= 0")

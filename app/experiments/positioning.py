@@ -38,7 +38,7 @@ from app.devices.simulated import SimulatedRig
 from eigenspace.location import BOX_TOLERANCE_STEPS
 from eigenspace.threads import blas_threads, limit_process_blas_threads
 
-from .config import ANGLE_DOFS, LearnConfig, PositionConfig, config_to_dict
+from .config import ANGLE_DOFS, LearnConfig, PositionConfig, Precision, config_to_dict
 from .errors import ConfigError, ModelMismatch
 from .events import ProgressFn, TrialStep, check_cancel, emit
 from .learning import (
@@ -192,7 +192,11 @@ def in_shaped_box(model: Any, q: Any) -> bool:
 
 
 def locate_cascade(
-    model: Any, stages: tuple[Any, ...], image: np.ndarray, robust: bool = False
+    model: Any,
+    stages: tuple[Any, ...],
+    image: np.ndarray,
+    robust: bool = False,
+    precision: Precision = "float64",
 ) -> tuple[Any, float | None]:
     """Locate with the cascade's stages, coarse to fine, else ``model``.
 
@@ -205,7 +209,7 @@ def locate_cascade(
     move the pose may lie beyond it, and the alternative is the coarse model again,
     whose move (its gain, :func:`move_of`) leaves the weak axes where they are.
     """
-    loc, frac, _ = locate_cascade_stage(model, stages, image, robust)
+    loc, frac, _ = locate_cascade_stage(model, stages, image, robust, precision)
     return loc, frac
 
 
@@ -229,14 +233,22 @@ def _may_hold(stage: Any, q: np.ndarray) -> bool:
 
 
 def locate_cascade_stage(
-    model: Any, stages: tuple[Any, ...], image: np.ndarray, robust: bool = False
+    model: Any,
+    stages: tuple[Any, ...],
+    image: np.ndarray,
+    robust: bool = False,
+    precision: Precision = "float64",
 ) -> tuple[Any, float | None, Any]:
     """:func:`locate_cascade`, and the model (stage or ``model``) that decided."""
-    return locate_cascade_path(model, stages, image, robust)[-1]
+    return locate_cascade_path(model, stages, image, robust, precision)[-1]
 
 
 def locate_cascade_path(
-    model: Any, stages: tuple[Any, ...], image: np.ndarray, robust: bool = False
+    model: Any,
+    stages: tuple[Any, ...],
+    image: np.ndarray,
+    robust: bool = False,
+    precision: Precision = "float64",
 ) -> list[tuple[Any, float | None, Any]]:
     """(location, rejected fraction, stage) of each stage that passed, coarse to fine
     (:func:`locate_cascade`; the last decides), or ``model``'s alone."""
@@ -244,7 +256,7 @@ def locate_cascade_path(
     for stage in stages:
         if path and not _may_hold(stage, np.asarray(path[-1][0].q, float)):
             break
-        loc, frac = locate(stage, image, robust)
+        loc, frac = locate(stage, image, robust, precision)
         q = np.asarray(loc.q, float)
         boxed = in_shaped_box(stage, q) if path else _may_hold(stage, q)
         if not (boxed and in_learned_range(loc, model_half_range(stage))):
@@ -252,7 +264,7 @@ def locate_cascade_path(
         path.append((loc, frac, stage))
     if path:
         return path
-    loc, frac = locate(model, image, robust)
+    loc, frac = locate(model, image, robust, precision)
     return [(loc, frac, model)]
 
 
@@ -275,8 +287,13 @@ def move_of(model: Any, q: np.ndarray) -> np.ndarray:
     return np.asarray(gain, dtype=float) @ q
 
 
-def locate(model: Any, image: np.ndarray, robust: bool = False) -> tuple[Any, float | None]:
+def locate(
+    model: Any, image: np.ndarray, robust: bool = False, precision: Precision = "float64"
+) -> tuple[Any, float | None]:
     """``model.locate(image)``, or ``model.locate_robust(image)`` when ``robust``.
+
+    ``precision`` (``PositionConfig.precision``) is passed to a plain locate when it is
+    not float64, so that a model without the argument still locates in float64.
 
     Returns
     -------
@@ -287,7 +304,9 @@ def locate(model: Any, image: np.ndarray, robust: bool = False) -> tuple[Any, fl
         Fraction of the (H, W) window rejected as outliers (None if not robust).
     """
     if not robust:
-        return model.locate(image), None
+        if precision == "float64":
+            return model.locate(image), None
+        return model.locate(image, precision=precision), None
     loc = model.locate_robust(image)
     return loc, float(loc.rejected_fraction)
 
@@ -365,10 +384,10 @@ def run_trial(
         t0 = time.perf_counter()
         path: list[tuple[Any, float | None, Any]] = []
         if iterations == 0 or not stages:
-            loc, frac = locate(model, image, config.robust)
+            loc, frac = locate(model, image, config.robust, config.precision)
             used = model
         else:
-            path = locate_cascade_path(model, stages, image, config.robust)
+            path = locate_cascade_path(model, stages, image, config.robust, config.precision)
             loc, frac, used = path[-1]
         if frac is not None:
             rejected.append(frac)
