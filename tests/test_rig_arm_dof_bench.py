@@ -100,3 +100,6 @@ def test_the_readme_table_says_what_the_closed_loop_fuses(tmp_path: Path) -> Non
     case["closed_loop_fusion"] = {"moves": False, "stages": True}
     (tmp_path / "dof.json").write_text(json.dumps({"cases": {"arm6": case}}))
     assert "| closed loop (stages fused) |" in render_table("dof", tmp_path)
+    case["precision"] = "float32"
+    (tmp_path / "dof.json").write_text(json.dumps({"cases": {"arm6": case}}))
+    assert "| closed loop (stages fused), float32 |" in render_table("dof", tmp_path)

@@ -428,7 +428,10 @@ def bench_case(
         stages_out.append(row)
     coarse = loaded[0]
     crb = cramer_rao_at_zero(coarse.config)
-    base = PositionConfig(trials=trials, seed=seed, workers=workers, max_iterations=case.max_moves)
+    base = PositionConfig(
+        trials=trials, seed=seed, workers=workers, max_iterations=case.max_moves,
+        precision=case.precision,
+    )  # fmt: skip
     single = position(coarse, replace(base, mode="single_shot"))
     cascade = closed_loop_model(loaded)
     loop = replace(
@@ -448,6 +451,7 @@ def bench_case(
         "closed_loop": c_fig,
         # what the loop acts on besides the deciding stage's estimate (move_fusion)
         "closed_loop_fusion": {"moves": case.fuse_moves, "stages": case.fuse_stages},
+        "precision": case.precision,
         "targets": _targets(case, s_fig, c_fig),
     }
 

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import Estimate, LearnConfig
+from .config import Estimate, LearnConfig, Precision
 
 __all__ = ["CASES", "DofCase", "Stage", "stage_config"]
 
@@ -115,6 +115,8 @@ class DofCase:
     fuse_stages : bool
         The closed loop acts on the passing stages' estimates fused
         (``PositionConfig.fuse_stages``, :func:`app.experiments.move_fusion.fuse_stages`).
+    precision : {"float64", "float32"}
+        The arithmetic of every locate in the trials (``PositionConfig.precision``).
     """
 
     robot: str
@@ -136,6 +138,7 @@ class DofCase:
     texture_prefilter_px: float = 0.0
     fuse_moves: bool = False
     fuse_stages: bool = False
+    precision: Precision = "float64"
 
 
 _DEG = math.pi / 180.0

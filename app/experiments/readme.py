@@ -863,6 +863,8 @@ def render_dof(results: Path) -> str:
         fusion = c.get("closed_loop_fusion") or {}
         fused = [k for k in ("moves", "stages") if fusion.get(k)]
         loop = "closed loop" + (f" ({' and '.join(fused)} fused)" if fused else "")
+        if c.get("precision", "float64") != "float64":  # the trials' locate arithmetic
+            loop += f", {c['precision']}"
         for mode, label in (("single_shot", "single shot"), ("closed_loop", loop)):
             f = c[mode]
             rows.append([
