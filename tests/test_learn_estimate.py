@@ -89,7 +89,11 @@ def test_held_out_fraction_is_checked_and_spans_the_box() -> None:
 
 
 def test_the_box_tolerance_is_calibrated_only_on_views_up_to_the_faces(tmp_path) -> None:
-    from app.experiments.learning import calibrate_on_held_out, held_out_points
+    from app.experiments.learning import (
+        BOX_TOLERANCE_MARGIN,
+        calibrate_on_held_out,
+        held_out_points,
+    )
     from eigenspace.scattered_locate import box_overshoot
 
     tex = syn.texture(256, seed=1, blur_px=2.0)
@@ -109,7 +113,9 @@ def test_the_box_tolerance_is_calibrated_only_on_views_up_to_the_faces(tmp_path)
         else:
             assert out.edge_threshold == pytest.approx(1.5 * largest)
             worst = max(box_overshoot(model, f) for f in model.project_many(held))
-            assert out.box_tolerance == pytest.approx(max(model.box_tolerance, 1.5 * worst))
+            assert out.box_tolerance == pytest.approx(
+                max(model.box_tolerance, BOX_TOLERANCE_MARGIN * worst)
+            )
 
 
 def test_a_clamped_estimate_is_acted_on_only_when_the_model_set_its_own_box_test() -> None:

@@ -239,7 +239,10 @@ CASES: dict[str, DofCase] = {
             # margin on the edge test, 17 of 1000.  With 200 such renders, 3 of 200 starts
             # at seed 1 were still out of range, all by the box test, near corners of the
             # box in three or more DOFs at once: their refinements went 0.46-0.65 steps
-            # beyond a face, the tolerance was 0.35 (1.5 x the largest of the 200), so 1000
+            # beyond a face, the tolerance was 0.35 (1.5 x the largest of the 200), so 1000.
+            # Their largest is 0.42, and the same 2 of 400 went 0.637 and 0.647 beyond: the
+            # tail is longer than renders find, so the tolerance takes 2 x the largest
+            # (learning.BOX_TOLERANCE_MARGIN), not 1.5 x.
             Stage(1.0, 8192, 40, 4.0, threshold_images=1000, held_out_fraction=1.0),
             # the coarse model moves only along the axes it resolves (bench's move gain);
             # the others keep the start's own offset, whose extremes the residuals after

@@ -77,6 +77,13 @@ SCENE_THRESHOLD_IMAGES = 30
 #: (``--no-auto-exposure``) keeps the paper's fixed exposure.
 SCENE_AUTO_EXPOSURE = True
 THRESHOLD_MARGIN = 1.5  # threshold = margin x the largest held-out d
+#: A scattered model's box tolerance (held-out views up to its box's faces) is this many
+#: times the largest overshoot among them, not THRESHOLD_MARGIN: the overshoot's tail
+#: is long.  On the six-axis arm's coarse model (1000 held-out renders, largest overshoot
+#: 0.42 learning steps) 2 of 400 in-box starts at seed 1, apart from the reported seed 0,
+#: overshot by 0.637 and 0.647 (1.53 x) and were called out of range at 1.5 x; none of the
+#: 400 at seed 3.
+BOX_TOLERANCE_MARGIN = 2.0
 
 
 def learn_config_for_scene(scene: str, **overrides: Any) -> LearnConfig:
@@ -596,7 +603,7 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray, faces: np.ndarray | 
         # held-out views up to the box's faces: those that the refinement puts beyond a
         # face (widely scattered estimates) stay in range, with the threshold's margin
         tol = eigenspace.calibrate_box_tolerance_from_images(
-            model, held_out, margin=THRESHOLD_MARGIN
+            model, held_out, margin=BOX_TOLERANCE_MARGIN
         )
         if tol > model.box_tolerance:
             model = model.replace(box_tolerance=tol)
