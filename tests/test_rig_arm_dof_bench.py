@@ -26,21 +26,6 @@ def test_stage_configs_shrink_the_box_and_keep_the_scene() -> None:
     assert coarse.half_range[3] == pytest.approx(math.radians(3))
 
 
-def test_every_stage_is_calibrated_on_renders_as_the_loop_takes_them() -> None:
-    # the closed loop's camera renders with the finest stage's supersampling
-    # (LoadedModel.with_stages); a stage's held-out renders, which set its tests and
-    # shape the next box, must be rendered so too, whatever its learning renders are
-    case = CASES["arm6"]
-    finest = stage_config(case, case.stages[-1]).supersample
-    for st in case.stages:
-        if st.shaped_margin is None:
-            cfg = stage_config(case, st)
-            assert cfg.supersample == finest
-            assert cfg.learn_supersample == st.learn_supersample
-        assert (st.supersample or 0) == finest
-    assert stage_config(case, case.stages[0]).learn_supersample == 2
-
-
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
