@@ -327,7 +327,7 @@ CASES: dict[str, DofCase] = {
         # covariances (move_fusion.STAGE_FUSION_RATIO, with the figures it was chosen on)
         fuse_stages=True,
         # the trials locate in float64: in float32 (PositionConfig.precision), which
-        # projects stage 0 and 1 at half resolution (their 4 and 2 px prefilters; stage 1's
+        # projects stages 0 and 1 at half resolution (their 4 and 2 px prefilters; stage 1's
         # q moves by 3 % of its error, stages 3-7's by less than 0.002 um), the cascade
         # takes 3.8 ms per image against 8.8, and 98.75 / 98.5 % of 400 starts at seeds 1
         # and 3 ended within target against 99.25 / 99.0 %

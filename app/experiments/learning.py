@@ -601,7 +601,7 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray, faces: np.ndarray | 
     edge_margin = THRESHOLD_MARGIN if to_faces else 1.0
     if model.layout == "scattered" and to_faces:
         # held-out views up to the box's faces: those that the refinement puts beyond a
-        # face (widely scattered estimates) stay in range, with the threshold's margin
+        # face (widely scattered estimates) stay in range, with BOX_TOLERANCE_MARGIN
         tol = eigenspace.calibrate_box_tolerance_from_images(
             model, held_out, margin=BOX_TOLERANCE_MARGIN
         )
