@@ -624,6 +624,7 @@ class PositionConfig:
         Arithmetic of every locate (``EigenspaceModel.locate``'s ``precision``):
         float64, the exact reference, or float32, the fast path that tracking takes (a
         scattered model with a prefilter of 2 px or more projects at half resolution).
+        The robust locate (``robust``) has no float32 path and stays in float64.
     """
 
     trials: int = option(1000, "random displacements")
@@ -665,7 +666,7 @@ class PositionConfig:
     precision: Precision = option(
         "float64", "arithmetic of every locate: float64 (the exact reference) or float32 "
         "(the fast path that tracking takes; a scattered model blurred by 2 px or more "
-        "projects at half resolution)",
+        "projects at half resolution); --robust stays in float64",
     )  # fmt: skip
     fine_model: tuple[str, ...] = option(
         (), "closed loop, coarse to fine: models of the same scene and DOFs over smaller boxes "

@@ -293,7 +293,8 @@ def locate(
     """``model.locate(image)``, or ``model.locate_robust(image)`` when ``robust``.
 
     ``precision`` (``PositionConfig.precision``) is passed to a plain locate when it is
-    not float64, so that a model without the argument still locates in float64.
+    not float64, so that a model without the argument still locates in float64; the
+    robust locate has no float32 path and ignores it.
 
     Returns
     -------
