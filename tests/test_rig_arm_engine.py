@@ -98,6 +98,15 @@ def test_position_on_the_arm_reports_the_rotation_error(arm_model, tmp_path, cap
     assert res["acted"] == 4
     assert res["translation_error_mm"]["mean"] < 0.5
     assert 0 < res["rotation_error_deg"]["max"] < 0.2
+    # each trial's start and final error, signed, per learned DOF (rx is not in start_deg)
+    rows = res["errors"]
+    assert all(list(r["start"]) == ["x", "rx"] and list(r["error"]) == ["x", "rx"] for r in rows)
+    assert max(abs(r["start"]["rx"]) for r in rows) > 0.05  # drawn from +-0.5 deg
+    acted = [r for r in rows if r["iterations"] > 0]
+    assert max(abs(r["error"]["rx"]) for r in acted) == pytest.approx(
+        res["axis_error"]["rx"]["max"], rel=1e-12
+    )
+    assert all(abs(r["error"]["x"]) <= r["translation_mm"] + 1e-12 for r in rows)
 
 
 def test_learn_scara_x_y_z_theta(tmp_path):
@@ -232,3 +241,65 @@ def test_bad_scattered_learning_input_is_one_line_exit_2(args, match, capsys, tm
     err = _one_line_error(capsys, main(base + args))
     assert match in err
     assert not (tmp_path / "run").exists()  # refused before any file is written
+
+
+@pytest.fixture(scope="module")
+def arm6_model(tmp_path_factory):
+    """A 6-DOF scattered model on the arm through the CLI: 512 Sobol poses, 256 px.
+
+    The box: +-0.4 mm and +-0.4 deg about z, tilts of +-0.005 deg only.  A tilt
+    of the camera moves the view nearly as a translation does (x with ry, y
+    with rx; only the perspective tells them apart), and one model over a small
+    box cannot tell those two diagonals apart (``bench dof`` learns a cascade of
+    shaped boxes for them); so the tilts are kept to what they can move x and y.
+    """
+    out = tmp_path_factory.mktemp("arm6") / "m.npz"
+    code = main(
+        ["learn", "--robot", "arm6", "--scene", "pcb", "--dofs", "x,y,z,rx,ry,rz",
+         "--range", "0.4mm,0.4mm,0.4mm,0.005deg,0.005deg,0.4deg", "--samples", "512",
+         "--sampling", "sobol", "--window", "256", "--dims", "30", "--prefilter", "gaussian:2",
+         "--workers", "2", "--threshold-images", "20", "--out", str(out), "--quiet",
+         "--run-dir", str(out.parent / "run")]
+    )  # fmt: skip
+    assert code == 0
+    return out
+
+
+def _position_errors(model, tmp_path, *extra) -> tuple[dict, np.ndarray, np.ndarray]:
+    """``position`` on the model: its JSON, the starts and the final errors (acted trials)."""
+    import json
+
+    out = tmp_path / "pos.json"
+    code = main(
+        ["position", "--model", str(model), "--trials", "16", "--workers", "2", "--json",
+         str(out), "--quiet", "--run-dir", str(tmp_path / "run"), *extra]
+    )  # fmt: skip
+    assert code == 0
+    res = json.loads(out.read_text())
+    dofs = res["dofs"]
+    rows = [r for r in res["errors"] if r["iterations"] > 0]
+    start = np.array([[r["start"][d] for d in dofs] for r in rows])
+    end = np.array([[r["error"][d] for d in dofs] for r in rows])
+    return res, start, end
+
+
+@pytest.mark.slow
+def test_arm6_single_shot_and_closed_loop_converge_in_six_dof(arm6_model, tmp_path):
+    """Single shot, then the closed loop, on the arm in x, y, z, rx, ry, rz (the real renderer)."""
+    _, start, shot = _position_errors(arm6_model, tmp_path / "shot")
+    res, start_loop, loop = _position_errors(
+        arm6_model, tmp_path / "loop", "--closed-loop", "--max-iterations", "5",
+        "--tolerance", "0.001mm", "--tolerance-angle", "0.0005deg",
+    )  # fmt: skip
+    assert len(start) >= 12 and np.array_equal(start, start_loop)  # the same seeded starts
+    assert np.abs(start[:, [0, 1, 2]]).max() > 0.3 and np.abs(start[:, 5]).max() > 0.3
+    rms = lambda e: np.sqrt((e**2).mean(axis=0))  # noqa: E731
+    # one move: z and rz from +-0.4 to a tenth of that; x, y to the tilts' share
+    assert np.all(rms(shot)[[0, 1, 2]] < 0.05) and rms(shot)[5] < 0.03
+    # repeated moves: every trial ends within 0.02 mm in z and 0.01 deg about it, and
+    # the rms of both at least 3x below one move's; x and y within 0.04 mm, where the
+    # tilts' diagonals leave them, and the tilts within 4x their box
+    assert res["iterations"]["max"] <= 5 and res["iterations"]["mean"] > 2
+    assert np.abs(loop[:, 2]).max() < 0.02 and np.abs(loop[:, 5]).max() < 0.01
+    assert rms(loop)[2] < rms(shot)[2] / 3 and rms(loop)[5] < rms(shot)[5] / 3
+    assert np.abs(loop[:, [0, 1]]).max() < 0.04 and np.abs(loop[:, [3, 4]]).max() < 0.02

@@ -25,6 +25,7 @@ import tempfile
 import threading
 import time
 import weakref
+from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -75,9 +76,9 @@ class TrialRecord:
     Attributes
     ----------
     index : int
-    q_start : ndarray of shape (4,)
-        Initial true displacement (m, rad).
-    q_end : ndarray of shape (4,)
+    q_start : ndarray of shape (4,) or (7,)
+        Initial true displacement (m, rad): x, y, z, theta (and rx, ry, rz on the arm).
+    q_end : ndarray of shape (4,) or (7,)
         Final true displacement after the moves (m, rad): the positioning error.
     translation_error_m : float
         ||(x, y, z)|| of ``q_end`` [m].
@@ -526,6 +527,7 @@ class PositionResult:
         }
 
     def to_json(self) -> dict[str, Any]:
+        dofs = self.learn_config.dofs
         loc_ms = np.array([t * 1e3 for r in self.records for t in r.locate_s])
         its = np.array([r.iterations for r in self.records])
         out: dict[str, Any] = {
@@ -560,6 +562,9 @@ class PositionResult:
                         "trial": r.index,
                         "start_mm": (r.q_start[:3] * 1e3).tolist(),
                         "start_deg": math.degrees(r.q_start[3]),
+                        # signed, per learned DOF (the arm's rx, ry, rz are not in start_deg)
+                        "start": _per_dof(r.q_start, dofs),
+                        "error": _per_dof(r.q_end, dofs),
                         "translation_mm": r.translation_error_m * 1e3,
                         "rotation_deg": math.degrees(r.rotation_error_rad),
                         "iterations": r.iterations,
@@ -592,6 +597,14 @@ class PositionResult:
                 "max": float(rf.max()) if rf.size else None,
             }
         return out
+
+
+def _per_dof(q: np.ndarray, dofs: Sequence[str]) -> dict[str, float]:
+    """A full-width pose [m, rad] as {DOF: value} over ``dofs`` [mm, deg]."""
+    return {
+        d: math.degrees(float(q[DOF_INDEX[d]])) if d in ANGLE_DOFS else float(q[DOF_INDEX[d]]) * 1e3
+        for d in dofs
+    }
 
 
 def _dof_error(record: TrialRecord, dof: str) -> float:
