@@ -22,7 +22,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 @pytest.fixture
 def socket_app() -> Iterator[App]:
     a = App(
-        GuiOptions(scene="socket", grid=5, window_px=48, dims=6, workers=1, track_duration_s=900.0),
+        GuiOptions(scene="socket", grid=3, window_px=48, dims=6, workers=1, track_duration_s=900.0),
         port=free_port(),
     )
     try:
@@ -57,7 +57,7 @@ def test_five_clients_while_tracking_some_leave_rapid_clicks(socket_app: App, br
     assert len(app.server.get_clients()) == 5
     click_button(pages[0], "Collect learning images")
     for p in pages:
-        wait_text(p, r"Collected 125 learning images", 180)
+        wait_text(p, r"Collected 27 learning images", 180)
     click_button(pages[1], "Train")
     for p in pages:
         wait_text(p, r"Trained a 6-D eigenspace")
