@@ -201,6 +201,10 @@ def test_learn_sobol_through_the_cli_then_position_reports_axis_errors(tmp_path,
     res = json.loads(out.read_text())
     ax = res["axis_error"]
     assert list(ax) == ["x", "y"]
+    printed = capsys.readouterr().out
+    assert (
+        f"per DOF, mean |error|: x {ax['x']['mean']:.4f} mm, y {ax['y']['mean']:.4f} mm" in printed
+    )
     assert all(set(v) == {"mean", "std", "median", "p95", "max"} for v in ax.values())
     # |x|, |y| never exceed the translation norm, and together they make it up
     t = res["translation_error_mm"]
