@@ -88,3 +88,32 @@ def test_the_readme_table_says_what_the_closed_loop_fuses(tmp_path: Path) -> Non
     case["precision"] = "float32"
     (tmp_path / "dof.json").write_text(json.dumps({"cases": {"arm6": case}}))
     assert "| closed loop (stages fused), float32 |" in render_table("dof", tmp_path)
+
+
+def test_the_readme_pools_the_closed_loop_share_over_runs_at_other_seeds(tmp_path: Path) -> None:
+    def run(frac: float, **extra) -> dict:
+        case = _case(0.5, frac)
+        case["closed_loop"] = {**case["closed_loop"], "trials": 1000}
+        return {"cases": {"arm6": {**case, **extra}}}
+
+    (tmp_path / "dof.json").write_text(json.dumps(run(0.993)))  # no seed recorded: the default
+    (tmp_path / "dof-seed2.json").write_text(json.dumps(run(0.985, seed=2)))
+    older = run(0.99, provenance={"command": "eigenservo bench dof --seed 5 --trials 1000"})
+    (tmp_path / "dof-seed5.json").write_text(json.dumps(older))
+    (tmp_path / "dof-seed9.json").write_text(json.dumps({"cases": {"scara4": _case(0.5, 0.9)}}))
+    text = render_table("dof", tmp_path)
+    assert "closed loop: 99.3% (>= 99.0%) — met" in text
+    assert (
+        "closed loop, the same at seed 2 (1000 starts, `results/dof-seed2.json`): 98.5% (>= 99.0%) — **missed**"
+        in text
+    )
+    assert (
+        "closed loop, the same at seed 5 (1000 starts, `results/dof-seed5.json`): 99.0% (>= 99.0%) — met"
+        in text
+    )
+    # (993 + 985 + 990) / 3000: below 99 % though two of the three runs meet it
+    assert (
+        "closed loop, pooled over seeds 0, 2, 5 (3000 starts): 98.9% (>= 99.0%) — **missed**"
+        in text
+    )
+    assert "seed 9" not in text  # a case the committed file does not hold

@@ -452,6 +452,7 @@ def bench_case(
         # what the loop acts on besides the deciding stage's estimate (move_fusion)
         "closed_loop_fusion": {"moves": case.fuse_moves, "stages": case.fuse_stages},
         "precision": case.precision,
+        "seed": seed,  # of the starts (the README pools runs of the same case at other seeds)
         "targets": _targets(case, s_fig, c_fig),
     }
 
@@ -495,6 +496,10 @@ def print_case(name: str, d: dict[str, Any]) -> None:
               f"{'met' if t['met'] else 'MISSED'})")  # fmt: skip
 
 
+#: ``--seed``'s default: the seed of the starts of a case whose file records none.
+DEFAULT_SEED = 0
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--json", metavar="OUT.json",
@@ -502,7 +507,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument("--only", help=f"comma-separated subset of {','.join(CASES)}")
     parser.add_argument("--trials", type=int, default=1000, help="starts per case (1000)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the starts")
+    parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the starts")
     parser.add_argument("--workers", type=int, help="processes (default: all cores)")
     parser.add_argument(
         "--samples-scale", type=float, default=1.0,

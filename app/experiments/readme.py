@@ -841,8 +841,62 @@ def _box(frac: float | list[float]) -> str:
     return f"{_num(frac)}x"
 
 
+#: ``bench dof`` runs of a case at other seeds of the starts, beside ``results/dof.json``
+#: (the same models, ``--reuse``): a closed-loop share near its target is decided by the
+#: draw of the starts as much as by the loop, so the README pools it over them.
+DOF_REPEATS = "dof-seed*.json"
+
+
+def _start_seed(case: dict[str, Any]) -> int:
+    """The seed of a case's starts: recorded, or read from the command that ran it."""
+    from .dof_bench import DEFAULT_SEED
+
+    if "seed" in case:
+        return int(case["seed"])
+    found = re.search(r"--seed[= ](\d+)", case.get("provenance", {}).get("command", ""))
+    return int(found.group(1)) if found else DEFAULT_SEED
+
+
+def _dof_repeats(results: Path, data: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """Captions and target lines of the repeated runs (:data:`DOF_REPEATS`) of data's cases."""
+    captions: list[str] = []
+    lines: list[str] = []
+    runs: dict[str, list[tuple[int, dict[str, Any], str]]] = {}
+    for path in sorted(results.glob(DOF_REPEATS)):
+        for name, c in json.loads(path.read_text(encoding="utf-8"))["cases"].items():
+            if name in data["cases"]:
+                runs.setdefault(name, []).append((_start_seed(c), c, path.name))
+                captions.append(_caption(c, what=f"{name} at seed {_start_seed(c)}, `{path.name}`"))
+    for name, repeats in runs.items():
+        main = data["cases"][name]
+        every = [(_start_seed(main), main, "dof.json"), *repeats]
+        for i, t in enumerate(main["targets"]):
+            if t["unit"] != "of starts":
+                continue
+            lim = f">= {_pct(t['at_least'])}"
+            won = trials = 0
+            for seed, c, file in every:
+                rt = c["targets"][i]
+                n = c["closed_loop"]["trials"]
+                won += round(rt["measured"] * n)
+                trials += n
+                if c is not main:
+                    lines.append(
+                        f"- {name}, {t['figure']}, the same at seed {seed} ({n} starts, "
+                        f"`results/{file}`): {_pct(rt['measured'])} ({lim}) — {_verdict(rt['met'])}"
+                    )
+            seeds = ", ".join(str(seed) for seed, _, _ in every)
+            share = won / trials
+            lines.append(
+                f"- {name}, {t['figure']}, pooled over seeds {seeds} ({trials} starts): "
+                f"{_pct(share)} ({lim}) — {_verdict(share >= t['at_least'])}"
+            )
+    return captions, lines
+
+
 def render_dof(results: Path) -> str:
-    """Positioning in 4 and 6 DOF: ``results/dof.json`` (``bench dof``)."""
+    """Positioning in 4 and 6 DOF: ``results/dof.json`` (``bench dof``), and the same
+    cases at other seeds (:data:`DOF_REPEATS`)."""
     cmd = "eigenservo bench dof --json results/dof.json"
     data = _load(results / "dof.json", cmd)
     head = ["case", "stages (box, samples or grid, K; inverse: q from the inverse network)", "mode", "mean", "p99", "moves",
@@ -891,7 +945,10 @@ def render_dof(results: Path) -> str:
                 "the time excludes their learning"
             )
         captions.append(_caption(c, what=what))
-    return "\n".join([*captions, "", _table(head, rows), "", "Targets:", "", *tg])
+    more_captions, more = _dof_repeats(results, data)
+    return "\n".join(
+        [*captions, *more_captions, "", _table(head, rows), "", "Targets:", "", *tg, *more]
+    )
 
 
 def render_dof_timing(results: Path) -> str:
