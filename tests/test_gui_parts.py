@@ -338,3 +338,27 @@ def test_the_normalised_window_is_the_models_input() -> None:
     model = eigenspace.fit(images, axes, dims=4, prefilter=pf)
     f = model.eigenvectors_flat @ model_input(win, model.prefilter).ravel() - model.mean_projection
     np.testing.assert_allclose(model.project(win), f, atol=1e-9)
+
+
+def test_the_batch_summary_names_the_rotation_and_gives_each_dofs_error() -> None:
+    from app.gui.status import batch_summary
+
+    def report(dofs: list[str], rotation: bool) -> dict:
+        s = {"mean": 0.0123, "std": 0.001, "median": 0.01, "p95": 0.02, "max": 0.03}
+        out = {"trials": 8, "mode": "closed_loop", "dofs": dofs, "translation_error_mm": s,
+               "out_of_range": 0, "locate_ms": {"median": 2.5},
+               "axis_error": {d: {**s, "mean": 0.001 * (k + 1)} for k, d in enumerate(dofs)}}  # fmt: skip
+        if rotation:
+            out["rotation_error_deg"] = s
+        return out
+
+    arm = batch_summary(report(["x", "y", "z", "rx", "ry", "rz"], True))
+    assert "rotation mean 0.012 deg" in arm and "theta" not in arm
+    assert (
+        "mean per DOF x 0.001 mm, y 0.002 mm, z 0.003 mm, rx 0.004 deg, ry 0.005 deg, rz 0.006 deg"
+        in arm
+    )
+    scara = batch_summary(report(["x", "y", "theta"], True))
+    assert "theta mean 0.012 deg" in scara and "theta 0.003 deg" in scara
+    # one DOF: its error is the norm already
+    assert "per DOF" not in batch_summary(report(["x"], False))

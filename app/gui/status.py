@@ -156,7 +156,20 @@ def batch_summary(report: dict[str, Any]) -> str:
     )
     if "rotation_error_deg" in report:
         r = report["rotation_error_deg"]
-        text += f"; theta mean {fmt_value(r.get('mean'))} deg, std {fmt_value(r.get('std'))} deg"
+        # |theta| on the SCARA; on the arm the norm of its rotations (rx, ry, rz and theta)
+        name = (
+            "theta"
+            if [d for d in report.get("dofs", ()) if d in ANGLES] == ["theta"]
+            else "rotation"
+        )
+        text += f"; {name} mean {fmt_value(r.get('mean'))} deg, std {fmt_value(r.get('std'))} deg"
+    axes = report.get("axis_error") or {}
+    if len(axes) > 1 and t.get("mean") is not None:
+        # the norms hide which DOF is off (in 6 DOF, the x - ry and y - rx diagonals)
+        text += "; mean per DOF " + ", ".join(
+            f"{d} {fmt_value(v.get('mean'))} {'deg' if d in ANGLES else 'mm'}"
+            for d, v in axes.items()
+        )
     rej = report.get("rejected_fraction")
     if rej and rej.get("mean") is not None:
         text += f"; {robust_note(rej['mean'], 'on average ')}"
