@@ -870,13 +870,13 @@ def _dof_repeats(results: Path, data: dict[str, Any]) -> tuple[list[str], list[s
     for name, repeats in runs.items():
         main = data["cases"][name]
         every = [(_start_seed(main), main, "dof.json"), *repeats]
-        for i, t in enumerate(main["targets"]):
+        for t in main["targets"]:
             if t["unit"] != "of starts":
                 continue
             lim = f">= {_pct(t['at_least'])}"
             won = trials = 0
             for seed, c, file in every:
-                rt = c["targets"][i]
+                (rt,) = [r for r in c["targets"] if r["figure"] == t["figure"]]
                 n = c["closed_loop"]["trials"]
                 won += round(rt["measured"] * n)
                 trials += n
