@@ -125,10 +125,12 @@ def test_learn_scara_x_y_z_theta(tmp_path):
 
 @pytest.mark.slow
 def test_issue_command_arm6_six_dof_grid_acquires_and_fits(tmp_path, capsys):
+    """The issue's 6-DOF box as a tensor grid (3^6 = 729 renders; a small window: the
+    grid's path, not its accuracy, is under test)."""
     out = tmp_path / "arm6.npz"
     code = main(
         ["learn", "--robot", "arm6", "--scene", "pcb", "--dofs", "x,y,z,rx,ry,rz",
-         "--range", "5mm,5mm,5mm,3deg,3deg,5deg", "--grid", "3,3,3,3,3,3", "--window", "128",
+         "--range", "5mm,5mm,5mm,3deg,3deg,5deg", "--grid", "3,3,3,3,3,3", "--window", "64",
          "--out", str(out), "--run-dir", str(tmp_path / "run")]
     )  # fmt: skip
     assert code == 0, capsys.readouterr().err
