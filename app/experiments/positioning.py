@@ -54,7 +54,7 @@ from .learning import (
     weak_warning,
 )
 from .move_fusion import MoveFusion, fuse_stages
-from .stats import axis_error, summary
+from .stats import axis_error, in_report_units, summary
 
 __all__ = [
     "PositionResult",
@@ -522,7 +522,7 @@ class PositionResult:
             return None
         mean = np.mean(np.array(rows), axis=0)
         return {
-            d: float(np.degrees(v) if d in ANGLE_DOFS else v * 1e3)
+            d: float(in_report_units(v, d))
             for d, v in zip(self.learn_config.dofs, mean, strict=True)
         }
 
@@ -601,16 +601,12 @@ class PositionResult:
 
 def _per_dof(q: np.ndarray, dofs: Sequence[str]) -> dict[str, float]:
     """A full-width pose [m, rad] as {DOF: value} over ``dofs`` [mm, deg]."""
-    return {
-        d: math.degrees(float(q[DOF_INDEX[d]])) if d in ANGLE_DOFS else float(q[DOF_INDEX[d]]) * 1e3
-        for d in dofs
-    }
+    return {d: float(in_report_units(q[DOF_INDEX[d]], d)) for d in dofs}
 
 
 def _dof_error(record: TrialRecord, dof: str) -> float:
-    """The trial's final error along ``dof`` [mm, or deg for theta]."""
-    v = float(record.q_end[DOF_INDEX[dof]])
-    return math.degrees(v) if dof in ANGLE_DOFS else v * 1e3
+    """The trial's final error along ``dof`` [mm, or deg for an angle]."""
+    return float(in_report_units(record.q_end[DOF_INDEX[dof]], dof))
 
 
 # ---- worker pool ----------------------------------------------------------------------------

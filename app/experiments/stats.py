@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["axis_error", "summary"]
+__all__ = ["axis_error", "axis_means", "in_report_units", "summary"]
 
 
 def summary(values: Any) -> dict[str, float | None]:
@@ -42,10 +42,24 @@ def axis_error(
     dict
         DOF name -> summary of |error| in mm (lengths) or deg (angles).
     """
+    e = np.asarray(errors, dtype=float).reshape(-1, len(dofs))
+    return {d: summary(in_report_units(np.abs(e[:, j]), d)) for j, d in enumerate(dofs)}
+
+
+def in_report_units(values: Any, dof: str) -> Any:
+    """Displacements along ``dof`` from metres / radians to the reports' mm / deg."""
     from .config import ANGLE_DOFS
 
-    e = np.asarray(errors, dtype=float).reshape(-1, len(dofs))
-    return {
-        d: summary(np.degrees(np.abs(e[:, j])) if d in ANGLE_DOFS else np.abs(e[:, j]) * 1e3)
-        for j, d in enumerate(dofs)
-    }
+    return np.degrees(values) if dof in ANGLE_DOFS else np.multiply(values, 1e3)
+
+
+def axis_means(axes: dict[str, dict[str, float | None]], digits: int) -> str:
+    """``"x 0.0031 mm, ..., rz 0.0092 deg"``: the means of an :func:`axis_error` ("–" for
+    None), for the lines that report a run (the norms hide which DOF is off)."""
+    from .config import ANGLE_DOFS
+
+    return ", ".join(
+        f"{d} {'–' if v.get('mean') is None else format(v['mean'], f'.{digits}f')} "
+        f"{'deg' if d in ANGLE_DOFS else 'mm'}"
+        for d, v in axes.items()
+    )

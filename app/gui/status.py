@@ -9,6 +9,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from app.experiments.stats import axis_means
+
 __all__ = [
     "DOF_INDEX",
     "StatusLine",
@@ -166,10 +168,7 @@ def batch_summary(report: dict[str, Any]) -> str:
     axes = report.get("axis_error") or {}
     if len(axes) > 1 and t.get("mean") is not None:
         # the norms hide which DOF is off (in 6 DOF, the x - ry and y - rx diagonals)
-        text += "; mean per DOF " + ", ".join(
-            f"{d} {fmt_value(v.get('mean'))} {'deg' if d in ANGLES else 'mm'}"
-            for d, v in axes.items()
-        )
+        text += "; mean per DOF " + axis_means(axes, 3)
     rej = report.get("rejected_fraction")
     if rej and rej.get("mean") is not None:
         text += f"; {robust_note(rej['mean'], 'on average ')}"

@@ -7,10 +7,11 @@ import contextlib
 import sys
 from pathlib import Path
 
-from ..config import ANGLE_DOFS, CameraConfig, PositionConfig, config_to_dict
+from ..config import CameraConfig, PositionConfig, config_to_dict
 from ..device_models import refuse_other_options, refuse_simulating, window_centre
 from ..errors import ConfigError
 from ..options import add_options, options_from_args, parse_position, read_options
+from ..stats import axis_means
 from ._common import TerminalProgress, add_run_dir, with_fine_model
 
 #: the CameraConfig options of position
@@ -114,10 +115,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"rotation error mean {r['mean']:.4f} deg, std {r['std']:.4f}, max {r['max']:.4f}")
     if len(data["dofs"]) > 1 and t["mean"] is not None:
         # the norms above hide which DOF is off (in 6 DOF, the x - ry and y - rx diagonals)
-        print("per DOF, mean |error|: " + ", ".join(
-            f"{d} {v['mean']:.4f} {'deg' if d in ANGLE_DOFS else 'mm'}"
-            for d, v in data["axis_error"].items()
-        ))  # fmt: skip
+        print("per DOF, mean |error|: " + axis_means(data["axis_error"], 4))
     print(
         f"out of range: {data['out_of_range']}; locate median {data['locate_ms']['median']:.2f} ms"
     )
