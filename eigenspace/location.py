@@ -54,8 +54,8 @@ class EdgeBand:
 
 
 #: What :class:`Location` accepts as its covariance: the (m, m) array, None, or a
-#: function of no arguments that computes it (called once, on first access).
-CovarianceSource = np.ndarray | Callable[[], np.ndarray] | None
+#: function of no arguments that computes it (called once, on first access; it may give None).
+CovarianceSource = np.ndarray | Callable[[], np.ndarray | None] | None
 
 
 class _Lazy:

@@ -116,6 +116,15 @@ def _read_paths(value: Any, context: Mapping[str, Any]) -> tuple[str, ...]:
     return paths
 
 
+def _read_assist_dofs(value: Any, context: Mapping[str, Any]) -> tuple[str, ...]:
+    try:
+        return _read_dofs(value, context)
+    except ConfigError:
+        raise ConfigError(
+            f"assist_dofs={value!r} is invalid: use a comma-separated subset of the model's DOFs"
+        ) from None
+
+
 def _read_window_at(value: Any, context: Mapping[str, Any]) -> tuple[tuple[float, float], ...]:
     text = value if isinstance(value, str) else ";".join(",".join(map(str, c)) for c in value)
     try:
@@ -620,6 +629,12 @@ class PositionConfig:
         Closed loop, cascade: act on the estimates of the stages that passed on the
         image, weighted by their ``error_cov`` (:func:`app.experiments.move_fusion.
         fuse_stages`), instead of the deciding stage's alone.
+    assist_model : str or None
+        A second model over the same box whose located q gives ``assist_dofs`` of the
+        coarse locate (the single shot and the closed loop's first move;
+        :mod:`app.experiments.assist`).
+    assist_dofs : tuple of str
+        The DOFs taken from ``assist_model`` (a proper subset of the learned ones).
     precision : {"float64", "float32"}
         Arithmetic of every locate (``EigenspaceModel.locate``'s ``precision``):
         float64, the exact reference, or float32, the fast path that tracking takes (a
@@ -675,9 +690,23 @@ class PositionConfig:
         "decides (a cascade)", read=_read_paths, metavar="FINE.npz[,...]",
         default_text="none", value_text="model files (or, in a script, learn step names)",
     )  # fmt: skip
+    assist_model: str | None = option(
+        None, "a second model over the same box (e.g. learned with a heavier --prefilter) "
+        "whose estimate gives --assist-dofs of the coarse locate: the single shot and the "
+        "closed loop's first move", metavar="ASSIST.npz",
+    )  # fmt: skip
+    assist_dofs: tuple[str, ...] = option(
+        (), "the DOFs --assist-model gives, e.g. z,rz", read=_read_assist_dofs, metavar="DOFS",
+        default_text="none", value_text="e.g. z,rz",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "fine_model", tuple(str(p) for p in self.fine_model))
+        object.__setattr__(self, "assist_dofs", tuple(str(d) for d in self.assist_dofs))
+        _check(
+            (self.assist_model is None) == (not self.assist_dofs), "assist_dofs",
+            ",".join(self.assist_dofs) or "(none)", "given with --assist-model, and only then",
+        )  # fmt: skip
         _check(isinstance(self.robust, bool), "robust", self.robust, "true or false")
         _check(isinstance(self.fuse_moves, bool), "fuse_moves", self.fuse_moves, "true or false")
         _check(

@@ -260,6 +260,21 @@ def _with_move_gain(loaded: Any, gain: np.ndarray | None, cov: np.ndarray | None
     return LoadedModel(model, loaded.config, loaded.path)
 
 
+def _with_assist_record(loaded: Any, dofs: tuple[str, ...], gain: np.ndarray | None) -> Any:
+    """The assist model with its DOFs and the combined estimate's move gain in its metadata
+    (:data:`app.experiments.assist.ASSIST_KEY`), saved to its file."""
+    from .assist import ASSIST_KEY, assist_record
+    from .learning import LoadedModel
+
+    meta = {**loaded.model.metadata, ASSIST_KEY: assist_record(dofs, gain)}
+    if meta == loaded.model.metadata:
+        return loaded
+    model = loaded.model.replace(metadata=meta)
+    if loaded.path is not None:
+        model.save(loaded.path)
+    return LoadedModel(model, loaded.config, loaded.path)
+
+
 def _error_summary(case: DofCase, errors: np.ndarray, ok: np.ndarray) -> dict[str, Any]:
     """Per-DOF RMS and max |error| of the in-range held-out estimates [mm, deg]."""
     conv = np.array([math.degrees(1.0) if d in ("theta", "rx", "ry", "rz") else 1e3
@@ -377,6 +392,7 @@ def bench_case(
     loaded: list[LoadedModel] = []
     stages_out: list[dict[str, Any]] = []
     previous: np.ndarray | None = None  # the pose errors after the last stage's move
+    assist: LoadedModel | None = None
     for k, st in enumerate(case.stages):
         if st.samples is not None and samples_scale != 1.0:
             st = replace(st, samples=max(64, round(st.samples * samples_scale)))
@@ -425,8 +441,15 @@ def bench_case(
             previous = residuals_after_move(
                 err[ok], truth[ok], gain, box_matrix(cfg), seed=1000 + k
             )
+            if k == 0 and case.assist is not None:
+                assist, row["assist"], previous = _learn_assist(
+                    name, case, err, ok, truth, workers=workers, models_dir=models_dir,
+                    reuse=reuse, samples_scale=samples_scale,
+                )  # fmt: skip
         stages_out.append(row)
     coarse = loaded[0]
+    if assist is not None:
+        coarse = coarse.with_assist(assist, case.assist_dofs)
     crb = cramer_rao_at_zero(coarse.config)
     base = PositionConfig(
         trials=trials, seed=seed, workers=workers, max_iterations=case.max_moves,
@@ -434,6 +457,8 @@ def bench_case(
     )  # fmt: skip
     single = position(coarse, replace(base, mode="single_shot"))
     cascade = closed_loop_model(loaded)
+    if assist is not None:
+        cascade = cascade.with_assist(assist, case.assist_dofs)
     loop = replace(
         base, mode="closed_loop", fuse_moves=case.fuse_moves, fuse_stages=case.fuse_stages
     )
@@ -455,6 +480,73 @@ def bench_case(
         "seed": seed,  # of the starts (the README pools runs of the same case at other seeds)
         "targets": _targets(case, s_fig, c_fig),
     }
+
+
+def _learn_assist(
+    name: str,
+    case: DofCase,
+    err: np.ndarray,
+    ok: np.ndarray,
+    truth: np.ndarray,
+    *,
+    workers: int | None,
+    models_dir: Path,
+    reuse: bool,
+    samples_scale: float,
+) -> tuple[Any, dict[str, Any], np.ndarray]:
+    """The case's assist (``DofCase.assist``), learned or reused, and measured with stage 0.
+
+    ``err``, ``ok``, ``truth``: stage 0's held-out errors, in-range flags and poses.  The
+    assist locates the same renders (the same poses, seed and render settings); the
+    combined estimate takes ``case.assist_dofs`` from it, and its move gain is stored in
+    the assist's file (``assist.ASSIST_KEY``).
+
+    Returns
+    -------
+    assist : LoadedModel
+    row : dict
+        The assist's learn settings, its held-out error and the combined one's, the gain.
+    residuals : ndarray of shape (n, m)
+        The pose errors after the combined first move (:func:`residuals_after_move`),
+        which shape stage 1's box.
+    """
+    from .learning import LoadedModel, box_matrix, learn
+
+    st = case.assist
+    assert st is not None
+    if st.samples is not None and samples_scale != 1.0:
+        st = replace(st, samples=max(64, round(st.samples * samples_scale)))
+    cfg = replace(stage_config(case, st), workers=workers)
+    path = models_dir / f"{name}-assist.npz"
+    t0 = time.perf_counter()
+    hit = _reusable(path, cfg) if reuse else None
+    reused = hit is not None
+    if hit is None:
+        res = learn(cfg, out=path)
+        hit = LoadedModel(res.model, res.config, res.path)
+    learn_s = time.perf_counter() - t0
+    a_err, a_ok, a_truth = _cached_errors(
+        models_dir / f"{name}-assist-errors.npz", hit.model, cfg, case.error_renders,
+        seed=1000, workers=workers, reuse=reused,
+    )  # fmt: skip
+    if a_truth.shape != truth.shape or not np.allclose(a_truth, truth):
+        raise ValueError(f"{name}: the assist's held-out poses are not stage 0's")
+    take = [case.dofs.index(d) for d in case.assist_dofs]
+    combined = err.copy()
+    combined[:, take] = a_err[:, take]
+    gain = move_gain(combined[ok], truth[ok], case.half_range)
+    hit = _with_assist_record(hit, case.assist_dofs, gain)
+    row = {
+        "dofs": list(case.assist_dofs), "samples": st.samples, "dims": st.dims,
+        "prefilter_sigma_px": st.prefilter_sigma_px, "learn_s": learn_s, "reused": reused,
+        "held_out_error": _error_summary(case, a_err, a_ok),
+        "combined_held_out_error": _error_summary(case, combined, ok),
+        "move_gain": None if gain is None else gain.tolist(),
+    }  # fmt: skip
+    residuals = residuals_after_move(
+        combined[ok], truth[ok], gain, box_matrix(stage_config(case, case.stages[0])), seed=1000
+    )
+    return hit, row, residuals
 
 
 def _report_units(case: DofCase, values: Any) -> list[float]:
@@ -490,6 +582,10 @@ def print_case(name: str, d: dict[str, Any]) -> None:
         if he and he["rms"]:
             print(f"  stage {k} held-out error ({he['renders']} renders, {he['in_range']:.0%} in "
                   "range) rms " + ", ".join(f"{a} {v:.3g}" for a, v in he["rms"].items()))  # fmt: skip
+        ce = (st.get("assist") or {}).get("combined_held_out_error")
+        if ce and ce["rms"]:
+            print(f"  stage {k} with its assist ({','.join(st['assist']['dofs'])}) rms "
+                  + ", ".join(f"{a} {v:.3g}" for a, v in ce["rms"].items()))  # fmt: skip
     for t in d["targets"]:
         bound = f"<= {t['at_most']:g}" if "at_most" in t else f">= {t['at_least']:g}"
         print(f"  {t['figure']}: {_fmt(t['measured'], t['unit'])} (target {bound}: "

@@ -424,6 +424,41 @@ class LoadedModel:
     path: Path | None
     fine: Any = None
     fine_path: Path | tuple[Path | None, ...] | None = None
+    #: a second model of the same box whose q gives ``assist_dofs`` of the coarse locate
+    #: (:mod:`app.experiments.assist`), its file
+    assist: Any = None
+    assist_path: Path | None = None
+    assist_dofs: tuple[str, ...] = ()
+
+    @property
+    def trial_model(self) -> Any:
+        """The coarse model the trials locate with: ``model``, or it with its assist
+        (:class:`~app.experiments.assist.AssistedModel`)."""
+        if self.assist is None:
+            return self.model
+        from .assist import AssistedModel
+
+        return AssistedModel(self.model, self.assist, self.config.dofs, self.assist_dofs)
+
+    def with_assist(self, assist: LoadedModel, dofs: Any) -> LoadedModel:
+        """This model with ``assist`` giving ``dofs`` of its locate (see :attr:`trial_model`).
+
+        The assist must be learned on the same scene over the same DOFs and box
+        (:class:`ModelMismatch` otherwise); ``dofs`` a non-empty proper subset of them
+        (:class:`ConfigError`).
+        """
+        from .assist import AssistedModel
+
+        dofs = tuple(dofs)
+        c, a = self.config, assist.config
+        if (a.scene, a.dofs) != (c.scene, c.dofs) or not np.allclose(a.half_range, c.half_range):
+            raise ModelMismatch(
+                f"assist model {assist.path} was learned on {a.scene} over "
+                f"{','.join(a.dofs)} in another box than the model ({c.scene} over "
+                f"{','.join(c.dofs)}): it must be learned over the same box"
+            )
+        AssistedModel(self.model, assist.model, c.dofs, dofs)  # checks the DOFs
+        return replace(self, assist=assist.model, assist_path=assist.path, assist_dofs=dofs)
 
     def with_stages(self, stages: Any) -> LoadedModel:
         """This model with ``stages`` (loaded models, coarse to fine) as its fine stages.

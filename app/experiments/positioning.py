@@ -614,16 +614,24 @@ def _dof_error(record: TrialRecord, dof: str) -> float:
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(model_path: str, rig_cfg: Any, fine_paths: tuple[str, ...] = ()) -> None:
+def _worker_init(
+    model_path: str,
+    rig_cfg: Any,
+    fine_paths: tuple[str, ...] = (),
+    assist: tuple[str, tuple[str, ...]] | None = None,
+) -> None:
     # the worker only runs trials: one BLAS thread for its whole life (multithreaded
     # OpenBLAS under CPU contention turns a 0.2 ms locate into 15-25 ms)
     limit_process_blas_threads(1)
     loaded = load_model(model_path)
+    if assist is not None:
+        loaded = loaded.with_assist(load_model(assist[0]), assist[1])
     fine = tuple(load_model(p).model for p in fine_paths) or None
-    for m in (loaded.model, *(fine or ())):
+    model = loaded.trial_model
+    for m in (model, *(fine or ())):
         m.warm_up()  # the compiled locate before the first trial, not in its timing
     world = SimulatedRig(rig.World(rig_cfg))
-    _WORKER.update(model=loaded.model, learn=loaded.config, world=world, fine=fine)
+    _WORKER.update(model=model, learn=loaded.config, world=world, fine=fine)
 
 
 def _worker_run(config: PositionConfig, indices: list[int]) -> list[TrialRecord]:
@@ -699,8 +707,9 @@ def position(
 
     # coarse to fine: the fine model only matters after the first move (closed loop)
     fine = loaded.fine if config.mode == "closed_loop" else None
+    coarse = loaded.trial_model
     if robot is not None or workers == 1:
-        for m in (loaded.model, *cascade_stages(fine)):
+        for m in (coarse, *cascade_stages(fine)):
             m.warm_up()  # the compiled locate before the first trial, not in its timing
     stop_reason = None
     if robot is not None:
@@ -709,7 +718,7 @@ def position(
                 check_cancel(cancel)
                 try:
                     rec = run_trial(
-                        robot, loaded.model, loaded.config, config, i, fine_model=fine,
+                        robot, coarse, loaded.config, config, i, fine_model=fine,
                         camera=camera,
                     )  # fmt: skip
                 except (DeviceError, Unreachable) as exc:
@@ -721,7 +730,7 @@ def position(
             sim = SimulatedRig(world)
             for i in range(n):
                 check_cancel(cancel)
-                _take([run_trial(sim, loaded.model, loaded.config, config, i, fine_model=fine)])
+                _take([run_trial(sim, coarse, loaded.config, config, i, fine_model=fine)])
     else:
         tmp_dir = None
         path = loaded.path
@@ -738,6 +747,14 @@ def position(
             if tmp_dir is None:
                 tmp_dir = tempfile.TemporaryDirectory(prefix="eigenservo-")
             fine_paths.append(str(stage.save(Path(tmp_dir.name) / f"fine{k}.npz")))
+        assist = None
+        if loaded.assist is not None:
+            assist_path = loaded.assist_path
+            if assist_path is None:
+                if tmp_dir is None:
+                    tmp_dir = tempfile.TemporaryDirectory(prefix="eigenservo-")
+                assist_path = Path(loaded.assist.save(Path(tmp_dir.name) / "assist.npz"))
+            assist = (str(assist_path), loaded.assist_dofs)
         try:
             # spawn, not fork: the caller may be a GUI process with threads and a pybullet client
             ctx = mp.get_context("spawn")
@@ -750,6 +767,7 @@ def position(
                     str(path),
                     _rig_for(loaded, config),
                     tuple(fine_paths),
+                    assist,
                 ),
             ) as pool:
                 try:

@@ -74,6 +74,16 @@ def with_fine_model(loaded: Any, fine_path: str | Sequence[str] | None) -> Any:
     return loaded.with_stages(load_model(p.strip()) for p in paths if p.strip())
 
 
+def with_assist_model(loaded: Any, assist_path: str | None, dofs: Sequence[str]) -> Any:
+    """``loaded`` with the ``--assist-model`` file giving ``--assist-dofs``, if given
+    (:meth:`~app.experiments.learning.LoadedModel.with_assist`)."""
+    if not assist_path:
+        return loaded
+    from ..learning import load_model
+
+    return loaded.with_assist(load_model(assist_path), dofs)
+
+
 def add_run_dir(parser: argparse.ArgumentParser) -> None:
     """``--run-dir`` and ``--quiet``, common to every experiment command."""
     parser.add_argument(

@@ -12,14 +12,14 @@ from ..device_models import refuse_other_options, refuse_simulating, window_cent
 from ..errors import ConfigError
 from ..options import add_options, options_from_args, parse_position, read_options
 from ..stats import axis_means
-from ._common import TerminalProgress, add_run_dir, with_fine_model
+from ._common import TerminalProgress, add_run_dir, with_assist_model, with_fine_model
 
 #: the CameraConfig options of position
 _DEVICE_KEYS = ("camera", "robot_at", "window_at")
 #: the PositionConfig options that apply on a robot over TCP (the rest describe the simulator)
 _ROBOT_KEYS = (
     "trials", "seed", "mode", "closed_loop", "max_iterations", "tolerance", "tolerance_angle",
-    "range_fraction", "robust", "fine_model",
+    "range_fraction", "robust", "fine_model", "assist_model", "assist_dofs",
 )  # fmt: skip
 
 
@@ -70,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         refuse_simulating(loaded.model, args.model, "position")
     check_scene(loaded, args.scene)
     loaded = with_fine_model(loaded, config.fine_model)
+    loaded = with_assist_model(loaded, config.assist_model, config.assist_dofs)
     with contextlib.ExitStack() as stack:
         robot = camera = None
         if cam.camera is not None:
