@@ -117,3 +117,29 @@ def test_the_readme_pools_the_closed_loop_share_over_runs_at_other_seeds(tmp_pat
         in text
     )
     assert "seed 9" not in text  # a case the committed file does not hold
+
+
+def test_the_readme_refuses_to_pool_a_run_on_other_models(tmp_path: Path) -> None:
+    case = _case(0.5, 0.993)
+    case["stages"] = [{"box_fraction": 1.0, "samples": 64, "dims": 8},
+                      {"shaped_margin": 1.1, "samples": 32, "dims": 8, "box_axes": [[1.0]]}]  # fmt: skip
+    (tmp_path / "dof.json").write_text(json.dumps({"cases": {"arm6": case}}))
+    other = json.loads(json.dumps(case))
+    other["stages"][1]["box_axes"] = [[0.9]]  # another cascade: its shaped box was measured
+    (tmp_path / "dof-seed2.json").write_text(json.dumps({"cases": {"arm6": {**other, "seed": 2}}}))
+    with pytest.raises(ValueError, match=r"dof-seed2\.json: arm6 was measured on other models"):
+        render_table("dof", tmp_path)
+    (tmp_path / "dof-seed2.json").write_text(json.dumps({"cases": {"arm6": {**case, "seed": 2}}}))
+    assert "pooled over seeds 0, 2" in render_table("dof", tmp_path)
+
+
+def test_the_readme_table_names_the_coarse_stages_assist(tmp_path: Path) -> None:
+    case = _case(0.5, 0.995)
+    case["stages"] = [
+        {"box_fraction": 1.0, "samples": 64, "dims": 8,
+         "assist": {"dofs": ["z", "rz"], "samples": 64, "dims": 8, "prefilter_sigma_px": 8.0}},
+        {"box_fraction": 0.1, "samples": 32, "dims": 8},
+    ]  # fmt: skip
+    (tmp_path / "dof.json").write_text(json.dumps({"cases": {"arm6": case}}))
+    text = render_table("dof", tmp_path)
+    assert "| 1.00x, 64, 8 + z, rz from 64, 8, 8.00 px blur (coarse) |" in text

@@ -857,14 +857,38 @@ def _start_seed(case: dict[str, Any]) -> int:
     return int(found.group(1)) if found else DEFAULT_SEED
 
 
+def _models_of(case: dict[str, Any]) -> list[Any]:
+    """What identifies a bench dof case's models: the coarse config and each stage's
+    learning set, its box (a shaped one is measured, so it differs between cascades)
+    and its assist's move gain."""
+    return [case.get("learn")] + [
+        [st.get("box_fraction"), st.get("samples"), st.get("grid"), st.get("dims"),
+         st.get("prefilter_sigma_px"), st.get("estimate"), st.get("box_axes"),
+         (st.get("assist") or {}).get("move_gain")]
+        for st in case["stages"]
+    ]  # fmt: skip
+
+
 def _dof_repeats(results: Path, data: dict[str, Any]) -> tuple[list[str], list[str]]:
-    """Captions and target lines of the repeated runs (:data:`DOF_REPEATS`) of data's cases."""
+    """Captions and target lines of the repeated runs (:data:`DOF_REPEATS`) of data's cases.
+
+    Raises
+    ------
+    ValueError
+        A repeat was measured on other models than ``results/dof.json``'s case.
+    """
     captions: list[str] = []
     lines: list[str] = []
     runs: dict[str, list[tuple[int, dict[str, Any], str]]] = {}
     for path in sorted(results.glob(DOF_REPEATS)):
         for name, c in json.loads(path.read_text(encoding="utf-8"))["cases"].items():
             if name in data["cases"]:
+                if _models_of(c) != _models_of(data["cases"][name]):
+                    raise ValueError(
+                        f"results/{path.name}: {name} was measured on other models than in "
+                        "results/dof.json; run it again on those (bench dof --reuse "
+                        "--models-dir of that run) or remove it"
+                    )
                 runs.setdefault(name, []).append((_start_seed(c), c, path.name))
                 captions.append(_caption(c, what=f"{name} at seed {_start_seed(c)}, `{path.name}`"))
     for name, repeats in runs.items():
@@ -894,6 +918,15 @@ def _dof_repeats(results: Path, data: dict[str, Any]) -> tuple[list[str], list[s
     return captions, lines
 
 
+def _assist_text(stage: dict[str, Any]) -> str:
+    """`` + z, rz from 8192, 40, 8 px blur``: a coarse stage's assist (app.experiments.assist)."""
+    a = stage.get("assist")
+    if not a:
+        return ""
+    return (f" + {', '.join(a['dofs'])} from {a['samples']}, {a['dims']}, "
+            f"{_num(a['prefilter_sigma_px'])} px blur")  # fmt: skip
+
+
 def render_dof(results: Path) -> str:
     """Positioning in 4 and 6 DOF: ``results/dof.json`` (``bench dof``), and the same
     cases at other seeds (:data:`DOF_REPEATS`)."""
@@ -910,6 +943,7 @@ def render_dof(results: Path) -> str:
             f"{'shaped' if st.get('shaped_margin') else _box(st['box_fraction'])}, "
             f"{st['samples'] if st.get('samples') is not None else 'x'.join(map(str, st['grid']))}, "
             f"{st['dims']}{' (inverse)' if st.get('estimate') == 'inverse' else ''}"
+            + _assist_text(st)
             for st in c["stages"]
         )
         crb = c["cramer_rao"]

@@ -176,6 +176,12 @@ def run_script(
                     for r in pcfg.fine_model
                 ]  # fmt: skip
                 loaded = loaded.with_stages(stages)
+            if pcfg.assist_model:  # a learn step's name or a model file
+                r = str(pcfg.assist_model)
+                helper = models[r] if r in models else load_model(
+                    Path(r) if Path(r).is_absolute() else base / r
+                )
+                loaded = loaded.with_assist(helper, pcfg.assist_dofs)
             sub.write_config(
                 {"learn": config_to_dict(loaded.config), "position": config_to_dict(pcfg)}
             )
