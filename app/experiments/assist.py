@@ -116,7 +116,9 @@ class AssistedModel:
 
     def locate(self, image: Any, **kwargs: Any) -> Location:
         """The base model's location with ``dofs`` of q from the assist's locate."""
-        return self._combined(self.base.locate(image, **kwargs), self.assist.locate(image, **kwargs))
+        return self._combined(
+            self.base.locate(image, **kwargs), self.assist.locate(image, **kwargs)
+        )
 
     def locate_robust(self, image: Any, **kwargs: Any) -> Any:
         """The base model's robust location with ``dofs`` from the assist's robust locate."""
