@@ -238,6 +238,20 @@ def _reusable(path: Path, config: LearnConfig) -> Any:
     return LoadedModel(model, stored, path)
 
 
+def _learned(path: Path, config: LearnConfig, reuse: bool) -> tuple[Any, bool, float]:
+    """A stage's model: read back from ``path`` (``reuse`` and learned with ``config``,
+    :func:`_reusable`) or learned into it; whether it was reused; the seconds it took."""
+    from .learning import LoadedModel, learn
+
+    t0 = time.perf_counter()
+    hit = _reusable(path, config) if reuse else None
+    reused = hit is not None
+    if hit is None:
+        res = learn(config, out=path)
+        hit = LoadedModel(res.model, res.config, res.path)
+    return hit, reused, time.perf_counter() - t0
+
+
 def _with_move_gain(loaded: Any, gain: np.ndarray | None, cov: np.ndarray | None = None) -> Any:
     """The stage's model with ``gain`` (positioning.move_of) and its held-out error second
     moment ``cov`` (move_fusion.ERROR_COV_KEY) in its metadata, saved to its file (the trial
@@ -384,7 +398,7 @@ def bench_case(
         with the same config, instead of learning it again.
     """
     from .cramer_rao import cramer_rao_at_zero
-    from .learning import LoadedModel, box_matrix, learn
+    from .learning import LoadedModel, box_matrix
     from .positioning import position
 
     case = CASES[name]
@@ -405,15 +419,8 @@ def bench_case(
                 )
             box = shaped_box(previous, case.half_range, st.shaped_margin)
         cfg = replace(stage_config(case, st, box=box), workers=workers)
-        path = models_dir / f"{name}-stage{k}.npz"
-        t0 = time.perf_counter()
-        hit = _reusable(path, cfg) if reuse else None
-        reused = hit is not None
-        if hit is None:
-            res = learn(cfg, out=path)
-            hit = LoadedModel(res.model, res.config, res.path)
+        hit, reused, learn_s = _learned(models_dir / f"{name}-stage{k}.npz", cfg, reuse)
         loaded.append(hit)
-        learn_s = time.perf_counter() - t0
         row: dict[str, Any] = {
             "box_fraction": st.box_fraction if isinstance(st.box_fraction, int | float)
             else list(st.box_fraction), "samples": st.samples,
@@ -510,21 +517,14 @@ def _learn_assist(
         The pose errors after the combined first move (:func:`residuals_after_move`),
         which shape stage 1's box.
     """
-    from .learning import LoadedModel, box_matrix, learn
+    from .learning import box_matrix
 
     st = case.assist
     assert st is not None
     if st.samples is not None and samples_scale != 1.0:
         st = replace(st, samples=max(64, round(st.samples * samples_scale)))
     cfg = replace(stage_config(case, st), workers=workers)
-    path = models_dir / f"{name}-assist.npz"
-    t0 = time.perf_counter()
-    hit = _reusable(path, cfg) if reuse else None
-    reused = hit is not None
-    if hit is None:
-        res = learn(cfg, out=path)
-        hit = LoadedModel(res.model, res.config, res.path)
-    learn_s = time.perf_counter() - t0
+    hit, reused, learn_s = _learned(models_dir / f"{name}-assist.npz", cfg, reuse)
     a_err, a_ok, a_truth = _cached_errors(
         models_dir / f"{name}-assist-errors.npz", hit.model, cfg, case.error_renders,
         seed=1000, workers=workers, reuse=reused,
