@@ -143,3 +143,50 @@ def test_the_readme_table_names_the_coarse_stages_assist(tmp_path: Path) -> None
     (tmp_path / "dof.json").write_text(json.dumps({"cases": {"arm6": case}}))
     text = render_table("dof", tmp_path)
     assert "| 1.00x, 64, 8 + z, rz from 64, 8, 8.00 px blur (coarse) |" in text
+
+
+def test_a_case_with_an_assist_learns_it_and_shapes_the_next_stage_on_the_combined_error(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """A small case end to end (the real renderer): the assist is learned over the coarse
+    box, measured on the coarse stage's renders, and its record is in its file."""
+    from app.experiments import dof_bench, dof_cases
+    from app.experiments.assist import ASSIST_KEY
+    from app.experiments.dof_cases import DofCase, Stage
+    from app.experiments.learning import load_model
+
+    case = DofCase(
+        robot="scara", dofs=("x", "y"), half_range=(0.002, 0.002), window_px=32,
+        stages=(Stage(1.0, 64, 6, 1.0, threshold_images=10),
+                Stage(0.3, 64, 6, 1.0, shaped_margin=1.5, threshold_images=10)),
+        grid=None, single_mm=0.2, single_deg=math.inf, closed_mm=0.05, closed_deg=math.inf,
+        closed_fraction=None, max_moves=3, error_renders=12,
+        assist=Stage(1.0, 64, 6, 3.0, threshold_images=10), assist_dofs=("y",),
+    )  # fmt: skip
+    monkeypatch.setitem(dof_cases.CASES, "tiny", case)
+    monkeypatch.setitem(dof_bench.CASES, "tiny", case)
+    out = dof_bench.bench_case("tiny", trials=4, workers=1, seed=3, models_dir=tmp_path)
+    row = out["stages"][0]["assist"]
+    assert row["dofs"] == ["y"] and row["reused"] is False
+    he, ce = row["held_out_error"]["rms"], row["combined_held_out_error"]["rms"]
+    coarse = out["stages"][0]["held_out_error"]["rms"]
+    # x is the coarse stage's, y the assist's, on the renders the coarse stage calls in range
+    import numpy as np
+
+    with (
+        np.load(tmp_path / "tiny-stage0-errors.npz") as z0,
+        np.load(tmp_path / "tiny-assist-errors.npz") as za,
+    ):
+        assert np.array_equal(z0["truths"], za["truths"])  # the same poses
+        ok, ya = z0["in_range"], za["errors"][:, 1]
+        np.testing.assert_allclose(ce["y"], 1e3 * np.sqrt(np.mean(ya[ok] ** 2)))
+        assert he["y"] != coarse["y"]
+    assert ce["x"] == coarse["x"]
+    saved = load_model(tmp_path / "tiny-assist.npz").model.metadata[ASSIST_KEY]
+    assert saved["dofs"] == ["y"] and saved["move_gain"] == row["move_gain"]
+    assert "box_axes" in out["stages"][1] and out["closed_loop"]["trials"] == 4
+    # learned again with --reuse: every model read back, the same figures
+    again = dof_bench.bench_case("tiny", trials=4, workers=1, seed=3, models_dir=tmp_path,
+                                 reuse=True)  # fmt: skip
+    assert again["stages"][0]["assist"]["reused"] and again["stages"][1]["reused"]
+    assert again["closed_loop"]["mean_mm"] == out["closed_loop"]["mean_mm"]
