@@ -346,13 +346,6 @@ CASES: dict[str, DofCase] = {
         # 7.4 -> 4.9 / 6.5 um; within target 33.5 -> 56 %.  The Cramer-Rao bound rises (0.53
         # -> 0.92 um, 0.00025 -> 0.00043 deg): the cubic resampling softens the finest detail
         texture_scale=1.618,
-        # the coarse model's 4 px blur keeps the perspective detail the x - ry and y - rx
-        # diagonals need, and leaves z and rz between its samples; an 8 px blur of the same
-        # poses resolves those two (single-shot mean |error|, 200 starts at seed 1: z 2.36
-        # -> 0.66 mm, rz 0.55 -> 0.19 deg; x / y 1.84 / 1.86 -> 2.42 / 2.30 mm).  Its
-        # out-of-range tests are unused (the coarse model's decide), hence fewer renders
-        assist=Stage(1.0, 8192, 40, 8.0, threshold_images=100, held_out_fraction=1.0),
-        assist_dofs=("z", "rz"),
     ),
 }
 
