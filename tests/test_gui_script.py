@@ -59,7 +59,6 @@ def test_a_watched_script_moves_the_robot_turntable_and_marker(
     script = tmp_path / "watch.toml"
     script.write_text(SCRIPT)
     mirrored: list[tuple[Any, np.ndarray, np.ndarray]] = []
-    shown_at: list[float] = []
     on_step = ScriptMirror.on_step
 
     def spy(self: ScriptMirror, step: Any) -> None:
@@ -67,9 +66,18 @@ def test_a_watched_script_moves_the_robot_turntable_and_marker(
         on_step(self, step)
         if self.n_shown > n:  # handed to the viewer: the viewer's world then
             mirrored.append((step, self._app.world.hand_q(), self._app.world.target_q()))
-            shown_at.append(time.perf_counter())
 
     monkeypatch.setattr(ScriptMirror, "on_step", spy)
+    # (t_s, the wall clock when the pacing released the frame, the step's wall origin)
+    paced: list[tuple[float, float, float]] = []
+    pace = ScriptMirror._pace
+
+    def pace_spy(self: ScriptMirror, t_s: float) -> None:
+        pace(self, t_s)
+        assert self._wall0 is not None
+        paced.append((t_s, time.perf_counter(), self._wall0[1]))
+
+    monkeypatch.setattr(ScriptMirror, "_pace", pace_spy)
     app = App(GuiOptions(scene="pcb", workers=1, view_hz=30.0), port=free_port())
     client = None
     try:
@@ -90,11 +98,14 @@ def test_a_watched_script_moves_the_robot_turntable_and_marker(
         tracks = [m for m in mirrored if hasattr(m[0], "desired")]
         trials = [m for m in mirrored if not hasattr(m[0], "desired")]
         assert len(tracks) >= 3 and len(trials) >= 1, (len(tracks), len(trials))
-        # "Real time" is ticked (the default): the track was paced to the wall clock, so
-        # between two frames shown at least their simulated time went by.
-        walls = [w for w, m in zip(shown_at, mirrored, strict=True) if hasattr(m[0], "desired")]
-        sim = tracks[-1][0].t_s - tracks[0][0].t_s
-        assert sim > 0.5 and walls[-1] - walls[0] >= sim - 1e-3, (walls[-1] - walls[0], sim)
+        # "Real time" is ticked (the default): the track was paced to the wall clock, so no
+        # frame was released before its simulated time since the step's first frame (a
+        # lower bound, so the times of the draws after the pacing do not enter it; the
+        # wait may end a microsecond early on the clock's rounding)
+        sim = paced[-1][0] - paced[0][0]
+        assert len(paced) >= 3 and sim > 0.5, (len(paced), sim)
+        late = [wall - (origin + t) for t, wall, origin in paced]
+        assert min(late) >= -1e-4, min(late)
         # The viewer's world took the engine's state: turntable exactly, hand within the
         # rig's repeatability.
         for step, hand, target in tracks:
