@@ -256,7 +256,6 @@ def _with_move_gain(loaded: Any, gain: np.ndarray | None, cov: np.ndarray | None
     """The stage's model with ``gain`` (positioning.move_of) and its held-out error second
     moment ``cov`` (move_fusion.ERROR_COV_KEY) in its metadata, saved to its file (the trial
     workers load the file)."""
-    from .learning import LoadedModel
     from .move_fusion import ERROR_COV_KEY
     from .positioning import MOVE_GAIN_KEY
 
@@ -266,21 +265,21 @@ def _with_move_gain(loaded: Any, gain: np.ndarray | None, cov: np.ndarray | None
         meta[MOVE_GAIN_KEY] = np.asarray(gain).tolist()
     if cov is not None:
         meta[ERROR_COV_KEY] = np.asarray(cov).tolist()
-    if meta == loaded.model.metadata:
-        return loaded
-    model = loaded.model.replace(metadata=meta)
-    if loaded.path is not None:
-        model.save(loaded.path)
-    return LoadedModel(model, loaded.config, loaded.path)
+    return _with_metadata(loaded, meta)
 
 
 def _with_assist_record(loaded: Any, dofs: tuple[str, ...], gain: np.ndarray | None) -> Any:
     """The assist model with its DOFs and the combined estimate's move gain in its metadata
     (:data:`app.experiments.assist.ASSIST_KEY`), saved to its file."""
     from .assist import ASSIST_KEY, assist_record
+
+    return _with_metadata(loaded, {**loaded.model.metadata, ASSIST_KEY: assist_record(dofs, gain)})
+
+
+def _with_metadata(loaded: Any, meta: dict[str, Any]) -> Any:
+    """``loaded`` with the metadata ``meta``, saved to its file when it changed."""
     from .learning import LoadedModel
 
-    meta = {**loaded.model.metadata, ASSIST_KEY: assist_record(dofs, gain)}
     if meta == loaded.model.metadata:
         return loaded
     model = loaded.model.replace(metadata=meta)
