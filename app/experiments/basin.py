@@ -482,7 +482,7 @@ def plot_basin(data: dict[str, Any], path: str | os.PathLike[str]) -> Path:
         f"{c['tolerance_deg']:g} deg in {c['max_moves']} moves",
         fontsize=9,
     )
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper right")  # success falls with the offset: that corner is clear
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

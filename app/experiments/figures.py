@@ -38,7 +38,9 @@ def plot_position_histogram(
     if e.size:
         ax.hist(e, bins=40, color="#3b6ea5", edgecolor="white", linewidth=0.4)
         ax.axvline(e.mean(), color="k", ls="--", lw=1, label=f"mean {e.mean():.4f} mm")
-        ax.legend(fontsize=8)
+        # a fixed corner: matplotlib's "best" searches over every bar and warns when the
+        # search takes over a second (a loaded machine, a thousand trials)
+        ax.legend(fontsize=8, loc="upper right")
     ax.set_xlabel("absolute positioning error [mm]")
     ax.set_ylabel("trials")
     if has_theta:
@@ -47,7 +49,7 @@ def plot_position_histogram(
         if r.size:
             ax.hist(r, bins=40, color="#a55b3b", edgecolor="white", linewidth=0.4)
             ax.axvline(r.mean(), color="k", ls="--", lw=1, label=f"mean {r.mean():.4f} deg")
-            ax.legend(fontsize=8)
+            ax.legend(fontsize=8, loc="upper right")
         ax.set_xlabel("absolute rotation error [deg]")
     lc = result.learn_config
     fig.suptitle(
@@ -83,7 +85,7 @@ def plot_tracking(
             t, result.actual[:, j] * scale, color="#d0552a", lw=1, ls="--", label="actual (robot)"
         )
         ax.set_ylabel(f"{name} [{unit}]")
-        ax.legend(fontsize=8, loc="best")
+        ax.legend(fontsize=8, loc="upper left")  # a fixed corner, as the histograms
     ax = axes[1, 1]
     ax.plot(t, result.error_m * 1e3, color="#3b6ea5", lw=1, label="distance error [mm]")
     ax.set_ylabel("distance error [mm]")
