@@ -261,7 +261,12 @@ CASES: dict[str, DofCase] = {
             # stage 3 leaves the pose: four times the poses (learned again in their boxes,
             # the other stages as they were, 200 starts at seed 1, within target: 2048
             # poses 88 %, 8192 94.5 %)
-            Stage(0.15, 8192, 40, 1.0, shaped_margin=1.25),
+            # at the camera's supersampling: learned at the rig's 2 its in-range test, set
+            # on renders at 2, called the camera's renders at 3 out of range (d 0.0098
+            # against a threshold of 0.0086), and the cascade fell back to stage 1 (1.3 %
+            # of 200 starts within target at seed 1); at 3 its held-out x RMS 0.072 ->
+            # 0.034 mm, stage 3's after it 0.0106 -> 0.0092 mm
+            Stage(0.15, 8192, 40, 1.0, shaped_margin=1.25, supersample=3),
             # the finer boxes are 1.6 x the largest of the 96 held-out errors before them,
             # not 1.25 x: in the loop the pose a move leaves goes beyond that largest one
             # more often than 96 renders tell (200 starts at seed 1, the same stages 0-2:
@@ -279,7 +284,7 @@ CASES: dict[str, DofCase] = {
             # x / y RMS): supersampling 2 24 / 25 um, 3 13 / 17 um; the pcb texture
             # resampled x1.37 21 / 22 um (x1.37 at 3: 17 / 15 um); low-passed by 0.5 px
             # (texture_prefilter_px) 32 / 27 um, worse.  Hence these two stages at 3, the
-            # closed loop's camera then at 3 too (stages 0-2 learned at the rig's 2 locate
+            # closed loop's camera then at 3 too (stages 0-1 learned at the rig's 2 locate
             # its renders alike: since rig.camera.gl_projection puts TinyRenderer's
             # samples on the pinhole model, renders at 2 and 3 no longer differ by a
             # sub-pixel shift, which had made this cascade worse than at 2: 0.098 against
@@ -346,6 +351,14 @@ CASES: dict[str, DofCase] = {
         # 7.4 -> 4.9 / 6.5 um; within target 33.5 -> 56 %.  The Cramer-Rao bound rises (0.53
         # -> 0.92 um, 0.00025 -> 0.00043 deg): the cubic resampling softens the finest detail
         texture_scale=1.618,
+        # the coarse model hardly resolves z (single-shot mean 2.4 mm in a +-5 mm box, its
+        # move gain along z 0.03) nor rz (0.55 deg): a second model of the same box,
+        # blurred twice as much, gives them (app.experiments.assist) in the single shot,
+        # the first move and the residuals that shape stage 1, whose held-out x RMS then
+        # falls from 0.999 to 0.135 mm; single shot (seed 0) 4.03 -> 3.05 mm, z 0.65 mm,
+        # rz 0.19 deg, x and y unchanged at 1.85 mm
+        assist=Stage(1.0, 8192, 40, 8.0, threshold_images=100, held_out_fraction=1.0),
+        assist_dofs=("z", "rz"),
     ),
 }
 
