@@ -165,7 +165,17 @@ def test_a_case_with_an_assist_learns_it_and_shapes_the_next_stage_on_the_combin
     )  # fmt: skip
     monkeypatch.setitem(dof_cases.CASES, "tiny", case)
     monkeypatch.setitem(dof_bench.CASES, "tiny", case)
-    out = dof_bench.bench_case("tiny", trials=4, workers=1, seed=3, models_dir=tmp_path)
+    events: list = []
+    out = dof_bench.bench_case("tiny", trials=4, workers=1, seed=3, models_dir=tmp_path,
+                               progress=events.append)  # fmt: skip
+    # the progress names what is at work: each stage's learning and held-out renders,
+    # the assist's, then the trials
+    said = [(p.stage, p.message.split(":")[0]) for p in events]
+    for what in [("acquire", "tiny stage 0"), ("fit", "tiny stage 0"), ("acquire", "tiny assist"),
+                 ("acquire", "tiny stage 1"), ("trials", "tiny single shot"),
+                 ("trials", "tiny closed loop")]:  # fmt: skip
+        assert what in said, what
+    assert said.index(("acquire", "tiny assist")) < said.index(("acquire", "tiny stage 1"))
     row = out["stages"][0]["assist"]
     assert row["dofs"] == ["y"] and row["reused"] is False
     he, ce = row["held_out_error"]["rms"], row["combined_held_out_error"]["rms"]

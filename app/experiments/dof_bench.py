@@ -45,6 +45,7 @@ import numpy as np
 
 from .config import LearnConfig, PositionConfig, config_to_dict
 from .dof_cases import CASES, DofCase, stage_config
+from .events import Progress, ProgressFn, emit
 
 __all__ = [
     "bench_case",
@@ -95,7 +96,13 @@ def shaped_box(errors: np.ndarray, half_range: Any, margin: float) -> np.ndarray
 
 
 def stage_errors(
-    model: Any, config: LearnConfig, count: int, *, seed: int, workers: int | None
+    model: Any,
+    config: LearnConfig,
+    count: int,
+    *,
+    seed: int,
+    workers: int | None,
+    progress: ProgressFn | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A stage's error on ``count`` held-out renders uniform in its own box.
 
@@ -118,7 +125,10 @@ def stage_errors(
     rng = np.random.default_rng([seed, 0xE77])
     q = rng.uniform(-1.0, 1.0, (count, len(config.dofs))) @ box_matrix(config).T
     rc = rig_config(config, noise_seed=config.seed + 0xE77)
-    images = np.asarray(rig.acquire(rc, to_full_q(q, config.dofs), workers=workers))
+    images = np.asarray(rig.acquire(
+        rc, to_full_q(q, config.dofs), workers=workers,
+        progress=None if progress is None else lambda d, t: emit(progress, "acquire", d, t),
+    ))  # fmt: skip
     locs = [model.locate(im) for im in images]
     est = np.array([loc.q for loc in locs], dtype=float)
     return est - q, np.array([bool(loc.in_range) for loc in locs]), q
@@ -133,6 +143,7 @@ def _cached_errors(
     seed: int,
     workers: int | None,
     reuse: bool,
+    progress: ProgressFn | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`stage_errors`, kept in ``path`` beside the stage's model and read back when
     the model was reused and the file was measured with the same config, count and seed."""
@@ -143,7 +154,9 @@ def _cached_errors(
         with np.load(path) as z:
             if str(z["key"]) == key and "truths" in z:
                 return np.asarray(z["errors"]), np.asarray(z["in_range"]), np.asarray(z["truths"])
-    errors, ok, q = stage_errors(model, config, count, seed=seed, workers=workers)
+    errors, ok, q = stage_errors(
+        model, config, count, seed=seed, workers=workers, progress=progress
+    )
     np.savez(path, errors=errors, in_range=ok, truths=q, key=np.array(key))
     return errors, ok, q
 
@@ -238,7 +251,9 @@ def _reusable(path: Path, config: LearnConfig) -> Any:
     return LoadedModel(model, stored, path)
 
 
-def _learned(path: Path, config: LearnConfig, reuse: bool) -> tuple[Any, bool, float]:
+def _learned(
+    path: Path, config: LearnConfig, reuse: bool, progress: ProgressFn | None = None
+) -> tuple[Any, bool, float]:
     """A stage's model: read back from ``path`` (``reuse`` and learned with ``config``,
     :func:`_reusable`) or learned into it; whether it was reused; the seconds it took."""
     from .learning import LoadedModel, learn
@@ -247,9 +262,21 @@ def _learned(path: Path, config: LearnConfig, reuse: bool) -> tuple[Any, bool, f
     hit = _reusable(path, config) if reuse else None
     reused = hit is not None
     if hit is None:
-        res = learn(config, out=path)
+        res = learn(config, out=path, progress=progress)
         hit = LoadedModel(res.model, res.config, res.path)
     return hit, reused, time.perf_counter() - t0
+
+
+def _labelled(progress: ProgressFn | None, label: str) -> ProgressFn | None:
+    """``progress`` with ``label`` before each event's message (which stage is at work)."""
+    if progress is None:
+        return None
+    inner = progress
+
+    def said(p: Progress) -> None:
+        inner(replace(p, message=f"{label}: {p.message}" if p.message else label))
+
+    return said
 
 
 def _with_move_gain(loaded: Any, gain: np.ndarray | None, cov: np.ndarray | None = None) -> Any:
@@ -375,6 +402,7 @@ def bench_case(
     models_dir: Path,
     samples_scale: float = 1.0,
     reuse: bool = False,
+    progress: ProgressFn | None = None,
 ) -> dict[str, Any]:
     """Learn the case's cascade, run single-shot and closed-loop trials, compute the bound.
 
@@ -395,6 +423,9 @@ def bench_case(
     reuse : bool
         Load a stage's model file from ``models_dir`` when it exists and was learned
         with the same config, instead of learning it again.
+    progress : callable or None
+        Called with the learning, held-out renders and trials of each stage, their
+        message naming the case and the stage.
     """
     from .cramer_rao import cramer_rao_at_zero
     from .learning import LoadedModel, box_matrix
@@ -418,7 +449,8 @@ def bench_case(
                 )
             box = shaped_box(previous, case.half_range, st.shaped_margin)
         cfg = replace(stage_config(case, st, box=box), workers=workers)
-        hit, reused, learn_s = _learned(models_dir / f"{name}-stage{k}.npz", cfg, reuse)
+        said = _labelled(progress, f"{name} stage {k}")
+        hit, reused, learn_s = _learned(models_dir / f"{name}-stage{k}.npz", cfg, reuse, said)
         loaded.append(hit)
         row: dict[str, Any] = {
             "box_fraction": st.box_fraction if isinstance(st.box_fraction, int | float)
@@ -435,7 +467,7 @@ def bench_case(
         if case.error_renders:
             err, ok, truth = _cached_errors(
                 models_dir / f"{name}-stage{k}-errors.npz", hit.model, cfg, case.error_renders,
-                seed=1000 + k, workers=workers, reuse=reused,
+                seed=1000 + k, workers=workers, reuse=reused, progress=said,
             )  # fmt: skip
             row["held_out_error"] = _error_summary(case, err, ok)
             gain = move_gain(err[ok], truth[ok], case.half_range)
@@ -451,6 +483,7 @@ def bench_case(
                 assist, row["assist"], previous = _learn_assist(
                     name, case, err, ok, truth, workers=workers, models_dir=models_dir,
                     reuse=reuse, samples_scale=samples_scale,
+                    progress=_labelled(progress, f"{name} assist"),
                 )  # fmt: skip
         stages_out.append(row)
     coarse = loaded[0]
@@ -461,14 +494,17 @@ def bench_case(
         trials=trials, seed=seed, workers=workers, max_iterations=case.max_moves,
         precision=case.precision,
     )  # fmt: skip
-    single = position(coarse, replace(base, mode="single_shot"))
+    single = position(
+        coarse, replace(base, mode="single_shot"),
+        progress=_labelled(progress, f"{name} single shot"),
+    )  # fmt: skip
     cascade = closed_loop_model(loaded)
     if assist is not None:
         cascade = cascade.with_assist(assist, case.assist_dofs)
     loop = replace(
         base, mode="closed_loop", fuse_moves=case.fuse_moves, fuse_stages=case.fuse_stages
     )
-    closed = position(cascade, loop)
+    closed = position(cascade, loop, progress=_labelled(progress, f"{name} closed loop"))
     s_fig, c_fig = _figures(single, case), _figures(closed, case)
     return {
         "robot": case.robot,
@@ -499,6 +535,7 @@ def _learn_assist(
     models_dir: Path,
     reuse: bool,
     samples_scale: float,
+    progress: ProgressFn | None = None,
 ) -> tuple[Any, dict[str, Any], np.ndarray]:
     """The case's assist (``DofCase.assist``), learned or reused, and measured with stage 0.
 
@@ -523,10 +560,10 @@ def _learn_assist(
     if st.samples is not None and samples_scale != 1.0:
         st = replace(st, samples=max(64, round(st.samples * samples_scale)))
     cfg = replace(stage_config(case, st), workers=workers)
-    hit, reused, learn_s = _learned(models_dir / f"{name}-assist.npz", cfg, reuse)
+    hit, reused, learn_s = _learned(models_dir / f"{name}-assist.npz", cfg, reuse, progress)
     a_err, a_ok, a_truth = _cached_errors(
         models_dir / f"{name}-assist-errors.npz", hit.model, cfg, case.error_renders,
-        seed=1000, workers=workers, reuse=reused,
+        seed=1000, workers=workers, reuse=reused, progress=progress,
     )  # fmt: skip
     if a_truth.shape != truth.shape or not np.allclose(a_truth, truth):
         raise ValueError(f"{name}: the assist's held-out poses are not stage 0's")
@@ -616,10 +653,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--reuse", action="store_true",
         help="load a stage's model from --models-dir when it was learned with the same config",
     )  # fmt: skip
+    parser.add_argument(
+        "-q", "--quiet", action="store_true", help="no progress bars on stderr"
+    )  # fmt: skip
 
 
 def main_cases(args: argparse.Namespace) -> dict[str, Any]:
     """Run the selected cases; returns the JSON document."""
+    from .commands._common import TerminalProgress
     from .provenance import RunRecord, command_line
 
     cases = tuple(CASES) if not args.only else tuple(c.strip() for c in args.only.split(","))
@@ -638,12 +679,17 @@ def main_cases(args: argparse.Namespace) -> dict[str, Any]:
 
         with Path(args.json).open(encoding="utf-8") as fh:
             data["cases"] = dict(json.load(fh).get("cases", {}))
+    bars = TerminalProgress(not getattr(args, "quiet", False))
     for name in cases:
         record = RunRecord(command_line("bench dof", __file__))
-        case = bench_case(
-            name, trials=args.trials, workers=args.workers, seed=args.seed,
-            models_dir=Path(args.models_dir), samples_scale=args.samples_scale, reuse=args.reuse,
-        )  # fmt: skip
+        try:
+            case = bench_case(
+                name, trials=args.trials, workers=args.workers, seed=args.seed,
+                models_dir=Path(args.models_dir), samples_scale=args.samples_scale,
+                reuse=args.reuse, progress=bars,
+            )  # fmt: skip
+        finally:
+            bars.close()
         case["provenance"] = record.finish(trials=args.trials, samples_scale=args.samples_scale)
         data["cases"][name] = case
         print_case(name, case)
