@@ -200,3 +200,35 @@ def test_a_case_with_an_assist_learns_it_and_shapes_the_next_stage_on_the_combin
                                  reuse=True)  # fmt: skip
     assert again["stages"][0]["assist"]["reused"] and again["stages"][1]["reused"]
     assert again["closed_loop"]["mean_mm"] == out["closed_loop"]["mean_mm"]
+
+
+@pytest.mark.parametrize("name", ["scara4", "arm6"])
+def test_the_committed_runs_were_measured_on_the_case_as_declared(name: str) -> None:
+    """The README's dof figures stand for the case in ``dof_cases``: a change to a stage
+    (or its assist) without measuring it again fails here, not silently in the README."""
+    from app.experiments.dof_cases import CASES
+
+    root = Path(__file__).resolve().parents[1] / "results"
+    case = CASES[name]
+    for path in [root / "dof.json", *sorted(root.glob("dof-seed*.json"))]:
+        run = json.loads(path.read_text(encoding="utf-8"))["cases"].get(name)
+        if run is None:
+            continue
+        assert len(run["stages"]) == len(case.stages), path.name
+        for k, (row, st) in enumerate(zip(run["stages"], case.stages, strict=True)):
+            declared = [st.samples, st.dims, st.prefilter_sigma_px, st.shaped_margin,
+                        st.smoothing, st.estimate]  # fmt: skip
+            measured = [row["samples"], row["dims"], row["prefilter_sigma_px"],
+                        row["shaped_margin"], row["smoothing"], row["estimate"]]  # fmt: skip
+            assert measured == declared, f"{path.name} stage {k}"
+        assist = run["stages"][0].get("assist")
+        if case.assist is None:
+            assert assist is None, path.name
+        else:
+            assert assist is not None, f"{path.name}: the case declares an assist"
+            assert assist["dofs"] == list(case.assist_dofs), path.name
+            assert [assist["samples"], assist["dims"], assist["prefilter_sigma_px"]] == [
+                case.assist.samples, case.assist.dims, case.assist.prefilter_sigma_px
+            ], path.name
+        learn = run["learn"]
+        assert learn["texture_scale"] == case.texture_scale, path.name
