@@ -679,7 +679,7 @@ def main_cases(args: argparse.Namespace) -> dict[str, Any]:
 
         with Path(args.json).open(encoding="utf-8") as fh:
             data["cases"] = dict(json.load(fh).get("cases", {}))
-    bars = TerminalProgress(not getattr(args, "quiet", False))
+    bars = TerminalProgress(not args.quiet)
     for name in cases:
         record = RunRecord(command_line("bench dof", __file__))
         try:

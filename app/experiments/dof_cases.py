@@ -351,12 +351,14 @@ CASES: dict[str, DofCase] = {
         # 7.4 -> 4.9 / 6.5 um; within target 33.5 -> 56 %.  The Cramer-Rao bound rises (0.53
         # -> 0.92 um, 0.00025 -> 0.00043 deg): the cubic resampling softens the finest detail
         texture_scale=1.618,
-        # the coarse model hardly resolves z (single-shot mean 2.4 mm in a +-5 mm box, its
-        # move gain along z 0.03) nor rz (0.55 deg): a second model of the same box,
-        # blurred twice as much, gives them (app.experiments.assist) in the single shot,
-        # the first move and the residuals that shape stage 1, whose held-out x RMS then
-        # falls from 0.999 to 0.135 mm; single shot (seed 0) 4.03 -> 3.05 mm, z 0.65 mm,
-        # rz 0.19 deg, x and y unchanged at 1.85 mm
+        # the coarse model's 4 px blur resolves neither z (single-shot mean 2.4 mm in a
+        # +-5 mm box, its move gain along z 0.03) nor rz (0.55 deg); an 8 px blur of the
+        # same box resolves those two but not x and y (200 starts at seed 1: x / y 1.84 /
+        # 1.86 -> 2.42 / 2.30 mm).  So a second model at 8 px gives z and rz only
+        # (app.experiments.assist), in the single shot, the first move and the residuals
+        # that shape stage 1, whose held-out x RMS then falls from 0.999 to 0.135 mm;
+        # single shot (seed 0) 4.03 -> 3.05 mm, z 0.65 mm, rz 0.19 deg.  Its out-of-range
+        # tests are unused (the coarse model's decide), hence fewer threshold renders
         assist=Stage(1.0, 8192, 40, 8.0, threshold_images=100, held_out_fraction=1.0),
         assist_dofs=("z", "rz"),
     ),
