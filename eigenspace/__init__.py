@@ -21,6 +21,7 @@ from .learning import calibrate_threshold, default_density, fit
 from .location import Location
 from .model import EigenspaceModel
 from .normalize import Prefilter
+from .registered import Registration
 from .robust import (
     FaceCalibration,
     ResidualCalibration,
@@ -50,6 +51,7 @@ __all__ = [
     "ModelFileError",
     "PoseError",
     "Prefilter",
+    "Registration",
     "ResidualCalibration",
     "ResidualRangeCalibration",
     "RobustLocation",

@@ -6,10 +6,11 @@ arguments of :class:`eigenspace.EigenspaceModel`, see
 the dictionary by :func:`eigenspace.load`.
 
 Layout: a JSON header (``header`` entry, a 0-d unicode array) and plain
-numeric arrays.  Version 2 (written) adds ``layout``: ``"grid"`` (axes
-``axis_i``) or ``"scattered"`` (``poses`` (M, m) and the regularization
-networks' arrays ``net_*``, stored so that loading does not refit them);
-version 1 files are grid models and still load.  The header holds the format name and version, the image
+numeric arrays.  Version 2 added ``layout``: ``"grid"`` (axes ``axis_i``) or
+``"scattered"`` (``poses`` (M, m) and the regularization networks' arrays
+``net_*``, stored so that loading does not refit them); version 3 (written)
+the registered window's ``registration`` (header) and its ``reference`` window
+(:mod:`eigenspace.registered`); version 1 files are grid models and still load.  The header holds the format name and version, the image
 shape, axis lengths, order, dims, density, prefilter (by name and
 parameters), threshold, the covariance calibration (``covariance_scale``, absent
 or null in older files), the ``estimate`` (absent in older files: ``"forward"``), the caller's ``metadata`` and a SHA-256 checksum over
@@ -38,9 +39,10 @@ from .normalize import Prefilter
 
 FORMAT_NAME = "eigenservo.eigenspace-model"
 #: Version written.  2 added scattered models (``layout``, ``poses`` and the
-#: regularization networks); version 1 files (grid models) still load.
-FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)
+#: regularization networks), 3 the registered window (``registration``, ``reference``);
+#: version 1 files (grid models) still load.
+FORMAT_VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
 #: Largest header entry accepted [bytes] (the JSON is a few kB; a huge one is hostile).
 MAX_HEADER_BYTES = 1 << 20
 #: Largest total uncompressed size of a model file's entries [bytes].
@@ -56,7 +58,7 @@ def _arrays(state: Mapping[str, Any]) -> dict[str, np.ndarray]:
             out[f"net_{name}"] = np.asarray(a)
     for name in ("mean", "eigenvectors", "eigenvalues", "grid_points"):
         out[name] = np.asarray(state[name])
-    for optional in ("residual_rms", "block_points"):
+    for optional in ("residual_rms", "block_points", "reference"):
         if state.get(optional) is not None:
             out[optional] = np.asarray(state[optional])
     return out
@@ -137,6 +139,8 @@ def write_state(state: Mapping[str, Any], path: str | Path) -> Path:
         "face_threshold": (
             None if state.get("face_threshold") is None else float(state["face_threshold"])
         ),
+        # a registered window (version 3): how its images are registered; its reference array
+        "registration": None if state.get("registration") is None else dict(state["registration"]),
         "checksum": _checksum(arrays),
     }
     header["header_checksum"] = _header_checksum(header)
@@ -418,6 +422,11 @@ def read_state(path: str | Path) -> dict[str, Any]:
         for optional in ("residual_rms", "block_points"):
             if header.get(optional) is True:
                 expected.add(optional)
+        registration = header.get("registration") if version >= 3 else None
+        if registration is not None:
+            if not isinstance(registration, dict):
+                raise ModelFileError(f"{path} is corrupt: registration is not an object")
+            expected.add("reference")
         missing = expected - set(arrays)
         if missing:
             raise ModelFileError(f"{path} is corrupt: missing arrays {sorted(missing)}")
@@ -450,6 +459,8 @@ def read_state(path: str | Path) -> dict[str, Any]:
             edge_threshold=_optional_positive(path, "edge_threshold", header.get("edge_threshold")),
             face_threshold=_optional_positive(path, "face_threshold", header.get("face_threshold")),
             estimate=_estimate(path, header.get("estimate", "forward"), scattered),
+            registration=registration,
+            reference=arrays["reference"] if registration is not None else None,
         )
     except ModelFileError:
         raise

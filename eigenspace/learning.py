@@ -22,6 +22,7 @@ from .manifold import validate_axes
 from .model import EigenspaceModel
 from .normalize import Prefilter, as_image_stack, as_prefilter, normalize
 from .pca import PcaMethod, pca
+from .registered import Registration, reference_of, register_images, registrar_for
 from .scattered import (
     InverseNetwork,
     PoseError,
@@ -134,6 +135,7 @@ def fit(
     blocks: int = 8,
     smoothing: float | None = None,
     timings: dict[str, float] | None = None,
+    registration: Registration | None = None,
 ) -> EigenspaceModel:
     """Learn a parametric eigenspace from images taken over a grid or at scattered poses.
 
@@ -196,7 +198,14 @@ def fit(
     timings : dict, optional
         Scattered only: filled with the wall time [s] of each step, ``"normalize"``
         (eq. 3 with the prefilter), ``"pca"``, ``"project"`` (eq. 11 and the residual)
-        and ``"manifold"`` (the forward and inverse networks).
+        and ``"manifold"`` (the forward and inverse networks); registered, also
+        ``"register"``.
+    registration : Registration, optional
+        Scattered only: the window follows the object (:mod:`eigenspace.registered`).
+        ``images`` are then larger than ``registration.window_px`` (the window plus a
+        margin on each side), the poses include q = 0, and the model's
+        :meth:`~EigenspaceModel.locate` takes images of that larger shape.  Registering
+        costs ~10 ms per image on one core.
 
     Returns
     -------
@@ -227,7 +236,10 @@ def fit(
             seed=seed,
             smoothing=smoothing,
             timings=timings,
+            registration=registration,
         )
+    if registration is not None:
+        raise EigenspaceError("a registered window needs scattered poses (poses=...), not a grid")
     if smoothing is not None:
         raise EigenspaceError("smoothing applies to scattered poses (poses=...), not a grid")
     assert axes is not None
@@ -292,6 +304,7 @@ def _fit_scattered(
     seed: int,
     smoothing: float | None = None,
     timings: dict[str, float] | None = None,
+    registration: Registration | None = None,
 ) -> EigenspaceModel:
     """:func:`fit` with ``poses``: PCA, projections, then the networks."""
     clock = _Clock(timings)
@@ -305,6 +318,11 @@ def _fit_scattered(
         image_shape = (1, arr.shape[1])
     pf = as_prefilter(prefilter)
     meta = _as_metadata(metadata)
+    side: np.ndarray | None = None
+    registered: dict[str, Any] = {}
+    if registration is not None:
+        arr, side, registered = _registered(arr, q, registration, pf)
+        clock.lap("register")
     n_pixels = math.prod(arr.shape[1:])
     if arr.shape[0] * n_pixels * 8 <= LEAN_BYTES:
         stack = as_image_stack(arr, image_shape)
@@ -329,6 +347,8 @@ def _fit_scattered(
         points = _project_rows(x, e64, es.mean)  # eq. (11)
         residual_rms = _residual_rms(x, es.mean, e64, points)
     del x
+    if side is not None:  # the warp's parameters after the K coordinates (eigenspace.registered)
+        points = np.hstack([points, registration.weight * side])  # type: ignore[union-attr]
     clock.lap("project")
     # the networks here rather than in the model's constructor: the same arrays, timed apart
     manifold = (RbfManifold.fit(q, points) if smoothing is None
@@ -345,7 +365,26 @@ def _fit_scattered(
         box_tolerance=box_tolerance,
         metadata=meta,
         residual_rms=residual_rms,
+        **registered,
     )
+
+
+def _registered(
+    arr: np.ndarray, q: np.ndarray, registration: Registration, pf: Prefilter | None
+) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """The learning windows through their warps, the warps' parameters, and the model's
+    registration fields (the reference: the centred window of the image at q = 0)."""
+    if arr.ndim != 3:
+        raise ImageError(f"a registered window needs (M, H, W) images, got shape {arr.shape}")
+    # image by image (the registrar validates each): 8192 images of 384 x 384 in float64
+    # would be 9.7 GB at once
+    ref = reference_of(arr, q, registration.window_px)
+    outer = (int(arr.shape[1]), int(arr.shape[2]))
+    registrar = registrar_for(registration, ref, outer, None if pf is None else pf.sigma_px)
+    windows, side = register_images(registrar, arr)
+    fields = {"registration": {**registration.to_dict(), "outer_shape": list(outer)},
+              "reference": ref}  # fmt: skip
+    return windows, side, fields
 
 
 class _Clock:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import functools
 import json
-import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal, get_args
@@ -24,10 +23,12 @@ import numpy as np
 from . import io as _io
 from .errors import EigenspaceError
 from .fastlocate import HotPath, covariance_of
+from .fields import checked_block_points, checked_min_residual, checked_residual_rms
 from .location import EdgeBand, Location, readonly
 from .manifold import SplineManifold
 from .normalize import Prefilter
 from .projection import Precision, Projector, checked_point, edge_threshold_of, residual_range_of
+from .registered import with_registration
 from .robust import RobustLocation, locate_robust
 from .robust.faces import face_ok, face_threshold_of
 from .scattered import InverseNetwork, RbfManifold
@@ -132,6 +133,8 @@ class EigenspaceModel:
         edge_threshold: float | None = None,
         face_threshold: float | None = None,
         estimate: Estimate = "forward",
+        registration: Mapping[str, Any] | None = None,
+        reference: np.ndarray | None = None,
     ) -> None:
         self.image_shape = (int(image_shape[0]), int(image_shape[1]))
         self.poses = None if poses is None else readonly(np.asarray(poses, dtype=np.float64))
@@ -150,42 +153,14 @@ class EigenspaceModel:
         self.box_tolerance = float(box_tolerance)
         self.estimate: Estimate = check_estimate(estimate, poses is not None)
         self.metadata: dict[str, Any] = json.loads(json.dumps(dict(metadata or {})))
-        self.residual_rms = (
-            None
-            if residual_rms is None
-            else readonly(np.asarray(residual_rms, dtype=np.float64).reshape(-1))
-        )
-        if self.residual_rms is not None and self.residual_rms.shape != self.mean.shape:
-            raise EigenspaceError(
-                f"residual_rms must have {self.mean.size} entries, got {self.residual_rms.size}"
-            )
-        self.robust_min_residual = (
-            None if robust_min_residual is None else float(robust_min_residual)
-        )
-        if self.robust_min_residual is not None and not 0.0 <= self.robust_min_residual < 1.0:
-            raise EigenspaceError(
-                f"robust_min_residual must be in [0, 1), got {self.robust_min_residual}"
-            )
+        self.residual_rms = checked_residual_rms(residual_rms, self.mean.size)
+        self.robust_min_residual = checked_min_residual(robust_min_residual)
         self.residual_range = residual_range_of(residual_range)
         self.edge_threshold = edge_threshold_of(edge_threshold)
         self.face_threshold = face_threshold_of(face_threshold)
-        self.block_points = (
-            None if block_points is None else readonly(np.asarray(block_points, dtype=np.float32))
+        self.block_points = checked_block_points(
+            block_points, self.grid_points.shape[0], self.eigenvalues.shape[0], self.image_shape
         )
-        if self.block_points is not None:
-            bp = self.block_points
-            nb = math.isqrt(bp.shape[1]) if bp.ndim == 3 else 0
-            if (
-                bp.ndim != 3
-                or bp.shape[0] != self.grid_points.shape[0]
-                or bp.shape[2] != self.eigenvalues.shape[0]
-                or nb * nb != bp.shape[1]
-                or nb > min(self.image_shape)
-            ):
-                raise EigenspaceError(
-                    f"block_points must have shape (M, b*b, K) = ({self.grid_points.shape[0]}, "
-                    f"b*b, {self.eigenvalues.shape[0]}), got {bp.shape}"
-                )
         self.dims = int(self.eigenvalues.shape[0])
         # Projection of the mean, so that f = E i_hat - E c (eq. 14) costs one matvec.
         self._mean_proj = readonly(
@@ -211,6 +186,12 @@ class EigenspaceModel:
         else:
             self._init_scattered(networks)
             points, q = self.grid_points, self.poses
+        # a registered window (eigenspace.registered): the projector registers first, and
+        # the points carry the warp's parameters after the K coordinates (feature_dims)
+        self.registration, self.reference, self._projector, self.feature_dims = with_registration(
+            self._projector, registration, reference, scattered=self.poses is not None,
+            image_shape=self.image_shape, prefilter=self.prefilter, points=self.grid_points,
+        )  # fmt: skip
         self.manifold_points = readonly(points)
         self.manifold_q = readonly(q)
         self._index = DenseIndex(self.manifold_points)
@@ -250,6 +231,14 @@ class EigenspaceModel:
         self.inverse = InverseNetwork.from_arrays(nets) if nets else InverseNetwork.fit(pts, poses)
         self.refiner = ScatteredRefiner(self.manifold, self._step, self.box_tolerance)
         self._projector = scattered_projector(self._projector)  # float32: half resolution
+
+    @property
+    def input_shape(self) -> tuple[int, int]:
+        """(H, W) of the images :meth:`locate` takes: the window, or the larger image a
+        registered window is found in."""
+        if self.registration is None:
+            return self.image_shape
+        return self._projector.registrar.outer_shape  # type: ignore[attr-defined,no-any-return]
 
     @property
     def layout(self) -> Literal["grid", "scattered"]:
@@ -297,6 +286,9 @@ class EigenspaceModel:
             "covariance_scale": self.covariance_scale,
             "estimate": self.estimate,
             "networks": None if self.poses is None else self._network_arrays(),
+            "registration": None if self.registration is None else {
+                **self.registration.to_dict(), "outer_shape": list(self.input_shape)},
+            "reference": self.reference,
             **({} if self.poses is None else {"axes": None}),
         }
 
@@ -456,7 +448,7 @@ class EigenspaceModel:
         self, f: np.ndarray, *, refine: bool = True, search: SearchMethod = "auto"
     ) -> Location:
         """Locate an eigenspace point f (K,) on the manifold; see :meth:`locate`."""
-        return estimated(self, self._locate(checked_point(f, self.dims), refine, search))
+        return estimated(self, self._locate(checked_point(f, self.feature_dims), refine, search))
 
     def _locate(
         self, f: np.ndarray, refine: bool, search: str, residual: float | None = None
@@ -478,7 +470,7 @@ class EigenspaceModel:
             q0 = self.manifold_q[i]
             fast = None if hot is None or not refine else hot.step(f, i, q0, r0, d0)
             if fast is not None:  # the common case: one Gauss-Newton step from the table
-                cov = covariance_of(*fast, self.dims, self._floor_variance, self.covariance_scale)
+                cov = covariance_of(*fast, self.feature_dims, self._floor_variance, self.covariance_scale)
                 return self._location(fast[0], f, q0, d0, cov, residual)
         elif search == "inverse":
             if self.inverse is None:
@@ -500,7 +492,7 @@ class EigenspaceModel:
         if res.distance > d0:  # cannot happen with a monotone LM, kept as a guard
             res = Refinement(q0.copy(), d0, res.iterations, res.outside)
         cov = (functools.partial(self.covariance_at, res.q, res.distance) if res.jtj is None
-               else functools.partial(gauss_newton_covariance, res.jtj, res.distance, self.dims,
+               else functools.partial(gauss_newton_covariance, res.jtj, res.distance, self.feature_dims,
                                       self._floor_variance, self.covariance_scale))  # fmt: skip
         return self._location(res, f, q0, d0, cov, residual)
 
@@ -558,7 +550,7 @@ class EigenspaceModel:
         """
         j = self.manifold_jacobian(q)
         return gauss_newton_covariance(
-            j.T @ j, float(distance), self.dims, self._floor_variance, self.covariance_scale
+            j.T @ j, float(distance), self.feature_dims, self._floor_variance, self.covariance_scale
         )
 
     def _clamped(self, q: Any) -> np.ndarray:
@@ -571,8 +563,11 @@ class EigenspaceModel:
         """Occlusion-tolerant :meth:`locate`; see :func:`eigenspace.robust.locate_robust`.
 
         Returns a :class:`eigenspace.robust.RobustLocation` (``.location``, ``.rejected``
-        (H, W) mask, ``.trusted``, ``.in_range``).
+        (H, W) mask, ``.trusted``, ``.in_range``).  Not for a registered window (the
+        registration itself is not robust to occlusion).
         """
+        if self.registration is not None:
+            raise EigenspaceError("the robust locate does not take a registered window's model")
         return locate_robust(self, image, **kwargs)
 
     def locate_many(self, images: Any, *, refine: bool = True,

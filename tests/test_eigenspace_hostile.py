@@ -259,7 +259,7 @@ def _rewrite(src, dst, header_change=None, drop=(), add=None):
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        ({"version": 3}, "version 3"),
+        ({"version": 4}, "version 4"),
         ({"version": "1"}, "version 1"),
         ({"density": [100000, 100000]}, "header checksum mismatch"),
         ({"threshold": 1e9}, "header checksum mismatch"),

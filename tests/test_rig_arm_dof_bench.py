@@ -32,6 +32,7 @@ def test_stage_configs_shrink_the_box_and_keep_the_scene() -> None:
         (["--only", "puma"], "unknown case(s) puma"),
         (["--trials", "1"], "--trials must be >= 2"),
         (["--samples-scale", "2"], "--samples-scale must be in (0, 1]"),
+        (["--single-shot", "--only", "scara4"], "scara4 declares no single-shot model"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(capsys, extra, message) -> None:
@@ -202,6 +203,56 @@ def test_a_case_with_an_assist_learns_it_and_shapes_the_next_stage_on_the_combin
     assert again["closed_loop"]["mean_mm"] == out["closed_loop"]["mean_mm"]
 
 
+def test_a_case_with_its_own_single_shot_model_learns_a_window_that_follows(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """``bench dof --single-shot`` end to end (the real renderer): the case's single-shot
+    model is learned on renders of the window plus its margin, and only its trials run."""
+    from app.experiments import dof_bench, dof_cases
+    from app.experiments.dof_cases import DofCase, Stage
+    from app.experiments.learning import load_model
+
+    case = DofCase(
+        robot="scara", dofs=("x", "y"), half_range=(0.002, 0.002), window_px=32,
+        stages=(Stage(1.0, 64, 6, 1.0, threshold_images=10),),
+        grid=None, single_mm=0.2, single_deg=math.inf, closed_mm=0.05, closed_deg=math.inf,
+        closed_fraction=None, error_renders=12,
+        single=Stage(1.0, 64, 6, 1.0, threshold_images=10, follow_margin_px=8),
+    )  # fmt: skip
+    monkeypatch.setitem(dof_cases.CASES, "tiny", case)
+    monkeypatch.setitem(dof_bench.CASES, "tiny", case)
+    events: list = []
+    out = dof_bench.bench_single("tiny", trials=4, workers=1, seed=3, models_dir=tmp_path,
+                                 progress=events.append)  # fmt: skip
+    said = {(p.stage, p.message.split(":")[0]) for p in events}
+    assert {("acquire", "tiny single-shot model"), ("trials", "tiny single shot")} <= said
+    model = load_model(tmp_path / "tiny-single.npz").model
+    assert model.input_shape == (48, 48) and model.image_shape == (32, 32)
+    assert out["single_model"]["follow_margin_px"] == 8 and out["closed_loop"] is None
+    assert out["single_shot"]["trials"] == 4 and out["single_model"]["held_out_error"]["rms"]
+    assert [t["figure"] for t in out["targets"]] == ["single-shot mean", "single-shot mean"]
+    again = dof_bench.bench_single("tiny", trials=4, workers=1, seed=3, models_dir=tmp_path,
+                                   reuse=True)  # fmt: skip
+    assert again["single_model"]["reused"]
+    assert again["single_shot"]["mean_mm"] == out["single_shot"]["mean_mm"]
+
+
+def test_the_readme_takes_the_single_shot_from_the_cases_own_model(tmp_path: Path) -> None:
+    (tmp_path / "dof.json").write_text(json.dumps({"cases": {"arm6": _case(3.0, 0.995)}}))
+    single = _case(0.15, 0.0)
+    del single["stages"]
+    single.update(closed_loop=None, targets=single["targets"][:1],
+                  single_model={"samples": 64, "dims": 8, "prefilter_sigma_px": 4.0,
+                                "follow_margin_px": 64})  # fmt: skip
+    (tmp_path / "dof-single.json").write_text(json.dumps({"cases": {"arm6": single}}))
+    text = render_table("dof", tmp_path)
+    assert "single-shot mean: 0.150 mm (<= 0.2 mm) — met" in text
+    # the coarse model's own single shot stays in the table (the closed loop's first move),
+    # but the target is the case's single-shot model's
+    assert "3.00 mm" in text and "single-shot mean: 3.00 mm" not in text
+    assert "window following the object within 64 px" in text
+
+
 @pytest.mark.parametrize("name", ["scara4", "arm6"])
 def test_the_committed_runs_were_measured_on_the_case_as_declared(name: str) -> None:
     """The README's dof figures stand for the case in ``dof_cases``: a change to a stage
@@ -210,6 +261,16 @@ def test_the_committed_runs_were_measured_on_the_case_as_declared(name: str) -> 
 
     root = Path(__file__).resolve().parents[1] / "results"
     case = CASES[name]
+    single = root / "dof-single.json"
+    run = json.loads(single.read_text(encoding="utf-8"))["cases"].get(name) if single.is_file() else None
+    if case.single is None:
+        assert run is None, f"{single.name}: {name} declares no single-shot model"
+    else:
+        assert run is not None, f"{name} declares a single-shot model: bench dof --single-shot"
+        row, st = run["single_model"], case.single
+        assert [row["samples"], row["dims"], row["prefilter_sigma_px"], row["follow_margin_px"]] == [
+            st.samples, st.dims, st.prefilter_sigma_px, st.follow_margin_px], single.name
+        assert run["learn"]["texture_scale"] == case.texture_scale, single.name
     for path in [root / "dof.json", *sorted(root.glob("dof-seed*.json"))]:
         run = json.loads(path.read_text(encoding="utf-8"))["cases"].get(name)
         if run is None:

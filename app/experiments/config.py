@@ -185,6 +185,14 @@ class LearnConfig:
         images is a fair part of their differences; not a command-line option.
     window_px : int
         Side of the square fixed window [px].
+    follow_margin_px : int
+        0: the window is fixed in the image (the paper's).  More: the window follows
+        the object (``eigenspace.Registration``, with ``sampling="sobol"``): the
+        camera renders the window plus this margin on each side, each image is
+        registered affinely against the learning image at q = 0 before the
+        projection, and the warp's parameters join the eigenspace point.  The
+        margin must hold the view's shift over the box (the six-axis arm's box:
+        up to 47 px).
     dims : int
         Eigenspace dimension K.
     seed : int
@@ -301,6 +309,11 @@ class LearnConfig:
     window_px: int = option(
         128, "window side [px]", key="window", metavar="PX", default_text="the scene's"
     )
+    follow_margin_px: int = option(
+        0, "with --sampling sobol: the window follows the object within this margin [px] "
+        "(the camera renders the window plus it on each side; 0: a fixed window)",
+        key="follow", metavar="PX",
+    )  # fmt: skip
     dims: int = option(15, "eigenspace dimension K", metavar="K", default_text="the scene's")
     seed: int = option(0, "sensor-noise seed of the acquisition")
     noise: bool = option(True, "sensor noise (the paper's conditions)")
@@ -470,6 +483,14 @@ class LearnConfig:
                 "box_axes", self.box_axes, "a box inside half_range (row sums of |B| <= it)",
             )  # fmt: skip
         _check(16 <= self.window_px <= 512, "window_px", self.window_px, "16..512 pixels")
+        _check(
+            self.follow_margin_px == 0
+            or (self.follow_margin_px > 0 and self.scattered and self.windows == 1 and self.window_centers_px is None
+                and self.window_px + 2 * self.follow_margin_px <= 384),
+            "follow_margin_px", self.follow_margin_px,
+            "0, or with --sampling sobol and one centred window, a margin that keeps the "
+            "window plus it on each side inside the 384 px sensor height",
+        )  # fmt: skip
         _check(1 <= self.dims <= 64, "dims", self.dims, "1..64")
         _check(1 <= self.windows <= 16, "windows", self.windows, "1..16 windows")
         if isinstance(self.inbetween, tuple | list):
@@ -574,6 +595,12 @@ class LearnConfig:
         if isinstance(self.inbetween, tuple):
             return self.inbetween
         return (int(self.inbetween),) * len(self.dofs)
+
+    @property
+    def render_window_px(self) -> int:
+        """Side of the rendered window [px]: the window, plus the margin it follows the
+        object in (``follow_margin_px``) on each side."""
+        return self.window_px + 2 * self.follow_margin_px
 
     @property
     def scattered(self) -> bool:

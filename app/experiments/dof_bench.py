@@ -360,7 +360,10 @@ def _figures(result: Any, case: DofCase) -> dict[str, Any]:
     }
 
 
-def _targets(case: DofCase, single: dict[str, Any], closed: dict[str, Any]) -> list[dict[str, Any]]:
+def _targets(
+    case: DofCase, single: dict[str, Any], closed: dict[str, Any] | None
+) -> list[dict[str, Any]]:
+    """The case's target lines; ``closed`` None: the single shot's alone."""
     rows: list[dict[str, Any]] = []
 
     def at_most(figure: str, value: float | None, limit: float, unit: str) -> None:
@@ -369,6 +372,8 @@ def _targets(case: DofCase, single: dict[str, Any], closed: dict[str, Any]) -> l
 
     at_most("single-shot mean", single["mean_mm"], case.single_mm, "mm")
     at_most("single-shot mean", single["mean_deg"], case.single_deg, "deg")
+    if closed is None:
+        return rows
     if case.closed_fraction is None:
         at_most("closed-loop mean", closed["mean_mm"], case.closed_mm, "mm")
         if math.isfinite(case.closed_deg):
@@ -524,6 +529,70 @@ def bench_case(
     }
 
 
+def bench_single(
+    name: str,
+    *,
+    trials: int,
+    workers: int | None,
+    seed: int,
+    models_dir: Path,
+    samples_scale: float = 1.0,
+    reuse: bool = False,
+    progress: ProgressFn | None = None,
+) -> dict[str, Any]:
+    """The case's single-shot model (``DofCase.single``) learned or reused, its held-out
+    error, and the single-shot trials from the same seeded starts as :func:`bench_case`'s.
+
+    Raises
+    ------
+    ValueError
+        The case declares no single-shot model.
+    """
+    from .cramer_rao import cramer_rao_at_zero
+    from .positioning import position
+
+    case = CASES[name]
+    st = case.single
+    if st is None:
+        raise ValueError(f"{name} declares no single-shot model of its own (DofCase.single)")
+    if st.samples is not None and samples_scale != 1.0:
+        st = replace(st, samples=max(64, round(st.samples * samples_scale)))
+    models_dir.mkdir(parents=True, exist_ok=True)
+    cfg = replace(stage_config(case, st), workers=workers)
+    said = _labelled(progress, f"{name} single-shot model")
+    hit, reused, learn_s = _learned(models_dir / f"{name}-single.npz", cfg, reuse, said)
+    row: dict[str, Any] = {
+        "samples": st.samples, "dims": st.dims, "prefilter_sigma_px": st.prefilter_sigma_px,
+        "follow_margin_px": st.follow_margin_px, "learn_s": learn_s, "reused": reused,
+    }  # fmt: skip
+    if case.error_renders:
+        err, ok, _ = _cached_errors(
+            models_dir / f"{name}-single-errors.npz", hit.model, cfg, case.error_renders,
+            seed=1000, workers=workers, reuse=reused, progress=said,
+        )  # fmt: skip
+        row["held_out_error"] = _error_summary(case, err, ok)
+    base = PositionConfig(trials=trials, seed=seed, workers=workers, precision=case.precision)
+    single = position(
+        hit, replace(base, mode="single_shot"),
+        progress=_labelled(progress, f"{name} single shot"),
+    )  # fmt: skip
+    s_fig = _figures(single, case)
+    return {
+        "robot": case.robot,
+        "dofs": list(case.dofs),
+        "half_range_mm_deg": _report_units(case, case.half_range),
+        "window_px": case.window_px,
+        "learn": config_to_dict(hit.config),
+        "single_model": row,
+        "cramer_rao": cramer_rao_at_zero(hit.config).to_dict(),
+        "single_shot": s_fig,
+        "closed_loop": None,
+        "precision": case.precision,
+        "seed": seed,
+        "targets": _targets(case, s_fig, None),
+    }
+
+
 def _learn_assist(
     name: str,
     case: DofCase,
@@ -600,20 +669,22 @@ def _fmt(v: float | None, unit: str) -> str:
 def print_case(name: str, d: dict[str, Any]) -> None:
     """The case as a few terminal lines."""
     s, c, b = d["single_shot"], d["closed_loop"], d["cramer_rao"]
-    print(f"{name}: {d['robot']} over {','.join(d['dofs'])}, {d['window_px']} px, "
-          f"{len(d['stages'])} stage(s)")  # fmt: skip
+    what = (f"{len(d['stages'])} stage(s)" if "stages" in d
+            else f"its single-shot model, window following within {d['single_model']['follow_margin_px']} px")  # fmt: skip
+    print(f"{name}: {d['robot']} over {','.join(d['dofs'])}, {d['window_px']} px, {what}")
     print(f"  single shot: mean {_fmt(s['mean_mm'], 'mm')}, {_fmt(s['mean_deg'], 'deg')}; "
           f"p99 {_fmt(s['p99_mm'], 'mm')}, {_fmt(s['p99_deg'], 'deg')}")  # fmt: skip
-    print(f"  closed loop: mean {_fmt(c['mean_mm'], 'mm')}, {_fmt(c['mean_deg'], 'deg')}; "
-          f"p99 {_fmt(c['p99_mm'], 'mm')}, {_fmt(c['p99_deg'], 'deg')}; moves mean "
-          f"{c['moves_mean']:.2f}, max {c['moves_max']}")  # fmt: skip
+    if c is not None:
+        print(f"  closed loop: mean {_fmt(c['mean_mm'], 'mm')}, {_fmt(c['mean_deg'], 'deg')}; "
+              f"p99 {_fmt(c['p99_mm'], 'mm')}, {_fmt(c['p99_deg'], 'deg')}; moves mean "
+              f"{c['moves_mean']:.2f}, max {c['moves_max']}")  # fmt: skip
     print(
         f"  Cramer-Rao at q = 0: translation {_fmt(b['translation_mm'], 'mm')}, rotation "
         f"{_fmt(b['rotation_deg'], 'deg')} (per DOF: "
         + ", ".join(f"{k} {_fmt(v, b['units'][k])}" for k, v in b["std"].items())
         + ")"
     )
-    for k, st in enumerate(d["stages"]):
+    for k, st in enumerate(d.get("stages") or [d["single_model"]]):
         he = st.get("held_out_error")
         if he and he["rms"]:
             print(f"  stage {k} held-out error ({he['renders']} renders, {he['in_range']:.0%} in "
@@ -654,6 +725,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="load a stage's model from --models-dir when it was learned with the same config",
     )  # fmt: skip
     parser.add_argument(
+        "--single-shot", action="store_true",
+        help="only the cases' own single-shot models (DofCase.single) and their single-shot "
+        "trials, no cascade",
+    )  # fmt: skip
+    parser.add_argument(
         "-q", "--quiet", action="store_true", help="no progress bars on stderr"
     )  # fmt: skip
 
@@ -663,7 +739,8 @@ def main_cases(args: argparse.Namespace) -> dict[str, Any]:
     from .commands._common import TerminalProgress
     from .provenance import RunRecord, command_line
 
-    cases = tuple(CASES) if not args.only else tuple(c.strip() for c in args.only.split(","))
+    every = tuple(n for n, c in CASES.items() if c.single is not None or not args.single_shot)
+    cases = every if not args.only else tuple(c.strip() for c in args.only.split(","))
     bad = [c for c in cases if c not in CASES]
     if bad:
         raise ValueError(f"unknown case(s) {', '.join(bad)} (choose from {', '.join(CASES)})")
@@ -683,7 +760,7 @@ def main_cases(args: argparse.Namespace) -> dict[str, Any]:
     for name in cases:
         record = RunRecord(command_line("bench dof", __file__))
         try:
-            case = bench_case(
+            case = (bench_single if args.single_shot else bench_case)(
                 name, trials=args.trials, workers=args.workers, seed=args.seed,
                 models_dir=Path(args.models_dir), samples_scale=args.samples_scale,
                 reuse=args.reuse, progress=bars,

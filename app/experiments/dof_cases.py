@@ -57,6 +57,9 @@ class Stage:
     threshold_images, held_out_fraction : int or None, float or None
         The held-out renders that calibrate the stage's out-of-range tests
         (``LearnConfig``'s; None: the scene's).
+    follow_margin_px : int
+        The window follows the object within this margin (``LearnConfig.follow_margin_px``;
+        0: fixed).
     """
 
     box_fraction: float | tuple[float, ...]
@@ -71,6 +74,7 @@ class Stage:
     estimate: Estimate = "forward"
     threshold_images: int | None = None
     held_out_fraction: float | None = None
+    follow_margin_px: int = 0
 
 
 @dataclass(frozen=True)
@@ -122,6 +126,10 @@ class DofCase:
         of the coarse locate (:mod:`app.experiments.assist`): the single shot, the
         first move, and the residuals that shape stage 1's box.
     assist_dofs : tuple of str
+    single : Stage or None
+        The model of the single-shot trials, over the coarse stage's box (None: the
+        coarse model with its assist, the closed loop's first move); ``bench dof
+        --single-shot`` learns it and runs those trials alone.
     """
 
     robot: str
@@ -146,6 +154,7 @@ class DofCase:
     precision: Precision = "float64"
     assist: Stage | None = None
     assist_dofs: tuple[str, ...] = ()
+    single: Stage | None = None
 
 
 _DEG = math.pi / 180.0
@@ -361,6 +370,17 @@ CASES: dict[str, DofCase] = {
         # tests are unused (the coarse model's decide), hence fewer threshold renders
         assist=Stage(1.0, 8192, 40, 8.0, threshold_images=100, held_out_fraction=1.0),
         assist_dofs=("z", "rz"),
+        # a fixed window resolves x - ry and y - rx by the keystone alone, under the
+        # interpolation error of the large shifts, zooms and turns between 4.5 samples per
+        # axis: the single shot of the coarse model and its assist stays at 3 mm.  A
+        # window that follows the object affinely sees the keystone alone, and the warp
+        # gives the rest (eigenspace.registered, with the figures it was chosen on: 200
+        # held-out renders, 4096 poses, 0.15 mm / 0.071 deg mean against 4.65 mm / 1.95
+        # deg).  64 px of margin hold the view's shift over the box (47 px at most).  The
+        # closed loop's first move does not use it yet: its cascade's boxes are shaped on
+        # the coarse model's residuals
+        single=Stage(1.0, 8192, 40, 4.0, threshold_images=1000, held_out_fraction=1.0,
+                     follow_margin_px=64),
     ),
 }
 
@@ -413,6 +433,8 @@ def stage_config(
         kw["threshold_images"] = stage.threshold_images
     if stage.held_out_fraction is not None:
         kw["held_out_fraction"] = stage.held_out_fraction
+    if stage.follow_margin_px:
+        kw["follow_margin_px"] = stage.follow_margin_px
     if stage.samples is None:
         grid = stage.grid if stage.grid is not None else case.grid
         if grid is None:

@@ -139,7 +139,7 @@ def rig_config(
         "scene": config.scene,
         "robot": config.robot,
         "seed": config.seed if seed is None else seed,
-        "window_px": config.window_px,
+        "window_px": config.render_window_px,
         "noise": config.noise if noise is None else noise,
         "mesh_path": config.mesh_path,
         "texture_path": config.texture_path,
@@ -644,13 +644,15 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray, faces: np.ndarray | 
             model = model.replace(box_tolerance=tol)
     cal = eigenspace.calibrate_threshold_from_images(model, held_out, margin=THRESHOLD_MARGIN)
     # the robust projection's residual cut from the same renders, with the same margin
-    # (below the smallest in-range residual, as the threshold is above the largest d)
-    cut = eigenspace.calibrate_min_residual_from_images(model, held_out, margin=THRESHOLD_MARGIN)
+    # (below the smallest in-range residual, as the threshold is above the largest d); a
+    # registered window has no robust locate
+    cut = (None if model.registration is not None else
+           eigenspace.calibrate_min_residual_from_images(model, held_out, margin=THRESHOLD_MARGIN))
     # the ordinary locate's residual test (distance from feature space), the same way
     rr = eigenspace.calibrate_residual_range_from_images(model, held_out, margin=THRESHOLD_MARGIN)
     model = model.replace(
         threshold=cal.threshold,
-        robust_min_residual=cut.min_residual,
+        robust_min_residual=None if cut is None else cut.min_residual,
         residual_range=rr.residual_range,
         # the edge test: near the box's boundary d may not exceed the largest held-out d
         edge_threshold=edge_margin * float(cal.distances.max()),
@@ -726,6 +728,9 @@ def fit_images(
             seed=config.seed,
             smoothing=config.rbf_smoothing,
             timings=stage_s,
+            registration=(
+                eigenspace.Registration(config.window_px) if config.follow_margin_px else None
+            ),
         )
         if config.estimate != "forward":
             model = model.replace(estimate=config.estimate)

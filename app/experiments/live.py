@@ -201,7 +201,7 @@ def track_camera(
         raise ValueError(f"gain={gain!r} is invalid: (0, 1]")
     dofs = model_dofs(model)
     thr = float(lost_distance if lost_distance is not None else model.threshold)
-    shape = tuple(model.image_shape)
+    shape = tuple(model.input_shape)
     index = [DOF_NAMES.index(d) for d in dofs]
     if robot is not None and len(robot.hand_q(dofs)) <= max(index):
         raise ValueError(f"the robot does not move all of the model's DOFs {', '.join(dofs)}")

@@ -927,11 +927,32 @@ def _assist_text(stage: dict[str, Any]) -> str:
             f"{_num(a['prefilter_sigma_px'])} px blur")  # fmt: skip
 
 
+#: ``bench dof --single-shot`` runs: the single shot of a case's own single-shot model
+#: (``DofCase.single``), which then stands for the case's single-shot targets.
+DOF_SINGLE = "dof-single.json"
+
+
+def _single_row(name: str, c: dict[str, Any]) -> list[str]:
+    """The table row of a case's single-shot model (``bench dof --single-shot``)."""
+    m, f = c["single_model"], c["single_shot"]
+    return [
+        "", f"window following the object within {m['follow_margin_px']} px: {m['samples']}, "
+        f"{m['dims']}, {_num(m['prefilter_sigma_px'])} px blur", "single shot",
+        f"{_num(f['mean_mm'])} mm, {_num(f['mean_deg'])} deg",
+        f"{_num(f['p99_mm'])} mm, {_num(f['p99_deg'])} deg",
+        f"{_num(f['moves_mean'])} mean, {f['moves_max']} max", "", "",
+    ]  # fmt: skip
+
+
 def render_dof(results: Path) -> str:
-    """Positioning in 4 and 6 DOF: ``results/dof.json`` (``bench dof``), and the same
-    cases at other seeds (:data:`DOF_REPEATS`)."""
+    """Positioning in 4 and 6 DOF: ``results/dof.json`` (``bench dof``), the same
+    cases at other seeds (:data:`DOF_REPEATS`) and their own single-shot models
+    (:data:`DOF_SINGLE`)."""
     cmd = "eigenservo bench dof --json results/dof.json"
     data = _load(results / "dof.json", cmd)
+    singles: dict[str, Any] = {}
+    if (results / DOF_SINGLE).is_file():
+        singles = _load(results / DOF_SINGLE, "")["cases"]
     head = ["case", "stages (box, samples or grid, K; inverse: q from the inverse network)", "mode", "mean", "p99", "moves",
             "within the closed-loop target", "Cramer-Rao std at q = 0"]  # fmt: skip
     rows: list[list[str]] = []
@@ -964,7 +985,12 @@ def render_dof(results: Path) -> str:
                 f"{_num(f['moves_mean'])} mean, {f['moves_max']} max",
                 _pct(f.get("success_fraction")), bound if mode == "closed_loop" else "",
             ])  # fmt: skip
-        for t in c["targets"]:
+            if mode == "single_shot" and name in singles:
+                rows.append(_single_row(name, singles[name]))
+        own = singles.get(name)
+        for t in [*(own["targets"] if own else []), *c["targets"]]:
+            if own and t in c["targets"] and t["figure"].startswith("single-shot"):
+                continue  # the case's single-shot model stands for these targets
             lim = f"<= {t['at_most']:g}" if "at_most" in t else f">= {_pct(t['at_least'])}"
             val = _pct(t["measured"]) if t["unit"] == "of starts" else f"{_num(t['measured'])}"
             unit = "" if t["unit"] == "of starts" else f" {t['unit']}"
@@ -979,6 +1005,11 @@ def render_dof(results: Path) -> str:
                 "the time excludes their learning"
             )
         captions.append(_caption(c, what=what))
+        if name in singles:
+            s = singles[name]
+            captions.append(_caption(s, what=(
+                f"{name}'s single-shot model, `results/{DOF_SINGLE}`: "
+                f"{s['single_shot']['trials']} seeded starts, the same as above")))  # fmt: skip
     more_captions, more = _dof_repeats(results, data)
     return "\n".join(
         [*captions, *more_captions, "", _table(head, rows), "", "Targets:", "", *tg, *more]

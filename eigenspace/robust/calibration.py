@@ -52,7 +52,7 @@ def _held_out_stack(model: Any, images: Any, margin: float, what: str) -> np.nda
     """The held-out images as a stack, after checking the margin and that there are >= 10."""
     if not (math.isfinite(margin) and margin >= 1.0):
         raise EigenspaceError(f"margin must be a finite number >= 1, got {margin!r}")
-    stack = as_image_stack(images, model.image_shape)
+    stack = as_image_stack(images, model.input_shape)
     if stack.shape[0] < 10:
         raise EigenspaceError(
             f"need at least 10 held-out images to calibrate {what}, got {stack.shape[0]}"
@@ -98,7 +98,7 @@ def calibrate_threshold_from_images(
         raise EigenspaceError(f"quantile must be in (0, 1], got {quantile!r}")
     if not (math.isfinite(margin) and margin >= 1.0):
         raise EigenspaceError(f"margin must be a finite number >= 1, got {margin!r}")
-    stack = as_image_stack(images, model.image_shape)
+    stack = as_image_stack(images, model.input_shape)
     if stack.shape[0] < 10:
         raise EigenspaceError(
             f"need at least 10 held-out images to calibrate a threshold, got {stack.shape[0]}"

@@ -117,7 +117,7 @@ def calibrate_face_threshold_from_images(model: EigenspaceModel, images: Any) ->
     -------
     FaceCalibration
     """
-    stack = as_image_stack(images, model.image_shape)
+    stack = as_image_stack(images, model.input_shape)
     if stack.shape[0] < 10:
         raise EigenspaceError(
             f"need at least 10 held-out face images to calibrate the face test, "

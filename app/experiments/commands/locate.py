@@ -71,8 +71,8 @@ def locate_files(model: Any, files: list[str]) -> dict[str, Any]:
     images = []
     for f in files:
         img = read_image(f)
-        if img.shape != tuple(model.image_shape):
-            h, w = model.image_shape
+        if img.shape != tuple(model.input_shape):
+            h, w = model.input_shape
             raise ConfigError(
                 f"{f} is {img.shape[1]}x{img.shape[0]} px, the model's window is {w}x{h} px"
             )
@@ -100,7 +100,7 @@ def locate_camera(
     from ..device_models import window_centre
 
     names, factor = _columns(model)
-    h, w = (int(v) for v in model.image_shape)
+    h, w = (int(v) for v in model.input_shape)
     centre = window_centre(model, window_at_px)
     results: list[dict[str, Any]] = []
     out: dict[str, Any] = {"camera": source, "results": results}

@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
             from app.devices.cameras import open_camera
             from app.devices.tcp_robot import TcpRobot
 
-            h, w = (int(v) for v in loaded.model.image_shape)
+            h, w = (int(v) for v in loaded.model.input_shape)
             centre = window_centre(loaded.model, cam.window_at_px)
             camera = stack.enter_context(
                 open_camera(str(cam.camera), window_px=(h, w), window_at_px=centre)

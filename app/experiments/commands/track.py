@@ -57,7 +57,7 @@ def _run_camera(args: argparse.Namespace, cam: CameraConfig) -> int:
     if cam.window_at_px is not None:
         centre = (round(cam.window_at_px[0]), round(cam.window_at_px[1]))
     robot = None
-    h, w = (int(v) for v in model.image_shape)
+    h, w = (int(v) for v in model.input_shape)
     with open_camera(str(cam.camera), window_px=(h, w), window_at_px=centre) as camera:
         if cam.robot_at is not None:
             from app.devices.tcp_robot import TcpRobot

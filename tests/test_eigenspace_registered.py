@@ -1,0 +1,87 @@
+"""A window that follows the object (eigenspace.registered), on a synthetic textured plane."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import eigenspace
+from eigenspace import synthetic as syn
+from eigenspace.errors import EigenspaceError, ImageError
+
+DOFS = ("x", "y", "z", "rz")
+HALF = np.array([2.0, 2.0, 4.0, 4.0])  # mm, mm, mm, deg: a shift of +-8 px, a zoom of +-3 %
+WINDOW, OUTER = 64, 112
+PREFILTER = {"kind": "gaussian", "sigma_px": 2.0}
+
+
+@pytest.fixture(scope="module")
+def plane() -> dict[str, np.ndarray]:
+    tex = syn.texture(256, seed=3, blur_px=1.5)
+    q = eigenspace.sobol_poses(512, HALF, seed=0)
+    held = np.random.default_rng(1).uniform(-0.8, 0.8, (40, 4)) * HALF
+    views = syn.plane_windows(tex, np.vstack([q, held]), OUTER, dofs=DOFS, supersample=2, order=1)
+    images = syn.to_sensor(views, seed=2)
+    return {"q": q, "held": held, "learn": images[: len(q)], "test": images[len(q) :]}
+
+
+def _centre(images: np.ndarray) -> np.ndarray:
+    c = (OUTER - WINDOW) // 2
+    return images[..., c : c + WINDOW, c : c + WINDOW]
+
+
+@pytest.fixture(scope="module")
+def registered(plane: dict[str, np.ndarray]) -> eigenspace.EigenspaceModel:
+    return eigenspace.fit(
+        plane["learn"], poses=plane["q"], dims=20, prefilter=PREFILTER,
+        registration=eigenspace.Registration(WINDOW),
+    )  # fmt: skip
+
+
+def test_a_registered_window_locates_far_better_than_a_fixed_one(plane, registered) -> None:
+    # the same 512 poses and prefilter; the fixed window sees the centre of the same views.
+    # Measured: fixed 0.0086, 0.0116 mm, 0.61 mm, 0.083 deg; registered 0.0009, 0.0009,
+    # 0.024 mm, 0.0094 deg (mean |error| over 40 held-out views)
+    fixed = eigenspace.fit(_centre(plane["learn"]), poses=plane["q"], dims=20, prefilter=PREFILTER)
+    e_fixed = np.abs(np.array([fixed.locate(v).q for v in _centre(plane["test"])]) - plane["held"])
+    e_reg = np.abs(np.array([registered.locate(v).q for v in plane["test"]]) - plane["held"])
+    assert np.all(e_reg.mean(0) < e_fixed.mean(0) / 3.0), (e_reg.mean(0), e_fixed.mean(0))
+    assert np.all(e_reg.mean(0) < [0.003, 0.003, 0.08, 0.03]), e_reg.mean(0)
+    assert all(registered.locate(v).in_range for v in plane["test"][:10])
+
+
+def test_the_model_takes_the_larger_image_and_its_points_carry_the_warp(registered) -> None:
+    assert registered.input_shape == (OUTER, OUTER)
+    assert registered.image_shape == (WINDOW, WINDOW)
+    assert registered.feature_dims == registered.dims + 10
+    assert registered.manifold_points.shape[1] == registered.feature_dims
+
+
+def test_a_registered_model_file_locates_bit_identically(registered, plane, tmp_path) -> None:
+    path = registered.save(tmp_path / "reg.npz")
+    back = eigenspace.load(path)
+    for v in plane["test"][:5]:
+        a, b = registered.locate(v), back.locate(v)
+        assert np.array_equal(a.q, b.q) and a.distance == b.distance
+    assert back.registration == registered.registration
+
+
+def test_bad_input_to_a_registered_model_is_named(registered, plane) -> None:
+    with pytest.raises(ImageError, match="112 x 112"):
+        registered.locate(_centre(plane["test"][0]))
+    with pytest.raises(EigenspaceError, match="robust"):
+        registered.locate_robust(plane["test"][0])
+    with pytest.raises(EigenspaceError, match="q = 0"):
+        eigenspace.fit(plane["learn"][1:], poses=plane["q"][1:], dims=5,
+                       registration=eigenspace.Registration(WINDOW))  # fmt: skip
+    with pytest.raises(ImageError, match="larger than"):
+        eigenspace.fit(_centre(plane["learn"]), poses=plane["q"], dims=5,
+                       registration=eigenspace.Registration(WINDOW))  # fmt: skip
+    with pytest.raises(ImageError, match="same margin"):
+        eigenspace.fit(plane["learn"][:, 1:, 1:], poses=plane["q"], dims=5,
+                       registration=eigenspace.Registration(WINDOW))  # fmt: skip
+    with pytest.raises(EigenspaceError, match="scattered poses"):
+        eigenspace.fit(plane["learn"][:9], [np.arange(3.0), np.arange(3.0)], dims=3,
+                       registration=eigenspace.Registration(WINDOW))  # fmt: skip
+    with pytest.raises(EigenspaceError, match="weight"):
+        eigenspace.Registration(WINDOW, weight=0.0)
