@@ -41,3 +41,29 @@ def test_a_grid_cannot_follow(capsys) -> None:
     assert main(["learn", "--scene", "pcb", "--follow", "16", "--out", "/nonexistent/m.npz"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "follow_margin_px=16 is invalid" in err[0]
+
+
+def test_learn_and_position_with_a_window_that_follows_on_the_command_line(tmp_path) -> None:
+    """The real renderer: a small x, y, rz model on the arm learned with ``--follow`` is
+    learned on the larger renders, and ``position`` renders and locates them alike."""
+    import json
+
+    from app.experiments.learning import load_model
+
+    model, out = tmp_path / "m.npz", tmp_path / "pos.json"
+    code = main(
+        ["learn", "--robot", "arm6", "--scene", "pcb", "--dofs", "x,y,rz",
+         "--range", "2mm,2mm,3deg", "--sampling", "sobol", "--samples", "96", "--window", "64",
+         "--follow", "16", "--dims", "8", "--workers", "1", "--threshold-images", "10",
+         "--out", str(model), "--quiet", "--run-dir", str(tmp_path / "run")]
+    )  # fmt: skip
+    assert code == 0
+    loaded = load_model(model)
+    assert loaded.model.input_shape == (96, 96) and loaded.model.image_shape == (64, 64)
+    assert loaded.config.follow_margin_px == 16
+    code = main(["position", "--model", str(model), "--trials", "4", "--json", str(out),
+                 "--quiet", "--run-dir", str(tmp_path / "run2")])  # fmt: skip
+    assert code == 0
+    res = json.loads(out.read_text())
+    # single shot from starts within the box: a fraction of it
+    assert res["acted"] == 4 and res["translation_error_mm"]["mean"] < 0.5
