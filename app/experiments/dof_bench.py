@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from .config import LearnConfig, PositionConfig, config_to_dict
-from .dof_cases import CASES, DofCase, stage_config
+from .dof_cases import CASES, DofCase, Stage, stage_config
 from .events import Progress, ProgressFn, emit
 
 __all__ = [
@@ -274,6 +274,13 @@ def _learned(
     return hit, reused, time.perf_counter() - t0
 
 
+def _scaled(st: Stage, samples_scale: float) -> Stage:
+    """The stage with ``samples_scale`` times its Sobol poses (at least 64; development runs)."""
+    if st.samples is None or samples_scale == 1.0:
+        return st
+    return replace(st, samples=max(64, round(st.samples * samples_scale)))
+
+
 def _labelled(progress: ProgressFn | None, label: str) -> ProgressFn | None:
     """``progress`` with ``label`` before each event's message (which stage is at work)."""
     if progress is None:
@@ -450,8 +457,7 @@ def bench_case(
     previous: np.ndarray | None = None  # the pose errors after the last stage's move
     assist: LoadedModel | None = None
     for k, st in enumerate(case.stages):
-        if st.samples is not None and samples_scale != 1.0:
-            st = replace(st, samples=max(64, round(st.samples * samples_scale)))
+        st = _scaled(st, samples_scale)
         box = None
         if st.shaped_margin is not None:
             if previous is None or len(previous) <= len(case.dofs):
@@ -562,8 +568,7 @@ def bench_single(
     st = case.single
     if st is None:
         raise ValueError(f"{name} declares no single-shot model of its own (DofCase.single)")
-    if st.samples is not None and samples_scale != 1.0:
-        st = replace(st, samples=max(64, round(st.samples * samples_scale)))
+    st = _scaled(st, samples_scale)
     models_dir.mkdir(parents=True, exist_ok=True)
     cfg = replace(stage_config(case, st), workers=workers)
     said = _labelled(progress, f"{name} single-shot model")
@@ -633,8 +638,7 @@ def _learn_assist(
 
     st = case.assist
     assert st is not None
-    if st.samples is not None and samples_scale != 1.0:
-        st = replace(st, samples=max(64, round(st.samples * samples_scale)))
+    st = _scaled(st, samples_scale)
     cfg = replace(stage_config(case, st), workers=workers)
     hit, reused, learn_s = _learned(models_dir / f"{name}-assist.npz", cfg, reuse, progress)
     a_err, a_ok, a_truth = _cached_errors(
