@@ -180,3 +180,16 @@ def test_the_float32_projection_pass_is_the_float64_one():
     got_f, got_r = project_and_residual(x, e.T, mean, chunk=256)
     np.testing.assert_allclose(got_f, f64, atol=1e-4)
     np.testing.assert_allclose(got_r, _residual_rms(x, mean, e.T, f64), rtol=1e-4)
+
+
+def test_the_readme_table_times_the_single_shot_model_beside_the_cascades(tmp_path):
+    (tmp_path / "dof_timing.json").write_text(json.dumps(_data(1.2, 250.0, 1.5)))
+    single = _data(1.2, 250.0, 9.5)
+    single["learn"] = None
+    single["model"] = {"follow_margin_px": 64}
+    single["targets"] = targets(single)
+    (tmp_path / "dof_timing-single.json").write_text(json.dumps(single))
+    text = readme.render_dof_timing(tmp_path)
+    assert "<= 2 ms: met" in text and "window following within 64 px" in text
+    assert "9.50 ms" in text and "<= 2 ms: **missed**" in text
+    assert "registration and projection" in text

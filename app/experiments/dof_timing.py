@@ -225,6 +225,7 @@ def bench_dof_timing(
         "samples": config.samples, "dims": config.dims, "window_px": config.window_px,
         "learn_supersample": config.learn_supersample, "supersample": config.supersample,
         "prefilter_sigma_px": config.prefilter_sigma_px if config.prefilter else None,
+        "follow_margin_px": config.follow_margin_px,
     }  # fmt: skip
     out["locate"] = loc
     out["held_out"] = held_out_summary(tuple(config.dofs), est - poses, ok)

@@ -1047,7 +1047,25 @@ def render_dof_timing(results: Path) -> str:
         err = ", ".join(f"{d} {_num(v)} {h['units'][d]}" for d, v in h["mean_abs"].items())
         rows.append([f"single-shot mean abs error, {what} locate, {h['renders']} test renders "
                      f"({_pct(h['in_range'])} in range)", err, ""])  # fmt: skip
-    return "\n".join([_caption(data), "", _table(["measurement", "measured", "target"], rows)])
+    captions = [_caption(data)]
+    single = results / DOF_TIMING_SINGLE
+    if single.is_file():
+        # the arm's single-shot model (a window that follows the object), timed alike
+        sd = _load(single, "")
+        sl, st = sd["locate"], {t["figure"]: t for t in sd["targets"]}["locate_ms"]
+        rows.append([f"the single-shot model (window following within "
+                     f"{sd['model'].get('follow_margin_px')} px): locate after a render "
+                     f"({sl['precision']}, one thread), median",
+                     f"{_num(sl['locate_ms'])} ms (p90 {_num(sl['locate_p90_ms'])} ms)",
+                     f"<= {st['at_most']:g} ms: {_timing_verdict(st['met'], sd)}"])  # fmt: skip
+        rows += [[f"&nbsp;&nbsp;{'registration and projection' if k == 'project' else k}",
+                  f"{_num(v)} ms", ""] for k, v in sl["parts_ms"].items()]  # fmt: skip
+        captions.append(_caption(sd, what=f"the single-shot model, `results/{DOF_TIMING_SINGLE}`"))
+    return "\n".join([*captions, "", _table(["measurement", "measured", "target"], rows)])
+
+
+#: ``bench dof-timing --model`` of the arm's single-shot model (``DofCase.single``).
+DOF_TIMING_SINGLE = "dof_timing-single.json"
 
 
 RENDERERS: dict[str, Callable[[Path], str]] = {
