@@ -43,7 +43,7 @@ def test_a_grid_cannot_follow(capsys) -> None:
     assert len(err) == 1 and "follow_margin_px=16 is invalid" in err[0]
 
 
-def test_learn_and_position_with_a_window_that_follows_on_the_command_line(tmp_path) -> None:
+def test_learn_and_position_with_a_window_that_follows_on_the_command_line(tmp_path, capsys) -> None:
     """The real renderer: a small x, y, rz model on the arm learned with ``--follow`` is
     learned on the larger renders, and ``position`` renders and locates them alike."""
     import json
@@ -58,6 +58,7 @@ def test_learn_and_position_with_a_window_that_follows_on_the_command_line(tmp_p
          "--out", str(model), "--quiet", "--run-dir", str(tmp_path / "run")]
     )  # fmt: skip
     assert code == 0
+    assert "the 64 px window following within 16 px" in capsys.readouterr().out
     loaded = load_model(model)
     assert loaded.model.input_shape == (96, 96) and loaded.model.image_shape == (64, 64)
     assert loaded.config.follow_margin_px == 16

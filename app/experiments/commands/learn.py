@@ -197,10 +197,12 @@ def _publish(
     if args.json:
         write_json_atomic(Path(args.json), summary)
     config, ev = result.config, summary["explained_variance"]
+    follows = (f", the {config.window_px} px window following within {config.follow_margin_px} px"
+               if config.follow_margin_px else "")  # fmt: skip
     print(
         f"learned {config.n_images} images ({config.describe_sampling()} over "
         f"{','.join(config.dofs)}){source} into a {config.dims}-D eigenspace "
-        f"({100 * sum(ev):.1f}% of the variance) in {result.learn_s:.1f} s"
+        f"({100 * sum(ev):.1f}% of the variance){follows} in {result.learn_s:.1f} s"
     )
     return summary
 
