@@ -68,3 +68,42 @@ def test_learn_and_position_with_a_window_that_follows_on_the_command_line(tmp_p
     res = json.loads(out.read_text())
     # single shot from starts within the box: a fraction of it
     assert res["acted"] == 4 and res["translation_error_mm"]["mean"] < 0.5
+
+
+def test_a_recorded_set_learns_a_window_that_follows_and_locate_finds_it(tmp_path, capsys) -> None:
+    """Images on disk (a synthetic plane, 112 px, scattered poses in poses.csv): ``learn
+    --images --follow`` learns the 64 px window within 24 px, ``locate`` takes the images."""
+    import json
+
+    import numpy as np
+
+    import eigenspace
+    from app.experiments.recorded import SetWriter
+    from eigenspace import synthetic as syn
+
+    half = np.array([2.0, 2.0, 4.0])  # x, y [mm], rz [deg]
+    q = eigenspace.sobol_poses(256, half, seed=0)
+    test = np.array([[1.2, -0.7, 2.5], [-1.5, 1.1, -3.0]])
+    views = syn.plane_windows(syn.texture(256, seed=3), np.vstack([q, test]), 112,
+                              dofs=("x", "y", "rz"), supersample=2, order=1)  # fmt: skip
+    images = syn.to_sensor(views, seed=2).astype(np.uint8)
+    si = np.array([1e-3, 1e-3, np.pi / 180])
+    with SetWriter(tmp_path / "set", ("x", "y", "theta")) as w:
+        for img, p in zip(images[: len(q)], q, strict=True):
+            w.add(img, p * si)
+        files = [str(tmp_path / "set" / w.add(img, p * si, name=f"test_{k}.png"))
+                 for k, (img, p) in enumerate(zip(images[len(q):], test, strict=True))]  # fmt: skip
+    model = tmp_path / "m.npz"
+    assert main(["learn", "--images", str(tmp_path / "set"), "--window", "64", "--follow", "24",
+                 "--dims", "12", "--prefilter", "gaussian:2", "--out", str(model),
+                 "--run-dir", str(tmp_path / "run")]) == 0  # fmt: skip
+    capsys.readouterr()
+    out = tmp_path / "loc.json"
+    assert main(["locate", "--model", str(model), *files, "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["results"]
+    for r, p in zip(rows, test, strict=True):
+        assert abs(r["q"]["x_mm"] - p[0]) < 0.05 and abs(r["q"]["y_mm"] - p[1]) < 0.05, r
+    # a negative margin: one line, exit 2
+    assert main(["learn", "--images", str(tmp_path / "set"), "--follow", "-3",
+                 "--out", str(tmp_path / "bad.npz"), "--run-dir", str(tmp_path / "run2")]) == 2  # fmt: skip
+    assert "--follow -3" in capsys.readouterr().err

@@ -358,6 +358,7 @@ def fit_recorded(
     prefilter: dict[str, Any] | None = None,
     density: int | None = None,
     seed: int = 0,
+    follow_margin_px: int = 0,
 ) -> Any:
     """Fit an eigenspace model to a recorded set (a grid as ``eigenservo learn`` does).
 
@@ -370,6 +371,10 @@ def fit_recorded(
         Centre of the window in the images (for images larger than the window).
     dims, prefilter, density, seed
         As for ``eigenspace.fit`` (quadratic B-spline, the paper's).
+    follow_margin_px : int
+        More than 0: the window follows the object within this margin
+        (``eigenspace.Registration``; a scattered set): the model learns from, and
+        locates, the window plus the margin on each side cut from the images.
 
     Returns
     -------
@@ -403,11 +408,17 @@ def fit_recorded(
                     ": drop the column or vary it"
                 )
     _, h, w = recorded.images.shape
+    margin = int(follow_margin_px)
+    if margin < 0 or (margin and grid is not None):
+        raise RecordedSetError(
+            f"--follow {margin}: a window that follows the object needs a margin > 0 and a "
+            "scattered set (its poses.csv rows not a grid)"
+        )
     if window_px is None:
-        window_px = min(h, w) if window_at_px is not None else w
+        window_px = (min(h, w) if window_at_px is not None else w) - 2 * margin
     if len(recorded.q) <= dims:
         raise RecordedSetError(f"dims={dims} needs more than the {len(recorded.q)} images")
-    images = cut_window(recorded.images[order], window_px, window_at_px)
+    images = cut_window(recorded.images[order], window_px + 2 * margin, window_at_px)
     meta = {
         "dofs": list(recorded.dofs),
         RECORDED_KEY: {
@@ -415,13 +426,15 @@ def fit_recorded(
             "images": len(recorded.q),
             "window_px": window_px,
             "window_at_px": list(window_at_px) if window_at_px is not None else None,
+            "follow_margin_px": margin,
             "layout": "grid" if grid is not None else "scattered",
         },
     }
     if grid is None:
         try:
             return eigenspace.fit(
-                images, poses=recorded.q, dims=dims, prefilter=prefilter, metadata=meta, seed=seed
+                images, poses=recorded.q, dims=dims, prefilter=prefilter, metadata=meta, seed=seed,
+                registration=eigenspace.Registration(window_px) if margin else None,
             )
         except eigenspace.EigenspaceError as exc:
             raise RecordedSetError(f"{recorded.folder / POSES_FILE}: {exc}") from None

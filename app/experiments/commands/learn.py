@@ -39,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 #: the LearnConfig options that apply to a recorded set (the rest describe the simulator)
-_RECORDED_KEYS = ("window", "window_at", "dims", "prefilter", "density", "seed")
+_RECORDED_KEYS = ("window", "window_at", "follow", "dims", "prefilter", "density", "seed")
 
 
 def _run_images(args: argparse.Namespace) -> int:
@@ -54,7 +54,7 @@ def _run_images(args: argparse.Namespace) -> int:
         flags = ", ".join("--" + k.replace("_", "-") for k in other)
         raise ConfigError(
             f"{flags} describe(s) the simulator and cannot be used with --images "
-            f"(use --window, --window-at, --dims, --prefilter, --density, --seed)"
+            f"(use --window, --window-at, --follow, --dims, --prefilter, --density, --seed)"
         )
     # the scene defaults' 1 px Gaussian prefilter, as for a simulated set
     kw: dict[str, Any] = {"prefilter": "gaussian", "prefilter_sigma_px": 1.0, "dims": 15, "seed": 0}
@@ -76,6 +76,7 @@ def _run_images(args: argparse.Namespace) -> int:
     model = fit_recorded(
         recorded, window_px=kw.get("window_px"), window_at_px=window_at,
         dims=int(kw["dims"]), prefilter=pre, density=kw.get("density"), seed=int(kw["seed"]),
+        follow_margin_px=int(kw.get("follow_margin_px", 0)),
     )  # fmt: skip
     model.save(folder.model_path)
     out = Path(args.out) if args.out else folder.model_path
