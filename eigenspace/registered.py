@@ -50,12 +50,14 @@ import numpy as np
 
 from .errors import EigenspaceError, ImageError
 from .normalize import as_image_stack
-from .registration import Registrar
+from .registration import Registrar, RegistrationError
 
 __all__ = ["RegisteredProjector", "Registration", "register_images", "with_registration"]
 
 #: Parameters of the warp appended to the eigenspace point (four corners and the centre).
 N_PARAMETERS = 10
+#: The warp's parameters [px] of a view the registration loses: beyond any margin.
+LOST_PX = 1e3
 
 
 @dataclass(frozen=True)
@@ -144,7 +146,13 @@ def register_images(
     windows = np.empty((images.shape[0], h, w), dtype=out_dtype)
     params = np.empty((images.shape[0], N_PARAMETERS))
     for i, image in enumerate(images):
-        warp, windows[i] = registrar.register(image)
+        try:
+            warp, windows[i] = registrar.register(image)
+        except RegistrationError as exc:
+            raise RegistrationError(
+                f"learning image {i} cannot be registered ({exc}): the object may leave the "
+                "margin over the box; learn with a larger margin or a smaller box"
+            ) from None
         params[i] = registrar.parameters(warp)
     return windows, params
 
@@ -212,7 +220,16 @@ class RegisteredProjector:
                 f"a registered model takes images of {self.registrar.outer_shape[0]} x "
                 f"{self.registrar.outer_shape[1]} px (its window plus the margin), got shape {img.shape}"
             )
-        warp, window = self.registrar.register(img)
+        try:
+            warp, window = self.registrar.register(img)
+        except RegistrationError:
+            # a view the registration loses (the object beyond the margin, no contrast) is
+            # out of range: the window where the object is at q = 0, and the warp's
+            # parameters far from every learned one, so that d calls it so
+            h, w = self.registrar.window_shape
+            oy, ox = (img.shape[0] - h) // 2, (img.shape[1] - w) // 2
+            window = np.asarray(img[oy : oy + h, ox : ox + w], dtype=np.float64)
+            return window, np.full(N_PARAMETERS, LOST_PX)
         return window, self.registrar.parameters(warp)
 
     def project(self, image: Any, precision: Any) -> tuple[np.ndarray, float]:

@@ -85,3 +85,14 @@ def test_bad_input_to_a_registered_model_is_named(registered, plane) -> None:
                        registration=eigenspace.Registration(WINDOW))  # fmt: skip
     with pytest.raises(EigenspaceError, match="weight"):
         eigenspace.Registration(WINDOW, weight=0.0)
+
+
+def test_a_view_the_registration_loses_is_out_of_range_and_a_learning_one_is_named(
+    registered, plane
+) -> None:
+    flat = np.full((OUTER, OUTER), 90.0)  # no contrast: nothing to register on
+    assert not registered.locate(flat).in_range
+    bad = plane["learn"].astype(np.float64)
+    bad[5] = 90.0
+    with pytest.raises(EigenspaceError, match="learning image 5 cannot be registered"):
+        eigenspace.fit(bad, poses=plane["q"], dims=5, registration=eigenspace.Registration(WINDOW))

@@ -366,3 +366,25 @@ def test_dofs_the_robot_lacks_are_refused_at_collect(app: App) -> None:
     app._on_dofs_change()
     assert not app.on_collect()
     assert app.state.images is None
+
+
+def test_a_sobol_set_learns_a_window_that_follows_with_the_follow_margin(app: App) -> None:
+    app.controls.dofs_text.value = "x, y"
+    app._on_dofs_change()
+    for d in ("x", "y"):
+        app.controls.range_sliders[d].value = 1.0  # mm: the view's shift within the margin
+    assert not app.controls.follow_number.visible  # a grid cannot follow
+    app.controls.sampling_dropdown.value = "sobol"
+    app._on_sampling_change()
+    assert app.controls.follow_number.visible
+    app.controls.samples_number.value = 48
+    app.controls.follow_number.value = 8
+    collect_and_train(app)
+    model = app.state.loaded.model
+    w = app.state.loaded.config.window_px
+    assert app.state.images.shape == (48, w + 16, w + 16)
+    assert model.input_shape == (w + 16, w + 16) and model.image_shape == (w, w)
+    assert app.on_position()
+    assert app.wait_idle(60)
+    assert not app.state.errors, app.state.errors
+    assert "Error after" in app.controls.status_md.content

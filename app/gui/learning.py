@@ -82,6 +82,7 @@ class LearnFeatures:
             grid=(n,) * len(dofs),
             sampling=sampling,
             samples=int(self.controls.samples_number.value) if sampling != "grid" else None,
+            follow_margin_px=int(self.controls.follow_number.value) if sampling != "grid" else 0,
             window_px=int(self.controls.window_number.value),
             dims=int(self.controls.dims_number.value),
             workers=self.options.workers,
@@ -91,9 +92,11 @@ class LearnFeatures:
         )
 
     def _world_fits(self, config: Any) -> bool:
-        """Whether the world loaded now is the scene and robot of ``config``."""
+        """Whether the world loaded now is the scene and robot of ``config``, rendering its
+        window (with the margin a window that follows the object needs)."""
         w = self.world
-        return w is not None and w.config.scene == config.scene and w.config.robot == config.robot
+        return (w is not None and w.config.scene == config.scene and w.config.robot == config.robot
+                and w.config.window_px == config.render_window_px)  # fmt: skip
 
     def _job_load_scene(self, cancel: threading.Event) -> None:
         import rig
@@ -366,7 +369,7 @@ class LearnFeatures:
         self.controls.robot_dropdown.value = cfg.robot
         self.controls.set_learning(
             tuple(cfg.dofs), tuple(cfg.half_range), int(cfg.grid[0]), cfg.window_px, cfg.dims,
-            sampling=cfg.sampling, samples=cfg.samples,
+            sampling=cfg.sampling, samples=cfg.samples, follow_px=cfg.follow_margin_px,
         )  # fmt: skip
 
     def _on_scene_change(self) -> None:
@@ -431,6 +434,7 @@ class LearnFeatures:
         grid = str(self.controls.sampling_dropdown.value) == "grid"
         self.controls.grid_number.visible = grid
         self.controls.samples_number.visible = not grid
+        self.controls.follow_number.visible = not grid
 
     def _apply_scene_defaults(self, scene: str) -> None:
         """Set the learning controls to the paper's defaults for ``scene`` (``rig.scene_defaults``)."""

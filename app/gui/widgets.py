@@ -94,6 +94,7 @@ class Controls:
     grid_number: Any
     sampling_dropdown: Any
     samples_number: Any
+    follow_number: Any
     window_number: Any
     dims_number: Any
     cluster_text: Any
@@ -147,6 +148,7 @@ class Controls:
         *,
         sampling: str = "grid",
         samples: int | None = None,
+        follow_px: int = 0,
     ) -> None:
         """Set the learning controls (ranges in SI units: m, rad)."""
         self.show_dofs(dofs)
@@ -157,6 +159,8 @@ class Controls:
         self.sampling_dropdown.value = sampling
         if samples is not None:
             self.samples_number.value = int(samples)
+        self.follow_number.value = int(follow_px)
+        self.follow_number.visible = sampling != "grid"
         self.window_number.value = int(window_px)
         self.dims_number.value = int(dims)
         self.show_colour_choices(dofs)
@@ -237,6 +241,16 @@ def build_controls(server: Any, options: Any) -> Controls:
             max=70000,
             step=1,
             hint="learning images of a sobol set",
+            visible=False,
+        )
+        follow_number = gui.add_number(
+            "Follow margin",
+            0,
+            min=0,
+            max=128,
+            step=4,
+            hint="pixels: the window follows the object within this margin (the camera "
+            "renders the window plus it on each side); 0: a fixed window",
             visible=False,
         )
         window_number = gui.add_number(
@@ -400,6 +414,7 @@ def build_controls(server: Any, options: Any) -> Controls:
         grid_number,
         sampling_dropdown,
         samples_number,
+        follow_number,
         window_number,
         dims_number,
         cluster_text,
@@ -418,6 +433,7 @@ def build_controls(server: Any, options: Any) -> Controls:
         grid_number=grid_number,
         sampling_dropdown=sampling_dropdown,
         samples_number=samples_number,
+        follow_number=follow_number,
         window_number=window_number,
         dims_number=dims_number,
         cluster_text=cluster_text,
