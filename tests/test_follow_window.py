@@ -107,3 +107,34 @@ def test_a_recorded_set_learns_a_window_that_follows_and_locate_finds_it(tmp_pat
     assert main(["learn", "--images", str(tmp_path / "set"), "--follow", "-3",
                  "--out", str(tmp_path / "bad.npz"), "--run-dir", str(tmp_path / "run2")]) == 2  # fmt: skip
     assert "--follow -3" in capsys.readouterr().err
+
+
+def test_a_cascade_after_a_window_that_follows_sees_the_centre_of_its_render(tmp_path) -> None:
+    """The real renderer: a coarse model whose window follows, then a fixed-window stage
+    over a smaller box; the camera renders the larger image and the stage locates its
+    centre (positioning.centred_for), where its own window was learned."""
+    import numpy as np
+
+    from app.experiments.config import PositionConfig
+    from app.experiments.learning import LoadedModel, learn
+    from app.experiments.positioning import centred_for, position
+
+    def learned(**kw):
+        cfg = learn_config_for_scene(
+            "pcb", dofs=("x", "y"), sampling="sobol", samples=64, grid=(3, 3), window_px=32,
+            dims=6, workers=1, threshold_images=10, **kw,
+        )  # fmt: skip
+        res = learn(cfg)
+        return LoadedModel(res.model, res.config, None)
+
+    coarse = learned(half_range=(0.002, 0.002), follow_margin_px=8)
+    fine = learned(half_range=(0.0005, 0.0005))
+    big = np.zeros((48, 48))
+    assert centred_for(fine.model, big).shape == (32, 32)
+    assert centred_for(coarse.model, big) is big
+    cascade = coarse.with_stages([fine])
+    assert cascade.config.render_window_px == 48  # the camera renders the coarse model's
+    res = position(cascade, PositionConfig(mode="closed_loop", trials=3, seed=1, workers=1,
+                                           max_iterations=3))  # fmt: skip
+    assert res.out_of_range == 0 and len(res.acted) == 3
+    assert res.translation_errors_mm.mean() < 0.1

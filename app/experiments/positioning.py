@@ -305,12 +305,31 @@ def locate(
     rejected_fraction : float or None
         Fraction of the (H, W) window rejected as outliers (None if not robust).
     """
+    image = centred_for(model, image)
     if not robust:
         if precision == "float64":
             return model.locate(image), None
         return model.locate(image, precision=precision), None
     loc = model.locate_robust(image)
     return loc, float(loc.rejected_fraction)
+
+
+def centred_for(model: Any, image: np.ndarray) -> np.ndarray:
+    """The centred part of ``image`` that ``model`` takes (its ``input_shape``), or ``image``.
+
+    A cascade whose coarse model's window follows the object (a margin around it,
+    :mod:`eigenspace.registered`) renders the larger image; its fixed-window stages see
+    the centre of it, the window they were learned on.
+    """
+    shape = getattr(model, "input_shape", None)
+    if shape is None or image.shape[:2] == tuple(shape):
+        return image
+    h, w = (int(v) for v in shape)
+    big_h, big_w = image.shape[:2]
+    if big_h < h or big_w < w or (big_h - h) % 2 or (big_w - w) % 2:
+        return image  # the model's own shape check names the mismatch
+    oy, ox = (big_h - h) // 2, (big_w - w) // 2
+    return image[oy : oy + h, ox : ox + w]
 
 
 def trial_displacement(learn: LearnConfig, config: PositionConfig, index: int) -> np.ndarray:
