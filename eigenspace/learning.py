@@ -205,7 +205,7 @@ def fit(
         ``images`` are then larger than ``registration.window_px`` (the window plus a
         margin on each side), the poses include q = 0, and the model's
         :meth:`~EigenspaceModel.locate` takes images of that larger shape.  Registering
-        costs ~10 ms per image on one core.
+        costs ~5-7 ms per image on one core (:mod:`eigenspace.registration`).
 
     Returns
     -------

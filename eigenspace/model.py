@@ -104,6 +104,11 @@ class EigenspaceModel:
         the refinement on the forward network (the paper's search), or, for a scattered
         model, the inverse network q(f) at the image's projection, the refinement then
         deciding only whether it is in range.
+    registration, reference : dict and ndarray of shape (H, W), optional
+        A window that follows the object (:mod:`eigenspace.registered`; a scattered
+        model): :class:`~eigenspace.registered.Registration`'s fields with the
+        ``outer_shape`` of the images :meth:`locate` takes, and the reference window;
+        ``grid_points`` then have K + 10 columns (``feature_dims``).
     """
 
     def __init__(
