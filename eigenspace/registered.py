@@ -52,7 +52,9 @@ from .errors import EigenspaceError, ImageError
 from .normalize import as_image_stack
 from .registration import Registrar, RegistrationError
 
-__all__ = ["RegisteredProjector", "Registration", "register_images", "with_registration"]
+__all__ = [
+    "RegisteredProjector", "Registration", "lost_views", "register_images", "with_registration",
+]  # fmt: skip
 
 #: Parameters of the warp appended to the eigenspace point (four corners and the centre).
 N_PARAMETERS = 10
@@ -105,6 +107,20 @@ class Registration:
             raise EigenspaceError(f"bad registration {dict(d)!r}: {exc}") from None
 
 
+def lost_views(model: Any, distances: np.ndarray) -> np.ndarray:
+    """Indices of the views whose d (eq. 15) says the registration lost them.
+
+    A lost view's point carries ``LOST_PX`` x weight in each of the warp's coordinates,
+    and its d is at least about that; half of it lies far above any d of a view the
+    model sees (the arm's: 0.003 held out, 0.05 on its box's faces, against 10).  None
+    for a model without a registration.
+    """
+    reg = getattr(model, "registration", None)
+    if reg is None:
+        return np.zeros(0, dtype=int)
+    return np.flatnonzero(np.asarray(distances) > 0.5 * LOST_PX * reg.weight)
+
+
 def registrar_for(
     registration: Registration, reference: np.ndarray, outer_shape: tuple[int, int],
     prefilter_sigma: float | None,
@@ -118,8 +134,8 @@ def registrar_for(
 def reference_of(images: np.ndarray, poses: np.ndarray, window_px: int) -> np.ndarray:
     """The centred (window_px, window_px) crop of the image at q = 0, float64.
 
-    Raises EigenspaceError when no pose is q = 0 or the images are not larger
-    than the window.
+    Raises ImageError when the images are not larger than the window by the same
+    margin on both sides, EigenspaceError when no pose is q = 0.
     """
     h, w = images.shape[1:]
     if h <= window_px or w <= window_px:

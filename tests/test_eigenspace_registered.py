@@ -90,8 +90,13 @@ def test_bad_input_to_a_registered_model_is_named(registered, plane) -> None:
 def test_a_view_the_registration_loses_is_out_of_range_and_a_learning_one_is_named(
     registered, plane
 ) -> None:
+    from eigenspace.registered import lost_views
+
     flat = np.full((OUTER, OUTER), 90.0)  # no contrast: nothing to register on
-    assert not registered.locate(flat).in_range
+    lost = registered.locate(flat)
+    assert not lost.in_range
+    seen = [registered.locate(v).distance for v in plane["test"][:3]]
+    assert lost_views(registered, np.array([*seen, lost.distance])).tolist() == [3]
     bad = plane["learn"].astype(np.float64)
     bad[5] = 90.0
     with pytest.raises(EigenspaceError, match="learning image 5 cannot be registered"):

@@ -138,3 +138,21 @@ def test_a_cascade_after_a_window_that_follows_sees_the_centre_of_its_render(tmp
                                            max_iterations=3))  # fmt: skip
     assert res.out_of_range == 0 and len(res.acted) == 3
     assert res.translation_errors_mm.mean() < 0.1
+
+
+def test_held_out_renders_the_registration_lost_stop_the_learning() -> None:
+    """Their d would set the out-of-range threshold so high that every view passed."""
+    import numpy as np
+
+    import eigenspace
+    from app.experiments.learning import _check_registered
+    from eigenspace import synthetic as syn
+
+    q = eigenspace.sobol_poses(64, [1.0, 1.0], seed=0)
+    views = syn.plane_windows(syn.texture(128, seed=1), q, 48, dofs=("x", "y"), supersample=1)
+    model = eigenspace.fit(views, poses=q, dims=6, registration=eigenspace.Registration(32))
+    seen = model.locate(views[5]).distance
+    lost = model.locate(np.full((48, 48), 50.0)).distance
+    _check_registered(model, np.array([seen]), "held-out")  # nothing lost: no error
+    with pytest.raises(ConfigError, match=r"1 of the 2 held-out renders .* cannot be registered"):
+        _check_registered(model, np.array([seen, lost]), "held-out")

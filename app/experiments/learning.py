@@ -643,6 +643,7 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray, faces: np.ndarray | 
         if tol > model.box_tolerance:
             model = model.replace(box_tolerance=tol)
     cal = eigenspace.calibrate_threshold_from_images(model, held_out, margin=THRESHOLD_MARGIN)
+    _check_registered(model, cal.distances, "held-out")
     # the robust projection's residual cut from the same renders, with the same margin
     # (below the smallest in-range residual, as the threshold is above the largest d); a
     # registered window has no robust locate
@@ -666,8 +667,23 @@ def calibrate_on_held_out(model: Any, held_out: np.ndarray, faces: np.ndarray | 
         # the face test: an estimate the box clamps may not have a d above what
         # renders on the faces give (a view just outside fits a face; eigenspace.robust.faces)
         face = eigenspace.calibrate_face_threshold_from_images(model, faces)
+        _check_registered(model, face.distances, "box-face")
         model = model.replace(face_threshold=edge_margin * face.threshold)
     return model
+
+
+def _check_registered(model: Any, distances: np.ndarray, what: str) -> None:
+    """ConfigError when a window that follows lost some of the renders that set its tests
+    (their d would set the threshold so high that every view passed)."""
+    from eigenspace.registered import lost_views
+
+    lost = lost_views(model, distances)
+    if lost.size:
+        raise ConfigError(
+            f"{lost.size} of the {len(distances)} {what} renders (the first: {int(lost[0])}) "
+            "cannot be registered: the object leaves the window's margin over the box; learn "
+            "with a larger --follow margin or a smaller box"
+        )
 
 
 def fit_images(
