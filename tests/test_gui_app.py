@@ -7,6 +7,7 @@ enabled then.
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
 
@@ -384,6 +385,10 @@ def test_a_sobol_set_learns_a_window_that_follows_with_the_follow_margin(app: Ap
     w = app.state.loaded.config.window_px
     assert app.state.images.shape == (48, w + 16, w + 16)
     assert model.input_shape == (w + 16, w + 16) and model.image_shape == (w, w)
+    # the scene loaded again with other controls: positioning renders the model's image
+    app.controls.window_number.value = w - 8
+    app._job_load_scene(threading.Event())
+    assert app.world.config.window_px == w - 8 + 16  # smaller than the model's image
     assert app.on_position()
     assert app.wait_idle(60)
     assert not app.state.errors, app.state.errors

@@ -98,11 +98,13 @@ class LearnFeatures:
         return (w is not None and w.config.scene == config.scene and w.config.robot == config.robot
                 and w.config.window_px == config.render_window_px)  # fmt: skip
 
-    def _job_load_scene(self, cancel: threading.Event) -> None:
+    def _job_load_scene(self, cancel: threading.Event, config: Any = None) -> None:
+        """Load the world of ``config`` (a model's or the one to collect with; None: the
+        controls')."""
         import rig
         from app.experiments.learning import rig_config
 
-        cfg = self._scene_config()
+        cfg = self._scene_config() if config is None else config
         if self.world is not None:
             self.world.close()
             self.world = None
@@ -169,7 +171,7 @@ class LearnFeatures:
         from app.experiments import learning as L
 
         if not self._world_fits(cfg):
-            self._job_load_scene(cancel)
+            self._job_load_scene(cancel, cfg)
         label = {"acquire": "Cluster: images rendered", "fit": "Cluster: PCA passes",
                  "save": "Saving"}  # fmt: skip
         bars = {stage: self._progress_fn(text) for stage, text in label.items()}
@@ -208,7 +210,7 @@ class LearnFeatures:
         from app.experiments import learning as L
 
         if not self._world_fits(cfg):
-            self._job_load_scene(cancel)
+            self._job_load_scene(cancel, cfg)
         progress = self._progress_fn("Learning images")
         t0 = time.perf_counter()
         images = L.acquire_images(cfg, progress=progress, cancel=cancel)
@@ -361,7 +363,7 @@ class LearnFeatures:
             self.state.mesh_path = cfg.mesh_path
         self._apply_config_to_controls(cfg)
         if not self._world_fits(cfg):
-            self._job_load_scene(cancel)
+            self._job_load_scene(cancel, cfg)
         self.set_model(loaded)
 
     def _apply_config_to_controls(self, cfg: Any) -> None:

@@ -128,7 +128,7 @@ class RunFeatures:
         from app.experiments.positioning import run_trial
 
         if not self._world_fits(loaded.config):
-            self._job_load_scene(cancel)
+            self._job_load_scene(cancel, loaded.config)
         pcfg = PositionConfig(trials=1, seed=self.options.seed, workers=1, robust=robust)
         self.last_position_config = pcfg
         observed = _ObservedWorld(self.world, self, animate_s=0.6)
@@ -246,7 +246,7 @@ class RunFeatures:
         from app.experiments.tracking import track, turntable_radius_m
 
         if not self._world_fits(loaded.config):
-            self._job_load_scene(cancel)
+            self._job_load_scene(cancel, loaded.config)
         world = self.world
         # As in the paper: the turntable turns the object through 90 deg (then it would
         # leave the arm's reach), unless stopped sooner.
