@@ -257,7 +257,7 @@ def locate_cascade_path(
     for stage in stages:
         if path and not _may_hold(stage, np.asarray(path[-1][0].q, float)):
             break
-        loc, frac = locate(stage, image, robust, precision)
+        loc, frac = locate(stage, centred_for(stage, image), robust, precision)
         q = np.asarray(loc.q, float)
         boxed = in_shaped_box(stage, q) if path else _may_hold(stage, q)
         if not (boxed and in_learned_range(loc, model_half_range(stage))):
@@ -305,7 +305,6 @@ def locate(
     rejected_fraction : float or None
         Fraction of the (H, W) window rejected as outliers (None if not robust).
     """
-    image = centred_for(model, image)
     if not robust:
         if precision == "float64":
             return model.locate(image), None
