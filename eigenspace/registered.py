@@ -154,12 +154,11 @@ def reference_of(images: np.ndarray, poses: np.ndarray, window_px: int) -> np.nd
     return np.asarray(images[zero[0], oy : oy + window_px, ox : ox + window_px], dtype=np.float64)
 
 
-def register_images(
-    registrar: Registrar, images: np.ndarray, out_dtype: Any = np.float32
-) -> tuple[np.ndarray, np.ndarray]:
-    """Each image's window through its warp (M, h, w) and the warp's parameters (M, 10)."""
+def register_images(registrar: Registrar, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each image's window through its warp (M, h, w) float32 (a large set's memory) and
+    the warp's parameters (M, 10)."""
     h, w = registrar.window_shape
-    windows = np.empty((images.shape[0], h, w), dtype=out_dtype)
+    windows = np.empty((images.shape[0], h, w), dtype=np.float32)
     params = np.empty((images.shape[0], N_PARAMETERS))
     for i, image in enumerate(images):
         try:

@@ -695,10 +695,12 @@ def print_case(name: str, d: dict[str, Any]) -> None:
         + ", ".join(f"{k} {_fmt(v, b['units'][k])}" for k, v in b["std"].items())
         + ")"
     )
-    for k, st in enumerate(d.get("stages") or [d["single_model"]]):
+    rows = d.get("stages") or [d["single_model"]]
+    for k, st in enumerate(rows):
         he = st.get("held_out_error")
         if he and he["rms"]:
-            print(f"  stage {k} held-out error ({he['renders']} renders, {he['in_range']:.0%} in "
+            what = f"stage {k}" if "stages" in d else "single-shot model"
+            print(f"  {what} held-out error ({he['renders']} renders, {he['in_range']:.0%} in "
                   "range) rms " + ", ".join(f"{a} {v:.3g}" for a, v in he["rms"].items()))  # fmt: skip
         ce = (st.get("assist") or {}).get("combined_held_out_error")
         if ce and ce["rms"]:

@@ -932,7 +932,7 @@ def _assist_text(stage: dict[str, Any]) -> str:
 DOF_SINGLE = "dof-single.json"
 
 
-def _single_row(name: str, c: dict[str, Any]) -> list[str]:
+def _single_row(c: dict[str, Any]) -> list[str]:
     """The table row of a case's single-shot model (``bench dof --single-shot``)."""
     m, f = c["single_model"], c["single_shot"]
     return [
@@ -952,7 +952,7 @@ def render_dof(results: Path) -> str:
     data = _load(results / "dof.json", cmd)
     singles: dict[str, Any] = {}
     if (results / DOF_SINGLE).is_file():
-        singles = _load(results / DOF_SINGLE, "")["cases"]
+        singles = _load(results / DOF_SINGLE, "eigenservo bench dof --single-shot")["cases"]
     head = ["case", "stages (box, samples or grid, K; inverse: q from the inverse network)", "mode", "mean", "p99", "moves",
             "within the closed-loop target", "Cramer-Rao std at q = 0"]  # fmt: skip
     rows: list[list[str]] = []
@@ -986,7 +986,7 @@ def render_dof(results: Path) -> str:
                 _pct(f.get("success_fraction")), bound if mode == "closed_loop" else "",
             ])  # fmt: skip
             if mode == "single_shot" and name in singles:
-                rows.append(_single_row(name, singles[name]))
+                rows.append(_single_row(singles[name]))
         own = singles.get(name)
         for t in [*(own["targets"] if own else []), *c["targets"]]:
             if own and t in c["targets"] and t["figure"].startswith("single-shot"):
@@ -1051,7 +1051,7 @@ def render_dof_timing(results: Path) -> str:
     single = results / DOF_TIMING_SINGLE
     if single.is_file():
         # the arm's single-shot model (a window that follows the object), timed alike
-        sd = _load(single, "")
+        sd = _load(single, "eigenservo bench dof-timing --model M.npz")
         sl, st = sd["locate"], {t["figure"]: t for t in sd["targets"]}["locate_ms"]
         rows.append([f"the single-shot model (window following within "
                      f"{sd['model'].get('follow_margin_px')} px): locate after a render "
