@@ -22,7 +22,7 @@ from .manifold import validate_axes
 from .model import EigenspaceModel
 from .normalize import Prefilter, as_image_stack, as_prefilter, normalize
 from .pca import PcaMethod, pca
-from .registered import Registration, reference_of, register_images, registrar_for
+from .registered import Registration, WindowFinder, reference_of, register_images
 from .scattered import (
     InverseNetwork,
     PoseError,
@@ -321,7 +321,7 @@ def _fit_scattered(
     side: np.ndarray | None = None
     registered: dict[str, Any] = {}
     if registration is not None:
-        arr, side, registered = _registered(arr, q, registration, pf)
+        arr, side, registered, pf = _registered(arr, q, registration, pf)
         clock.lap("register")
     n_pixels = math.prod(arr.shape[1:])
     if arr.shape[0] * n_pixels * 8 <= LEAN_BYTES:
@@ -371,20 +371,20 @@ def _fit_scattered(
 
 def _registered(
     arr: np.ndarray, q: np.ndarray, registration: Registration, pf: Prefilter | None
-) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
-    """The learning windows through their warps, the warps' parameters, and the model's
-    registration fields (the reference: the centred window of the image at q = 0)."""
+) -> tuple[np.ndarray, np.ndarray, dict[str, Any], Prefilter | None]:
+    """The learning windows through their warps, the warps' parameters, the model's
+    registration fields (the reference: the centred window of the image at q = 0), and
+    the prefilter of the windows (none when the registration blurred them)."""
     if arr.ndim != 3:
         raise ImageError(f"a registered window needs (M, H, W) images, got shape {arr.shape}")
-    # image by image (the registrar validates each): 8192 images of 384 x 384 in float64
-    # would be 9.7 GB at once
-    ref = reference_of(arr, q, registration.window_px)
     outer = (int(arr.shape[1]), int(arr.shape[2]))
-    registrar = registrar_for(registration, ref, outer, None if pf is None else pf.sigma_px)
-    windows, side = register_images(registrar, arr)
-    fields = {"registration": {**registration.to_dict(), "outer_shape": list(outer)},
-              "reference": ref}  # fmt: skip
-    return windows, side, fields
+    reg = registration.resolved(None if pf is None else pf.sigma_px, outer)
+    # image by image (the finder validates each): 8192 images of 384 x 384 in float64
+    # would be 9.7 GB at once
+    ref = reference_of(arr, q, reg.window_px, int(reg.subsample or 1))
+    windows, side = register_images(WindowFinder(reg, ref, outer), arr)
+    fields = {"registration": {**reg.to_dict(), "outer_shape": list(outer)}, "reference": ref}
+    return windows, side, fields, (pf if reg.subsample == 1 else None)
 
 
 class _Clock:

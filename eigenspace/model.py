@@ -243,7 +243,7 @@ class EigenspaceModel:
         registered window is found in."""
         if self.registration is None:
             return self.image_shape
-        return self._projector.registrar.outer_shape  # type: ignore[attr-defined,no-any-return]
+        return self._projector.outer_shape  # type: ignore[attr-defined,no-any-return]
 
     @property
     def layout(self) -> Literal["grid", "scattered"]:

@@ -37,6 +37,17 @@ The weight matters little (0.003: 0.16 mm, 0.075 deg; 0.03 close to 0.01); a
 weaker (2 px) or stronger (6 px) prefilter is worse (1.1 and 1.5 mm with the
 shift alone).  The model is scattered only (``fit(poses=...)``), and the
 poses must include q = 0, whose image gives the reference.
+
+Binned (:attr:`Registration.subsample`).  Under a blur of 4 px the image holds
+nothing a grid of every other pixel loses, so the registration runs on the
+image binned by 2, and the window is the registration's own blurred image
+sampled at the warp on that grid: a 384 px image and a 256 px window become
+192 and 128 px, a quarter of the pixels to register and to project, and the
+window's blur costs nothing more.  On 2048 renders of the arm's box (200
+held-out at seed 7, K = 40, the same images; mean |error| x, y, z [mm], rx,
+ry, rz [deg]) binned 0.096, 0.100, 0.015, 0.047, 0.044, 0.0065, unbinned 0.103,
+0.102, 0.012, 0.048, 0.049, 0.0047; the locate (one thread) 2.0 ms against
+11, the fit 9 s against 39.
 """
 
 from __future__ import annotations
@@ -53,13 +64,25 @@ from .normalize import as_image_stack
 from .registration import Registrar, RegistrationError
 
 __all__ = [
-    "RegisteredProjector", "Registration", "lost_views", "register_images", "with_registration",
+    "RegisteredProjector", "Registration", "WindowFinder", "bin_image", "lost_views",
+    "register_images", "with_registration",
 ]  # fmt: skip
 
 #: Parameters of the warp appended to the eigenspace point (four corners and the centre).
 N_PARAMETERS = 10
 #: The warp's parameters [px] of a view the registration loses: beyond any margin.
 LOST_PX = 1e3
+#: Least blur [px] under which a registration is binned by 2 on its own
+#: (``Registration.subsample``): a Gaussian of sigma keeps exp(-2 pi^2 sigma^2 f^2) of
+#: the amplitude at frequency f, at the binned grid's Nyquist f = 1/4 1.5e-5 for 3 px
+#: (7e-3 for 2 px).
+SUBSAMPLE_MIN_SIGMA_PX = 3.0
+#: The fine alignment stops when a step moves no corner by this much [px of the image
+#: given]: half the corners' noise (~0.02 px, eigenspace.registration).  On 2248
+#: renders of the six-axis arm's box binned by 2 the warp's parameters stay within
+#: 1.2e-3 px of those at the Registrar's 1e-3 (binned) px, with 6.7 Gauss-Newton steps
+#: on the mean against 7.8.
+FINE_TOL_PX = 0.01
 
 
 @dataclass(frozen=True)
@@ -77,13 +100,24 @@ class Registration:
     sigma_px : float or None
         The Gaussian blur of the registration (None: the prefilter's, else 2 px).
     search_px : int or None
-        The largest shift the coarse search tries (None: the whole margin).
+        The largest shift [px] the coarse search tries (None: the whole margin).
+    subsample : int or None
+        The registration and the window work on the image binned by this factor
+        (the means of its s x s blocks), and the window the eigenspace sees is the
+        image blurred by ``sigma_px`` and sampled at the warp on the binned grid,
+        instead of the raw image resampled and then prefiltered (the model's own
+        prefilter is then none).  Under a blur of 3 px or more the binned grid
+        loses nothing of the blurred image (see :data:`SUBSAMPLE_MIN_SIGMA_PX`) and
+        costs a quarter.  None: 2 when the blur is at least that and the window
+        and the margin divide by 2, else 1 (fixed when the model is learned; a
+        model file without the field was learned at 1).
     """
 
     window_px: int
     weight: float = 0.01
     sigma_px: float | None = None
     search_px: int | None = None
+    subsample: int | None = None
 
     def __post_init__(self) -> None:
         if int(self.window_px) != self.window_px or self.window_px < 8:
@@ -92,17 +126,51 @@ class Registration:
             raise EigenspaceError(f"registration weight must be > 0, got {self.weight!r}")
         if self.sigma_px is not None and not (math.isfinite(self.sigma_px) and self.sigma_px > 0):
             raise EigenspaceError(f"registration sigma_px must be > 0, got {self.sigma_px!r}")
+        if self.subsample is not None and (
+            int(self.subsample) != self.subsample or not 1 <= self.subsample <= 4
+        ):
+            raise EigenspaceError(
+                f"registration subsample must be an integer in 1..4, got {self.subsample!r}"
+            )
+
+    def resolved(self, prefilter_sigma: float | None, outer_shape: tuple[int, int]) -> Registration:
+        """This registration with its blur and its subsampling fixed for images of
+        ``outer_shape`` (the blur: the registration's, the prefilter's, else 2 px).
+
+        Raises ImageError when an explicit ``subsample`` does not divide the window and
+        the margin.
+        """
+        sigma = float(self.sigma_px or prefilter_sigma or 2.0)
+        margin = (outer_shape[0] - self.window_px, outer_shape[1] - self.window_px)
+        sizes = (self.window_px, margin[0] // 2, margin[1] // 2, *margin)
+
+        def divides(k: int) -> bool:
+            return all(v % k == 0 for v in sizes)
+
+        sub = self.subsample
+        if sub is None:
+            sub = 2 if sigma >= SUBSAMPLE_MIN_SIGMA_PX and divides(2) else 1
+        elif not divides(sub):
+            raise ImageError(
+                f"a registration subsampled by {sub} needs the {self.window_px} px window and "
+                f"the margin on each side of it ({margin[0] / 2:g} x {margin[1] / 2:g} px) to "
+                f"divide by {sub}"
+            )
+        return Registration(self.window_px, self.weight, sigma, self.search_px, int(sub))
 
     def to_dict(self) -> dict[str, Any]:
         return {"window_px": int(self.window_px), "weight": float(self.weight),
-                "sigma_px": self.sigma_px, "search_px": self.search_px}  # fmt: skip
+                "sigma_px": self.sigma_px, "search_px": self.search_px,
+                "subsample": self.subsample}  # fmt: skip
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Registration:
         try:
             return cls(int(d["window_px"]), float(d["weight"]),
                        None if d.get("sigma_px") is None else float(d["sigma_px"]),
-                       None if d.get("search_px") is None else int(d["search_px"]))  # fmt: skip
+                       None if d.get("search_px") is None else int(d["search_px"]),
+                       # a file from before the field: its model was learned unbinned
+                       int(d.get("subsample") or 1))  # fmt: skip
         except (KeyError, TypeError, ValueError) as exc:
             raise EigenspaceError(f"bad registration {dict(d)!r}: {exc}") from None
 
@@ -121,18 +189,83 @@ def lost_views(model: Any, distances: np.ndarray) -> np.ndarray:
     return np.flatnonzero(np.asarray(distances) > 0.5 * LOST_PX * reg.weight)
 
 
-def registrar_for(
-    registration: Registration, reference: np.ndarray, outer_shape: tuple[int, int],
-    prefilter_sigma: float | None,
-) -> Registrar:  # fmt: skip
-    """The :class:`Registrar` of a registered model (its blur: the registration's, the
-    prefilter's, else 2 px)."""
-    sigma = registration.sigma_px or prefilter_sigma or 2.0
-    return Registrar(reference, outer_shape, sigma_px=float(sigma), search_px=registration.search_px)
+def bin_image(image: Any, s: int) -> np.ndarray:
+    """The means of the s x s blocks of a 2-D image, float32 (H and W divisible by s)."""
+    img = np.asarray(image)
+    if img.dtype.kind not in "iuf":
+        raise ImageError(f"image must hold integer or float grey levels, got dtype {img.dtype}")
+    if s == 1:
+        return img
+    a = img.astype(np.float32, copy=False)
+    out = a[0::s, 0::s].copy()
+    for dy in range(s):
+        for dx in range(s):
+            if dy or dx:
+                out += a[dy::s, dx::s]
+    out *= 1.0 / (s * s)
+    return out
 
 
-def reference_of(images: np.ndarray, poses: np.ndarray, window_px: int) -> np.ndarray:
-    """The centred (window_px, window_px) crop of the image at q = 0, float64.
+class WindowFinder:
+    """Finds a registered model's window in an image: the window and the warp's parameters.
+
+    With ``registration.subsample`` s > 1 it bins the image by s, registers on the
+    binned image under a blur of sigma_px / s, and samples the window from that
+    blurred image; the parameters stay in pixels of the image given.
+    """
+
+    def __init__(
+        self, registration: Registration, reference: np.ndarray, outer_shape: tuple[int, int]
+    ) -> None:
+        s = int(registration.subsample or 1)
+        assert registration.sigma_px is not None, "a resolved registration"
+        self.subsample = s
+        self.outer_shape = (int(outer_shape[0]), int(outer_shape[1]))
+        if self.outer_shape[0] % s or self.outer_shape[1] % s:
+            raise EigenspaceError(
+                f"images of {self.outer_shape[0]} x {self.outer_shape[1]} px do not bin by {s}"
+            )
+        search = registration.search_px
+        self.registrar = Registrar(
+            reference, (self.outer_shape[0] // s, self.outer_shape[1] // s),
+            sigma_px=registration.sigma_px / s, search_px=None if search is None else search // s,
+            tol_px=FINE_TOL_PX / s,
+        )  # fmt: skip
+
+    @property
+    def window_shape(self) -> tuple[int, int]:
+        """(h, w) of the windows found: the model's window, binned."""
+        return self.registrar.window_shape
+
+    def find(self, image: Any) -> tuple[np.ndarray, np.ndarray]:
+        """(window (h, w) float64, the warp's 10 parameters [px of ``image``]).
+
+        Raises ImageError for an image of another shape, RegistrationError when the
+        registration loses the object.
+        """
+        img = np.asarray(image)
+        if img.shape != self.outer_shape:
+            raise ImageError(
+                f"a registered model takes images of {self.outer_shape[0]} x "
+                f"{self.outer_shape[1]} px (its window plus the margin), got shape {img.shape}"
+            )
+        s = self.subsample
+        warp, window = self.registrar.register(bin_image(img, s), blurred=s > 1)
+        return window, s * self.registrar.parameters(warp)
+
+    def centre(self, image: Any) -> np.ndarray:
+        """The window where the object is at q = 0 (a lost view's), as :meth:`find`'s."""
+        img = bin_image(np.asarray(image), self.subsample)
+        h, w = self.window_shape
+        oy, ox = (img.shape[0] - h) // 2, (img.shape[1] - w) // 2
+        return np.asarray(img[oy : oy + h, ox : ox + w], dtype=np.float64)
+
+
+def reference_of(
+    images: np.ndarray, poses: np.ndarray, window_px: int, subsample: int = 1
+) -> np.ndarray:
+    """The centred (window_px, window_px) crop of the image at q = 0, binned by
+    ``subsample``, float64.
 
     Raises ImageError when the images are not larger than the window by the same
     margin on both sides, EigenspaceError when no pose is q = 0.
@@ -151,24 +284,24 @@ def reference_of(images: np.ndarray, poses: np.ndarray, window_px: int) -> np.nd
     if zero.size == 0:
         raise EigenspaceError("a registered model needs the desired pose q = 0 among the poses")
     oy, ox = (h - window_px) // 2, (w - window_px) // 2
-    return np.asarray(images[zero[0], oy : oy + window_px, ox : ox + window_px], dtype=np.float64)
+    window = images[zero[0], oy : oy + window_px, ox : ox + window_px]
+    return np.asarray(bin_image(window, subsample), dtype=np.float64)
 
 
-def register_images(registrar: Registrar, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def register_images(finder: WindowFinder, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Each image's window through its warp (M, h, w) float32 (a large set's memory) and
     the warp's parameters (M, 10)."""
-    h, w = registrar.window_shape
+    h, w = finder.window_shape
     windows = np.empty((images.shape[0], h, w), dtype=np.float32)
     params = np.empty((images.shape[0], N_PARAMETERS))
     for i, image in enumerate(images):
         try:
-            warp, windows[i] = registrar.register(image)
+            windows[i], params[i] = finder.find(image)
         except RegistrationError as exc:
             raise RegistrationError(
                 f"learning image {i} cannot be registered ({exc}): the object may leave the "
                 "margin over the box; learn with a larger margin or a smaller box"
             ) from None
-        params[i] = registrar.parameters(warp)
     return windows, params
 
 
@@ -207,8 +340,14 @@ def with_registration(
             f"coordinates, got {points.shape[1]}"
         )
     sigma = None if prefilter is None else getattr(prefilter, "sigma_px", None)
-    registrar = registrar_for(reg, ref, (outer[0], outer[1]), sigma)
-    return reg, ref, RegisteredProjector(projector, registrar, reg.weight), dims + N_PARAMETERS
+    reg = reg.resolved(sigma, (outer[0], outer[1]))
+    if reg.subsample != 1 and prefilter is not None:
+        raise EigenspaceError(
+            "a registration subsampled by "
+            f"{reg.subsample} blurs the window itself: the model has no prefilter of its own"
+        )
+    finder = WindowFinder(reg, ref, (outer[0], outer[1]))
+    return reg, ref, RegisteredProjector(projector, finder, reg.weight), dims + N_PARAMETERS
 
 
 class RegisteredProjector:
@@ -219,33 +358,28 @@ class RegisteredProjector:
     inner projector's.  ``dims`` is the feature dimension K + 10.
     """
 
-    def __init__(self, inner: Any, registrar: Registrar, weight: float) -> None:
+    def __init__(self, inner: Any, finder: WindowFinder, weight: float) -> None:
         self.inner = inner
-        self.registrar = registrar
+        self.finder = finder
         self.weight = float(weight)
         self.dims = int(inner.dims) + N_PARAMETERS
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.inner, name)
 
+    @property
+    def outer_shape(self) -> tuple[int, int]:
+        """(H, W) of the images the model takes."""
+        return self.finder.outer_shape
+
     def _window(self, image: Any) -> tuple[np.ndarray, np.ndarray]:
-        img = np.asarray(image)
-        if img.shape != self.registrar.outer_shape:
-            raise ImageError(
-                f"a registered model takes images of {self.registrar.outer_shape[0]} x "
-                f"{self.registrar.outer_shape[1]} px (its window plus the margin), got shape {img.shape}"
-            )
         try:
-            warp, window = self.registrar.register(img)
+            return self.finder.find(image)
         except RegistrationError:
             # a view the registration loses (the object beyond the margin, no contrast) is
             # out of range: the window where the object is at q = 0, and the warp's
             # parameters far from every learned one, so that d calls it so
-            h, w = self.registrar.window_shape
-            oy, ox = (img.shape[0] - h) // 2, (img.shape[1] - w) // 2
-            window = np.asarray(img[oy : oy + h, ox : ox + w], dtype=np.float64)
-            return window, np.full(N_PARAMETERS, LOST_PX)
-        return window, self.registrar.parameters(warp)
+            return self.finder.centre(image), np.full(N_PARAMETERS, LOST_PX)
 
     def project(self, image: Any, precision: Any) -> tuple[np.ndarray, float]:
         window, p = self._window(image)
@@ -253,7 +387,7 @@ class RegisteredProjector:
         return np.concatenate([f, self.weight * p]), mean_product
 
     def project_many(self, images: Any) -> tuple[np.ndarray, np.ndarray]:
-        stack = as_image_stack(images, self.registrar.outer_shape)
+        stack = as_image_stack(images, self.finder.outer_shape)
         out = [self.project(im, "float64") for im in stack]
         return np.array([f for f, _ in out]), np.array([c for _, c in out])
 

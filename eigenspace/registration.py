@@ -36,9 +36,13 @@ ended 12-14 px off), with 4 px first in none.
    blurred image, at every shift within +-``search_px`` of the reference
    placement: the numerator through the FFT (the template's spectrum is
    precomputed), the image's local sums by running sums.  It runs on every
-   ``floor(sigma / 2)``-th pixel of the coarse blur: the correlation peak of
-   images blurred that much is wider than the grid, so the sampled peak
-   loses at most ~3 % of its height, as at full resolution for sigma = 2.
+   ``floor(sigma)``-th pixel of the coarse blur: the correlation peak of
+   images blurred by sigma is at least sigma sqrt(2) wide (one standard
+   deviation), so a grid of sigma misses its top by at most half a step per
+   axis and loses at most ~12 % of its height, and the iterations start
+   within a pixel or two of the alignment, well inside their basin (on 2248
+   renders of the six-axis arm's box binned by 2, sigma 2: the same final
+   warps to 2e-7 px as on every pixel, the search in 0.24 ms against 0.55).
    Integer peak, then a parabola through its neighbours per axis.  Template
    matching, unlike FFT phase correlation, stays reliable on textures of many
    repeated lines.
@@ -193,6 +197,7 @@ class Registrar:
         coarse_sigma = max(sigma, min(COARSE_SIGMA, min(h, w) / COARSE_WINDOW))
         self._shape = (h, w)
         self._outer = (big_h, big_w)
+        self._sigma = sigma
         self._search = int(search_px)
         self._max_iter = int(max_iter)
         self._tol = float(tol_px)
@@ -253,7 +258,7 @@ class Registrar:
         """The coarse search's template, its spectrum and the range of its placements."""
         h, w = self._shape
         big_h, big_w = self._outer
-        st = max(1, int(sigma // 2))
+        st = max(1, int(sigma))
         hc, wc = max(2, round(COARSE_FRACTION * h)), max(2, round(COARSE_FRACTION * w))
         y0, x0 = (h - hc) // 2, (w - wc) // 2
         tmpl = blurred[y0 : y0 + hc : st, x0 : x0 + wc : st]
@@ -300,13 +305,16 @@ class Registrar:
         """(H, W) of the images :meth:`register` takes."""
         return self._outer
 
-    def register(self, image: object) -> tuple[np.ndarray, np.ndarray]:
+    def register(self, image: object, *, blurred: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """The affine warp of the reference onto ``image``, and the window resampled through it.
 
         Parameters
         ----------
         image : array_like of shape (H, W)
             Grey levels, uint8 (or any integer type) or float, finite.
+        blurred : bool
+            Resample the window from the image blurred by ``sigma_px`` (the blur the
+            warp was estimated under, already computed) instead of the raw image.
 
         Returns
         -------
@@ -314,7 +322,8 @@ class Registrar:
             Maps window coordinates (x, y) to image coordinates:
             [x', y'] = warp[:, :2] @ [x, y] + warp[:, 2].
         window : ndarray of shape (h, w), float64
-            The raw image sampled bilinearly at the warp (the nearest edge pixel outside).
+            The raw (or blurred) image sampled bilinearly at the warp (the nearest edge
+            pixel outside).
 
         Raises
         ------
@@ -325,12 +334,12 @@ class Registrar:
             image or diverged.
         """
         img = self._image(image)
-        blurred = self._blur(img)
-        tx, ty = self._coarse(blurred[self._coarse_sigma])
-        warp = self._fine(blurred, np.array([[1.0, 0.0, tx], [0.0, 1.0, ty]]))
+        blurred_images = self._blur(img)
+        tx, ty = self._coarse(blurred_images[self._coarse_sigma])
+        warp = self._fine(blurred_images, np.array([[1.0, 0.0, tx], [0.0, 1.0, ty]]))
         h, w = self._shape
         window = ndimage.affine_transform(
-            img,
+            blurred_images[self._sigma] if blurred else img,
             np.array([[warp[1, 1], warp[1, 0]], [warp[0, 1], warp[0, 0]]]),  # (row, column) order
             (warp[1, 2], warp[0, 2]),
             output_shape=(h, w),

@@ -101,3 +101,82 @@ def test_a_view_the_registration_loses_is_out_of_range_and_a_learning_one_is_nam
     bad[5] = 90.0
     with pytest.raises(EigenspaceError, match="learning image 5 cannot be registered"):
         eigenspace.fit(bad, poses=plane["q"], dims=5, registration=eigenspace.Registration(WINDOW))
+
+
+# -- a registration binned by 2 (Registration.subsample) under a 4 px blur -----------------
+WIDE_WINDOW, WIDE_OUTER = 128, 176
+WIDE_PREFILTER = {"kind": "gaussian", "sigma_px": 4.0}
+
+
+@pytest.fixture(scope="module")
+def wide() -> dict[str, np.ndarray]:
+    tex = syn.texture(384, seed=4, blur_px=1.5)
+    half = np.array([2.0, 2.0, 4.0, 4.0])
+    q = eigenspace.sobol_poses(256, half, seed=1)
+    held = np.random.default_rng(5).uniform(-0.8, 0.8, (30, 4)) * half
+    views = syn.plane_windows(
+        tex, np.vstack([q, held]), WIDE_OUTER, dofs=DOFS, supersample=2, order=1
+    )
+    images = syn.to_sensor(views, seed=6)
+    return {"q": q, "held": held, "learn": images[: len(q)], "test": images[len(q) :]}
+
+
+def _wide_fit(wide: dict[str, np.ndarray], subsample: int | None) -> eigenspace.EigenspaceModel:
+    return eigenspace.fit(
+        wide["learn"], poses=wide["q"], dims=20, prefilter=WIDE_PREFILTER,
+        registration=eigenspace.Registration(WIDE_WINDOW, subsample=subsample),
+    )  # fmt: skip
+
+
+def _mean_error(model: eigenspace.EigenspaceModel, wide: dict[str, np.ndarray]) -> np.ndarray:
+    est = np.array([model.locate(v).q for v in wide["test"]])
+    return np.abs(est - wide["held"]).mean(axis=0)
+
+
+def test_a_4px_blur_bins_the_registration_by_2_and_locates_as_well_as_unbinned(wide) -> None:
+    binned, full = _wide_fit(wide, None), _wide_fit(wide, 1)
+    assert binned.registration.subsample == 2 and full.registration.subsample == 1
+    # the binned model's window is the image blurred by the registration, half the size,
+    # and it has no prefilter of its own; it takes the same images
+    assert binned.image_shape == (WIDE_WINDOW // 2, WIDE_WINDOW // 2)
+    assert binned.prefilter is None and full.prefilter is not None
+    assert binned.registration.sigma_px == 4.0
+    assert binned.input_shape == full.input_shape == (WIDE_OUTER, WIDE_OUTER)
+    e_bin, e_full = _mean_error(binned, wide), _mean_error(full, wide)
+    # measured (mean |error| over 30 held-out views): binned 0.0013, 0.0010, 0.014 mm,
+    # 0.0063 deg; unbinned 0.0011, 0.0011, 0.010 mm, 0.0054 deg
+    assert np.all(e_bin < 1.5 * e_full + [2e-4, 2e-4, 5e-3, 1e-3]), (e_bin, e_full)
+    assert np.all(e_bin < [0.003, 0.003, 0.04, 0.015]), e_bin
+
+
+def test_a_binned_model_file_round_trips_and_an_older_file_loads_unbinned(wide, tmp_path) -> None:
+    binned = _wide_fit(wide, None)
+    back = eigenspace.load(binned.save(tmp_path / "binned.npz"))
+    assert back.registration == binned.registration
+    for v in wide["test"][:3]:
+        a, b = binned.locate(v), back.locate(v)
+        assert np.array_equal(a.q, b.q) and a.distance == b.distance
+    # a file written before the field existed was learned unbinned, with the prefilter's blur
+    full = _wide_fit(wide, 1)
+    state = full.state()
+    state["registration"] = {
+        k: v for k, v in state["registration"].items() if k not in ("subsample", "sigma_px")
+    }
+    old = eigenspace.EigenspaceModel.from_state(state)
+    assert old.registration.subsample == 1 and old.registration.sigma_px == 4.0
+    assert np.array_equal(old.locate(wide["test"][0]).q, full.locate(wide["test"][0]).q)
+
+
+def test_a_subsampling_that_does_not_fit_the_window_is_named(wide) -> None:
+    with pytest.raises(ImageError, match="divide by 3"):
+        _wide_fit(wide, 3)
+    with pytest.raises(EigenspaceError, match="subsample"):
+        eigenspace.Registration(WIDE_WINDOW, subsample=0)
+    with pytest.raises(EigenspaceError, match="subsample"):
+        eigenspace.Registration(WIDE_WINDOW, subsample=1.5)  # type: ignore[arg-type]
+    # a 2 px blur stays unbinned: the binned grid would alias
+    two = eigenspace.fit(
+        wide["learn"], poses=wide["q"], dims=10, prefilter={"kind": "gaussian", "sigma_px": 2.0},
+        registration=eigenspace.Registration(WIDE_WINDOW),
+    )  # fmt: skip
+    assert two.registration.subsample == 1

@@ -378,8 +378,15 @@ CASES: dict[str, DofCase] = {
         # held-out renders, 4096 poses, 0.15 mm / 0.071 deg mean against 4.65 mm / 1.95
         # deg).  64 px of margin hold the view's shift over the box (47 px at most).  The
         # closed loop's first move does not use it yet: its cascade's boxes are shaped on
-        # the coarse model's residuals
-        single=Stage(1.0, 8192, 40, 4.0, threshold_images=1000, held_out_fraction=1.0,
+        # the coarse model's residuals.  Under its 4 px blur the registration works on
+        # the image binned by 2 (eigenspace.Registration.subsample).  2048 poses, not
+        # 8192: the registered view is smooth enough in the pose that four times the
+        # samples gain little, and each costs the refinement (200 held-out renders at
+        # seed 7, binned, mean |error| x, y, z [mm], rx, ry, rz [deg]: 2048 poses 0.096,
+        # 0.100, 0.015, 0.047, 0.044, 0.0065; 8192 unbinned, the bench's 1000 starts,
+        # 0.090, 0.098, 0.0094, 0.046, 0.042, 0.0045; the refinement 0.38 ms against
+        # ~0.9)
+        single=Stage(1.0, 2048, 40, 4.0, threshold_images=1000, held_out_fraction=1.0,
                      follow_margin_px=64),
     ),
 }
