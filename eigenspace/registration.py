@@ -84,13 +84,15 @@ shifts up to 45 px, scales 0.96-1.04, turns up to 5 deg, shears up to 0.02,
 8-bit with noise of sigma 2 grey levels, sigma_px = 4): corners within
 ~0.02 px of the truth, a limit set by the noise (noise-free: 0.003 px).
 
-Cost per :meth:`Registrar.register` (384 x 384, 256 px window, one core of a
-shared 2-core VM; best of 200, medians in brackets, over three runs): 3.9-4.3
-ms (5-9 ms) for sigma_px = 4 (the FFT blur ~0.9 ms, the coarse search
-~0.5 ms, the iterations ~1.7 ms: ~6 on 3400 pixels and one or two on 13 500,
-mostly bilinear resampling; the window's resampling ~1.3 ms), 4.6-5.3 ms
-(5-9 ms) for sigma_px = 2 (a second blur).  OpenCV's matchTemplate and
-findTransformECC on the same images: 4.7-5.3 ms (6-7 ms).
+Cost per :meth:`Registrar.register` (one core of a shared 2-core VM; the 200
+held-out renders of the six-axis arm's box, medians of two runs, the best in
+brackets): 384 x 384 with a 256 px window, sigma_px = 4, tol_px = 0.01: 4.1-4.5
+ms (3.5 ms): the FFT blur ~1.2 ms, the coarse search ~0.3 ms, the iterations
+~1.2 ms (mostly bilinear resampling), the window's resampling ~1.3 ms.  The
+same images binned by 2 (192 px, a 128 px window, sigma_px = 2,
+:attr:`eigenspace.registered.Registration.subsample`): 1.3-1.4 ms (1.1 ms):
+0.33, 0.21, 0.43 and 0.33 ms.  OpenCV's matchTemplate and findTransformECC on
+384 px synthetic images of this size: 6-7 ms (4.7-5.3 ms).
 """
 
 from __future__ import annotations
@@ -434,10 +436,20 @@ class Registrar:
         return st * (j_lo + ix + fx) - x0, st * (i_lo + iy + fy) - y0
 
     def _fine(self, blurred: dict[float, np.ndarray], warp: np.ndarray) -> np.ndarray:
-        """Inverse-compositional Gauss-Newton from ``warp`` on each pixel grid in turn."""
+        """Inverse-compositional Gauss-Newton from ``warp`` on each pixel grid in turn.
+
+        The warp's six numbers are Python floats between the grids' products: its 2 x 2
+        algebra costs less so than numpy's per-call overhead, most of an iteration on the
+        coarse grid's few hundred pixels.
+        """
         gain, offset = 1.0, 0.0
         cx, cy = self._centre
+        half = self._half
         big_h, big_w = self._outer
+        # the window points whose moves end the iterations: corners and centre
+        pts = [(float(x), float(y)) for x, y in self._points[:2].T]
+        a, b, tx = (float(v) for v in warp[0])
+        c, d, ty = (float(v) for v in warp[1])
         iterations = []
         for stage in self._stages:
             image = blurred[stage.sigma]
@@ -445,11 +457,12 @@ class Registrar:
             lo = float(stage.margin)
             hi_x, hi_y = big_w - 1.0 - lo, big_h - 1.0 - lo
             x0, y0 = stage.origin
+            (rx0, ry0, _), _, _, (rx1, ry1, _) = stage.rect.tolist()
             n_all = stage.t.size
+            st = float(stage.stride)
             count = 0
             for count in range(1, self._max_iter + 1):  # noqa: B007 (reported below)
-                lin = warp[:, :2]
-                det = float(lin[0, 0] * lin[1, 1] - lin[0, 1] * lin[1, 0])
+                det = a * d - b * c
                 if not (math.isfinite(det) and MAX_SCALE**-2 < det < MAX_SCALE**2):
                     raise RegistrationError(
                         f"the alignment diverged (the warp's scale became {math.sqrt(abs(det)):.3g})"
@@ -458,11 +471,8 @@ class Registrar:
                 # affine_transform wants the map from it to (row, column) of the image.
                 sampled = ndimage.affine_transform(
                     image,
-                    stage.stride * np.array([[lin[1, 1], lin[1, 0]], [lin[0, 1], lin[0, 0]]]),
-                    (
-                        warp[1, 0] * x0 + warp[1, 1] * y0 + warp[1, 2],
-                        warp[0, 0] * x0 + warp[0, 1] * y0 + warp[0, 2],
-                    ),
+                    np.array([[st * d, st * c], [st * b, st * a]]),
+                    (c * x0 + d * y0 + ty, a * x0 + b * y0 + tx),
                     output_shape=stage.shape,
                     output=np.float64,
                     order=1,
@@ -471,22 +481,28 @@ class Registrar:
                 ).reshape(-1)
                 template = stage.t
                 if self._correct_blur:
-                    li = np.array([[lin[1, 1], -lin[0, 1]], [-lin[1, 0], lin[0, 0]]]) / det
-                    cov = s2 * (li @ li.T)
-                    coef = 0.5 * np.array([cov[0, 0] - s2, cov[0, 1], cov[1, 1] - s2])
+                    # cov = s2 L^-1 L^-T, L^-1 = [[d, -b], [-c, a]] / det
+                    k = s2 / (det * det)
+                    coef = np.array(
+                        [0.5 * (k * (d * d + b * b) - s2), 0.5 * k * -(d * c + b * a),
+                         0.5 * (k * (c * c + a * a) - s2)]
+                    )  # fmt: skip
                     template = template + coef @ stage.second
                 resid = (sampled - offset) * (1.0 / gain) - template
-                corners = stage.rect @ warp.T
+                xs = (a * rx0, a * rx1)
+                ys = (b * ry0, b * ry1)
+                us = (c * rx0, c * rx1)
+                vs = (d * ry0, d * ry1)
                 if (
-                    corners[:, 0].min() >= lo
-                    and corners[:, 0].max() <= hi_x
-                    and corners[:, 1].min() >= lo
-                    and corners[:, 1].max() <= hi_y
+                    min(xs) + min(ys) + tx >= lo
+                    and max(xs) + max(ys) + tx <= hi_x
+                    and min(us) + min(vs) + ty >= lo
+                    and max(us) + max(vs) + ty <= hi_y
                 ):
-                    step = stage.inv @ (stage.jac.T @ resid)
+                    step = stage.descent @ resid
                 else:
-                    px = warp[0, 0] * stage.xs + warp[0, 1] * stage.ys + warp[0, 2]
-                    py = warp[1, 0] * stage.xs + warp[1, 1] * stage.ys + warp[1, 2]
+                    px = a * stage.xs + b * stage.ys + tx
+                    py = c * stage.xs + d * stage.ys + ty
                     out = (px < lo) | (px > hi_x) | (py < lo) | (py > hi_y)
                     if n_all - np.count_nonzero(out) < MIN_INSIDE * n_all:
                         raise RegistrationError(
@@ -505,25 +521,35 @@ class Registrar:
                             "the alignment diverged (the template's part inside the image "
                             "has too little texture)"
                         ) from None
-                if not np.all(np.isfinite(step)):
+                p0, p1, p2, p3, p4, p5, p6, p7 = step.tolist()
+                if not all(map(math.isfinite, (p0, p1, p2, p3, p4, p5, p6, p7))):
                     raise RegistrationError("the alignment diverged (a non-finite step)")
                 # Compose with the inverse of the increment, an affine map of window
                 # coordinates: x -> x + M (x - c) / half + t.
-                m = np.array([[step[0], step[1]], [step[3], step[4]]]) / self._half
-                inv_inc = np.linalg.inv(np.eye(2) + m)
-                new = np.empty((2, 3))
-                new[:, :2] = lin @ inv_inc
-                new[:, 2] = warp[:, 2] - new[:, :2] @ (np.array([step[2], step[5]]) - m @ (cx, cy))
+                m00, m01, m10, m11 = p0 / half, p1 / half, p3 / half, p4 / half
+                e00, e01, e10, e11 = 1.0 + m00, m01, m10, 1.0 + m11
+                ed = e00 * e11 - e01 * e10
+                i00, i01, i10, i11 = e11 / ed, -e01 / ed, -e10 / ed, e00 / ed
+                na, nb = a * i00 + b * i10, a * i01 + b * i11
+                nc, nd = c * i00 + d * i10, c * i01 + d * i11
+                sx = p2 - (m00 * cx + m01 * cy)
+                sy = p5 - (m10 * cx + m11 * cy)
+                ntx = tx - (na * sx + nb * sy)
+                nty = ty - (nc * sx + nd * sy)
                 # The gain's column is the centred template (see Level):
                 # (sampled - offset) / gain ~ (1 + step[6]) (t - t_mean) + t_mean + step[7].
-                offset += gain * (step[7] - step[6] * stage.t_mean)
-                gain *= 1.0 + step[6]
+                offset += gain * (p7 - p6 * stage.t_mean)
+                gain *= 1.0 + p6
                 if not gain > 0.0:
                     raise RegistrationError("the alignment diverged (the contrast inverted)")
-                move = float(np.max(np.hypot(*((new - warp) @ self._points))))
-                warp = new
+                da, db, dc, dd = na - a, nb - b, nc - c, nd - d
+                dtx, dty = ntx - tx, nty - ty
+                move = max(
+                    math.hypot(da * x + db * y + dtx, dc * x + dd * y + dty) for x, y in pts
+                )
+                a, b, c, d, tx, ty = na, nb, nc, nd, ntx, nty
                 if move < self._tol:
                     break
             iterations.append(count)
         self._iterations = tuple(iterations)
-        return warp
+        return np.array([[a, b, tx], [c, d, ty]])

@@ -93,6 +93,7 @@ class Level:
     """One pixel grid of the fine step and what it needs, precomputed from the reference."""
 
     __slots__ = (
+        "descent",
         "hess",
         "inv",
         "jac",
@@ -147,6 +148,8 @@ class Level:
             raise EigenspaceError(
                 "reference window has too little texture to register on (singular Hessian)"
             ) from None
+        #: H^-1 J^T: the Gauss-Newton step of a residual in one product
+        self.descent = np.ascontiguousarray(self.inv @ self.jac.T)
         self.second = np.stack(
             [blurred["xx"][gy, gx], 2.0 * blurred["xy"][gy, gx], blurred["yy"][gy, gx]]
         )

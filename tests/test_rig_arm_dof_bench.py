@@ -229,6 +229,7 @@ def test_a_case_with_its_own_single_shot_model_learns_a_window_that_follows(
     model = load_model(tmp_path / "tiny-single.npz").model
     assert model.input_shape == (48, 48) and model.image_shape == (32, 32)
     assert out["single_model"]["follow_margin_px"] == 8 and out["closed_loop"] is None
+    assert out["single_model"]["subsample"] == model.registration.subsample == 1  # a 1 px blur
     assert out["single_shot"]["trials"] == 4 and out["single_model"]["held_out_error"]["rms"]
     assert [t["figure"] for t in out["targets"]] == ["single-shot mean", "single-shot mean"]
     again = dof_bench.bench_single("tiny", trials=4, workers=1, seed=3, models_dir=tmp_path,
@@ -243,14 +244,14 @@ def test_the_readme_takes_the_single_shot_from_the_cases_own_model(tmp_path: Pat
     del single["stages"]
     single.update(closed_loop=None, targets=single["targets"][:1],
                   single_model={"samples": 64, "dims": 8, "prefilter_sigma_px": 4.0,
-                                "follow_margin_px": 64})  # fmt: skip
+                                "follow_margin_px": 64, "subsample": 2})  # fmt: skip
     (tmp_path / "dof-single.json").write_text(json.dumps({"cases": {"arm6": single}}))
     text = render_table("dof", tmp_path)
     assert "single-shot mean: 0.150 mm (<= 0.2 mm) — met" in text
     # the coarse model's own single shot stays in the table (the closed loop's first move),
     # but the target is the case's single-shot model's
     assert "3.00 mm" in text and "single-shot mean: 3.00 mm" not in text
-    assert "window following the object within 64 px" in text
+    assert "window following the object within 64 px: 64, 8, 4.00 px blur, binned by 2" in text
 
 
 @pytest.mark.parametrize("name", ["scara4", "arm6"])

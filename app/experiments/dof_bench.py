@@ -576,6 +576,7 @@ def bench_single(
     row: dict[str, Any] = {
         "samples": st.samples, "dims": st.dims, "prefilter_sigma_px": st.prefilter_sigma_px,
         "follow_margin_px": st.follow_margin_px, "learn_s": learn_s, "reused": reused,
+        "subsample": None if hit.model.registration is None else hit.model.registration.subsample,
     }  # fmt: skip
     if case.error_renders:
         err, ok, _ = _cached_errors(

@@ -935,9 +935,10 @@ DOF_SINGLE = "dof-single.json"
 def _single_row(c: dict[str, Any]) -> list[str]:
     """The table row of a case's single-shot model (``bench dof --single-shot``)."""
     m, f = c["single_model"], c["single_shot"]
+    binned = f", binned by {m['subsample']}" if (m.get("subsample") or 1) > 1 else ""
     return [
         "", f"window following the object within {m['follow_margin_px']} px: {m['samples']}, "
-        f"{m['dims']}, {_num(m['prefilter_sigma_px'])} px blur", "single shot",
+        f"{m['dims']}, {_num(m['prefilter_sigma_px'])} px blur{binned}", "single shot",
         f"{_num(f['mean_mm'])} mm, {_num(f['mean_deg'])} deg",
         f"{_num(f['p99_mm'])} mm, {_num(f['p99_deg'])} deg",
         f"{_num(f['moves_mean'])} mean, {f['moves_max']} max", "", "",
