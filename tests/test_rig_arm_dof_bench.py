@@ -244,7 +244,7 @@ def test_the_readme_takes_the_single_shot_from_the_cases_own_model(tmp_path: Pat
     del single["stages"]
     single.update(closed_loop=None, targets=single["targets"][:1],
                   single_model={"samples": 64, "dims": 8, "prefilter_sigma_px": 4.0,
-                                "follow_margin_px": 64, "subsample": 2})  # fmt: skip
+                                "follow_margin_px": 64, "subsample": 2, "reused": True})  # fmt: skip
     (tmp_path / "dof-single.json").write_text(json.dumps({"cases": {"arm6": single}}))
     text = render_table("dof", tmp_path)
     assert "single-shot mean: 0.150 mm (<= 0.2 mm) — met" in text
@@ -252,6 +252,7 @@ def test_the_readme_takes_the_single_shot_from_the_cases_own_model(tmp_path: Pat
     # but the target is the case's single-shot model's
     assert "3.00 mm" in text and "single-shot mean: 3.00 mm" not in text
     assert "window following the object within 64 px: 64, 8, 4.00 px blur, binned by 2" in text
+    assert "the model loaded from an earlier run (--reuse)" in text
 
 
 @pytest.mark.parametrize("name", ["scara4", "arm6"])

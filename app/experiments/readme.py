@@ -1008,9 +1008,11 @@ def render_dof(results: Path) -> str:
         captions.append(_caption(c, what=what))
         if name in singles:
             s = singles[name]
+            learned = ("; the model loaded from an earlier run (--reuse): the time excludes "
+                       "its learning" if s["single_model"].get("reused") else "")  # fmt: skip
             captions.append(_caption(s, what=(
                 f"{name}'s single-shot model, `results/{DOF_SINGLE}`: "
-                f"{s['single_shot']['trials']} seeded starts, the same as above")))  # fmt: skip
+                f"{s['single_shot']['trials']} seeded starts, the same as above{learned}")))  # fmt: skip
     more_captions, more = _dof_repeats(results, data)
     return "\n".join(
         [*captions, *more_captions, "", _table(head, rows), "", "Targets:", "", *tg, *more]
