@@ -64,8 +64,8 @@ from .normalize import as_image_stack
 from .registration import Registrar, RegistrationError
 
 __all__ = [
-    "RegisteredProjector", "Registration", "WindowFinder", "bin_image", "lost_views",
-    "register_images", "with_registration",
+    "RegisteredProjector", "RegisteredView", "Registration", "WindowFinder", "bin_image",
+    "lost_views", "register_images", "registered_view", "with_registration",
 ]  # fmt: skip
 
 #: Parameters of the warp appended to the eigenspace point (four corners and the centre).
@@ -173,6 +173,48 @@ class Registration:
                        int(d.get("subsample") or 1))  # fmt: skip
         except (KeyError, TypeError, ValueError) as exc:
             raise EigenspaceError(f"bad registration {dict(d)!r}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class RegisteredView:
+    """Where a registered model found its window in an image, and what it sees there.
+
+    Attributes
+    ----------
+    window : ndarray of shape (h, w), float64
+        The window the eigenspace projects (before eq. 3): the raw image resampled
+        through the warp, or with ``subsample`` > 1 the registration's blurred, binned
+        image sampled there (the model's ``image_shape``).
+    corners : ndarray of shape (4, 2), float64
+        (x, y) [px of the image given] of the window's corners: top left, top right,
+        bottom left, bottom right.
+    """
+
+    window: np.ndarray
+    corners: np.ndarray
+
+
+def registered_view(model: Any, image: Any) -> RegisteredView | None:
+    """The window a registered model finds in ``image`` (None: the registration lost it).
+
+    Raises EigenspaceError for a model without a registration, ImageError for an image
+    of another shape than the model's ``input_shape``.
+    """
+    if getattr(model, "registration", None) is None:
+        raise EigenspaceError("the model has no registration: its window is fixed in the image")
+    finder: WindowFinder = model._projector.finder
+    try:
+        window, params = finder.find(image)
+    except RegistrationError:
+        return None
+    s = finder.subsample
+    h, w = finder.window_shape
+    oy = (finder.outer_shape[0] // s - h) / 2.0
+    ox = (finder.outer_shape[1] // s - w) / 2.0
+    # the reference placement's corners in binned pixels, then in the image's: a binned
+    # pixel i covers image pixels s i .. s i + s - 1, its centre at s i + (s - 1) / 2
+    ref = np.array([[ox, oy], [ox + w - 1, oy], [ox, oy + h - 1], [ox + w - 1, oy + h - 1]])
+    return RegisteredView(window, s * ref + (s - 1) / 2.0 + params[:8].reshape(4, 2))
 
 
 def lost_views(model: Any, distances: np.ndarray) -> np.ndarray:

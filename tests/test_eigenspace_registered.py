@@ -180,3 +180,29 @@ def test_a_subsampling_that_does_not_fit_the_window_is_named(wide) -> None:
         registration=eigenspace.Registration(WIDE_WINDOW),
     )  # fmt: skip
     assert two.registration.subsample == 1
+
+
+@pytest.mark.parametrize("binned", [False, True])
+def test_the_registered_view_says_where_the_window_was_found(plane, registered, wide, binned) -> None:
+    from eigenspace.registered import registered_view
+
+    model = _wide_fit(wide, None) if binned else registered
+    outer, window = (WIDE_OUTER, WIDE_WINDOW) if binned else (OUTER, WINDOW)
+    images = wide["learn"] if binned else plane["learn"]
+    at_zero = images[0]  # Sobol poses start at q = 0
+    o = (outer - window) / 2.0
+    # a binned window's corners are the centres of its corner bins, half a pixel in
+    c = 0.5 if binned else 0.0
+    expected = np.array([[o + c, o + c], [o + window - 1 - c, o + c],
+                         [o + c, o + window - 1 - c], [o + window - 1 - c, o + window - 1 - c]])  # fmt: skip
+    view = registered_view(model, at_zero)
+    assert view is not None and view.window.shape == model.image_shape
+    np.testing.assert_allclose(view.corners, expected, atol=0.05)
+    # the image moved by 4 px right and 2 px down: the window follows it
+    moved = registered_view(model, np.roll(at_zero, (2, 4), axis=(0, 1)))
+    assert moved is not None
+    np.testing.assert_allclose(moved.corners, expected + np.array([4.0, 2.0]), atol=0.05)
+    assert registered_view(model, np.full((outer, outer), 90.0)) is None  # no contrast: lost
+    fixed = eigenspace.fit(_centre(plane["learn"]), poses=plane["q"], dims=5)
+    with pytest.raises(EigenspaceError, match="no registration"):
+        registered_view(fixed, _centre(plane["test"][0]))

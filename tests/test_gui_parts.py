@@ -362,3 +362,33 @@ def test_the_batch_summary_names_the_rotation_and_gives_each_dofs_error() -> Non
     assert "theta mean 0.012 deg" in scara and "theta 0.003 deg" in scara
     # one DOF: its error is the norm already
     assert "per DOF" not in batch_summary(report(["x"], False))
+
+
+def test_a_window_that_follows_shows_what_the_model_sees_and_where() -> None:
+    import eigenspace
+    from app.gui.compositing import model_view, outline_quad
+    from eigenspace import synthetic as syn
+
+    tex = syn.texture(128, seed=2, blur_px=1.5)
+    q = eigenspace.sobol_poses(24, np.array([1.0, 1.0]), seed=0)
+    views = syn.plane_windows(tex, q, 48, dofs=("x", "y"), supersample=2, order=1)
+    images = syn.to_sensor(views, seed=1)
+    model = eigenspace.fit(images, poses=q, dims=4, registration=eigenspace.Registration(32))
+    shown, quad = model_view(model, images[0])
+    assert shown.shape == model.image_shape == (32, 32)
+    assert np.linalg.norm(shown) == pytest.approx(1.0)  # what the model projects (eq. 3)
+    np.testing.assert_allclose(quad[0], [8.0, 8.0], atol=0.1)  # centred in the margin at q = 0
+    # a fixed window: the whole window, no quadrilateral
+    fixed = eigenspace.fit(images[:, 8:40, 8:40], poses=q, dims=4)
+    shown, quad2 = model_view(fixed, images[0, 8:40, 8:40])
+    assert quad2 is None and shown.shape == (32, 32)
+    # the quadrilateral drawn on the camera image, offset by the window's box
+    rgb = np.zeros((100, 120, 3), np.uint8)
+    out = outline_quad(rgb, (20.0, 10.0, 48.0, 48.0), quad, (48, 48))
+    assert tuple(out[18, 28]) == (255, 60, 40)  # its top left corner: (8, 8) + (20, 10)
+    assert not out[60:, :].any() and not out[:, :25].any()
+    assert not rgb.any()  # a copy
+    # the camera panel's image at half the sensor's size: the window's box is halved too
+    half = outline_quad(rgb, (10.0, 5.0, 24.0, 24.0), quad, (48, 48))
+    assert tuple(half[9, 14]) == (255, 60, 40)  # (8.5 / 2 - 0.5, ...) + (10, 5), rounded
+    assert not half[31:, :].any() and not half[:, :12].any()

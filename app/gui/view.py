@@ -18,7 +18,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .compositing import model_input, outline_window, paste_window, to_u8
+from eigenspace.errors import ImageError
+
+from .compositing import model_view, outline_quad, outline_window, paste_window, to_u8
 from .plots import TrackHistory
 from .scene_view import SceneView, ViewFrame
 from .slots import LatestSlot
@@ -184,19 +186,27 @@ class ViewLoop:
         if images and live is not None:
             self._next_image = now + 1.0 / max(0.5, self._image_hz)
         self.scene_view.update(frame, live_image=live if images else None)
-        if item.rgb_fresh and self._last_rgb is not None:
-            c.camera_image.image = self._last_rgb
+        camera = self._last_rgb if item.rgb_fresh else None
         if frame.window is not None:
             win = np.asarray(frame.window)
             if images and not item.rgb_fresh and self._last_rgb is not None and self._last_box:
                 # Between full captures: the live window pasted into the last full image.
-                c.camera_image.image = paste_window(self._last_rgb, self._last_box, win)
+                camera = paste_window(self._last_rgb, self._last_box, win)
             if images:
-                prefilter = item.model.prefilter if item.model is not None else None
+                quad = None
                 try:
-                    c.window_image.image = to_u8(model_input(win, prefilter))
+                    # a window that follows the object: the window it found, outlined too
+                    shown, quad = model_view(item.model, win)
+                    c.window_image.image = to_u8(shown)
+                except ImageError:  # an image the model cannot take: the window as it is
+                    log.debug("the model's view of a frame failed", exc_info=True)
+                    c.window_image.image = to_u8(win.astype(np.float64))
                 except ValueError:  # no unit-energy form (constant under a high-pass)
                     c.window_image.image = np.zeros(win.shape, np.uint8)
+                if quad is not None and self._last_box:
+                    base = camera if camera is not None else self._last_rgb
+                    if base is not None:
+                        camera = outline_quad(base, self._last_box, quad, win.shape[:2])
             if item.model is not None:
                 try:
                     # one projection (eq. 14) serves the marker and the reconstruction,
@@ -207,6 +217,8 @@ class ViewLoop:
                     self.scene_view.set_projection(f)
                 except Exception:
                     log.debug("projection of a frame failed", exc_info=True)
+        if camera is not None:
+            c.camera_image.image = camera
         self._offer_status(item)
 
     def _offer_status(self, item: LiveFrame) -> None:
