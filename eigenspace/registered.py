@@ -46,8 +46,9 @@ sampled at the warp on that grid: a 384 px image and a 256 px window become
 window's blur costs nothing more.  On 2048 renders of the arm's box (200
 held-out at seed 7, K = 40, the same images; mean |error| x, y, z [mm], rx,
 ry, rz [deg]) binned 0.096, 0.100, 0.015, 0.047, 0.044, 0.0065, unbinned 0.103,
-0.102, 0.012, 0.048, 0.049, 0.0047; the locate (one thread) 2.0 ms against
-11, the fit 9 s against 39.
+0.102, 0.012, 0.048, 0.049, 0.0047; the fit 9 s against 39; the locate (one
+thread) 2-3 ms against 11 when the same image is located twice in a row, and
+4.2 ms against 10.8 right after a render (``bench dof-timing --model``).
 """
 
 from __future__ import annotations
