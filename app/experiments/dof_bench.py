@@ -478,7 +478,9 @@ def bench_case(
             "smoothing": st.smoothing, "inbetween": list(cfg.inbetween_factors),
             "estimate": cfg.estimate,
             "half_range_mm_deg": _report_units(case, cfg.half_range),
-            "learn_s": learn_s, "reused": reused,
+            "learn_s": learn_s, "reused": reused, "follow_margin_px": st.follow_margin_px,
+            "subsample": None if hit.model.registration is None
+            else hit.model.registration.subsample,
         }  # fmt: skip
         if box is not None:
             row["box_axes"] = box.tolist()

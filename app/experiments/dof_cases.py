@@ -241,41 +241,37 @@ CASES: dict[str, DofCase] = {
         dofs=("x", "y", "z", "rx", "ry", "rz"),
         half_range=(0.005, 0.005, 0.005, 3 * _DEG, 3 * _DEG, 5 * _DEG),
         window_px=256,
-        # after the coarse model the error lies along x - ry and y - rx (the keystone
-        # alone tells them apart): each finer box lies along the previous stage's
-        # measured error axes (shaped), wide along the weak diagonals, tight along the
-        # strong ones; box_fraction only says the stage's nominal size when unshaped
+        # each finer box lies along the previous stage's measured error axes (shaped),
+        # wide along the weak directions, tight along the strong ones; box_fraction only
+        # says the stage's nominal size when unshaped
         stages=(
-            # the trials start anywhere in this box, and the coarse model's estimates
-            # scatter by millimetres: its out-of-range tests are set on 200 held-out
-            # renders up to the box's faces (Stage.held_out_fraction; the box tolerance
-            # and the edge and face tests' margin too, app.experiments.learning.
-            # calibrate_on_held_out), not on 30 in 90 % of it, which called 7 of 200
-            # starts out of range (3 by the box clamp, 6 by the edge test); without the
-            # margin on the edge test, 17 of 1000.  With 200 such renders, 3 of 200 starts
-            # at seed 1 were still out of range, all by the box test, near corners of the
-            # box in three or more DOFs at once: their refinements went 0.46-0.65 steps
-            # beyond a face, the tolerance was 0.35 (1.5 x the largest of the 200), so 1000.
-            # Their largest is 0.42, and the same 2 of 400 went 0.637 and 0.647 beyond: the
-            # tail is longer than renders find, so the tolerance takes 2 x the largest
-            # (learning.BOX_TOLERANCE_MARGIN), not 1.5 x.
-            Stage(1.0, 8192, 40, 4.0, threshold_images=1000, held_out_fraction=1.0),
-            # the coarse model moves only along the axes it resolves (bench's move gain);
-            # the others keep the start's own offset, whose extremes the residuals after
-            # the move already include (residuals_after_move), hence the small margin
-            # (its held-out error RMS along x - ry was 0.45 of the spread with 512 poses,
-            # the weakest link, hence twice the poses of the others)
-            Stage(0.4, 4096, 40, 2.0, shaped_margin=1.1),
-            # stages 2 and 3 decide the third and fourth moves, and the fifth starts where
-            # stage 3 leaves the pose: four times the poses (learned again in their boxes,
-            # the other stages as they were, 200 starts at seed 1, within target: 2048
-            # poses 88 %, 8192 94.5 %)
-            # at the camera's supersampling: learned at the rig's 2 its in-range test, set
-            # on renders at 2, called the camera's renders at 3 out of range (d 0.0098
-            # against a threshold of 0.0086), and the cascade fell back to stage 1 (1.3 %
-            # of 200 starts within target at seed 1); at 3 its held-out x RMS 0.072 ->
-            # 0.034 mm, stage 3's after it 0.0106 -> 0.0092 mm
-            Stage(0.15, 8192, 40, 1.0, shaped_margin=1.25, supersample=3),
+            # the first move: a window that follows the object.  A fixed window resolves
+            # x - ry and y - rx by the keystone alone, under the interpolation error of the
+            # large shifts, zooms and turns between 4.5 samples per axis (8192 poses, a 4 px
+            # blur and an 8 px model for z and rz: single shot 3.05 mm / 1.40 deg at seed 0,
+            # and eight finer stages for 99.2 % of 1000 starts within target in 4.78 moves).
+            # A window that follows affinely sees the keystone alone, and the warp gives the
+            # rest (eigenspace.registered, with the figures it was chosen on: 200 held-out
+            # renders, 4096 poses, 0.15 mm / 0.071 deg mean against 4.65 mm / 1.95 deg).  64
+            # px of margin hold the view's shift over the box (47 px at most).  Under the 4
+            # px blur the registration works on the image binned by 2
+            # (eigenspace.Registration.subsample).  2048 poses, not 8192: the registered view
+            # is smooth enough in the pose that four times the samples gain little, and each
+            # costs the refinement (200 held-out renders at seed 7, binned, mean |error| x, y,
+            # z [mm], rx, ry, rz [deg]: 2048 poses 0.096, 0.100, 0.015, 0.047, 0.044, 0.0065;
+            # 8192 unbinned, 1000 starts, 0.090, 0.098, 0.0094, 0.046, 0.042, 0.0045).  Its
+            # out-of-range tests are set on 1000 held-out renders up to the box's faces
+            # (Stage.held_out_fraction; the box tolerance and the edge and face tests'
+            # margin too, app.experiments.learning.calibrate_on_held_out): the trials start
+            # anywhere in the box.  After it the next box is about 3x the old cascade's
+            # fourth (z +-0.13 mm against +-3.6 mm for the old second stage), and five finer
+            # stages do (200 starts at seed 1: 100 % within target in 4.16 moves on the
+            # mean, 1.3 um mean; the same stages at a quarter of the poses in stages 1 and 5
+            # 98 %, 4.0 um)
+            Stage(1.0, 2048, 40, 4.0, threshold_images=1000, held_out_fraction=1.0,
+                  follow_margin_px=64),
+            # the stages after it are the old cascade's last five (its stages 3-7, the
+            # numbers in the figures below, measured behind its fixed-window first moves)
             # the finer boxes are 1.6 x the largest of the 96 held-out errors before them,
             # not 1.25 x: in the loop the pose a move leaves goes beyond that largest one
             # more often than 96 renders tell (200 starts at seed 1, the same stages 0-2:
@@ -347,8 +343,8 @@ CASES: dict[str, DofCase] = {
         # one image's estimates by the stages that passed on it, weighted by their
         # covariances (move_fusion.STAGE_FUSION_RATIO, with the figures it was chosen on)
         fuse_stages=True,
-        # the trials locate in float64: in float32 (PositionConfig.precision), which
-        # projects stages 0 and 1 at half resolution (their 4 and 2 px prefilters; stage 1's
+        # the trials locate in float64 (measured on the old cascade): in float32
+        # (PositionConfig.precision), which projects stages 0 and 1 at half resolution (their 4 and 2 px prefilters; stage 1's
         # q moves by 3 % of its error, stages 3-7's by less than 0.002 um), the cascade
         # takes 3.8 ms per image against 8.8, and 98.75 / 98.5 % of 400 starts at seeds 1
         # and 3 ended within target against 99.25 / 99.0 %
@@ -360,34 +356,6 @@ CASES: dict[str, DofCase] = {
         # 7.4 -> 4.9 / 6.5 um; within target 33.5 -> 56 %.  The Cramer-Rao bound rises (0.53
         # -> 0.92 um, 0.00025 -> 0.00043 deg): the cubic resampling softens the finest detail
         texture_scale=1.618,
-        # the coarse model's 4 px blur resolves neither z (single-shot mean 2.4 mm in a
-        # +-5 mm box, its move gain along z 0.03) nor rz (0.55 deg); an 8 px blur of the
-        # same box resolves those two but not x and y (200 starts at seed 1: x / y 1.84 /
-        # 1.86 -> 2.42 / 2.30 mm).  So a second model at 8 px gives z and rz only
-        # (app.experiments.assist), in the single shot, the first move and the residuals
-        # that shape stage 1, whose held-out x RMS then falls from 0.999 to 0.135 mm;
-        # single shot (seed 0) 4.03 -> 3.05 mm, z 0.65 mm, rz 0.19 deg.  Its out-of-range
-        # tests are unused (the coarse model's decide), hence fewer threshold renders
-        assist=Stage(1.0, 8192, 40, 8.0, threshold_images=100, held_out_fraction=1.0),
-        assist_dofs=("z", "rz"),
-        # a fixed window resolves x - ry and y - rx by the keystone alone, under the
-        # interpolation error of the large shifts, zooms and turns between 4.5 samples per
-        # axis: the single shot of the coarse model and its assist stays at 3 mm.  A
-        # window that follows the object affinely sees the keystone alone, and the warp
-        # gives the rest (eigenspace.registered, with the figures it was chosen on: 200
-        # held-out renders, 4096 poses, 0.15 mm / 0.071 deg mean against 4.65 mm / 1.95
-        # deg).  64 px of margin hold the view's shift over the box (47 px at most).  The
-        # closed loop's first move does not use it yet: its cascade's boxes are shaped on
-        # the coarse model's residuals.  Under its 4 px blur the registration works on
-        # the image binned by 2 (eigenspace.Registration.subsample).  2048 poses, not
-        # 8192: the registered view is smooth enough in the pose that four times the
-        # samples gain little, and each costs the refinement (200 held-out renders at
-        # seed 7, binned, mean |error| x, y, z [mm], rx, ry, rz [deg]: 2048 poses 0.096,
-        # 0.100, 0.015, 0.047, 0.044, 0.0065; 8192 unbinned, the bench's 1000 starts,
-        # 0.090, 0.098, 0.0094, 0.046, 0.042, 0.0045; the refinement 0.38 ms against
-        # ~0.9)
-        single=Stage(1.0, 2048, 40, 4.0, threshold_images=1000, held_out_fraction=1.0,
-                     follow_margin_px=64),
     ),
 }
 

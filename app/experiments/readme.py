@@ -927,6 +927,14 @@ def _assist_text(stage: dict[str, Any]) -> str:
             f"{_num(a['prefilter_sigma_px'])} px blur")  # fmt: skip
 
 
+def _follow_text(st: dict[str, Any]) -> str:
+    """A stage whose window follows the object (``Stage.follow_margin_px``)."""
+    if not st.get("follow_margin_px"):
+        return ""
+    binned = f", binned by {st['subsample']}" if (st.get("subsample") or 1) > 1 else ""
+    return f", window following within {st['follow_margin_px']} px{binned}"
+
+
 #: ``bench dof --single-shot`` runs: the single shot of a case's own single-shot model
 #: (``DofCase.single``), which then stands for the case's single-shot targets.
 DOF_SINGLE = "dof-single.json"
@@ -965,7 +973,7 @@ def render_dof(results: Path) -> str:
             f"{'shaped' if st.get('shaped_margin') else _box(st['box_fraction'])}, "
             f"{st['samples'] if st.get('samples') is not None else 'x'.join(map(str, st['grid']))}, "
             f"{st['dims']}{' (inverse)' if st.get('estimate') == 'inverse' else ''}"
-            + _assist_text(st)
+            + _follow_text(st) + _assist_text(st)
             for st in c["stages"]
         )
         crb = c["cramer_rao"]
