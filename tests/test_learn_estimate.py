@@ -44,9 +44,10 @@ def test_bad_estimate_on_the_command_line_is_one_line_and_exit_2(capsys, tmp_pat
 
 def test_the_arm_cascade_takes_the_inverse_estimate_on_its_small_boxes() -> None:
     case = CASES["arm6"]
-    estimates = [stage_config(case, st).estimate for st in case.stages[:3]]
-    assert estimates == ["forward"] * 3
-    assert all(st.estimate == "inverse" for st in case.stages[3:])
+    # the first move refines on its forward network; every shaped box after it takes q
+    # from the inverse network
+    assert stage_config(case, case.stages[0]).estimate == "forward"
+    assert all(stage_config(case, st).estimate == "inverse" for st in case.stages[1:])
 
 
 def _model_file(path, config: LearnConfig):

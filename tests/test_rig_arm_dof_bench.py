@@ -18,7 +18,10 @@ def test_stage_configs_shrink_the_box_and_keep_the_scene() -> None:
     coarse = stage_config(case, case.stages[0])
     finest = stage_config(case, case.stages[-1])
     assert coarse.robot == "arm6" and coarse.dofs == ("x", "y", "z", "rx", "ry", "rz")
-    assert coarse.scattered and coarse.samples == 8192 and coarse.window_px == 256
+    assert coarse.scattered and coarse.samples == 2048 and coarse.window_px == 256
+    # the first move's window follows the object: the camera renders it with its margin
+    assert coarse.follow_margin_px == 64 and coarse.render_window_px == 384
+    assert all(st.follow_margin_px == 0 for st in case.stages[1:])
     assert finest.half_range == pytest.approx(
         [h * case.stages[-1].box_fraction for h in case.half_range]
     )

@@ -16,8 +16,9 @@ same seeded starts (uniform in the box) single shot and closed loop, and prints 
 Cramer-Rao bound of the window at q = 0 (:mod:`app.experiments.cramer_rao`) beside
 the closed-loop figures: the floor no estimator from one image goes below.
 
-A case may declare a single-shot model of its own (``DofCase.single``: on the
-arm, a window that follows the object, :mod:`eigenspace.registered`); ``bench dof
+A case may declare a single-shot model of its own (``DofCase.single``, none of the
+committed cases does now: the arm's stage 0 is itself a window that follows the
+object, :mod:`eigenspace.registered`); ``bench dof
 --single-shot`` learns it and runs the same seeded starts single shot with it,
 without the cascade (``results/dof-single.json``; its ``single_model`` row in place
 of ``stages``, ``closed_loop`` null), and the README takes the case's single-shot

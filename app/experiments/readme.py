@@ -1061,21 +1061,21 @@ def render_dof_timing(results: Path) -> str:
     captions = [_caption(data)]
     single = results / DOF_TIMING_SINGLE
     if single.is_file():
-        # the arm's single-shot model (a window that follows the object), timed alike
+        # the arm's first-move model (a window that follows the object), timed alike
         sd = _load(single, "eigenservo bench dof-timing --model M.npz")
         sl, st = sd["locate"], {t["figure"]: t for t in sd["targets"]}["locate_ms"]
-        rows.append([f"the single-shot model (window following within "
+        rows.append([f"the arm's first-move model (window following within "
                      f"{sd['model'].get('follow_margin_px')} px): locate after a render "
                      f"({sl['precision']}, one thread), median",
                      f"{_num(sl['locate_ms'])} ms (p90 {_num(sl['locate_p90_ms'])} ms)",
                      f"<= {st['at_most']:g} ms: {_timing_verdict(st['met'], sd)}"])  # fmt: skip
         rows += [[f"&nbsp;&nbsp;{'registration and projection' if k == 'project' else k}",
                   f"{_num(v)} ms", ""] for k, v in sl["parts_ms"].items()]  # fmt: skip
-        captions.append(_caption(sd, what=f"the single-shot model, `results/{DOF_TIMING_SINGLE}`"))
+        captions.append(_caption(sd, what=f"the arm's first-move model, `results/{DOF_TIMING_SINGLE}`"))
     return "\n".join([*captions, "", _table(["measurement", "measured", "target"], rows)])
 
 
-#: ``bench dof-timing --model`` of the arm's single-shot model (``DofCase.single``).
+#: ``bench dof-timing --model`` of the arm's first-move model (its stage 0, a window that follows).
 DOF_TIMING_SINGLE = "dof_timing-single.json"
 
 
